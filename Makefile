@@ -1,0 +1,35 @@
+# casterbrake — developer entry points. Everything runs inside a local venv that the
+# first target creates, so a fresh machine needs only python3 (≥ 3.11) and make.
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+.PHONY: help setup test bench run clean
+
+help:
+	@echo "make run    set up and show the shipped robot, then a sample allocation"
+	@echo "make test   set up and run the whole test suite"
+	@echo "make bench  allocation benchmark: ours vs lsq_linear, OSQP and naive numpy"
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "casterbrake needs Python >= 3.11"'
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+bench: $(STAMP)
+	$(PY) benchmarks/bench_allocation.py
+
+run: $(STAMP)
+	$(VENV)/bin/casterbrake params
+	$(VENV)/bin/casterbrake allocate --pivot-deg 10 -20 --rate 4 3 --force 5 --moment 2
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis

@@ -1,0 +1,633 @@
+"""Brake force map and optimal brake-torque allocation (paper eq. 10–18, derivations.md).
+
+A brake torque τ_i on caster wheel i pushes the robot with ``(τ_i/r)·h_i`` through the pivot
+(a freely swivelling, massless caster transmits no lateral force). The y-force is taken by
+the rigid wheel's lateral constraint, which has no moment about ``w``, so the brakes act on
+the robot's apparent dynamics (eq. 8) through ``F_b = A·τ`` with
+
+    A[:, i] = (1/r)·[cos φ_i ,  (c_ix − w_x)·sin φ_i − (c_iy − w_y)·cos φ_i]ᵀ
+
+(eq. 11 for the paper layout; ``F = (f, n)``: force along x in N, moment about the rigid
+wheel in N·m). Note ``ω = Aᵀ·(u, α̇)``: the brake power ``τ·ω = F_b·(u, α̇)`` is never positive.
+
+Each brake's feasible torques form an interval (eq. 7, :func:`control.brakes.feasible_box`),
+so the feasible (f, n) set is a zonotope ``A·box``. The allocator solves
+
+    τ* = argmin_{τ ∈ box} (Aτ − F_d)ᵀ W (Aτ − F_d) + λ|τ|²            (eq. 15–18)
+
+with ``W = M⁻¹ = diag(1/m, 1/J)`` by default. ``λ > 0`` solves that regularised problem.
+``λ = 0`` (the default) solves its limit λ → 0⁺: the W-nearest feasible wrench, and among
+the torques that give it, the least braking. That limit keeps ``F_w = F_d`` exactly whenever
+``F_d`` is feasible, and stays unique on the singular set where ``A`` loses rank.
+
+For two casters the solution is in closed form (interior point, else the best of the four
+clamped edges; on the singular set a rank-one solution). For N casters a primal active-set
+method solves the bounded least squares; each of its sub-problems is a 2×2 solve through the
+identity ``(G_Fᵀ G_F + λI)⁻¹ G_Fᵀ = G_Fᵀ (G_F G_Fᵀ + λI)⁻¹``. Both run on plain floats in
+preallocated lists: a call allocates no numpy arrays.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+from .errors import ParameterError
+from .parameters import RobotParameters
+
+# Result flags (bit mask).
+FEASIBLE = 1         # F_w = F_d: the brakes realise the whole desired wrench
+CLIPPED = 2          # F_d lies outside the feasible set; F_w is its W-nearest feasible point
+SATURATED = 4        # at least one brake is at τ_max
+NEAR_SINGULAR = 8    # σ_min/σ_max of W^½A below near_singular_ratio
+INVALID_INPUT = 16   # non-finite input: the safe command was returned
+
+FLAG_NAMES = {FEASIBLE: "feasible", CLIPPED: "clipped", SATURATED: "saturated",
+              NEAR_SINGULAR: "near_singular", INVALID_INPUT: "invalid_input"}
+
+# σ_min/σ_max below which W^½A is treated as exactly rank one: the rank-one solution then
+# differs from the full-rank one by less than this fraction of the zonotope's size.
+_RANK_RATIO = 1e-12
+# Relative tolerance of the FEASIBLE flag and of bound checks.
+_FEASIBLE_TOL = 1e-9
+
+
+def flag_names(flags: int) -> list[str]:
+    """The names of the bits set in a result's ``flags``."""
+    return [name for bit, name in FLAG_NAMES.items() if flags & bit]
+
+
+def force_map(params: RobotParameters, pivot_angles_rad: Sequence[float]) -> list[list[float]]:
+    """A(φ) (eq. 11, general layout) as two rows ``[[f per N·m …], [n per N·m …]]``."""
+    inv_r = 1.0 / params.wheel_radius_m
+    wx, wy = params.rigid_wheel_m
+    rows: list[list[float]] = [[], []]
+    for (cx, cy), phi in zip(params.caster_pivots_m, pivot_angles_rad):
+        c, s = math.cos(phi), math.sin(phi)
+        rows[0].append(c * inv_r)
+        rows[1].append(((cx - wx) * s - (cy - wy) * c) * inv_r)
+    return rows
+
+
+class AllocationResult:
+    """What the allocator returns; one instance is reused for every call.
+
+    ``brake_torque_nm``: signed torque each brake is expected to exert on its wheel (N·m);
+    ``command_torque_nm``: the magnitude to command (N·m, ≥ 0; equals ``|brake_torque_nm|``
+    except in the safe command, where resting wheels are commanded to hold);
+    ``force_n``/``moment_nm``: the achieved F_w; ``residual_force_n``/``residual_moment_nm``:
+    F_a = F_d − F_w, what the person must supply; ``objective``: the minimised value;
+    ``singular_ratio``: σ_min/σ_max of W^½A (two casters; 1 for N ≠ 2 when not computed).
+    """
+
+    __slots__ = ("brake_torque_nm", "command_torque_nm", "force_n", "moment_nm",
+                 "residual_force_n", "residual_moment_nm", "flags", "objective",
+                 "singular_ratio", "iterations")
+
+    def __init__(self, caster_count: int) -> None:
+        self.brake_torque_nm = [0.0] * caster_count
+        self.command_torque_nm = [0.0] * caster_count
+        self.force_n = 0.0
+        self.moment_nm = 0.0
+        self.residual_force_n = 0.0
+        self.residual_moment_nm = 0.0
+        self.flags = 0
+        self.objective = 0.0
+        self.singular_ratio = 1.0
+        self.iterations = 0
+
+
+class BrakeAllocator:
+    """Feasible brake torques that best realise a desired wrench F_d (eq. 15–18).
+
+    ``weight``: W, either ``None`` (``M⁻¹``), a pair ``(w_f, w_n)`` for a diagonal, or a
+    symmetric positive-definite 2×2 nested sequence. ``regularisation``: λ ≥ 0 in 1/N·m² of
+    the weighted objective (0 = the λ → 0⁺ limit, see the module docstring).
+    ``method``: ``"auto"`` (closed form for 2 casters, active set otherwise),
+    ``"closed_form"`` (2 casters only) or ``"active_set"``. ``safe_torque_nm``: magnitude of
+    the safe command returned on non-finite input (default τ_max: hold).
+    """
+
+    def __init__(
+        self,
+        params: RobotParameters,
+        weight: object = None,
+        regularisation: float = 0.0,
+        near_singular_ratio: float = 1e-2,
+        method: str = "auto",
+        safe_torque_nm: float | None = None,
+    ) -> None:
+        n = params.caster_count
+        self.params = params
+        self.caster_count = n
+        if method not in ("auto", "closed_form", "active_set"):
+            raise ParameterError("allocation.method", method,
+                                 "must be 'auto', 'closed_form' or 'active_set'")
+        if method == "closed_form" and n != 2:
+            raise ParameterError("allocation.method", method, f"needs 2 casters, robot has {n}")
+        self._closed_form = n == 2 and method != "active_set"
+        if not (isinstance(regularisation, (int, float)) and math.isfinite(regularisation)
+                and regularisation >= 0.0):
+            raise ParameterError("allocation.regularisation", regularisation,
+                                 "must be a finite number ≥ 0")
+        self.regularisation = float(regularisation)
+        if not (isinstance(near_singular_ratio, (int, float))
+                and 0.0 <= near_singular_ratio < 1.0):
+            raise ParameterError("allocation.near_singular_ratio", near_singular_ratio,
+                                 "must be in [0, 1)")
+        self.near_singular_ratio = float(near_singular_ratio)
+        tau_max = params.brake_max_torque_nm
+        if safe_torque_nm is None:
+            safe_torque_nm = tau_max
+        if not (isinstance(safe_torque_nm, (int, float)) and 0.0 <= safe_torque_nm <= tau_max):
+            raise ParameterError("allocation.safe_torque_nm", safe_torque_nm,
+                                 f"must be in [0, brake_max_torque_nm = {tau_max}]")
+        self.safe_torque_nm = float(safe_torque_nm)
+        self.weight = _weight_matrix(params, weight)
+        # Upper Cholesky factor U of W (W = UᵀU): the objective is |U(Aτ − F_d)|².
+        w00, w01, w11 = self.weight[0][0], self.weight[0][1], self.weight[1][1]
+        self._u00 = math.sqrt(w00)
+        self._u01 = w01 / self._u00
+        self._u11 = math.sqrt(w11 - self._u01 * self._u01)
+        inv_r = 1.0 / params.wheel_radius_m
+        wx, wy = params.rigid_wheel_m
+        self._inv_r = inv_r
+        self._arm_x = [(cx - wx) * inv_r for cx, _ in params.caster_pivots_m]
+        self._arm_y = [(cy - wy) * inv_r for _, cy in params.caster_pivots_m]
+        # Preallocated work space.
+        self.result = AllocationResult(n)
+        self._lo = [0.0] * n
+        self._hi = [0.0] * n
+        self._g0 = [0.0] * n     # row 0 of G = U·A
+        self._g1 = [0.0] * n     # row 1 of G
+        self._a0 = [0.0] * n     # row 0 of A (force per N·m)
+        self._a1 = [0.0] * n     # row 1 of A (moment per N·m)
+        self._cand = [0.0] * n
+        self._fixed = [0] * n
+        self._max_iterations = 6 * n + 10
+
+    # ------------------------------------------------------------------ public API
+    def allocate(
+        self,
+        pivot_angles_rad: Sequence[float],
+        motion_signs: Sequence[int],
+        force_n: float,
+        moment_nm: float,
+    ) -> AllocationResult:
+        """Torques for the desired wrench ``F_d = (force_n, moment_nm)`` in the current motion.
+
+        ``motion_signs`` are the wheels' classified motions (+1, 0, −1,
+        :class:`control.brakes.MotionClassifier`); the feasible box follows from them
+        (:func:`control.brakes.feasible_box`). Returns the reused :attr:`result`. Non-finite
+        input returns the safe command with ``INVALID_INPUT`` set; it never raises and never
+        returns NaN.
+        """
+        tau_max = self.params.brake_max_torque_nm
+        tau_res = self.params.brake_residual_torque_nm
+        lo, hi = self._lo, self._hi
+        for i in range(self.caster_count):
+            sign = motion_signs[i]
+            if sign > 0:
+                lo[i] = -tau_max
+                hi[i] = -tau_res
+            elif sign < 0:
+                lo[i] = tau_res
+                hi[i] = tau_max
+            else:
+                lo[i] = -tau_max
+                hi[i] = tau_max
+        return self.allocate_in_box(pivot_angles_rad, lo, hi, force_n, moment_nm)
+
+    def allocate_in_box(
+        self,
+        pivot_angles_rad: Sequence[float],
+        lower_nm: Sequence[float],
+        upper_nm: Sequence[float],
+        force_n: float,
+        moment_nm: float,
+    ) -> AllocationResult:
+        """As :meth:`allocate`, with the torque box given explicitly (``lower ≤ τ ≤ upper``)."""
+        n = self.caster_count
+        res = self.result
+        check = force_n + moment_nm
+        for i in range(n):
+            check += pivot_angles_rad[i] + lower_nm[i] + upper_nm[i]
+        if check - check != 0.0:          # NaN or ±inf somewhere
+            return self._safe_command(pivot_angles_rad, lower_nm, upper_nm, force_n, moment_nm)
+        inv_r = self._inv_r
+        ax, ay = self._arm_x, self._arm_y
+        u00, u01, u11 = self._u00, self._u01, self._u11
+        a0, a1, g0, g1 = self._a0, self._a1, self._g0, self._g1
+        for i in range(n):
+            c = math.cos(pivot_angles_rad[i])
+            s = math.sin(pivot_angles_rad[i])
+            f = c * inv_r
+            m = ax[i] * s - ay[i] * c
+            a0[i] = f
+            a1[i] = m
+            g0[i] = u00 * f + u01 * m
+            g1[i] = u11 * m
+        t0 = u00 * force_n + u01 * moment_nm
+        t1 = u11 * moment_nm
+        tau = res.brake_torque_nm
+        lam = self.regularisation
+        if self._closed_form:
+            res.iterations = 0
+            res.singular_ratio = _closed_form_2(
+                g0[0], g0[1], g1[0], g1[1], t0, t1,
+                lower_nm[0], upper_nm[0], lower_nm[1], upper_nm[1], lam, tau,
+            )
+        else:
+            res.singular_ratio = 1.0
+            res.iterations = self._active_set_solve(g0, g1, lower_nm, upper_nm, t0, t1, tau)
+        # Achieved wrench, residual and flags.
+        fw = mw = 0.0
+        norm2 = 0.0
+        saturated = False
+        cmd = res.command_torque_nm
+        tau_max = self.params.brake_max_torque_nm
+        for i in range(n):
+            t = tau[i]
+            fw += a0[i] * t
+            mw += a1[i] * t
+            norm2 += t * t
+            mag = -t if t < 0.0 else t
+            cmd[i] = mag
+            if mag >= tau_max * (1.0 - 1e-12):
+                saturated = True
+        res.force_n = fw
+        res.moment_nm = mw
+        df = force_n - fw
+        dm = moment_nm - mw
+        res.residual_force_n = df
+        res.residual_moment_nm = dm
+        e0 = u00 * df + u01 * dm
+        e1 = u11 * dm
+        err2 = e0 * e0 + e1 * e1
+        res.objective = err2 + lam * norm2
+        target2 = t0 * t0 + t1 * t1
+        flags = FEASIBLE if err2 <= _FEASIBLE_TOL * _FEASIBLE_TOL * target2 + 1e-300 else CLIPPED
+        if saturated:
+            flags |= SATURATED
+        if res.singular_ratio < self.near_singular_ratio:
+            flags |= NEAR_SINGULAR
+        res.flags = flags
+        return res
+
+    # --------------------------------------------------------------- internals
+    def _safe_command(self, pivot_angles_rad, lower_nm, upper_nm, force_n, moment_nm):
+        """Every brake commanded to the safe magnitude; predicted torque from the box side."""
+        res = self.result
+        safe = self.safe_torque_nm
+        angles_ok = True
+        for i in range(self.caster_count):
+            lo, hi = lower_nm[i], upper_nm[i]
+            res.command_torque_nm[i] = safe
+            # A box entirely on one side means the wheel moves: the brake opposes it.
+            if lo > 0.0 and lo == lo:
+                res.brake_torque_nm[i] = safe
+            elif hi < 0.0 and hi == hi:
+                res.brake_torque_nm[i] = -safe
+            else:
+                res.brake_torque_nm[i] = 0.0     # at rest or unknown: reactive, not predicted
+            if not math.isfinite(pivot_angles_rad[i]):
+                angles_ok = False
+        fw = mw = 0.0
+        if angles_ok:
+            inv_r = self._inv_r
+            for i in range(self.caster_count):
+                c = math.cos(pivot_angles_rad[i])
+                s = math.sin(pivot_angles_rad[i])
+                t = res.brake_torque_nm[i]
+                fw += c * inv_r * t
+                mw += (self._arm_x[i] * s - self._arm_y[i] * c) * t
+        res.force_n = fw
+        res.moment_nm = mw
+        if math.isfinite(force_n) and math.isfinite(moment_nm):
+            res.residual_force_n = force_n - fw
+            res.residual_moment_nm = moment_nm - mw
+        else:
+            res.residual_force_n = 0.0
+            res.residual_moment_nm = 0.0
+        res.objective = 0.0
+        res.singular_ratio = 1.0
+        res.iterations = 0
+        res.flags = INVALID_INPUT
+        return res
+
+    def _active_set_solve(self, g0, g1, lo, hi, t0, t1, tau) -> int:
+        """Bounded least squares for N casters; returns the number of iterations."""
+        n = self.caster_count
+        lam = self.regularisation
+        scale = 0.0
+        for i in range(n):
+            scale += g0[i] * g0[i] + g1[i] * g1[i]
+        if lam > 0.0:
+            return _active_set(n, g0, g1, lo, hi, t0, t1, lam, tau, self._fixed, self._cand,
+                               self._max_iterations, warm=False)
+        # λ → 0⁺: solve with a small λ to find the active set, then take the exact limit on
+        # that set (minimum-norm least squares over the free brakes). If the limit leaves the
+        # box, the active set of the small λ was not yet the limit's: shrink λ and go on.
+        lam_eff = 1e-9 * scale / n + 1e-300
+        iterations = 0
+        warm = False
+        for _ in range(4):
+            iterations += _active_set(n, g0, g1, lo, hi, t0, t1, lam_eff, tau, self._fixed,
+                                      self._cand, self._max_iterations, warm)
+            if _polish_min_norm(n, g0, g1, lo, hi, t0, t1, tau, self._fixed, self._cand):
+                break
+            lam_eff *= 1e-4
+            warm = True
+        return iterations
+
+
+def _weight_matrix(params: RobotParameters, weight: object) -> tuple[tuple[float, float], ...]:
+    if weight is None:
+        w_f, w_n = params.inverse_inertia_weight
+        return ((w_f, 0.0), (0.0, w_n))
+    try:
+        if len(weight) == 2 and all(isinstance(v, (int, float)) for v in weight):
+            w = ((float(weight[0]), 0.0), (0.0, float(weight[1])))
+        else:
+            w = tuple(tuple(float(v) for v in row) for row in weight)
+    except TypeError:
+        raise ParameterError("allocation.weight", weight,
+                             "must be a pair (w_f, w_n) or a 2×2 matrix") from None
+    if len(w) != 2 or any(len(row) != 2 for row in w):
+        raise ParameterError("allocation.weight", weight, "must be a pair or a 2×2 matrix")
+    if not all(math.isfinite(v) for row in w for v in row):
+        raise ParameterError("allocation.weight", weight, "must be finite")
+    if w[0][1] != w[1][0]:
+        raise ParameterError("allocation.weight", weight, "must be symmetric")
+    if not (w[0][0] > 0.0 and w[0][0] * w[1][1] - w[0][1] * w[1][0] > 0.0):
+        raise ParameterError("allocation.weight", weight, "must be positive definite")
+    return w
+
+
+def _closed_form_2(g00, g01, g10, g11, t0, t1, lo0, hi0, lo1, hi1, lam, tau) -> float:
+    """Exact minimiser of |Gτ − t|² + λ|τ|² over a 2-D box; writes ``tau``.
+
+    Returns σ_min/σ_max of G. Interior solution if it lies in the box, else the best of the
+    four edges (the problem is convex, so the constrained minimiser is on the boundary). With
+    λ = 0 and G of numerical rank one, the minimum-norm point of the optimal set.
+    """
+    det = g00 * g11 - g01 * g10
+    fro = g00 * g00 + g01 * g01 + g10 * g10 + g11 * g11
+    if fro > 0.0:
+        disc = fro * fro - 4.0 * det * det
+        disc = math.sqrt(disc) if disc > 0.0 else 0.0
+        s1sq = 0.5 * (fro + disc)
+        s2sq = 2.0 * det * det / (fro + disc)   # σ_min² without cancellation
+        ratio = math.sqrt(s2sq / s1sq)
+    else:
+        ratio = 0.0
+    if lam > 0.0:
+        h00 = g00 * g00 + g10 * g10 + lam
+        h01 = g00 * g01 + g10 * g11
+        h11 = g01 * g01 + g11 * g11 + lam
+        q0 = g00 * t0 + g10 * t1
+        q1 = g01 * t0 + g11 * t1
+        dh = h00 * h11 - h01 * h01
+        x0 = (h11 * q0 - h01 * q1) / dh
+        x1 = (h00 * q1 - h01 * q0) / dh
+    elif ratio > _RANK_RATIO:
+        x0 = (g11 * t0 - g01 * t1) / det
+        x1 = (g00 * t1 - g10 * t0) / det
+    else:
+        _rank_one_min_norm(g00, g01, g10, g11, t0, t1, lo0, hi0, lo1, hi1, tau)
+        return ratio
+    if lo0 <= x0 <= hi0 and lo1 <= x1 <= hi1:
+        tau[0] = x0
+        tau[1] = x1
+        return ratio
+    # The four edges: fix one brake at a bound, minimise the 1-D quadratic in the other.
+    h00 = g00 * g00 + g10 * g10 + lam
+    h01 = g00 * g01 + g10 * g11
+    h11 = g01 * g01 + g11 * g11 + lam
+    q0 = g00 * t0 + g10 * t1
+    q1 = g01 * t0 + g11 * t1
+    best = math.inf
+    b0 = b1 = 0.0
+    for k in range(4):
+        if k < 2:
+            y0 = lo0 if k == 0 else hi0
+            y1 = (q1 - h01 * y0) / h11 if h11 > 0.0 else 0.0
+            y1 = lo1 if y1 < lo1 else (hi1 if y1 > hi1 else y1)
+        else:
+            y1 = lo1 if k == 2 else hi1
+            y0 = (q0 - h01 * y1) / h00 if h00 > 0.0 else 0.0
+            y0 = lo0 if y0 < lo0 else (hi0 if y0 > hi0 else y0)
+        e0 = g00 * y0 + g01 * y1 - t0
+        e1 = g10 * y0 + g11 * y1 - t1
+        value = e0 * e0 + e1 * e1 + lam * (y0 * y0 + y1 * y1)
+        if value < best or (value == best and y0 * y0 + y1 * y1 < b0 * b0 + b1 * b1):
+            best = value
+            b0 = y0
+            b1 = y1
+    tau[0] = b0
+    tau[1] = b1
+    return ratio
+
+
+def _rank_one_min_norm(g00, g01, g10, g11, t0, t1, lo0, hi0, lo1, hi1, tau) -> None:
+    """λ → 0⁺ on the singular set: G = σ·u·vᵀ. The optimal set is ``{τ ∈ box: v·τ = t}``
+    with ``t`` the clamp of ``u·target/σ`` to the box's range of ``v·τ``; take its point
+    nearest the origin (least braking)."""
+    h00 = g00 * g00 + g10 * g10
+    h01 = g00 * g01 + g10 * g11
+    h11 = g01 * g01 + g11 * g11
+    if not h00 + h11 > 1e-300:
+        # A = 0: the brakes cannot act at all; brake as little as the box allows.
+        tau[0] = lo0 if lo0 > 0.0 else (hi0 if hi0 < 0.0 else 0.0)
+        tau[1] = lo1 if lo1 > 0.0 else (hi1 if hi1 < 0.0 else 0.0)
+        return
+    angle = 0.5 * math.atan2(2.0 * h01, h00 - h11)
+    v0 = math.cos(angle)
+    v1 = math.sin(angle)
+    sigma = math.sqrt(h00 * v0 * v0 + 2.0 * h01 * v0 * v1 + h11 * v1 * v1)
+    u0 = (g00 * v0 + g01 * v1) / sigma
+    u1 = (g10 * v0 + g11 * v1) / sigma
+    target = (u0 * t0 + u1 * t1) / sigma
+    t_lo = min(v0 * lo0, v0 * hi0) + min(v1 * lo1, v1 * hi1)
+    t_hi = max(v0 * lo0, v0 * hi0) + max(v1 * lo1, v1 * hi1)
+    t = t_lo if target < t_lo else (t_hi if target > t_hi else target)
+    # Points of the line v·τ = t: τ = t·v + p·(−v1, v0). Range of p inside the box.
+    p_lo = -math.inf
+    p_hi = math.inf
+    for w, base, lo, hi in ((-v1, t * v0, lo0, hi0), (v0, t * v1, lo1, hi1)):
+        if abs(w) > 1e-15:
+            a = (lo - base) / w
+            b = (hi - base) / w
+            if a > b:
+                a, b = b, a
+            if a > p_lo:
+                p_lo = a
+            if b < p_hi:
+                p_hi = b
+    if p_lo > p_hi:            # rounding at a corner
+        p = 0.5 * (p_lo + p_hi)
+    else:
+        p = p_lo if 0.0 < p_lo else (p_hi if 0.0 > p_hi else 0.0)
+    x0 = t * v0 - p * v1
+    x1 = t * v1 + p * v0
+    tau[0] = lo0 if x0 < lo0 else (hi0 if x0 > hi0 else x0)
+    tau[1] = lo1 if x1 < lo1 else (hi1 if x1 > hi1 else x1)
+
+
+def _active_set(n, g0, g1, lo, hi, t0, t1, lam, tau, fixed, cand, max_iterations, warm) -> int:
+    """Primal active-set method for min |Gτ − t|² + λ|τ|², lo ≤ τ ≤ hi (λ > 0).
+
+    ``fixed[i]`` is −1/+1 for a brake held at its lower/upper bound, 0 for a free one.
+    Each iteration solves the free brakes' sub-problem through the 2×2 system
+    ``(G_F G_Fᵀ + λI) y = t − G_B τ_B``, ``τ_F = G_Fᵀ y``; steps towards it until a bound
+    blocks, or, at the sub-problem's minimiser, releases the bound with the most negative
+    multiplier. Strictly convex (λ > 0), so it ends at the unique minimiser.
+    """
+    if not warm:
+        for i in range(n):
+            if lo[i] > 0.0:
+                tau[i] = lo[i]
+                fixed[i] = -1
+            elif hi[i] < 0.0:
+                tau[i] = hi[i]
+                fixed[i] = 1
+            else:
+                tau[i] = 0.0
+                fixed[i] = 0
+            if hi[i] <= lo[i]:      # degenerate interval: pinned
+                tau[i] = lo[i]
+                fixed[i] = -1
+    grad_tol = 0.0
+    for i in range(n):
+        grad_tol += g0[i] * g0[i] + g1[i] * g1[i]
+    grad_tol = 1e-13 * (grad_tol * max(max(abs(lo[i]), abs(hi[i])) for i in range(n))
+                        + math.sqrt(grad_tol) * (abs(t0) + abs(t1))) + 1e-300
+    iteration = 0
+    while iteration < max_iterations:
+        iteration += 1
+        r0 = t0
+        r1 = t1
+        m00 = m01 = m11 = 0.0
+        for i in range(n):
+            if fixed[i]:
+                r0 -= g0[i] * tau[i]
+                r1 -= g1[i] * tau[i]
+            else:
+                m00 += g0[i] * g0[i]
+                m01 += g0[i] * g1[i]
+                m11 += g1[i] * g1[i]
+        m00 += lam
+        m11 += lam
+        det = m00 * m11 - m01 * m01
+        y0 = (m11 * r0 - m01 * r1) / det
+        y1 = (m00 * r1 - m01 * r0) / det
+        alpha = 1.0
+        block = -1
+        block_side = 0
+        for i in range(n):
+            if fixed[i]:
+                continue
+            x = g0[i] * y0 + g1[i] * y1
+            cand[i] = x
+            if x < lo[i]:
+                a = (lo[i] - tau[i]) / (x - tau[i])
+                if a < alpha:
+                    alpha, block, block_side = a, i, -1
+            elif x > hi[i]:
+                a = (hi[i] - tau[i]) / (x - tau[i])
+                if a < alpha:
+                    alpha, block, block_side = a, i, 1
+        for i in range(n):
+            if not fixed[i]:
+                tau[i] += alpha * (cand[i] - tau[i])
+        if block >= 0:
+            tau[block] = lo[block] if block_side < 0 else hi[block]
+            fixed[block] = block_side
+            continue
+        # At the sub-problem's minimiser: check the multipliers of the held bounds.
+        e0 = -t0
+        e1 = -t1
+        for i in range(n):
+            e0 += g0[i] * tau[i]
+            e1 += g1[i] * tau[i]
+        worst = grad_tol
+        release = -1
+        for i in range(n):
+            side = fixed[i]
+            if not side or hi[i] <= lo[i]:
+                continue
+            grad = g0[i] * e0 + g1[i] * e1 + lam * tau[i]
+            violation = -grad if side < 0 else grad
+            if violation > worst:
+                worst = violation
+                release = i
+        if release < 0:
+            break
+        fixed[release] = 0
+    return iteration
+
+
+def _polish_min_norm(n, g0, g1, lo, hi, t0, t1, tau, fixed, cand) -> bool:
+    """Replace the free brakes' torques by the λ = 0 limit on the current active set.
+
+    The limit is the minimum-norm least-squares solution ``τ_F = G_F⁺ (t − G_B τ_B)``
+    (rank-one pseudo-inverse if G_F G_Fᵀ is singular). Accepted, and True returned, if it
+    lies in the box (to rounding) and is no worse than the current point.
+    """
+    r0 = t0
+    r1 = t1
+    m00 = m01 = m11 = 0.0
+    free = 0
+    for i in range(n):
+        if fixed[i]:
+            r0 -= g0[i] * tau[i]
+            r1 -= g1[i] * tau[i]
+        else:
+            free += 1
+            m00 += g0[i] * g0[i]
+            m01 += g0[i] * g1[i]
+            m11 += g1[i] * g1[i]
+    if free == 0:
+        return True
+    trace = m00 + m11
+    det = m00 * m11 - m01 * m01
+    if det > _RANK_RATIO * _RANK_RATIO * trace * trace:
+        y0 = (m11 * r0 - m01 * r1) / det
+        y1 = (m00 * r1 - m01 * r0) / det
+    elif trace > 1e-300:
+        angle = 0.5 * math.atan2(2.0 * m01, m00 - m11)
+        u0 = math.cos(angle)
+        u1 = math.sin(angle)
+        mu = m00 * u0 * u0 + 2.0 * m01 * u0 * u1 + m11 * u1 * u1
+        k = (u0 * r0 + u1 * r1) / mu
+        y0 = k * u0
+        y1 = k * u1
+    else:
+        y0 = y1 = 0.0
+    # Residual before and after, to accept only an improvement (to rounding).
+    e0 = -t0
+    e1 = -t1
+    for i in range(n):
+        e0 += g0[i] * tau[i]
+        e1 += g1[i] * tau[i]
+    before = e0 * e0 + e1 * e1
+    e0 = -t0
+    e1 = -t1
+    for i in range(n):
+        if fixed[i]:
+            x = tau[i]
+        else:
+            x = g0[i] * y0 + g1[i] * y1
+            slack = _FEASIBLE_TOL * (hi[i] - lo[i]) + 1e-15
+            if x < lo[i] - slack or x > hi[i] + slack:
+                return False
+            x = lo[i] if x < lo[i] else (hi[i] if x > hi[i] else x)
+        cand[i] = x
+        e0 += g0[i] * x
+        e1 += g1[i] * x
+    after = e0 * e0 + e1 * e1
+    if after > before * (1.0 + 1e-9) + 1e-24 * (t0 * t0 + t1 * t1) + 1e-300:
+        return False
+    for i in range(n):
+        tau[i] = cand[i]
+    return True

@@ -1,0 +1,117 @@
+"""Control laws as a virtual force at the representative point (paper eq. 19–30).
+
+Both laws produce a world-frame force ``F`` at ``P = w + R·e_x``; it is mapped to the
+desired brake wrench about the rigid wheel (derivations.md, "Control laws"):
+
+    F_d = [F·e_x ,  R·(F·e_y)]
+
+which reproduces eq. (22)–(23) exactly for ``F = (0, f_p)``; the lateral part of ``F`` along
+``e_y`` at ``P`` is a moment ``R·F·e_y`` about ``w``, the rest is taken by the rigid wheel.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+
+def virtual_force_to_wrench(
+    force_world_n: Sequence[float], heading_rad: float, representative_distance_m: float
+) -> tuple[float, float]:
+    """Map a world force at P to ``F_d = (f, n)``: force along x (N), moment about w (N·m)."""
+    fx, fy = force_world_n[0], force_world_n[1]
+    c, s = math.cos(heading_rad), math.sin(heading_rad)
+    return (fx * c + fy * s, representative_distance_m * (-fx * s + fy * c))
+
+
+def printed_wrench_eq27_30(
+    force_world_n: Sequence[float], heading_rad: float, representative_distance_m: float
+) -> tuple[float, float]:
+    """Eq. (27)–(30) exactly as printed, kept only to show its erratum in the tests.
+
+    ``f = −F_R cos Δα``, ``n = R F_R sin Δα``, ``Δα = α − atan(F_x/F_y)``: quadrant-ambiguous
+    (F and −F give the same Δα) and inconsistent with eq. (22)–(23).
+    """
+    fx, fy = force_world_n[0], force_world_n[1]
+    magnitude = math.hypot(fx, fy)
+    delta = heading_rad - math.atan(fx / fy)
+    return (-magnitude * math.cos(delta), representative_distance_m * magnitude * math.sin(delta))
+
+
+# ------------------------------------------------------------------------ path tracking
+
+
+def path_reference(
+    x_m: float, x_rate_m_s: float, period_m: float = 4.0, amplitude_m: float = 0.25
+) -> tuple[float, float]:
+    """Desired lateral position and velocity on the cosine path (eq. 19, 20).
+
+    ``y_des = b·cos(2πx/a) − b``, ``ẏ_des = −(2πb·ẋ/a)·sin(2πx/a)`` (erratum: the printed
+    eq. 20 has the wrong sign). Defaults ``a = 4.0 m``, ``b = 0.25 m``: the printed
+    ``b = 4.0 m, a = 0.25 m`` are swapped (derivations.md).
+    """
+    k = 2.0 * math.pi / period_m
+    return (
+        amplitude_m * math.cos(k * x_m) - amplitude_m,
+        -amplitude_m * k * x_rate_m_s * math.sin(k * x_m),
+    )
+
+
+def path_force(
+    y_m: float, y_rate_m_s: float, y_des_m: float, y_rate_des_m_s: float,
+    kp_n_per_m: float, kd_n_s_per_m: float,
+) -> tuple[float, float]:
+    """The world force ``F = (0, f_p)`` of eq. (21), ``f_p = −K_p(y − y_des) − K_d(ẏ − ẏ_des)``."""
+    return (0.0, -kp_n_per_m * (y_m - y_des_m) - kd_n_s_per_m * (y_rate_m_s - y_rate_des_m_s))
+
+
+# ------------------------------------------------------------------ potential field
+
+
+def potential(distance_m: float, influence_m: float, gain: float) -> float:
+    """Eq. (24): ``U = k(1 + cos(πρ/ρ0))`` for ``ρ ≤ ρ0``, else 0 (ρ clamped at 0)."""
+    if distance_m > influence_m:
+        return 0.0
+    rho = max(distance_m, 0.0)
+    return gain * (1.0 + math.cos(math.pi * rho / influence_m))
+
+
+def potential_force(
+    point_m: Sequence[float],
+    obstacles: Sequence[Sequence[float]],
+    influence_m: float,
+    gain: float,
+) -> tuple[float, float]:
+    """``F = −∇U`` at ``point_m`` (world), summed over circular obstacles (eq. 25–26).
+
+    Each obstacle is ``(x, y, radius)``; ``ρ`` is the distance from the point to its surface.
+    Erratum eq. (26): ``F = (kπ/ρ0)·sin(πρ/ρ0)·∇ρ`` with ``∇ρ`` the unit vector from the
+    nearest obstacle point to P (the printed factor ``ρ`` should be that unit vector).
+    Summing per-obstacle potentials (rather than taking only the nearest) keeps F continuous
+    where two obstacles are equally near; with one obstacle within ρ0 the two agree.
+    Inside an obstacle's centre the direction is undefined and that obstacle adds nothing.
+    """
+    px, py = point_m[0], point_m[1]
+    fx = fy = 0.0
+    scale = gain * math.pi / influence_m
+    for ox, oy, radius in obstacles:
+        dx, dy = px - ox, py - oy
+        centre_distance = math.hypot(dx, dy)
+        rho = centre_distance - radius
+        if rho > influence_m or centre_distance == 0.0:
+            continue
+        magnitude = scale * math.sin(math.pi * max(rho, 0.0) / influence_m)
+        fx += magnitude * dx / centre_distance
+        fy += magnitude * dy / centre_distance
+    return (fx, fy)
+
+
+def representative_point(
+    pose: Sequence[float], rigid_wheel_m: Sequence[float], representative_distance_m: float
+) -> tuple[float, float]:
+    """World position of ``P = w + R·e_x`` for the frame-origin pose ``(x, y, α)``."""
+    x, y, alpha = pose[0], pose[1], pose[2]
+    c, s = math.cos(alpha), math.sin(alpha)
+    px = rigid_wheel_m[0] + representative_distance_m
+    py = rigid_wheel_m[1]
+    return (x + c * px - s * py, y + s * px + c * py)

@@ -1,0 +1,1 @@
+"""Commands a person runs: the ``casterbrake`` console command and its subcommands."""

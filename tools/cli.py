@@ -1,0 +1,128 @@
+"""The ``casterbrake`` command.
+
+Subcommands:
+
+* ``casterbrake params [FILE]`` — validate a robot file (default: the shipped paper robot)
+  and print its parameters, marking those that are assumptions;
+* ``casterbrake allocate`` — one brake allocation for a given caster state and desired
+  wrench: the torques, the achieved wrench, the person's share, the feasible set's corners.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from importlib import metadata
+
+from control import (BrakeAllocator, MotionClassifier, ParameterError, flag_names, force_map,
+                     load_parameters, motion_type, paper_robot)
+
+
+def _load(path: str | None):
+    return paper_robot() if path is None else load_parameters(path)
+
+
+def _cmd_params(args: argparse.Namespace) -> int:
+    params = _load(args.config)
+    table = params.to_table()
+    if args.json:
+        print(json.dumps(table, indent=2))
+        return 0
+    print(f"robot {params.name!r}: {params.caster_count} braked casters"
+          f" ({'*' if params.assumed else 'no'} = assumption, not from the paper or a measurement)")
+    for key, value in table.items():
+        if key in ("name", "assumed"):
+            continue
+        mark = "*" if key in params.assumed else " "
+        print(f"  {mark} {key:28s} {value}")
+    return 0
+
+
+def _cmd_allocate(args: argparse.Namespace) -> int:
+    params = _load(args.config)
+    n = params.caster_count
+    for name in ("pivot_deg", "rate"):
+        values = getattr(args, name)
+        if len(values) != n:
+            raise ParameterError(f"--{name.replace('_', '-')}", values,
+                                 f"needs {n} values, one per caster")
+    allocator = BrakeAllocator(params, regularisation=args.regularisation)
+    classifier = MotionClassifier(n)
+    signs = classifier.update(args.rate)
+    phis = [math.radians(d) for d in args.pivot_deg]
+    res = allocator.allocate(phis, signs, args.force, args.moment)
+    a = force_map(params, phis)
+    report = {
+        "motion_signs": list(signs),
+        "motion_type": motion_type(signs[0], signs[1]) if n == 2 else None,
+        "brake_torque_nm": [round(t, 6) for t in res.brake_torque_nm],
+        "achieved": {"force_n": round(res.force_n, 6), "moment_nm": round(res.moment_nm, 6)},
+        "person_supplies": {"force_n": round(res.residual_force_n, 6),
+                            "moment_nm": round(res.residual_moment_nm, 6)},
+        "flags": flag_names(res.flags),
+        "singular_ratio": res.singular_ratio,
+        "force_map": [[round(v, 6) for v in row] for row in a],
+    }
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    print(f"pivot angles {args.pivot_deg} deg, wheel rates {args.rate} rad/s "
+          f"-> motion signs {list(signs)}"
+          + (f" (motion type {report['motion_type']})" if n == 2 else ""))
+    print(f"desired  F_d = ({args.force:+.3f} N, {args.moment:+.3f} N·m)")
+    print(f"torques  tau = {', '.join(f'{t:+.4f}' for t in res.brake_torque_nm)} N·m")
+    print(f"achieved F_w = ({res.force_n:+.4f} N, {res.moment_nm:+.4f} N·m)")
+    print(f"person   F_a = ({res.residual_force_n:+.4f} N, {res.residual_moment_nm:+.4f} N·m)")
+    print(f"flags    {', '.join(flag_names(res.flags))}; sigma_min/sigma_max = "
+          f"{res.singular_ratio:.3g}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    try:
+        version = metadata.version("casterbrake")
+    except metadata.PackageNotFoundError:
+        version = "unknown"
+    parser = argparse.ArgumentParser(
+        prog="casterbrake",
+        description="Controller of a passive caster-brake robot (Saida, Hirata & Kosuge).",
+    )
+    parser.add_argument("--version", action="version", version=f"casterbrake {version}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("params", help="validate and print a robot parameter file")
+    p.add_argument("config", nargs="?", default=None,
+                   help="robot TOML file with a [robot] table (default: shipped paper robot)")
+    p.add_argument("--json", action="store_true", help="print the table as JSON")
+    p.set_defaults(func=_cmd_params)
+
+    p = sub.add_parser("allocate", help="brake torques for one caster state and desired wrench")
+    p.add_argument("--config", default=None, help="robot TOML file (default: paper robot)")
+    p.add_argument("--pivot-deg", type=float, nargs="+", required=True,
+                   help="pivot angle of each caster, degrees")
+    p.add_argument("--rate", type=float, nargs="+", required=True,
+                   help="wheel rate of each caster, rad/s")
+    p.add_argument("--force", type=float, required=True, help="desired force along x, N")
+    p.add_argument("--moment", type=float, required=True,
+                   help="desired moment about the rigid wheel, N·m")
+    p.add_argument("--regularisation", type=float, default=0.0,
+                   help="λ of the allocation objective (0 = least-braking limit)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=_cmd_allocate)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ParameterError as exc:
+        print(f"casterbrake: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
