@@ -233,7 +233,8 @@ def integrate_twist(
         b = th / 2.0 - th * th2 / 24.0                  # (1 − cos θ) / θ
     else:
         a = math.sin(th) / th
-        b = (1.0 - math.cos(th)) / th
+        half = math.sin(0.5 * th)
+        b = 2.0 * half * half / th                      # (1 − cos θ)/θ without cancellation
     # displacement in the start frame
     dx = (a * vx - b * vy) * dt_s
     dy = (b * vx + a * vy) * dt_s

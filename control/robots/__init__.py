@@ -1,0 +1,1 @@
+"""Shipped robot parameter files (TOML, one [robot] table each)."""

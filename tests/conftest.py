@@ -1,0 +1,60 @@
+"""Shared test configuration: hypothesis profiles and robot-layout strategies."""
+
+from __future__ import annotations
+
+import math
+import os
+
+from hypothesis import HealthCheck, settings
+from hypothesis import strategies as st
+
+from control import RobotParameters
+
+# "ci" is the default: thorough but within the suite's time budget on 2 cores.
+settings.register_profile(
+    "ci", max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
+settings.register_profile(
+    "deep", max_examples=5000, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+finite = dict(allow_nan=False, allow_infinity=False)
+
+
+@st.composite
+def robot_layouts(draw, min_casters: int = 2, max_casters: int = 4) -> RobotParameters:
+    """Random but physical robots: 2–4 casters anywhere, a rigid wheel clear of them."""
+    n = draw(st.integers(min_casters, max_casters))
+    pivots: list[tuple[float, float]] = []
+    while len(pivots) < n:
+        p = (draw(st.floats(-0.6, 0.6, **finite)), draw(st.floats(-0.6, 0.6, **finite)))
+        if all(math.dist(p, q) > 0.05 for q in pivots):
+            pivots.append(p)
+        else:
+            # shift deterministically so the strategy never stalls
+            pivots.append((p[0] + 0.1 * (len(pivots) + 1), p[1] - 0.13 * (len(pivots) + 1)))
+            if any(math.dist(pivots[-1], q) <= 0.05 for q in pivots[:-1]):
+                pivots.pop()
+                pivots.append((0.7 + 0.2 * len(pivots), 0.9))
+    rigid = (draw(st.floats(-0.8, 0.8, **finite)), draw(st.floats(-0.3, 0.3, **finite)))
+    if any(math.dist(rigid, p) < 0.05 for p in pivots):
+        rigid = (rigid[0] + 1.5, rigid[1])
+    tau_max = draw(st.floats(0.5, 5.0, **finite))
+    return RobotParameters.from_table({
+        "wheel_radius_m": draw(st.floats(0.02, 0.2, **finite)),
+        "caster_offset_m": draw(st.floats(0.005, 0.1, **finite)),
+        "caster_pivots_m": [list(p) for p in pivots],
+        "rigid_wheel_m": list(rigid),
+        "representative_distance_m": 0.3,
+        "brake_max_torque_nm": tau_max,
+        "brake_residual_torque_nm": draw(st.floats(0.0, 0.1, **finite)) * tau_max,
+        "brake_rated_current_a": 0.5,
+        "mass_kg": draw(st.floats(5.0, 200.0, **finite)),
+        "inertia_kgm2": draw(st.floats(0.2, 50.0, **finite)),
+        "damping_n_s_per_m": 1.0,
+        "damping_n_m_s_per_rad": 1.0,
+    })
+
+
+angles = st.floats(-2 * math.pi, 2 * math.pi, **finite)
