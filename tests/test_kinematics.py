@@ -121,7 +121,10 @@ def _steady_pivot_angles(params, twist):
     return out
 
 
-@given(st.floats(0.2, 1.5, **finite), st.floats(-1.0, 1.0, **finite),
+# The reference below goes through the centre of rotation at distance v/ω, which loses
+# precision for |ω| ≪ 1e-3; straight motion (ω = 0) is checked exactly.
+@given(st.floats(0.2, 1.5, **finite),
+       st.one_of(st.just(0.0), st.floats(1e-3, 1.0, **finite), st.floats(-1.0, -1e-3, **finite)),
        st.floats(0.001, 2.0, **finite))
 def test_odometry_is_exact_over_a_step(speed, turn, dt):
     """Constant twist with aligned casters: one odometry step of any length lands on the arc."""
