@@ -48,6 +48,9 @@ FLAG_NAMES = {FEASIBLE: "feasible", CLIPPED: "clipped", SATURATED: "saturated",
 # σ_min/σ_max below which W^½A is treated as exactly rank one: the rank-one solution then
 # differs from the full-rank one by less than this fraction of the zonotope's size.
 _RANK_RATIO = 1e-12
+# A desired wrench more than this many times the feasible set's reach is shrunk along its
+# direction before solving (the objective is then that of the shrunk wrench).
+_FAR_FACTOR = 1e12
 # Relative tolerance of the FEASIBLE flag and of bound checks.
 _FEASIBLE_TOL = 1e-9
 
@@ -76,7 +79,8 @@ class AllocationResult:
     ``command_torque_nm``: the magnitude to command (N·m, ≥ 0; equals ``|brake_torque_nm|``
     except in the safe command, where resting wheels are commanded to hold);
     ``force_n``/``moment_nm``: the achieved F_w; ``residual_force_n``/``residual_moment_nm``:
-    F_a = F_d − F_w, what the person must supply; ``objective``: the minimised value;
+    F_a = F_d − F_w, what the person must supply; ``objective``: the minimised value (for a
+    desired wrench beyond 10¹² times the feasible set's reach, of F_d shrunk to that size);
     ``singular_ratio``: σ_min/σ_max of W^½A (two casters; 1 for N ≠ 2 when not computed).
     """
 
@@ -218,6 +222,7 @@ class BrakeAllocator:
         ax, ay = self._arm_x, self._arm_y
         u00, u01, u11 = self._u00, self._u01, self._u11
         a0, a1, g0, g1 = self._a0, self._a1, self._g0, self._g1
+        reach = 0.0          # bound on |F_w| components over the box
         for i in range(n):
             c = math.cos(pivot_angles_rad[i])
             s = math.sin(pivot_angles_rad[i])
@@ -227,8 +232,21 @@ class BrakeAllocator:
             a1[i] = m
             g0[i] = u00 * f + u01 * m
             g1[i] = u11 * m
-        t0 = u00 * force_n + u01 * moment_nm
-        t1 = u11 * moment_nm
+            lo_i = lower_nm[i]
+            hi_i = upper_nm[i]
+            reach += ((f if f > 0.0 else -f) + (m if m > 0.0 else -m)) * (
+                hi_i if hi_i > -lo_i else -lo_i)
+        # A desired wrench far beyond the feasible set only sets a direction; shrink it along
+        # that direction so squares cannot overflow (changes F_w by < 1e-12 of the set's size).
+        fd = force_n
+        md = moment_nm
+        largest = max(-fd if fd < 0.0 else fd, -md if md < 0.0 else md)
+        if largest > _FAR_FACTOR * reach:
+            shrink = _FAR_FACTOR * reach / largest if reach > 0.0 else 1.0 / largest
+            fd *= shrink
+            md *= shrink
+        t0 = u00 * fd + u01 * md
+        t1 = u11 * md
         tau = res.brake_torque_nm
         lam = self.regularisation
         if self._closed_form:
@@ -257,10 +275,10 @@ class BrakeAllocator:
                 saturated = True
         res.force_n = fw
         res.moment_nm = mw
-        df = force_n - fw
-        dm = moment_nm - mw
-        res.residual_force_n = df
-        res.residual_moment_nm = dm
+        res.residual_force_n = force_n - fw
+        res.residual_moment_nm = moment_nm - mw
+        df = fd - fw
+        dm = md - mw
         e0 = u00 * df + u01 * dm
         e1 = u11 * dm
         err2 = e0 * e0 + e1 * e1
@@ -590,7 +608,16 @@ def _polish_min_norm(n, g0, g1, lo, hi, t0, t1, tau, fixed, cand) -> bool:
     if free == 0:
         return True
     trace = m00 + m11
-    det = m00 * m11 - m01 * m01
+    # det(G_F G_Fᵀ) by Cauchy–Binet, the sum of the squared 2×2 minors of G_F: accurate
+    # even for nearly parallel columns, where m00·m11 − m01² is lost to cancellation.
+    det = 0.0
+    for i in range(n):
+        if fixed[i]:
+            continue
+        for j in range(i + 1, n):
+            if not fixed[j]:
+                minor = g0[i] * g1[j] - g0[j] * g1[i]
+                det += minor * minor
     if det > _RANK_RATIO * _RANK_RATIO * trace * trace:
         y0 = (m11 * r0 - m01 * r1) / det
         y1 = (m00 * r1 - m01 * r0) / det
