@@ -188,6 +188,23 @@ class BrakeAllocator:
         """
         tau_max = self.params.brake_max_torque_nm
         tau_res = self.params.brake_residual_torque_nm
+        if self._closed_form:
+            # Two casters, unrolled: this is the 1 kHz path.
+            s0 = motion_signs[0]
+            s1 = motion_signs[1]
+            if s0 > 0:
+                lo0, hi0 = -tau_max, -tau_res
+            elif s0 < 0:
+                lo0, hi0 = tau_res, tau_max
+            else:
+                lo0, hi0 = -tau_max, tau_max
+            if s1 > 0:
+                lo1, hi1 = -tau_max, -tau_res
+            elif s1 < 0:
+                lo1, hi1 = tau_res, tau_max
+            else:
+                lo1, hi1 = -tau_max, tau_max
+            return self._allocate_two(pivot_angles_rad, lo0, hi0, lo1, hi1, force_n, moment_nm)
         lo, hi = self._lo, self._hi
         for i in range(self.caster_count):
             sign = motion_signs[i]
@@ -211,6 +228,9 @@ class BrakeAllocator:
         moment_nm: float,
     ) -> AllocationResult:
         """As :meth:`allocate`, with the torque box given explicitly (``lower ≤ τ ≤ upper``)."""
+        if self._closed_form:
+            return self._allocate_two(pivot_angles_rad, lower_nm[0], upper_nm[0], lower_nm[1],
+                                      upper_nm[1], force_n, moment_nm)
         n = self.caster_count
         res = self.result
         check = force_n + moment_nm
@@ -249,15 +269,8 @@ class BrakeAllocator:
         t1 = u11 * md
         tau = res.brake_torque_nm
         lam = self.regularisation
-        if self._closed_form:
-            res.iterations = 0
-            res.singular_ratio = _closed_form_2(
-                g0[0], g0[1], g1[0], g1[1], t0, t1,
-                lower_nm[0], upper_nm[0], lower_nm[1], upper_nm[1], lam, tau,
-            )
-        else:
-            res.singular_ratio = 1.0
-            res.iterations = self._active_set_solve(g0, g1, lower_nm, upper_nm, t0, t1, tau)
+        res.singular_ratio = 1.0
+        res.iterations = self._active_set_solve(g0, g1, lower_nm, upper_nm, t0, t1, tau)
         # Achieved wrench, residual and flags.
         fw = mw = 0.0
         norm2 = 0.0
@@ -293,6 +306,72 @@ class BrakeAllocator:
         return res
 
     # --------------------------------------------------------------- internals
+    def _allocate_two(self, pivot_angles_rad, lo0, hi0, lo1, hi1, force_n, moment_nm):
+        """The two-caster closed form with every loop unrolled (same maths as the N path)."""
+        res = self.result
+        phi0 = pivot_angles_rad[0]
+        phi1 = pivot_angles_rad[1]
+        check = force_n + moment_nm + phi0 + phi1 + lo0 + hi0 + lo1 + hi1
+        if check - check != 0.0:          # NaN or ±inf somewhere
+            return self._safe_command(pivot_angles_rad, (lo0, lo1), (hi0, hi1), force_n,
+                                      moment_nm)
+        inv_r = self._inv_r
+        ax, ay = self._arm_x, self._arm_y
+        u00, u01, u11 = self._u00, self._u01, self._u11
+        c = math.cos(phi0)
+        s = math.sin(phi0)
+        a00 = c * inv_r
+        a10 = ax[0] * s - ay[0] * c
+        c = math.cos(phi1)
+        s = math.sin(phi1)
+        a01 = c * inv_r
+        a11 = ax[1] * s - ay[1] * c
+        reach = ((abs(a00) + abs(a10)) * max(hi0, -lo0) + (abs(a01) + abs(a11)) * max(hi1, -lo1))
+        fd = force_n
+        md = moment_nm
+        largest = max(abs(fd), abs(md))
+        if largest > _FAR_FACTOR * reach:
+            shrink = _FAR_FACTOR * reach / largest if reach > 0.0 else 1.0 / largest
+            fd *= shrink
+            md *= shrink
+        tau = res.brake_torque_nm
+        lam = self.regularisation
+        ratio = _closed_form_2(
+            u00 * a00 + u01 * a10, u00 * a01 + u01 * a11, u11 * a10, u11 * a11,
+            u00 * fd + u01 * md, u11 * md, lo0, hi0, lo1, hi1, lam, tau,
+        )
+        res.singular_ratio = ratio
+        res.iterations = 0
+        t0 = tau[0]
+        t1 = tau[1]
+        fw = a00 * t0 + a01 * t1
+        mw = a10 * t0 + a11 * t1
+        res.force_n = fw
+        res.moment_nm = mw
+        res.residual_force_n = force_n - fw
+        res.residual_moment_nm = moment_nm - mw
+        cmd = res.command_torque_nm
+        m0 = abs(t0)
+        m1 = abs(t1)
+        cmd[0] = m0
+        cmd[1] = m1
+        df = fd - fw
+        dm = md - mw
+        e0 = u00 * df + u01 * dm
+        e1 = u11 * dm
+        err2 = e0 * e0 + e1 * e1
+        res.objective = err2 + lam * (t0 * t0 + t1 * t1)
+        g0 = u00 * fd + u01 * md
+        g1 = u11 * md
+        flags = (FEASIBLE if err2 <= _FEASIBLE_TOL * _FEASIBLE_TOL * (g0 * g0 + g1 * g1) + 1e-300
+                 else CLIPPED)
+        if max(m0, m1) >= self.params.brake_max_torque_nm * (1.0 - 1e-12):
+            flags |= SATURATED
+        if ratio < self.near_singular_ratio:
+            flags |= NEAR_SINGULAR
+        res.flags = flags
+        return res
+
     def _safe_command(self, pivot_angles_rad, lower_nm, upper_nm, force_n, moment_nm):
         """Every brake commanded to the safe magnitude; predicted torque from the box side."""
         res = self.result
