@@ -168,6 +168,7 @@ class BrakeAllocator:
         self._a1 = [0.0] * n     # row 1 of A (moment per N·m)
         self._cand = [0.0] * n
         self._fixed = [0] * n
+        self._held = [0] * n
         self._max_iterations = 6 * n + 10
 
     # ------------------------------------------------------------------ public API
@@ -431,7 +432,8 @@ class BrakeAllocator:
         for _ in range(4):
             iterations += _active_set(n, g0, g1, lo, hi, t0, t1, lam_eff, tau, self._fixed,
                                       self._cand, self._max_iterations, warm)
-            if _polish_min_norm(n, g0, g1, lo, hi, t0, t1, tau, self._fixed, self._cand):
+            if _polish_min_norm(n, g0, g1, lo, hi, t0, t1, tau, self._fixed, self._cand,
+                                self._held):
                 break
             lam_eff *= 1e-4
             warm = True
@@ -613,9 +615,11 @@ def _active_set(n, g0, g1, lo, hi, t0, t1, lam, tau, fixed, cand, max_iterations
                 m00 += g0[i] * g0[i]
                 m01 += g0[i] * g1[i]
                 m11 += g1[i] * g1[i]
+        # det(G_F G_Fᵀ + λI) = det(G_F G_Fᵀ) + λ·trace + λ², the first term by Cauchy–Binet
+        # so that it stays accurate (and the sum > 0) when the free columns are parallel.
+        det = _gram_det(n, g0, g1, fixed) + lam * (m00 + m11) + lam * lam
         m00 += lam
         m11 += lam
-        det = m00 * m11 - m01 * m01
         y0 = (m11 * r0 - m01 * r1) / det
         y1 = (m00 * r1 - m01 * r0) / det
         alpha = 1.0
@@ -664,31 +668,9 @@ def _active_set(n, g0, g1, lo, hi, t0, t1, lam, tau, fixed, cand, max_iterations
     return iteration
 
 
-def _polish_min_norm(n, g0, g1, lo, hi, t0, t1, tau, fixed, cand) -> bool:
-    """Replace the free brakes' torques by the λ = 0 limit on the current active set.
-
-    The limit is the minimum-norm least-squares solution ``τ_F = G_F⁺ (t − G_B τ_B)``
-    (rank-one pseudo-inverse if G_F G_Fᵀ is singular). Accepted, and True returned, if it
-    lies in the box (to rounding) and is no worse than the current point.
-    """
-    r0 = t0
-    r1 = t1
-    m00 = m01 = m11 = 0.0
-    free = 0
-    for i in range(n):
-        if fixed[i]:
-            r0 -= g0[i] * tau[i]
-            r1 -= g1[i] * tau[i]
-        else:
-            free += 1
-            m00 += g0[i] * g0[i]
-            m01 += g0[i] * g1[i]
-            m11 += g1[i] * g1[i]
-    if free == 0:
-        return True
-    trace = m00 + m11
-    # det(G_F G_Fᵀ) by Cauchy–Binet, the sum of the squared 2×2 minors of G_F: accurate
-    # even for nearly parallel columns, where m00·m11 − m01² is lost to cancellation.
+def _gram_det(n, g0, g1, fixed) -> float:
+    """det(G_F G_Fᵀ) over the free columns, as the sum of squared 2×2 minors (Cauchy–Binet):
+    accurate even for nearly parallel columns, where m00·m11 − m01² is lost to cancellation."""
     det = 0.0
     for i in range(n):
         if fixed[i]:
@@ -697,43 +679,91 @@ def _polish_min_norm(n, g0, g1, lo, hi, t0, t1, tau, fixed, cand) -> bool:
             if not fixed[j]:
                 minor = g0[i] * g1[j] - g0[j] * g1[i]
                 det += minor * minor
-    if det > _RANK_RATIO * _RANK_RATIO * trace * trace:
-        y0 = (m11 * r0 - m01 * r1) / det
-        y1 = (m00 * r1 - m01 * r0) / det
-    elif trace > 1e-300:
-        angle = 0.5 * math.atan2(2.0 * m01, m00 - m11)
-        u0 = math.cos(angle)
-        u1 = math.sin(angle)
-        mu = m00 * u0 * u0 + 2.0 * m01 * u0 * u1 + m11 * u1 * u1
-        k = (u0 * r0 + u1 * r1) / mu
-        y0 = k * u0
-        y1 = k * u1
-    else:
-        y0 = y1 = 0.0
-    # Residual before and after, to accept only an improvement (to rounding).
+    return det
+
+
+def _polish_min_norm(n, g0, g1, lo, hi, t0, t1, tau, fixed, cand, held) -> bool:
+    """Replace the free brakes' torques by the λ = 0 limit on the current active set.
+
+    The limit is the minimum-norm least-squares solution ``τ_F = G_F⁺ (t − G_B τ_B)``
+    (rank-one pseudo-inverse if G_F G_Fᵀ is singular). Where that leaves the box, the brake
+    furthest outside is held at its bound and the rest solved again (the limit then has that
+    bound active). Accepted, and True returned, if the result is no worse than the current
+    point; ``fixed`` is then updated to the bounds held (``held`` is work space).
+    """
     e0 = -t0
     e1 = -t1
     for i in range(n):
         e0 += g0[i] * tau[i]
         e1 += g1[i] * tau[i]
     before = e0 * e0 + e1 * e1
+    for i in range(n):
+        cand[i] = tau[i]
+        held[i] = fixed[i]
+    pinned = cand            # the trial torques
+    for _ in range(n + 1):
+        r0 = t0
+        r1 = t1
+        m00 = m01 = m11 = 0.0
+        free = 0
+        for i in range(n):
+            if held[i]:
+                r0 -= g0[i] * pinned[i]
+                r1 -= g1[i] * pinned[i]
+            else:
+                free += 1
+                m00 += g0[i] * g0[i]
+                m01 += g0[i] * g1[i]
+                m11 += g1[i] * g1[i]
+        if free == 0:
+            break
+        trace = m00 + m11
+        det = _gram_det(n, g0, g1, held)
+        if det > _RANK_RATIO * _RANK_RATIO * trace * trace:
+            y0 = (m11 * r0 - m01 * r1) / det
+            y1 = (m00 * r1 - m01 * r0) / det
+        elif trace > 1e-300:
+            angle = 0.5 * math.atan2(2.0 * m01, m00 - m11)
+            u0 = math.cos(angle)
+            u1 = math.sin(angle)
+            mu = m00 * u0 * u0 + 2.0 * m01 * u0 * u1 + m11 * u1 * u1
+            k = (u0 * r0 + u1 * r1) / mu
+            y0 = k * u0
+            y1 = k * u1
+        else:
+            y0 = y1 = 0.0
+        worst = 0.0
+        worst_i = -1
+        worst_side = 0
+        for i in range(n):
+            if held[i]:
+                continue
+            x = g0[i] * y0 + g1[i] * y1
+            slack = _FEASIBLE_TOL * (hi[i] - lo[i]) + 1e-15
+            if x < lo[i] - slack:
+                if lo[i] - x > worst:
+                    worst, worst_i, worst_side = lo[i] - x, i, -1
+                x = lo[i]
+            elif x > hi[i] + slack:
+                if x - hi[i] > worst:
+                    worst, worst_i, worst_side = x - hi[i], i, 1
+                x = hi[i]
+            else:
+                x = lo[i] if x < lo[i] else (hi[i] if x > hi[i] else x)
+            pinned[i] = x
+        if worst_i < 0:
+            break
+        held[worst_i] = worst_side
+        pinned[worst_i] = lo[worst_i] if worst_side < 0 else hi[worst_i]
     e0 = -t0
     e1 = -t1
     for i in range(n):
-        if fixed[i]:
-            x = tau[i]
-        else:
-            x = g0[i] * y0 + g1[i] * y1
-            slack = _FEASIBLE_TOL * (hi[i] - lo[i]) + 1e-15
-            if x < lo[i] - slack or x > hi[i] + slack:
-                return False
-            x = lo[i] if x < lo[i] else (hi[i] if x > hi[i] else x)
-        cand[i] = x
-        e0 += g0[i] * x
-        e1 += g1[i] * x
+        e0 += g0[i] * pinned[i]
+        e1 += g1[i] * pinned[i]
     after = e0 * e0 + e1 * e1
     if after > before * (1.0 + 1e-9) + 1e-24 * (t0 * t0 + t1 * t1) + 1e-300:
         return False
     for i in range(n):
-        tau[i] = cand[i]
+        tau[i] = pinned[i]
+        fixed[i] = held[i]
     return True
