@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
+from .brakes import feasible_box
 from .errors import ParameterError
 from .parameters import RobotParameters
 
@@ -206,19 +207,8 @@ class BrakeAllocator:
             else:
                 lo1, hi1 = -tau_max, tau_max
             return self._allocate_two(pivot_angles_rad, lo0, hi0, lo1, hi1, force_n, moment_nm)
-        lo, hi = self._lo, self._hi
-        for i in range(self.caster_count):
-            sign = motion_signs[i]
-            if sign > 0:
-                lo[i] = -tau_max
-                hi[i] = -tau_res
-            elif sign < 0:
-                lo[i] = tau_res
-                hi[i] = tau_max
-            else:
-                lo[i] = -tau_max
-                hi[i] = tau_max
-        return self.allocate_in_box(pivot_angles_rad, lo, hi, force_n, moment_nm)
+        feasible_box(motion_signs, tau_max, tau_res, self._lo, self._hi)
+        return self.allocate_in_box(pivot_angles_rad, self._lo, self._hi, force_n, moment_nm)
 
     def allocate_in_box(
         self,
@@ -596,25 +586,17 @@ def _active_set(n, g0, g1, lo, hi, t0, t1, lam, tau, fixed, cand, max_iterations
             if hi[i] <= lo[i]:      # degenerate interval: pinned
                 tau[i] = lo[i]
                 fixed[i] = -1
-    grad_tol = 0.0
+    norm2 = 0.0
+    widest = 0.0
     for i in range(n):
-        grad_tol += g0[i] * g0[i] + g1[i] * g1[i]
-    grad_tol = 1e-13 * (grad_tol * max(max(abs(lo[i]), abs(hi[i])) for i in range(n))
-                        + math.sqrt(grad_tol) * (abs(t0) + abs(t1))) + 1e-300
+        norm2 += g0[i] * g0[i] + g1[i] * g1[i]
+        widest = max(widest, abs(lo[i]), abs(hi[i]))
+    # multipliers below this are rounding noise of the gradient Gᵀ(Gτ − t) + λτ
+    grad_tol = 1e-13 * (norm2 * widest + math.sqrt(norm2) * (abs(t0) + abs(t1))) + 1e-300
     iteration = 0
     while iteration < max_iterations:
         iteration += 1
-        r0 = t0
-        r1 = t1
-        m00 = m01 = m11 = 0.0
-        for i in range(n):
-            if fixed[i]:
-                r0 -= g0[i] * tau[i]
-                r1 -= g1[i] * tau[i]
-            else:
-                m00 += g0[i] * g0[i]
-                m01 += g0[i] * g1[i]
-                m11 += g1[i] * g1[i]
+        r0, r1, m00, m01, m11 = _free_system(n, g0, g1, fixed, tau, t0, t1)
         # det(G_F G_Fᵀ + λI) = det(G_F G_Fᵀ) + λ·trace + λ², the first term by Cauchy–Binet
         # so that it stays accurate (and the sum > 0) when the free columns are parallel.
         det = _gram_det(n, g0, g1, fixed) + lam * (m00 + m11) + lam * lam
@@ -668,6 +650,22 @@ def _active_set(n, g0, g1, lo, hi, t0, t1, lam, tau, fixed, cand, max_iterations
     return iteration
 
 
+def _free_system(n, g0, g1, fixed, tau, t0, t1):
+    """The free brakes' 2×2 system: ``r = t − G_B τ_B`` and ``G_F G_Fᵀ`` (upper entries)."""
+    r0 = t0
+    r1 = t1
+    m00 = m01 = m11 = 0.0
+    for i in range(n):
+        if fixed[i]:
+            r0 -= g0[i] * tau[i]
+            r1 -= g1[i] * tau[i]
+        else:
+            m00 += g0[i] * g0[i]
+            m01 += g0[i] * g1[i]
+            m11 += g1[i] * g1[i]
+    return r0, r1, m00, m01, m11
+
+
 def _gram_det(n, g0, g1, fixed) -> float:
     """det(G_F G_Fᵀ) over the free columns, as the sum of squared 2×2 minors (Cauchy–Binet):
     accurate even for nearly parallel columns, where m00·m11 − m01² is lost to cancellation."""
@@ -702,22 +700,10 @@ def _polish_min_norm(n, g0, g1, lo, hi, t0, t1, tau, fixed, cand, held) -> bool:
         held[i] = fixed[i]
     pinned = cand            # the trial torques
     for _ in range(n + 1):
-        r0 = t0
-        r1 = t1
-        m00 = m01 = m11 = 0.0
-        free = 0
-        for i in range(n):
-            if held[i]:
-                r0 -= g0[i] * pinned[i]
-                r1 -= g1[i] * pinned[i]
-            else:
-                free += 1
-                m00 += g0[i] * g0[i]
-                m01 += g0[i] * g1[i]
-                m11 += g1[i] * g1[i]
-        if free == 0:
-            break
+        r0, r1, m00, m01, m11 = _free_system(n, g0, g1, held, pinned, t0, t1)
         trace = m00 + m11
+        if all(held):              # nothing left free
+            break
         det = _gram_det(n, g0, g1, held)
         if det > _RANK_RATIO * _RANK_RATIO * trace * trace:
             y0 = (m11 * r0 - m01 * r1) / det

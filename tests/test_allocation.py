@@ -145,9 +145,9 @@ def test_never_worse_than_osqp(problem, force, moment):
     _check_optimal(problem, {"fd": (force, moment), "solve": solver.solve})
 
 
-@given(problems(max_casters=3), forces, moments)
+@given(problems(max_casters=4), forces, moments)
 def test_never_worse_than_a_fine_grid(problem, force, moment):
-    points = {2: 301, 3: 61}[problem[0].caster_count]
+    points = {2: 301, 3: 61, 4: 21}[problem[0].caster_count]
     _check_optimal(problem, {
         "fd": (force, moment),
         "solve": lambda *a: _grid_argmin(*a, points=points),
