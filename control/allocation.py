@@ -35,6 +35,7 @@ from typing import Sequence
 from .brakes import feasible_box
 from .errors import ParameterError
 from .parameters import RobotParameters
+from .zonotope import LeastBrakingSolver
 
 # Result flags (bit mask).
 FEASIBLE = 1         # F_w = F_d: the brakes realise the whole desired wrench
@@ -49,9 +50,10 @@ FLAG_NAMES = {FEASIBLE: "feasible", CLIPPED: "clipped", SATURATED: "saturated",
 # σ_min/σ_max below which W^½A is treated as exactly rank one: the rank-one solution then
 # differs from the full-rank one by less than this fraction of the zonotope's size.
 _RANK_RATIO = 1e-12
-# A desired wrench more than this many times the feasible set's reach is shrunk along its
-# direction before solving (the objective is then that of the shrunk wrench).
-_FAR_FACTOR = 1e12
+# A desired wrench with a component beyond this (N or N·m) is absurd but must not overflow
+# the squares: it is shrunk along its direction to this size before solving. Its projection
+# onto the feasible set (|F| ~ 100) is the same to ~1e-98.
+_FAR_LIMIT = 1e100
 # Relative tolerance of the FEASIBLE flag and of bound checks.
 _FEASIBLE_TOL = 1e-9
 
@@ -81,7 +83,7 @@ class AllocationResult:
     except in the safe command, where resting wheels are commanded to hold);
     ``force_n``/``moment_nm``: the achieved F_w; ``residual_force_n``/``residual_moment_nm``:
     F_a = F_d − F_w, what the person must supply; ``objective``: the minimised value (for a
-    desired wrench beyond 10¹² times the feasible set's reach, of F_d shrunk to that size);
+    desired wrench beyond 10¹⁰⁰, of F_d shrunk to that size along its direction);
     ``singular_ratio``: σ_min/σ_max of W^½A (two casters; 1 for N ≠ 2 when not computed).
     """
 
@@ -169,7 +171,7 @@ class BrakeAllocator:
         self._a1 = [0.0] * n     # row 1 of A (moment per N·m)
         self._cand = [0.0] * n
         self._fixed = [0] * n
-        self._held = [0] * n
+        self._least_braking = LeastBrakingSolver(n)
         self._max_iterations = 6 * n + 10
 
     # ------------------------------------------------------------------ public API
@@ -227,13 +229,14 @@ class BrakeAllocator:
         check = force_n + moment_nm
         for i in range(n):
             check += pivot_angles_rad[i] + lower_nm[i] + upper_nm[i]
-        if check - check != 0.0:          # NaN or ±inf somewhere
+        if check - check != 0.0 and not (
+                _all_finite((force_n, moment_nm)) and _all_finite(pivot_angles_rad)
+                and _all_finite(lower_nm) and _all_finite(upper_nm)):
             return self._safe_command(pivot_angles_rad, lower_nm, upper_nm, force_n, moment_nm)
         inv_r = self._inv_r
         ax, ay = self._arm_x, self._arm_y
         u00, u01, u11 = self._u00, self._u01, self._u11
         a0, a1, g0, g1 = self._a0, self._a1, self._g0, self._g1
-        reach = 0.0          # bound on |F_w| components over the box
         for i in range(n):
             c = math.cos(pivot_angles_rad[i])
             s = math.sin(pivot_angles_rad[i])
@@ -243,24 +246,19 @@ class BrakeAllocator:
             a1[i] = m
             g0[i] = u00 * f + u01 * m
             g1[i] = u11 * m
-            lo_i = lower_nm[i]
-            hi_i = upper_nm[i]
-            reach += ((f if f > 0.0 else -f) + (m if m > 0.0 else -m)) * (
-                hi_i if hi_i > -lo_i else -lo_i)
-        # A desired wrench far beyond the feasible set only sets a direction; shrink it along
-        # that direction so squares cannot overflow (changes F_w by < 1e-12 of the set's size).
+        # An absurdly large desired wrench only sets a direction (see _FAR_LIMIT).
         fd = force_n
         md = moment_nm
         largest = max(-fd if fd < 0.0 else fd, -md if md < 0.0 else md)
-        if largest > _FAR_FACTOR * reach:
-            shrink = _FAR_FACTOR * reach / largest if reach > 0.0 else 1.0 / largest
+        if largest > _FAR_LIMIT:
+            shrink = _FAR_LIMIT / largest
             fd *= shrink
             md *= shrink
         t0 = u00 * fd + u01 * md
         t1 = u11 * md
         tau = res.brake_torque_nm
         lam = self.regularisation
-        res.singular_ratio = 1.0
+        res.singular_ratio = _singular_ratio(n, g0, g1)
         res.iterations = self._active_set_solve(g0, g1, lower_nm, upper_nm, t0, t1, tau)
         # Achieved wrench, residual and flags.
         fw = mw = 0.0
@@ -303,7 +301,9 @@ class BrakeAllocator:
         phi0 = pivot_angles_rad[0]
         phi1 = pivot_angles_rad[1]
         check = force_n + moment_nm + phi0 + phi1 + lo0 + hi0 + lo1 + hi1
-        if check - check != 0.0:          # NaN or ±inf somewhere
+        if check - check != 0.0 and not _all_finite(
+                (force_n, moment_nm, phi0, phi1, lo0, hi0, lo1, hi1)):
+            # (a sum of huge finite values may overflow: only then is each one checked)
             return self._safe_command(pivot_angles_rad, (lo0, lo1), (hi0, hi1), force_n,
                                       moment_nm)
         inv_r = self._inv_r
@@ -317,12 +317,11 @@ class BrakeAllocator:
         s = math.sin(phi1)
         a01 = c * inv_r
         a11 = ax[1] * s - ay[1] * c
-        reach = ((abs(a00) + abs(a10)) * max(hi0, -lo0) + (abs(a01) + abs(a11)) * max(hi1, -lo1))
         fd = force_n
         md = moment_nm
         largest = max(abs(fd), abs(md))
-        if largest > _FAR_FACTOR * reach:
-            shrink = _FAR_FACTOR * reach / largest if reach > 0.0 else 1.0 / largest
+        if largest > _FAR_LIMIT:
+            shrink = _FAR_LIMIT / largest
             fd *= shrink
             md *= shrink
         tau = res.brake_torque_nm
@@ -404,30 +403,19 @@ class BrakeAllocator:
         return res
 
     def _active_set_solve(self, g0, g1, lo, hi, t0, t1, tau) -> int:
-        """Bounded least squares for N casters; returns the number of iterations."""
-        n = self.caster_count
-        lam = self.regularisation
-        scale = 0.0
-        for i in range(n):
-            scale += g0[i] * g0[i] + g1[i] * g1[i]
-        if lam > 0.0:
-            return _active_set(n, g0, g1, lo, hi, t0, t1, lam, tau, self._fixed, self._cand,
-                               self._max_iterations, warm=False)
-        # λ → 0⁺: solve with a small λ to find the active set, then take the exact limit on
-        # that set (minimum-norm least squares over the free brakes). If the limit leaves the
-        # box, the active set of the small λ was not yet the limit's: shrink λ and go on.
-        lam_eff = 1e-9 * scale / n + 1e-300
-        iterations = 0
-        warm = False
-        for _ in range(4):
-            iterations += _active_set(n, g0, g1, lo, hi, t0, t1, lam_eff, tau, self._fixed,
-                                      self._cand, self._max_iterations, warm)
-            if _polish_min_norm(n, g0, g1, lo, hi, t0, t1, tau, self._fixed, self._cand,
-                                self._held):
-                break
-            lam_eff *= 1e-4
-            warm = True
-        return iterations
+        """N casters: λ > 0 by the active-set method, λ = 0 by the exact geometric method
+        (:mod:`control.zonotope`). Returns the number of iterations."""
+        if self.regularisation > 0.0:
+            return _active_set(self.caster_count, g0, g1, lo, hi, t0, t1, self.regularisation,
+                               tau, self._fixed, self._cand, self._max_iterations, warm=False)
+        return self._least_braking.solve(g0, g1, lo, hi, t0, t1, tau)
+
+
+def _all_finite(values) -> bool:
+    for v in values:
+        if v - v != 0.0:
+            return False
+    return True
 
 
 def _weight_matrix(params: RobotParameters, weight: object) -> tuple[tuple[float, float], ...]:
@@ -482,6 +470,12 @@ def _closed_form_2(g00, g01, g10, g11, t0, t1, lo0, hi0, lo1, hi1, lam, tau) -> 
     elif ratio > _RANK_RATIO:
         x0 = (g11 * t0 - g01 * t1) / det
         x1 = (g00 * t1 - g10 * t0) / det
+        # One step of iterative refinement: Cramer's rule alone is not backward stable when
+        # G is ill-conditioned; the refined x reproduces t to rounding (F_w = F_d).
+        r0 = t0 - (g00 * x0 + g01 * x1)
+        r1 = t1 - (g10 * x0 + g11 * x1)
+        x0 += (g11 * r0 - g01 * r1) / det
+        x1 += (g00 * r1 - g10 * r0) / det
     else:
         _rank_one_min_norm(g00, g01, g10, g11, t0, t1, lo0, hi0, lo1, hi1, tau)
         return ratio
@@ -650,6 +644,26 @@ def _active_set(n, g0, g1, lo, hi, t0, t1, lam, tau, fixed, cand, max_iterations
     return iteration
 
 
+def _singular_ratio(n, g0, g1) -> float:
+    """σ_min/σ_max of the 2×N matrix G, from its Gram matrix (determinant by Cauchy–Binet)."""
+    m00 = m11 = m01 = det = 0.0
+    for i in range(n):
+        m00 += g0[i] * g0[i]
+        m01 += g0[i] * g1[i]
+        m11 += g1[i] * g1[i]
+        for j in range(i + 1, n):
+            minor = g0[i] * g1[j] - g0[j] * g1[i]
+            det += minor * minor
+    trace = m00 + m11
+    if not trace > 0.0:
+        return 0.0
+    disc = trace * trace - 4.0 * det
+    disc = math.sqrt(disc) if disc > 0.0 else 0.0
+    large = 0.5 * (trace + disc)
+    small = det / large           # product of the eigenvalues is det
+    return math.sqrt(max(small, 0.0) / large)
+
+
 def _free_system(n, g0, g1, fixed, tau, t0, t1):
     """The free brakes' 2×2 system: ``r = t − G_B τ_B`` and ``G_F G_Fᵀ`` (upper entries)."""
     r0 = t0
@@ -678,78 +692,3 @@ def _gram_det(n, g0, g1, fixed) -> float:
                 minor = g0[i] * g1[j] - g0[j] * g1[i]
                 det += minor * minor
     return det
-
-
-def _polish_min_norm(n, g0, g1, lo, hi, t0, t1, tau, fixed, cand, held) -> bool:
-    """Replace the free brakes' torques by the λ = 0 limit on the current active set.
-
-    The limit is the minimum-norm least-squares solution ``τ_F = G_F⁺ (t − G_B τ_B)``
-    (rank-one pseudo-inverse if G_F G_Fᵀ is singular). Where that leaves the box, the brake
-    furthest outside is held at its bound and the rest solved again (the limit then has that
-    bound active). Accepted, and True returned, if the result is no worse than the current
-    point; ``fixed`` is then updated to the bounds held (``held`` is work space).
-    """
-    e0 = -t0
-    e1 = -t1
-    for i in range(n):
-        e0 += g0[i] * tau[i]
-        e1 += g1[i] * tau[i]
-    before = e0 * e0 + e1 * e1
-    for i in range(n):
-        cand[i] = tau[i]
-        held[i] = fixed[i]
-    pinned = cand            # the trial torques
-    for _ in range(n + 1):
-        r0, r1, m00, m01, m11 = _free_system(n, g0, g1, held, pinned, t0, t1)
-        trace = m00 + m11
-        if all(held):              # nothing left free
-            break
-        det = _gram_det(n, g0, g1, held)
-        if det > _RANK_RATIO * _RANK_RATIO * trace * trace:
-            y0 = (m11 * r0 - m01 * r1) / det
-            y1 = (m00 * r1 - m01 * r0) / det
-        elif trace > 1e-300:
-            angle = 0.5 * math.atan2(2.0 * m01, m00 - m11)
-            u0 = math.cos(angle)
-            u1 = math.sin(angle)
-            mu = m00 * u0 * u0 + 2.0 * m01 * u0 * u1 + m11 * u1 * u1
-            k = (u0 * r0 + u1 * r1) / mu
-            y0 = k * u0
-            y1 = k * u1
-        else:
-            y0 = y1 = 0.0
-        worst = 0.0
-        worst_i = -1
-        worst_side = 0
-        for i in range(n):
-            if held[i]:
-                continue
-            x = g0[i] * y0 + g1[i] * y1
-            slack = _FEASIBLE_TOL * (hi[i] - lo[i]) + 1e-15
-            if x < lo[i] - slack:
-                if lo[i] - x > worst:
-                    worst, worst_i, worst_side = lo[i] - x, i, -1
-                x = lo[i]
-            elif x > hi[i] + slack:
-                if x - hi[i] > worst:
-                    worst, worst_i, worst_side = x - hi[i], i, 1
-                x = hi[i]
-            else:
-                x = lo[i] if x < lo[i] else (hi[i] if x > hi[i] else x)
-            pinned[i] = x
-        if worst_i < 0:
-            break
-        held[worst_i] = worst_side
-        pinned[worst_i] = lo[worst_i] if worst_side < 0 else hi[worst_i]
-    e0 = -t0
-    e1 = -t1
-    for i in range(n):
-        e0 += g0[i] * pinned[i]
-        e1 += g1[i] * pinned[i]
-    after = e0 * e0 + e1 * e1
-    if after > before * (1.0 + 1e-9) + 1e-24 * (t0 * t0 + t1 * t1) + 1e-300:
-        return False
-    for i in range(n):
-        tau[i] = pinned[i]
-        fixed[i] = held[i]
-    return True

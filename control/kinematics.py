@@ -65,8 +65,9 @@ def twist_from_caster_rates(
     of ``v_o + α̇ ẑ×w`` is zero, i.e. ``v_y = −α̇·w_x``) is imposed exactly and two unknowns
     ``(v_x, α̇)`` are fitted; otherwise all three.
 
-    Exact on consistent data. Returns ``(nan, nan, nan)`` only if the layout is degenerate
-    (all contact points coincide), which :class:`RobotParameters` cannot produce for s > 0.
+    Exact on consistent data. Returns ``(nan, nan, nan)`` only if the rows are degenerate:
+    all contact points coincide, which needs pivots closer than ``2s`` — rejected by
+    :class:`RobotParameters` (two such casters would collide).
     """
     r = params.wheel_radius_m
     s = params.caster_offset_m
@@ -286,13 +287,19 @@ class Odometry:
     ) -> tuple[float, float, float]:
         """Advance the pose over one step of ``dt_s`` seconds; returns the new world pose.
 
-        A non-positive or non-finite ``dt_s`` leaves the pose unchanged (the caller's
-        watchdog reports the bad timestamp).
+        A non-positive or non-finite ``dt_s``, or a non-finite increment or angle, leaves
+        the pose unchanged (the caller's watchdog reports the bad sample).
         """
         if not dt_s > 0.0 or dt_s == math.inf:
             return (self.x_m, self.y_m, self.heading_rad)
         inv_dt = 1.0 / dt_s
         mid, wheel, pivot = self._mid, self._wheel, self._pivot
+        check = 0.0
+        for i in range(len(mid)):
+            check += wheel_increments_rad[i] + pivot_angles_start_rad[i] + pivot_angles_end_rad[i]
+        if check - check != 0.0:
+            # one bad sample must not poison the pose for good: skip the step
+            return (self.x_m, self.y_m, self.heading_rad)
         for i in range(len(mid)):
             dphi = wrap_angle(pivot_angles_end_rad[i] - pivot_angles_start_rad[i])
             mid[i] = pivot_angles_start_rad[i] + 0.5 * dphi

@@ -115,3 +115,37 @@ def representative_point(
     px = rigid_wheel_m[0] + representative_distance_m
     py = rigid_wheel_m[1]
     return (x + c * px - s * py, y + s * px + c * py)
+
+
+# ------------------------------------------------------------------------- stop rule
+
+
+def footprint_clearance(
+    pose: Sequence[float],
+    footprint_m: Sequence[float],
+    obstacles: Sequence[Sequence[float]],
+) -> float:
+    """Smallest distance from the robot's footprint to any obstacle's surface (m).
+
+    ``pose`` is the frame origin's world pose ``(x, y, α)``; ``footprint_m`` the body-frame
+    rectangle ``(x_min, x_max, y_min, y_max)``; obstacles are circles ``(x, y, radius)``.
+    Negative when they overlap; ``inf`` with no obstacles. This is what the stop rule uses:
+    the potential's force vanishes at contact (derivations.md, "Weakness"), so an
+    independent rule brakes to a stop when this falls below a clearance.
+    """
+    x, y, alpha = pose[0], pose[1], pose[2]
+    c, s = math.cos(alpha), math.sin(alpha)
+    x0, x1, y0, y1 = footprint_m[0], footprint_m[1], footprint_m[2], footprint_m[3]
+    best = math.inf
+    for ox, oy, radius in obstacles:
+        dx, dy = ox - x, oy - y
+        bx, by = c * dx + s * dy, -s * dx + c * dy
+        gap_x = x0 - bx if bx < x0 else (bx - x1 if bx > x1 else 0.0)
+        gap_y = y0 - by if by < y0 else (by - y1 if by > y1 else 0.0)
+        if gap_x == 0.0 and gap_y == 0.0:
+            d = -min(bx - x0, x1 - bx, by - y0, y1 - by) - radius
+        else:
+            d = math.hypot(gap_x, gap_y) - radius
+        if d < best:
+            best = d
+    return best

@@ -123,6 +123,19 @@ class RobotParameters:
                         list(pivots[i]),
                         f"coincides with caster_pivots_m[{j}] = {list(pivots[j])}",
                     )
+        # Two casters whose pivots are closer than 2s sweep overlapping circles: they would
+        # collide, and their contact points could coincide (forward kinematics degenerate).
+        offset = table["caster_offset_m"]
+        if (isinstance(offset, (int, float)) and not isinstance(offset, bool)
+                and math.isfinite(offset) and offset > 0):
+            for i in range(len(pivots)):
+                for j in range(i):
+                    if math.dist(pivots[i], pivots[j]) <= 2.0 * offset:
+                        raise ParameterError(
+                            f"{prefix}.caster_pivots_m[{i}]", list(pivots[i]),
+                            f"is within 2·caster_offset_m = {2.0 * offset} of "
+                            f"caster_pivots_m[{j}] = {list(pivots[j])}: the casters would collide",
+                        )
         rigid = point(f"{prefix}.rigid_wheel_m", table["rigid_wheel_m"])
         for i, p in enumerate(pivots):
             if math.dist(p, rigid) < _MIN_SEPARATION_M:

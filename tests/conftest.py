@@ -37,13 +37,15 @@ def robot_layouts(draw, min_casters: int = 2, max_casters: int = 4) -> RobotPara
             if any(math.dist(pivots[-1], q) <= 0.05 for q in pivots[:-1]):
                 pivots.pop()
                 pivots.append((0.7 + 0.2 * len(pivots), 0.9))
+    min_sep = min(math.dist(p, q) for k, p in enumerate(pivots) for q in pivots[:k])
     rigid = (draw(st.floats(-0.8, 0.8, **finite)), draw(st.floats(-0.3, 0.3, **finite)))
     if any(math.dist(rigid, p) < 0.05 for p in pivots):
         rigid = (rigid[0] + 1.5, rigid[1])
     tau_max = draw(st.floats(0.5, 5.0, **finite))
     return RobotParameters.from_table({
         "wheel_radius_m": draw(st.floats(0.02, 0.2, **finite)),
-        "caster_offset_m": draw(st.floats(0.005, 0.1, **finite)),
+        # casters closer than 2s would collide (RobotParameters rejects them)
+        "caster_offset_m": draw(st.floats(0.005, min(0.1, 0.45 * min_sep), **finite)),
         "caster_pivots_m": [list(p) for p in pivots],
         "rigid_wheel_m": list(rigid),
         "representative_distance_m": 0.3,
@@ -58,3 +60,20 @@ def robot_layouts(draw, min_casters: int = 2, max_casters: int = 4) -> RobotPara
 
 
 angles = st.floats(-2 * math.pi, 2 * math.pi, **finite)
+
+
+@st.composite
+def near_singular_angles(draw, params) -> list[float]:
+    """Pivot angles at or near the singular set: every force-map column nearly parallel to a
+    random direction d (col_i ∝ (cos φ, m_x sin φ − m_y cos φ) ∥ d ⇔
+    tan φ = (d_1 + d_0 m_y)/(d_0 m_x)), each perturbed by 0 or up to 1e-3 rad."""
+    d_angle = draw(st.floats(-math.pi, math.pi, **finite))
+    d0, d1 = math.cos(d_angle), math.sin(d_angle)
+    wx, wy = params.rigid_wheel_m
+    out = []
+    for cx, cy in params.caster_pivots_m:
+        phi = math.atan2(d1 + d0 * (cy - wy), d0 * (cx - wx))
+        phi += draw(st.sampled_from([0.0, math.pi]))
+        phi += draw(st.sampled_from([0.0, 1e-12, -1e-9, 1e-6, -1e-4, 1e-3]))
+        out.append(phi)
+    return out

@@ -14,7 +14,7 @@ import reference_solvers as ref
 from control import (CLIPPED, FEASIBLE, INVALID_INPUT, NEAR_SINGULAR, BrakeAllocator,
                      MotionClassifier, ParameterError, brake_constraint_holds, feasible_box,
                      paper_robot)
-from conftest import angles, finite, robot_layouts
+from conftest import angles, finite, near_singular_angles, robot_layouts
 
 signs = st.sampled_from([-1, 0, 1])
 forces = st.floats(-300.0, 300.0, **finite)
@@ -48,7 +48,10 @@ def _scale(alloc, phis, lo, hi, force, moment) -> float:
 def problems(draw, min_casters=2, max_casters=4):
     params = draw(robot_layouts(min_casters, max_casters))
     n = params.caster_count
-    phis = [draw(angles) for _ in range(n)]
+    if draw(st.integers(0, 2)) == 0:       # a third of the cases at or near the singular set
+        phis = draw(near_singular_angles(params))
+    else:
+        phis = [draw(angles) for _ in range(n)]
     motion = [draw(signs) for _ in range(n)]
     lam = draw(regularisations)
     weight_kind = draw(st.sampled_from(["inertia", "diag", "full"]))
@@ -131,7 +134,8 @@ def _check_optimal(problem, other) -> None:
     theirs = other["solve"](params, alloc.weight, lam, phis, lo, hi, force, moment)
     value = ref.objective(params, alloc.weight, lam, phis, theirs, force, moment)
     note(f"ours={ours} theirs={value} tau={res.brake_torque_nm} ref_tau={theirs}")
-    assert ours <= value + 1e-9 * _scale(alloc, phis, lo, hi, force, moment)
+    # relative to the optimum, with an absolute floor at rounding level of the problem size
+    assert ours <= value * (1 + 1e-9) + 1e-13 * _scale(alloc, phis, lo, hi, force, moment)
 
 
 @given(problems(), forces, moments)
@@ -176,9 +180,12 @@ def test_closed_form_agrees_with_active_set(problem, force, moment):
     b = active.allocate(phis, motion, force, moment)
     lo, hi = _box(params, motion)
     scale = _scale(closed, phis, lo, hi, force, moment)
-    assert a.objective == pytest.approx(b.objective, abs=1e-9 * scale)
+    assert a.objective == pytest.approx(b.objective, rel=1e-9, abs=1e-13 * scale)
     U = ref.weight_factor(closed.weight)
-    assert np.linalg.norm(U @ [a.force_n - b.force_n, a.moment_nm - b.moment_nm]) <= 1e-4 * math.sqrt(scale)
+    # F_w is unique (the projection onto the feasible set) whatever the method; with λ > 0
+    # both solve a normal-equation system whose rounding grows with 1/λ
+    tol = 1e-8 if lam == 0.0 else 1e-6
+    assert np.linalg.norm(U @ [a.force_n - b.force_n, a.moment_nm - b.moment_nm]) <= tol * math.sqrt(scale)
     if lam >= 1e-2:
         assert a.brake_torque_nm == pytest.approx(b.brake_torque_nm, abs=1e-6 * params.brake_max_torque_nm)
 
@@ -197,7 +204,9 @@ def _singular_partner(params, phi1):
 @given(robot_layouts(2, 2), st.floats(-1.5, 1.5, **finite), st.lists(signs, min_size=2, max_size=2),
        forces, moments, st.sampled_from([0.0, 1e-6]), st.data())
 def test_continuity_across_the_singular_set(params, phi1, motion, force, moment, lam, data):
-    """On the singular curve and ever closer to it, F_w changes by ever less: no jump."""
+    """Moving δ off the singular curve moves F_w no more than the feasible set moves (the
+    projection bound below): F_w has no jump there. The torques may jump: exactly realising a
+    feasible F_d just off the curve can need other torques than the least-braking ones on it."""
     phi2 = _singular_partner(params, phi1) + data.draw(st.sampled_from([0.0, math.pi]))
     A = ref.force_matrix(params, [phi1, phi2])
     sv = np.linalg.svd(A, compute_uv=False)
@@ -205,21 +214,27 @@ def test_continuity_across_the_singular_set(params, phi1, motion, force, moment,
     alloc = BrakeAllocator(params, regularisation=lam)
     at = alloc.allocate([phi1, phi2], motion, force, moment)
     assert at.flags & NEAR_SINGULAR
-    f0, m0 = at.force_n, at.moment_nm
     lo, hi = _box(params, motion)
-    size = math.sqrt(_scale(alloc, [phi1, phi2], lo, hi, force, moment))
     U = ref.weight_factor(alloc.weight)
+    G = U @ A
+    g = U @ np.array([force, moment])
+    fw0 = U @ np.array([at.force_n, at.moment_nm])
     direction = np.array([data.draw(st.floats(-1, 1, **finite)), data.draw(st.floats(-1, 1, **finite))])
     direction /= max(np.linalg.norm(direction), 1e-9)
-    changes = []
+    reach = np.maximum(np.abs(lo), np.abs(hi))
     for delta in (1e-3, 1e-5, 1e-7, 1e-9):
         phis = [phi1 + delta * direction[0], phi2 + delta * direction[1]]
         res = alloc.allocate(phis, motion, force, moment)
-        changes.append(float(np.linalg.norm(U @ [res.force_n - f0, res.moment_nm - m0])) / size)
-    note(f"relative F_w changes: {changes}")
-    # The projection onto a moving convex set is Hölder-½ continuous: |ΔF_w| = O(√δ).
-    for delta, change in zip((1e-3, 1e-5, 1e-7, 1e-9), changes):
-        assert change <= 10.0 * math.sqrt(delta)
+        fw = U @ np.array([res.force_n, res.moment_nm])
+        # The feasible set moves by at most d (Hausdorff) when φ moves; the projection of g
+        # then moves by at most d + √(2d(dist₁ + dist₂)) (projections onto convex sets). A
+        # jump in F_w at the singular set would break this as δ → 0.
+        Gd = U @ ref.force_matrix(params, phis)
+        d = float(np.sum(np.linalg.norm(Gd - G, axis=0) * reach))
+        dist = np.linalg.norm(g - fw0) + np.linalg.norm(g - fw)
+        bound = d + math.sqrt(2 * d * dist)
+        note(f"delta={delta} change={np.linalg.norm(fw - fw0)} bound={bound}")
+        assert np.linalg.norm(fw - fw0) <= 1.01 * bound + 1e-12 * (np.linalg.norm(g) + 1)
 
 
 def test_singular_set_least_braking():
@@ -289,3 +304,55 @@ def test_closed_form_needs_two_casters():
     from control import RobotParameters
     with pytest.raises(ParameterError, match="needs 2 casters"):
         BrakeAllocator(RobotParameters.from_table(table), method="closed_form")
+
+
+# ------------------------------------------------------- regressions (review of issue #2)
+
+
+def _robot(**changes):
+    from control import RobotParameters
+    t = paper_robot().to_table()
+    t.update(changes)
+    return RobotParameters.from_table(t)
+
+
+def test_three_casters_near_singular_feasible_is_exact():
+    """Force lines nearly meeting on the axle line; F_d = A·τ₀ feasible. An earlier
+    active-set version returned τ = (−2, −2, −2) with objective 828 here."""
+    params = _robot(caster_pivots_m=[[0, 0.2], [0, -0.2], [-0.4, 0]])
+    phis = [1.01219701138139, 1.176005207085203, 0.83798122500839]
+    force, moment = -19.64265492648672, 19.64265492777827
+    res = BrakeAllocator(params).allocate(phis, [0, 0, 0], force, moment)
+    assert res.flags & FEASIBLE
+    assert abs(res.residual_force_n) + abs(res.residual_moment_nm) < 1e-9 * 28
+    lo, hi = [-2.0] * 3, [2.0] * 3
+    theirs = ref.solve_lsq_linear(params, BrakeAllocator(params).weight, 0.0, phis, lo, hi,
+                                  force, moment)
+    assert res.objective <= ref.objective(params, BrakeAllocator(params).weight, 0.0, phis,
+                                          theirs, force, moment) + 1e-20
+
+
+def test_n_caster_near_singular_flag():
+    params = _robot(caster_pivots_m=[[0, 0.2], [0, -0.2], [-0.4, 0]])
+    res = BrakeAllocator(params).allocate([math.pi / 2] * 3, [0, 0, 0], 1.0, 0.0)
+    assert res.flags & NEAR_SINGULAR and res.singular_ratio < 1e-9
+
+
+def test_closed_form_exact_just_off_the_singular_curve():
+    """σ_min/σ_max ≈ 1e-10: Cramer's rule alone left a 1.6e-5 N residual on a feasible F_d."""
+    params = paper_robot()
+    phis = [0.3, 0.8371862485802973]
+    force, moment = 16.42850809652434, -5.826668159845342      # = A·(1, −0.2)
+    res = BrakeAllocator(params).allocate(phis, [0, 0], force, moment)
+    assert res.flags & FEASIBLE
+    assert math.hypot(res.residual_force_n, res.residual_moment_nm) < 1e-9 * math.hypot(force, moment)
+
+
+def test_huge_finite_wrench_is_not_invalid():
+    for params in (paper_robot(), _robot(caster_pivots_m=[[0, 0.2], [0, -0.2], [-0.4, 0]])):
+        n = params.caster_count
+        res = BrakeAllocator(params).allocate([0.0] * n, [1] * n, 1e308, 0.0)
+        assert not res.flags & INVALID_INPUT
+        assert all(math.isfinite(v) for v in res.brake_torque_nm)
+        # pushing forward as hard as possible: the brakes can only take the residual
+        assert res.brake_torque_nm == pytest.approx([-params.brake_residual_torque_nm] * n)

@@ -126,7 +126,7 @@ def test_eq19_path_parameters_swapped():
         return np.max(np.abs(np.gradient(y, xs)))
     assert max_slope(4.0, 0.25) == pytest.approx(2 * math.pi * 0.25 / 4.0, rel=1e-3)
     assert max_slope(4.0, 0.25) < 0.5
-    assert 2 * math.pi * 4.0 / 0.25 > 100                     # printed values: slope ~100
+    assert max_slope(0.25, 4.0) > 90                          # printed values: slope ~100
     y_default = [path_reference(x, 0.0)[0] for x in xs]
     assert min(y_default) == pytest.approx(-0.5, abs=1e-6) and max(y_default) <= 1e-12
 
@@ -190,3 +190,23 @@ def test_virtual_force_mapping_is_the_moment_about_the_rigid_wheel():
         arm = R * ex
         moment = arm[0] * F[1] - arm[1] * F[0]
         assert virtual_force_to_wrench(F, alpha, R) == pytest.approx((F @ ex, moment))
+
+
+def test_potential_weakness_needs_a_stop_rule():
+    """The potential's force peaks at ρ = ρ0/2 and is zero at contact (ρ = 0): it cannot by
+    itself prevent a collision. The independent stop rule measures the footprint's clearance."""
+    from control.laws import footprint_clearance
+    k, rho0 = 8.0, 0.8
+    obstacle = (2.0, 0.0, 0.3)
+    magnitude = [math.hypot(*potential_force((2.0 - 0.3 - rho, 0.0), [obstacle], rho0, k))
+                 for rho in np.linspace(0, rho0, 81)]
+    assert magnitude[0] == pytest.approx(0.0, abs=1e-12)          # contact: no force at all
+    assert int(np.argmax(magnitude)) == 40                         # peak at ρ0/2
+    assert max(magnitude) == pytest.approx(k * math.pi / rho0)
+    footprint = (-0.35, 0.65, -0.3, 0.3)
+    # robot origin 1.0 m before the obstacle centre: front edge at 0.65, surface at 1.7
+    assert footprint_clearance((0.05, 0.0, 0.0), footprint, [obstacle]) == pytest.approx(1.0)
+    assert footprint_clearance((1.2, 0.0, 0.0), footprint, [obstacle]) < 0      # overlapping
+    # heading −90°: the side y = +0.3 faces +x, at world x = 1.3; the surface is at 1.7
+    assert footprint_clearance((1.0, 0.0, -math.pi / 2), footprint, [obstacle]) == pytest.approx(0.4)
+    assert footprint_clearance((0, 0, 0), footprint, []) == math.inf

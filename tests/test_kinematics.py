@@ -168,10 +168,14 @@ def test_odometry_many_small_steps_equal_one_large_step():
     assert many.heading_rad == pytest.approx(one.heading_rad, abs=1e-9)
 
 
-def test_odometry_ignores_bad_dt():
+def test_odometry_ignores_bad_dt_and_bad_samples():
     odo = Odometry(paper_robot(), pose=(1.0, 2.0, 0.5))
     for dt in (0.0, -1e-3, math.nan, math.inf):
         assert odo.update([1.0, 1.0], [0.0, 0.0], [0.1, 0.1], dt) == (1.0, 2.0, 0.5)
+    assert odo.update([math.nan, 1.0], [0.0, 0.0], [0.1, 0.1], 1e-3) == (1.0, 2.0, 0.5)
+    assert odo.update([0.0, 0.0], [0.0, math.inf], [0.1, 0.1], 1e-3) == (1.0, 2.0, 0.5)
+    # and the next good sample moves it again
+    assert odo.update([1.0, 1.0], [0.0, 0.0], [0.0, 0.0], 1e-3) != (1.0, 2.0, 0.5)
 
 
 def test_integrate_twist_small_rotation_series_is_accurate():

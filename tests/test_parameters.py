@@ -67,6 +67,7 @@ def _bad(**changes):
     ({"caster_pivots_m": [[0.0, 0.2], [0.0, math.nan]]}, "robot.caster_pivots_m[1]"),
     ({"caster_pivots_m": [[0.0, 0.2], [0.0]]}, "robot.caster_pivots_m[1]"),
     ({"rigid_wheel_m": [0.0, 0.2]}, "robot.rigid_wheel_m"),
+    ({"caster_pivots_m": [[0.0, 0.03], [0.0, -0.02]]}, "robot.caster_pivots_m[1]"),   # < 2s
     ({"brake_residual_torque_nm": 2.5}, "robot.brake_residual_torque_nm"),
     ({"brake_max_torque_nm": 0.0}, "robot.brake_max_torque_nm"),
     ({"wheel_radius": 0.05}, "robot.wheel_radius"),                       # unknown key

@@ -1,0 +1,224 @@
+"""Scenario and controller configuration: one TOML file, validated once at start-up.
+
+A scenario file has the tables ``[scenario]`` (name, duration, control law), optionally
+``[robot]`` (a full robot table; default: the shipped paper robot), ``[controller]`` (with
+``[controller.path]`` and ``[controller.avoid]``), ``[world]`` (obstacles and the robot's
+footprint, known to the controller in advance as in the paper) and ``[sim]`` (the sim
+backend's options, with ``[sim.person]``). Every key is checked; an unknown key or a bad
+value raises :class:`hal.errors.ConfigurationError` naming ``table.key`` and the value.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from control import ParameterError, RobotParameters, paper_robot
+from hal.errors import ConfigurationError
+from hal.tables import Table
+
+LAWS = ("none", "path", "avoid")
+SHIPPED_SCENARIOS = ("path", "avoid", "avoid_dead_ahead")
+
+
+@dataclass(frozen=True)
+class PathLawConfig:
+    """Eq. (19)–(21): cosine path and the PD gains of the lateral force at P."""
+
+    period_m: float = 4.0
+    amplitude_m: float = 0.25
+    kp_n_per_m: float = 300.0
+    kd_n_s_per_m: float = 60.0
+
+
+@dataclass(frozen=True)
+class AvoidLawConfig:
+    """Eq. (24)–(26) potential field, and the independent stop rule."""
+
+    influence_m: float = 0.8
+    gain: float = 8.0
+    stop_rule: bool = True
+    stop_clearance_m: float = 0.05
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    rate_hz: float = 1000.0
+    law: str = "none"
+    brakes_enabled: bool = True
+    rate_window: int = 10
+    start_threshold_rad_s: float = 0.2
+    stop_threshold_rad_s: float = 0.1
+    regularisation: float = 0.0
+    handle_m: tuple[float, float] = (-0.3, 0.0)
+    ft_mount_yaw_rad: float = 0.0
+    ft_bias: tuple[float, ...] = (0.0,) * 6
+    pivot_zero_counts: tuple[int, ...] = ()
+    start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    path: PathLawConfig = field(default_factory=PathLawConfig)
+    avoid: AvoidLawConfig = field(default_factory=AvoidLawConfig)
+    obstacles: tuple[tuple[float, float, float], ...] = ()
+    footprint_m: tuple[float, float, float, float] = (-0.35, 0.65, -0.3, 0.3)
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    name: str
+    description: str
+    duration_s: float
+    params: RobotParameters
+    controller: ControllerConfig
+    backend: str
+    backend_options: dict[str, Any]
+    end_at_goal: bool
+    source: str
+
+
+def _obstacles(t: Table) -> tuple[tuple[float, float, float], ...]:
+    out = []
+    raw = t._get("obstacles", [])
+    if not isinstance(raw, list):
+        raise t.error("obstacles", raw, "must be a list of [x_m, y_m, radius_m]")
+    for k, o in enumerate(raw):
+        if (not isinstance(o, list) or len(o) != 3
+                or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in o)
+                or not all(math.isfinite(v) for v in o) or not o[2] > 0):
+            raise t.error(f"obstacles[{k}]", o, "must be [x_m, y_m, radius_m] with radius > 0")
+        out.append((float(o[0]), float(o[1]), float(o[2])))
+    return tuple(out)
+
+
+def parse_scenario(document: dict[str, Any], source: str = "<table>") -> ScenarioConfig:
+    """Validate a whole scenario document (already parsed from TOML)."""
+    root = Table(document, "")
+    sc = root.table("scenario")
+    name = sc.string("name")
+    description = sc.string("description", "")
+    duration = sc.number("duration_s", positive=True, high=3600.0)
+    law = sc.string("law", "none", choices=LAWS)
+    end_at_goal = sc.boolean("end_at_goal", law == "avoid")
+    backend = sc.string("backend", "sim")
+    sc.done()
+
+    if root.has("robot"):
+        try:
+            params = RobotParameters.from_table(root._get("robot", None))
+        except ParameterError as exc:
+            raise ConfigurationError("config", exc.field, exc.value, exc.reason) from None
+    else:
+        params = paper_robot()
+    n = params.caster_count
+
+    world = root.table("world", {})
+    obstacles = _obstacles(world)
+    footprint = world.vector("footprint_m", 4, ControllerConfig.footprint_m)
+    if not (footprint[0] < footprint[1] and footprint[2] < footprint[3]):
+        raise world.error("footprint_m", list(footprint), "must be [x_min, x_max, y_min, y_max]")
+    world.done()
+
+    c = root.table("controller", {})
+    d = ControllerConfig()
+    p = c.table("path", {})
+    dp = PathLawConfig()
+    path = PathLawConfig(
+        period_m=p.number("period_m", dp.period_m, positive=True),
+        amplitude_m=p.number("amplitude_m", dp.amplitude_m, low=0.0),
+        kp_n_per_m=p.number("kp_n_per_m", dp.kp_n_per_m, low=0.0),
+        kd_n_s_per_m=p.number("kd_n_s_per_m", dp.kd_n_s_per_m, low=0.0),
+    )
+    p.done()
+    a = c.table("avoid", {})
+    da = AvoidLawConfig()
+    avoid = AvoidLawConfig(
+        influence_m=a.number("influence_m", da.influence_m, positive=True),
+        gain=a.number("gain", da.gain, low=0.0),
+        stop_rule=a.boolean("stop_rule", da.stop_rule),
+        stop_clearance_m=a.number("stop_clearance_m", da.stop_clearance_m, low=0.0),
+    )
+    a.done()
+    zero = c._get("pivot_zero_counts", [0] * n)
+    if (not isinstance(zero, list) or len(zero) != n
+            or any(isinstance(z, bool) or not isinstance(z, int) for z in zero)):
+        raise c.error("pivot_zero_counts", zero, f"must be a list of {n} integers")
+    start_threshold = c.number("start_threshold_rad_s", d.start_threshold_rad_s, positive=True)
+    stop_threshold = c.number("stop_threshold_rad_s", d.stop_threshold_rad_s, positive=True)
+    if stop_threshold > start_threshold:
+        raise c.error("stop_threshold_rad_s", stop_threshold,
+                      f"must be ≤ start_threshold_rad_s = {start_threshold}")
+    sim_table = document.get("sim", {})
+    if not isinstance(sim_table, dict):
+        raise ConfigurationError("config", "sim", sim_table, "must be a table")
+    start_pose = sim_table.get("start_pose", [0.0, 0.0, 0.0])
+    ctrl = ControllerConfig(
+        rate_hz=c.number("rate_hz", d.rate_hz, low=10.0, high=10000.0),
+        law=law,
+        brakes_enabled=c.boolean("brakes_enabled", True),
+        rate_window=c.integer("rate_window", d.rate_window, low=1, high=1000),
+        start_threshold_rad_s=start_threshold,
+        stop_threshold_rad_s=stop_threshold,
+        regularisation=c.number("regularisation", 0.0, low=0.0),
+        handle_m=c.vector("handle_m", 2, d.handle_m),
+        ft_mount_yaw_rad=math.radians(c.number("ft_mount_yaw_deg", 0.0, low=-360.0, high=360.0)),
+        ft_bias=c.vector("ft_bias", 6, d.ft_bias),
+        pivot_zero_counts=tuple(zero),
+        start_pose=tuple(float(v) for v in start_pose) if isinstance(start_pose, list) else (0.0,) * 3,
+        path=path,
+        avoid=avoid,
+        obstacles=obstacles,
+        footprint_m=footprint,
+    )
+    c.done()
+
+    # The sim world gets the obstacles and footprint of [world], and by default the handle
+    # and sensor mounting the controller believes in (a scenario may make them differ).
+    options = copy.deepcopy(sim_table)
+    options.setdefault("obstacles", [list(o) for o in obstacles])
+    options.setdefault("footprint_m", list(footprint))
+    options.setdefault("handle_m", list(ctrl.handle_m))
+    ft = options.setdefault("ft", {})
+    if isinstance(ft, dict):
+        ft.setdefault("mount_yaw_deg", math.degrees(ctrl.ft_mount_yaw_rad))
+    encoders = options.setdefault("encoders", {})
+    if isinstance(encoders, dict):
+        encoders.setdefault("pivot_zero_counts", list(ctrl.pivot_zero_counts))
+    root._used.add("sim")
+    root.done()
+    if backend == "sim":
+        # validate the backend table now, so a bad file fails before anything runs
+        from hal.sim.backend import parse_options
+        parse_options(params, options)
+    return ScenarioConfig(name=name, description=description, duration_s=duration,
+                          params=params, controller=ctrl, backend=backend,
+                          backend_options=options, end_at_goal=end_at_goal, source=source)
+
+
+def load_scenario(name_or_path: str) -> ScenarioConfig:
+    """A shipped scenario by name (``path``, ``avoid``, ``avoid_dead_ahead``) or a TOML file.
+
+    A missing file or a TOML syntax error raises :class:`ConfigurationError` naming the file.
+    """
+    if name_or_path in SHIPPED_SCENARIOS:
+        text = resources.files("firmware_py").joinpath(f"scenarios/{name_or_path}.toml").read_text(
+            "utf-8")
+        source = f"shipped:{name_or_path}"
+    else:
+        path = Path(name_or_path)
+        try:
+            text = path.read_text("utf-8")
+        except FileNotFoundError:
+            raise ConfigurationError("config", str(path), None,
+                                     f"no such file (shipped scenarios: "
+                                     f"{', '.join(SHIPPED_SCENARIOS)})") from None
+        except OSError as exc:
+            raise ConfigurationError("config", str(path), None, f"cannot read: {exc}") from None
+        source = str(path)
+    try:
+        document = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigurationError("config", source, None, f"not valid TOML: {exc}") from None
+    return parse_scenario(document, source)

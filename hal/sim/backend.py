@@ -1,0 +1,400 @@
+"""The ``sim`` backend: a simulated robot, its sensors, brake amplifiers, a person and the
+world, behind the same device roles as the hardware.
+
+The simulator drives the clock (as in ArduPilot's SITL): :meth:`SimClock.sleep_until`
+advances the physics to the deadline instead of sleeping, so scenarios run faster than real
+time and tests never sleep. Sensors are sampled from the true state the way the devices do
+it — quantised, wrapped encoder counts; an F/T sensor with its own rate, mounting rotation,
+bias and noise — and every fault knob is deterministic for a given seed.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
+
+from control import RobotParameters
+
+from ..errors import DeviceTimeout
+from ..interfaces import (AmplifierLimits, AmplifierStatus, BrakeAmplifiers, Clock, EncoderBank,
+                          EncoderSample, ForceTorqueSensor, RobotIO, WrenchSample)
+from ..tables import Table
+from .person import PersonModel
+from .physics import BrakeTruth, RobotPhysics, rectangle_clearance
+
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class SimFaults:
+    """Fault knobs, each a list of ``[start_s, end_s]`` windows unless said otherwise."""
+
+    ft_dropout: tuple[tuple[float, float], ...] = ()      # no new F/T samples
+    ft_frozen: tuple[tuple[float, float], ...] = ()       # samples repeat their values
+    ft_noise_burst: tuple[tuple[float, float], ...] = ()  # noise × ft_noise_burst_factor
+    ft_noise_burst_factor: float = 30.0
+    ft_nan: tuple[tuple[float, float], ...] = ()          # samples contain NaN
+    encoder_glitches: tuple[tuple[float, int, int], ...] = ()   # (t_s, caster, wheel counts)
+    encoder_dropout: tuple[tuple[float, float], ...] = ()  # encoder node silent
+    amplifier_fault: tuple[tuple[float, float], ...] = ()  # fault bit set, output off
+    latency_s: float = 0.0                                  # sensors report this late
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    seed: int = 0
+    physics_step_s: float = 0.0005
+    start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    start_pivot_deg: tuple[float, ...] = ()
+    brakes: BrakeTruth | None = None
+    wheel_counts_per_rev: int = 10000
+    pivot_counts_per_rev: int = 10000
+    counter_bits: int = 32
+    pivot_zero_counts: tuple[int, ...] = ()
+    encoder_max_age_s: float = 0.003
+    ft_rate_hz: float = 1000.0
+    ft_noise_force_n: float = 0.1
+    ft_noise_torque_nm: float = 0.005
+    ft_bias: tuple[float, ...] = (0.0,) * 6
+    ft_mount_yaw_rad: float = 0.0
+    ft_max_age_s: float = 0.005
+    max_current_a: float = 0.5
+    safe_current_a: float = 0.5
+    handle_m: tuple[float, float] = (-0.3, 0.0)
+    footprint_m: tuple[float, float, float, float] = (-0.35, 0.65, -0.3, 0.3)
+    obstacles: tuple[tuple[float, float, float], ...] = ()
+    person: PersonModel = field(default_factory=PersonModel)
+    faults: SimFaults = field(default_factory=SimFaults)
+
+
+def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOptions:
+    """Validate the sim backend's table; errors name ``sim.<key>``."""
+    t = Table(options, "sim", device="sim")
+    n = params.caster_count
+    d = SimOptions()
+    b = t.table("brakes", {})
+    tau_res = b.number("residual_torque_nm", params.brake_residual_torque_nm, low=0.0)
+    tau_max = b.number("max_torque_nm", params.brake_max_torque_nm, positive=True)
+    nominal_gain = (params.brake_max_torque_nm - params.brake_residual_torque_nm) / \
+        params.brake_rated_current_a
+    brakes = BrakeTruth(
+        residual_torque_nm=tau_res,
+        gain_nm_per_a=nominal_gain * b.number("gain_scale", 1.0, positive=True),
+        max_torque_nm=tau_max,
+        current_lag_s=b.number("current_lag_s", 0.005, low=0.0),
+        torque_lag_s=b.number("torque_lag_s", 0.03, low=0.0),
+        hysteresis_nm=b.number("hysteresis_nm", 0.0, low=0.0),
+        rest_band_rad_s=b.number("rest_band_rad_s", 0.02, positive=True),
+    )
+    b.done()
+    e = t.table("encoders", {})
+    wheel_cpr = e.integer("wheel_counts_per_rev", d.wheel_counts_per_rev, low=4)
+    pivot_cpr = e.integer("pivot_counts_per_rev", d.pivot_counts_per_rev, low=4)
+    bits = e.integer("counter_bits", d.counter_bits, low=8, high=64)
+    zero_raw = e._get("pivot_zero_counts", [0] * n)
+    if (not isinstance(zero_raw, list) or len(zero_raw) != n
+            or any(isinstance(z, bool) or not isinstance(z, int) for z in zero_raw)):
+        raise e.error("pivot_zero_counts", zero_raw, f"must be a list of {n} integers")
+    enc_age = e.number("max_age_s", d.encoder_max_age_s, positive=True)
+    e.done()
+    f = t.table("ft", {})
+    ft_rate = f.number("rate_hz", d.ft_rate_hz, positive=True)
+    noise_f = f.number("noise_force_n", d.ft_noise_force_n, low=0.0)
+    noise_t = f.number("noise_torque_nm", d.ft_noise_torque_nm, low=0.0)
+    bias = f.vector("bias", 6, d.ft_bias)
+    yaw = math.radians(f.number("mount_yaw_deg", 0.0, low=-360.0, high=360.0))
+    ft_age = f.number("max_age_s", d.ft_max_age_s, positive=True)
+    f.done()
+    a = t.table("amplifiers", {})
+    max_current = a.number("max_current_a", params.brake_rated_current_a, positive=True)
+    safe_current = a.number("safe_current_a", max_current, low=0.0, high=max_current)
+    a.done()
+    fl = t.table("faults", {})
+    glitches_raw = fl._get("encoder_glitches", [])
+    glitches = []
+    if not isinstance(glitches_raw, list):
+        raise fl.error("encoder_glitches", glitches_raw, "must be a list of [t_s, caster, counts]")
+    for k, g in enumerate(glitches_raw):
+        if (not isinstance(g, list) or len(g) != 3 or not isinstance(g[0], (int, float))
+                or isinstance(g[1], bool) or not isinstance(g[1], int) or not 0 <= g[1] < n
+                or isinstance(g[2], bool) or not isinstance(g[2], int)):
+            raise fl.error(f"encoder_glitches[{k}]", g,
+                           f"must be [t_s, caster index 0…{n - 1}, integer counts]")
+        glitches.append((float(g[0]), g[1], g[2]))
+    faults = SimFaults(
+        ft_dropout=fl.windows("ft_dropout"),
+        ft_frozen=fl.windows("ft_frozen"),
+        ft_noise_burst=fl.windows("ft_noise_burst"),
+        ft_noise_burst_factor=fl.number("ft_noise_burst_factor", 30.0, low=1.0),
+        ft_nan=fl.windows("ft_nan"),
+        encoder_glitches=tuple(sorted(glitches)),
+        encoder_dropout=fl.windows("encoder_dropout"),
+        amplifier_fault=fl.windows("amplifier_fault"),
+        latency_s=fl.number("latency_s", 0.0, low=0.0, high=1.0),
+    )
+    fl.done()
+    obstacles = []
+    for k, o in enumerate(t._get("obstacles", [])):
+        if (not isinstance(o, (list, tuple)) or len(o) != 3
+                or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in o)
+                or not all(math.isfinite(v) for v in o) or not o[2] > 0):
+            raise t.error(f"obstacles[{k}]", o, "must be [x_m, y_m, radius_m] with radius > 0")
+        obstacles.append((float(o[0]), float(o[1]), float(o[2])))
+    footprint = t.vector("footprint_m", 4, d.footprint_m)
+    if not (footprint[0] < footprint[1] and footprint[2] < footprint[3]):
+        raise t.error("footprint_m", list(footprint), "must be [x_min, x_max, y_min, y_max]")
+    start_pivot = t.vector("start_pivot_deg", n, (0.0,) * n)
+    opts = SimOptions(
+        seed=t.integer("seed", 0),
+        physics_step_s=t.number("physics_step_s", d.physics_step_s, low=1e-5, high=0.01),
+        start_pose=t.vector("start_pose", 3, d.start_pose),
+        start_pivot_deg=start_pivot,
+        brakes=brakes,
+        wheel_counts_per_rev=wheel_cpr,
+        pivot_counts_per_rev=pivot_cpr,
+        counter_bits=bits,
+        pivot_zero_counts=tuple(zero_raw),
+        encoder_max_age_s=enc_age,
+        ft_rate_hz=ft_rate,
+        ft_noise_force_n=noise_f,
+        ft_noise_torque_nm=noise_t,
+        ft_bias=bias,
+        ft_mount_yaw_rad=yaw,
+        ft_max_age_s=ft_age,
+        max_current_a=max_current,
+        safe_current_a=safe_current,
+        handle_m=t.vector("handle_m", 2, d.handle_m),
+        footprint_m=footprint,
+        obstacles=tuple(obstacles),
+        person=PersonModel.from_table(t.table("person", {})),
+        faults=faults,
+    )
+    t.done()
+    return opts
+
+
+def _inside(windows: Sequence[tuple[float, float]], t: float) -> bool:
+    for start, end in windows:
+        if start <= t < end:
+            return True
+    return False
+
+
+class SimWorld:
+    """The simulated world: robot physics, person, obstacles, and the devices' raw state."""
+
+    def __init__(self, params: RobotParameters, opts: SimOptions) -> None:
+        self.params = params
+        self.opts = opts
+        self.rng = random.Random(opts.seed)
+        pivots = tuple(math.radians(p) for p in opts.start_pivot_deg) or None
+        self.physics = RobotPhysics(params, opts.brakes, opts.start_pose, pivots)
+        n = params.caster_count
+        self.n = n
+        self.dt = opts.physics_step_s
+        self.step_index = 0
+        self.time_s = 0.0
+        self.amp_setpoint_a = [opts.safe_current_a] * n
+        self.amp_fault = False
+        self.person_wrench = (0.0, 0.0, 0.0)
+        self.at_goal = False
+        self.collided = False
+        self.min_clearance_m = math.inf
+        self._glitch_next = 0
+        self.wheel_glitch_counts = [0] * n
+        # sensor snapshots for latency: (time, wheel angles, pivot angles)
+        self._history: list[tuple[float, list[float], list[float]]] = []
+        self.encoder_sequence = 0
+        self.encoder_time_s = 0.0
+        self.encoder_wheel_rad = list(self.physics.wheel_angle_rad)
+        self.encoder_pivot_rad = list(self.physics.pivot_angle_rad)
+        self.encoders_silent = False
+        # F/T sensor state
+        self.ft_period_s = 1.0 / opts.ft_rate_hz
+        self.ft_next_s = 0.0
+        self.ft_values = [0.0] * 6
+        self.ft_time_s = -math.inf
+        self.ft_sequence = -1
+        self._wrench_history: list[tuple[float, float, float, float]] = []
+        self._sample_ft()
+        self._sample_encoders()
+
+    # ---------------------------------------------------------------- time
+    def advance_to(self, t_s: float) -> None:
+        """Run the physics until ``t_s`` (in fixed steps), sampling the sensors on the way."""
+        if self.collided:
+            self.step_index = max(self.step_index, int(math.ceil(t_s / self.dt - 1e-9)))
+            self.time_s = self.step_index * self.dt
+            self._sample_encoders()
+            return
+        ph = self.physics
+        o = self.opts
+        hx, hy = o.handle_m
+        while self.step_index * self.dt < t_s - 1e-12:
+            t = self.step_index * self.dt
+            self.amp_fault = _inside(o.faults.amplifier_fault, t)
+            wx, wy = ph.point_world(*self.params.rigid_wheel_m)
+            fx, fy, mz, self.at_goal = o.person.wrench(
+                t, ph.speed_m_s, ph.turn_rate_rad_s, (wx, wy), ph.heading_rad)
+            self.person_wrench = (fx, fy, mz)
+            command = (0.0,) * self.n if self.amp_fault else self.amp_setpoint_a
+            ph.step(self.dt, command, fx, fy, mz, hx, hy)
+            self.step_index += 1
+            self.time_s = self.step_index * self.dt
+            while self.ft_next_s <= self.time_s + 1e-12:
+                self._sample_ft()
+        self._check_collision()
+        self._sample_encoders()
+
+    def _check_collision(self) -> None:
+        for obstacle in self.opts.obstacles:
+            c = rectangle_clearance(self.physics, self.opts.footprint_m, obstacle)
+            if c < self.min_clearance_m:
+                self.min_clearance_m = c
+            if c <= 0.0:
+                self.collided = True
+                self.physics.speed_m_s = 0.0
+                self.physics.turn_rate_rad_s = 0.0
+
+    # ------------------------------------------------------------- sensors
+    def _sample_encoders(self) -> None:
+        ph = self.physics
+        faults = self.opts.faults
+        while (self._glitch_next < len(faults.encoder_glitches)
+               and faults.encoder_glitches[self._glitch_next][0] <= self.time_s):
+            _, caster, counts = faults.encoder_glitches[self._glitch_next]
+            self.wheel_glitch_counts[caster] += counts
+            self._glitch_next += 1
+        self.encoders_silent = _inside(faults.encoder_dropout, self.time_s)
+        if self.encoders_silent:
+            return
+        latency = faults.latency_s
+        if latency > 0.0:
+            self._history.append((self.time_s, list(ph.wheel_angle_rad), list(ph.pivot_angle_rad)))
+            while len(self._history) > 1 and self._history[1][0] <= self.time_s - latency:
+                self._history.pop(0)
+            self.encoder_time_s, self.encoder_wheel_rad, self.encoder_pivot_rad = self._history[0]
+        else:
+            # latched now: the physics' own lists are read before they change again
+            self.encoder_time_s = self.time_s
+            self.encoder_wheel_rad = ph.wheel_angle_rad
+            self.encoder_pivot_rad = ph.pivot_angle_rad
+        self.encoder_sequence += 1
+
+    def _sample_ft(self) -> None:
+        t = self.ft_next_s
+        self.ft_next_s += self.ft_period_s
+        o = self.opts
+        faults = o.faults
+        if _inside(faults.ft_dropout, t):
+            return
+        fx, fy, mz = self.person_wrench
+        latency = faults.latency_s
+        if latency > 0.0:
+            self._wrench_history.append((t, fx, fy, mz))
+            while len(self._wrench_history) > 1 and self._wrench_history[1][0] <= t - latency:
+                self._wrench_history.pop(0)
+            _, fx, fy, mz = self._wrench_history[0]
+        self.ft_sequence += 1
+        if latency > 0.0:
+            self.ft_time_s = self._wrench_history[0][0]
+        else:
+            self.ft_time_s = t
+        if _inside(faults.ft_frozen, t) and self.ft_sequence > 0:
+            return               # values stay as they were; timestamp and sequence advance
+        # the sensor measures the handle wrench in its own (yawed) frame
+        c, s = math.cos(o.ft_mount_yaw_rad), math.sin(o.ft_mount_yaw_rad)
+        clean = (c * fx + s * fy, -s * fx + c * fy, 0.0, 0.0, 0.0, mz)
+        scale = o.ft_noise_burst_factor if _inside(faults.ft_noise_burst, t) else 1.0
+        gauss = self.rng.gauss
+        for k in range(6):
+            sigma = (o.ft_noise_force_n if k < 3 else o.ft_noise_torque_nm) * scale
+            self.ft_values[k] = clean[k] + o.ft_bias[k] + (gauss(0.0, sigma) if sigma else 0.0)
+        if _inside(faults.ft_nan, t):
+            self.ft_values[0] = math.nan
+
+    # ------------------------------------------------------------- truth
+    def representative_point(self) -> tuple[float, float]:
+        p = self.params
+        return self.physics.point_world(p.rigid_wheel_m[0] + p.representative_distance_m,
+                                        p.rigid_wheel_m[1])
+
+
+class SimClock(Clock):
+    """Simulated time: ``sleep_until`` advances the world to the deadline."""
+
+    def __init__(self, world: SimWorld) -> None:
+        self.world = world
+
+    def now(self) -> float:
+        return self.world.time_s
+
+    def sleep_until(self, deadline_s: float) -> None:
+        if deadline_s > self.world.time_s:
+            self.world.advance_to(deadline_s)
+
+
+class SimEncoderBank(EncoderBank):
+    def __init__(self, world: SimWorld) -> None:
+        o = world.opts
+        super().__init__(world.n, o.wheel_counts_per_rev, o.pivot_counts_per_rev,
+                         o.counter_bits, o.encoder_max_age_s)
+        self.world = world
+
+    def _read(self, sample: EncoderSample) -> None:
+        w = self.world
+        if w.encoders_silent and w.encoder_sequence == sample.sequence:
+            raise DeviceTimeout(self.role, "no encoder frame")
+        modulus = self.counter_modulus
+        o = w.opts
+        for i in range(w.n):
+            wheel = math.floor(w.encoder_wheel_rad[i] / TWO_PI * o.wheel_counts_per_rev)
+            sample.wheel_counts[i] = (wheel + w.wheel_glitch_counts[i]) % modulus
+            pivot = math.floor(w.encoder_pivot_rad[i] / TWO_PI * o.pivot_counts_per_rev)
+            sample.pivot_counts[i] = (pivot + o.pivot_zero_counts[i]) % modulus
+        sample.timestamp_s = w.encoder_time_s
+        sample.sequence = w.encoder_sequence
+
+
+class SimForceTorqueSensor(ForceTorqueSensor):
+    def __init__(self, world: SimWorld) -> None:
+        super().__init__(world.opts.ft_max_age_s)
+        self.world = world
+
+    def _read(self, sample: WrenchSample) -> None:
+        w = self.world
+        v = w.ft_values
+        sample.force_n[0], sample.force_n[1], sample.force_n[2] = v[0], v[1], v[2]
+        sample.torque_nm[0], sample.torque_nm[1], sample.torque_nm[2] = v[3], v[4], v[5]
+        sample.timestamp_s = w.ft_time_s
+        sample.sequence = w.ft_sequence
+        sample.status = 0
+
+
+class SimBrakeAmplifiers(BrakeAmplifiers):
+    def __init__(self, world: SimWorld) -> None:
+        o = world.opts
+        super().__init__(world.n, AmplifierLimits(o.max_current_a, o.safe_current_a))
+        self.world = world
+
+    def _write(self, currents_a: Sequence[float]) -> None:
+        sp = self.world.amp_setpoint_a
+        for i in range(self.brake_count):
+            sp[i] = currents_a[i]
+
+    def _read(self, status: AmplifierStatus) -> None:
+        w = self.world
+        for i in range(self.brake_count):
+            status.current_a[i] = w.physics.coil_current_a[i]
+            status.fault_bits[i] = 1 if w.amp_fault else 0
+        status.timestamp_s = w.time_s
+
+
+def create(params: RobotParameters, options: Mapping[str, Any]) -> RobotIO:
+    """Factory named in :data:`hal.registry.BACKENDS`."""
+    world = SimWorld(params, parse_options(params, options))
+    return RobotIO(backend="sim", clock=SimClock(world), encoders=SimEncoderBank(world),
+                   ft_sensor=SimForceTorqueSensor(world), brakes=SimBrakeAmplifiers(world),
+                   truth=world)
