@@ -302,6 +302,7 @@ class LeastBrakingSolver:
         dual = self._dual(g0, g1, lo, hi, t0, t1, y0, y1, tau)
         iterations = 0
         last_pattern = -1
+        full_step = False
         while iterations < 40:
             iterations += 1
             e0 = -t0
@@ -326,12 +327,16 @@ class LeastBrakingSolver:
                             hdet += minor * minor
             if abs(e0) + abs(e1) <= tol:
                 return iterations
-            if pattern == last_pattern:
-                break              # the active set is found: solve it exactly below
+            if pattern == last_pattern and full_step:
+                break              # a full Newton step kept the active set: it is found
             last_pattern = pattern
-            hdet += reg * (h00 + h11) + reg * reg
-            h00 += reg
-            h11 += reg
+            # With fewer than two independent free brakes the Hessian is singular and the
+            # pure Newton step is unbounded along its null direction; a Levenberg term of
+            # the problem's own scale keeps that step finite for the line search.
+            damp = reg if hdet > 1e-10 * (h00 + h11) * (h00 + h11) else 1e-6 * trace
+            hdet += damp * (h00 + h11) + damp * damp
+            h00 += damp
+            h11 += damp
             p0 = -(h11 * e0 - h01 * e1) / hdet
             p1 = -(h00 * e1 - h01 * e0) / hdet
             slope = e0 * p0 + e1 * p1
@@ -348,6 +353,7 @@ class LeastBrakingSolver:
             if not moved:
                 break              # rounding noise: the active set is as good as it gets
             y0, y1, dual = z0, z1, trial
+            full_step = step == 1.0
             for i in range(n):
                 tau[i] = self.trial[i]
         # exact solve of the free brakes on the dual's active set
