@@ -44,6 +44,7 @@ class AvoidLawConfig:
     gain: float = 8.0
     stop_rule: bool = True
     stop_clearance_m: float = 0.05
+    brake_lag_s: float = 0.05      # command → torque, for the stop rule's stopping distance
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,7 @@ class ControllerConfig:
     start_threshold_rad_s: float = 0.2
     stop_threshold_rad_s: float = 0.1
     regularisation: float = 0.0
+    allocation_weight: tuple[float, float] | None = None     # W diagonal; None = M⁻¹
     handle_m: tuple[float, float] = (-0.3, 0.0)
     ft_mount_yaw_rad: float = 0.0
     ft_bias: tuple[float, ...] = (0.0,) * 6
@@ -139,6 +141,7 @@ def parse_scenario(document: dict[str, Any], source: str = "<table>") -> Scenari
         gain=a.number("gain", da.gain, low=0.0),
         stop_rule=a.boolean("stop_rule", da.stop_rule),
         stop_clearance_m=a.number("stop_clearance_m", da.stop_clearance_m, low=0.0),
+        brake_lag_s=a.number("brake_lag_s", da.brake_lag_s, low=0.0, high=1.0),
     )
     a.done()
     zero = c._get("pivot_zero_counts", [0] * n)
@@ -162,6 +165,8 @@ def parse_scenario(document: dict[str, Any], source: str = "<table>") -> Scenari
         start_threshold_rad_s=start_threshold,
         stop_threshold_rad_s=stop_threshold,
         regularisation=c.number("regularisation", 0.0, low=0.0),
+        allocation_weight=(c.vector("allocation_weight", 2) if c.has("allocation_weight")
+                           else None),
         handle_m=c.vector("handle_m", 2, d.handle_m),
         ft_mount_yaw_rad=math.radians(c.number("ft_mount_yaw_deg", 0.0, low=-360.0, high=360.0)),
         ft_bias=c.vector("ft_bias", 6, d.ft_bias),

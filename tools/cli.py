@@ -5,7 +5,8 @@ Subcommands:
 * ``casterbrake params [FILE]`` — validate a robot file (default: the shipped paper robot)
   and print its parameters, marking those that are assumptions;
 * ``casterbrake allocate`` — one brake allocation for a given caster state and desired
-  wrench: the torques, the achieved wrench, the person's share, the feasible set's corners.
+  wrench: the torques, the achieved wrench, the person's share, the feasible set's corners;
+* ``casterbrake sim`` — run a scenario on the simulated robot (:mod:`tools.sim`).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import math
 import sys
 from importlib import metadata
 
+from hal.errors import HalError
 from control import (BrakeAllocator, MotionClassifier, ParameterError, flag_names, force_map,
                      load_parameters, motion_type, paper_robot)
 
@@ -111,6 +113,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="λ of the allocation objective (0 = least-braking limit)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=_cmd_allocate)
+
+    p = sub.add_parser("sim", help="run the controller on the simulated robot (faster than real time)",
+                       description="Run a scenario on the simulated robot; writes metrics, "
+                                   "telemetry and figures.")
+    from . import sim as sim_tool
+    sim_tool.add_arguments(p)
+    p.set_defaults(func=sim_tool.main)
     return parser
 
 
@@ -119,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except ParameterError as exc:
+    except (ParameterError, HalError) as exc:
         print(f"casterbrake: error: {exc}", file=sys.stderr)
         return 2
 

@@ -86,7 +86,7 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
         current_lag_s=b.number("current_lag_s", 0.005, low=0.0),
         torque_lag_s=b.number("torque_lag_s", 0.03, low=0.0),
         hysteresis_nm=b.number("hysteresis_nm", 0.0, low=0.0),
-        rest_band_rad_s=b.number("rest_band_rad_s", 0.02, positive=True),
+        rest_band_rad_s=b.number("rest_band_rad_s", 0.005, positive=True),
     )
     b.done()
     e = t.table("encoders", {})
@@ -200,8 +200,10 @@ class SimWorld:
         self.amp_fault = False
         self.person_wrench = (0.0, 0.0, 0.0)
         self.at_goal = False
+        self.goal_reached = False          # latched: the person reached the goal once
         self.collided = False
-        self.min_clearance_m = math.inf
+        self.min_clearance_m = math.inf     # over the whole run
+        self.min_clearance_now_m = math.inf
         self._glitch_next = 0
         self.wheel_glitch_counts = [0] * n
         # sensor snapshots for latency: (time, wheel angles, pivot angles)
@@ -239,6 +241,8 @@ class SimWorld:
             fx, fy, mz, self.at_goal = o.person.wrench(
                 t, ph.speed_m_s, ph.turn_rate_rad_s, (wx, wy), ph.heading_rad)
             self.person_wrench = (fx, fy, mz)
+            if self.at_goal:
+                self.goal_reached = True
             command = (0.0,) * self.n if self.amp_fault else self.amp_setpoint_a
             ph.step(self.dt, command, fx, fy, mz, hx, hy)
             self.step_index += 1
@@ -249,14 +253,18 @@ class SimWorld:
         self._sample_encoders()
 
     def _check_collision(self) -> None:
+        now = math.inf
         for obstacle in self.opts.obstacles:
             c = rectangle_clearance(self.physics, self.opts.footprint_m, obstacle)
+            if c < now:
+                now = c
             if c < self.min_clearance_m:
                 self.min_clearance_m = c
             if c <= 0.0:
                 self.collided = True
                 self.physics.speed_m_s = 0.0
                 self.physics.turn_rate_rad_s = 0.0
+        self.min_clearance_now_m = now
 
     # ------------------------------------------------------------- sensors
     def _sample_encoders(self) -> None:
