@@ -81,6 +81,7 @@ def potential_force(
     obstacles: Sequence[Sequence[float]],
     influence_m: float,
     gain: float,
+    inflation_m: float = 0.0,
 ) -> tuple[float, float]:
     """``F = −∇U`` at ``point_m`` (world), summed over circular obstacles (eq. 25–26).
 
@@ -90,6 +91,8 @@ def potential_force(
     Summing per-obstacle potentials (rather than taking only the nearest) keeps F continuous
     where two obstacles are equally near; with one obstacle within ρ0 the two agree.
     Inside an obstacle's centre the direction is undefined and that obstacle adds nothing.
+    ``inflation_m`` grows every obstacle by that much (a configuration-space margin for the
+    robot's body, which trails P; 0 = the paper's ρ).
     """
     px, py = point_m[0], point_m[1]
     fx = fy = 0.0
@@ -97,7 +100,7 @@ def potential_force(
     for ox, oy, radius in obstacles:
         dx, dy = px - ox, py - oy
         centre_distance = math.hypot(dx, dy)
-        rho = centre_distance - radius
+        rho = centre_distance - radius - inflation_m
         if rho > influence_m or centre_distance == 0.0:
             continue
         magnitude = scale * math.sin(math.pi * max(rho, 0.0) / influence_m)
@@ -149,3 +152,43 @@ def footprint_clearance(
         if d < best:
             best = d
     return best
+
+
+def footprint_potential_wrench(
+    pose: Sequence[float],
+    footprint_m: Sequence[float],
+    obstacles: Sequence[Sequence[float]],
+    influence_m: float,
+    gain: float,
+    rigid_wheel_m: Sequence[float],
+) -> tuple[float, float]:
+    """The potential of eq. (24)–(26) applied at the footprint's nearest point to each
+    obstacle instead of only at P, as a desired wrench ``F_d = (f, n)`` about the rigid wheel.
+
+    Our extension, not the paper's: with P alone the robot, which turns about its rigid
+    wheel, swings its rear into an obstacle it is steering past. Here ``ρ`` is the footprint's
+    clearance (as the stop rule's) and the force acts where the body is nearest, so its moment
+    ``(p − w) × F`` turns that part of the body away. For P itself, ``p − w = R·e_x`` and this
+    is exactly ``virtual_force_to_wrench``.
+    """
+    x, y, alpha = pose[0], pose[1], pose[2]
+    c, s = math.cos(alpha), math.sin(alpha)
+    x0, x1, y0, y1 = footprint_m[0], footprint_m[1], footprint_m[2], footprint_m[3]
+    wx, wy = rigid_wheel_m[0], rigid_wheel_m[1]
+    scale = gain * math.pi / influence_m
+    force = moment = 0.0
+    for ox, oy, radius in obstacles:
+        dx, dy = ox - x, oy - y
+        bx, by = c * dx + s * dy, -s * dx + c * dy          # obstacle centre, body frame
+        px = x0 if bx < x0 else (x1 if bx > x1 else bx)     # nearest footprint point
+        py = y0 if by < y0 else (y1 if by > y1 else by)
+        ex, ey = px - bx, py - by                            # from the centre to that point
+        distance = math.hypot(ex, ey)
+        rho = distance - radius
+        if rho > influence_m or distance == 0.0:
+            continue
+        magnitude = scale * math.sin(math.pi * max(rho, 0.0) / influence_m)
+        fx, fy = magnitude * ex / distance, magnitude * ey / distance   # body frame
+        force += fx
+        moment += (px - wx) * fy - (py - wy) * fx
+    return (force, moment)

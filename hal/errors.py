@@ -32,7 +32,9 @@ class ConfigurationError(HalError):
     def __init__(self, device: str, field: str, value: object, reason: str) -> None:
         self.field = field
         self.value = value
-        super().__init__(device, f"{field} = {value!r}: {reason}")
+        self.reason = reason
+        shown = f"{field}: {reason}" if value is None else f"{field} = {value!r}: {reason}"
+        super().__init__(device, shown)
 
 
 class LifecycleError(HalError):

@@ -25,7 +25,7 @@ import numpy as np
 from control import RobotParameters, force_map
 from control.brakes import feasible_box
 from control.laws import path_reference
-from firmware_py.config import ScenarioConfig, load_scenario
+from firmware_py.config import ScenarioConfig, parse_scenario
 from firmware_py.controller import MODE_FAULT, MODE_STOPPING, Controller
 from hal.registry import create_io
 
@@ -399,6 +399,8 @@ def add_arguments(p) -> None:
     p.add_argument("--config", default=None,
                    help="robot TOML file ([robot] table) to use instead of the scenario's robot")
     p.add_argument("--seed", type=int, default=None, help="override the simulation seed")
+    p.add_argument("--set", action="append", metavar="TABLE.KEY=VALUE",
+                   help="override one scenario value, e.g. controller.avoid.gain=8 (repeatable)")
     p.add_argument("--out", default=None, help="output folder (default out/<scenario>)")
     p.add_argument("--format", choices=("csv", "npz"), default="csv", help="telemetry format")
     p.add_argument("--no-brakes", action="store_true",
@@ -408,34 +410,63 @@ def add_arguments(p) -> None:
 
 
 def prepare(args) -> ScenarioConfig:
-    scenario = load_scenario(args.scenario)
+    """The scenario the arguments ask for: the file, then ``--config``, ``--set``, ``--seed``
+    and ``--no-brakes`` applied, validated as one document."""
+    document, source = scenario_document(args.scenario)
     if args.config is not None:
         from control import load_parameters
-        params = load_parameters(args.config)
-        from firmware_py.config import parse_scenario
-        import tomllib
-        document = _scenario_document(args.scenario)
-        document["robot"] = params.to_table()
-        scenario = parse_scenario(document, scenario.source)
+        document["robot"] = load_parameters(args.config).to_table()
+    for assignment in args.set or []:
+        apply_setting(document, assignment)
     if args.seed is not None:
-        options = dict(scenario.backend_options)
-        options["seed"] = args.seed
-        scenario = dataclasses.replace(scenario, backend_options=options)
+        document.setdefault("sim", {})["seed"] = args.seed
     if args.no_brakes:
-        scenario = dataclasses.replace(
-            scenario, controller=dataclasses.replace(scenario.controller, brakes_enabled=False))
-    return scenario
+        document.setdefault("controller", {})["brakes_enabled"] = False
+    return parse_scenario(document, source)
 
 
-def _scenario_document(name: str) -> dict:
+def scenario_document(name: str) -> tuple[dict, str]:
+    """The parsed TOML of a shipped scenario or a file (errors name the file)."""
     import tomllib
     from importlib import resources
     from firmware_py.config import SHIPPED_SCENARIOS
+    from hal.errors import ConfigurationError
     if name in SHIPPED_SCENARIOS:
         text = resources.files("firmware_py").joinpath(f"scenarios/{name}.toml").read_text("utf-8")
+        source = f"shipped:{name}"
     else:
-        text = Path(name).read_text("utf-8")
-    return tomllib.loads(text)
+        try:
+            text = Path(name).read_text("utf-8")
+        except OSError as exc:
+            raise ConfigurationError("config", name, None,
+                                     f"cannot read scenario ({exc.strerror}); shipped: "
+                                     f"{', '.join(SHIPPED_SCENARIOS)}") from None
+        source = name
+    try:
+        return tomllib.loads(text), source
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigurationError("config", source, None, f"not valid TOML: {exc}") from None
+
+
+def apply_setting(document: dict, assignment: str) -> None:
+    """``--set table.key=value``: the value is read as TOML (numbers, true/false, "strings",
+    [lists]); a bare word is taken as a string."""
+    import tomllib
+    from hal.errors import ConfigurationError
+    key, sep, raw = assignment.partition("=")
+    if not sep or not key.strip():
+        raise ConfigurationError("config", "--set", assignment, "must be table.key=value")
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    parts = key.strip().split(".")
+    node = document
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise ConfigurationError("config", "--set", assignment, f"{part} is not a table")
+    node[parts[-1]] = value
 
 
 def main(args) -> int:

@@ -186,11 +186,13 @@ class RobotPhysics:
             phi = self.pivot_angle_rad[i]
             c, s = math.cos(phi), math.sin(phi)
             vx, vy = self.pivot_velocity(i, u_new, wz_new)
-            omega = (c * vx + s * vy) / self.r
             swivel = (c * vy - s * vx) / self.s - wz_new
-            self.pivot_angle_rad[i] = phi + swivel * dt
+            phi += swivel * dt
+            self.pivot_angle_rad[i] = phi
+            # the wheel rate of the new state (new velocities, new pivot angle)
+            omega = (math.cos(phi) * vx + math.sin(phi) * vy) / self.r
             self.wheel_angle_rad[i] += 0.5 * (omega + self.wheel_rate_rad_s[i]) * dt
-            self.work_j -= self.brake_torque_nm[i] * omega * dt
+            self.work_j -= self.brake_torque_nm[i] * 0.5 * (omega + self.wheel_rate_rad_s[i]) * dt
             self.wheel_rate_rad_s[i] = omega
 
     def _integrate_pose(self, u: float, wz: float, dt: float) -> None:

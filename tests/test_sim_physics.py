@@ -1,0 +1,210 @@
+"""The simulated robot: physics checked against first principles and against the control
+core's independent kinematics, brakes as powder brakes, sensors as sensors."""
+
+from __future__ import annotations
+
+import math
+import statistics
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from control import caster_rates_from_twist, paper_robot
+from hal.registry import create_io
+from hal.sim.physics import BrakeTruth, RobotPhysics
+
+from conftest import finite
+
+
+def _brakes(**changes) -> BrakeTruth:
+    base = dict(residual_torque_nm=0.04, gain_nm_per_a=3.92, max_torque_nm=2.0,
+                current_lag_s=0.005, torque_lag_s=0.03, hysteresis_nm=0.0, rest_band_rad_s=0.005)
+    base.update(changes)
+    return BrakeTruth(**base)
+
+
+def _push(ph: RobotPhysics, seconds: float, force: float, currents=(0.0, 0.0), moment=0.0,
+          dt=0.0005, each=None):
+    for _ in range(int(round(seconds / dt))):
+        ph.step(dt, currents, force, 0.0, moment, -0.3, 0.0)
+        if each:
+            each(ph)
+
+
+@settings(max_examples=60)
+@given(st.lists(st.floats(0.0, 0.5, **finite), min_size=2, max_size=2),
+       st.floats(-40.0, 40.0, **finite), st.floats(-3.0, 3.0, **finite),
+       st.floats(-1.0, 1.0, **finite))
+def test_brakes_only_ever_resist(currents, force, moment, start_speed):
+    """Whatever the currents and the push: the true brake torque opposes each wheel's
+    rotation (eq. 7 holds physically), never exceeds τ_max, and the brakes only take energy."""
+    ph = RobotPhysics(paper_robot(), _brakes())
+    ph.speed_m_s = start_speed
+
+    def check(p):
+        for tau, omega in zip(p.brake_torque_nm, p.wheel_rate_rad_s):
+            assert abs(tau) <= 2.0 + 1e-12
+    _push(ph, 0.5, force, currents, moment, each=check)
+    for i in range(2):
+        # the torque of the last step was computed at the step's start rate; sign check there
+        assert ph.work_j >= -1e-9
+    # torque sign against the rate at which it was evaluated
+    ph2 = RobotPhysics(paper_robot(), _brakes())
+    ph2.speed_m_s = start_speed
+    for _ in range(200):
+        rates = list(ph2.wheel_rate_rad_s)
+        ph2.step(0.0005, currents, force, 0.0, moment, -0.3, 0.0)
+        for tau, omega in zip(ph2.brake_torque_nm, rates):
+            assert tau * omega <= 1e-15
+
+
+def test_sim_kinematics_agree_with_the_control_core():
+    """Two independent implementations: the simulator's caster rates for its true twist equal
+    the control core's inverse kinematics (rolling without slip, eq. 1–6 corrected)."""
+    params = paper_robot()
+    ph = RobotPhysics(params, _brakes(), pivot_angles_rad=(0.4, -0.3))
+    ph.speed_m_s = 0.6
+    ph.turn_rate_rad_s = 0.5
+    for _ in range(40):
+        phis = list(ph.pivot_angle_rad)
+        ph.step(0.0005, (0.05, 0.2), 10.0, 0.0, 1.0, -0.3, 0.0)
+        twist = ph.origin_velocity()
+        wheel, pivot = [0.0, 0.0], [0.0, 0.0]
+        caster_rates_from_twist(params, twist, list(ph.pivot_angle_rad), wheel, pivot)
+        assert wheel == pytest.approx(ph.wheel_rate_rad_s, rel=1e-9, abs=1e-12)
+        # the pivot moved by its rate over the step (explicit integration, first order)
+        caster_rates_from_twist(params, twist, phis, wheel, pivot)
+        for i in range(2):
+            assert ph.pivot_angle_rad[i] - phis[i] == pytest.approx(pivot[i] * 0.0005, rel=1e-9)
+
+
+def test_trailing_casters_align_with_the_motion():
+    ph = RobotPhysics(paper_robot(), _brakes(), pivot_angles_rad=(math.pi / 2, -2.0))
+    ph.speed_m_s = 0.5
+    _push(ph, 3.0, 5.0)
+    for phi in ph.pivot_angle_rad:
+        assert math.remainder(phi, 2 * math.pi) == pytest.approx(0.0, abs=math.radians(1.0))
+
+
+def test_rigid_wheel_never_slips_sideways():
+    params = paper_robot()
+    ph = RobotPhysics(params, _brakes(), pivot_angles_rad=(0.3, 0.2))
+    ph.speed_m_s = 0.5
+    ph.turn_rate_rad_s = 0.4
+    for _ in range(400):
+        before = ph.point_world(*params.rigid_wheel_m)
+        heading = ph.heading_rad
+        ph.step(0.0005, (0.3, 0.0), 20.0, 0.0, 0.0, -0.3, 0.0)
+        after = ph.point_world(*params.rigid_wheel_m)
+        dx, dy = after[0] - before[0], after[1] - before[1]
+        # displacement along the mean heading over the step, nothing across it
+        mean = 0.5 * (heading + ph.heading_rad)
+        assert abs(-math.sin(mean) * dx + math.cos(mean) * dy) < 1e-9
+
+
+def test_free_rolling_keeps_its_momentum():
+    """No brakes (zero residual), no damping, no push: speed and turn rate are constant."""
+    t = paper_robot().to_table()
+    t.update(damping_n_s_per_m=0.0, damping_n_m_s_per_rad=0.0)
+    from control import RobotParameters
+    ph = RobotPhysics(RobotParameters.from_table(t), _brakes(residual_torque_nm=0.0))
+    ph.speed_m_s = 0.7
+    ph.turn_rate_rad_s = 0.2
+    _push(ph, 2.0, 0.0)
+    assert ph.speed_m_s == pytest.approx(0.7, abs=1e-12)
+    assert ph.turn_rate_rad_s == pytest.approx(0.2, abs=1e-12)
+
+
+def test_brake_torque_lags_the_current():
+    """Current step at t = 0: torque reaches 63 % of its rise after about the two lags."""
+    ph = RobotPhysics(paper_robot(), _brakes(current_lag_s=0.005, torque_lag_s=0.03))
+    ph.speed_m_s = 0.5
+    dt = 0.0005
+    times, torque = [], []
+    for k in range(400):
+        ph.step(dt, (0.5, 0.5), 60.0, 0.0, 0.0, -0.3, 0.0)
+        times.append((k + 1) * dt)
+        torque.append(ph.torque_magnitude_nm[0])
+    target = 0.04 + 0.63 * (2.0 - 0.04)
+    t63 = next(t for t, q in zip(times, torque) if q >= target)
+    assert 0.030 <= t63 <= 0.040          # two first-order lags in series: ≈ 0.035 s
+    assert torque[-1] == pytest.approx(2.0, rel=2e-3)
+
+
+def test_residual_torque_saturation_and_hysteresis():
+    ph = RobotPhysics(paper_robot(), _brakes(torque_lag_s=0.0, current_lag_s=0.0, hysteresis_nm=0.2))
+    ph.speed_m_s = 0.5
+    ph.step(0.0005, (0.0, 5.0), 40.0, 0.0, 0.0, -0.3, 0.0)
+    assert ph.torque_magnitude_nm[0] == pytest.approx(0.04)          # residual at 0 A
+    assert ph.torque_magnitude_nm[1] == pytest.approx(2.0 - 0.1)     # saturated, less play
+    rising = []
+    for c in (0.1, 0.2, 0.3):
+        ph.step(0.0005, (c, 0.0), 40.0, 0.0, 0.0, -0.3, 0.0)
+        rising.append(ph.torque_magnitude_nm[0])
+    falling = []
+    for c in (0.3, 0.2, 0.1):
+        ph.step(0.0005, (c, 0.0), 40.0, 0.0, 0.0, -0.3, 0.0)
+        falling.append(ph.torque_magnitude_nm[0])
+    assert falling[1] - rising[1] == pytest.approx(0.2, abs=1e-9)    # the two branches
+
+
+def test_brakes_hold_the_robot_still():
+    """At rest with both brakes at τ_max, a 40 N push (below their 80 N) moves it < 1 mm."""
+    ph = RobotPhysics(paper_robot(), _brakes(current_lag_s=0.0, torque_lag_s=0.0))
+    _push(ph, 5.0, 40.0, currents=(0.5, 0.5))
+    assert abs(ph.x_m) < 1e-3
+    assert abs(ph.speed_m_s) < 1e-3
+
+
+def test_encoders_quantise_and_wrap():
+    io = create_io("sim", paper_robot(), {"encoders": {"counter_bits": 12,
+                                                         "wheel_counts_per_rev": 4096},
+                                          "start_pivot_deg": [0.0, 0.0]})
+    io.configure()
+    io.activate()
+    io.brakes.write([0.0, 0.0])                  # activation leaves the safe hold on
+    world = io.truth
+    world.physics.speed_m_s = 1.0                 # free-rolls ~ 1 m: ~3 wheel turns
+    seen = []
+    for k in range(1, 1001):
+        io.clock.sleep_until(k * 0.001)
+        seen.append(io.encoders.read(io.clock.now()).wheel_counts[0])
+    assert max(seen) < 4096 and min(seen) >= 0
+    assert any(b < a for a, b in zip(seen, seen[1:]))             # it wrapped
+    angle = world.physics.wheel_angle_rad[0]
+    assert seen[-1] == math.floor(angle / (2 * math.pi) * 4096) % 4096
+
+
+def test_ft_sensor_rate_mounting_bias_and_noise():
+    io = create_io("sim", paper_robot(), {
+        "ft": {"rate_hz": 500.0, "mount_yaw_deg": 90.0, "bias": [1.0, -2.0, 0.5, 0, 0, 0.1],
+               "noise_force_n": 0.2},
+        "person": {"start_delay_s": 0.0, "ramp_s": 0.0}, "seed": 7})
+    io.configure()
+    io.activate()
+    samples = []
+    for k in range(1, 2001):
+        io.clock.sleep_until(k * 0.001)
+        s = io.ft_sensor.read(io.clock.now())
+        samples.append((s.sequence, s.force_n[0], s.force_n[1], s.torque_nm[2]))
+    assert samples[-1][0] - samples[0][0] == pytest.approx(999, abs=1)     # 500 Hz over 2 s
+    fx_true = io.truth.person_wrench[0]
+    # sensor yawed +90°: the robot's x force appears on the sensor's −y axis
+    ys = [s[2] for s in samples[-200:]]
+    assert statistics.mean(ys) == pytest.approx(-fx_true - 2.0, abs=0.1)
+    assert statistics.stdev(s[1] for s in samples[-200:]) == pytest.approx(0.2, rel=0.25)
+
+
+def test_same_seed_same_run_different_seed_different_noise():
+    def run(seed):
+        io = create_io("sim", paper_robot(), {"seed": seed, "ft": {"noise_force_n": 0.3}})
+        io.configure()
+        io.activate()
+        out = []
+        for k in range(1, 101):
+            io.clock.sleep_until(k * 0.001)
+            out.append(io.ft_sensor.read(io.clock.now()).force_n[0])
+        return out
+    assert run(3) == run(3)
+    assert run(3) != run(4)
