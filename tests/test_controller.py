@@ -1,0 +1,163 @@
+"""The controller's step() through the HAL on the sim backend: estimation from encoder
+counts only, the wrench from the F/T sensor, allocation to currents, and the fault path."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+
+from control import paper_robot
+from firmware_py.config import ControllerConfig, load_scenario, parse_scenario
+from firmware_py.controller import MODE_FAULT, MODE_STOPPING, Controller
+from hal.errors import ConfigurationError, CorruptData, DeviceFault, DeviceTimeout, StaleSample
+from hal.registry import create_io
+
+
+def _setup(options=None, **config):
+    params = paper_robot()
+    io = create_io("sim", params, options or {})
+    io.configure()
+    io.activate()
+    cfg = dataclasses.replace(ControllerConfig(), start_pose=tuple(
+        (options or {}).get("start_pose", (0.0, 0.0, 0.0))), **config)
+    return io, Controller(params, io, cfg)
+
+
+def _run(io, controller, seconds, period=0.001, each=None):
+    steps = int(round(seconds / period))
+    start = round(io.clock.now() / period)
+    rep = None
+    for k in range(steps):
+        rep = controller.step()
+        if each:
+            each(rep)
+        io.clock.sleep_until((start + k + 1) * period)
+    return rep
+
+
+def test_pose_comes_from_odometry_not_from_the_simulator():
+    io, ctl = _setup({"person": {"behaviour": "goal", "goal_m": [3.0, 1.0]}})
+    _run(io, ctl, 4.0)
+    ph = io.truth.physics
+    rep = ctl.report
+    assert math.dist(rep.pose[:2], (ph.x_m, ph.y_m)) < 0.01       # odometry tracks truth
+    # teleport the simulated robot: the counts do not change, so the estimate must not
+    ph.x_m += 1.0
+    ph.y_m -= 2.0
+    before = list(rep.pose)
+    _run(io, ctl, 0.002)
+    assert math.dist(rep.pose[:2], before[:2]) < 0.01
+
+
+def test_counter_wrap_does_not_disturb_odometry():
+    io, ctl = _setup({"encoders": {"counter_bits": 12, "wheel_counts_per_rev": 4096,
+                                   "pivot_counts_per_rev": 4096}})
+    _run(io, ctl, 6.0)
+    ph = io.truth.physics
+    assert ph.x_m > 2.0                                   # ~3 m: many wraps of 4096
+    assert math.dist(ctl.report.pose[:2], (ph.x_m, ph.y_m)) < 0.02
+
+
+def test_pivot_zero_offset_is_applied():
+    io, ctl = _setup({"encoders": {"pivot_zero_counts": [1234, -77]}},
+                     pivot_zero_counts=(1234, -77))
+    _run(io, ctl, 1.0)
+    for est, true in zip(ctl.report.pivot_angle_rad, io.truth.physics.pivot_angle_rad):
+        assert est == pytest.approx(math.remainder(true, 2 * math.pi), abs=1e-3)
+
+
+def test_human_wrench_from_a_yawed_biased_sensor():
+    bias = (1.0, -2.0, 0.0, 0.0, 0.0, 0.3)
+    io, ctl = _setup({"ft": {"mount_yaw_deg": 30.0, "bias": list(bias), "noise_force_n": 0.0,
+                             "noise_torque_nm": 0.0}, "handle_m": [-0.3, 0.1]},
+                     ft_mount_yaw_rad=math.radians(30.0), ft_bias=bias, handle_m=(-0.3, 0.1))
+    _run(io, ctl, 1.5)
+    fx, fy, mz = io.truth.person_wrench
+    rep = ctl.report
+    # the sample is up to one sensor period old while the person's force keeps changing
+    assert rep.human_force_n == pytest.approx(fx, abs=0.05)
+    wx, wy = paper_robot().rigid_wheel_m
+    assert rep.human_moment_nm == pytest.approx((-0.3 - wx) * fy - (0.1 - wy) * fx + mz, abs=0.05)
+    assert abs(fx) > 5.0                  # a real push, so a 30° mounting error would show
+
+
+def test_currents_follow_the_allocation_and_brakes_disabled_means_zero():
+    io, ctl = _setup(law="path")
+    _run(io, ctl, 3.0)
+    rep = ctl.report
+    for cmd, i in zip(ctl.allocator.result.command_torque_nm, rep.current_a):
+        assert i == pytest.approx(ctl.curve.current_from_torque(cmd))
+    assert io.truth.amp_setpoint_a == rep.current_a
+    io2, ctl2 = _setup(law="path", brakes_enabled=False)
+    _run(io2, ctl2, 3.0)
+    assert io2.truth.amp_setpoint_a == [0.0, 0.0]
+
+
+@pytest.mark.parametrize("faults, error", [
+    ({"ft_dropout": [[1.0, 5.0]]}, StaleSample),
+    ({"encoder_dropout": [[1.0, 5.0]]}, DeviceTimeout),
+    ({"ft_nan": [[1.0, 5.0]]}, CorruptData),
+    ({"amplifier_fault": [[1.0, 5.0]]}, DeviceFault),
+])
+def test_faults_put_the_brakes_in_the_safe_hold(faults, error):
+    io, ctl = _setup({"faults": faults, "amplifiers": {"safe_current_a": 0.4}})
+    first_fault = []
+
+    def watch(rep):
+        if rep.mode == MODE_FAULT and not first_fault:
+            first_fault.append(rep.time_s)
+    _run(io, ctl, 1.5, each=watch)
+    rep = ctl.report
+    assert rep.mode == MODE_FAULT and isinstance(rep.fault, error)
+    # detected within the sensor's age limit (+ a cycle) of the fault's start
+    assert first_fault[0] - 1.0 <= 0.0075
+    assert io.truth.amp_setpoint_a == [0.4, 0.4]
+    # the fault latches until reset; reset re-reads the encoders as the new reference
+    _run(io, ctl, 0.5)
+    assert ctl.report.mode == MODE_FAULT
+
+
+def test_reset_after_fault_resumes_without_a_jump():
+    io, ctl = _setup({"faults": {"ft_dropout": [[1.0, 1.2]]}})
+    _run(io, ctl, 1.5)
+    assert ctl.report.mode == MODE_FAULT
+    pose = list(ctl.report.pose)
+    ctl.reset(tuple(pose))
+    _run(io, ctl, 0.01)
+    assert ctl.report.mode != MODE_FAULT
+    assert math.dist(ctl.report.pose[:2], pose[:2]) < 0.02
+
+
+def test_stop_rule_latches_and_holds():
+    sc = load_scenario("avoid_dead_ahead")
+    io = create_io("sim", sc.params, sc.backend_options)
+    io.configure()
+    io.activate()
+    ctl = Controller(sc.params, io, sc.controller)
+    _run(io, ctl, 12.0)
+    assert ctl.report.mode == MODE_STOPPING
+    assert not io.truth.collided
+    assert abs(io.truth.physics.speed_m_s) < 0.01
+    top = ctl.curve.current_from_torque(sc.params.brake_max_torque_nm)
+    assert io.truth.amp_setpoint_a == [top, top]
+
+
+def test_scenario_validation_names_fields():
+    base = {"scenario": {"name": "x", "duration_s": 1.0, "law": "path"}}
+    parse_scenario(base)
+    cases = [
+        ({"scenario": {"name": "x", "duration_s": -1.0}}, "scenario.duration_s"),
+        ({"scenario": {"name": "x", "duration_s": 1.0, "law": "fly"}}, "scenario.law"),
+        ({**base, "controller": {"path": {"kp_n_per_m": "high"}}}, "controller.path.kp_n_per_m"),
+        ({**base, "controller": {"rate_hz": 1.0}}, "controller.rate_hz"),
+        ({**base, "world": {"obstacles": [[1, 2]]}}, "world.obstacles[0]"),
+        ({**base, "robot": {"wheel_radius_m": 1}}, "robot.brake_max_torque_nm"),
+        ({**base, "extra": {}}, "extra"),
+        ({**base, "sim": {"person": {"max_force_n": -1}}}, "sim.person.max_force_n"),
+    ]
+    for document, field in cases:
+        with pytest.raises(ConfigurationError) as info:
+            parse_scenario(document)
+        assert info.value.field == field, document

@@ -1,0 +1,116 @@
+"""The paper's two experiments on the simulated robot, with the issue's acceptance figures,
+and the `casterbrake sim` command end to end."""
+
+from __future__ import annotations
+
+import json
+import types
+
+import pytest
+
+from tools.cli import main as cli_main
+from tools.sim import prepare, run_scenario
+
+REQUIRED_KEYS = {"scenario", "duration_s", "wall_s", "realtime_factor", "lateral_rms_m",
+                 "lateral_max_m", "min_clearance_m", "collided", "reached_goal",
+                 "constraint_violations", "infeasible_fraction", "mean_operator_force_n"}
+
+
+def _run(scenario, *sets, no_brakes=False):
+    args = types.SimpleNamespace(scenario=scenario, config=None, seed=None,
+                                 set=list(sets), no_brakes=no_brakes)
+    return run_scenario(prepare(args)).metrics
+
+
+@pytest.fixture(scope="module")
+def path_runs():
+    return _run("path"), _run("path", no_brakes=True)
+
+
+@pytest.fixture(scope="module")
+def avoid_runs():
+    return _run("avoid"), _run("avoid", no_brakes=True)
+
+
+def test_path_tracking_with_brakes_only(path_runs):
+    braked, free = path_runs
+    assert braked["lateral_rms_m"] <= 0.03
+    assert braked["lateral_max_m"] <= 0.08
+    assert braked["constraint_violations"] == 0
+    assert not braked["collided"]
+    # without the brakes the same push goes straight on and misses the path by far
+    assert free["lateral_rms_m"] >= 5 * braked["lateral_rms_m"]
+    assert free["lateral_max_m"] >= 0.4
+
+
+def test_path_metrics_keys_and_speed(path_runs):
+    braked, _ = path_runs
+    assert REQUIRED_KEYS <= set(braked)
+    assert braked["duration_s"] == pytest.approx(20.0)
+    assert braked["odometry_error_m"] < 0.05
+
+
+def test_avoidance_reaches_the_goal_clear_of_every_obstacle(avoid_runs):
+    braked, free = avoid_runs
+    assert not braked["collided"]
+    assert braked["min_clearance_m"] >= 0.1
+    assert braked["reached_goal"]
+    assert braked["constraint_violations"] == 0
+    # the same person with the brakes disabled walks straight into obstacle A
+    assert free["collided"]
+
+
+def test_paper_gain_is_too_weak_here():
+    """k = 8 (the paper's) without inflation: the stop rule has to end the run short of the
+    goal (README documents this with a figure)."""
+    m = _run("avoid", "controller.avoid.gain=8.0", "controller.avoid.inflation_m=0.0")
+    assert not m["collided"]
+    assert not m["reached_goal"]
+    assert m["stopped_by_stop_rule"]
+
+
+def test_dead_ahead_ends_stopped_not_collided():
+    stopped = _run("avoid_dead_ahead")
+    assert stopped["ended_by"] == "stopped"
+    assert not stopped["collided"]
+    assert stopped["min_clearance_m"] >= 0.05
+    assert stopped["constraint_violations"] == 0
+    unguarded = _run("avoid_dead_ahead", "controller.avoid.stop_rule=false")
+    assert unguarded["collided"]
+
+
+def test_cli_writes_metrics_telemetry_and_figures(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert cli_main(["sim", "--scenario", "path", "--out", str(out), "--json",
+                     "--set", "scenario.duration_s=3.0"]) == 0
+    metrics = json.loads(capsys.readouterr().out)
+    assert REQUIRED_KEYS <= set(metrics)
+    assert json.loads((out / "metrics.json").read_text()) == metrics
+    header = (out / "telemetry.csv").read_text().splitlines()[0].split(",")
+    for column in ("t_s", "x_m", "pivot_rad_0", "wheel_rate_rad_s_1", "human_force_n",
+                   "desired_force_n", "achieved_moment_nm", "brake_torque_nm_0", "current_a_1",
+                   "motion_sign_0", "flags", "mode"):
+        assert column in header
+    for figure in ("fig11_path.png", "feasible_set.png"):
+        data = (out / figure).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+
+
+def test_cli_npz_and_bad_input(tmp_path, capsys):
+    out = tmp_path / "npz"
+    assert cli_main(["sim", "--scenario", "avoid", "--out", str(out), "--format", "npz",
+                     "--no-figures", "--set", "scenario.duration_s=1.0"]) == 0
+    import numpy as np
+    with np.load(out / "telemetry.npz") as z:
+        assert z["data"].shape[1] == len(z["columns"])
+    capsys.readouterr()
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[scenario]\nname = "b"\nduration_s = 5\nlaw = "path"\n'
+                   '[controller.path]\nkp_n_per_m = -3\n')
+    assert cli_main(["sim", "--scenario", str(bad)]) == 2
+    assert "controller.path.kp_n_per_m = -3.0: must be ≥ 0.0" in capsys.readouterr().err
+    bad.write_text("[scenario\n")
+    assert cli_main(["sim", "--scenario", str(bad)]) == 2
+    assert "not valid TOML" in capsys.readouterr().err
+    assert cli_main(["sim", "--scenario", "path", "--set", "nonsense"]) == 2
+    assert "must be table.key=value" in capsys.readouterr().err
