@@ -8,9 +8,9 @@ STAMP  := $(VENV)/.installed
 .PHONY: help setup test bench run clean
 
 help:
-	@echo "make run    set up and show the shipped robot, then a sample allocation"
+	@echo "make run    set up, run the paper's experiments on the simulated robot, print a table"
 	@echo "make test   set up and run the whole test suite"
-	@echo "make bench  allocation benchmark: ours vs lsq_linear, OSQP and naive numpy"
+	@echo "make bench  benchmarks: allocation (ours vs lsq_linear, OSQP, naive numpy), simulation"
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "casterbrake needs Python >= 3.11"'
@@ -26,10 +26,10 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_allocation.py
+	$(PY) benchmarks/bench_sim.py
 
 run: $(STAMP)
-	$(VENV)/bin/casterbrake params
-	$(VENV)/bin/casterbrake allocate --pivot-deg 10 -20 --rate 4 3 --force 5 --moment 2
+	$(VENV)/bin/casterbrake sim --suite
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis

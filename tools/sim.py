@@ -314,8 +314,12 @@ def write_figures(result: RunResult, path: Path, instants: int = 4) -> list[Path
             ax.plot(*goal, "g*", ms=12, label="goal")
         ax.legend(fontsize=7, loc="upper left")
         m = result.metrics
-        ax.set_title(f"(Fig. 14a) {title}\nmin clearance {m['min_clearance_m']} m, collided "
-                     f"{m['collided']}, goal {m['reached_goal']}, ended by {m['ended_by']}",
+        av = sc.controller.avoid
+        law = (f"k = {av.gain:g}, ρ0 = {av.influence_m:g} m, inflation {av.inflation_m:g} m, "
+               f"stop rule {'on' if av.stop_rule else 'off'}; " if sc.controller.law == "avoid"
+               else "")
+        ax.set_title(f"(Fig. 14a) {title}\n{law}min clearance {m['min_clearance_m']} m, "
+                     f"collided {m['collided']}, goal {m['reached_goal']}, ended by {m['ended_by']}",
                      fontsize=9)
         fig.tight_layout()
         target = path / "fig14_avoid.png"
@@ -407,6 +411,9 @@ def add_arguments(p) -> None:
                    help="command zero current (the same run with the brakes disabled)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--json", action="store_true", help="print the metrics JSON to stdout")
+    p.add_argument("--suite", action="store_true",
+                   help="run every shipped scenario, with and without brakes, and print a "
+                        "summary table (what `make run` does); outputs under --out or out/")
 
 
 def prepare(args) -> ScenarioConfig:
@@ -469,7 +476,47 @@ def apply_setting(document: dict, assignment: str) -> None:
     node[parts[-1]] = value
 
 
+SUITE = (("path", False), ("path", True), ("avoid", False), ("avoid", True),
+         ("avoid_dead_ahead", False))
+
+
+def run_suite(args) -> int:
+    root = Path(args.out or "out")
+    rows = []
+    for name, no_brakes in SUITE:
+        sub = type(args)(**{**vars(args), "scenario": name, "no_brakes": no_brakes,
+                            "suite": False})
+        scenario = prepare(sub)
+        out = root / (name + ("_nobrakes" if no_brakes else ""))
+        out.mkdir(parents=True, exist_ok=True)
+        result = run_scenario(scenario)
+        (out / "metrics.json").write_text(json.dumps(result.metrics, indent=2) + "\n")
+        write_telemetry(result, out, args.format)
+        figures = [] if args.no_figures else write_figures(result, out)
+        rows.append((result.metrics, figures))
+    header = (f"{'scenario':18s} {'brakes':6s} {'sim s':>6s} {'wall s':>6s} {'x RT':>5s} "
+              f"{'lat rms':>8s} {'lat max':>8s} {'clear m':>8s} {'collide':>7s} {'goal':>5s} "
+              f"{'ended by':>9s} {'viol':>4s}")
+    print(header)
+    print("-" * len(header))
+    for m, _ in rows:
+        rms = f"{m['lateral_rms_m'] * 100:.1f}cm" if "lateral_rms_m" in m else "-"
+        mx = f"{m['lateral_max_m'] * 100:.1f}cm" if "lateral_max_m" in m else "-"
+        clear = f"{m['min_clearance_m']:.3f}" if m["min_clearance_m"] is not None else "-"
+        print(f"{m['scenario']:18s} {'on' if m['brakes_enabled'] else 'off':6s} "
+              f"{m['duration_s']:6.1f} {m['wall_s']:6.2f} {m['realtime_factor']:5.1f} "
+              f"{rms:>8s} {mx:>8s} {clear:>8s} {str(m['collided']):>7s} "
+              f"{str(m['reached_goal']):>5s} {m['ended_by']:>9s} {m['constraint_violations']:4d}")
+    print(f"\nfigures, metrics and telemetry under {root}/<scenario>/:")
+    for m, figures in rows:
+        for f in figures:
+            print(f"  {f}")
+    return 0
+
+
 def main(args) -> int:
+    if getattr(args, "suite", False):
+        return run_suite(args)
     scenario = prepare(args)
     out = Path(args.out or Path("out") / (scenario.name + ("_nobrakes" if args.no_brakes else "")))
     out.mkdir(parents=True, exist_ok=True)
