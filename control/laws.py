@@ -154,41 +154,23 @@ def footprint_clearance(
     return best
 
 
-def footprint_potential_wrench(
-    pose: Sequence[float],
-    footprint_m: Sequence[float],
-    obstacles: Sequence[Sequence[float]],
-    influence_m: float,
-    gain: float,
-    rigid_wheel_m: Sequence[float],
-) -> tuple[float, float]:
-    """The potential of eq. (24)–(26) applied at the footprint's nearest point to each
-    obstacle instead of only at P, as a desired wrench ``F_d = (f, n)`` about the rigid wheel.
+def stopping_distance(
+    closing_speed_m_s: float,
+    push_n: float,
+    max_brake_force_n: float,
+    mass_kg: float,
+    brake_lag_s: float,
+    min_deceleration_m_s2: float = 0.2,
+) -> float:
+    """Distance the robot closes in on an obstacle before the brakes stop it (m).
 
-    Our extension, not the paper's: with P alone the robot, which turns about its rigid
-    wheel, swings its rear into an obstacle it is steering past. Here ``ρ`` is the footprint's
-    clearance (as the stop rule's) and the force acts where the body is nearest, so its moment
-    ``(p − w) × F`` turns that part of the body away. For P itself, ``p − w = R·e_x`` and this
-    is exactly ``virtual_force_to_wrench``.
+    The stop rule adds this to its clearance: ``v·t_lag`` while the brakes build up, then
+    ``v²/(2a)`` with ``a = (F_brake,max − |F_push|)/m``. If the person out-pushes the brakes,
+    ``a`` is floored at ``min_deceleration_m_s2``, so the rule acts as early as it can. Only
+    the closing speed (how fast the clearance shrinks) counts: passing is not approaching.
     """
-    x, y, alpha = pose[0], pose[1], pose[2]
-    c, s = math.cos(alpha), math.sin(alpha)
-    x0, x1, y0, y1 = footprint_m[0], footprint_m[1], footprint_m[2], footprint_m[3]
-    wx, wy = rigid_wheel_m[0], rigid_wheel_m[1]
-    scale = gain * math.pi / influence_m
-    force = moment = 0.0
-    for ox, oy, radius in obstacles:
-        dx, dy = ox - x, oy - y
-        bx, by = c * dx + s * dy, -s * dx + c * dy          # obstacle centre, body frame
-        px = x0 if bx < x0 else (x1 if bx > x1 else bx)     # nearest footprint point
-        py = y0 if by < y0 else (y1 if by > y1 else by)
-        ex, ey = px - bx, py - by                            # from the centre to that point
-        distance = math.hypot(ex, ey)
-        rho = distance - radius
-        if rho > influence_m or distance == 0.0:
-            continue
-        magnitude = scale * math.sin(math.pi * max(rho, 0.0) / influence_m)
-        fx, fy = magnitude * ex / distance, magnitude * ey / distance   # body frame
-        force += fx
-        moment += (px - wx) * fy - (py - wy) * fx
-    return (force, moment)
+    v = closing_speed_m_s if closing_speed_m_s > 0.0 else 0.0
+    decel = (max_brake_force_n - abs(push_n)) / mass_kg
+    if decel < min_deceleration_m_s2:
+        decel = min_deceleration_m_s2
+    return v * brake_lag_s + v * v / (2.0 * decel)

@@ -42,9 +42,6 @@ class AvoidLawConfig:
 
     influence_m: float = 0.8
     gain: float = 8.0
-    # where the potential acts: "representative" (P, the paper's eq. 24–30) or
-    # "footprint" (the body's nearest point to each obstacle; control.laws)
-    acts_at: str = "representative"
     inflation_m: float = 0.0        # obstacles grown by this for P's potential (0 = paper)
     stop_rule: bool = True
     stop_clearance_m: float = 0.05
@@ -143,7 +140,6 @@ def parse_scenario(document: dict[str, Any], source: str = "<table>") -> Scenari
     avoid = AvoidLawConfig(
         influence_m=a.number("influence_m", da.influence_m, positive=True),
         gain=a.number("gain", da.gain, low=0.0),
-        acts_at=a.string("acts_at", da.acts_at, choices=("representative", "footprint")),
         inflation_m=a.number("inflation_m", da.inflation_m, low=0.0),
         stop_rule=a.boolean("stop_rule", da.stop_rule),
         stop_clearance_m=a.number("stop_clearance_m", da.stop_clearance_m, low=0.0),

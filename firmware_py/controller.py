@@ -31,8 +31,8 @@ import math
 from control import (BrakeAllocator, BrakeCurve, MotionClassifier, Odometry, RobotParameters,
                      twist_from_caster_rates, wrap_angle)
 from control.allocation import CLIPPED
-from control.laws import (footprint_clearance, footprint_potential_wrench, path_force,
-                          path_reference, potential_force, virtual_force_to_wrench)
+from control.laws import (footprint_clearance, path_force, path_reference, potential_force,
+                          stopping_distance, virtual_force_to_wrench)
 from hal.errors import CorruptData, HalError
 from hal.interfaces import RobotIO
 
@@ -254,16 +254,11 @@ class Controller:
             rep.lateral_error_m = py - y_des
             f_world_x, f_world_y = path_force(py, pvy, y_des, y_rate_des, cfg.kp_n_per_m,
                                               cfg.kd_n_s_per_m)
-        elif law == "avoid" and self._avoid.acts_at == "representative":
+        elif law == "avoid":
             cfg = self._avoid
             f_world_x, f_world_y = potential_force((px, py), self._obstacles, cfg.influence_m,
                                                    cfg.gain, cfg.inflation_m)
-        if law == "avoid" and self._avoid.acts_at == "footprint":
-            cfg = self._avoid
-            fd, md = footprint_potential_wrench(pose, self._footprint, self._obstacles,
-                                                cfg.influence_m, cfg.gain, self.params.rigid_wheel_m)
-        else:
-            fd, md = virtual_force_to_wrench((f_world_x, f_world_y), alpha, self._R)
+        fd, md = virtual_force_to_wrench((f_world_x, f_world_y), alpha, self._R)
         rep.desired_force_n = fd
         rep.desired_moment_nm = md
         if self._obstacles:
@@ -278,7 +273,9 @@ class Controller:
             closing = (older - clearance) / (now - older_t) if now > older_t else 0.0
             if not closing > 0.0:
                 closing = 0.0
-            if self._avoid.stop_rule and clearance < self._stop_margin(closing, fx):
+            if self._avoid.stop_rule and clearance < self._avoid.stop_clearance_m + \
+                    stopping_distance(closing, fx, self._max_brake_force_n,
+                                      self.params.mass_kg, self._brake_lag_s):
                 self._stop_latched = True
         # ---- allocate
         signs = self.classifier.update(rates)
@@ -318,17 +315,6 @@ class Controller:
         return rep
 
     # -------------------------------------------------------------------- helpers
-    def _stop_margin(self, closing_m_s: float, human_force_n: float) -> float:
-        """Clearance at which the stop rule must act to stop short of the configured one:
-        the configured clearance plus the distance the robot closes in during the brakes'
-        lag and while decelerating with all brakes at τ_max against the person's measured
-        push. Only the closing speed counts: passing an obstacle is not approaching it."""
-        v = closing_m_s
-        decel = (self._max_brake_force_n - abs(human_force_n)) / self.params.mass_kg
-        if decel < 0.2:
-            decel = 0.2     # the person out-pushes the brakes: stop as early as we dare
-        return self._avoid.stop_clearance_m + v * self._brake_lag_s + v * v / (2.0 * decel)
-
     def _push_window(self, t: float) -> None:
         h = self._ring_head
         self._ring_time[h] = t

@@ -210,3 +210,11 @@ def test_potential_weakness_needs_a_stop_rule():
     # heading −90°: the side y = +0.3 faces +x, at world x = 1.3; the surface is at 1.7
     assert footprint_clearance((1.0, 0.0, -math.pi / 2), footprint, [obstacle]) == pytest.approx(0.4)
     assert footprint_clearance((0, 0, 0), footprint, []) == math.inf
+
+
+def test_stopping_distance():
+    from control.laws import stopping_distance
+    # 0.5 m/s closing, 40 N push against 80 N of brakes on 30 kg: a = 4/3 m/s²
+    assert stopping_distance(0.5, 40.0, 80.0, 30.0, 0.1) == pytest.approx(0.05 + 0.25 / (8 / 3))
+    assert stopping_distance(-0.3, 40.0, 80.0, 30.0, 0.1) == 0.0          # moving away
+    assert stopping_distance(0.5, 100.0, 80.0, 30.0, 0.0) == pytest.approx(0.25 / 0.4)  # floor

@@ -143,8 +143,8 @@ def compute_metrics(scenario: ScenarioConfig, columns, telemetry, world, wall_s:
       over the part of the run after P has gone 0.5 m along x;
     * ``min_clearance_m``: smallest true distance of the footprint to an obstacle surface;
     * ``constraint_violations``: cycles in which a commanded torque broke eq. (7) against the
-      *true* wheel rate (τ·ω > 0 on a wheel the controller classified as moving) or exceeded
-      τ_max;
+      *true* wheel rate (τ·ω > 0 on a wheel the controller classified as moving and that truly
+      turns faster than the simulated brake's rest band) or exceeded τ_max;
     * ``infeasible_fraction``: fraction of controlled cycles whose F_d was clipped;
     * ``mean_operator_force_n``: mean magnitude of the person's true force.
     """
@@ -156,7 +156,11 @@ def compute_metrics(scenario: ScenarioConfig, columns, telemetry, world, wall_s:
     tau = np.stack([telemetry[:, col[f"brake_torque_nm_{i}"]] for i in range(n)], axis=1)
     omega = np.stack([telemetry[:, col[f"true_wheel_rate_rad_s_{i}"]] for i in range(n)], axis=1)
     sign = np.stack([telemetry[:, col[f"motion_sign_{i}"]] for i in range(n)], axis=1)
-    bad = (np.abs(tau) > params.brake_max_torque_nm * (1 + 1e-12)) | ((tau * omega > 0) & (sign != 0))
+    # A wheel slower than the simulated brake's rest band is stuck: its brake torque is a
+    # static holding torque of either sign, so only truly turning wheels are judged.
+    turning = np.abs(omega) > world.opts.brakes.rest_band_rad_s
+    bad = (np.abs(tau) > params.brake_max_torque_nm * (1 + 1e-12)) | (
+        (tau * omega > 0) & (sign != 0) & turning)
     violations = int(np.count_nonzero(np.any(bad, axis=1)))
     mode = telemetry[:, col["mode"]]
     controlled = mode == MODE_CODES["running"]
