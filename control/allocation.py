@@ -35,7 +35,7 @@ from typing import Sequence
 from .brakes import feasible_box
 from .errors import ParameterError
 from .parameters import RobotParameters
-from .zonotope import LeastBrakingSolver
+from .zonotope import LeastBrakingSolver, gram
 
 # Result flags (bit mask).
 FEASIBLE = 1         # F_w = F_d: the brakes realise the whole desired wrench
@@ -646,14 +646,7 @@ def _active_set(n, g0, g1, lo, hi, t0, t1, lam, tau, fixed, cand, max_iterations
 
 def _singular_ratio(n, g0, g1) -> float:
     """σ_min/σ_max of the 2×N matrix G, from its Gram matrix (determinant by Cauchy–Binet)."""
-    m00 = m11 = m01 = det = 0.0
-    for i in range(n):
-        m00 += g0[i] * g0[i]
-        m01 += g0[i] * g1[i]
-        m11 += g1[i] * g1[i]
-        for j in range(i + 1, n):
-            minor = g0[i] * g1[j] - g0[j] * g1[i]
-            det += minor * minor
+    m00, _, m11, det = gram(n, g0, g1)
     trace = m00 + m11
     if not trace > 0.0:
         return 0.0

@@ -29,6 +29,21 @@ _PARALLEL = 1e-12
 _ACCEPT = 1e-12
 
 
+def gram(n, g0, g1) -> tuple[float, float, float, float]:
+    """Entries (m00, m01, m11) of G Gᵀ for the 2×N matrix with rows g0, g1, and its
+    determinant as the sum of squared 2×2 minors (Cauchy–Binet): accurate even when the
+    columns are nearly parallel, where m00·m11 − m01² is lost to cancellation."""
+    m00 = m01 = m11 = det = 0.0
+    for i in range(n):
+        m00 += g0[i] * g0[i]
+        m01 += g0[i] * g1[i]
+        m11 += g1[i] * g1[i]
+        for j in range(i + 1, n):
+            minor = g0[i] * g1[j] - g0[j] * g1[i]
+            det += minor * minor
+    return m00, m01, m11, det
+
+
 class LeastBrakingSolver:
     """Work space and method for one caster count ``n``."""
 
@@ -282,15 +297,7 @@ class LeastBrakingSolver:
         their two rows). If that leaves the box, every active set is enumerated.
         """
         n = self.n
-        m00 = m01 = m11 = 0.0
-        det = 0.0
-        for i in range(n):
-            m00 += g0[i] * g0[i]
-            m01 += g0[i] * g1[i]
-            m11 += g1[i] * g1[i]
-            for j in range(i + 1, n):
-                minor = g0[i] * g1[j] - g0[j] * g1[i]
-                det += minor * minor
+        m00, m01, m11, det = gram(n, g0, g1)
         trace = m00 + m11
         if det > 1e-30 * trace * trace:
             y0 = (m11 * t0 - m01 * t1) / det

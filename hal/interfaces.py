@@ -200,9 +200,7 @@ class EncoderBank(Device):
         self._require(LifecycleState.ACTIVE)
         s = self.sample
         self._read(s)
-        if now_s - s.timestamp_s > self.max_age_s:
-            raise StaleSample(self.role, f"newest sample is {now_s - s.timestamp_s:.4f} s old "
-                                         f"(limit {self.max_age_s} s)")
+        _check_fresh(self.role, now_s, s.timestamp_s, self.max_age_s)
         return s
 
     @abstractmethod
@@ -227,9 +225,7 @@ class ForceTorqueSensor(Device):
         self._require(LifecycleState.ACTIVE)
         s = self.sample
         self._read(s)
-        if now_s - s.timestamp_s > self.max_age_s:
-            raise StaleSample(self.role, f"newest sample is {now_s - s.timestamp_s:.4f} s old "
-                                         f"(limit {self.max_age_s} s)")
+        _check_fresh(self.role, now_s, s.timestamp_s, self.max_age_s)
         f, t = s.force_n, s.torque_nm
         total = f[0] + f[1] + f[2] + t[0] + t[1] + t[2]
         if total - total != 0.0:
@@ -322,6 +318,12 @@ class BrakeAmplifiers(Device):
     @abstractmethod
     def _read(self, status: AmplifierStatus) -> None:
         """Backend: write the readback currents, fault bits and timestamp into ``status``."""
+
+
+def _check_fresh(role: str, now_s: float, timestamp_s: float, max_age_s: float) -> None:
+    if now_s - timestamp_s > max_age_s:
+        raise StaleSample(role, f"newest sample is {now_s - timestamp_s:.4f} s old "
+                                f"(limit {max_age_s} s)")
 
 
 def _check_age(role: str, max_age_s: float) -> None:
