@@ -61,6 +61,9 @@ class LeastBrakingSolver:
         self.best = [0.0] * n
         self.state = [0] * n
         self.free = [False] * n
+        self.dual_known = False
+        self.dual_y0 = 0.0
+        self.dual_y1 = 0.0
         self.q1 = [0.0] * n
         self.q2 = [0.0] * n
         self.used_fallback = False
@@ -290,11 +293,14 @@ class LeastBrakingSolver:
     def _interior(self, g0, g1, lo, hi, t0, t1, tau, scale) -> int:
         """t inside Z: least-norm τ with Gτ = t.
 
-        The dual ``τ(y) = clip(Gᵀy)`` finds which brakes sit at a bound (a semismooth Newton
-        method with a line search: a few iterations). Its precision is limited to about
-        ``eps·|G||y|``, poor near the singular set where |y| is large, so the free brakes are
-        then solved exactly on that active set (least-norm, by an orthogonal factorisation of
-        their two rows). If that leaves the box, every active set is enumerated.
+        The dual ``τ(y) = clip(Gᵀy)`` finds which brakes sit at which bound (a semismooth
+        Newton method with a line search: a few iterations). Its precision is limited to
+        about ``eps·|G||y|``, poor near the singular set where |y| is large, so the free
+        brakes are then solved exactly on that active set (least-norm, by an orthogonal
+        factorisation of their two rows), and the exact solution's dual is checked against
+        every held brake (KKT: a brake held at its lower bound must have ``g_i·y ≤ lo_i``,
+        at its upper ``≥ hi_i``). A failed check restarts Newton from that dual; after three
+        rounds every active set is enumerated.
         """
         n = self.n
         m00, m01, m11, det = gram(n, g0, g1)
@@ -306,80 +312,105 @@ class LeastBrakingSolver:
             y0 = y1 = 0.0
         tol = _ACCEPT * scale
         reg = 1e-24 * trace + 1e-300
-        dual = self._dual(g0, g1, lo, hi, t0, t1, y0, y1, tau)
-        iterations = 0
-        last_pattern = -1
-        full_step = False
-        while iterations < 40:
-            iterations += 1
-            e0 = -t0
-            e1 = -t1
-            h00 = h01 = h11 = 0.0
-            hdet = 0.0
-            pattern = 0
-            for i in range(n):
-                x = tau[i]
-                e0 += g0[i] * x
-                e1 += g1[i] * x
-                s = g0[i] * y0 + g1[i] * y1
-                if lo[i] < s < hi[i]:
-                    pattern |= 1 << i
-                    h00 += g0[i] * g0[i]
-                    h01 += g0[i] * g1[i]
-                    h11 += g1[i] * g1[i]
-                    for j in range(i + 1, n):
-                        sj = g0[j] * y0 + g1[j] * y1
-                        if lo[j] < sj < hi[j]:
-                            minor = g0[i] * g1[j] - g0[j] * g1[i]
-                            hdet += minor * minor
-            if abs(e0) + abs(e1) <= tol:
-                return iterations
-            if pattern == last_pattern and full_step:
-                break              # a full Newton step kept the active set: it is found
-            last_pattern = pattern
-            # With fewer than two independent free brakes the Hessian is singular and the
-            # pure Newton step is unbounded along its null direction; a Levenberg term of
-            # the problem's own scale keeps that step finite for the line search.
-            damp = reg if hdet > 1e-10 * (h00 + h11) * (h00 + h11) else 1e-6 * trace
-            hdet += damp * (h00 + h11) + damp * damp
-            h00 += damp
-            h11 += damp
-            p0 = -(h11 * e0 - h01 * e1) / hdet
-            p1 = -(h00 * e1 - h01 * e0) / hdet
-            slope = e0 * p0 + e1 * p1
-            step = 1.0
-            moved = False
-            while step >= 1e-12:
-                z0 = y0 + step * p0
-                z1 = y1 + step * p1
-                trial = self._dual(g0, g1, lo, hi, t0, t1, z0, z1, self.trial)
-                if trial <= dual + 1e-4 * step * slope:
-                    moved = True
-                    break
-                step *= 0.5
-            if not moved:
-                break              # rounding noise: the active set is as good as it gets
-            y0, y1, dual = z0, z1, trial
-            full_step = step == 1.0
-            for i in range(n):
-                tau[i] = self.trial[i]
-        # exact solve of the free brakes on the dual's active set
         free = self.free
-        r0 = t0
-        r1 = t1
-        for i in range(n):
-            s = g0[i] * y0 + g1[i] * y1
-            free[i] = lo[i] < s < hi[i]
-            if not free[i]:
-                r0 -= g0[i] * tau[i]
-                r1 -= g1[i] * tau[i]
-        if self._solve_free(g0, g1, lo, hi, r0, r1, t0, t1, tau, self.trial, tol):
-            for i in range(n):
-                if free[i]:
+        iterations = 0
+        for _round in range(3):
+            dual = self._dual(g0, g1, lo, hi, t0, t1, y0, y1, tau)
+            last_pattern = -1
+            full_step = False
+            for _ in range(40):
+                iterations += 1
+                e0 = -t0
+                e1 = -t1
+                h00 = h01 = h11 = 0.0
+                hdet = 0.0
+                pattern = 0
+                for i in range(n):
+                    x = tau[i]
+                    e0 += g0[i] * x
+                    e1 += g1[i] * x
+                    s = g0[i] * y0 + g1[i] * y1
+                    # two bits per brake: free, or held low, or held high
+                    free[i] = lo[i] < s < hi[i]
+                    if free[i]:
+                        pattern |= 1 << (2 * i)
+                        h00 += g0[i] * g0[i]
+                        h01 += g0[i] * g1[i]
+                        h11 += g1[i] * g1[i]
+                        for j in range(i + 1, n):
+                            sj = g0[j] * y0 + g1[j] * y1
+                            if lo[j] < sj < hi[j]:
+                                minor = g0[i] * g1[j] - g0[j] * g1[i]
+                                hdet += minor * minor
+                    elif s >= hi[i]:
+                        pattern |= 2 << (2 * i)
+                if abs(e0) + abs(e1) <= tol and self._kkt_holds(g0, g1, lo, hi, y0, y1, tau):
+                    return iterations
+                if pattern == last_pattern and full_step:
+                    break          # a full Newton step kept the active set: it is found
+                last_pattern = pattern
+                # Fewer than two independent free brakes: the Hessian is singular and the
+                # pure Newton step unbounded along its null direction; a Levenberg term of
+                # the problem's own scale keeps it finite for the line search.
+                damp = reg if hdet > 1e-10 * (h00 + h11) * (h00 + h11) else 1e-6 * trace
+                hdet += damp * (h00 + h11) + damp * damp
+                h00 += damp
+                h11 += damp
+                p0 = -(h11 * e0 - h01 * e1) / hdet
+                p1 = -(h00 * e1 - h01 * e0) / hdet
+                slope = e0 * p0 + e1 * p1
+                step = 1.0
+                moved = False
+                while step >= 1e-12:
+                    z0 = y0 + step * p0
+                    z1 = y1 + step * p1
+                    trial = self._dual(g0, g1, lo, hi, t0, t1, z0, z1, self.trial)
+                    if trial <= dual + 1e-4 * step * slope:
+                        moved = True
+                        break
+                    step *= 0.5
+                if not moved:
+                    break          # rounding noise: the active set is as good as it gets
+                y0, y1, dual = z0, z1, trial
+                full_step = step == 1.0
+                for i in range(n):
                     tau[i] = self.trial[i]
-            return iterations
+            # exact solve of the free brakes on the dual's active set
+            r0 = t0
+            r1 = t1
+            for i in range(n):
+                s = g0[i] * y0 + g1[i] * y1
+                free[i] = lo[i] < s < hi[i]
+                if not free[i]:
+                    tau[i] = lo[i] if s <= lo[i] else hi[i]
+                    r0 -= g0[i] * tau[i]
+                    r1 -= g1[i] * tau[i]
+            if not self._solve_free(g0, g1, lo, hi, r0, r1, t0, t1, tau, self.trial, tol):
+                break
+            if not self.dual_known:
+                break
+            if self._kkt_holds(g0, g1, lo, hi, self.dual_y0, self.dual_y1, tau):
+                for i in range(n):
+                    if free[i]:
+                        tau[i] = self.trial[i]
+                return iterations
+            y0, y1 = self.dual_y0, self.dual_y1     # a better start: the exact dual
         self._enumerate(g0, g1, lo, hi, t0, t1, tau, scale)
         return iterations
+
+    def _kkt_holds(self, g0, g1, lo, hi, y0, y1, tau) -> bool:
+        """Every brake not free at ``y`` is held on the side its multiplier allows."""
+        free = self.free
+        for i in range(self.n):
+            if free[i] or not hi[i] > lo[i]:
+                continue
+            s = g0[i] * y0 + g1[i] * y1
+            slack = 1e-9 * (hi[i] - lo[i])
+            if tau[i] <= lo[i] and s > lo[i] + slack:
+                return False
+            if tau[i] >= hi[i] and s < hi[i] - slack:
+                return False
+        return True
 
     def _solve_free(self, g0, g1, lo, hi, r0, r1, t0, t1, fixed_tau, out, tol) -> bool:
         """Least-norm ``τ_F`` with ``G_F τ_F = r`` over the brakes marked in :attr:`free`
@@ -397,6 +428,7 @@ class LeastBrakingSolver:
         first, second = (g1, g0) if swap else (g0, g1)
         ra, rb = (r1, r0) if swap else (r0, r1)
         norm_a = math.sqrt(nb if swap else na)
+        self.dual_known = False
         if norm_a == 0.0:
             for i in range(n):
                 if free[i]:
@@ -426,6 +458,11 @@ class LeastBrakingSolver:
                 for i in range(n):
                     if free[i]:
                         out[i] = q1[i] * z0 + (q2[i] / r11) * z1
+                # the dual y with τ_F = G_Fᵀ y: z = R y (rows in the pivoted order)
+                w1 = z1 / r11
+                w0 = (z0 - r01 * w1) / norm_a
+                self.dual_y0, self.dual_y1 = (w1, w0) if swap else (w0, w1)
+                self.dual_known = True
             else:
                 # rank one: G_F ≈ (|a|, r01)ᵀ q1ᵀ; least-norm least squares
                 k = (norm_a * ra + r01 * rb) / (norm_a * norm_a + r01 * r01)
@@ -467,13 +504,15 @@ class LeastBrakingSolver:
 
     def _enumerate(self, g0, g1, lo, hi, t0, t1, tau, scale) -> None:
         """Every assignment of each brake to {lower bound, upper bound, free}: the free ones
-        take the least-norm solution of G_F τ_F = t − G_B τ_B; keep the feasible candidate of
-        least norm. Exact; 3^N candidates."""
+        take the least-norm least-squares solution of G_F τ_F = t − G_B τ_B. Among the
+        candidates inside the box, the smallest residual wins, and among those equal to it
+        (to rounding), the least norm. Exact; 3^N candidates."""
         n = self.n
         self.used_fallback = True
         state, trial, best, free = self.state, self.trial, self.best, self.free
+        best_residual = math.inf
         best_norm = math.inf
-        tol = 1e-11 * scale
+        equal = 1e-14 * scale
         for code in range(3 ** n):
             k = code
             r0 = t0
@@ -486,12 +525,19 @@ class LeastBrakingSolver:
                     trial[i] = lo[i] if state[i] == 0 else hi[i]
                     r0 -= g0[i] * trial[i]
                     r1 -= g1[i] * trial[i]
-            if not self._solve_free(g0, g1, lo, hi, r0, r1, t0, t1, trial, trial, tol):
+            if not self._solve_free(g0, g1, lo, hi, r0, r1, t0, t1, trial, trial, math.inf):
                 continue
+            e0 = -t0
+            e1 = -t1
             norm = 0.0
             for i in range(n):
+                e0 += g0[i] * trial[i]
+                e1 += g1[i] * trial[i]
                 norm += trial[i] * trial[i]
-            if norm < best_norm:
+            residual = math.hypot(e0, e1)
+            if residual < best_residual - equal or (residual <= best_residual + equal
+                                                    and norm < best_norm):
+                best_residual = min(residual, best_residual)
                 best_norm = norm
                 for i in range(n):
                     best[i] = trial[i]

@@ -45,6 +45,7 @@ class SimFaults:
 @dataclass(frozen=True)
 class SimOptions:
     seed: int = 0
+    realtime: bool = False
     physics_step_s: float = 0.0005
     start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
     start_pivot_deg: tuple[float, ...] = ()
@@ -148,6 +149,7 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
     start_pivot = t.vector("start_pivot_deg", n, (0.0,) * n)
     opts = SimOptions(
         seed=t.integer("seed", 0),
+        realtime=t.boolean("realtime", False),
         physics_step_s=t.number("physics_step_s", d.physics_step_s, low=1e-5, high=0.01),
         start_pose=t.vector("start_pose", 3, d.start_pose),
         start_pivot_deg=start_pivot,
@@ -344,6 +346,26 @@ class SimClock(Clock):
             self.world.advance_to(deadline_s)
 
 
+class RealTimeSimClock(Clock):
+    """The simulated world run in real time (``casterbrake run`` on the sim backend):
+    ``sleep_until`` advances the physics to the deadline, then sleeps on the real clock to
+    it, so the loop's timing is real while the robot is simulated."""
+
+    def __init__(self, world: SimWorld) -> None:
+        from ..clock import MonotonicClock
+        self.world = world
+        self.real = MonotonicClock()
+        self.origin = self.real.now() - world.time_s
+
+    def now(self) -> float:
+        return self.real.now() - self.origin
+
+    def sleep_until(self, deadline_s: float) -> None:
+        if deadline_s > self.world.time_s:
+            self.world.advance_to(deadline_s)
+        self.real.sleep_until(self.origin + deadline_s)
+
+
 class SimEncoderBank(EncoderBank):
     def __init__(self, world: SimWorld) -> None:
         o = world.opts
@@ -403,6 +425,7 @@ class SimBrakeAmplifiers(BrakeAmplifiers):
 def create(params: RobotParameters, options: Mapping[str, Any]) -> RobotIO:
     """Factory named in :data:`hal.registry.BACKENDS`."""
     world = SimWorld(params, parse_options(params, options))
-    return RobotIO(backend="sim", clock=SimClock(world), encoders=SimEncoderBank(world),
+    clock = RealTimeSimClock(world) if world.opts.realtime else SimClock(world)
+    return RobotIO(backend="sim", clock=clock, encoders=SimEncoderBank(world),
                    ft_sensor=SimForceTorqueSensor(world), brakes=SimBrakeAmplifiers(world),
                    truth=world)

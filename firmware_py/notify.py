@@ -1,0 +1,99 @@
+"""systemd's notify protocol without a dependency: datagrams to ``$NOTIFY_SOCKET``.
+
+``READY=1`` after self-test, ``STATUS=…`` with state and timing, ``WATCHDOG=1`` while the
+loop is healthy, ``STOPPING=1`` on shutdown. Without ``NOTIFY_SOCKET`` (not under systemd)
+every call does nothing. ``$WATCHDOG_USEC`` (set by ``WatchdogSec=``) gives the ping
+interval; pings go out at least every half of it, and only if the loop has advanced since
+the last ping — a stalled loop stops them and systemd restarts the service.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import threading
+
+
+class Notifier:
+    def __init__(self, environ=None) -> None:
+        env = os.environ if environ is None else environ
+        address = env.get("NOTIFY_SOCKET")
+        self.sock = None
+        self.address = None
+        if address:
+            if address.startswith("@"):
+                address = "\0" + address[1:]         # abstract namespace
+            self.address = address
+            self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+            self.sock.setblocking(False)
+        usec = env.get("WATCHDOG_USEC")
+        pid = env.get("WATCHDOG_PID")
+        self.watchdog_s = None
+        if usec and (not pid or pid == str(os.getpid())):
+            try:
+                self.watchdog_s = int(usec) / 1e6
+            except ValueError:
+                self.watchdog_s = None
+        self.sent = 0
+        self.failures = 0
+
+    @property
+    def enabled(self) -> bool:
+        return self.sock is not None
+
+    def send(self, *fields: str) -> bool:
+        """Send ``KEY=VALUE`` fields in one datagram; never blocks, never raises."""
+        if self.sock is None:
+            return False
+        try:
+            self.sock.sendto("\n".join(fields).encode(), self.address)
+            self.sent += 1
+            return True
+        except OSError:
+            self.failures += 1
+            return False
+
+    def close(self) -> None:
+        if self.sock is not None:
+            self.sock.close()
+            self.sock = None
+
+
+class WatchdogPinger:
+    """A non-real-time thread that pings systemd while ``healthy()`` says the loop is alive
+    (its cycle counter moved since the last ping) and sends ``STATUS=`` each second."""
+
+    def __init__(self, notifier: Notifier, heartbeat, healthy, status) -> None:
+        self.notifier = notifier
+        self.heartbeat = heartbeat     # () -> int, the loop's cycle counter
+        self.healthy = healthy         # () -> bool
+        self.status = status           # () -> str
+        interval = notifier.watchdog_s / 2.0 if notifier.watchdog_s else 1.0
+        self.interval_s = min(interval, 1.0)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="systemd-notify", daemon=True)
+        self.pings = 0
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+
+    def _run(self) -> None:
+        last = self.heartbeat()
+        since_status = 1e9
+        while not self._stop.wait(self.interval_s):
+            beat = self.heartbeat()
+            fields = []
+            if self.notifier.watchdog_s and beat != last and self.healthy():
+                fields.append("WATCHDOG=1")
+                self.pings += 1
+            last = beat
+            since_status += self.interval_s
+            if since_status >= 1.0:
+                fields.append("STATUS=" + self.status())
+                since_status = 0.0
+            if fields:
+                self.notifier.send(*fields)

@@ -1,0 +1,86 @@
+"""Start-up real-time setup. Each step is optional (configured), and each one that the system
+refuses is reported, not fatal: the firmware runs without them, only with more jitter.
+
+Steps: SCHED_FIFO at a priority, CPU affinity, ``mlockall(MCL_CURRENT | MCL_FUTURE)``,
+timer slack of 1 ns (``prctl(PR_SET_TIMERSLACK)``), and ``gc.freeze()`` + ``gc.disable()`` so
+the cyclic garbage collector never runs inside the loop.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import os
+from dataclasses import dataclass
+
+MCL_CURRENT = 1
+MCL_FUTURE = 2
+PR_SET_TIMERSLACK = 29
+
+
+@dataclass(frozen=True)
+class RealtimeConfig:
+    sched_fifo: bool = True
+    priority: int = 80
+    cpu_affinity: tuple[int, ...] = ()
+    mlockall: bool = True
+    timer_slack_ns: int = 1
+    gc_freeze: bool = True
+
+
+def _libc():
+    return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+
+
+def apply(config: RealtimeConfig) -> list[tuple[str, bool, str]]:
+    """Apply the configured steps; returns ``(step, applied, detail)`` for each one tried."""
+    report: list[tuple[str, bool, str]] = []
+
+    def attempt(name, fn):
+        try:
+            detail = fn()
+            report.append((name, True, detail or "ok"))
+        except (OSError, AttributeError, ValueError) as exc:
+            report.append((name, False, f"refused: {exc}"))
+
+    if config.sched_fifo:
+        def fifo():
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(config.priority))
+            return f"priority {config.priority}"
+        attempt("SCHED_FIFO", fifo)
+    if config.cpu_affinity:
+        def affinity():
+            os.sched_setaffinity(0, set(config.cpu_affinity))
+            return f"cpus {sorted(os.sched_getaffinity(0))}"
+        attempt("cpu_affinity", affinity)
+    if config.mlockall:
+        def lock():
+            libc = _libc()
+            if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+                err = ctypes.get_errno()
+                raise OSError(err, os.strerror(err))
+            return "current and future pages"
+        attempt("mlockall", lock)
+    if config.timer_slack_ns:
+        def slack():
+            libc = _libc()
+            if libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(config.timer_slack_ns), 0, 0, 0) != 0:
+                err = ctypes.get_errno()
+                raise OSError(err, os.strerror(err))
+            return f"{config.timer_slack_ns} ns"
+        attempt("timer_slack", slack)
+    if config.gc_freeze:
+        def freeze():
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+            return "collector off for the run"
+        attempt("gc_freeze", freeze)
+    return report
+
+
+def undo_gc() -> None:
+    """Re-enable the garbage collector after the loop (tests run many firmwares)."""
+    gc.unfreeze()
+    gc.enable()
