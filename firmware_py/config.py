@@ -67,6 +67,11 @@ class ControllerConfig:
     avoid: AvoidLawConfig = field(default_factory=AvoidLawConfig)
     obstacles: tuple[tuple[float, float, float], ...] = ()
     footprint_m: tuple[float, float, float, float] = (-0.35, 0.65, -0.3, 0.3)
+    # watchdog: a wheel count jump faster than this (rad/s) is a glitch, not motion
+    max_wheel_rate_rad_s: float = 100.0
+    # hands off: |F_h| below this force (N) for hands_off_time_s brakes to a stop; 0 = off
+    hands_off_force_n: float = 0.0
+    hands_off_time_s: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -178,6 +183,9 @@ def parse_scenario(document: dict[str, Any], source: str = "<table>") -> Scenari
         avoid=avoid,
         obstacles=obstacles,
         footprint_m=footprint,
+        max_wheel_rate_rad_s=c.number("max_wheel_rate_rad_s", d.max_wheel_rate_rad_s, positive=True),
+        hands_off_force_n=c.number("hands_off_force_n", d.hands_off_force_n, low=0.0),
+        hands_off_time_s=c.number("hands_off_time_s", d.hands_off_time_s, low=0.0),
     )
     c.done()
 
@@ -229,3 +237,148 @@ def load_scenario(name_or_path: str) -> ScenarioConfig:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigurationError("config", source, None, f"not valid TOML: {exc}") from None
     return parse_scenario(document, source)
+
+
+# ------------------------------------------------------------------ firmware configuration
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    rate_hz: float = 1000.0
+    overrun_policy: str = "skip"        # skip missed cycles | "catch_up": run them at once
+    overrun_fault_streak: int = 50      # this many overruns in a row is a fault
+    warn_interval_s: float = 1.0        # overrun warnings at most this often
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    safe_current_a: float | None = None  # default: the amplifiers' safe current
+    safe_ramp_s: float = 0.1             # FAULT/STOPPING: ramp to the hold over this time
+    selftest_s: float = 0.05             # SELFTEST: read every device for this long
+    auto_reset: bool = False             # leave FAULT by itself (no: an explicit reset)
+
+
+@dataclass(frozen=True)
+class TelemetryConfig:
+    enabled: bool = True
+    folder: str = "out/run"
+    capacity: int = 16384                # records in the ring (16 s at 1 kHz)
+
+
+@dataclass(frozen=True)
+class FirmwareConfig:
+    scenario: ScenarioConfig
+    loop: LoopConfig
+    realtime: "object"
+    safety: SafetyConfig
+    telemetry: TelemetryConfig
+    source: str
+
+
+FIRMWARE_TABLES = ("firmware", "loop", "realtime", "safety", "telemetry")
+SHIPPED_CONFIGS = ("robot",)
+
+
+def parse_firmware(document: dict[str, Any], source: str = "<table>") -> FirmwareConfig:
+    """A firmware config: ``[firmware] scenario = NAME|FILE`` names the scenario document
+    (robot, controller, world, sim) which the file's own ``[robot]``, ``[controller]``,
+    ``[world]``, ``[sim]`` tables override key by key; plus ``[loop]``, ``[realtime]``,
+    ``[safety]``, ``[telemetry]``. Every key is checked."""
+    from .realtime import RealtimeConfig
+    root = Table(document, "")
+    fw = root.table("firmware", {})
+    base_name = fw.string("scenario", "path")
+    fw.done()
+    base = _scenario_text(base_name)
+    merged = _merge(base, {k: v for k, v in document.items() if k not in FIRMWARE_TABLES})
+    scenario = parse_scenario(merged, f"{source} (scenario {base_name})")
+
+    lt = root.table("loop", {})
+    dl = LoopConfig()
+    loop = LoopConfig(
+        rate_hz=lt.number("rate_hz", scenario.controller.rate_hz, low=10.0, high=10000.0),
+        overrun_policy=lt.string("overrun_policy", dl.overrun_policy, choices=("skip", "catch_up")),
+        overrun_fault_streak=lt.integer("overrun_fault_streak", dl.overrun_fault_streak, low=1),
+        warn_interval_s=lt.number("warn_interval_s", dl.warn_interval_s, positive=True),
+    )
+    lt.done()
+    rt = root.table("realtime", {})
+    dr = RealtimeConfig()
+    affinity = rt._get("cpu_affinity", list(dr.cpu_affinity))
+    if not isinstance(affinity, list) or any(isinstance(c, bool) or not isinstance(c, int)
+                                             or c < 0 for c in affinity):
+        raise rt.error("cpu_affinity", affinity, "must be a list of CPU numbers")
+    realtime = RealtimeConfig(
+        sched_fifo=rt.boolean("sched_fifo", dr.sched_fifo),
+        priority=rt.integer("priority", dr.priority, low=1, high=99),
+        cpu_affinity=tuple(affinity),
+        mlockall=rt.boolean("mlockall", dr.mlockall),
+        timer_slack_ns=rt.integer("timer_slack_ns", dr.timer_slack_ns, low=0),
+        gc_freeze=rt.boolean("gc_freeze", dr.gc_freeze),
+    )
+    rt.done()
+    st = root.table("safety", {})
+    ds = SafetyConfig()
+    safety = SafetyConfig(
+        safe_current_a=st.number("safe_current_a", None, low=0.0) if st.has("safe_current_a") else None,
+        safe_ramp_s=st.number("safe_ramp_s", ds.safe_ramp_s, low=0.0, high=10.0),
+        selftest_s=st.number("selftest_s", ds.selftest_s, positive=True, high=10.0),
+        auto_reset=st.boolean("auto_reset", ds.auto_reset),
+    )
+    st.done()
+    tt = root.table("telemetry", {})
+    dt = TelemetryConfig()
+    telemetry = TelemetryConfig(
+        enabled=tt.boolean("enabled", dt.enabled),
+        folder=tt.string("folder", dt.folder),
+        capacity=tt.integer("capacity", dt.capacity, low=16),
+    )
+    tt.done()
+    for key in document:
+        root._used.add(key)
+    return FirmwareConfig(scenario=scenario, loop=loop, realtime=realtime, safety=safety,
+                          telemetry=telemetry, source=source)
+
+
+def load_firmware_config(name_or_path: str | None) -> FirmwareConfig:
+    """The shipped ``robot`` config (paper robot, sim backend, path scenario) or a file."""
+    name = name_or_path or "robot"
+    if name in SHIPPED_CONFIGS:
+        text = resources.files("firmware_py").joinpath(f"configs/{name}.toml").read_text("utf-8")
+        source = f"shipped:{name}"
+    else:
+        try:
+            text = Path(name).read_text("utf-8")
+        except OSError as exc:
+            raise ConfigurationError("config", name, None, f"cannot read: {exc.strerror}") from None
+        source = name
+    try:
+        document = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigurationError("config", source, None, f"not valid TOML: {exc}") from None
+    return parse_firmware(document, source)
+
+
+def _scenario_text(name: str) -> dict[str, Any]:
+    if name in SHIPPED_SCENARIOS:
+        text = resources.files("firmware_py").joinpath(f"scenarios/{name}.toml").read_text("utf-8")
+    else:
+        try:
+            text = Path(name).read_text("utf-8")
+        except OSError as exc:
+            raise ConfigurationError("config", "firmware.scenario", name,
+                                     f"cannot read: {exc.strerror}") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigurationError("config", "firmware.scenario", name, f"not valid TOML: {exc}") from None
+
+
+def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out

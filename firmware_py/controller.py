@@ -44,6 +44,7 @@ TWO_PI = 2.0 * math.pi
 MODE_STARTING = "starting"
 MODE_RUNNING = "running"
 MODE_STOPPING = "stop_rule"
+MODE_HANDS_OFF = "hands_off"
 MODE_FAULT = "fault"
 
 
@@ -148,6 +149,12 @@ class Controller:
         # all brakes at τ_max, casters aligned with the motion
         self._max_brake_force_n = n * params.brake_max_torque_nm / params.wheel_radius_m
         self._brake_lag_s = config.avoid.brake_lag_s
+        self._max_wheel_rate = config.max_wheel_rate_rad_s
+        self._hands_off_force = config.hands_off_force_n
+        self._hands_off_time = config.hands_off_time_s
+        self._hands_on_since = 0.0
+        self._hands_last_on = -math.inf
+        self.hold_on_fault = True
         self._clear_ring = [math.inf] * k
         self._clear_time = [-math.inf] * k
         self._clear_head = 0
@@ -161,6 +168,7 @@ class Controller:
         self._started = False
         self._ring_count = 0
         self._stop_latched = False
+        self._hands_last_on = -math.inf
         rep = self.report
         rep.mode = MODE_STARTING
         rep.fault = None
@@ -173,7 +181,8 @@ class Controller:
         rep.time_s = now
         rep.steps += 1
         if rep.mode == MODE_FAULT:
-            self._hold()
+            if self.hold_on_fault:
+                self._hold()
             return rep
         try:
             enc = io.encoders.read(now)
@@ -204,10 +213,17 @@ class Controller:
         dt = enc.timestamp_s - self._last_time
         self._last_time = enc.timestamp_s
         inc = self._increments
+        # plausibility: no wheel turns faster than max_wheel_rate_rad_s (with one count of
+        # quantisation slack); more is a glitch or a lost frame, not motion
+        limit = self._max_wheel_rate * (dt if dt > 0.0 else 0.0) / wheel_k + 2.0
         for i in range(n):
             d = (enc.wheel_counts[i] - self._last_wheel_counts[i]) % modulus
             if d >= half:
                 d -= modulus
+            if d > limit or -d > limit:
+                return self._fault(CorruptData(
+                    "encoders", f"wheel {i} jumped {d} counts in {dt * 1e3:.2f} ms "
+                                f"(limit {limit:.0f})"))
             self._last_wheel_counts[i] = enc.wheel_counts[i]
             inc[i] = d * wheel_k
             self._wheel_total_rad[i] += inc[i]
@@ -277,15 +293,23 @@ class Controller:
                     stopping_distance(closing, fx, self._max_brake_force_n,
                                       self.params.mass_kg, self._brake_lag_s):
                 self._stop_latched = True
+        # "hands off": the person let go (|F_h| below the threshold for the configured time)
+        hands_off = False
+        if self._hands_off_force > 0.0:
+            if math.hypot(fx, fy) >= self._hands_off_force:
+                self._hands_last_on = now
+            elif now - self._hands_last_on >= self._hands_off_time:
+                hands_off = True
         # ---- allocate
         signs = self.classifier.update(rates)
         for i in range(n):
             rep.motion_signs[i] = signs[i]
         torque = rep.brake_torque_nm
         currents = self._currents
-        if self._stop_latched:
-            # the stop rule: every brake at τ_max, opposing its wheel (holding at rest)
-            rep.mode = MODE_STOPPING
+        if self._stop_latched or hands_off:
+            # stop rule or hands off: every brake at τ_max, opposing its wheel (holding at
+            # rest); hands-off releases as soon as the person holds the handle again
+            rep.mode = MODE_STOPPING if self._stop_latched else MODE_HANDS_OFF
             fa = ma = 0.0
             hold = self.curve.current_from_torque(self._tau_max) if self._brakes_enabled else 0.0
             for i in range(n):
@@ -293,6 +317,7 @@ class Controller:
                 currents[i] = hold
             rep.flags = CLIPPED
         else:
+            rep.mode = MODE_RUNNING
             res = self.allocator.allocate(now_piv, signs, fd, md)
             fa, ma = res.force_n, res.moment_nm
             rep.flags = res.flags
@@ -352,10 +377,13 @@ class Controller:
             pass
 
     def _fault(self, exc: HalError) -> ControllerReport:
+        """Latch the fault. With ``hold_on_fault`` (standalone use) every brake holds the
+        safe current at once; the firmware clears it and ramps to the hold itself."""
         rep = self.report
         rep.mode = MODE_FAULT
         rep.fault = exc
-        for i in range(self.n):
-            rep.current_a[i] = self.io.brakes.limits.safe_current_a
-        self._hold()
+        if self.hold_on_fault:
+            for i in range(self.n):
+                rep.current_a[i] = self.io.brakes.limits.safe_current_a
+            self._hold()
         return rep

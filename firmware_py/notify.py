@@ -82,6 +82,8 @@ class WatchdogPinger:
         self._thread.join(2.0)
 
     def _run(self) -> None:
+        from firmware_py.realtime import demote_current_thread
+        demote_current_thread()
         last = self.heartbeat()
         since_status = 1e9
         while not self._stop.wait(self.interval_s):

@@ -12,6 +12,7 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import sys
 from dataclasses import dataclass
 
 MCL_CURRENT = 1
@@ -70,6 +71,11 @@ def apply(config: RealtimeConfig) -> list[tuple[str, bool, str]]:
                 raise OSError(err, os.strerror(err))
             return f"{config.timer_slack_ns} ns"
         attempt("timer_slack", slack)
+    def switch():
+        # the loop waits at most this long for the GIL held by a helper thread
+        sys.setswitchinterval(0.0002)
+        return "GIL switch interval 200 us"
+    attempt("gil_switch_interval", switch)
     if config.gc_freeze:
         def freeze():
             gc.collect()
@@ -78,6 +84,15 @@ def apply(config: RealtimeConfig) -> list[tuple[str, bool, str]]:
             return "collector off for the run"
         attempt("gc_freeze", freeze)
     return report
+
+
+def demote_current_thread() -> None:
+    """Run the calling (helper) thread under SCHED_OTHER. Threads inherit the loop's
+    SCHED_FIFO; a busy helper at the same priority would take the GIL from the loop."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError):
+        pass
 
 
 def undo_gc() -> None:

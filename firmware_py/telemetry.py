@@ -91,6 +91,8 @@ class TelemetryWriter:
         self._thread.join(timeout_s)
 
     def _run(self) -> None:
+        from firmware_py.realtime import demote_current_thread
+        demote_current_thread()
         while not self._stop.is_set():
             self._drain()
             self._stop.wait(self.period_s)
@@ -103,7 +105,7 @@ class TelemetryWriter:
 
     def _drain(self) -> None:
         while True:
-            chunk = self.ring.take(4096)
+            chunk = self.ring.take(256)      # small copies: the GIL is held briefly
             if not chunk:
                 return
             records = len(chunk) // (8 * self.ring.width)

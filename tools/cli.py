@@ -6,7 +6,8 @@ Subcommands:
   and print its parameters, marking those that are assumptions;
 * ``casterbrake allocate`` — one brake allocation for a given caster state and desired
   wrench: the torques, the achieved wrench, the person's share, the feasible set's corners;
-* ``casterbrake sim`` — run a scenario on the simulated robot (:mod:`tools.sim`).
+* ``casterbrake sim`` — run a scenario on the simulated robot (:mod:`tools.sim`);
+* ``casterbrake run`` — the firmware in real time, the systemd service (:mod:`tools.run`).
 """
 
 from __future__ import annotations
@@ -120,6 +121,12 @@ def build_parser() -> argparse.ArgumentParser:
     from . import sim as sim_tool
     sim_tool.add_arguments(p)
     p.set_defaults(func=sim_tool.main)
+
+    p = sub.add_parser("run", help="the firmware in real time (what the systemd service runs)",
+                       description="Run the 1 kHz firmware loop in real time on a backend.")
+    from . import run as run_tool
+    run_tool.add_arguments(p)
+    p.set_defaults(func=run_tool.main)
     return parser
 
 

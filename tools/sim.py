@@ -42,7 +42,7 @@ CASTER_COLUMNS = [
     "pivot_rad", "true_pivot_rad", "wheel_rate_rad_s", "true_wheel_rate_rad_s",
     "brake_torque_nm", "true_brake_torque_nm", "current_a", "motion_sign",
 ]
-MODE_CODES = {"starting": 0, "running": 1, "stop_rule": 2, "fault": 3}
+MODE_CODES = {"starting": 0, "running": 1, "stop_rule": 2, "fault": 3, "hands_off": 4}
 
 
 @dataclasses.dataclass

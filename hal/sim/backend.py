@@ -364,6 +364,10 @@ class RealTimeSimClock(Clock):
         if deadline_s > self.world.time_s:
             self.world.advance_to(deadline_s)
         self.real.sleep_until(self.origin + deadline_s)
+        # the world does not wait for a late controller: catch up to the wake-up time
+        now = self.now()
+        if now > self.world.time_s + self.world.dt:
+            self.world.advance_to(now)
 
 
 class SimEncoderBank(EncoderBank):

@@ -1,0 +1,1 @@
+"""Shipped firmware configuration files (TOML)."""
