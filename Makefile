@@ -5,7 +5,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: help setup test bench run clean
+.PHONY: help setup test bench run clean install-service
 
 help:
 	@echo "make run    set up, run the paper's experiments on the simulated robot, print a table"
@@ -33,3 +33,19 @@ run: $(STAMP)
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis
+
+# Install the firmware as a systemd service: a venv under $(PREFIX), the unit, and the
+# default config in /etc/casterbrake (kept if one is there). DESTDIR stages it elsewhere.
+PREFIX  ?= /opt/casterbrake
+DESTDIR ?=
+install-service:
+	mkdir -p $(DESTDIR)$(PREFIX)
+	cp -r README.md pyproject.toml control hal drivers firmware_py tools $(DESTDIR)$(PREFIX)/
+	$(PYTHON) -m venv $(DESTDIR)$(PREFIX)/.venv
+	$(DESTDIR)$(PREFIX)/.venv/bin/pip install --quiet $(DESTDIR)$(PREFIX)
+	install -D -m 0644 systemd/casterbrake.service $(DESTDIR)/etc/systemd/system/casterbrake.service
+	test -e $(DESTDIR)/etc/casterbrake/robot.toml || \
+		install -D -m 0644 firmware_py/configs/robot.toml $(DESTDIR)/etc/casterbrake/robot.toml
+	@if [ -z "$(DESTDIR)" ] && command -v systemctl >/dev/null && systemctl daemon-reload 2>/dev/null; then \
+		echo "installed; start with: systemctl enable --now casterbrake"; \
+	else echo "installed under $(DESTDIR)$(PREFIX) (systemd not reloaded)"; fi

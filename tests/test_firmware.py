@@ -1,0 +1,226 @@
+"""The firmware loop and state machine on the sim backend, in simulated time (no sleeping):
+transitions, every fault to FAULT and the ramped safe hold within bounded time, reset,
+overruns, hands-off, telemetry that never blocks."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+
+import pytest
+
+from firmware_py.config import load_firmware_config, parse_firmware
+from firmware_py.controller import MODE_HANDS_OFF
+from firmware_py.firmware import Firmware, State
+from firmware_py.telemetry import TelemetryRing, TelemetryWriter, read_log
+from hal.errors import ConfigurationError
+from hal.registry import create_io
+
+
+def _firmware(tmp_path, sim=None, controller=None, safety=None, loop=None, telemetry=False):
+    document = {"firmware": {"scenario": "path"}, "sim": {"realtime": False, **(sim or {})},
+                "telemetry": {"enabled": telemetry, "folder": str(tmp_path / "log")}}
+    if controller:
+        document["controller"] = controller
+    if safety:
+        document["safety"] = safety
+    if loop:
+        document["loop"] = loop
+    config = parse_firmware(document, "test")
+    sc = config.scenario
+    io = create_io(sc.backend, sc.params, sc.backend_options)
+    return Firmware(config, io), io
+
+
+def test_shipped_config_loads():
+    config = load_firmware_config(None)
+    assert config.scenario.backend == "sim"
+    assert config.loop.rate_hz == 1000.0
+    assert config.scenario.backend_options["realtime"] is True
+
+
+def test_states_boot_to_stopped(tmp_path):
+    fw, io = _firmware(tmp_path)
+    assert fw.state is State.BOOT
+    final = fw.run(duration_s=1.0)
+    assert final is State.STOPPED
+    states = [t[2] for t in fw.transitions]
+    assert states == ["SELFTEST", "READY", "RUNNING", "STOPPED"]
+    assert 1000 <= fw.cycles <= 1000 + 101                    # + the 0.1 s stop ramp
+    assert fw.overruns == 0
+    assert io.truth.amp_setpoint_a == [fw.safe_current_a] * 2  # left holding
+
+
+@pytest.mark.parametrize("faults, needle, within_s", [
+    ({"ft_dropout": [[0.5, 9.0]]}, "ft_sensor", 0.006),
+    ({"encoder_dropout": [[0.5, 9.0]]}, "encoders", 0.002),
+    ({"ft_nan": [[0.5, 9.0]]}, "non-finite", 0.002),
+    ({"amplifier_fault": [[0.5, 9.0]]}, "amplifier 0 fault", 0.002),
+    ({"encoder_glitches": [[0.5, 0, 3000]]}, "wheel 0 jumped 30", 0.002),
+    ({"latency_s": 0.02}, "old", 0.03),
+])
+def test_each_fault_reaches_the_safe_hold_in_bounded_time(tmp_path, caplog, faults, needle,
+                                                          within_s):
+    fw, io = _firmware(tmp_path, sim={"faults": faults}, safety={"safe_ramp_s": 0.05})
+    seen = {}
+
+    def watch(f):
+        if f.state is State.FAULT and "fault" not in seen:
+            seen["fault"] = f.clock.now()
+        if "fault" in seen and "hold" not in seen and \
+                io.truth.amp_setpoint_a == [f.safe_current_a] * 2:
+            seen["hold"] = f.clock.now()
+    caplog.set_level(logging.INFO, logger="casterbrake.firmware")
+    fw.run(duration_s=1.0, on_cycle=watch)
+    fw.drain_events()
+    start = 0.5 if "latency_s" not in faults else 0.0
+    assert "fault" in seen, fw.transitions
+    assert seen["fault"] - start <= within_s + 0.001
+    assert needle in fw.fault_reason
+    # the ramp reaches the hold in safe_ramp_s (from wherever the current was)
+    assert seen["hold"] - seen["fault"] <= 0.05 + 0.002
+    assert any("-> FAULT" in r.message and needle in r.message for r in caplog.records)
+
+
+def test_fault_ramp_is_gradual(tmp_path):
+    fw, io = _firmware(tmp_path, sim={"faults": {"ft_dropout": [[0.5, 9.0]]}},
+                       safety={"safe_ramp_s": 0.1, "safe_current_a": 0.5})
+    currents = []
+    fw.run(duration_s=0.8, on_cycle=lambda f: currents.append(list(io.truth.amp_setpoint_a)))
+    steps = [abs(b[0] - a[0]) for a, b in zip(currents, currents[1:])]
+    assert max(steps) <= 0.5 * 0.001 / 0.1 + 1e-12          # never a jump to the hold
+
+
+def test_reset_leaves_fault_without_a_jump(tmp_path):
+    fw, io = _firmware(tmp_path, sim={"faults": {"ft_dropout": [[0.5, 0.6]]}})
+    marks = {}
+
+    def hook(f):
+        t = f.clock.now()
+        if f.state is State.FAULT and "pose" not in marks:
+            marks["pose"] = list(f.controller.report.pose)
+        if t > 0.8 and "reset" not in marks:
+            marks["reset"] = True
+            f.request_reset()
+    fw.run(duration_s=1.5, on_cycle=hook)
+    states = [t[2] for t in fw.transitions]
+    assert states[:6] == ["SELFTEST", "READY", "RUNNING", "FAULT", "READY", "RUNNING"]
+    assert fw.fault_reason is None
+    after = fw.controller.report.pose
+    assert math.dist(after[:2], marks["pose"][:2]) < 0.5      # continues from where it was
+
+
+def test_overrun_streak_is_a_fault_and_missed_cycles_are_skipped(tmp_path):
+    fw, io = _firmware(tmp_path, loop={"overrun_fault_streak": 5})
+    step = fw.controller.step
+
+    def slow_step():
+        rep = step()
+        if fw.clock.now() > 0.5:
+            io.truth.advance_to(fw.clock.now() + 0.0025)     # 2.5 ms of "compute"
+        return rep
+    fw.controller.step = slow_step
+    fw.run(duration_s=1.0)
+    assert "overrun streak" in (fw.fault_reason or "")
+    assert fw.overruns >= 5 and fw.skipped >= 2 * 5
+    assert fw.compute.maximum >= 2500
+
+
+def test_catch_up_policy_runs_missed_cycles(tmp_path):
+    fw, io = _firmware(tmp_path, loop={"overrun_policy": "catch_up", "overrun_fault_streak": 1000})
+    step = fw.controller.step
+    done = []
+
+    def once_slow():
+        rep = step()
+        if 0.5 < fw.clock.now() and not done:
+            done.append(1)
+            io.truth.advance_to(fw.clock.now() + 0.0105)     # one 10.5 ms stall
+        return rep
+    fw.controller.step = once_slow
+    fw.run(duration_s=1.0)
+    assert fw.skipped == 0 and fw.overruns >= 10              # ran them back to back
+    assert fw.cycles >= 1000
+
+
+def test_hands_off_brakes_to_a_stop_and_holds(tmp_path):
+    # the person pushes for 1.5 s, then lets go
+    fw, io = _firmware(tmp_path, controller={"hands_off_force_n": 2.0, "hands_off_time_s": 0.5})
+    modes = []
+    person = io.truth.opts.person
+
+    def hook(f):
+        t = f.clock.now()
+        if t > 1.5:
+            io.truth.opts = dataclasses.replace(io.truth.opts, person=dataclasses.replace(
+                person, max_force_n=0.0))
+        modes.append((t, f.controller.report.mode, io.truth.physics.speed_m_s))
+    fw.run(duration_s=4.0, on_cycle=hook)
+    running = [m for t, m, v in modes if 1.0 < t < 1.5]
+    assert set(running) == {"running"}
+    late = [(m, v) for t, m, v in modes if t > 3.0]
+    assert {m for m, _ in late} == {MODE_HANDS_OFF}
+    assert max(abs(v) for _, v in late) < 0.01               # stopped, held
+
+
+def test_telemetry_written_and_readable(tmp_path):
+    fw, io = _firmware(tmp_path, telemetry=True)
+    fw.run(duration_s=0.5)
+    columns, data, meta = read_log(tmp_path / "log")
+    assert data.shape == (fw.cycles, len(columns))
+    assert fw.writer.written == fw.cycles and fw.ring.dropped == 0
+    assert data[-1, columns.index("current_a_0")] == pytest.approx(fw.safe_current_a)
+
+
+def test_full_ring_drops_and_never_stalls():
+    ring = TelemetryRing(["a", "b"], capacity=8)
+    for k in range(20):
+        base = ring.slot()
+        if base >= 0:
+            ring.buffer[base] = k
+            ring.commit()
+    assert ring.head == 8 and ring.dropped == 12
+    chunk = ring.take(100)
+    assert len(chunk) == 8 * 2 * 8 and ring.tail == 8
+    assert ring.slot() == 0                                   # space again
+
+
+def test_disk_errors_are_counted_not_raised(tmp_path):
+    class FullDisk:
+        def write(self, data):
+            raise OSError(28, "No space left on device")
+
+        def flush(self):
+            pass
+
+        def close(self):
+            pass
+    ring = TelemetryRing(["a"], capacity=64)
+    writer = TelemetryWriter(ring, tmp_path / "full", 1000.0, period_s=0.001,
+                             opener=lambda path: FullDisk())
+    writer.start()
+    for _ in range(50):
+        base = ring.slot()
+        ring.buffer[base] = 1.0
+        ring.commit()
+    writer.stop()
+    assert writer.written == 0 and writer.lost_on_disk == 50 and writer.errors >= 1
+    assert "No space left" in writer.last_error
+
+
+@pytest.mark.parametrize("document, field", [
+    ({"loop": {"rate_hz": 5.0}}, "loop.rate_hz"),
+    ({"loop": {"overrun_policy": "pray"}}, "loop.overrun_policy"),
+    ({"realtime": {"priority": 120}}, "realtime.priority"),
+    ({"realtime": {"cpu_affinity": [-1]}}, "realtime.cpu_affinity"),
+    ({"safety": {"safe_ramp_s": -1}}, "safety.safe_ramp_s"),
+    ({"telemetry": {"capacity": 2}}, "telemetry.capacity"),
+    ({"telemetry": {"colour": "red"}}, "telemetry.colour"),
+    ({"firmware": {"scenario": "/nope.toml"}}, "firmware.scenario"),
+    ({"controller": {"hands_off_force_n": -2}}, "controller.hands_off_force_n"),
+])
+def test_bad_firmware_config_names_the_field(document, field):
+    with pytest.raises(ConfigurationError) as info:
+        parse_firmware(document)
+    assert info.value.field == field

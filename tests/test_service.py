@@ -1,0 +1,158 @@
+"""The service: systemd notify protocol against a socket the test owns, SIGTERM handling,
+watchdog cadence and what a stalled loop does to it; the unit file's hardening."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from firmware_py.config import parse_firmware
+from firmware_py.firmware import Firmware, State
+from firmware_py.notify import Notifier, WatchdogPinger
+from hal.registry import create_io
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def notify_socket(tmp_path):
+    path = tmp_path / "notify.sock"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(str(path))
+    sock.settimeout(0.2)
+    yield path, sock
+    sock.close()
+
+
+def _messages(sock, seconds):
+    out = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        try:
+            data = sock.recv(4096).decode()
+        except socket.timeout:
+            continue
+        out.append((time.monotonic(), data))
+    return out
+
+
+def test_service_notifies_ready_watchdog_status_and_stopping(notify_socket, tmp_path):
+    path, sock = notify_socket
+    env = dict(os.environ, NOTIFY_SOCKET=str(path), WATCHDOG_USEC="200000")
+    summary = tmp_path / "summary.json"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tools.cli", "run", "--no-realtime", "--quiet",
+         "--telemetry", str(tmp_path / "log"), "--summary", str(summary)],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        got = _messages(sock, 3.0)
+        proc.send_signal(signal.SIGTERM)
+        got += _messages(sock, 1.5)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    texts = [m for _, m in got]
+    assert any("READY=1" in m for m in texts)
+    pings = [t for t, m in got if "WATCHDOG=1" in m]
+    assert len(pings) >= 10
+    gaps = [b - a for a, b in zip(pings, pings[1:])]
+    assert max(gaps) <= 0.1 + 0.05               # at least every half of WATCHDOG_USEC
+    assert any(m.startswith("STATUS=RUNNING") or "\nSTATUS=RUNNING" in m for m in texts)
+    assert any("STOPPING=1" in m for m in texts)
+    result = json.loads(summary.read_text())
+    assert result["state"] == "STOPPED"
+    assert [t[2] for t in result["transitions"]][-1] == "STOPPED"
+    assert "stopping: ramping the brakes" in err
+
+
+def test_sigterm_gives_the_safe_command_within_two_cycles(tmp_path):
+    config = parse_firmware({"firmware": {"scenario": "path"}, "sim": {"realtime": False},
+                             "telemetry": {"enabled": False}})
+    sc = config.scenario
+    io = create_io(sc.backend, sc.params, sc.backend_options)
+    fw = Firmware(config, io)
+    marks = {}
+    previous = signal.signal(signal.SIGTERM, lambda s, f: fw.request_stop())
+    try:
+        def hook(f):
+            if f.cycles == 1500:
+                marks["before"] = list(io.truth.amp_setpoint_a)
+                marks["at"] = f.cycles
+                os.kill(os.getpid(), signal.SIGTERM)
+            elif "at" in marks and f.cycles == marks["at"] + 2:
+                marks["after"] = list(io.truth.amp_setpoint_a)
+        assert fw.run(duration_s=10.0, on_cycle=hook) is State.STOPPED
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    target = fw.safe_current_a
+    before, after = marks["before"], marks["after"]
+    # within two cycles every brake is on its ramp towards the hold …
+    for b, a in zip(before, after):
+        assert abs(a - target) < abs(b - target) or a == target
+    # … and the run ends holding
+    assert io.truth.amp_setpoint_a == [target, target]
+    assert fw.cycles < marks["at"] + 0.1 * 1000 + 5
+
+
+def test_stalled_loop_stops_the_watchdog_pings(notify_socket):
+    path, sock = notify_socket
+    notifier = Notifier({"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "100000"})
+    beats = {"n": 0}
+    pinger = WatchdogPinger(notifier, heartbeat=lambda: beats["n"], healthy=lambda: True,
+                            status=lambda: "RUNNING")
+    pinger.start()
+    try:
+        end = time.monotonic() + 0.6
+        while time.monotonic() < end:          # a live loop: the counter moves
+            beats["n"] += 1
+            time.sleep(0.005)
+        time.sleep(0.06)                        # the loop stalls: the counter stops; one
+        alive = pinger.pings                    # interval may still report the last beats
+        time.sleep(0.6)
+        stalled = pinger.pings - alive
+    finally:
+        pinger.stop()
+    assert alive >= 8 and stalled == 0
+    messages = _messages(sock, 0.3)
+    assert sum("WATCHDOG=1" in m for _, m in messages) >= 1
+
+
+def test_notifier_without_systemd_is_silent():
+    n = Notifier({})
+    assert not n.enabled and n.send("READY=1") is False
+    abstract = Notifier({"NOTIFY_SOCKET": "@casterbrake-test-nobody"})
+    assert abstract.address.startswith("\0")
+    assert abstract.send("READY=1") is False and abstract.failures == 1   # nobody listening
+
+
+UNIT = ROOT / "systemd" / "casterbrake.service"
+
+
+def test_unit_file_keeps_what_the_firmware_needs():
+    text = UNIT.read_text()
+    assert "Type=notify" in text and "WatchdogSec=" in text
+    assert "CPUSchedulingPolicy=fifo" in text and "LimitMEMLOCK=infinity" in text
+    for forbidden in ("RestrictRealtime=yes", "PrivateDevices=yes", "PrivateNetwork=yes"):
+        assert forbidden not in text
+    assert "AF_CAN" in text and "DeviceAllow=" in text
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="no systemd-analyze")
+def test_unit_file_security_exposure_at_most_3():
+    out = subprocess.run(["systemd-analyze", "security", "--offline=yes", str(UNIT)],
+                         capture_output=True, text=True, timeout=60)
+    lines = [l for l in out.stdout.splitlines() if "Overall exposure level" in l]
+    assert lines, out.stdout + out.stderr
+    score = float(lines[-1].split("level for")[1].split(":")[1].split()[0])
+    assert score <= 3.0, lines[-1]
