@@ -7,7 +7,8 @@ Subcommands:
 * ``casterbrake allocate`` — one brake allocation for a given caster state and desired
   wrench: the torques, the achieved wrench, the person's share, the feasible set's corners;
 * ``casterbrake sim`` — run a scenario on the simulated robot (:mod:`tools.sim`);
-* ``casterbrake run`` — the firmware in real time, the systemd service (:mod:`tools.run`).
+* ``casterbrake run`` — the firmware in real time, the systemd service (:mod:`tools.run`);
+* ``casterbrake plot LOG`` — the sim's figures from a firmware telemetry log.
 """
 
 from __future__ import annotations
@@ -127,6 +128,11 @@ def build_parser() -> argparse.ArgumentParser:
     from . import run as run_tool
     run_tool.add_arguments(p)
     p.set_defaults(func=run_tool.main)
+
+    p = sub.add_parser("plot", help="draw the sim figures from a firmware telemetry log")
+    from . import plot as plot_tool
+    plot_tool.add_arguments(p)
+    p.set_defaults(func=plot_tool.main)
     return parser
 
 

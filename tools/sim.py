@@ -224,13 +224,24 @@ def write_figures(result: RunResult, path: Path, instants: int = 4) -> list[Path
     params = sc.params
     n = params.caster_count
     col = {c: k for k, c in enumerate(result.columns)}
+    # A firmware log has no ground truth: draw its estimates where the sim had the truth.
+    fallback = {"true_p_x_m": "p_x_m", "true_p_y_m": "p_y_m", "true_x_m": "x_m",
+                "true_y_m": "y_m", "true_heading_rad": "heading_rad",
+                "true_brake_force_n": "achieved_force_n",
+                "true_brake_moment_nm": "achieved_moment_nm"}
+    fallback.update({f"true_pivot_rad_{i}": f"pivot_rad_{i}" for i in range(n)})
+    truth = "true_p_x_m" in col
+    for key, estimate in fallback.items():
+        if key not in col and estimate in col:
+            col[key] = col[estimate]
+    tag = "true" if truth else "estimated"
     d = result.telemetry
     t = d[:, col["t_s"]]
     out: list[Path] = []
     title = f"{sc.name}: {sc.description}" + ("" if sc.controller.brakes_enabled else " — BRAKES DISABLED")
 
     def path_axes(ax):
-        ax.plot(d[:, col["true_p_x_m"]], d[:, col["true_p_y_m"]], label="P (true)", lw=1.5)
+        ax.plot(d[:, col["true_p_x_m"]], d[:, col["true_p_y_m"]], label=f"P ({tag})", lw=1.5)
         ax.plot(d[:, col["p_x_m"]], d[:, col["p_y_m"]], "--", label="P (odometry)", lw=0.8)
         step = max(1, len(t) // 25)
         for k in range(0, len(t), step):
@@ -273,14 +284,14 @@ def write_figures(result: RunResult, path: Path, instants: int = 4) -> list[Path
         ax = axes[2, 1]
         ax.plot(t, d[:, col["desired_force_n"]], lw=0.6, label="F_d")
         ax.plot(t, d[:, col["achieved_force_n"]], lw=0.8, label="F_w (allocated)")
-        ax.plot(t, d[:, col["true_brake_force_n"]], lw=0.8, label="brake force (true)")
+        ax.plot(t, d[:, col["true_brake_force_n"]], lw=0.8, label=f"brake force ({tag})")
         ax.set_ylim(-100, 60)
         ax.legend(fontsize=7)
         ax.set_title("(f) control input f_b [N]")
         ax = axes[3, 0]
         ax.plot(t, d[:, col["desired_moment_nm"]], lw=0.6, label="F_d")
         ax.plot(t, d[:, col["achieved_moment_nm"]], lw=0.8, label="F_w (allocated)")
-        ax.plot(t, d[:, col["true_brake_moment_nm"]], lw=0.8, label="brake moment (true)")
+        ax.plot(t, d[:, col["true_brake_moment_nm"]], lw=0.8, label=f"brake moment ({tag})")
         ax.set_ylim(-30, 30)
         ax.legend(fontsize=7)
         ax.set_title("(g) control input n_b [N·m]")

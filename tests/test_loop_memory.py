@@ -1,0 +1,56 @@
+"""Steady state allocates nothing: 100 000 firmware cycles on the sim backend under
+tracemalloc, with telemetry on, show no growth and no numpy allocation."""
+
+from __future__ import annotations
+
+import tracemalloc
+
+import numpy as np
+
+from firmware_py.config import parse_firmware
+from firmware_py.firmware import Firmware, State
+from hal.registry import create_io
+
+CYCLES = 100_000
+WARM = 5_000
+
+
+def test_hundred_thousand_cycles_do_not_grow(tmp_path):
+    config = parse_firmware({"firmware": {"scenario": "path"},
+                             "scenario": {"duration_s": 3600.0},
+                             "sim": {"realtime": False},
+                             "telemetry": {"enabled": True, "folder": str(tmp_path / "log"),
+                                           "capacity": 4096}})
+    sc = config.scenario
+    io = create_io(sc.backend, sc.params, sc.backend_options)
+    fw = Firmware(config, io)
+    marks = {}
+
+    def hook(f):
+        if f.cycles == WARM:
+            tracemalloc.start()
+            marks["start"] = tracemalloc.take_snapshot()
+            marks["size"] = tracemalloc.get_traced_memory()[0]
+        elif f.cycles == CYCLES:
+            marks["end"] = tracemalloc.take_snapshot()
+            marks["end_size"] = tracemalloc.get_traced_memory()[0]
+            tracemalloc.stop()
+            f.request_stop()
+    try:
+        assert fw.run(on_cycle=hook) is State.STOPPED
+    finally:
+        if tracemalloc.is_tracing():
+            tracemalloc.stop()
+    assert fw.state is State.STOPPED and fw.fault_reason is None
+    assert fw.cycles >= CYCLES
+    growth = marks["end_size"] - marks["size"]
+    assert growth < 32 * 1024, f"traced memory grew by {growth} B over {CYCLES - WARM} cycles"
+    numpy_domain = tracemalloc.DomainFilter(True, np.lib.tracemalloc_domain)
+    diff = marks["end"].filter_traces([numpy_domain]).compare_to(
+        marks["start"].filter_traces([numpy_domain]), "filename")
+    assert sum(d.count_diff for d in diff) == 0 and sum(d.size_diff for d in diff) == 0
+    # and what did grow, per file, stays at noise level (no per-cycle leak anywhere)
+    per_file = marks["end"].compare_to(marks["start"], "filename")
+    worst = max((d.size_diff for d in per_file), default=0)
+    assert worst < 16 * 1024, [str(d) for d in per_file[:5]]
+    assert fw.ring.dropped == 0

@@ -1,0 +1,50 @@
+"""``casterbrake plot LOG``: the figures of ``casterbrake sim`` from a firmware telemetry log.
+
+A log folder (``columns.json`` + ``telemetry.f64``) as ``casterbrake run`` writes it. The
+robot, the control law and the world (for the path and obstacles in the figures) come from
+the firmware config the log was recorded with (``--config``, default the shipped one). The
+log has no ground truth, so the figures show the controller's estimates.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from firmware_py.config import load_firmware_config
+from firmware_py.telemetry import read_log
+from hal.errors import ConfigurationError
+
+from .sim import MODE_CODES, RunResult, write_figures
+
+
+def add_arguments(p) -> None:
+    p.add_argument("log", help="telemetry log folder written by `casterbrake run`")
+    p.add_argument("--config", default=None, help="firmware config the log was recorded with")
+    p.add_argument("--out", default=None, help="where to write the PNGs (default: the log folder)")
+
+
+def main(args) -> int:
+    folder = Path(args.log)
+    if not (folder / "columns.json").is_file() or not (folder / "telemetry.f64").is_file():
+        raise ConfigurationError("plot", str(folder), None,
+                                 "not a telemetry log (needs columns.json and telemetry.f64)")
+    columns, data, meta = read_log(folder)
+    if data.shape[0] == 0:
+        raise ConfigurationError("plot", str(folder), None, "the log holds no records")
+    config = load_firmware_config(args.config)
+    col = {c: k for k, c in enumerate(columns)}
+    clearance = data[:, col["clearance_m"]] if "clearance_m" in col else np.array([np.inf])
+    finite = clearance[np.isfinite(clearance)]
+    metrics = {"min_clearance_m": round(float(finite.min()), 4) if finite.size else None,
+               "collided": "n/a (log)", "reached_goal": "n/a (log)", "ended_by": "log"}
+    result = RunResult(config.scenario, columns, data, metrics)
+    out = Path(args.out) if args.out else folder
+    out.mkdir(parents=True, exist_ok=True)
+    figures = write_figures(result, out)
+    running = int(np.count_nonzero(data[:, col["mode"]] == MODE_CODES["running"])) if "mode" in col else 0
+    print(f"{folder}: {data.shape[0]} records ({running} running) at {meta.get('rate_hz')} Hz")
+    for f in figures:
+        print(f"  wrote {f}")
+    return 0
