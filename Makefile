@@ -10,7 +10,9 @@ STAMP  := $(VENV)/.installed
 help:
 	@echo "make run    set up, run the paper's experiments on the simulated robot, print a table"
 	@echo "make test   set up and run the whole test suite"
-	@echo "make bench  benchmarks: allocation (ours vs lsq_linear, OSQP, naive numpy), simulation"
+	@echo "make bench  benchmarks: allocation (ours vs lsq_linear, OSQP, naive numpy), simulation,"
+	@echo "            the real-time loop vs a bare loop"
+	@echo "make install-service  install the firmware as a systemd service (PREFIX, DESTDIR)"
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "casterbrake needs Python >= 3.11"'
@@ -24,9 +26,11 @@ setup: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q
 
+# each benchmark prints PASS/FAIL per target; `-` lets the others run after a miss
 bench: $(STAMP)
-	$(PY) benchmarks/bench_allocation.py
-	$(PY) benchmarks/bench_sim.py
+	-$(PY) benchmarks/bench_allocation.py
+	-$(PY) benchmarks/bench_sim.py
+	-$(PY) benchmarks/bench_loop.py
 
 run: $(STAMP)
 	$(VENV)/bin/casterbrake sim --suite
