@@ -8,7 +8,8 @@ STAMP  := $(VENV)/.installed
 .PHONY: help setup test bench run clean install-service
 
 help:
-	@echo "make run    set up, run the paper's experiments on the simulated robot, print a table"
+	@echo "make run    set up, run the paper's experiments on the simulated robot, print a table,"
+	@echo "            then the real-time firmware loop for 10 s"
 	@echo "make test   set up and run the whole test suite"
 	@echo "make bench  benchmarks: allocation (ours vs lsq_linear, OSQP, naive numpy), simulation,"
 	@echo "            the real-time loop vs a bare loop"
@@ -34,6 +35,9 @@ bench: $(STAMP)
 
 run: $(STAMP)
 	$(VENV)/bin/casterbrake sim --suite
+	@echo
+	@echo "the firmware's real 1 kHz loop for 10 s on the simulated robot (casterbrake run):"
+	$(VENV)/bin/casterbrake run --duration 10
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis
