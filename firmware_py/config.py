@@ -217,26 +217,29 @@ def load_scenario(name_or_path: str) -> ScenarioConfig:
 
     A missing file or a TOML syntax error raises :class:`ConfigurationError` naming the file.
     """
-    if name_or_path in SHIPPED_SCENARIOS:
-        text = resources.files("firmware_py").joinpath(f"scenarios/{name_or_path}.toml").read_text(
-            "utf-8")
-        source = f"shipped:{name_or_path}"
-    else:
-        path = Path(name_or_path)
-        try:
-            text = path.read_text("utf-8")
-        except FileNotFoundError:
-            raise ConfigurationError("config", str(path), None,
-                                     f"no such file (shipped scenarios: "
-                                     f"{', '.join(SHIPPED_SCENARIOS)})") from None
-        except OSError as exc:
-            raise ConfigurationError("config", str(path), None, f"cannot read: {exc}") from None
-        source = str(path)
-    try:
-        document = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigurationError("config", source, None, f"not valid TOML: {exc}") from None
+    document, source = read_document(name_or_path, SHIPPED_SCENARIOS, "scenarios", "scenario")
     return parse_scenario(document, source)
+
+
+def read_document(name: str, shipped: tuple[str, ...], folder: str,
+                  field: str = "config") -> tuple[dict[str, Any], str]:
+    """Parse a shipped TOML file (``firmware_py/<folder>/<name>.toml``) by name, or a file by
+    path. Errors name the file (or ``field``) and say what is wrong."""
+    if name in shipped:
+        text = resources.files("firmware_py").joinpath(f"{folder}/{name}.toml").read_text("utf-8")
+        source = f"shipped:{name}"
+    else:
+        try:
+            text = Path(name).read_text("utf-8")
+        except OSError as exc:
+            raise ConfigurationError("config", field, name,
+                                     f"cannot read {name} ({exc.strerror}); shipped: "
+                                     f"{', '.join(shipped)}") from None
+        source = name
+    try:
+        return tomllib.loads(text), source
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigurationError("config", field, name, f"not valid TOML: {exc}") from None
 
 
 # ------------------------------------------------------------------ firmware configuration
@@ -342,36 +345,12 @@ def parse_firmware(document: dict[str, Any], source: str = "<table>") -> Firmwar
 
 def load_firmware_config(name_or_path: str | None) -> FirmwareConfig:
     """The shipped ``robot`` config (paper robot, sim backend, path scenario) or a file."""
-    name = name_or_path or "robot"
-    if name in SHIPPED_CONFIGS:
-        text = resources.files("firmware_py").joinpath(f"configs/{name}.toml").read_text("utf-8")
-        source = f"shipped:{name}"
-    else:
-        try:
-            text = Path(name).read_text("utf-8")
-        except OSError as exc:
-            raise ConfigurationError("config", name, None, f"cannot read: {exc.strerror}") from None
-        source = name
-    try:
-        document = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigurationError("config", source, None, f"not valid TOML: {exc}") from None
+    document, source = read_document(name_or_path or "robot", SHIPPED_CONFIGS, "configs")
     return parse_firmware(document, source)
 
 
 def _scenario_text(name: str) -> dict[str, Any]:
-    if name in SHIPPED_SCENARIOS:
-        text = resources.files("firmware_py").joinpath(f"scenarios/{name}.toml").read_text("utf-8")
-    else:
-        try:
-            text = Path(name).read_text("utf-8")
-        except OSError as exc:
-            raise ConfigurationError("config", "firmware.scenario", name,
-                                     f"cannot read: {exc.strerror}") from None
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigurationError("config", "firmware.scenario", name, f"not valid TOML: {exc}") from None
+    return read_document(name, SHIPPED_SCENARIOS, "scenarios", "firmware.scenario")[0]
 
 
 def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:

@@ -449,25 +449,8 @@ def prepare(args) -> ScenarioConfig:
 
 def scenario_document(name: str) -> tuple[dict, str]:
     """The parsed TOML of a shipped scenario or a file (errors name the file)."""
-    import tomllib
-    from importlib import resources
-    from firmware_py.config import SHIPPED_SCENARIOS
-    from hal.errors import ConfigurationError
-    if name in SHIPPED_SCENARIOS:
-        text = resources.files("firmware_py").joinpath(f"scenarios/{name}.toml").read_text("utf-8")
-        source = f"shipped:{name}"
-    else:
-        try:
-            text = Path(name).read_text("utf-8")
-        except OSError as exc:
-            raise ConfigurationError("config", name, None,
-                                     f"cannot read scenario ({exc.strerror}); shipped: "
-                                     f"{', '.join(SHIPPED_SCENARIOS)}") from None
-        source = name
-    try:
-        return tomllib.loads(text), source
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigurationError("config", source, None, f"not valid TOML: {exc}") from None
+    from firmware_py.config import SHIPPED_SCENARIOS, read_document
+    return read_document(name, SHIPPED_SCENARIOS, "scenarios", "scenario")
 
 
 def apply_setting(document: dict, assignment: str) -> None:
