@@ -345,7 +345,8 @@ def parse_firmware(document: dict[str, Any], source: str = "<table>") -> Firmwar
 
 def load_firmware_config(name_or_path: str | None) -> FirmwareConfig:
     """The shipped ``robot`` config (paper robot, sim backend, path scenario) or a file."""
-    document, source = read_document(name_or_path or "robot", SHIPPED_CONFIGS, "configs")
+    document, source = read_document(name_or_path or "robot", SHIPPED_CONFIGS, "configs",
+                                     "--config")
     return parse_firmware(document, source)
 
 
