@@ -412,7 +412,8 @@ class LeastBrakingSolver:
                 return False
         return True
 
-    def _solve_free(self, g0, g1, lo, hi, r0, r1, t0, t1, fixed_tau, out, tol) -> bool:
+    def _solve_free(self, g0, g1, lo, hi, r0, r1, t0, t1, fixed_tau, out, tol,
+                    slack_factor=1e-12) -> bool:
         """Least-norm ``τ_F`` with ``G_F τ_F = r`` over the brakes marked in :attr:`free`
         (into ``out``); True if it lies in the box (to rounding) and the whole τ (``out`` on
         the free brakes, ``fixed_tau`` elsewhere) reproduces ``t`` within ``tol``."""
@@ -474,7 +475,7 @@ class LeastBrakingSolver:
         for i in range(n):
             if free[i]:
                 x = out[i]
-                slack = 1e-12 * (hi[i] - lo[i]) + 1e-300
+                slack = slack_factor * (hi[i] - lo[i]) + 1e-300
                 if x < lo[i] - slack or x > hi[i] + slack:
                     return False
                 x = lo[i] if x < lo[i] else (hi[i] if x > hi[i] else x)
@@ -525,7 +526,11 @@ class LeastBrakingSolver:
                     trial[i] = lo[i] if state[i] == 0 else hi[i]
                     r0 -= g0[i] * trial[i]
                     r1 -= g1[i] * trial[i]
-            if not self._solve_free(g0, g1, lo, hi, r0, r1, t0, t1, trial, trial, math.inf):
+            # Nearly parallel free columns can put the float solution just outside the box
+            # although the exact one is inside: accept a little, clip, and let the residual
+            # of the clipped torques decide below.
+            if not self._solve_free(g0, g1, lo, hi, r0, r1, t0, t1, trial, trial, math.inf,
+                                    slack_factor=1e-3):
                 continue
             e0 = -t0
             e1 = -t1
