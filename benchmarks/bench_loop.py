@@ -70,10 +70,16 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--no-realtime", action="store_true")
+    parser.add_argument("--cpu", type=int, action="append", default=None,
+                        help="pin the loop to this CPU (repeatable)")
     parser.add_argument("--json", default=str(ROOT / "out" / "bench_loop.json"))
     args = parser.parse_args(argv)
     config = load_firmware_config(None)
-    steps = [] if args.no_realtime else realtime.apply(config.realtime)
+    rt = config.realtime
+    if args.cpu:
+        import dataclasses
+        rt = dataclasses.replace(rt, cpu_affinity=tuple(args.cpu))
+    steps = [] if args.no_realtime else realtime.apply(rt)
     for step, ok, detail in steps:
         print(f"  realtime {step}: {'ok' if ok else 'REFUSED'} ({detail})")
     fifo = any(step == "SCHED_FIFO" and ok for step, ok, _ in steps)
