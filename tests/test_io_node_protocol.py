@@ -1,0 +1,112 @@
+"""The I/O node's struct layouts agree with cantools' decoding of the DBC, field by field;
+the CRC is CRC-8/SAE-J1850; the bus load at 1 kHz, computed from the DBC, is ≤ 60 %."""
+
+from __future__ import annotations
+
+import cantools
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from drivers import io_node_protocol as p
+
+DB = cantools.database.load_file(str(p.DBC_PATH))
+u24 = st.integers(0, (1 << 24) - 1)
+u8 = st.integers(0, 255)
+raw16 = st.integers(0, 0xFFFF)
+
+
+def test_ids_match_the_dbc():
+    for name, frame_id in (("ENCODER_WHEELS", p.ENCODER_WHEELS_ID),
+                           ("ENCODER_PIVOTS", p.ENCODER_PIVOTS_ID),
+                           ("BRAKE_STATUS", p.BRAKE_STATUS_ID),
+                           ("BRAKE_SETPOINT", p.BRAKE_SETPOINT_ID),
+                           ("NODE_CONFIG", p.NODE_CONFIG_ID),
+                           ("NODE_CONFIG_ACK", p.NODE_CONFIG_ACK_ID),
+                           ("NODE_HEARTBEAT", p.NODE_HEARTBEAT_ID)):
+        message = DB.get_message_by_name(name)
+        assert message.frame_id == frame_id and message.length == 8
+
+
+def test_crc8_sae_j1850_check_value():
+    assert p.crc8(b"123456789", 9) == 0x4B
+
+
+@given(u24, u24, u8, u8, st.sampled_from(["ENCODER_WHEELS", "ENCODER_PIVOTS"]))
+def test_encoder_frames(c0, c1, seq, status, name):
+    out = bytearray(8)
+    p.pack_encoder(out, c0, c1, seq, status)
+    prefix = "wheel" if name == "ENCODER_WHEELS" else "pivot"
+    decoded = DB.decode_message(name, bytes(out), decode_choices=False)
+    assert decoded[f"{prefix}_count_0"] == c0 and decoded[f"{prefix}_count_1"] == c1
+    assert decoded["sequence"] == seq and decoded["status"] == status
+    encoded = DB.encode_message(name, {f"{prefix}_count_0": c0, f"{prefix}_count_1": c1,
+                                       "sequence": seq, "status": status})
+    assert p.unpack_encoder(encoded) == (c0, c1, seq, status)
+
+
+@given(raw16, raw16, u8, u8, u8, st.integers(0, 3))
+def test_brake_status_frame(i0, i1, f0, f1, seq, state):
+    out = bytearray(8)
+    p.pack_status(out, i0 * p.CURRENT_LSB_A, i1 * p.CURRENT_LSB_A, f0, f1, seq, state)
+    d = DB.decode_message("BRAKE_STATUS", bytes(out), decode_choices=False)
+    ours = p.unpack_status(out)
+    assert d["current_0"] == pytest.approx(ours[0], abs=1e-9) == pytest.approx(i0 * 1e-4, abs=1e-9)
+    assert d["current_1"] == pytest.approx(ours[1], abs=1e-9)
+    assert (d["fault_0"], d["fault_1"], d["sequence"], d["node_state"]) == ours[2:]
+
+
+@given(raw16, raw16, u8, st.booleans())
+def test_brake_setpoint_frame_and_checksum(i0, i1, seq, enable):
+    out = bytearray(8)
+    p.pack_setpoint(out, i0 * p.CURRENT_LSB_A, i1 * p.CURRENT_LSB_A, seq, enable)
+    d = DB.decode_message("BRAKE_SETPOINT", bytes(out))
+    assert d["setpoint_0"] == pytest.approx(i0 * 1e-4, abs=1e-9)
+    assert d["setpoint_1"] == pytest.approx(i1 * 1e-4, abs=1e-9)
+    assert d["sequence"] == seq and d["enable"] == int(enable)
+    assert d["checksum"] == p.crc8(out)
+    s0, s1, s, e, ok = p.unpack_setpoint(out)
+    assert ok and s == seq and e == int(enable)
+    corrupt = bytearray(out)
+    corrupt[2] ^= 0x10
+    assert p.unpack_setpoint(corrupt)[4] is False
+
+
+@given(st.integers(1, 1000), raw16, st.booleans())
+def test_config_frames(wd, safe, reset):
+    out = bytearray(8)
+    p.pack_config(out, wd, safe * p.CURRENT_LSB_A, reset)
+    d = DB.decode_message("NODE_CONFIG", bytes(out))
+    assert d["watchdog_timeout_ms"] == wd and d["counter_reset"] == int(reset)
+    assert d["safe_current"] == pytest.approx(safe * 1e-4, abs=1e-9)
+    assert p.unpack_config(out)[3]
+    ack = bytearray(8)
+    p.pack_config_ack(ack, wd, safe * p.CURRENT_LSB_A, 0)
+    da = DB.decode_message("NODE_CONFIG_ACK", bytes(ack))
+    assert (da["watchdog_timeout_ms"], da["result"]) == (wd, 0)
+
+
+@given(st.integers(0, 3), u8, raw16, raw16, raw16)
+def test_heartbeat_frame(state, faults, trips, gaps, uptime):
+    out = bytearray(8)
+    p.pack_heartbeat(out, state, faults, trips, gaps, uptime)
+    d = DB.decode_message("NODE_HEARTBEAT", bytes(out), decode_choices=False)
+    assert (d["node_state"], d["fault_bits"], d["watchdog_trips"], d["sequence_gaps"],
+            d["uptime_10ms"]) == p.unpack_heartbeat(out)
+
+
+def test_setpoints_clamp_to_the_field():
+    out = bytearray(8)
+    p.pack_setpoint(out, -1.0, 99.0, 0, True)
+    assert p.unpack_setpoint(out)[:2] == (0.0, pytest.approx(6.5535))
+
+
+def test_bus_load_at_1khz_from_the_dbc():
+    """Frames per second from GenMsgCycleTime, bits per frame with worst-case stuffing."""
+    bits_per_s = 0.0
+    for message in DB.messages:
+        if message.cycle_time:
+            bits_per_s += 1000.0 / message.cycle_time * p.frame_bits(message.length)
+    load = bits_per_s / 1e6
+    assert load == pytest.approx((4 * 135 * 1000 + 10 * 135) / 1e6)   # 4 frames/ms + heartbeat
+    assert load <= 0.60                                                 # 55.4 %
