@@ -33,7 +33,7 @@ from __future__ import annotations
 import enum
 import math
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Sequence
 
 from .errors import (ConfigurationError, CorruptData, DeviceFault, HalError, LifecycleError,
@@ -343,6 +343,8 @@ class RobotIO:
     # The simulator's ground truth (None on hardware). Tools and tests read it for metrics;
     # the controller never does.
     truth: object = None
+    # called after the devices shut down (closing buses and ports the backend opened)
+    closers: list = field(default_factory=list)
 
     @property
     def devices(self) -> tuple[Device, ...]:
@@ -364,3 +366,5 @@ class RobotIO:
     def shutdown(self) -> None:
         for d in self.devices:
             d.shutdown()
+        while self.closers:
+            self.closers.pop()()

@@ -19,6 +19,7 @@ from .interfaces import RobotIO
 # name → "module:function"
 BACKENDS: dict[str, str] = {
     "sim": "hal.sim.backend:create",
+    "can-sim": "hal.sim.backend:create_can_sim",
 }
 
 

@@ -17,7 +17,7 @@ from typing import Any, Mapping, Sequence
 
 from control import RobotParameters
 
-from ..errors import DeviceTimeout
+from ..errors import ConfigurationError, DeviceTimeout
 from ..interfaces import (AmplifierLimits, AmplifierStatus, BrakeAmplifiers, Clock, EncoderBank,
                           EncoderSample, ForceTorqueSensor, RobotIO, WrenchSample)
 from ..tables import Table
@@ -433,3 +433,64 @@ def create(params: RobotParameters, options: Mapping[str, Any]) -> RobotIO:
     return RobotIO(backend="sim", clock=clock, encoders=SimEncoderBank(world),
                    ft_sensor=SimForceTorqueSensor(world), brakes=SimBrakeAmplifiers(world),
                    truth=world)
+
+
+# ------------------------------------------------------------------------- can-sim
+
+
+class CanSimClock(SimClock):
+    """Simulated time with the simulated I/O node in the loop: before the physics advances
+    the node takes the setpoints the host sent; after, it publishes the new counts."""
+
+    def __init__(self, world: SimWorld, node) -> None:
+        super().__init__(world)
+        self.node = node
+        node.publish(world.time_s)
+
+    def sleep_until(self, deadline_s: float) -> None:
+        if deadline_s > self.world.time_s:
+            self.node.receive(self.world.time_s)
+            self.world.advance_to(deadline_s)
+            self.node.publish(self.world.time_s)
+
+
+def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> RobotIO:
+    """Backend ``can-sim``: the physics sim behind a simulated I/O node on python-can's
+    ``virtual`` bus; the encoders and brakes go through the real CAN driver and protocol.
+    ``[sim.can]``: ``watchdog_ms`` (node watchdog, 20), ``faults`` (``silent``, ``corrupt``,
+    ``error_frames`` time windows). The F/T sensor is the sim's own until its serial driver
+    exists."""
+    import uuid
+
+    import can
+
+    from drivers.io_node_can import IoNodeClient
+
+    from ..can_devices import CanBrakeAmplifiers, CanEncoderBank
+    from .io_node import SimIoNode
+
+    if params.caster_count != 2:
+        raise ConfigurationError("sim", "robot.caster_pivots_m", params.caster_count,
+                                 "the I/O node protocol carries 2 casters")
+    options = dict(options)
+    can_table = Table(options.pop("can", {}), "sim.can", device="sim")
+    watchdog_ms = can_table.integer("watchdog_ms", 20, low=1, high=1000)
+    ft = can_table.table("faults", {})
+    faults = {name: ft.windows(name) for name in ("silent", "corrupt", "error_frames")}
+    ft.done()
+    can_table.done()
+    opts = parse_options(params, options)
+    world = SimWorld(params, opts)
+    channel = f"casterbrake-{uuid.uuid4().hex}"
+    host_bus = can.Bus(interface="virtual", channel=channel)
+    node_bus = can.Bus(interface="virtual", channel=channel)
+    node = SimIoNode(world, node_bus, watchdog_ms=watchdog_ms, faults=faults)
+    client = IoNodeClient(host_bus)
+    clock = CanSimClock(world, node)
+    encoders = CanEncoderBank(client, clock, opts.wheel_counts_per_rev, opts.pivot_counts_per_rev,
+                              opts.encoder_max_age_s)
+    brakes = CanBrakeAmplifiers(client, AmplifierLimits(opts.max_current_a, opts.safe_current_a))
+    world.can = (node, client)                           # for tests
+    return RobotIO(backend="can-sim", clock=clock, encoders=encoders,
+                   ft_sensor=SimForceTorqueSensor(world), brakes=brakes, truth=world,
+                   closers=[host_bus.shutdown, node_bus.shutdown])

@@ -1,0 +1,119 @@
+"""Host side of the CAN I/O node over python-can (any interface: socketcan on the robot,
+``virtual`` in simulation and tests).
+
+:meth:`IoNodeClient.poll` drains every frame waiting (never blocks) and keeps the newest
+decoded values; :meth:`IoNodeClient.send_setpoints` sends one BRAKE_SETPOINT. Everything
+that goes wrong on the wire is counted and, where the caller must act, raised as an
+:class:`IoNodeError` with a ``kind`` (this layer knows nothing of the HAL; the HAL backend
+maps kinds to its error tree):
+
+* ``"bus"`` — the interface refused to send (transmit queue full, ENOBUFS), or reports
+  bus-off or error-passive;
+* ``"corrupt"`` — a frame with the wrong length (counted; the newest good values are kept);
+* sequence gaps, error frames and stale frames are counted in :attr:`IoNodeClient.counters`.
+"""
+
+from __future__ import annotations
+
+import can
+
+from . import io_node_protocol as p
+
+
+class IoNodeError(Exception):
+    def __init__(self, kind: str, message: str) -> None:
+        self.kind = kind
+        super().__init__(message)
+
+
+class IoNodeClient:
+    """Owns one python-can bus to the node; not thread-safe (the loop's thread uses it)."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus = bus
+        self.wheel_counts = [0, 0]
+        self.pivot_counts = [0, 0]
+        self.encoder_sequence = -1
+        self.encoder_time_s = float("-inf")
+        self.pivot_sequence = -1
+        self.currents_a = [0.0, 0.0]
+        self.faults = [0, 0]
+        self.node_state = p.NODE_BOOT
+        self.status_time_s = float("-inf")
+        self.heartbeat = (p.NODE_BOOT, 0, 0, 0, 0)
+        self.heartbeat_time_s = float("-inf")
+        self.config_ack: tuple[int, float, int] | None = None
+        self.counters = {"frames": 0, "sequence_gaps": 0, "corrupt": 0, "error_frames": 0,
+                         "unknown": 0, "send_errors": 0}
+        self._setpoint_sequence = 0
+        # one message reused for every setpoint: packed in place (python-can copies it
+        # for the receivers of a virtual bus, and socketcan serialises it at once)
+        self._message = can.Message(arbitration_id=p.BRAKE_SETPOINT_ID, is_extended_id=False,
+                                    data=bytes(8), dlc=8)
+        self._out = self._message.data
+
+    def poll(self, now_s: float) -> int:
+        """Drain the receive queue; returns the number of frames taken."""
+        taken = 0
+        counters = self.counters
+        recv = self.bus.recv
+        while True:
+            msg = recv(timeout=0.0)
+            if msg is None:
+                break
+            taken += 1
+            counters["frames"] += 1
+            if msg.is_error_frame:
+                counters["error_frames"] += 1
+                continue
+            frame_id = msg.arbitration_id
+            data = msg.data
+            if len(data) != 8:
+                counters["corrupt"] += 1
+                continue
+            if frame_id == p.ENCODER_WHEELS_ID:
+                c0, c1, seq, _ = p.unpack_encoder(data)
+                if self.encoder_sequence >= 0 and seq != (self.encoder_sequence + 1) & 0xFF:
+                    counters["sequence_gaps"] += 1
+                self.wheel_counts[0], self.wheel_counts[1] = c0, c1
+                self.encoder_sequence = seq
+                self.encoder_time_s = now_s
+            elif frame_id == p.ENCODER_PIVOTS_ID:
+                c0, c1, seq, _ = p.unpack_encoder(data)
+                self.pivot_counts[0], self.pivot_counts[1] = c0, c1
+                self.pivot_sequence = seq
+            elif frame_id == p.BRAKE_STATUS_ID:
+                i0, i1, f0, f1, _, state = p.unpack_status(data)
+                self.currents_a[0], self.currents_a[1] = i0, i1
+                self.faults[0], self.faults[1] = f0, f1
+                self.node_state = state
+                self.status_time_s = now_s
+            elif frame_id == p.NODE_HEARTBEAT_ID:
+                self.heartbeat = p.unpack_heartbeat(data)
+                self.heartbeat_time_s = now_s
+            elif frame_id == p.NODE_CONFIG_ACK_ID:
+                self.config_ack = p.unpack_config_ack(data)
+            else:
+                counters["unknown"] += 1
+        state = getattr(self.bus, "state", can.BusState.ACTIVE)
+        if state is can.BusState.ERROR:
+            raise IoNodeError("bus", "CAN bus-off (bus state ERROR)")
+        return taken
+
+    def send_setpoints(self, current_0_a: float, current_1_a: float, enable: bool = True) -> None:
+        self._setpoint_sequence = (self._setpoint_sequence + 1) & 0xFF
+        p.pack_setpoint(self._out, current_0_a, current_1_a, self._setpoint_sequence, enable)
+        try:
+            self.bus.send(self._message, timeout=0.0)
+        except can.CanError as exc:          # ENOBUFS (queue full), bus-off, interface gone
+            self.counters["send_errors"] += 1
+            raise IoNodeError("bus", f"send failed: {exc}") from None
+
+    def configure(self, watchdog_ms: int, safe_current_a: float) -> None:
+        out = bytearray(8)
+        p.pack_config(out, watchdog_ms, safe_current_a)
+        try:
+            self.bus.send(can.Message(arbitration_id=p.NODE_CONFIG_ID, is_extended_id=False,
+                                      data=out), timeout=0.1)
+        except can.CanError as exc:
+            raise IoNodeError("bus", f"config send failed: {exc}") from None

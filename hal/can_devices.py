@@ -1,0 +1,75 @@
+"""HAL devices on the CAN I/O node (``drivers/io_node_can.py``): the encoder bank and the
+brake amplifiers. The driver's error kinds map onto the HAL's error tree here."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+from drivers import io_node_protocol as p
+from drivers.io_node_can import IoNodeClient, IoNodeError
+
+from .errors import BusError, CorruptData, DeviceFault, DeviceTimeout
+from .interfaces import (AmplifierLimits, AmplifierStatus, BrakeAmplifiers, Clock, EncoderBank,
+                         EncoderSample)
+
+
+def _hal_error(role: str, exc: IoNodeError):
+    if exc.kind == "bus":
+        return BusError(role, str(exc))
+    if exc.kind == "corrupt":
+        return CorruptData(role, str(exc))
+    return DeviceTimeout(role, str(exc))
+
+
+class CanEncoderBank(EncoderBank):
+    """Counts from ENCODER_WHEELS / ENCODER_PIVOTS (24-bit, wrapping)."""
+
+    def __init__(self, client: IoNodeClient, clock: Clock, wheel_counts_per_rev: int,
+                 pivot_counts_per_rev: int, max_age_s: float) -> None:
+        super().__init__(2, wheel_counts_per_rev, pivot_counts_per_rev, p.COUNTER_BITS, max_age_s)
+        self.client = client
+        self.clock = clock
+        self._corrupt_seen = 0
+
+    def _read(self, sample: EncoderSample) -> None:
+        client = self.client
+        try:
+            client.poll(self.clock.now())
+        except IoNodeError as exc:
+            raise _hal_error(self.role, exc) from None
+        if client.counters["corrupt"] != self._corrupt_seen:
+            self._corrupt_seen = client.counters["corrupt"]
+            raise CorruptData(self.role, f"malformed frame from the I/O node "
+                                         f"({self._corrupt_seen} so far)")
+        if client.encoder_sequence < 0:
+            raise DeviceTimeout(self.role, "no encoder frame from the I/O node yet")
+        sample.wheel_counts[0], sample.wheel_counts[1] = client.wheel_counts
+        sample.pivot_counts[0], sample.pivot_counts[1] = client.pivot_counts
+        sample.timestamp_s = client.encoder_time_s
+        sample.sequence = client.encoder_sequence
+
+
+class CanBrakeAmplifiers(BrakeAmplifiers):
+    """Setpoints as BRAKE_SETPOINT (which feeds the node's watchdog); readback and fault
+    bits from BRAKE_STATUS, polled with the encoders each cycle."""
+
+    def __init__(self, client: IoNodeClient, limits: AmplifierLimits) -> None:
+        super().__init__(2, limits)
+        self.client = client
+
+    def _write(self, currents_a: Sequence[float]) -> None:
+        try:
+            self.client.send_setpoints(currents_a[0], currents_a[1], True)
+        except IoNodeError as exc:
+            raise _hal_error(self.role, exc) from None
+
+    def _read(self, status: AmplifierStatus) -> None:
+        c = self.client
+        status.current_a[0], status.current_a[1] = c.currents_a
+        status.fault_bits[0], status.fault_bits[1] = c.faults
+        if c.node_state == p.NODE_FAULT and not (c.faults[0] or c.faults[1]):
+            status.fault_bits[0] = status.fault_bits[1] = 0x80    # node-level fault
+        status.timestamp_s = c.status_time_s
+
+
+__all__ = ["CanEncoderBank", "CanBrakeAmplifiers", "DeviceFault"]

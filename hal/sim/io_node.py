@@ -1,0 +1,124 @@
+"""A simulated CAN I/O node, backed by the physics sim, speaking the protocol of
+``drivers/io_node.dbc`` on a python-can bus (the ``virtual`` interface in simulation).
+
+Each 1 ms it publishes ENCODER_WHEELS, ENCODER_PIVOTS and BRAKE_STATUS from the simulated
+encoders and amplifiers, and NODE_HEARTBEAT each 100 ms. It applies BRAKE_SETPOINT frames
+with a valid CRC to the simulated amplifiers. Its watchdog is the real node's: with no valid
+setpoint for ``watchdog_timeout_ms`` (20 ms by default) it applies the safe current by itself
+and reports state ``safe`` until setpoints come again. Fault knobs (time windows): ``silent``
+(the node sends nothing), ``corrupt`` (encoder frames go out 7 bytes long), ``error_frames``
+(an error frame each ms).
+"""
+
+from __future__ import annotations
+
+import math
+
+import can
+
+from drivers import io_node_protocol as p
+
+TWO_PI = 2.0 * math.pi
+
+
+class SimIoNode:
+    def __init__(self, world, bus: can.BusABC, watchdog_ms: int = 20,
+                 safe_current_a: float | None = None, faults: dict | None = None) -> None:
+        self.world = world
+        self.bus = bus
+        self.watchdog_s = watchdog_ms / 1000.0
+        self.safe_current_a = world.opts.safe_current_a if safe_current_a is None else safe_current_a
+        self.faults = faults or {}
+        self.last_setpoint_s = -math.inf
+        self.state = p.NODE_BOOT
+        self.sequence = 0
+        self.watchdog_trips = 0
+        self.sequence_gaps = 0
+        self.bad_checksums = 0
+        self._last_host_seq = -1
+        self._next_heartbeat_s = 0.0
+        self._wheels = can.Message(arbitration_id=p.ENCODER_WHEELS_ID, is_extended_id=False, data=bytes(8))
+        self._pivots = can.Message(arbitration_id=p.ENCODER_PIVOTS_ID, is_extended_id=False, data=bytes(8))
+        self._status = can.Message(arbitration_id=p.BRAKE_STATUS_ID, is_extended_id=False, data=bytes(8))
+        self._heartbeat = can.Message(arbitration_id=p.NODE_HEARTBEAT_ID, is_extended_id=False, data=bytes(8))
+
+    def _active(self, name: str, t: float) -> bool:
+        for start, end in self.faults.get(name, ()):
+            if start <= t < end:
+                return True
+        return False
+
+    # ----------------------------------------------------------------- host → node
+    def receive(self, now_s: float) -> None:
+        """Apply every valid setpoint waiting; then the watchdog."""
+        world = self.world
+        while True:
+            msg = self.bus.recv(timeout=0.0)
+            if msg is None:
+                break
+            if msg.is_error_frame or len(msg.data) != 8:
+                continue
+            if msg.arbitration_id == p.BRAKE_SETPOINT_ID:
+                s0, s1, seq, enable, ok = p.unpack_setpoint(msg.data)
+                if not ok:
+                    self.bad_checksums += 1
+                    continue
+                if self._last_host_seq >= 0 and seq != (self._last_host_seq + 1) & 0xFF:
+                    self.sequence_gaps += 1
+                self._last_host_seq = seq
+                self.last_setpoint_s = now_s
+                if enable:
+                    world.amp_setpoint_a[0], world.amp_setpoint_a[1] = s0, s1
+                    self.state = p.NODE_ACTIVE
+                else:
+                    world.amp_setpoint_a[0] = world.amp_setpoint_a[1] = self.safe_current_a
+                    self.state = p.NODE_SAFE
+            elif msg.arbitration_id == p.NODE_CONFIG_ID:
+                wd, safe, _, ok = p.unpack_config(msg.data)
+                if ok and wd > 0:
+                    self.watchdog_s = wd / 1000.0
+                    self.safe_current_a = safe
+                ack = can.Message(arbitration_id=p.NODE_CONFIG_ACK_ID, is_extended_id=False,
+                                  data=bytes(8))
+                p.pack_config_ack(ack.data, int(self.watchdog_s * 1000), self.safe_current_a,
+                                  0 if ok else 1)
+                self.bus.send(ack)
+        if now_s - self.last_setpoint_s > self.watchdog_s and self.state != p.NODE_SAFE:
+            # no valid setpoint in time: the node makes the brakes safe by itself
+            world.amp_setpoint_a[0] = world.amp_setpoint_a[1] = self.safe_current_a
+            if self.state == p.NODE_ACTIVE:
+                self.watchdog_trips += 1
+            self.state = p.NODE_SAFE
+
+    # ----------------------------------------------------------------- node → host
+    def publish(self, now_s: float) -> None:
+        """The 1 ms frames from the simulated devices (and the 100 ms heartbeat)."""
+        if self._active("silent", now_s):
+            return
+        world = self.world
+        o = world.opts
+        if self._active("error_frames", now_s):
+            self.bus.send(can.Message(is_error_frame=True, arbitration_id=0x40, data=bytes(8)))
+        self.sequence = (self.sequence + 1) & 0xFF
+        wheel = [math.floor(world.encoder_wheel_rad[i] / TWO_PI * o.wheel_counts_per_rev)
+                 + world.wheel_glitch_counts[i] for i in range(2)]
+        pivot = [math.floor(world.encoder_pivot_rad[i] / TWO_PI * o.pivot_counts_per_rev)
+                 + o.pivot_zero_counts[i] for i in range(2)]
+        p.pack_encoder(self._wheels.data, wheel[0], wheel[1], self.sequence, 0)
+        p.pack_encoder(self._pivots.data, pivot[0], pivot[1], self.sequence, 0)
+        fault = 1 if world.amp_fault else 0
+        coil = world.physics.coil_current_a
+        p.pack_status(self._status.data, coil[0], coil[1], fault, fault, self.sequence,
+                      p.NODE_FAULT if fault else self.state)
+        if self._active("corrupt", now_s):
+            self.bus.send(can.Message(arbitration_id=p.ENCODER_WHEELS_ID, is_extended_id=False,
+                                      data=bytes(self._wheels.data[:7])))
+        else:
+            self.bus.send(self._wheels)
+        self.bus.send(self._pivots)
+        self.bus.send(self._status)
+        if now_s >= self._next_heartbeat_s:
+            self._next_heartbeat_s = now_s + 0.1
+            p.pack_heartbeat(self._heartbeat.data, self.state, fault, self.watchdog_trips,
+                             self.sequence_gaps, int(now_s * 100))
+            self.bus.send(self._heartbeat)

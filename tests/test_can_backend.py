@@ -1,0 +1,165 @@
+"""The CAN I/O node end to end on python-can's virtual bus: the firmware through the real
+driver and protocol against a simulated node backed by the physics sim; the node's watchdog;
+dropped, corrupted and error frames, bus-off and a full transmit queue."""
+
+from __future__ import annotations
+
+import types
+
+import can
+import pytest
+
+from control import paper_robot
+from drivers import io_node_protocol as p
+from firmware_py.config import parse_firmware
+from firmware_py.firmware import Firmware, State
+from hal.errors import BusError, CorruptData, StaleSample
+from hal.registry import create_io
+from tools.sim import prepare, run_scenario
+
+
+def _io(**sim):
+    return create_io("can-sim", paper_robot(), sim)
+
+
+def test_path_scenario_through_the_can_driver():
+    args = types.SimpleNamespace(scenario="path", config=None, seed=None, no_brakes=False,
+                                 set=["scenario.backend=can-sim", "scenario.duration_s=8.0"])
+    m = run_scenario(prepare(args)).metrics
+    assert m["constraint_violations"] == 0 and m["fault"] is None
+    assert m["lateral_rms_m"] <= 0.03 and m["odometry_error_m"] < 0.05
+
+
+def test_setpoints_reach_the_node_and_counts_come_back():
+    io = _io()
+    io.configure()
+    io.activate()
+    io.brakes.write([0.2, 0.3])
+    io.clock.sleep_until(0.001)
+    assert io.truth.amp_setpoint_a == [pytest.approx(0.2, abs=1e-4), pytest.approx(0.3, abs=1e-4)]
+    node, client = io.truth.can
+    assert node.state == p.NODE_ACTIVE and node.bad_checksums == 0
+    s = io.encoders.read(io.clock.now())
+    assert s.sequence == client.encoder_sequence >= 1
+    io.shutdown()
+
+
+def test_node_watchdog_takes_over_when_the_controller_dies():
+    io = _io(can={"watchdog_ms": 20}, amplifiers={"safe_current_a": 0.45})
+    io.configure()
+    io.activate()
+    node, _ = io.truth.can
+    for k in range(1, 50):                      # a live controller: setpoint every 1 ms
+        io.brakes.write([0.0, 0.0])
+        io.clock.sleep_until(k * 0.001)
+    assert io.truth.amp_setpoint_a == [0.0, 0.0] and node.state == p.NODE_ACTIVE
+    killed_at = io.clock.now()                  # the controller process dies: no setpoints
+    k = 50
+    while io.truth.amp_setpoint_a != [0.45, 0.45]:
+        io.clock.sleep_until(k * 0.001)
+        k += 1
+        assert io.clock.now() - killed_at < 0.03
+    assert io.clock.now() - killed_at <= 0.020 + 0.002
+    assert node.state == p.NODE_SAFE and node.watchdog_trips == 1
+    io.shutdown()
+
+
+def test_corrupted_setpoints_are_ignored_by_the_node():
+    io = _io()
+    io.configure()
+    io.activate()
+    node, client = io.truth.can
+    bad = can.Message(arbitration_id=p.BRAKE_SETPOINT_ID, is_extended_id=False, data=bytes(8))
+    p.pack_setpoint(bad.data, 1.0, 1.0, 9, True)
+    bad.data[0] ^= 0xFF                          # corrupted on the wire: CRC fails
+    io.brakes.write([0.1, 0.1])
+    client.bus.send(bad)
+    io.clock.sleep_until(0.001)
+    assert node.bad_checksums == 1
+    assert io.truth.amp_setpoint_a == [pytest.approx(0.1, abs=1e-4)] * 2
+    io.shutdown()
+
+
+def _firmware(faults=None, patch=None):
+    config = parse_firmware({"firmware": {"scenario": "path"},
+                             "scenario": {"backend": "can-sim"},
+                             "sim": {"realtime": False, "can": {"faults": faults or {}}},
+                             "telemetry": {"enabled": False}})
+    sc = config.scenario
+    io = create_io(sc.backend, sc.params, sc.backend_options)
+    if patch:
+        patch(io)
+    return Firmware(config, io), io
+
+
+@pytest.mark.parametrize("faults, error, needle", [
+    ({"silent": [[0.5, 9.0]]}, StaleSample, "old"),
+    ({"corrupt": [[0.5, 9.0]]}, CorruptData, "malformed frame"),
+])
+def test_wire_faults_reach_fault_and_the_hold(faults, error, needle):
+    fw, io = _firmware(faults)
+    seen = {}
+
+    def watch(f):
+        if f.state is State.FAULT and "t" not in seen:
+            seen["t"] = f.clock.now()
+    fw.run(duration_s=1.0, on_cycle=watch)
+    assert isinstance(fw.controller.report.fault, error)
+    assert needle in fw.fault_reason
+    assert seen["t"] - 0.5 <= 0.005
+    # the hold reached the node: the last setpoints are the safe current
+    assert io.truth.amp_setpoint_a == [pytest.approx(fw.safe_current_a, abs=1e-4)] * 2
+    io.shutdown()
+
+
+def test_error_frames_are_counted_and_survived():
+    fw, io = _firmware({"error_frames": [[0.2, 0.4]]})
+    fw.run(duration_s=0.8)
+    _, client = io.truth.can
+    assert client.counters["error_frames"] >= 150
+    assert fw.fault_reason is None and fw.state is State.STOPPED
+    io.shutdown()
+
+
+def test_bus_off_is_a_bus_error():
+    def patch(io):
+        _, client = io.truth.can
+
+        class BusOff:
+            state = can.BusState.ERROR
+
+            def __init__(self, bus):
+                self._bus = bus
+
+            def __getattr__(self, name):
+                return getattr(self._bus, name)
+        original = client.bus
+        io.truth._bus_off = (client, original, BusOff(original))
+    fw, io = _firmware(patch=patch)
+
+    def hook(f):
+        if f.clock.now() >= 0.5 and f.state is State.RUNNING:
+            client, _, wrapped = io.truth._bus_off
+            client.bus = wrapped
+    fw.run(duration_s=1.0, on_cycle=hook)
+    assert "bus-off" in fw.fault_reason
+    assert isinstance(fw.controller.report.fault, BusError)
+    io.shutdown()
+
+
+def test_full_transmit_queue_is_a_bus_error_and_the_loop_survives():
+    fw, io = _firmware()
+    _, client = io.truth.can
+    real_send = client.bus.send
+
+    def enobufs(msg, timeout=None):
+        if fw.clock.now() >= 0.5:
+            raise can.CanOperationError("Failed to transmit: No buffer space available [Error Code 105]")
+        return real_send(msg, timeout)
+    client.bus.send = enobufs
+    fw.run(duration_s=1.0)
+    assert "No buffer space" in fw.fault_reason
+    assert isinstance(fw.controller.report.fault, BusError)
+    assert fw.state is State.STOPPED and fw.cycles >= 1000      # kept cycling in FAULT
+    assert client.counters["send_errors"] >= 1
+    io.shutdown()
