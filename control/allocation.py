@@ -172,7 +172,7 @@ class BrakeAllocator:
         self._cand = [0.0] * n
         self._fixed = [0] * n
         self._least_braking = LeastBrakingSolver(n)
-        self._max_iterations = 6 * n + 10
+        self._max_iterations = 20 * n + 20
 
     # ------------------------------------------------------------------ public API
     def allocate(
@@ -588,6 +588,8 @@ def _active_set(n, g0, g1, lo, hi, t0, t1, lam, tau, fixed, cand, max_iterations
     # multipliers below this are rounding noise of the gradient Gᵀ(Gτ − t) + λτ
     grad_tol = 1e-13 * (norm2 * widest + math.sqrt(norm2) * (abs(t0) + abs(t1))) + 1e-300
     iteration = 0
+    released = -1
+    stuck = 0
     while iteration < max_iterations:
         iteration += 1
         r0, r1, m00, m01, m11 = _free_system(n, g0, g1, fixed, tau, t0, t1)
@@ -620,6 +622,13 @@ def _active_set(n, g0, g1, lo, hi, t0, t1, lam, tau, fixed, cand, max_iterations
         if block >= 0:
             tau[block] = lo[block] if block_side < 0 else hi[block]
             fixed[block] = block_side
+            # A bound released and at once blocking again without progress means its
+            # multiplier and the sub-problem disagree (rounding on a degenerate problem):
+            # do not release it again until some step makes progress.
+            if block == released and alpha <= 0.0:
+                stuck |= 1 << block
+            elif alpha > 0.0:
+                stuck = 0
             continue
         # At the sub-problem's minimiser: check the multipliers of the held bounds.
         e0 = -t0
@@ -627,20 +636,27 @@ def _active_set(n, g0, g1, lo, hi, t0, t1, lam, tau, fixed, cand, max_iterations
         for i in range(n):
             e0 += g0[i] * tau[i]
             e1 += g1[i] * tau[i]
+        # Release a held bound whose multiplier has the wrong sign. The most violating one
+        # is the usual choice; after 2N iterations switch to the lowest index (Bland's rule),
+        # which cannot cycle on degenerate (nearly parallel) problems.
         worst = grad_tol
         release = -1
+        bland = iteration > 2 * n
         for i in range(n):
             side = fixed[i]
-            if not side or hi[i] <= lo[i]:
+            if not side or hi[i] <= lo[i] or stuck >> i & 1:
                 continue
             grad = g0[i] * e0 + g1[i] * e1 + lam * tau[i]
             violation = -grad if side < 0 else grad
             if violation > worst:
                 worst = violation
                 release = i
+                if bland:
+                    break
         if release < 0:
             break
         fixed[release] = 0
+        released = release
     return iteration
 
 
