@@ -600,6 +600,18 @@ def _active_set(n, g0, g1, lo, hi, t0, t1, lam, tau, fixed, cand, max_iterations
         m11 += lam
         y0 = (m11 * r0 - m01 * r1) / det
         y1 = (m00 * r1 - m01 * r0) / det
+        # one step of iterative refinement, with the residual r − (G_F G_Fᵀ + λI) y formed
+        # from G_F itself: the 2×2 system is badly conditioned when λ is tiny and the free
+        # columns nearly parallel, and its multipliers then mislead the active set
+        q0 = r0 - lam * y0
+        q1 = r1 - lam * y1
+        for i in range(n):
+            if not fixed[i]:
+                x = g0[i] * y0 + g1[i] * y1
+                q0 -= g0[i] * x
+                q1 -= g1[i] * x
+        y0 += (m11 * q0 - m01 * q1) / det
+        y1 += (m00 * q1 - m01 * q0) / det
         alpha = 1.0
         block = -1
         block_side = 0

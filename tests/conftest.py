@@ -10,9 +10,15 @@ from hypothesis import strategies as st
 
 from control import RobotParameters
 
-# "ci" is the default: thorough but within the suite's time budget on 2 cores.
+# "ci" is the default: 300 examples per property, derandomized so that CI runs the same
+# examples every time (a red CI then means the code changed, not the dice). "explore" draws
+# new random examples on every run and "deep" draws 5000: run them to hunt for new cases.
 settings.register_profile(
-    "ci", max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+    "ci", max_examples=300, deadline=None, derandomize=True, database=None,
+    suppress_health_check=[HealthCheck.too_slow]
+)
+settings.register_profile(
+    "explore", max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow]
 )
 settings.register_profile(
     "deep", max_examples=5000, deadline=None, suppress_health_check=[HealthCheck.too_slow]
