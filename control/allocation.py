@@ -492,13 +492,15 @@ def _closed_form_2(g00, g01, g10, g11, t0, t1, lo0, hi0, lo1, hi1, lam, tau) -> 
     best = math.inf
     b0 = b1 = 0.0
     for k in range(4):
+        # 1-D least squares for the free brake against what the held one leaves, formed
+        # from the columns themselves (q − h·y loses digits to cancellation)
         if k < 2:
             y0 = lo0 if k == 0 else hi0
-            y1 = (q1 - h01 * y0) / h11 if h11 > 0.0 else 0.0
+            y1 = (g01 * (t0 - g00 * y0) + g11 * (t1 - g10 * y0)) / h11 if h11 > 0.0 else 0.0
             y1 = lo1 if y1 < lo1 else (hi1 if y1 > hi1 else y1)
         else:
             y1 = lo1 if k == 2 else hi1
-            y0 = (q0 - h01 * y1) / h00 if h00 > 0.0 else 0.0
+            y0 = (g00 * (t0 - g01 * y1) + g10 * (t1 - g11 * y1)) / h00 if h00 > 0.0 else 0.0
             y0 = lo0 if y0 < lo0 else (hi0 if y0 > hi0 else y0)
         e0 = g00 * y0 + g01 * y1 - t0
         e1 = g10 * y0 + g11 * y1 - t1
