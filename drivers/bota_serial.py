@@ -1,0 +1,141 @@
+"""Bota Systems serial 6-axis F/T sensor protocol (SensONE / Rokubi), over pyserial.
+
+Frame (hardware-facts.md §2): ``0xAA`` + 34-byte little-endian payload + CRC-16 (LE)::
+
+    u16 status @0 · 6 × f32 Fx Fy Fz Mx My Mz @2 · u32 timestamp (µs) @26 · f32 temperature @30
+
+CRC-16/X-25 (poly 0x1021 reflected, init 0xFFFF, xorout 0xFFFF) over the 34 payload bytes.
+Synchronisation: find 0xAA, check the CRC; on a mismatch skip one byte and search again
+(garbage on the line costs frames, never a wrong sample). Status bits: b0 app took too long,
+b1 over-range, b2 invalid measurements, b3 raw measurements.
+
+Configuration is ASCII, each command answered by a line: ``C`` enters configuration mode
+(``r,0,C,0``); ``c,<tempcomp>,<calib>,<0 binary>,<baud code>``; ``f,<sinc>,<chop>,<fast>,
+<fir_off>``; ``b,<fx>,…,<mz>`` sensor offsets (the negated bias); ``s`` save; ``R`` run.
+
+Only the protocol lives here; another sensor (Robotiq FT 300, Leptrino) is one more module
+with the same :class:`FrameParser`-like interface.
+"""
+
+from __future__ import annotations
+
+import struct
+
+HEADER = 0xAA
+PAYLOAD = 34
+FRAME = 1 + PAYLOAD + 2
+_PAYLOAD = struct.Struct("<H6fIf")
+_CRC = struct.Struct("<H")
+
+STATUS_TOO_LONG = 1
+STATUS_OVERRANGE = 2
+STATUS_INVALID = 4
+STATUS_RAW = 8
+
+BAUD_CODES = {9600: 0, 57600: 1, 115200: 2, 230400: 3, 460800: 4}
+
+
+def crc16_x25(data, start: int = 0, length: int | None = None) -> int:
+    crc = 0xFFFF
+    end = len(data) if length is None else start + length
+    for k in range(start, end):
+        crc ^= data[k]
+        for _ in range(8):
+            crc = (crc >> 1) ^ 0x8408 if crc & 1 else crc >> 1
+    return crc ^ 0xFFFF
+
+
+def _crc_table() -> list[int]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = (crc >> 1) ^ 0x8408 if crc & 1 else crc >> 1
+        table.append(crc)
+    return table
+
+
+_TABLE = _crc_table()
+
+
+def crc16_fast(data, start: int, length: int) -> int:
+    """Table-driven CRC-16/X-25 (the parser's hot path)."""
+    crc = 0xFFFF
+    table = _TABLE
+    for k in range(start, start + length):
+        crc = (crc >> 8) ^ table[(crc ^ data[k]) & 0xFF]
+    return crc ^ 0xFFFF
+
+
+def pack_frame(status: int, wrench, timestamp_us: int, temperature_c: float) -> bytes:
+    payload = _PAYLOAD.pack(status & 0xFFFF, *wrench, timestamp_us & 0xFFFFFFFF, temperature_c)
+    return bytes([HEADER]) + payload + _CRC.pack(crc16_fast(payload, 0, PAYLOAD))
+
+
+class FrameParser:
+    """Incremental parser: :meth:`feed` bytes as they come, read the newest good frame.
+
+    ``frames`` counts good frames, ``crc_errors`` frames whose CRC failed, ``skipped`` bytes
+    dropped while searching for a header.
+    """
+
+    def __init__(self) -> None:
+        self.buffer = bytearray()
+        self.frames = 0
+        self.crc_errors = 0
+        self.skipped = 0
+        self.status = 0
+        self.wrench = [0.0] * 6
+        self.timestamp_us = 0
+        self.temperature_c = 0.0
+
+    def feed(self, data: bytes) -> int:
+        """Add bytes; returns how many good frames they completed."""
+        buf = self.buffer
+        buf += data
+        good = 0
+        start = 0
+        n = len(buf)
+        while n - start >= FRAME:
+            if buf[start] != HEADER:
+                nxt = buf.find(HEADER, start + 1)
+                if nxt < 0:
+                    self.skipped += n - start
+                    start = n
+                    break
+                self.skipped += nxt - start
+                start = nxt
+                continue
+            crc = buf[start + 1 + PAYLOAD] | (buf[start + 2 + PAYLOAD] << 8)
+            if crc16_fast(buf, start + 1, PAYLOAD) != crc:
+                self.crc_errors += 1
+                self.skipped += 1
+                start += 1             # resynchronise: the 0xAA was data, or the frame is bad
+                continue
+            values = _PAYLOAD.unpack_from(buf, start + 1)
+            self.status = values[0]
+            w = self.wrench
+            for k in range(6):
+                w[k] = values[1 + k]
+            self.timestamp_us = values[7]
+            self.temperature_c = values[8]
+            self.frames += 1
+            good += 1
+            start += FRAME
+        if start:
+            del buf[:start]
+        return good
+
+
+def config_commands(sinc: int = 512, baud: int = 460800, temperature_compensation: bool = True,
+                    calibration: bool = True) -> list[bytes]:
+    """The ASCII commands that set a sensor up for binary streaming."""
+    if baud not in BAUD_CODES:
+        raise ValueError(f"baud {baud} not one of {sorted(BAUD_CODES)}")
+    return [b"C", f"c,{int(temperature_compensation)},{int(calibration)},0,{BAUD_CODES[baud]}".encode(),
+            f"f,{sinc},0,0,1".encode(), b"R"]
+
+
+def offset_command(bias) -> bytes:
+    """``b,…``: the sensor subtracts these offsets (the negated bias) from now on."""
+    return ("b," + ",".join(f"{-v:.6f}" for v in bias)).encode()
