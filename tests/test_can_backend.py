@@ -163,3 +163,51 @@ def test_full_transmit_queue_is_a_bus_error_and_the_loop_survives():
     assert fw.state is State.STOPPED and fw.cycles >= 1000      # kept cycling in FAULT
     assert client.counters["send_errors"] >= 1
     io.shutdown()
+
+
+def _serial_firmware(serial_faults):
+    config = parse_firmware({"firmware": {"scenario": "path"},
+                             "scenario": {"backend": "can-sim"},
+                             "sim": {"realtime": False, "serial": {"faults": serial_faults}},
+                             "telemetry": {"enabled": False}})
+    sc = config.scenario
+    io = create_io(sc.backend, sc.params, sc.backend_options)
+    return Firmware(config, io), io
+
+
+def test_ft_sensor_over_the_pty_matches_the_sim():
+    fw, io = _serial_firmware({})
+    pairs = []
+
+    def hook(f):
+        if f.state is State.RUNNING:
+            pairs.append((f.controller.report.human_force_n, io.truth.person_wrench[0]))
+    fw.run(duration_s=1.5, on_cycle=hook)
+    sensor, ft = io.truth.serial
+    assert ft.parser.frames >= 1500 and ft.parser.crc_errors == 0
+    assert fw.fault_reason is None
+    # the person's push arrives through the wire: F_h matches the simulated person (one
+    # sensor period and the sensor's noise apart)
+    # (the last 0.1 s is the stop ramp: the controller no longer steps, the person goes on)
+    assert max(abs(a - b) for a, b in pairs[100:-150]) < 0.6
+    assert max(b for _, b in pairs) > 10.0
+    io.shutdown()
+
+
+def test_garbage_on_the_serial_line_is_resynchronised():
+    fw, io = _serial_firmware({"garbage": [[0.3, 0.6]]})
+    fw.run(duration_s=1.0)
+    _, ft = io.truth.serial
+    assert ft.parser.skipped > 0                      # garbage dropped …
+    assert fw.fault_reason is None                    # … and no wrong sample, no fault
+    io.shutdown()
+
+
+def test_unplugged_sensor_is_a_bus_error_and_the_safe_hold():
+    fw, io = _serial_firmware({"unplug": [[0.5, 9.0]]})
+    fw.run(duration_s=1.0)
+    assert fw.state is State.STOPPED
+    assert isinstance(fw.controller.report.fault, (BusError, StaleSample))
+    assert "ft_sensor" in fw.fault_reason
+    assert io.truth.amp_setpoint_a == [pytest.approx(fw.safe_current_a, abs=1e-4)] * 2
+    io.shutdown()

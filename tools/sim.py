@@ -498,8 +498,8 @@ def run_suite(args) -> int:
     print(header)
     print("-" * len(header))
     for m, _ in rows:
-        rms = f"{m['lateral_rms_m'] * 100:.1f}cm" if "lateral_rms_m" in m else "-"
-        mx = f"{m['lateral_max_m'] * 100:.1f}cm" if "lateral_max_m" in m else "-"
+        rms = f"{m['lateral_rms_m'] * 100:.1f}cm" if m.get("lateral_rms_m") is not None else "-"
+        mx = f"{m['lateral_max_m'] * 100:.1f}cm" if m.get("lateral_max_m") is not None else "-"
         clear = f"{m['min_clearance_m']:.3f}" if m["min_clearance_m"] is not None else "-"
         print(f"{m['scenario']:18s} {'on' if m['brakes_enabled'] else 'off':6s} "
               f"{m['duration_s']:6.1f} {m['wall_s']:6.2f} {m['realtime_factor']:5.1f} "
@@ -537,7 +537,7 @@ def main(args) -> int:
 def summary_line(m: dict) -> str:
     parts = [f"{m['scenario']}{'' if m['brakes_enabled'] else ' (brakes off)'}:",
              f"{m['duration_s']:.1f} s sim in {m['wall_s']:.2f} s ({m['realtime_factor']}x)"]
-    if "lateral_rms_m" in m:
+    if m.get("lateral_rms_m") is not None:
         parts.append(f"lateral rms {m['lateral_rms_m'] * 100:.1f} cm, max {m['lateral_max_m'] * 100:.1f} cm")
     if m["min_clearance_m"] is not None:
         parts.append(f"min clearance {m['min_clearance_m']:.3f} m")

@@ -442,24 +442,29 @@ class CanSimClock(SimClock):
     """Simulated time with the simulated I/O node in the loop: before the physics advances
     the node takes the setpoints the host sent; after, it publishes the new counts."""
 
-    def __init__(self, world: SimWorld, node) -> None:
+    def __init__(self, world: SimWorld, node, sensor=None) -> None:
         super().__init__(world)
         self.node = node
+        self.sensor = sensor
         node.publish(world.time_s)
+        if sensor is not None:
+            sensor.publish(world.time_s)
 
     def sleep_until(self, deadline_s: float) -> None:
         if deadline_s > self.world.time_s:
             self.node.receive(self.world.time_s)
             self.world.advance_to(deadline_s)
             self.node.publish(self.world.time_s)
+            if self.sensor is not None:
+                self.sensor.publish(self.world.time_s)
 
 
 def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> RobotIO:
     """Backend ``can-sim``: the physics sim behind a simulated I/O node on python-can's
     ``virtual`` bus; the encoders and brakes go through the real CAN driver and protocol.
     ``[sim.can]``: ``watchdog_ms`` (node watchdog, 20), ``faults`` (``silent``, ``corrupt``,
-    ``error_frames`` time windows). The F/T sensor is the sim's own until its serial driver
-    exists."""
+    ``error_frames`` time windows). The F/T sensor is a simulated Bota device on a pty pair,
+    read through the real serial driver; ``[sim.serial.faults]``: ``garbage``, ``unplug``."""
     import uuid
 
     import can
@@ -479,6 +484,11 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
     faults = {name: ft.windows(name) for name in ("silent", "corrupt", "error_frames")}
     ft.done()
     can_table.done()
+    serial_table = Table(options.pop("serial", {}), "sim.serial", device="sim")
+    sf = serial_table.table("faults", {})
+    serial_faults = {name: sf.windows(name) for name in ("garbage", "unplug")}
+    sf.done()
+    serial_table.done()
     opts = parse_options(params, options)
     world = SimWorld(params, opts)
     channel = f"casterbrake-{uuid.uuid4().hex}"
@@ -486,11 +496,30 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
     node_bus = can.Bus(interface="virtual", channel=channel)
     node = SimIoNode(world, node_bus, watchdog_ms=watchdog_ms, faults=faults)
     client = IoNodeClient(host_bus)
-    clock = CanSimClock(world, node)
+    # the F/T sensor on a pty pair: the simulated Bota device writes the master side, the
+    # host opens the slave side with pyserial like a real /dev/ttyUSB0
+    import os
+
+    import serial
+
+    from ..serial_devices import SerialForceTorqueSensor
+    from .bota_device import SimBotaDevice
+    master, slave = os.openpty()
+    port = serial.Serial(os.ttyname(slave), baudrate=460800, timeout=0)
+    os.close(slave)
+    sensor = SimBotaDevice(world, master, serial_faults, host_port=port)
+    clock = CanSimClock(world, node, sensor)
     encoders = CanEncoderBank(client, clock, opts.wheel_counts_per_rev, opts.pivot_counts_per_rev,
                               opts.encoder_max_age_s)
     brakes = CanBrakeAmplifiers(client, AmplifierLimits(opts.max_current_a, opts.safe_current_a))
+    ft_sensor = SerialForceTorqueSensor(port, clock, opts.ft_max_age_s)
     world.can = (node, client)                           # for tests
-    return RobotIO(backend="can-sim", clock=clock, encoders=encoders,
-                   ft_sensor=SimForceTorqueSensor(world), brakes=brakes, truth=world,
-                   closers=[host_bus.shutdown, node_bus.shutdown])
+    world.serial = (sensor, ft_sensor)
+
+    def close_master():
+        if not sensor.unplugged:
+            sensor.unplugged = True
+            os.close(master)
+    return RobotIO(backend="can-sim", clock=clock, encoders=encoders, ft_sensor=ft_sensor,
+                   brakes=brakes, truth=world,
+                   closers=[host_bus.shutdown, node_bus.shutdown, close_master])

@@ -1,0 +1,56 @@
+"""A simulated Bota serial F/T sensor on the master side of a pty pair, backed by the
+physics sim: each new simulated sample goes out as a binary frame (its own rate, mounting
+yaw, bias and noise come from the sim's F/T model). Fault knobs (time windows):
+``garbage`` (random bytes between frames), ``unplug`` (the device disappears: the master
+closes and the host's reads fail with EIO)."""
+
+from __future__ import annotations
+
+import os
+import time
+
+from drivers import bota_serial
+
+
+class SimBotaDevice:
+    def __init__(self, world, master_fd: int, faults: dict | None = None, host_port=None) -> None:
+        self.world = world
+        self.fd = master_fd
+        os.set_blocking(master_fd, False)       # a host that stops reading must not stall us
+        # In simulated time the world runs far ahead of the kernel, which hands pty data to
+        # the reader asynchronously: wait (real time, bounded) until the host side can see
+        # each frame, so a frame is never "late" in simulated time. None: do not wait.
+        self.host_port = host_port
+        self.faults = faults or {}
+        self._sent_sequence = world.ft_sequence - 1   # the current sample goes out first
+        self.unplugged = False
+        self.written = 0
+
+    def _active(self, name: str, t: float) -> bool:
+        return any(start <= t < end for start, end in self.faults.get(name, ()))
+
+    def publish(self, now_s: float) -> None:
+        if self.unplugged:
+            return
+        if self._active("unplug", now_s):
+            self.unplugged = True
+            os.close(self.fd)
+            return
+        w = self.world
+        if w.ft_sequence == self._sent_sequence:
+            return                                  # no new sample since the last frame
+        self._sent_sequence = w.ft_sequence
+        v = w.ft_values
+        status = bota_serial.STATUS_INVALID if v[0] != v[0] else 0
+        frame = bota_serial.pack_frame(status, v, int(w.ft_time_s * 1e6), 30.0)
+        if self._active("garbage", now_s):
+            frame = bytes(w.rng.randrange(256) for _ in range(11)) + frame
+        try:
+            before = self.host_port.in_waiting if self.host_port is not None else 0
+            self.written += os.write(self.fd, frame)
+        except OSError:
+            return                                  # host not reading: the pty is full
+        if self.host_port is not None and before == 0:     # (a host not reading: no wait)
+            deadline = time.monotonic() + 0.05
+            while self.host_port.in_waiting < before + len(frame) and time.monotonic() < deadline:
+                pass
