@@ -1,0 +1,133 @@
+"""Linux kernel interfaces in sysfs: quadrature counters (Counter ABI) and PWM outputs.
+
+* Counter (``/sys/bus/counter/devices/counterX/countY/``): ``function`` set to
+  ``quadrature x4``, ``ceiling`` (the wrap), ``enable``; ``count`` is read each cycle. The
+  ti-eQEP count is one unsigned 32-bit value: wrap handling is the caller's (the HAL's
+  encoder bank does it for every backend).
+* PWM (``/sys/class/pwm/pwmchipN/``): ``export`` the channel, then ``pwmX/period`` and
+  ``duty_cycle`` in ns (duty ≤ period, or the write fails) and ``enable``. The brake
+  amplifier's current setpoint is a duty fraction.
+
+Files are opened once and read or written at offset 0 each cycle (``os.pread``/``os.pwrite``).
+The root folder is configurable so tests run against a fake tree. Every failure is a
+:class:`SysfsError` with a ``kind`` (``missing``, ``permission``, ``corrupt``, ``io``) and the
+path.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+class SysfsError(Exception):
+    def __init__(self, kind: str, path: Path | str, message: str) -> None:
+        self.kind = kind
+        self.path = str(path)
+        super().__init__(f"{path}: {message}")
+
+
+def _open(path: Path, flags: int) -> int:
+    try:
+        return os.open(path, flags)
+    except FileNotFoundError:
+        raise SysfsError("missing", path, "no such file (driver not loaded, wrong index?)") from None
+    except PermissionError:
+        raise SysfsError("permission", path, "permission denied (udev rule or group?)") from None
+    except OSError as exc:
+        raise SysfsError("io", path, exc.strerror or str(exc)) from None
+
+
+def _write_text(path: Path, text: str) -> None:
+    fd = _open(path, os.O_WRONLY)
+    try:
+        os.write(fd, text.encode())
+    except OSError as exc:
+        raise SysfsError("io", path, f"writing {text!r}: {exc.strerror}") from None
+    finally:
+        os.close(fd)
+
+
+def _read_text(path: Path) -> str:
+    fd = _open(path, os.O_RDONLY)
+    try:
+        return os.read(fd, 4096).decode().strip()
+    finally:
+        os.close(fd)
+
+
+class SysfsCounter:
+    def __init__(self, device: str = "counter0", count: int = 0,
+                 root: str | Path = "/sys/bus/counter/devices") -> None:
+        self.folder = Path(root) / device / f"count{count}"
+        self._fd: int | None = None
+
+    def setup(self, function: str = "quadrature x4", ceiling: int = 0xFFFFFFFF) -> None:
+        available = _read_text(self.folder / "function_available").splitlines()
+        if function not in available:
+            raise SysfsError("corrupt", self.folder / "function_available",
+                             f"{function!r} not offered (offers {available})")
+        _write_text(self.folder / "function", function)
+        _write_text(self.folder / "ceiling", str(ceiling))
+        _write_text(self.folder / "enable", "1")
+        self._fd = _open(self.folder / "count", os.O_RDONLY)
+
+    def read(self) -> int:
+        if self._fd is None:
+            self._fd = _open(self.folder / "count", os.O_RDONLY)
+        try:
+            raw = os.pread(self._fd, 32, 0)
+        except OSError as exc:
+            raise SysfsError("io", self.folder / "count", exc.strerror or str(exc)) from None
+        try:
+            return int(raw)
+        except ValueError:
+            raise SysfsError("corrupt", self.folder / "count", f"not a count: {raw!r}") from None
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+class SysfsPwm:
+    def __init__(self, chip: int = 0, channel: int = 0, period_ns: int = 50_000,
+                 root: str | Path = "/sys/class/pwm") -> None:
+        if not (isinstance(period_ns, int) and period_ns > 0):
+            raise SysfsError("corrupt", "period_ns", f"must be a positive integer, not {period_ns!r}")
+        self.chip = Path(root) / f"pwmchip{chip}"
+        self.channel = channel
+        self.folder = self.chip / f"pwm{channel}"
+        self.period_ns = period_ns
+        self._duty_fd: int | None = None
+
+    def setup(self) -> None:
+        npwm = int(_read_text(self.chip / "npwm"))
+        if self.channel >= npwm:
+            raise SysfsError("missing", self.chip, f"channel {self.channel} of {npwm}")
+        if not self.folder.exists():
+            _write_text(self.chip / "export", str(self.channel))
+        _write_text(self.folder / "duty_cycle", "0")        # duty ≤ period at every step
+        _write_text(self.folder / "period", str(self.period_ns))
+        _write_text(self.folder / "polarity", "normal")
+        _write_text(self.folder / "enable", "1")
+        self._duty_fd = _open(self.folder / "duty_cycle", os.O_WRONLY)
+
+    def set_fraction(self, fraction: float) -> int:
+        """Duty as a fraction of the period (clamped to [0, 1]); returns the ns written."""
+        if self._duty_fd is None:
+            raise SysfsError("io", self.folder, "setup() not called")
+        if not fraction > 0.0:                 # also NaN: off
+            fraction = 0.0
+        duty = int(min(fraction, 1.0) * self.period_ns)
+        try:
+            os.pwrite(self._duty_fd, str(duty).encode(), 0)
+        except OSError as exc:
+            raise SysfsError("io", self.folder / "duty_cycle", exc.strerror or str(exc)) from None
+        return duty
+
+    def disable(self) -> None:
+        if self._duty_fd is not None:
+            os.close(self._duty_fd)
+            self._duty_fd = None
+        _write_text(self.folder / "enable", "0")
