@@ -24,8 +24,9 @@ from hal.registry import create_io  # noqa: E402
 from tools.sim import prepare, run_scenario  # noqa: E402
 
 
-def scenario(name):
-    return prepare(types.SimpleNamespace(scenario=name, config=None, seed=None, set=[],
+def scenario(name, backend=None):
+    sets = [f"scenario.backend={backend}"] if backend else []
+    return prepare(types.SimpleNamespace(scenario=name, config=None, seed=None, set=sets,
                                          no_brakes=False))
 
 
@@ -50,6 +51,7 @@ def breakdown(sc):
             physics.append((t2 - t1) / 1000)
     finally:
         gc.enable()
+        io.shutdown()
     return steps, physics
 
 
@@ -90,6 +92,19 @@ def main(argv=None) -> int:
         good = row["wall_per_20_s"] <= 2.0
         ok &= good
         print(f"  target: 20 s scenario ≤ 2 s wall: {'PASS' if good else 'FAIL'}")
+    # I/O cost per cycle: the same controller step through the CAN driver (virtual bus) and
+    # the serial driver (pty), against the sim backend's direct devices
+    direct, _ = breakdown(scenario("path"))
+    wired, wired_devices = breakdown(scenario("path", "can-sim"))
+    d50, w50 = statistics.median(direct), statistics.median(wired)
+    d99, w99 = sorted(direct)[int(0.99 * len(direct))], sorted(wired)[int(0.99 * len(wired))]
+    report["io_cost"] = {"controller_step_us_sim": {"median": d50, "p99": d99},
+                         "controller_step_us_can_sim": {"median": w50, "p99": w99},
+                         "io_cost_us_median": w50 - d50,
+                         "simulated_devices_us_median": statistics.median(wired_devices)}
+    print(f"I/O cost per cycle (controller step on can-sim − on sim): median {w50 - d50:.1f} µs "
+          f"(step {d50:.1f} → {w50:.1f} µs, p99 {d99:.1f} → {w99:.1f} µs); the simulated node and "
+          f"sensor take {statistics.median(wired_devices):.1f} µs on the device side")
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(report, indent=2))
     print(f"written {args.json}")

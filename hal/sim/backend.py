@@ -442,21 +442,37 @@ class CanSimClock(SimClock):
     """Simulated time with the simulated I/O node in the loop: before the physics advances
     the node takes the setpoints the host sent; after, it publishes the new counts."""
 
-    def __init__(self, world: SimWorld, node, sensor=None) -> None:
+    def __init__(self, world: SimWorld, node, sensor=None, realtime: bool = False) -> None:
         super().__init__(world)
         self.node = node
         self.sensor = sensor
+        self.real = None
+        if realtime:                    # `casterbrake run --backend can-sim`: real time
+            from ..clock import MonotonicClock
+            self.real = MonotonicClock()
+            self.origin = self.real.now() - world.time_s
         node.publish(world.time_s)
         if sensor is not None:
             sensor.publish(world.time_s)
 
+    def now(self) -> float:
+        return self.world.time_s if self.real is None else self.real.now() - self.origin
+
+    def _step_to(self, t: float) -> None:
+        self.node.receive(self.world.time_s)
+        self.world.advance_to(t)
+        self.node.publish(self.world.time_s)
+        if self.sensor is not None:
+            self.sensor.publish(self.world.time_s)
+
     def sleep_until(self, deadline_s: float) -> None:
         if deadline_s > self.world.time_s:
-            self.node.receive(self.world.time_s)
-            self.world.advance_to(deadline_s)
-            self.node.publish(self.world.time_s)
-            if self.sensor is not None:
-                self.sensor.publish(self.world.time_s)
+            self._step_to(deadline_s)
+        if self.real is not None:
+            self.real.sleep_until(self.origin + deadline_s)
+            now = self.now()
+            if now > self.world.time_s + self.world.dt:
+                self._step_to(now)       # the world does not wait for a late controller
 
 
 def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> RobotIO:
@@ -508,7 +524,7 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
     port = serial.Serial(os.ttyname(slave), baudrate=460800, timeout=0)
     os.close(slave)
     sensor = SimBotaDevice(world, master, serial_faults, host_port=port)
-    clock = CanSimClock(world, node, sensor)
+    clock = CanSimClock(world, node, sensor, realtime=opts.realtime)
     encoders = CanEncoderBank(client, clock, opts.wheel_counts_per_rev, opts.pivot_counts_per_rev,
                               opts.encoder_max_age_s)
     brakes = CanBrakeAmplifiers(client, AmplifierLimits(opts.max_current_a, opts.safe_current_a))
