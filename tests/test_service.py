@@ -156,3 +156,11 @@ def test_unit_file_security_exposure_at_most_3():
     assert lines, out.stdout + out.stderr
     score = float(lines[-1].split("level for")[1].split(":")[1].split()[0])
     assert score <= 3.0, lines[-1]
+
+
+def test_run_rejects_bad_arguments(capsys):
+    from tools.cli import main
+    assert main(["run", "--duration", "-1"]) == 2
+    assert "--duration = -1.0: must be > 0" in capsys.readouterr().err
+    assert main(["run", "--backend", "vcan", "--duration", "1", "--no-realtime"]) == 2
+    assert "unknown backend; known: can-sim, sim" in capsys.readouterr().err

@@ -27,7 +27,8 @@ from hal.registry import create_io
 def add_arguments(p) -> None:
     p.add_argument("--config", default=None,
                    help="firmware config TOML (default: the shipped paper robot on the sim)")
-    p.add_argument("--backend", default=None, help="backend name (overrides the config)")
+    p.add_argument("--backend", default=None,
+                   help="backend name: sim, can-sim (overrides the config's [scenario] backend)")
     p.add_argument("--duration", type=float, default=None,
                    help="stop cleanly after this many seconds (default: run until SIGTERM)")
     p.add_argument("--telemetry", default=None, help="telemetry log folder (overrides config)")
@@ -38,6 +39,9 @@ def add_arguments(p) -> None:
 
 
 def build(args):
+    if args.duration is not None and not args.duration > 0:
+        from hal.errors import ConfigurationError
+        raise ConfigurationError("run", "--duration", args.duration, "must be > 0 seconds")
     config = load_firmware_config(args.config)
     if args.backend:
         config = dataclasses.replace(
