@@ -202,7 +202,14 @@ def parse_scenario(document: dict[str, Any], source: str = "<table>") -> Scenari
     if isinstance(encoders, dict):
         encoders.setdefault("pivot_zero_counts", list(ctrl.pivot_zero_counts))
     root._used.add("sim")
+    root._used.add("hardware")
     root.done()
+    if backend == "can":
+        # the robot itself: its device options are the [hardware] table (hal/hardware.py)
+        hardware = document.get("hardware", {})
+        if not isinstance(hardware, dict):
+            raise ConfigurationError("config", "hardware", hardware, "must be a table")
+        options = copy.deepcopy(hardware)
     if backend == "sim":
         # validate the backend table now, so a bad file fails before anything runs
         from hal.sim.backend import parse_options

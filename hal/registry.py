@@ -20,6 +20,7 @@ from .interfaces import RobotIO
 BACKENDS: dict[str, str] = {
     "sim": "hal.sim.backend:create",
     "can-sim": "hal.sim.backend:create_can_sim",
+    "can": "hal.hardware:create",
 }
 
 

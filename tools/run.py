@@ -28,7 +28,7 @@ def add_arguments(p) -> None:
     p.add_argument("--config", default=None,
                    help="firmware config TOML (default: the shipped paper robot on the sim)")
     p.add_argument("--backend", default=None,
-                   help="backend name: sim, can-sim (overrides the config's [scenario] backend)")
+                   help="backend name: sim, can-sim, can (overrides the config's [scenario] backend)")
     p.add_argument("--duration", type=float, default=None,
                    help="stop cleanly after this many seconds (default: run until SIGTERM)")
     p.add_argument("--telemetry", default=None, help="telemetry log folder (overrides config)")
@@ -42,10 +42,16 @@ def build(args):
     if args.duration is not None and not args.duration > 0:
         from hal.errors import ConfigurationError
         raise ConfigurationError("run", "--duration", args.duration, "must be > 0 seconds")
-    config = load_firmware_config(args.config)
     if args.backend:
-        config = dataclasses.replace(
-            config, scenario=dataclasses.replace(config.scenario, backend=args.backend))
+        # re-read the document with the backend set, so its options come from the right
+        # table ([sim] for sim and can-sim, [hardware] for can)
+        from firmware_py.config import SHIPPED_CONFIGS, parse_firmware, read_document
+        document, source = read_document(args.config or "robot", SHIPPED_CONFIGS, "configs",
+                                         "--config")
+        document.setdefault("scenario", {})["backend"] = args.backend
+        config = parse_firmware(document, source)
+    else:
+        config = load_firmware_config(args.config)
     if args.telemetry:
         config = dataclasses.replace(
             config, telemetry=dataclasses.replace(config.telemetry, folder=args.telemetry))

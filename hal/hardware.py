@@ -1,0 +1,90 @@
+"""Backend ``can``: the robot's hardware. Encoders and brake amplifiers on the CAN I/O node
+(python-can, socketcan by default), the F/T sensor on a serial port (Bota protocol).
+
+Options (the ``[hardware]``-style table the firmware config passes as backend options)::
+
+    can_interface = "socketcan"   can_channel = "can0"   can_bitrate = 1000000
+    serial_port = "/dev/ttyUSB0"  serial_baud = 460800   ft_sinc = 512
+    wheel_counts_per_rev = 10000  pivot_counts_per_rev = 10000
+    encoder_max_age_s = 0.02      ft_max_age_s = 0.02
+    max_current_a = 0.5           safe_current_a = 0.5   node_watchdog_ms = 20
+
+``configure`` sends NODE_CONFIG (watchdog timeout and safe current: the node then holds the
+brakes by itself if the host stops) and the sensor's setup commands.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+from control import RobotParameters
+from drivers import bota_serial
+from drivers.io_node_can import IoNodeClient, IoNodeError
+
+from .can_devices import CanBrakeAmplifiers, CanEncoderBank
+from .clock import MonotonicClock
+from .errors import BusError, ConfigurationError
+from .interfaces import AmplifierLimits, RobotIO
+from .serial_devices import SerialForceTorqueSensor
+from .tables import Table
+
+
+class _ConfiguredBrakes(CanBrakeAmplifiers):
+    def __init__(self, client, limits, watchdog_ms) -> None:
+        super().__init__(client, limits)
+        self.watchdog_ms = watchdog_ms
+
+    def _on_configure(self) -> None:
+        try:
+            self.client.configure(self.watchdog_ms, self.limits.safe_current_a)
+        except IoNodeError as exc:
+            raise BusError(self.role, str(exc)) from None
+        super()._on_configure()
+
+
+def create(params: RobotParameters, options: Mapping[str, Any], bus=None, port=None) -> RobotIO:
+    """Factory named in :data:`hal.registry.BACKENDS`. ``bus``/``port`` may be passed in
+    (tests: python-can's virtual bus and a pty)."""
+    if params.caster_count != 2:
+        raise ConfigurationError("hardware", "robot.caster_pivots_m", params.caster_count,
+                                 "the I/O node protocol carries 2 casters")
+    t = Table(options, "hardware", device="hardware")
+    interface = t.string("can_interface", "socketcan")
+    channel = t.string("can_channel", "can0")
+    bitrate = t.integer("can_bitrate", 1_000_000, low=10_000, high=1_000_000)
+    serial_port = t.string("serial_port", "/dev/ttyUSB0")
+    baud = t.integer("serial_baud", 460_800)
+    if baud not in bota_serial.BAUD_CODES:
+        raise t.error("serial_baud", baud, f"must be one of {sorted(bota_serial.BAUD_CODES)}")
+    sinc = t.integer("ft_sinc", 512, low=32, high=4096)
+    wheel_cpr = t.integer("wheel_counts_per_rev", 10000, low=4)
+    pivot_cpr = t.integer("pivot_counts_per_rev", 10000, low=4)
+    enc_age = t.number("encoder_max_age_s", 0.02, positive=True)
+    ft_age = t.number("ft_max_age_s", 0.02, positive=True)
+    max_current = t.number("max_current_a", params.brake_rated_current_a, positive=True)
+    safe_current = t.number("safe_current_a", max_current, low=0.0, high=max_current)
+    watchdog_ms = t.integer("node_watchdog_ms", 20, low=1, high=1000)
+    t.done()
+    closers = []
+    if bus is None:
+        import can
+        try:
+            bus = can.Bus(interface=interface, channel=channel, bitrate=bitrate)
+        except (can.CanError, OSError, ValueError) as exc:
+            raise BusError("hardware", f"cannot open CAN {interface}:{channel}: {exc}") from None
+        closers.append(bus.shutdown)
+    if port is None:
+        import serial
+        try:
+            port = serial.Serial(serial_port, baudrate=baud, timeout=0)
+        except (serial.SerialException, OSError) as exc:
+            raise BusError("hardware", f"cannot open {serial_port}: {exc}") from None
+    clock = MonotonicClock()
+    client = IoNodeClient(bus)
+    return RobotIO(
+        backend="can", clock=clock,
+        encoders=CanEncoderBank(client, clock, wheel_cpr, pivot_cpr, enc_age),
+        ft_sensor=SerialForceTorqueSensor(port, clock, ft_age,
+                                          bota_serial.config_commands(sinc=sinc, baud=baud)),
+        brakes=_ConfiguredBrakes(client, AmplifierLimits(max_current, safe_current), watchdog_ms),
+        closers=closers)
