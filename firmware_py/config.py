@@ -204,7 +204,7 @@ def parse_scenario(document: dict[str, Any], source: str = "<table>") -> Scenari
     root._used.add("sim")
     root._used.add("hardware")
     root.done()
-    if backend == "can":
+    if backend in ("can", "sysfs"):
         # the robot itself: its device options are the [hardware] table (hal/hardware.py)
         hardware = document.get("hardware", {})
         if not isinstance(hardware, dict):

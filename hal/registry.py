@@ -21,6 +21,7 @@ BACKENDS: dict[str, str] = {
     "sim": "hal.sim.backend:create",
     "can-sim": "hal.sim.backend:create_can_sim",
     "can": "hal.hardware:create",
+    "sysfs": "hal.sysfs_devices:create",
 }
 
 

@@ -21,7 +21,7 @@ def test_backend_chosen_by_name():
     assert "sim" in available_backends()
     io = _io()
     assert io.backend == "sim"
-    with pytest.raises(ConfigurationError, match="unknown backend; known: can, can-sim, sim"):
+    with pytest.raises(ConfigurationError, match="unknown backend; known: can, can-sim, sim, sysfs"):
         create_io("vcan0", paper_robot(), {})
 
 

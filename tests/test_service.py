@@ -163,4 +163,4 @@ def test_run_rejects_bad_arguments(capsys):
     assert main(["run", "--duration", "-1"]) == 2
     assert "--duration = -1.0: must be > 0" in capsys.readouterr().err
     assert main(["run", "--backend", "vcan", "--duration", "1", "--no-realtime"]) == 2
-    assert "unknown backend; known: can, can-sim, sim" in capsys.readouterr().err
+    assert "unknown backend; known: can, can-sim, sim, sysfs" in capsys.readouterr().err

@@ -28,7 +28,7 @@ def add_arguments(p) -> None:
     p.add_argument("--config", default=None,
                    help="firmware config TOML (default: the shipped paper robot on the sim)")
     p.add_argument("--backend", default=None,
-                   help="backend name: sim, can-sim, can (overrides the config's [scenario] backend)")
+                   help="backend name: sim, can-sim, can, sysfs (overrides the config's [scenario] backend)")
     p.add_argument("--duration", type=float, default=None,
                    help="stop cleanly after this many seconds (default: run until SIGTERM)")
     p.add_argument("--telemetry", default=None, help="telemetry log folder (overrides config)")

@@ -1,0 +1,150 @@
+"""Backend ``sysfs``: the encoders on Linux quadrature counters (e.g. the BeagleBone's
+eQEPs) and the brake amplifiers' setpoints as PWM duty cycles, through
+``drivers/linux_sysfs.py``; the F/T sensor on a serial port. For a single-board computer
+wired to the encoders and amplifiers directly, without the CAN I/O node.
+
+Options (``[hardware]``)::
+
+    sysfs_root_counter = "/sys/bus/counter/devices"   sysfs_root_pwm = "/sys/class/pwm"
+    wheel_counters = ["counter0", "counter1"]   pivot_counters = ["counter2", "counter3"]
+    pwm_chip = 0   pwm_channels = [0, 1]   pwm_period_ns = 50000
+    serial_port = "/dev/ttyUSB0"   serial_baud = 460800
+    wheel_counts_per_rev, pivot_counts_per_rev, encoder_max_age_s, ft_max_age_s,
+    max_current_a, safe_current_a
+
+Counters are unsigned 32-bit (the HAL unwraps); the amplifier turns duty into current
+linearly, full duty = ``max_current_a``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping, Sequence
+
+from control import RobotParameters
+from drivers import bota_serial
+from drivers.linux_sysfs import SysfsCounter, SysfsError, SysfsPwm
+
+from .clock import MonotonicClock
+from .errors import BusError, ConfigurationError, CorruptData
+from .interfaces import (AmplifierLimits, AmplifierStatus, BrakeAmplifiers, EncoderBank,
+                         EncoderSample, RobotIO)
+from .serial_devices import SerialForceTorqueSensor
+from .tables import Table
+
+
+def _hal_error(role: str, exc: SysfsError):
+    return CorruptData(role, str(exc)) if exc.kind == "corrupt" else BusError(role, str(exc))
+
+
+class SysfsEncoderBank(EncoderBank):
+    def __init__(self, wheels: Sequence[SysfsCounter], pivots: Sequence[SysfsCounter], clock,
+                 wheel_cpr: int, pivot_cpr: int, max_age_s: float) -> None:
+        super().__init__(len(wheels), wheel_cpr, pivot_cpr, 32, max_age_s)
+        self.wheels, self.pivots, self.clock = list(wheels), list(pivots), clock
+
+    def _on_configure(self) -> None:
+        try:
+            for c in self.wheels + self.pivots:
+                c.setup()
+        except SysfsError as exc:
+            raise _hal_error(self.role, exc) from None
+
+    def _read(self, sample: EncoderSample) -> None:
+        try:
+            for i, c in enumerate(self.wheels):
+                sample.wheel_counts[i] = c.read()
+            for i, c in enumerate(self.pivots):
+                sample.pivot_counts[i] = c.read()
+        except SysfsError as exc:
+            raise _hal_error(self.role, exc) from None
+        sample.timestamp_s = self.clock.now()      # read now: the counters are live
+        sample.sequence += 1
+
+    def _on_shutdown(self) -> None:
+        for c in self.wheels + self.pivots:
+            c.close()
+
+
+class SysfsBrakeAmplifiers(BrakeAmplifiers):
+    """Current setpoints as PWM duty (duty = current / max_current_a). No readback: the
+    status repeats the setpoints and reports no faults."""
+
+    def __init__(self, pwms: Sequence[SysfsPwm], limits: AmplifierLimits, clock) -> None:
+        super().__init__(len(pwms), limits)
+        self.pwms, self.clock = list(pwms), clock
+        self._ready = False
+
+    def _on_configure(self) -> None:
+        try:
+            for p in self.pwms:
+                p.setup()
+        except SysfsError as exc:
+            raise _hal_error(self.role, exc) from None
+        self._ready = True
+        super()._on_configure()
+
+    def _write(self, currents_a: Sequence[float]) -> None:
+        if not self._ready:
+            return
+        top = self.limits.max_current_a
+        try:
+            for p, c in zip(self.pwms, currents_a):
+                p.set_fraction(c / top)
+        except SysfsError as exc:
+            raise _hal_error(self.role, exc) from None
+
+    def _read(self, status: AmplifierStatus) -> None:
+        for i in range(self.brake_count):
+            status.current_a[i] = self.setpoint_a[i]
+            status.fault_bits[i] = 0
+        status.timestamp_s = self.clock.now()
+
+
+def create(params: RobotParameters, options: Mapping[str, Any], port=None) -> RobotIO:
+    t = Table(options, "hardware", device="hardware")
+    n = params.caster_count
+    counter_root = t.string("sysfs_root_counter", "/sys/bus/counter/devices")
+    pwm_root = t.string("sysfs_root_pwm", "/sys/class/pwm")
+
+    def names(key, default):
+        value = t._get(key, default)
+        if not isinstance(value, list) or len(value) != n or not all(isinstance(v, str) for v in value):
+            raise t.error(key, value, f"must list {n} counter device names")
+        return value
+    wheels = names("wheel_counters", [f"counter{i}" for i in range(n)])
+    pivots = names("pivot_counters", [f"counter{n + i}" for i in range(n)])
+    chip = t.integer("pwm_chip", 0, low=0)
+    channels = t._get("pwm_channels", list(range(n)))
+    if not isinstance(channels, list) or len(channels) != n or not all(
+            isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in channels):
+        raise t.error("pwm_channels", channels, f"must list {n} channel numbers")
+    period = t.integer("pwm_period_ns", 50_000, low=1000, high=100_000_000)
+    serial_port = t.string("serial_port", "/dev/ttyUSB0")
+    baud = t.integer("serial_baud", 460_800)
+    if baud not in bota_serial.BAUD_CODES:
+        raise t.error("serial_baud", baud, f"must be one of {sorted(bota_serial.BAUD_CODES)}")
+    wheel_cpr = t.integer("wheel_counts_per_rev", 10000, low=4)
+    pivot_cpr = t.integer("pivot_counts_per_rev", 10000, low=4)
+    enc_age = t.number("encoder_max_age_s", 0.02, positive=True)
+    ft_age = t.number("ft_max_age_s", 0.02, positive=True)
+    max_current = t.number("max_current_a", params.brake_rated_current_a, positive=True)
+    safe_current = t.number("safe_current_a", max_current, low=0.0, high=max_current)
+    t.done()
+    if port is None:
+        import serial
+        try:
+            port = serial.Serial(serial_port, baudrate=baud, timeout=0)
+        except (serial.SerialException, OSError) as exc:
+            raise BusError("hardware", f"cannot open {serial_port}: {exc}") from None
+    clock = MonotonicClock()
+    return RobotIO(
+        backend="sysfs", clock=clock,
+        encoders=SysfsEncoderBank([SysfsCounter(d, 0, counter_root) for d in wheels],
+                                  [SysfsCounter(d, 0, counter_root) for d in pivots],
+                                  clock, wheel_cpr, pivot_cpr, enc_age),
+        ft_sensor=SerialForceTorqueSensor(port, clock, ft_age, bota_serial.config_commands(baud=baud)),
+        brakes=SysfsBrakeAmplifiers([SysfsPwm(chip, c, period, pwm_root) for c in channels],
+                                    AmplifierLimits(max_current, safe_current), clock))
+
+
+__all__ = ["create", "ConfigurationError"]

@@ -1,0 +1,75 @@
+"""Backend ``sysfs`` against a fake sysfs tree and a pty: counters read and unwrapped by
+the HAL, currents written as PWM duty, missing files named."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+import serial
+
+from control import paper_robot
+from hal.errors import BusError
+from hal.sysfs_devices import create
+
+
+def _tree(root):
+    for k in range(4):
+        folder = root / "counter" / f"counter{k}" / "count0"
+        folder.mkdir(parents=True)
+        (folder / "function_available").write_text("quadrature x4\n")
+        for name in ("function", "ceiling", "enable"):
+            (folder / name).write_text("")
+        (folder / "count").write_text(str(100 * k))
+    chip = root / "pwm" / "pwmchip0"
+    chip.mkdir(parents=True)
+    (chip / "npwm").write_text("2")
+    (chip / "export").write_text("")
+    for ch in range(2):
+        (chip / f"pwm{ch}").mkdir()
+        for name in ("period", "duty_cycle", "enable", "polarity"):
+            (chip / f"pwm{ch}" / name).write_text("")
+    return root
+
+
+def _io(root, **extra):
+    master, slave = os.openpty()
+    port = serial.Serial(os.ttyname(slave), baudrate=460800, timeout=0)
+    io = create(paper_robot(), {"sysfs_root_counter": str(root / "counter"),
+                                "sysfs_root_pwm": str(root / "pwm"), "max_current_a": 0.5,
+                                "safe_current_a": 0.4, **extra}, port=port)
+    return io, master, slave
+
+
+def test_counts_and_duty(tmp_path):
+    root = _tree(tmp_path)
+    io, master, slave = _io(root)
+    try:
+        io.configure()
+        io.activate()
+        s = io.encoders.read(io.clock.now())
+        assert s.wheel_counts == [0, 100] and s.pivot_counts == [200, 300]
+        assert io.encoders.counter_modulus == 1 << 32
+        # configure held the safe current: 0.4 of 0.5 A full duty
+        duty = (root / "pwm" / "pwmchip0" / "pwm0" / "duty_cycle").read_text()
+        assert duty.startswith("40000")
+        io.brakes.write([0.25, 0.0])
+        assert (root / "pwm" / "pwmchip0" / "pwm0" / "duty_cycle").read_text().startswith("25000")
+        assert (root / "counter" / "counter0" / "count0" / "function").read_text() == "quadrature x4"
+    finally:
+        io.shutdown()
+        os.close(master)
+        os.close(slave)
+
+
+def test_missing_counter_is_a_bus_error_naming_the_file(tmp_path):
+    root = _tree(tmp_path)
+    (root / "counter" / "counter3" / "count0" / "count").unlink()
+    io, master, slave = _io(root)
+    try:
+        with pytest.raises(BusError, match="counter3/count0/count"):
+            io.configure()
+    finally:
+        io.shutdown()
+        os.close(master)
+        os.close(slave)
