@@ -8,7 +8,7 @@ from typing import Sequence
 from drivers import io_node_protocol as p
 from drivers.io_node_can import IoNodeClient, IoNodeError
 
-from .errors import BusError, CorruptData, DeviceFault, DeviceTimeout
+from .errors import BusError, CorruptData, DeviceTimeout
 from .interfaces import (AmplifierLimits, AmplifierStatus, BrakeAmplifiers, Clock, EncoderBank,
                          EncoderSample)
 
@@ -71,5 +71,3 @@ class CanBrakeAmplifiers(BrakeAmplifiers):
             status.fault_bits[0] = status.fault_bits[1] = 0x80    # node-level fault
         status.timestamp_s = c.status_time_s
 
-
-__all__ = ["CanEncoderBank", "CanBrakeAmplifiers", "DeviceFault"]

@@ -25,7 +25,7 @@ from drivers import bota_serial
 from drivers.linux_sysfs import SysfsCounter, SysfsError, SysfsPwm
 
 from .clock import MonotonicClock
-from .errors import BusError, ConfigurationError, CorruptData
+from .errors import BusError, CorruptData
 from .interfaces import (AmplifierLimits, AmplifierStatus, BrakeAmplifiers, EncoderBank,
                          EncoderSample, RobotIO)
 from .serial_devices import SerialForceTorqueSensor
@@ -146,5 +146,3 @@ def create(params: RobotParameters, options: Mapping[str, Any], port=None) -> Ro
         brakes=SysfsBrakeAmplifiers([SysfsPwm(chip, c, period, pwm_root) for c in channels],
                                     AmplifierLimits(max_current, safe_current), clock))
 
-
-__all__ = ["create", "ConfigurationError"]
