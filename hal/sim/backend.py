@@ -325,6 +325,13 @@ class SimWorld:
         if _inside(faults.ft_nan, t):
             self.ft_values[0] = math.nan
 
+    def encoder_counts(self, i: int) -> tuple[int, int]:
+        """Unwrapped (wheel, pivot) counts of caster i as its encoders latched them."""
+        o = self.opts
+        wheel = math.floor(self.encoder_wheel_rad[i] / TWO_PI * o.wheel_counts_per_rev)
+        pivot = math.floor(self.encoder_pivot_rad[i] / TWO_PI * o.pivot_counts_per_rev)
+        return wheel + self.wheel_glitch_counts[i], pivot + o.pivot_zero_counts[i]
+
     # ------------------------------------------------------------- truth
     def representative_point(self) -> tuple[float, float]:
         p = self.params
@@ -333,41 +340,45 @@ class SimWorld:
 
 
 class SimClock(Clock):
-    """Simulated time: ``sleep_until`` advances the world to the deadline."""
+    """Simulated time: ``sleep_until`` advances the world to the deadline.
 
-    def __init__(self, world: SimWorld) -> None:
+    ``devices`` are simulated wire devices (the CAN I/O node, the serial F/T sensor) with
+    ``receive(t)`` / ``publish(t)``: before the physics advances they take what the host
+    sent, after it they publish the new state. With ``realtime`` (``casterbrake run`` on a
+    simulated backend) the clock is the real one: after advancing the world it sleeps to the
+    deadline, and the world catches up with a late controller instead of waiting for it.
+    """
+
+    def __init__(self, world: SimWorld, devices=(), realtime: bool = False) -> None:
         self.world = world
+        self.devices = tuple(devices)
+        self.real = None
+        if realtime:
+            from ..clock import MonotonicClock
+            self.real = MonotonicClock()
+            self.origin = self.real.now() - world.time_s
+        for d in self.devices:
+            d.publish(world.time_s)
 
     def now(self) -> float:
-        return self.world.time_s
+        return self.world.time_s if self.real is None else self.real.now() - self.origin
+
+    def _step_to(self, t: float) -> None:
+        world = self.world
+        for d in self.devices:
+            d.receive(world.time_s)
+        world.advance_to(t)
+        for d in self.devices:
+            d.publish(world.time_s)
 
     def sleep_until(self, deadline_s: float) -> None:
         if deadline_s > self.world.time_s:
-            self.world.advance_to(deadline_s)
-
-
-class RealTimeSimClock(Clock):
-    """The simulated world run in real time (``casterbrake run`` on the sim backend):
-    ``sleep_until`` advances the physics to the deadline, then sleeps on the real clock to
-    it, so the loop's timing is real while the robot is simulated."""
-
-    def __init__(self, world: SimWorld) -> None:
-        from ..clock import MonotonicClock
-        self.world = world
-        self.real = MonotonicClock()
-        self.origin = self.real.now() - world.time_s
-
-    def now(self) -> float:
-        return self.real.now() - self.origin
-
-    def sleep_until(self, deadline_s: float) -> None:
-        if deadline_s > self.world.time_s:
-            self.world.advance_to(deadline_s)
-        self.real.sleep_until(self.origin + deadline_s)
-        # the world does not wait for a late controller: catch up to the wake-up time
-        now = self.now()
-        if now > self.world.time_s + self.world.dt:
-            self.world.advance_to(now)
+            self._step_to(deadline_s)
+        if self.real is not None:
+            self.real.sleep_until(self.origin + deadline_s)
+            now = self.now()
+            if now > self.world.time_s + self.world.dt:
+                self._step_to(now)
 
 
 class SimEncoderBank(EncoderBank):
@@ -382,12 +393,10 @@ class SimEncoderBank(EncoderBank):
         if w.encoders_silent and w.encoder_sequence == sample.sequence:
             raise DeviceTimeout(self.role, "no encoder frame")
         modulus = self.counter_modulus
-        o = w.opts
         for i in range(w.n):
-            wheel = math.floor(w.encoder_wheel_rad[i] / TWO_PI * o.wheel_counts_per_rev)
-            sample.wheel_counts[i] = (wheel + w.wheel_glitch_counts[i]) % modulus
-            pivot = math.floor(w.encoder_pivot_rad[i] / TWO_PI * o.pivot_counts_per_rev)
-            sample.pivot_counts[i] = (pivot + o.pivot_zero_counts[i]) % modulus
+            wheel, pivot = w.encoder_counts(i)
+            sample.wheel_counts[i] = wheel % modulus
+            sample.pivot_counts[i] = pivot % modulus
         sample.timestamp_s = w.encoder_time_s
         sample.sequence = w.encoder_sequence
 
@@ -429,50 +438,13 @@ class SimBrakeAmplifiers(BrakeAmplifiers):
 def create(params: RobotParameters, options: Mapping[str, Any]) -> RobotIO:
     """Factory named in :data:`hal.registry.BACKENDS`."""
     world = SimWorld(params, parse_options(params, options))
-    clock = RealTimeSimClock(world) if world.opts.realtime else SimClock(world)
+    clock = SimClock(world, realtime=world.opts.realtime)
     return RobotIO(backend="sim", clock=clock, encoders=SimEncoderBank(world),
                    ft_sensor=SimForceTorqueSensor(world), brakes=SimBrakeAmplifiers(world),
                    truth=world)
 
 
 # ------------------------------------------------------------------------- can-sim
-
-
-class CanSimClock(SimClock):
-    """Simulated time with the simulated I/O node in the loop: before the physics advances
-    the node takes the setpoints the host sent; after, it publishes the new counts."""
-
-    def __init__(self, world: SimWorld, node, sensor=None, realtime: bool = False) -> None:
-        super().__init__(world)
-        self.node = node
-        self.sensor = sensor
-        self.real = None
-        if realtime:                    # `casterbrake run --backend can-sim`: real time
-            from ..clock import MonotonicClock
-            self.real = MonotonicClock()
-            self.origin = self.real.now() - world.time_s
-        node.publish(world.time_s)
-        if sensor is not None:
-            sensor.publish(world.time_s)
-
-    def now(self) -> float:
-        return self.world.time_s if self.real is None else self.real.now() - self.origin
-
-    def _step_to(self, t: float) -> None:
-        self.node.receive(self.world.time_s)
-        self.world.advance_to(t)
-        self.node.publish(self.world.time_s)
-        if self.sensor is not None:
-            self.sensor.publish(self.world.time_s)
-
-    def sleep_until(self, deadline_s: float) -> None:
-        if deadline_s > self.world.time_s:
-            self._step_to(deadline_s)
-        if self.real is not None:
-            self.real.sleep_until(self.origin + deadline_s)
-            now = self.now()
-            if now > self.world.time_s + self.world.dt:
-                self._step_to(now)       # the world does not wait for a late controller
 
 
 def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> RobotIO:
@@ -524,7 +496,7 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
     port = serial.Serial(os.ttyname(slave), baudrate=460800, timeout=0)
     os.close(slave)
     sensor = SimBotaDevice(world, master, serial_faults, host_port=port)
-    clock = CanSimClock(world, node, sensor, realtime=opts.realtime)
+    clock = SimClock(world, (node, sensor), realtime=opts.realtime)
     encoders = CanEncoderBank(client, clock, opts.wheel_counts_per_rev, opts.pivot_counts_per_rev,
                               opts.encoder_max_age_s)
     brakes = CanBrakeAmplifiers(client, AmplifierLimits(opts.max_current_a, opts.safe_current_a))

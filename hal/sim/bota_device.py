@@ -29,6 +29,9 @@ class SimBotaDevice:
     def _active(self, name: str, t: float) -> bool:
         return any(start <= t < end for start, end in self.faults.get(name, ()))
 
+    def receive(self, now_s: float) -> None:
+        """Host → sensor: nothing to apply (the setup commands only matter on hardware)."""
+
     def publish(self, now_s: float) -> None:
         if self.unplugged:
             return

@@ -18,7 +18,6 @@ import can
 
 from drivers import io_node_protocol as p
 
-TWO_PI = 2.0 * math.pi
 
 
 class SimIoNode:
@@ -96,16 +95,13 @@ class SimIoNode:
         if self._active("silent", now_s):
             return
         world = self.world
-        o = world.opts
         if self._active("error_frames", now_s):
             self.bus.send(can.Message(is_error_frame=True, arbitration_id=0x40, data=bytes(8)))
         self.sequence = (self.sequence + 1) & 0xFF
-        wheel = [math.floor(world.encoder_wheel_rad[i] / TWO_PI * o.wheel_counts_per_rev)
-                 + world.wheel_glitch_counts[i] for i in range(2)]
-        pivot = [math.floor(world.encoder_pivot_rad[i] / TWO_PI * o.pivot_counts_per_rev)
-                 + o.pivot_zero_counts[i] for i in range(2)]
-        p.pack_encoder(self._wheels.data, wheel[0], wheel[1], self.sequence, 0)
-        p.pack_encoder(self._pivots.data, pivot[0], pivot[1], self.sequence, 0)
+        w0, p0 = world.encoder_counts(0)
+        w1, p1 = world.encoder_counts(1)
+        p.pack_encoder(self._wheels.data, w0, w1, self.sequence, 0)
+        p.pack_encoder(self._pivots.data, p0, p1, self.sequence, 0)
         fault = 1 if world.amp_fault else 0
         coil = world.physics.coil_current_a
         p.pack_status(self._status.data, coil[0], coil[1], fault, fault, self.sequence,
