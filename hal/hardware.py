@@ -18,14 +18,13 @@ from __future__ import annotations
 from typing import Any, Mapping
 
 from control import RobotParameters
-from drivers import bota_serial
 from drivers.io_node_can import IoNodeClient, IoNodeError
 
 from .can_devices import CanBrakeAmplifiers, CanEncoderBank
 from .clock import MonotonicClock
 from .errors import BusError, ConfigurationError
 from .interfaces import AmplifierLimits, RobotIO
-from .serial_devices import SerialForceTorqueSensor
+from .serial_devices import read_device_options, serial_ft_sensor
 from .tables import Table
 
 
@@ -52,17 +51,7 @@ def create(params: RobotParameters, options: Mapping[str, Any], bus=None, port=N
     interface = t.string("can_interface", "socketcan")
     channel = t.string("can_channel", "can0")
     bitrate = t.integer("can_bitrate", 1_000_000, low=10_000, high=1_000_000)
-    serial_port = t.string("serial_port", "/dev/ttyUSB0")
-    baud = t.integer("serial_baud", 460_800)
-    if baud not in bota_serial.BAUD_CODES:
-        raise t.error("serial_baud", baud, f"must be one of {sorted(bota_serial.BAUD_CODES)}")
-    sinc = t.integer("ft_sinc", 512, low=32, high=4096)
-    wheel_cpr = t.integer("wheel_counts_per_rev", 10000, low=4)
-    pivot_cpr = t.integer("pivot_counts_per_rev", 10000, low=4)
-    enc_age = t.number("encoder_max_age_s", 0.02, positive=True)
-    ft_age = t.number("ft_max_age_s", 0.02, positive=True)
-    max_current = t.number("max_current_a", params.brake_rated_current_a, positive=True)
-    safe_current = t.number("safe_current_a", max_current, low=0.0, high=max_current)
+    o = read_device_options(t, params.brake_rated_current_a)
     watchdog_ms = t.integer("node_watchdog_ms", 20, low=1, high=1000)
     t.done()
     closers = []
@@ -73,18 +62,14 @@ def create(params: RobotParameters, options: Mapping[str, Any], bus=None, port=N
         except (can.CanError, OSError, ValueError) as exc:
             raise BusError("hardware", f"cannot open CAN {interface}:{channel}: {exc}") from None
         closers.append(bus.shutdown)
-    if port is None:
-        import serial
-        try:
-            port = serial.Serial(serial_port, baudrate=baud, timeout=0)
-        except (serial.SerialException, OSError) as exc:
-            raise BusError("hardware", f"cannot open {serial_port}: {exc}") from None
     clock = MonotonicClock()
+    ft_sensor = serial_ft_sensor(o, clock, port)
     client = IoNodeClient(bus)
     return RobotIO(
         backend="can", clock=clock,
-        encoders=CanEncoderBank(client, clock, wheel_cpr, pivot_cpr, enc_age),
-        ft_sensor=SerialForceTorqueSensor(port, clock, ft_age,
-                                          bota_serial.config_commands(sinc=sinc, baud=baud)),
-        brakes=_ConfiguredBrakes(client, AmplifierLimits(max_current, safe_current), watchdog_ms),
+        encoders=CanEncoderBank(client, clock, o.wheel_counts_per_rev, o.pivot_counts_per_rev,
+                                o.encoder_max_age_s),
+        ft_sensor=ft_sensor,
+        brakes=_ConfiguredBrakes(client, AmplifierLimits(o.max_current_a, o.safe_current_a),
+                                 watchdog_ms),
         closers=closers)

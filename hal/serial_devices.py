@@ -9,6 +9,8 @@ only frames (the sample then ages, and the age limit catches a line that stays b
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from drivers import bota_serial
 
 from .errors import BusError, CorruptData
@@ -56,3 +58,50 @@ class SerialForceTorqueSensor(ForceTorqueSensor):
             self.port.close()
         except OSError:
             pass
+
+
+@dataclass(frozen=True)
+class DeviceOptions:
+    """The ``[hardware]`` options every hardware backend shares."""
+
+    serial_port: str
+    serial_baud: int
+    ft_sinc: int
+    wheel_counts_per_rev: int
+    pivot_counts_per_rev: int
+    encoder_max_age_s: float
+    ft_max_age_s: float
+    max_current_a: float
+    safe_current_a: float
+
+
+def read_device_options(t, rated_current_a: float) -> DeviceOptions:
+    """Read the shared options from a :class:`hal.tables.Table` (errors name the field)."""
+    serial_port = t.string("serial_port", "/dev/ttyUSB0")
+    baud = t.integer("serial_baud", 460_800)
+    if baud not in bota_serial.BAUD_CODES:
+        raise t.error("serial_baud", baud, f"must be one of {sorted(bota_serial.BAUD_CODES)}")
+    max_current = t.number("max_current_a", rated_current_a, positive=True)
+    return DeviceOptions(
+        serial_port=serial_port, serial_baud=baud,
+        ft_sinc=t.integer("ft_sinc", 512, low=32, high=4096),
+        wheel_counts_per_rev=t.integer("wheel_counts_per_rev", 10000, low=4),
+        pivot_counts_per_rev=t.integer("pivot_counts_per_rev", 10000, low=4),
+        encoder_max_age_s=t.number("encoder_max_age_s", 0.02, positive=True),
+        ft_max_age_s=t.number("ft_max_age_s", 0.02, positive=True),
+        max_current_a=max_current,
+        safe_current_a=t.number("safe_current_a", max_current, low=0.0, high=max_current),
+    )
+
+
+def serial_ft_sensor(o: DeviceOptions, clock: Clock, port=None) -> SerialForceTorqueSensor:
+    """The F/T sensor on ``o.serial_port`` (or an already open ``port``); a port that cannot
+    be opened is a ``BusError`` naming it."""
+    if port is None:
+        import serial
+        try:
+            port = serial.Serial(o.serial_port, baudrate=o.serial_baud, timeout=0)
+        except (serial.SerialException, OSError) as exc:
+            raise BusError("hardware", f"cannot open {o.serial_port}: {exc}") from None
+    return SerialForceTorqueSensor(port, clock, o.ft_max_age_s,
+                                   bota_serial.config_commands(sinc=o.ft_sinc, baud=o.serial_baud))

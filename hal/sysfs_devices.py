@@ -21,14 +21,13 @@ from __future__ import annotations
 from typing import Any, Mapping, Sequence
 
 from control import RobotParameters
-from drivers import bota_serial
 from drivers.linux_sysfs import SysfsCounter, SysfsError, SysfsPwm
 
 from .clock import MonotonicClock
 from .errors import BusError, CorruptData
 from .interfaces import (AmplifierLimits, AmplifierStatus, BrakeAmplifiers, EncoderBank,
                          EncoderSample, RobotIO)
-from .serial_devices import SerialForceTorqueSensor
+from .serial_devices import read_device_options, serial_ft_sensor
 from .tables import Table
 
 
@@ -119,30 +118,16 @@ def create(params: RobotParameters, options: Mapping[str, Any], port=None) -> Ro
             isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in channels):
         raise t.error("pwm_channels", channels, f"must list {n} channel numbers")
     period = t.integer("pwm_period_ns", 50_000, low=1000, high=100_000_000)
-    serial_port = t.string("serial_port", "/dev/ttyUSB0")
-    baud = t.integer("serial_baud", 460_800)
-    if baud not in bota_serial.BAUD_CODES:
-        raise t.error("serial_baud", baud, f"must be one of {sorted(bota_serial.BAUD_CODES)}")
-    wheel_cpr = t.integer("wheel_counts_per_rev", 10000, low=4)
-    pivot_cpr = t.integer("pivot_counts_per_rev", 10000, low=4)
-    enc_age = t.number("encoder_max_age_s", 0.02, positive=True)
-    ft_age = t.number("ft_max_age_s", 0.02, positive=True)
-    max_current = t.number("max_current_a", params.brake_rated_current_a, positive=True)
-    safe_current = t.number("safe_current_a", max_current, low=0.0, high=max_current)
+    o = read_device_options(t, params.brake_rated_current_a)
     t.done()
-    if port is None:
-        import serial
-        try:
-            port = serial.Serial(serial_port, baudrate=baud, timeout=0)
-        except (serial.SerialException, OSError) as exc:
-            raise BusError("hardware", f"cannot open {serial_port}: {exc}") from None
     clock = MonotonicClock()
     return RobotIO(
         backend="sysfs", clock=clock,
         encoders=SysfsEncoderBank([SysfsCounter(d, 0, counter_root) for d in wheels],
                                   [SysfsCounter(d, 0, counter_root) for d in pivots],
-                                  clock, wheel_cpr, pivot_cpr, enc_age),
-        ft_sensor=SerialForceTorqueSensor(port, clock, ft_age, bota_serial.config_commands(baud=baud)),
+                                  clock, o.wheel_counts_per_rev, o.pivot_counts_per_rev,
+                                  o.encoder_max_age_s),
+        ft_sensor=serial_ft_sensor(o, clock, port),
         brakes=SysfsBrakeAmplifiers([SysfsPwm(chip, c, period, pwm_root) for c in channels],
-                                    AmplifierLimits(max_current, safe_current), clock))
+                                    AmplifierLimits(o.max_current_a, o.safe_current_a), clock))
 
