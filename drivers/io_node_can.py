@@ -9,6 +9,7 @@ maps kinds to its error tree):
 
 * ``"bus"`` — the interface refused to send (transmit queue full, ENOBUFS), or reports
   bus-off or error-passive;
+* ``"config"`` — the node refused NODE_CONFIG or echoed other values in NODE_CONFIG_ACK;
 * ``"corrupt"`` — a frame with the wrong length (counted; the newest good values are kept);
 * sequence gaps, error frames and stale frames are counted in :attr:`IoNodeClient.counters`.
 """
@@ -109,11 +110,31 @@ class IoNodeClient:
             self.counters["send_errors"] += 1
             raise IoNodeError("bus", f"send failed: {exc}") from None
 
-    def configure(self, watchdog_ms: int, safe_current_a: float) -> None:
+    def send_config(self, watchdog_ms: int, safe_current_a: float) -> None:
+        """Send NODE_CONFIG; the node answers with NODE_CONFIG_ACK, which :meth:`poll` keeps
+        in :attr:`config_ack` (cleared here so a stale answer cannot pass for this one)."""
         out = bytearray(8)
         p.pack_config(out, watchdog_ms, safe_current_a)
+        self.config_ack = None
         try:
             self.bus.send(can.Message(arbitration_id=p.NODE_CONFIG_ID, is_extended_id=False,
                                       data=out), timeout=0.1)
         except can.CanError as exc:
             raise IoNodeError("bus", f"config send failed: {exc}") from None
+
+    def check_config_ack(self, watchdog_ms: int, safe_current_a: float) -> bool:
+        """False while no NODE_CONFIG_ACK has come; True when it echoes what was sent;
+        raises ``"config"`` when the node refused the frame or applied other values."""
+        ack = self.config_ack
+        if ack is None:
+            return False
+        wd, safe, result = ack
+        if result != 0:
+            raise IoNodeError("config", f"the I/O node rejected NODE_CONFIG (result {result}: "
+                                        "checksum or range)")
+        want_safe = p.current_to_raw(safe_current_a) * p.CURRENT_LSB_A
+        if wd != watchdog_ms or abs(safe - want_safe) > 1e-9:
+            raise IoNodeError("config", f"the I/O node applied watchdog {wd} ms, safe current "
+                                        f"{safe:.4f} A; sent {watchdog_ms} ms, "
+                                        f"{safe_current_a:.4f} A")
+        return True

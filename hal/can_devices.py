@@ -8,7 +8,7 @@ from typing import Sequence
 from drivers import io_node_protocol as p
 from drivers.io_node_can import IoNodeClient, IoNodeError
 
-from .errors import BusError, CorruptData, DeviceTimeout
+from .errors import BusError, CorruptData, DeviceFault, DeviceTimeout
 from .interfaces import (AmplifierLimits, AmplifierStatus, BrakeAmplifiers, Clock, EncoderBank,
                          EncoderSample)
 
@@ -18,6 +18,8 @@ def _hal_error(role: str, exc: IoNodeError):
         return BusError(role, str(exc))
     if exc.kind == "corrupt":
         return CorruptData(role, str(exc))
+    if exc.kind == "config":
+        return DeviceFault(role, str(exc))
     return DeviceTimeout(role, str(exc))
 
 
@@ -51,11 +53,40 @@ class CanEncoderBank(EncoderBank):
 
 class CanBrakeAmplifiers(BrakeAmplifiers):
     """Setpoints as BRAKE_SETPOINT (which feeds the node's watchdog); readback and fault
-    bits from BRAKE_STATUS, polled with the encoders each cycle."""
+    bits from BRAKE_STATUS, polled with the encoders each cycle.
 
-    def __init__(self, client: IoNodeClient, limits: AmplifierLimits) -> None:
+    With ``node_config = (watchdog_ms, clock)``, ``configure`` first sends NODE_CONFIG and
+    waits, through the injected clock, up to ``CONFIG_ACK_TIMEOUT_S`` for the node's
+    NODE_CONFIG_ACK echoing the same watchdog timeout and safe current: the robot must not
+    run on a node whose watchdog is not the one the safety case assumes."""
+
+    CONFIG_ACK_TIMEOUT_S = 0.1
+
+    def __init__(self, client: IoNodeClient, limits: AmplifierLimits,
+                 node_config: tuple[int, Clock] | None = None) -> None:
         super().__init__(2, limits)
         self.client = client
+        self.node_config = node_config
+
+    def _on_configure(self) -> None:
+        if self.node_config is not None:
+            watchdog_ms, clock = self.node_config
+            safe_a = self.limits.safe_current_a
+            client = self.client
+            try:
+                client.send_config(watchdog_ms, safe_a)
+                now = start = clock.now()
+                while not client.check_config_ack(watchdog_ms, safe_a):
+                    if now - start >= self.CONFIG_ACK_TIMEOUT_S:
+                        raise DeviceTimeout(
+                            self.role, f"no NODE_CONFIG_ACK from the I/O node within "
+                                       f"{self.CONFIG_ACK_TIMEOUT_S * 1000:.0f} ms")
+                    clock.sleep_until(now + 0.001)
+                    now = clock.now()
+                    client.poll(now)
+            except IoNodeError as exc:
+                raise _hal_error(self.role, exc) from None
+        super()._on_configure()
 
     def _write(self, currents_a: Sequence[float]) -> None:
         try:

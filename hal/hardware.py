@@ -10,7 +10,8 @@ Options (the ``[hardware]``-style table the firmware config passes as backend op
     max_current_a = 0.5           safe_current_a = 0.5   node_watchdog_ms = 20
 
 ``configure`` sends NODE_CONFIG (watchdog timeout and safe current: the node then holds the
-brakes by itself if the host stops) and the sensor's setup commands.
+brakes by itself if the host stops) and refuses to go on unless NODE_CONFIG_ACK echoes both
+within 100 ms; then the sensor's setup commands.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from __future__ import annotations
 from typing import Any, Mapping
 
 from control import RobotParameters
-from drivers.io_node_can import IoNodeClient, IoNodeError
+from drivers.io_node_can import IoNodeClient
 
 from .can_devices import CanBrakeAmplifiers, CanEncoderBank
 from .clock import MonotonicClock
@@ -26,19 +27,6 @@ from .errors import BusError, ConfigurationError
 from .interfaces import AmplifierLimits, RobotIO
 from .serial_devices import read_device_options, serial_ft_sensor
 from .tables import Table
-
-
-class _ConfiguredBrakes(CanBrakeAmplifiers):
-    def __init__(self, client, limits, watchdog_ms) -> None:
-        super().__init__(client, limits)
-        self.watchdog_ms = watchdog_ms
-
-    def _on_configure(self) -> None:
-        try:
-            self.client.configure(self.watchdog_ms, self.limits.safe_current_a)
-        except IoNodeError as exc:
-            raise BusError(self.role, str(exc)) from None
-        super()._on_configure()
 
 
 def create(params: RobotParameters, options: Mapping[str, Any], bus=None, port=None) -> RobotIO:
@@ -70,6 +58,6 @@ def create(params: RobotParameters, options: Mapping[str, Any], bus=None, port=N
         encoders=CanEncoderBank(client, clock, o.wheel_counts_per_rev, o.pivot_counts_per_rev,
                                 o.encoder_max_age_s),
         ft_sensor=ft_sensor,
-        brakes=_ConfiguredBrakes(client, AmplifierLimits(o.max_current_a, o.safe_current_a),
-                                 watchdog_ms),
+        brakes=CanBrakeAmplifiers(client, AmplifierLimits(o.max_current_a, o.safe_current_a),
+                                  node_config=(watchdog_ms, clock)),
         closers=closers)

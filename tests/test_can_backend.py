@@ -13,8 +13,9 @@ from control import paper_robot
 from drivers import io_node_protocol as p
 from firmware_py.config import parse_firmware
 from firmware_py.firmware import Firmware, State
-from hal.errors import BusError, CorruptData, StaleSample
+from hal.errors import BusError, CorruptData, DeviceFault, DeviceTimeout, StaleSample
 from hal.registry import create_io
+from hal.sim.io_node import SimIoNode
 from tools.sim import prepare, run_scenario
 
 
@@ -35,7 +36,7 @@ def test_setpoints_reach_the_node_and_counts_come_back():
     io.configure()
     io.activate()
     io.brakes.write([0.2, 0.3])
-    io.clock.sleep_until(0.001)
+    io.clock.sleep_until(io.clock.now() + 0.001)
     assert io.truth.amp_setpoint_a == [pytest.approx(0.2, abs=1e-4), pytest.approx(0.3, abs=1e-4)]
     node, client = io.truth.can
     assert node.state == p.NODE_ACTIVE and node.bad_checksums == 0
@@ -49,18 +50,69 @@ def test_node_watchdog_takes_over_when_the_controller_dies():
     io.configure()
     io.activate()
     node, _ = io.truth.can
+    t0 = io.clock.now()
     for k in range(1, 50):                      # a live controller: setpoint every 1 ms
         io.brakes.write([0.0, 0.0])
-        io.clock.sleep_until(k * 0.001)
+        io.clock.sleep_until(t0 + k * 0.001)
     assert io.truth.amp_setpoint_a == [0.0, 0.0] and node.state == p.NODE_ACTIVE
     killed_at = io.clock.now()                  # the controller process dies: no setpoints
     k = 50
     while io.truth.amp_setpoint_a != [0.45, 0.45]:
-        io.clock.sleep_until(k * 0.001)
+        io.clock.sleep_until(t0 + k * 0.001)
         k += 1
         assert io.clock.now() - killed_at < 0.03
     assert io.clock.now() - killed_at <= 0.020 + 0.002
     assert node.state == p.NODE_SAFE and node.watchdog_trips == 1
+    io.shutdown()
+
+
+def test_node_config_is_acknowledged_and_applied():
+    io = _io(can={"watchdog_ms": 15}, amplifiers={"safe_current_a": 0.4})
+    node, client = io.truth.can
+    assert node.watchdog_s == SimIoNode.FACTORY_WATCHDOG_MS / 1000   # power-up value
+    io.configure()
+    assert node.configured == 1 and node.watchdog_s == pytest.approx(0.015)
+    assert node.safe_current_a == pytest.approx(0.4, abs=1e-4)
+    assert client.config_ack == (15, pytest.approx(0.4, abs=1e-4), 0)
+    assert io.clock.now() <= 0.002                   # answered in the next node cycle
+    io.shutdown()
+
+
+def test_a_node_that_does_not_acknowledge_fails_the_selftest():
+    fw, io = _firmware({"silent": [[0.0, 9.0]]})
+    fw.run(duration_s=0.5)
+    assert isinstance(fw.io.brakes.last_error, DeviceTimeout)
+    assert "selftest" in fw.fault_reason and "NODE_CONFIG_ACK" in fw.fault_reason
+    assert fw.state is State.STOPPED
+    io.shutdown()
+
+
+def test_a_refused_or_altered_config_is_a_device_fault():
+    io = _io()
+    node, client = io.truth.can
+    real_send = client.bus.send
+
+    def corrupt_config(msg, timeout=None):    # the host's frame arrives corrupted …
+        if msg.arbitration_id == p.NODE_CONFIG_ID:
+            msg = can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False,
+                              data=bytes(msg.data[:6]) + bytes([msg.data[6] ^ 1, msg.data[7]]))
+        return real_send(msg, timeout)
+    client.bus.send = corrupt_config
+    with pytest.raises(DeviceFault, match="rejected NODE_CONFIG"):
+        io.brakes.configure()
+    assert node.configured == 0 and node.watchdog_s == SimIoNode.FACTORY_WATCHDOG_MS / 1000
+    client.bus.send = real_send
+    # … or the node echoes another value than it was sent (a node clamping the timeout)
+    real_pack = p.pack_config_ack
+
+    def clamp(out, watchdog_ms, safe_current_a, result):
+        real_pack(out, min(watchdog_ms, 10), safe_current_a, result)
+    p.pack_config_ack = clamp
+    try:
+        with pytest.raises(DeviceFault, match="applied watchdog 10 ms"):
+            io.brakes.configure()
+    finally:
+        p.pack_config_ack = real_pack
     io.shutdown()
 
 
@@ -74,7 +126,7 @@ def test_corrupted_setpoints_are_ignored_by_the_node():
     bad.data[0] ^= 0xFF                          # corrupted on the wire: CRC fails
     io.brakes.write([0.1, 0.1])
     client.bus.send(bad)
-    io.clock.sleep_until(0.001)
+    io.clock.sleep_until(io.clock.now() + 0.001)
     assert node.bad_checksums == 1
     assert io.truth.amp_setpoint_a == [pytest.approx(0.1, abs=1e-4)] * 2
     io.shutdown()

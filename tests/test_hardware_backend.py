@@ -4,6 +4,8 @@ configures the node's watchdog and the sensor, and names bad options and missing
 from __future__ import annotations
 
 import os
+import threading
+import time
 
 import can
 import pytest
@@ -11,24 +13,54 @@ import serial
 
 from control import paper_robot
 from drivers import io_node_protocol as p
-from hal.errors import BusError, ConfigurationError
+from hal.errors import BusError, ConfigurationError, DeviceTimeout
 from hal.hardware import create
 from hal.registry import create_io
 
 
-def test_configure_sends_node_config_and_sensor_setup():
-    bus = can.Bus(interface="virtual", channel="hw-test-1")
-    node = can.Bus(interface="virtual", channel="hw-test-1")
+class NodeResponder(threading.Thread):
+    """The node's side of the configuration handshake, on its own thread as a real node
+    would answer in its own time: records every frame, answers NODE_CONFIG with its ACK."""
+
+    def __init__(self, bus, answer=True):
+        super().__init__(daemon=True)
+        self.bus, self.answer, self.frames = bus, answer, []
+        self.stop = threading.Event()
+
+    def run(self):
+        while not self.stop.is_set():
+            m = self.bus.recv(timeout=0.01)
+            if m is None:
+                continue
+            self.frames.append(m)
+            if m.arbitration_id == p.NODE_CONFIG_ID and self.answer:
+                wd, safe, _, ok = p.unpack_config(m.data)
+                ack = bytearray(8)
+                p.pack_config_ack(ack, wd, safe, 0 if ok else 1)
+                self.bus.send(can.Message(arbitration_id=p.NODE_CONFIG_ACK_ID,
+                                          is_extended_id=False, data=ack))
+
+
+@pytest.mark.parametrize("answer", [True, False])
+def test_configure_sends_node_config_and_sensor_setup(answer):
+    bus = can.Bus(interface="virtual", channel=f"hw-test-1-{answer}")
+    node = NodeResponder(can.Bus(interface="virtual", channel=f"hw-test-1-{answer}"), answer)
+    node.start()
     master, slave = os.openpty()
     port = serial.Serial(os.ttyname(slave), baudrate=460800, timeout=0)
     try:
         io = create(paper_robot(), {"node_watchdog_ms": 25, "safe_current_a": 0.3}, bus=bus,
                     port=port)
         assert io.backend == "can" and io.encoders.counter_modulus == 1 << 24
+        if not answer:     # a node that never answers: the robot does not start on it
+            t0 = time.monotonic()
+            with pytest.raises(DeviceTimeout, match="no NODE_CONFIG_ACK .* within 100 ms"):
+                io.configure()
+            assert 0.09 <= time.monotonic() - t0 < 1.0
+            return
         io.configure()
-        msgs = []
-        while (m := node.recv(timeout=0.1)) is not None:
-            msgs.append(m)
+        time.sleep(0.05)
+        msgs = list(node.frames)
         config = [m for m in msgs if m.arbitration_id == p.NODE_CONFIG_ID]
         assert config and p.unpack_config(config[0].data) == (25, pytest.approx(0.3), 0, True)
         setpoints = [m for m in msgs if m.arbitration_id == p.BRAKE_SETPOINT_ID]
@@ -36,11 +68,13 @@ def test_configure_sends_node_config_and_sensor_setup():
         written = os.read(master, 4096)
         assert written.startswith(b"C\n") and b"R\n" in written
     finally:
+        node.stop.set()
+        node.join()
         port.close()
         os.close(master)
         os.close(slave)
         bus.shutdown()
-        node.shutdown()
+        node.bus.shutdown()
 
 
 def test_missing_devices_and_bad_options():

@@ -450,7 +450,8 @@ def create(params: RobotParameters, options: Mapping[str, Any]) -> RobotIO:
 def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> RobotIO:
     """Backend ``can-sim``: the physics sim behind a simulated I/O node on python-can's
     ``virtual`` bus; the encoders and brakes go through the real CAN driver and protocol.
-    ``[sim.can]``: ``watchdog_ms`` (node watchdog, 20), ``faults`` (``silent``, ``corrupt``,
+    ``[sim.can]``: ``watchdog_ms`` (node watchdog the host configures by NODE_CONFIG, 20;
+    the node powers up with 100), ``faults`` (``silent``, ``corrupt``,
     ``error_frames`` time windows). The F/T sensor is a simulated Bota device on a pty pair,
     read through the real serial driver; ``[sim.serial.faults]``: ``garbage``, ``unplug``."""
     import uuid
@@ -482,7 +483,8 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
     channel = f"casterbrake-{uuid.uuid4().hex}"
     host_bus = can.Bus(interface="virtual", channel=channel)
     node_bus = can.Bus(interface="virtual", channel=channel)
-    node = SimIoNode(world, node_bus, watchdog_ms=watchdog_ms, faults=faults)
+    # the node powers up with its factory watchdog; the host configures the run's value
+    node = SimIoNode(world, node_bus, watchdog_ms=SimIoNode.FACTORY_WATCHDOG_MS, faults=faults)
     client = IoNodeClient(host_bus)
     # the F/T sensor on a pty pair: the simulated Bota device writes the master side, the
     # host opens the slave side with pyserial like a real /dev/ttyUSB0
@@ -499,7 +501,8 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
     clock = SimClock(world, (node, sensor), realtime=opts.realtime)
     encoders = CanEncoderBank(client, clock, opts.wheel_counts_per_rev, opts.pivot_counts_per_rev,
                               opts.encoder_max_age_s)
-    brakes = CanBrakeAmplifiers(client, AmplifierLimits(opts.max_current_a, opts.safe_current_a))
+    brakes = CanBrakeAmplifiers(client, AmplifierLimits(opts.max_current_a, opts.safe_current_a),
+                                node_config=(watchdog_ms, clock))
     ft_sensor = SerialForceTorqueSensor(port, clock, opts.ft_max_age_s)
     world.can = (node, client)                           # for tests
     world.serial = (sensor, ft_sensor)

@@ -4,8 +4,10 @@
 Each 1 ms it publishes ENCODER_WHEELS, ENCODER_PIVOTS and BRAKE_STATUS from the simulated
 encoders and amplifiers, and NODE_HEARTBEAT each 100 ms. It applies BRAKE_SETPOINT frames
 with a valid CRC to the simulated amplifiers. Its watchdog is the real node's: with no valid
-setpoint for ``watchdog_timeout_ms`` (20 ms by default) it applies the safe current by itself
-and reports state ``safe`` until setpoints come again. Fault knobs (time windows): ``silent``
+setpoint for its watchdog timeout (100 ms from power-up until the host's NODE_CONFIG sets
+another, answered by NODE_CONFIG_ACK) it applies the safe current by itself and reports
+state ``safe`` until setpoints come again. A NODE_CONFIG with a bad CRC or a zero timeout is
+refused (ACK result 1) and changes nothing. Fault knobs (time windows): ``silent``
 (the node sends nothing), ``corrupt`` (encoder frames go out 7 bytes long), ``error_frames``
 (an error frame each ms).
 """
@@ -21,7 +23,9 @@ from drivers import io_node_protocol as p
 
 
 class SimIoNode:
-    def __init__(self, world, bus: can.BusABC, watchdog_ms: int = 20,
+    FACTORY_WATCHDOG_MS = 100        # until the host's NODE_CONFIG
+
+    def __init__(self, world, bus: can.BusABC, watchdog_ms: int = FACTORY_WATCHDOG_MS,
                  safe_current_a: float | None = None, faults: dict | None = None) -> None:
         self.world = world
         self.bus = bus
@@ -34,6 +38,7 @@ class SimIoNode:
         self.watchdog_trips = 0
         self.sequence_gaps = 0
         self.bad_checksums = 0
+        self.configured = 0
         self._last_host_seq = -1
         self._next_heartbeat_s = 0.0
         self._wheels = can.Message(arbitration_id=p.ENCODER_WHEELS_ID, is_extended_id=False, data=bytes(8))
@@ -74,14 +79,17 @@ class SimIoNode:
                     self.state = p.NODE_SAFE
             elif msg.arbitration_id == p.NODE_CONFIG_ID:
                 wd, safe, _, ok = p.unpack_config(msg.data)
-                if ok and wd > 0:
+                ok = ok and wd > 0
+                if ok:
                     self.watchdog_s = wd / 1000.0
                     self.safe_current_a = safe
+                    self.configured += 1
                 ack = can.Message(arbitration_id=p.NODE_CONFIG_ACK_ID, is_extended_id=False,
                                   data=bytes(8))
-                p.pack_config_ack(ack.data, int(self.watchdog_s * 1000), self.safe_current_a,
+                p.pack_config_ack(ack.data, round(self.watchdog_s * 1000), self.safe_current_a,
                                   0 if ok else 1)
-                self.bus.send(ack)
+                if not self._active("silent", now_s):
+                    self.bus.send(ack)
         if now_s - self.last_setpoint_s > self.watchdog_s and self.state != p.NODE_SAFE:
             # no valid setpoint in time: the node makes the brakes safe by itself
             world.amp_setpoint_a[0] = world.amp_setpoint_a[1] = self.safe_current_a
