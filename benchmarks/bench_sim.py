@@ -55,6 +55,44 @@ def breakdown(sc):
     return steps, physics
 
 
+def io_calls(sc, cycles=5000):
+    """Per-cycle µs of each host-side HAL call, timed one by one, with the controller's
+    setpoint pattern (read encoders, F/T, amplifier status; write setpoints). On can-sim the
+    encoder and amplifier calls are the CAN driver on the virtual bus (poll: three 1 ms
+    frames and the heartbeat; send: one setpoint) and the F/T read is the serial driver on
+    the pty (one 19-byte frame per ms); the simulated devices run untimed in between."""
+    io = create_io(sc.backend, sc.params, sc.backend_options)
+    io.configure()
+    io.activate()
+    clock = time.perf_counter_ns
+    names = ("encoders.read", "ft_sensor.read", "brakes.read", "brakes.write")
+    times = {n: [] for n in names}
+    setpoint = [0.1, 0.1]
+    period = 1.0 / sc.controller.rate_hz
+    t_start = io.clock.now()
+    gc.disable()
+    try:
+        for k in range(cycles):
+            now = io.clock.now()
+            t0 = clock()
+            io.encoders.read(now)
+            t1 = clock()
+            io.ft_sensor.read(now)
+            t2 = clock()
+            io.brakes.read(now)
+            t3 = clock()
+            io.brakes.write(setpoint)
+            t4 = clock()
+            for n, a, b in zip(names, (t0, t1, t2, t3), (t1, t2, t3, t4)):
+                times[n].append((b - a) / 1000)
+            io.clock.sleep_until(t_start + (k + 1) * period)
+    finally:
+        gc.enable()
+        io.shutdown()
+    return {n: {"median": statistics.median(v), "p99": sorted(v)[int(0.99 * len(v))]}
+            for n, v in times.items()}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeats", type=int, default=3)
@@ -105,6 +143,18 @@ def main(argv=None) -> int:
     print(f"I/O cost per cycle (controller step on can-sim − on sim): median {w50 - d50:.1f} µs "
           f"(step {d50:.1f} → {w50:.1f} µs, p99 {d99:.1f} → {w99:.1f} µs); the simulated node and "
           f"sensor take {statistics.median(wired_devices):.1f} µs on the device side")
+    # … and split by wire: each HAL call timed alone, sim devices vs the real drivers
+    split = {"sim": io_calls(scenario("path")), "can-sim": io_calls(scenario("path", "can-sim"))}
+    report["io_calls_us"] = split
+    print("host-side HAL calls per cycle, µs median (p99):   sim backend   can-sim (wire)")
+    for n in split["sim"]:
+        a, b = split["sim"][n], split["can-sim"][n]
+        print(f"  {n:<16} {a['median']:7.1f} ({a['p99']:6.1f})   {b['median']:7.1f} ({b['p99']:6.1f})")
+    can_us = sum(split["can-sim"][n]["median"] for n in ("encoders.read", "brakes.read",
+                                                        "brakes.write"))
+    serial_us = split["can-sim"]["ft_sensor.read"]["median"]
+    report["io_split_us_median"] = {"can_virtual_bus": can_us, "serial_pty": serial_us}
+    print(f"  CAN (virtual bus): {can_us:.1f} µs per cycle; serial (pty): {serial_us:.1f} µs")
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(report, indent=2))
     print(f"written {args.json}")

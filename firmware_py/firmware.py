@@ -227,7 +227,7 @@ class Firmware:
             compute_us = (done - wake) * 1e6
             self.compute.add(compute_us)
             if self.ring is not None:
-                self._record(lateness_us, compute_us)
+                self._record(wake, lateness_us, compute_us)
             self.cycles += 1
             if on_cycle is not None:
                 on_cycle(self)
@@ -301,14 +301,17 @@ class Firmware:
         self.controller.reset(tuple(self.controller.report.pose))
         self._transition(State.RUNNING, "start after reset")
 
-    def _record(self, lateness_us: float, compute_us: float) -> None:
+    def _record(self, wake_s: float, lateness_us: float, compute_us: float) -> None:
+        # t_s is the cycle's wake time, not the controller's sample time: in FAULT the
+        # controller no longer steps and its report is frozen, but the log must go on
+        # showing every cycle of the ramp and the hold.
         ring = self.ring
         base = ring.slot()
         if base < 0:
             return
         b = ring.buffer
         r = self.controller.report
-        b[base] = r.time_s
+        b[base] = wake_s
         b[base + 1] = STATE_CODES[self.state]
         b[base + 2] = MODE_CODE.get(r.mode, -1)
         b[base + 3] = r.pose[0]

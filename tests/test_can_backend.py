@@ -7,12 +7,14 @@ from __future__ import annotations
 import types
 
 import can
+import numpy as np
 import pytest
 
 from control import paper_robot
 from drivers import io_node_protocol as p
 from firmware_py.config import parse_firmware
-from firmware_py.firmware import Firmware, State
+from firmware_py.firmware import STATE_CODES, Firmware, State
+from firmware_py.telemetry import read_log
 from hal.errors import BusError, CorruptData, DeviceFault, DeviceTimeout, StaleSample
 from hal.registry import create_io
 from hal.sim.io_node import SimIoNode
@@ -263,3 +265,56 @@ def test_unplugged_sensor_is_a_bus_error_and_the_safe_hold():
     assert "ft_sensor" in fw.fault_reason
     assert io.truth.amp_setpoint_a == [pytest.approx(fw.safe_current_a, abs=1e-4)] * 2
     io.shutdown()
+
+
+def _enobufs(io):
+    _, client = io.truth.can
+    real_send = client.bus.send
+
+    def send(msg, timeout=None):
+        if io.clock.now() >= 0.5:
+            raise can.CanOperationError("Failed to transmit: No buffer space available")
+        return real_send(msg, timeout)
+    client.bus.send = send
+
+
+@pytest.mark.parametrize("sim, patch, needle", [
+    ({"can": {"faults": {"silent": [[0.5, 9.0]]}}}, None, "old"),
+    ({"can": {"faults": {"corrupt": [[0.5, 9.0]]}}}, None, "malformed"),
+    ({"can": {"faults": {"error_frames": [[0.5, 9.0]]}}}, None, None),
+    ({}, _enobufs, "No buffer space"),
+    ({"serial": {"faults": {"garbage": [[0.5, 0.8]]}}}, None, None),
+    ({"serial": {"faults": {"unplug": [[0.5, 9.0]]}}}, None, "ft_sensor"),
+], ids=["silent", "corrupt", "error-frames", "enobufs", "garbage", "unplug"])
+def test_no_telemetry_is_lost_under_wire_faults(tmp_path, caplog, sim, patch, needle):
+    """Every cycle of the run — before, during and after the fault, the ramp and the hold —
+    is one row of the log, one period apart; the fault is in the log's state column and the
+    reason in the event log."""
+    sim = {"realtime": False, **sim}
+    config = parse_firmware({"firmware": {"scenario": "path"}, "scenario": {"backend": "can-sim"},
+                             "sim": sim, "telemetry": {"enabled": True,
+                                                       "folder": str(tmp_path / "log")}})
+    sc = config.scenario
+    io = create_io(sc.backend, sc.params, sc.backend_options)
+    if patch:
+        patch(io)
+    fw = Firmware(config, io)
+    fw.run(duration_s=1.0)
+    io.shutdown()
+    columns, data, _ = read_log(tmp_path / "log")
+    assert fw.ring.dropped == 0 and fw.writer.written == fw.cycles == data.shape[0] >= 1000
+    steps = np.diff(data[:, columns.index("t_s")])
+    assert np.allclose(steps, 0.001, atol=1e-9)                 # no cycle missing
+    states = data[:, columns.index("state")]
+    current = data[:, columns.index("current_a_0")]
+    if needle is None:                                          # survived
+        assert fw.fault_reason is None and set(states) == {STATE_CODES[State.RUNNING]}
+    else:
+        assert needle in fw.fault_reason
+        faulted = np.flatnonzero(states == STATE_CODES[State.FAULT])
+        assert faulted.size and data[faulted[0], 0] - 0.5 <= 0.005
+        assert current[-1] == pytest.approx(fw.safe_current_a)   # the hold, logged
+        with caplog.at_level("WARNING", logger="casterbrake.firmware"):
+            fw.drain_events()
+        assert any("RUNNING -> FAULT" in r.getMessage() and needle in r.getMessage()
+                   for r in caplog.records)
