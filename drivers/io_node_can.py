@@ -8,7 +8,11 @@ that goes wrong on the wire is counted and, where the caller must act, raised as
 maps kinds to its error tree):
 
 * ``"bus"`` — the interface refused to send (transmit queue full, ENOBUFS), or reports
-  bus-off or error-passive;
+  bus-off (python-can's ``BusState.ERROR``);
+* error-passive (``BusState.PASSIVE``: the controller's error counter passed 127, but
+  frames still go through) is a warning, not an error: each entry is counted in
+  ``counters["error_passive"]`` and :attr:`bus_state` tells the state. Whatever it costs in
+  frames the HAL's sample-age watchdog sees;
 * ``"config"`` — the node refused NODE_CONFIG or echoed other values in NODE_CONFIG_ACK;
 * ``"corrupt"`` — a frame with the wrong length (counted; the newest good values are kept);
 * sequence gaps, error frames and stale frames are counted in :attr:`IoNodeClient.counters`.
@@ -45,7 +49,8 @@ class IoNodeClient:
         self.heartbeat_time_s = float("-inf")
         self.config_ack: tuple[int, float, int] | None = None
         self.counters = {"frames": 0, "sequence_gaps": 0, "corrupt": 0, "error_frames": 0,
-                         "unknown": 0, "send_errors": 0}
+                         "unknown": 0, "send_errors": 0, "error_passive": 0}
+        self.bus_state = can.BusState.ACTIVE
         self._setpoint_sequence = 0
         # one message reused for every setpoint: packed in place (python-can copies it
         # for the receivers of a virtual bus, and socketcan serialises it at once)
@@ -97,6 +102,10 @@ class IoNodeClient:
             else:
                 counters["unknown"] += 1
         state = getattr(self.bus, "state", can.BusState.ACTIVE)
+        if state is not self.bus_state:
+            if state is can.BusState.PASSIVE:
+                counters["error_passive"] += 1
+            self.bus_state = state
         if state is can.BusState.ERROR:
             raise IoNodeError("bus", "CAN bus-off (bus state ERROR)")
         return taken

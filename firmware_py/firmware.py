@@ -379,6 +379,7 @@ class Firmware:
                 "lost_on_disk": self.writer.lost_on_disk if self.writer else 0,
                 "disk_errors": self.writer.errors if self.writer else 0},
             "transitions": [list(t) for t in self.transitions],
+            "devices": {d.role: d.diagnostics() for d in self.io.devices},
         }
 
     def drain_events(self) -> None:

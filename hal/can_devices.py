@@ -33,6 +33,12 @@ class CanEncoderBank(EncoderBank):
         self.clock = clock
         self._corrupt_seen = 0
 
+    def diagnostics(self) -> dict:
+        c = self.client
+        return {**c.counters, "bus_state": c.bus_state.name,
+                "node_state": c.heartbeat[0], "node_watchdog_trips": c.heartbeat[2],
+                "node_sequence_gaps": c.heartbeat[3]}
+
     def _read(self, sample: EncoderSample) -> None:
         client = self.client
         try:

@@ -88,6 +88,11 @@ class Device(ABC):
             pass
         self._state = LifecycleState.ERROR
 
+    def diagnostics(self) -> dict:
+        """Wire and driver counters for the run summary (frames, CRC errors, sequence gaps,
+        bus state, ...). Not for the hot path: it builds a dict."""
+        return {}
+
     def shutdown(self) -> None:
         """Close the device (→ FINALIZED). Safe to call twice."""
         if self._state is not LifecycleState.FINALIZED:

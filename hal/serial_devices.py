@@ -27,6 +27,10 @@ class SerialForceTorqueSensor(ForceTorqueSensor):
         self._sequence = -1
         self._arrival = float("-inf")
 
+    def diagnostics(self) -> dict:
+        p = self.parser
+        return {"frames": p.frames, "crc_errors": p.crc_errors, "skipped_bytes": p.skipped}
+
     def _on_configure(self) -> None:
         try:
             for command in self.setup_commands:

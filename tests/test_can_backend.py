@@ -4,6 +4,7 @@ dropped, corrupted and error frames, bus-off and a full transmit queue."""
 
 from __future__ import annotations
 
+import math
 import types
 
 import can
@@ -318,3 +319,56 @@ def test_no_telemetry_is_lost_under_wire_faults(tmp_path, caplog, sim, patch, ne
             fw.drain_events()
         assert any("RUNNING -> FAULT" in r.getMessage() and needle in r.getMessage()
                    for r in caplog.records)
+
+
+def test_error_passive_is_counted_and_survived():
+    """Error-passive (error counter > 127, frames still flowing) is a warning: counted,
+    reported in the summary, the robot keeps running; only bus-off faults."""
+    def patch(io):
+        _, client = io.truth.can
+        real = client.bus
+
+        class Passive:
+            def __init__(self):
+                self.state = can.BusState.ACTIVE
+
+            def __getattr__(self, name):
+                return getattr(real, name)
+        client.bus = Passive()
+        io.truth._passive = client.bus
+    fw, io = _firmware(patch=patch)
+
+    def hook(f):
+        t = f.clock.now()
+        io.truth._passive.state = (can.BusState.PASSIVE if 0.3 <= t < 0.4 or 0.6 <= t < 0.7
+                                   else can.BusState.ACTIVE)
+    fw.run(duration_s=1.0, on_cycle=hook)
+    assert fw.fault_reason is None and fw.state is State.STOPPED
+    diag = fw.summary()["devices"]["encoders"]
+    assert diag["error_passive"] == 2 and diag["bus_state"] == "ACTIVE"
+    io.shutdown()
+
+
+def test_24_bit_counter_wrap_through_the_can_driver():
+    """The node's wheel counters wrap at 2^24 within the first centimetres; odometry and the
+    encoder-jump watchdog do not notice."""
+    seen = []
+
+    def patch(io):
+        io.truth.wheel_glitch_counts[:] = [(1 << 24) - 300, (1 << 24) - 300]
+    fw, io = _firmware(patch=patch)
+    ph = io.truth.physics
+    start = (ph.x_m, ph.y_m)
+
+    errors = []
+
+    def hook(f):
+        seen.append(io.truth.can[1].wheel_counts[0])
+        if f.state is State.RUNNING and f.clock.now() < 1.9:   # before the stop ramp
+            errors.append(math.dist(f.controller.report.pose[:2], (ph.x_m, ph.y_m)))
+    fw.run(duration_s=2.0, on_cycle=hook)
+    assert fw.fault_reason is None
+    assert max(seen) > (1 << 24) - 400 and min(seen) < 5000        # it did wrap
+    assert math.dist(start, (ph.x_m, ph.y_m)) > 0.3
+    assert max(errors) < 0.002
+    io.shutdown()

@@ -125,4 +125,7 @@ def main(args) -> int:
         t = summary["telemetry"]
         print(f"telemetry: {t['written']} records in {config.telemetry.folder} "
               f"(dropped {t['dropped_in_loop']} in the loop, {t['lost_on_disk']} on disk errors)")
+    for role, counters in summary["devices"].items():
+        if counters:
+            print(f"{role}: " + ", ".join(f"{k}={v}" for k, v in counters.items()))
     return 0
