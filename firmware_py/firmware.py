@@ -144,6 +144,9 @@ class Firmware:
                 enc = io.encoders.read(now)
                 io.ft_sensor.read(now)
                 io.brakes.read(now)
+                # hold every cycle: the setpoint stream is what keeps the I/O node's
+                # watchdog fed, and a trip here would be counted like a real one
+                io.brakes.hold()
                 if first is None:
                     first = list(enc.wheel_counts)
                 if now >= deadline:

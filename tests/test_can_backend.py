@@ -344,6 +344,7 @@ def test_error_passive_is_counted_and_survived():
                                    else can.BusState.ACTIVE)
     fw.run(duration_s=1.0, on_cycle=hook)
     assert fw.fault_reason is None and fw.state is State.STOPPED
+    assert io.truth.can[0].watchdog_trips == 0          # fed all along, self-test included
     diag = fw.summary()["devices"]["encoders"]
     assert diag["error_passive"] == 2 and diag["bus_state"] == "ACTIVE"
     io.shutdown()
