@@ -11,6 +11,7 @@ value raises :class:`hal.errors.ConfigurationError` naming ``table.key`` and the
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -277,15 +278,65 @@ class TelemetryConfig:
 
 @dataclass(frozen=True)
 class FirmwareConfig:
-    scenario: ScenarioConfig
+    scenario: ScenarioConfig          # with the calibration's values applied
     loop: LoopConfig
     realtime: "object"
     safety: SafetyConfig
     telemetry: TelemetryConfig
     source: str
+    calibration: Any = None           # control.calibration_file.Calibration, or None
+    calibration_file: str | None = None
 
 
-FIRMWARE_TABLES = ("firmware", "loop", "realtime", "safety", "telemetry")
+FIRMWARE_TABLES = ("firmware", "loop", "realtime", "safety", "telemetry", "calibration")
+HARDWARE_BACKENDS = ("can", "sysfs")
+
+
+def apply_calibration(scenario: ScenarioConfig, cal) -> ScenarioConfig:
+    """The scenario with the calibration's F/T bias and pivot zeros in the controller's
+    config (the brake curves go to the controller itself: :func:`brake_curves`)."""
+    changes = {}
+    if cal.ft_bias is not None:
+        changes["ft_bias"] = tuple(cal.ft_bias)
+    if cal.pivot_zero_counts is not None:
+        changes["pivot_zero_counts"] = tuple(cal.pivot_zero_counts)
+    return dataclasses.replace(scenario,
+                               controller=dataclasses.replace(scenario.controller, **changes))
+
+
+def brake_curves(config: "FirmwareConfig"):
+    """Per-brake current ↔ torque maps from the calibration, or None (nominal linear)."""
+    cal = config.calibration
+    if cal is None or cal.brakes is None:
+        return None
+    return [b.curve() for b in cal.brakes]
+
+
+def _calibration(root: Table, scenario: ScenarioConfig, base_dir: Path | None):
+    """``[calibration] file`` and ``required`` (default: on the hardware backends). A named
+    file must exist, be intact and be this robot's; a required one must have every section
+    the controller uses."""
+    from .calibration_store import check_robot, load
+    ct = root.table("calibration", {})
+    file = ct.string("file", "") or None
+    required = ct.boolean("required", scenario.backend in HARDWARE_BACKENDS)
+    ct.done()
+    if file is None:
+        if required:
+            raise ConfigurationError("calibration", "calibration.file", None,
+                                     f"missing: backend {scenario.backend!r} needs the robot's "
+                                     "calibration (`casterbrake calibrate ...` writes it)")
+        return None, None
+    path = Path(file)
+    if base_dir is not None and not path.is_absolute() and not path.exists():
+        path = base_dir / path
+    cal = load(path)
+    check_robot(cal, scenario.params.name, scenario.params.caster_count, path)
+    if required and cal.missing():
+        raise ConfigurationError("calibration", "calibration.file", str(path),
+                                 f"has no {', '.join(cal.missing())} section(s) yet: run "
+                                 "`casterbrake calibrate` for them")
+    return cal, str(path)
 SHIPPED_CONFIGS = ("robot",)
 
 
@@ -344,10 +395,15 @@ def parse_firmware(document: dict[str, Any], source: str = "<table>") -> Firmwar
         capacity=tt.integer("capacity", dt.capacity, low=16),
     )
     tt.done()
+    base_dir = Path(source).parent if source and not source.startswith(("shipped:", "<")) else None
+    calibration, calibration_file = _calibration(root, scenario, base_dir)
+    if calibration is not None:
+        scenario = apply_calibration(scenario, calibration)
     for key in document:
         root._used.add(key)
     return FirmwareConfig(scenario=scenario, loop=loop, realtime=realtime, safety=safety,
-                          telemetry=telemetry, source=source)
+                          telemetry=telemetry, source=source, calibration=calibration,
+                          calibration_file=calibration_file)
 
 
 def load_firmware_config(name_or_path: str | None) -> FirmwareConfig:

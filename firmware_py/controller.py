@@ -27,6 +27,7 @@ All buffers are allocated in ``__init__``; ``step`` allocates no arrays.
 from __future__ import annotations
 
 import math
+from typing import Sequence
 
 from control import (BrakeAllocator, BrakeCurve, MotionClassifier, Odometry, RobotParameters,
                      twist_from_caster_rates, wrap_angle)
@@ -86,7 +87,7 @@ class Controller:
     """Brake controller for one robot behind a :class:`~hal.interfaces.RobotIO`."""
 
     def __init__(self, params: RobotParameters, io: RobotIO, config: ControllerConfig,
-                 brake_curve: BrakeCurve | None = None) -> None:
+                 brake_curve: "BrakeCurve | Sequence[BrakeCurve] | None" = None) -> None:
         n = params.caster_count
         if io.encoders.caster_count != n or io.brakes.brake_count != n:
             raise ValueError(f"robot has {n} casters but the backend provides "
@@ -95,9 +96,16 @@ class Controller:
         self.io = io
         self.config = config
         self.n = n
-        self.curve = brake_curve or BrakeCurve.linear(
-            params.brake_residual_torque_nm, params.brake_max_torque_nm,
-            params.brake_rated_current_a)
+        # one current ↔ torque map per brake (the calibration's), or the nominal linear one
+        if brake_curve is None:
+            brake_curve = BrakeCurve.linear(params.brake_residual_torque_nm,
+                                            params.brake_max_torque_nm,
+                                            params.brake_rated_current_a)
+        curves = [brake_curve] * n if isinstance(brake_curve, BrakeCurve) else list(brake_curve)
+        if len(curves) != n:
+            raise ValueError(f"{len(curves)} brake curves for {n} brakes")
+        self.curves = curves
+        self.curve = curves[0]
         self.allocator = BrakeAllocator(params, weight=config.allocation_weight,
                                         regularisation=config.regularisation)
         self.classifier = MotionClassifier(n, config.start_threshold_rad_s,
@@ -311,10 +319,10 @@ class Controller:
             # rest); hands-off releases as soon as the person holds the handle again
             rep.mode = MODE_STOPPING if self._stop_latched else MODE_HANDS_OFF
             fa = ma = 0.0
-            hold = self.curve.current_from_torque(self._tau_max) if self._brakes_enabled else 0.0
             for i in range(n):
                 torque[i] = -signs[i] * self._tau_max
-                currents[i] = hold
+                currents[i] = (self.curves[i].current_from_torque(self._tau_max)
+                               if self._brakes_enabled else 0.0)
             rep.flags = CLIPPED
         else:
             rep.mode = MODE_RUNNING
@@ -323,7 +331,7 @@ class Controller:
             rep.flags = res.flags
             for i in range(n):
                 torque[i] = res.brake_torque_nm[i]
-                currents[i] = (self.curve.current_from_torque(res.command_torque_nm[i])
+                currents[i] = (self.curves[i].current_from_torque(res.command_torque_nm[i])
                                if self._brakes_enabled else 0.0)
         rep.achieved_force_n = fa
         rep.achieved_moment_nm = ma

@@ -34,7 +34,7 @@ import threading
 from hal.errors import HalError
 from hal.interfaces import LifecycleState, RobotIO
 
-from .config import FirmwareConfig
+from .config import FirmwareConfig, brake_curves
 from .controller import MODE_FAULT, Controller
 from .stats import Histogram
 from .telemetry import TelemetryRing, TelemetryWriter
@@ -74,7 +74,8 @@ class Firmware:
         self.config = config
         self.io = io
         self.clock = io.clock
-        self.controller = controller or Controller(sc.params, io, sc.controller)
+        self.controller = controller or Controller(sc.params, io, sc.controller,
+                                                   brake_curves(config))
         self.controller.hold_on_fault = False          # we ramp to the hold ourselves
         n = sc.params.caster_count
         self.n = n
@@ -135,7 +136,7 @@ class Firmware:
             self.clock.sleep_until(self.clock.now())
             io.configure()
             io.activate()
-            if not self.controller.curve.torque_nm:
+            if not all(c.torque_nm for c in self.controller.curves):
                 raise HalError("brakes", "no brake calibration")
             deadline = self.clock.now() + self.config.safety.selftest_s
             first = None
@@ -165,8 +166,10 @@ class Firmware:
         except HalError as exc:
             self._enter_fault(f"selftest: {exc}", exc)
             return False
-        self._transition(State.READY, "selftest passed (calibration: "
-                         f"{'nominal linear brake curve' if len(self.controller.curve.torque_nm) == 2 else 'table'})")
+        cal = self.config.calibration
+        self._transition(State.READY, "selftest passed (calibration: " + (
+            f"{self.config.calibration_file}, updated {cal.updated}" if cal is not None
+            else "none, nominal linear brake curve") + ")")
         return True
 
     def _enter_fault(self, reason: str, exc: HalError | None = None) -> None:

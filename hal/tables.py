@@ -96,6 +96,17 @@ class Table:
             raise self.error(key, value, "must be finite")
         return out
 
+    def per_item(self, key: str, count: int, default: float, **limits) -> tuple[float, ...]:
+        """A number for every item (``key = 0.5``) or one each (``key = [0.4, 0.6]``);
+        ``limits`` as for :meth:`number`, checked on each."""
+        value = self._get(key, default)
+        if isinstance(value, (list, tuple)):
+            if len(value) != count:
+                raise self.error(key, value, f"must be a number or a list of {count} numbers")
+            return tuple(Table({f"{key}[{k}]": v}, self.prefix, self.device)
+                         .number(f"{key}[{k}]", **limits) for k, v in enumerate(value))
+        return (Table({key: value}, self.prefix, self.device).number(key, **limits),) * count
+
     def windows(self, key: str) -> tuple[tuple[float, float], ...]:
         """A list of ``[start_s, end_s]`` time windows (default: none)."""
         value = self._get(key, [])

@@ -153,8 +153,7 @@ def test_hands_off_brakes_to_a_stop_and_holds(tmp_path):
     def hook(f):
         t = f.clock.now()
         if t > 1.5:
-            io.truth.opts = dataclasses.replace(io.truth.opts, person=dataclasses.replace(
-                person, max_force_n=0.0))
+            io.truth.person = dataclasses.replace(person, max_force_n=0.0)
         modes.append((t, f.controller.report.mode, io.truth.physics.speed_m_s))
     fw.run(duration_s=4.0, on_cycle=hook)
     running = [m for t, m, v in modes if 1.0 < t < 1.5]

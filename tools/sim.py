@@ -158,7 +158,7 @@ def compute_metrics(scenario: ScenarioConfig, columns, telemetry, world, wall_s:
     sign = np.stack([telemetry[:, col[f"motion_sign_{i}"]] for i in range(n)], axis=1)
     # A wheel slower than the simulated brake's rest band is stuck: its brake torque is a
     # static holding torque of either sign, so only truly turning wheels are judged.
-    turning = np.abs(omega) > world.opts.brakes.rest_band_rad_s
+    turning = np.abs(omega) > world.opts.brakes[0].rest_band_rad_s
     bad = (np.abs(tau) > params.brake_max_torque_nm * (1 + 1e-12)) | (
         (tau * omega > 0) & (sign != 0) & turning)
     violations = int(np.count_nonzero(np.any(bad, axis=1)))

@@ -49,7 +49,7 @@ class SimOptions:
     physics_step_s: float = 0.0005
     start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
     start_pivot_deg: tuple[float, ...] = ()
-    brakes: BrakeTruth | None = None
+    brakes: tuple[BrakeTruth, ...] = ()      # one per caster
     wheel_counts_per_rev: int = 10000
     pivot_counts_per_rev: int = 10000
     counter_bits: int = 32
@@ -75,20 +75,26 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
     t = Table(options, "sim", device="sim")
     n = params.caster_count
     d = SimOptions()
+    # the brakes' true properties: a number for both, or a list with one per brake
     b = t.table("brakes", {})
-    tau_res = b.number("residual_torque_nm", params.brake_residual_torque_nm, low=0.0)
-    tau_max = b.number("max_torque_nm", params.brake_max_torque_nm, positive=True)
+    tau_res = b.per_item("residual_torque_nm", n, params.brake_residual_torque_nm, low=0.0)
+    tau_max = b.per_item("max_torque_nm", n, params.brake_max_torque_nm, positive=True)
+    scale = b.per_item("gain_scale", n, 1.0, low=0.0)
+    hysteresis = b.per_item("hysteresis_nm", n, 0.0, low=0.0)
     nominal_gain = (params.brake_max_torque_nm - params.brake_residual_torque_nm) / \
         params.brake_rated_current_a
-    brakes = BrakeTruth(
-        residual_torque_nm=tau_res,
-        gain_nm_per_a=nominal_gain * b.number("gain_scale", 1.0, positive=True),
-        max_torque_nm=tau_max,
-        current_lag_s=b.number("current_lag_s", 0.005, low=0.0),
-        torque_lag_s=b.number("torque_lag_s", 0.03, low=0.0),
-        hysteresis_nm=b.number("hysteresis_nm", 0.0, low=0.0),
-        rest_band_rad_s=b.number("rest_band_rad_s", 0.005, positive=True),
-    )
+    current_lag = b.number("current_lag_s", 0.005, low=0.0)
+    torque_lag = b.number("torque_lag_s", 0.03, low=0.0)
+    rest_band = b.number("rest_band_rad_s", 0.005, positive=True)
+    brakes = tuple(BrakeTruth(
+        residual_torque_nm=tau_res[i],
+        gain_nm_per_a=nominal_gain * scale[i],      # gain_scale 0: a brake that does not respond
+        max_torque_nm=tau_max[i],
+        current_lag_s=current_lag,
+        torque_lag_s=torque_lag,
+        hysteresis_nm=hysteresis[i],
+        rest_band_rad_s=rest_band,
+    ) for i in range(n))
     b.done()
     e = t.table("encoders", {})
     wheel_cpr = e.integer("wheel_counts_per_rev", d.wheel_counts_per_rev, low=4)
@@ -201,6 +207,7 @@ class SimWorld:
         self.amp_setpoint_a = [opts.safe_current_a] * n
         self.amp_fault = False
         self.person_wrench = (0.0, 0.0, 0.0)
+        self.person = opts.person.actor()
         self.at_goal = False
         self.goal_reached = False          # latched: the person reached the goal once
         self.collided = False
@@ -240,7 +247,7 @@ class SimWorld:
             t = self.step_index * self.dt
             self.amp_fault = _inside(o.faults.amplifier_fault, t)
             wx, wy = ph.point_world(*self.params.rigid_wheel_m)
-            fx, fy, mz, self.at_goal = o.person.wrench(
+            fx, fy, mz, self.at_goal = self.person.wrench(
                 t, ph.speed_m_s, ph.turn_rate_rad_s, (wx, wy), ph.heading_rad)
             self.person_wrench = (fx, fy, mz)
             if self.at_goal:

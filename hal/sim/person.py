@@ -9,7 +9,14 @@ Two behaviours:
   towards the goal with a limited, compliant moment (a spring-damper on the heading error,
   saturated), like a person's arms. It stops pushing once within the goal tolerance.
 
-Both start after ``start_delay_s`` and ramp their effort in over ``ramp_s`` (nobody applies
+* ``script`` — a commissioning person following ``phases`` one after the other, each until
+  its ``until_s``: ``off`` (hands off the handle), ``touch`` (a hand resting on the handle,
+  fidgeting: a few newtons, varying), ``walk`` (push at ``speed_m_s`` — negative pulls —
+  keeping the robot on ``heading_deg``, with a person's PI on speed and heading, stopping
+  after ``distance_m`` if given, as at a tape mark) and ``hold`` (stop the robot and keep it
+  still). Used by the calibration procedures.
+
+The first two start after ``start_delay_s`` and ramp their effort in over ``ramp_s`` (nobody applies
 40 N in a millisecond). The force is the person's on the handle, in the robot frame.
 """
 
@@ -19,6 +26,19 @@ import math
 from dataclasses import dataclass
 
 from ..tables import Table
+
+
+PHASE_ACTIONS = ("off", "touch", "walk", "hold")
+
+
+@dataclass(frozen=True)
+class PersonPhase:
+    until_s: float
+    action: str
+    speed_m_s: float = 0.0
+    heading_deg: float = 0.0
+    distance_m: float = 0.0          # walk: stop after this far (0: walk on until until_s)
+    turn_rate_deg_s: float = 30.0    # how fast the person swings the robot to heading_deg
 
 
 @dataclass(frozen=True)
@@ -35,12 +55,14 @@ class PersonModel:
     heading_gain_nm_per_rad: float = 6.0
     heading_damping_nm_s_per_rad: float = 3.0
     max_moment_nm: float = 3.0
+    phases: tuple[PersonPhase, ...] = ()
+    touch_force_n: float = 3.0
 
     @classmethod
     def from_table(cls, t: Table) -> "PersonModel":
         d = cls()
         person = cls(
-            behaviour=t.string("behaviour", d.behaviour, choices=("follower", "goal")),
+            behaviour=t.string("behaviour", d.behaviour, choices=("follower", "goal", "script")),
             walking_speed_m_s=t.number("walking_speed_m_s", d.walking_speed_m_s, low=0.0),
             speed_gain_n_per_m_s=t.number("speed_gain_n_per_m_s", d.speed_gain_n_per_m_s, low=0.0),
             max_force_n=t.number("max_force_n", d.max_force_n, low=0.0),
@@ -54,9 +76,22 @@ class PersonModel:
             heading_damping_nm_s_per_rad=t.number("heading_damping_nm_s_per_rad",
                                                   d.heading_damping_nm_s_per_rad, low=0.0),
             max_moment_nm=t.number("max_moment_nm", d.max_moment_nm, low=0.0),
+            phases=tuple(_phase(p) for p in t.tables("phases")),
+            touch_force_n=t.number("touch_force_n", d.touch_force_n, low=0.0),
         )
         t.done()
+        for k in range(1, len(person.phases)):
+            if not person.phases[k].until_s > person.phases[k - 1].until_s:
+                raise t.error(f"phases[{k}].until_s", person.phases[k].until_s,
+                              "must be later than the phase before")
+        if person.behaviour == "script" and not person.phases:
+            raise t.error("phases", [], "behaviour 'script' needs at least one phase")
         return person
+
+    def actor(self) -> "PersonModel | ScriptedPerson":
+        """What the world asks for a wrench each step: the model itself, or for ``script``
+        a fresh stateful person (integrators, where each walk started)."""
+        return ScriptedPerson(self) if self.behaviour == "script" else self
 
     def wrench(self, t_s: float, speed_m_s: float, turn_rate_rad_s: float,
                robot_point_world: tuple[float, float], heading_rad: float
@@ -88,3 +123,94 @@ class PersonModel:
         force = self.speed_gain_n_per_m_s * (target - speed_m_s)
         force = max(-self.max_force_n, min(self.max_force_n, force))
         return (effort * force, 0.0, effort * moment, at_goal)
+
+
+def _phase(t: Table) -> PersonPhase:
+    phase = PersonPhase(
+        until_s=t.number("until_s", positive=True),
+        action=t.string("action", choices=PHASE_ACTIONS),
+        speed_m_s=t.number("speed_m_s", 0.0, low=-3.0, high=3.0),
+        heading_deg=t.number("heading_deg", 0.0, low=-360.0, high=360.0),
+        distance_m=t.number("distance_m", 0.0, low=0.0),
+        turn_rate_deg_s=t.number("turn_rate_deg_s", 30.0, positive=True),
+    )
+    t.done()
+    return phase
+
+
+class ScriptedPerson:
+    """The ``script`` behaviour's state. A person's arms as two PI loops (speed along the
+    robot's x, heading), force- and moment-limited, with the integrators clamped at the
+    limits (a person does not wind up)."""
+
+    SPEED_KI = 150.0            # N per (m/s·s)
+    HEADING_KP = 80.0           # N·m/rad
+    HEADING_KD = 25.0           # N·m·s/rad
+    HEADING_KI = 100.0          # N·m/(rad·s)
+    DECEL_M_S2 = 0.5            # how hard the person slows towards a stop mark
+    RAMP_S = 0.3                # effort ramp at the start of a phase
+
+    def __init__(self, model: PersonModel) -> None:
+        self.model = model
+        self.index = 0
+        self.phase_start_s = 0.0
+        self.start_point: tuple[float, float] | None = None
+        self.speed_integral = 0.0
+        self.heading_integral = 0.0
+        self.heading_target: float | None = None
+        self._last_t = 0.0
+
+    def wrench(self, t_s: float, speed_m_s: float, turn_rate_rad_s: float,
+               robot_point_world: tuple[float, float], heading_rad: float
+               ) -> tuple[float, float, float, bool]:
+        m = self.model
+        dt = max(t_s - self._last_t, 0.0)
+        self._last_t = t_s
+        phases = m.phases
+        while self.index < len(phases) and t_s >= phases[self.index].until_s:
+            self.phase_start_s = phases[self.index].until_s
+            self.index += 1
+            self.start_point = None
+            self.heading_target = None
+        if self.index >= len(phases):
+            return (0.0, 0.0, 0.0, True)                    # script done: hands off
+        phase = phases[self.index]
+        if phase.action == "off":
+            self.speed_integral = self.heading_integral = 0.0
+            return (0.0, 0.0, 0.0, False)
+        if phase.action == "touch":
+            # a hand on the handle: slow, irregular few-newton pushes and a little twist
+            tt = t_s - self.phase_start_s
+            f = m.touch_force_n * (0.6 * math.sin(7.3 * tt) + 0.4 * math.sin(2.9 * tt + 1.0))
+            return (f, 0.5 * f, 0.05 * f, False)
+        if self.start_point is None:
+            self.start_point = robot_point_world
+            self.walked_m = 0.0
+        self.walked_m += speed_m_s * dt            # along the robot's x, signed
+        if self.heading_target is None:
+            self.heading_target = heading_rad
+        # the heading the person steers for swings towards the phase's at a limited rate
+        goal = math.radians(phase.heading_deg)
+        gap = math.atan2(math.sin(goal - self.heading_target), math.cos(goal - self.heading_target))
+        swing = math.radians(phase.turn_rate_deg_s) * dt
+        self.heading_target += max(-swing, min(swing, gap))
+        target = phase.speed_m_s if phase.action == "walk" else 0.0
+        if phase.action == "walk" and phase.distance_m > 0.0:
+            # walking to a mark: slowing down on the way, and back if past it
+            remaining = phase.distance_m - math.copysign(self.walked_m, target)
+            limit = min(math.sqrt(2.0 * self.DECEL_M_S2 * abs(remaining)), 2.0 * abs(remaining))
+            target = math.copysign(min(abs(target), limit), target * remaining)
+        effort = min(1.0, (t_s - self.phase_start_s) / self.RAMP_S)
+        error = target - speed_m_s
+        force = m.speed_gain_n_per_m_s * error + self.SPEED_KI * self.speed_integral
+        if abs(force) < m.max_force_n:
+            self.speed_integral += error * dt
+        force = max(-m.max_force_n, min(m.max_force_n, force))
+        h_err = self.heading_target - heading_rad
+        h_err = math.atan2(math.sin(h_err), math.cos(h_err))
+        moment = (self.HEADING_KP * h_err - self.HEADING_KD * turn_rate_rad_s
+                  + self.HEADING_KI * self.heading_integral)
+        if abs(moment) < m.max_moment_nm:
+            self.heading_integral += h_err * dt
+        moment = max(-m.max_moment_nm, min(m.max_moment_nm, moment))
+        return (effort * force, 0.0, effort * moment, False)

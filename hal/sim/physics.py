@@ -48,12 +48,15 @@ class RobotPhysics:
     """State and integrator of the robot. World pose ``(x_m, y_m, heading_rad)`` is that of
     the frame origin (midway between the pivots); pivot angles relative to the body."""
 
-    def __init__(self, params: RobotParameters, brakes: BrakeTruth,
+    def __init__(self, params: RobotParameters, brakes: "BrakeTruth | tuple[BrakeTruth, ...]",
                  pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
                  pivot_angles_rad: tuple[float, ...] | None = None) -> None:
         n = params.caster_count
         self.params = params
-        self.brakes = brakes
+        # one truth for every brake, or one each (brakes of one model still differ)
+        self.brakes = tuple(brakes) if isinstance(brakes, (tuple, list)) else (brakes,) * n
+        if len(self.brakes) != n:
+            raise ValueError(f"{len(self.brakes)} brake truths for {n} casters")
         self.n = n
         self.r = params.wheel_radius_m
         self.s = params.caster_offset_m
@@ -72,8 +75,8 @@ class RobotPhysics:
         self.wheel_angle_rad = [0.0] * n
         self.wheel_rate_rad_s = [0.0] * n
         self.coil_current_a = [0.0] * n
-        self.torque_magnitude_nm = [brakes.residual_torque_nm] * n
-        self._hyst_nm = [brakes.residual_torque_nm] * n
+        self.torque_magnitude_nm = [b.residual_torque_nm for b in self.brakes]
+        self._hyst_nm = [b.residual_torque_nm for b in self.brakes]
         self.brake_torque_nm = [0.0] * n      # signed torque on each wheel, last step
         self.brake_force_n = 0.0              # generalised brake force, last step
         self.brake_moment_nm = 0.0
@@ -104,12 +107,12 @@ class RobotPhysics:
              handle_y_m: float) -> None:
         """Advance by ``dt`` with the coil current commands and the person's wrench at the
         handle (body frame: force components and moment about the vertical axis)."""
-        b = self.brakes
         n = self.n
         # 1. coil currents and torque magnitudes (exact first-order lags over dt)
-        kc = 1.0 - math.exp(-dt / b.current_lag_s) if b.current_lag_s > 0 else 1.0
-        kt = 1.0 - math.exp(-dt / b.torque_lag_s) if b.torque_lag_s > 0 else 1.0
         for i in range(n):
+            b = self.brakes[i]
+            kc = 1.0 - math.exp(-dt / b.current_lag_s) if b.current_lag_s > 0 else 1.0
+            kt = 1.0 - math.exp(-dt / b.torque_lag_s) if b.torque_lag_s > 0 else 1.0
             cmd = current_command_a[i]
             self.coil_current_a[i] += (cmd - self.coil_current_a[i]) * kc
             static = b.residual_torque_nm + b.gain_nm_per_a * max(self.coil_current_a[i], 0.0)
@@ -136,8 +139,8 @@ class RobotPhysics:
         k11 = -self.damping_rot
         k01 = 0.0
         brake_f = brake_n = 0.0
-        eps = b.rest_band_rad_s
         for i in range(n):
+            eps = self.brakes[i].rest_band_rad_s
             phi = self.pivot_angle_rad[i]
             c, s = math.cos(phi), math.sin(phi)
             vx, vy = self.pivot_velocity(i, u, wz)

@@ -1,0 +1,399 @@
+"""Calibration maths: what `casterbrake calibrate` measures, as pure functions of recorded
+raw data (numbers in, numbers out; no I/O, no clock).
+
+* :func:`ft_bias` — the F/T sensor's offsets from samples at rest, rejected if the handle
+  was touched (the spread is too large for sensor noise);
+* :func:`pivot_zero` — each pivot encoder's count when its caster trails straight behind
+  a straight push (φ = 0), rejected if the push was not straight;
+* :func:`check_encoders` — directions and counts per revolution from a push of known
+  length, pivot directions from the turn after it;
+* :func:`brake_torques` / :func:`fit_damping` / :func:`fit_brake_curve` — each brake's
+  current → torque map from the push force and moment at steady speed while its current
+  steps up and down: residual torque, gain, (rising vs falling) hysteresis and a monotone
+  table for :class:`control.brakes.BrakeCurve`.
+
+Sign conventions are the controller's: body x forward, a wheel's rate positive when it rolls
+forward along its heading h = (cos φ, sin φ), φ = 0 for a caster trailing straight behind a
+forward push, moments about the rigid wheel ``w``, counter-clockwise positive.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from statistics import median
+from typing import Sequence
+
+TWO_PI = 2.0 * math.pi
+
+
+class CalibrationError(ValueError):
+    """A calibration run that cannot be used: ``step`` names the procedure, the message
+    says what was wrong and what to do."""
+
+    def __init__(self, step: str, reason: str) -> None:
+        self.step = step
+        self.reason = reason
+        super().__init__(f"{step}: {reason}")
+
+
+def _mean(values: Sequence[float]) -> float:
+    return math.fsum(values) / len(values)
+
+
+def _std(values: Sequence[float]) -> float:
+    m = _mean(values)
+    return math.sqrt(math.fsum((v - m) ** 2 for v in values) / len(values))
+
+
+# --------------------------------------------------------------------------- F/T sensor
+
+
+def wrench_about_wheel(force_n: Sequence[float], torque_nm: Sequence[float],
+                       bias: Sequence[float], mount_yaw_rad: float,
+                       handle_m: Sequence[float], wheel_m: Sequence[float]
+                       ) -> tuple[float, float, float]:
+    """The person's planar wrench in the body frame from one sensor sample: bias removed,
+    the sensor's mounting yaw undone, the moment taken about the rigid wheel (the same
+    transform the controller applies each cycle)."""
+    fs0 = force_n[0] - bias[0]
+    fs1 = force_n[1] - bias[1]
+    mz = torque_nm[2] - bias[5]
+    c, s = math.cos(mount_yaw_rad), math.sin(mount_yaw_rad)
+    fx = c * fs0 - s * fs1
+    fy = s * fs0 + c * fs1
+    moment = (handle_m[0] - wheel_m[0]) * fy - (handle_m[1] - wheel_m[1]) * fx + mz
+    return fx, fy, moment
+
+
+@dataclass(frozen=True)
+class FtBias:
+    bias: tuple[float, ...]          # fx, fy, fz (N), tx, ty, tz (N·m): what the sensor reads at rest
+    std: tuple[float, ...]           # spread of each channel over the run
+    samples: int
+
+
+def ft_bias(samples: Sequence[Sequence[float]], max_force_std_n: float = 0.5,
+            max_torque_std_nm: float = 0.05, min_samples: int = 200) -> FtBias:
+    """Mean of 6-channel samples taken with nobody touching the handle.
+
+    A hand on the handle shows as a spread far above the sensor's noise; such a run is
+    refused (a constant lean without any tremor cannot be told from a bias: the procedure
+    asks for hands off)."""
+    if len(samples) < min_samples:
+        raise CalibrationError("ft-bias", f"only {len(samples)} samples (need {min_samples}): "
+                                          "the sensor did not stream")
+    channels = list(zip(*samples))
+    if len(channels) != 6:
+        raise CalibrationError("ft-bias", f"samples have {len(channels)} channels, not 6")
+    for k, ch in enumerate(channels):
+        if not all(math.isfinite(v) for v in ch):
+            raise CalibrationError("ft-bias", f"channel {k} has non-finite values")
+    means = tuple(_mean(ch) for ch in channels)
+    stds = tuple(_std(ch) for ch in channels)
+    names = ("fx", "fy", "fz", "tx", "ty", "tz")
+    for k in range(6):
+        limit, unit = (max_force_std_n, "N") if k < 3 else (max_torque_std_nm, "N·m")
+        if stds[k] > limit:
+            raise CalibrationError(
+                "ft-bias", f"the handle was touched: {names[k]} varied by {stds[k]:.3f} {unit} "
+                           f"(std; sensor noise alone stays under {limit} {unit}). "
+                           "Take your hands off the handle and run it again")
+    return FtBias(bias=means, std=stds, samples=len(samples))
+
+
+# --------------------------------------------------------------------------- pivots
+
+
+@dataclass(frozen=True)
+class PivotZero:
+    zero_counts: tuple[int, ...]
+    spread_deg: tuple[float, ...]     # std of each pivot angle over the part used
+    travel_m: float                   # mean wheel travel over the whole push
+    heading_change_deg: float         # from the wheels' travel difference
+
+
+def heading_change_rad(travel_m: Sequence[float], caster_y_m: Sequence[float]) -> float:
+    """Turn of the body from the caster wheels' travel (two casters, trailing, aligned):
+    each wheel rolls ≈ u − α̇·y_i, so Δα = (d_1 − d_0)/(y_0 − y_1)."""
+    return (travel_m[1] - travel_m[0]) / (caster_y_m[0] - caster_y_m[1])
+
+
+def pivot_zero(travel_m: Sequence[Sequence[float]], pivot_counts: Sequence[Sequence[int]],
+               pivot_counts_per_rev: int, caster_y_m: Sequence[float],
+               min_travel_m: float = 0.8, max_heading_change_deg: float = 3.0,
+               max_spread_deg: float = 0.5) -> PivotZero:
+    """Pivot zeros from a straight forward push: ``travel_m[k][i]`` is caster i's wheel
+    travel since the start at sample k (signed, forward positive), ``pivot_counts[k][i]``
+    its pivot count (unwrapped). Over the second half of the travel the casters have
+    trailed into line (their relaxation length is a few trails), so the median count there
+    is φ = 0."""
+    step = "pivot-zero"
+    if len(travel_m) < 10 or len(travel_m) != len(pivot_counts):
+        raise CalibrationError(step, f"{len(travel_m)} samples: the robot was not pushed")
+    n = len(travel_m[0])
+    final = travel_m[-1]
+    for i in range(n):
+        if final[i] < 0.0:
+            raise CalibrationError(step, f"wheel {i} went {final[i]:+.2f} m: push the robot "
+                                         "forwards, handle first (or its encoder counts "
+                                         "backwards: run `calibrate encoders`)")
+    mean_travel = _mean(final)
+    if mean_travel < min_travel_m:
+        raise CalibrationError(step, f"pushed only {mean_travel:.2f} m (need {min_travel_m} m): "
+                                     "the person stopped pushing too soon")
+    turn = math.degrees(heading_change_rad(final, caster_y_m))
+    if abs(turn) > max_heading_change_deg:
+        raise CalibrationError(step, f"the push was not straight: the robot turned {turn:+.1f}° "
+                                     f"(limit ±{max_heading_change_deg}°)")
+    half = 0.5 * mean_travel
+    used = [k for k, row in enumerate(travel_m) if _mean(row) >= half]
+    deg_per_count = 360.0 / pivot_counts_per_rev
+    zeros, spreads = [], []
+    for i in range(n):
+        counts = [pivot_counts[k][i] for k in used]
+        zeros.append(int(round(median(counts))))
+        spread = _std(counts) * deg_per_count
+        spreads.append(spread)
+        if spread > max_spread_deg:
+            raise CalibrationError(step, f"the push was not straight: caster {i} swung by "
+                                         f"{spread:.2f}° (std; limit {max_spread_deg}°)")
+    return PivotZero(zero_counts=tuple(zeros), spread_deg=tuple(spreads), travel_m=mean_travel,
+                     heading_change_deg=turn)
+
+
+# --------------------------------------------------------------------------- encoders
+
+
+@dataclass(frozen=True)
+class EncoderCheck:
+    wheel_direction: tuple[int, ...]          # +1: counts up rolling forward
+    wheel_counts_per_rev: tuple[float, ...]   # measured over the pushed distance
+    wheel_error: tuple[float, ...]            # relative to the configured counts per rev
+    pivot_direction: tuple[int, ...]          # +1: counts up turning as the geometry says
+    turn_deg: float                           # the turn used for the pivot check
+    problems: tuple[str, ...]
+
+    @property
+    def passed(self) -> bool:
+        return not self.problems
+
+
+def check_encoders(straight_wheel_counts: Sequence[int], distance_m: float,
+                   turn_wheel_counts: Sequence[int], turn_pivot_counts: Sequence[int],
+                   wheel_radius_m: float, wheel_counts_per_rev: int, pivot_counts_per_rev: int,
+                   caster_x_m: Sequence[float], caster_y_m: Sequence[float],
+                   tolerance: float = 0.03, min_turn_deg: float = 20.0) -> EncoderCheck:
+    """Check all four encoders.
+
+    *Straight*: the robot was pushed straight ahead by ``distance_m`` (measured, e.g. on a
+    tape); ``straight_wheel_counts`` are the wheel counters' changes. A trailing caster's
+    wheel rolls the same distance, so it must count up by distance/(2πr)·counts-per-rev.
+
+    *Turn*: then pushed round to the left; ``turn_*`` are the changes over the turn, the
+    pivot changes relative to the end of the straight part (casters aligned there). The
+    turn's direction comes from the wheels (already checked); a trailing caster at ``c``
+    (relative to the rigid wheel) swings to φ ≈ atan2(α̇·x_c, u − α̇·y_c), so its pivot
+    must move with the sign of α̇·x_c."""
+    problems = []
+    n = len(straight_wheel_counts)
+    directions, cprs, errors = [], [], []
+    revs = distance_m / (TWO_PI * wheel_radius_m)
+    if not distance_m > 0.0:
+        raise CalibrationError("encoders", f"distance_m = {distance_m}: must be > 0")
+    for i, d in enumerate(straight_wheel_counts):
+        direction = 1 if d > 0 else -1
+        directions.append(direction)
+        cpr = abs(d) / revs
+        cprs.append(cpr)
+        err = cpr / wheel_counts_per_rev - 1.0
+        errors.append(err)
+        if abs(d) < 0.1 * revs * wheel_counts_per_rev:
+            problems.append(f"wheel encoder {i} hardly counted ({d} counts for "
+                            f"{distance_m:.2f} m): is it connected?")
+            continue
+        if direction < 0:
+            problems.append(f"wheel encoder {i} counts backwards (swap its A/B channels)")
+        if abs(err) > tolerance:
+            problems.append(f"wheel encoder {i}: {cpr:.0f} counts/rev measured, "
+                            f"{wheel_counts_per_rev} configured ({err:+.1%}; check the wheel "
+                            "radius, the encoder resolution or the distance)")
+    # the turn, from the wheels with their measured directions applied
+    travel = [directions[i] * turn_wheel_counts[i] / wheel_counts_per_rev * TWO_PI * wheel_radius_m
+              for i in range(n)]
+    turn = math.degrees(heading_change_rad(travel, caster_y_m))
+    pivot_dirs = []
+    if abs(turn) < min_turn_deg:
+        problems.append(f"turned only {turn:+.1f}° after the straight part (need "
+                        f"{min_turn_deg}°): the pivot directions are unchecked")
+        pivot_dirs = [0] * n
+    else:
+        for i in range(n):
+            expected = math.copysign(1.0, turn * caster_x_m[i])
+            moved = turn_pivot_counts[i]
+            if abs(moved) < pivot_counts_per_rev / 360.0:     # under a degree
+                problems.append(f"pivot encoder {i} did not move during the turn")
+                pivot_dirs.append(0)
+                continue
+            ok = (moved > 0) == (expected > 0)
+            pivot_dirs.append(1 if ok else -1)
+            if not ok:
+                problems.append(f"pivot encoder {i} counts backwards (swap its A/B channels)")
+    return EncoderCheck(wheel_direction=tuple(directions), wheel_counts_per_rev=tuple(cprs),
+                        wheel_error=tuple(errors), pivot_direction=tuple(pivot_dirs),
+                        turn_deg=turn, problems=tuple(problems))
+
+
+# --------------------------------------------------------------------------- brakes
+
+
+def brake_torques(force_n: float, moment_nm: float, speed_m_s: float, accel_m_s2: float,
+                  pivot_rad: Sequence[float], damping_n_s_per_m: float, mass_kg: float,
+                  wheel_radius_m: float, caster_x_m: Sequence[float],
+                  caster_y_m: Sequence[float], turn_rate_rad_s: float = 0.0,
+                  turn_accel_rad_s2: float = 0.0, inertia_kgm2: float = 0.0,
+                  rot_damping_nms: float = 0.0) -> tuple[float, float]:
+    """Both brakes' torque magnitudes from the person's push at (nearly) steady speed,
+    going straight (two casters).
+
+    Brake i pulls back at its pivot along its wheel's heading with T_i/r; with the body
+    going (nearly) straight the balance along x and about the rigid wheel (eq. 8) is
+    ``F − D·u − m·u̇ = Σ T_i cos φ_i / r`` and
+    ``M − D_θ·α̇ − J·α̈ = Σ T_i (x_i sin φ_i − y_i cos φ_i) / r``, with c_i = (x_i, y_i)
+    relative to w (the person's heading corrections after each current step leave small
+    mean α̇, α̈ in a short window; their terms keep them out of the split).
+    Two equations, two torques: the moment tells the brakes apart, the force adds them."""
+    r = wheel_radius_m
+    a00 = math.cos(pivot_rad[0]) / r
+    a01 = math.cos(pivot_rad[1]) / r
+    a10 = (caster_x_m[0] * math.sin(pivot_rad[0]) - caster_y_m[0] * math.cos(pivot_rad[0])) / r
+    a11 = (caster_x_m[1] * math.sin(pivot_rad[1]) - caster_y_m[1] * math.cos(pivot_rad[1])) / r
+    b0 = force_n - damping_n_s_per_m * speed_m_s - mass_kg * accel_m_s2
+    b1 = moment_nm - rot_damping_nms * turn_rate_rad_s - inertia_kgm2 * turn_accel_rad_s2
+    det = a00 * a11 - a01 * a10
+    if abs(det) < 1e-9:
+        raise CalibrationError("brake-curve", "the casters' moment arms are equal: the brakes "
+                                              "cannot be told apart")
+    return (b0 * a11 - a01 * b1) / det, (a00 * b1 - a10 * b0) / det
+
+
+def fit_damping(speeds_m_s: Sequence[float], forces_n: Sequence[float],
+                min_speed_span_m_s: float = 0.15) -> tuple[float, float]:
+    """``F = D·u + S`` through (speed, force) points at steady speed with no current: the
+    viscous part D (N·s/m) and the speed-independent drag S (N; the brakes' residual
+    torques over r plus any rolling friction). Needs two speeds at least
+    ``min_speed_span_m_s`` apart — at one speed the two cannot be told apart."""
+    if len(speeds_m_s) < 2 or max(speeds_m_s) - min(speeds_m_s) < min_speed_span_m_s:
+        span = (max(speeds_m_s) - min(speeds_m_s)) if speeds_m_s else 0.0
+        raise CalibrationError("brake-curve", f"the baseline speeds differ by {span:.2f} m/s "
+                                              f"(need {min_speed_span_m_s}): walk slowly, then "
+                                              "briskly, as asked")
+    mu, mf = _mean(speeds_m_s), _mean(forces_n)
+    sxx = math.fsum((u - mu) ** 2 for u in speeds_m_s)
+    sxy = math.fsum((u - mu) * (f - mf) for u, f in zip(speeds_m_s, forces_n))
+    d = sxy / sxx
+    return d, mf - d * mu
+
+
+@dataclass(frozen=True)
+class BrakeFit:
+    residual_torque_nm: float        # mean branch at 0 A
+    gain_nm_per_a: float             # slope of the mean branch below saturation
+    hysteresis_nm: float             # falling − rising, mean over the levels where both exist
+    current_a: tuple[float, ...]     # the monotone table for BrakeCurve (mean branch)
+    torque_nm: tuple[float, ...]
+    rising_nm: tuple[float, ...]     # measured, per level in current_a[1:] order …
+    falling_nm: tuple[float, ...]    # … (nan where a branch has no point)
+    fit_rms_nm: float                # scatter of the mean branch about the line
+    saturated_from_a: float | None   # first current of the torque plateau, if reached
+
+
+def _isotonic(values: Sequence[float]) -> list[float]:
+    """Pool-adjacent-violators: the nearest non-decreasing sequence (least squares)."""
+    blocks: list[list[float]] = []         # [sum, count]
+    for v in values:
+        blocks.append([v, 1.0])
+        while len(blocks) > 1 and blocks[-2][0] / blocks[-2][1] > blocks[-1][0] / blocks[-1][1]:
+            s, c = blocks.pop()
+            blocks[-1][0] += s
+            blocks[-1][1] += c
+    out = []
+    for s, c in blocks:
+        out.extend([s / c] * int(c))
+    return out
+
+
+def fit_brake_curve(points: Sequence[tuple[float, bool, float]], brake: int,
+                    nominal_gain_nm_per_a: float, max_torque_nm: float,
+                    min_gain_fraction: float = 0.2) -> BrakeFit:
+    """Fit one brake from ``(current_a, rising, torque_nm)`` points of a sweep up from 0 A
+    to the top current and back down.
+
+    A play band of width h puts the rising and falling branches at ∓h/2 about the
+    hysteresis-free curve: h is the mean gap where both branches were measured, and the
+    curve there is their mean. The ends have one branch each (the top is only reached
+    rising, 0 A only left falling, the rising 0 A point still inside the band), so they
+    are corrected by ±h/2. A straight line through the curve below the saturation plateau
+    (levels within 10 % of ``max_torque_nm``, or where the rise per step drops under 85 % of
+    the typical step) gives the gain and, extrapolated to 0 A, the residual torque. The
+    table keeps the measured curve, made monotone, for the controller's current ↔ torque
+    map."""
+    step = "brake-curve"
+    rising = {round(c, 6): t for c, up, t in points if up}
+    falling = {round(c, 6): t for c, up, t in points if not up}
+    levels = sorted(set(rising) | set(falling))
+    if len(levels) < 4:
+        raise CalibrationError(step, f"brake {brake}: {len(levels)} current levels (need 4)")
+    values = list(rising.values()) + list(falling.values())
+    span = max(values) - min(values)
+    expected = nominal_gain_nm_per_a * (levels[-1] - levels[0])
+    if span < min_gain_fraction * expected:
+        raise CalibrationError(step, f"brake {brake} does not respond: its torque changed by "
+                                     f"{span:.3f} N·m over {levels[0]:.2f}–{levels[-1]:.2f} A "
+                                     f"(expected ≈ {expected:.2f}); check its coil, amplifier "
+                                     "and wiring")
+    both = [c for c in levels[1:] if c in rising and c in falling]
+    hysteresis = max(_mean([falling[c] - rising[c] for c in both]), 0.0) if both else 0.0
+    half = 0.5 * hysteresis
+    curve = []
+    for c in levels[1:]:
+        if c in rising and c in falling:
+            curve.append(0.5 * (rising[c] + falling[c]))
+        elif c in rising:
+            curve.append(rising[c] + half)
+        else:
+            curve.append(falling[c] - half)
+    xs_all = list(levels[1:])
+    end = len(xs_all)
+    steps = [curve[k] - curve[k - 1] for k in range(1, len(curve))]
+    typical = median(steps) if steps else 0.0
+    for k, t in enumerate(curve):
+        if t >= 0.9 * max_torque_nm or (k >= 1 and steps[k - 1] < 0.85 * typical):
+            end = k
+            break
+    saturated = xs_all[end] if end < len(xs_all) else None
+    xs, ys = xs_all[:end], curve[:end]
+    if len(xs) < 2:
+        raise CalibrationError(step, f"brake {brake}: saturated from {xs_all[min(end, 1)]:.2f} A, "
+                                     "too few levels below the plateau to fit (use more levels)")
+    mx, my = _mean(xs), _mean(ys)
+    sxx = math.fsum((x - mx) ** 2 for x in xs)
+    gain = math.fsum((x - mx) * (y - my) for x, y in zip(xs, ys)) / sxx
+    residual = my - gain * mx
+    rms = math.sqrt(_mean([(y - residual - gain * x) ** 2 for x, y in zip(xs, ys)]))
+    if residual < 0.0:
+        residual = 0.0
+    # the table: residual at 0 A, then the measured curve, monotone and strictly increasing
+    table = _isotonic([residual] + curve)
+    currents = [0.0] + xs_all
+    out_c, out_t = [currents[0]], [table[0]]
+    for c, t in zip(currents[1:], table[1:]):
+        if t > out_t[-1] + 1e-6:
+            out_c.append(c)
+            out_t.append(t)
+    nan = float("nan")
+    return BrakeFit(residual_torque_nm=residual, gain_nm_per_a=gain, hysteresis_nm=hysteresis,
+                    current_a=tuple(out_c), torque_nm=tuple(out_t),
+                    rising_nm=tuple(rising.get(c, nan) for c in xs_all),
+                    falling_nm=tuple(falling.get(c, nan) for c in xs_all),
+                    fit_rms_nm=rms, saturated_from_a=saturated)

@@ -1,0 +1,295 @@
+"""The calibration file: versioned, checksummed TOML, as pure functions (text in, values
+out, and back). Writing it to disk atomically is the caller's job
+(:mod:`firmware_py.calibration_store`).
+
+Layout (version 2)::
+
+    [calibration]   version, robot_id, caster_count, created, updated (ISO 8601 UTC)
+    [ft_bias]       date, values (fx fy fz N, tx ty tz N·m: subtracted from readings), std
+    [pivot_zero]    date, counts (pivot count at φ = 0, per caster), spread_deg
+    [encoders]      date, passed, wheel_direction, wheel_counts_per_rev, pivot_direction
+    [[brake]]       one per brake: date, residual_torque_nm, gain_nm_per_a, hysteresis_nm,
+                    current_a / torque_nm (monotone table), rising_nm / falling_nm (measured)
+    [integrity]     checksum = "sha256:<hex of every byte before the [integrity] line>"
+
+Any section may be missing (not calibrated yet). Older versions are migrated by pure
+functions in :data:`MIGRATIONS`, one version step each; version 1 was the draft layout
+with the controller config's keys and one brake curve shared by both brakes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+from .brakes import BrakeCurve
+from .errors import ParameterError
+
+VERSION = 2
+INTEGRITY_HEADER = "[integrity]\n"
+
+
+@dataclass(frozen=True)
+class BrakeCalibration:
+    date: str
+    residual_torque_nm: float
+    gain_nm_per_a: float
+    hysteresis_nm: float
+    current_a: tuple[float, ...]
+    torque_nm: tuple[float, ...]
+    rising_nm: tuple[float, ...] = ()
+    falling_nm: tuple[float, ...] = ()
+
+    def curve(self) -> BrakeCurve:
+        return BrakeCurve(self.current_a, self.torque_nm)
+
+
+@dataclass(frozen=True)
+class Calibration:
+    robot_id: str
+    caster_count: int
+    created: str
+    updated: str
+    ft_bias: tuple[float, ...] | None = None
+    ft_bias_std: tuple[float, ...] = ()
+    ft_bias_date: str = ""
+    pivot_zero_counts: tuple[int, ...] | None = None
+    pivot_zero_spread_deg: tuple[float, ...] = ()
+    pivot_zero_date: str = ""
+    encoders: dict[str, Any] | None = None
+    brakes: tuple[BrakeCalibration, ...] | None = None
+    migrated_from: int | None = field(default=None, compare=False)
+
+    def missing(self) -> list[str]:
+        """Sections the firmware needs that this file does not have yet."""
+        return [name for name, value in (("ft_bias", self.ft_bias),
+                                         ("pivot_zero", self.pivot_zero_counts),
+                                         ("brake", self.brakes)) if value is None]
+
+
+# --------------------------------------------------------------------------- checksum
+
+
+def checksum(body: str) -> str:
+    return "sha256:" + hashlib.sha256(body.encode("utf-8")).hexdigest()
+
+
+def _split(text: str) -> tuple[str, str]:
+    k = text.rfind("\n" + INTEGRITY_HEADER)
+    if k < 0:
+        raise ParameterError("calibration.integrity", None,
+                             "missing: the file is truncated or not a calibration file")
+    return text[:k + 1], text[k + 1:]
+
+
+# --------------------------------------------------------------------------- migrations
+
+
+def _v1_to_v2(doc: dict[str, Any]) -> dict[str, Any]:
+    """Version 1 (draft): ``[calibration] robot, date``; ``[ft] bias``; ``[pivots]
+    zero_counts``; one ``[brake_curve] current_a, torque_nm`` for every brake."""
+    head = doc.get("calibration", {})
+    date = head.get("date", "")
+    zero = doc.get("pivots", {}).get("zero_counts")
+    out: dict[str, Any] = {"calibration": {
+        "version": 2, "robot_id": head.get("robot"), "created": date, "updated": date,
+        "caster_count": len(zero) if isinstance(zero, list) else head.get("caster_count")}}
+    if "ft" in doc:
+        out["ft_bias"] = {"date": date, "values": doc["ft"].get("bias")}
+    if zero is not None:
+        out["pivot_zero"] = {"date": date, "counts": zero}
+    curve = doc.get("brake_curve")
+    if curve is not None:
+        c, t = curve.get("current_a"), curve.get("torque_nm")
+        ok = (isinstance(c, list) and isinstance(t, list) and len(c) >= 2 and len(t) == len(c)
+              and all(isinstance(v, (int, float)) for v in c + t))
+        gain = (t[-1] - t[0]) / (c[-1] - c[0]) if ok and c[-1] != c[0] else None
+        entry = {"date": date, "residual_torque_nm": t[0] if ok else None,
+                 "gain_nm_per_a": gain, "hysteresis_nm": 0.0, "current_a": c, "torque_nm": t}
+        n = out["calibration"]["caster_count"]
+        out["brake"] = [dict(entry) for _ in range(n if isinstance(n, int) and n > 0 else 1)]
+    return out
+
+
+MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {1: _v1_to_v2}
+
+
+def migrate(doc: dict[str, Any]) -> tuple[dict[str, Any], int]:
+    """Bring a parsed document to :data:`VERSION`; returns it and the version it had."""
+    head = doc.get("calibration")
+    if not isinstance(head, dict):
+        raise ParameterError("calibration", head, "missing table: not a calibration file")
+    version = head.get("version")
+    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+        raise ParameterError("calibration.version", version, "must be an integer ≥ 1")
+    if version > VERSION:
+        raise ParameterError("calibration.version", version,
+                             f"is newer than this firmware reads ({VERSION}): update casterbrake")
+    original = version
+    while version < VERSION:
+        doc = MIGRATIONS[version](doc)
+        version += 1
+    return doc, original
+
+
+# --------------------------------------------------------------------------- parse
+
+
+def _numbers(section: str, key: str, value: Any, length: int | None = None,
+             integer: bool = False) -> tuple:
+    kind = "integers" if integer else "numbers"
+    if (not isinstance(value, list) or (length is not None and len(value) != length)
+            or any(isinstance(v, bool) or not isinstance(v, int if integer else (int, float))
+                   for v in value)
+            or not all(math.isfinite(v) for v in value)):
+        want = f"a list of {length} {kind}" if length is not None else f"a list of {kind}"
+        raise ParameterError(f"{section}.{key}", value, f"must be {want}")
+    return tuple(int(v) if integer else float(v) for v in value)
+
+
+def _number(section: str, key: str, value: Any, low: float | None = None) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ParameterError(f"{section}.{key}", value, "must be a finite number")
+    if low is not None and value < low:
+        raise ParameterError(f"{section}.{key}", value, f"must be ≥ {low}")
+    return float(value)
+
+
+def _string(section: str, key: str, value: Any) -> str:
+    if not isinstance(value, str) or not value:
+        raise ParameterError(f"{section}.{key}", value, "must be a non-empty string")
+    return value
+
+
+def from_document(doc: dict[str, Any]) -> Calibration:
+    """Validate a current-version document (every field named in errors)."""
+    doc, original = migrate(doc)
+    head = doc["calibration"]
+    n = head.get("caster_count")
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ParameterError("calibration.caster_count", n, "must be an integer ≥ 1")
+    cal = dict(robot_id=_string("calibration", "robot_id", head.get("robot_id")),
+               caster_count=n,
+               created=_string("calibration", "created", head.get("created")),
+               updated=_string("calibration", "updated", head.get("updated")),
+               migrated_from=original if original != VERSION else None)
+    if "ft_bias" in doc:
+        s = doc["ft_bias"]
+        cal["ft_bias"] = _numbers("ft_bias", "values", s.get("values"), 6)
+        cal["ft_bias_std"] = _numbers("ft_bias", "std", s.get("std", []), None)
+        cal["ft_bias_date"] = s.get("date", "")
+    if "pivot_zero" in doc:
+        s = doc["pivot_zero"]
+        cal["pivot_zero_counts"] = _numbers("pivot_zero", "counts", s.get("counts"), n, True)
+        cal["pivot_zero_spread_deg"] = _numbers("pivot_zero", "spread_deg",
+                                                s.get("spread_deg", []), None)
+        cal["pivot_zero_date"] = s.get("date", "")
+    if "encoders" in doc:
+        s = doc["encoders"]
+        if not isinstance(s.get("passed"), bool):
+            raise ParameterError("encoders.passed", s.get("passed"), "must be true or false")
+        cal["encoders"] = {
+            "date": s.get("date", ""), "passed": s["passed"],
+            "wheel_direction": _numbers("encoders", "wheel_direction",
+                                        s.get("wheel_direction"), n, True),
+            "wheel_counts_per_rev": _numbers("encoders", "wheel_counts_per_rev",
+                                             s.get("wheel_counts_per_rev"), n),
+            "pivot_direction": _numbers("encoders", "pivot_direction",
+                                        s.get("pivot_direction"), n, True)}
+    if "brake" in doc:
+        entries = doc["brake"]
+        if not isinstance(entries, list) or len(entries) != n:
+            raise ParameterError("brake", entries, f"must be {n} [[brake]] tables, one per brake")
+        brakes = []
+        for k, s in enumerate(entries):
+            name = f"brake[{k}]"
+            b = BrakeCalibration(
+                date=s.get("date", ""),
+                residual_torque_nm=_number(name, "residual_torque_nm",
+                                           s.get("residual_torque_nm"), 0.0),
+                gain_nm_per_a=_number(name, "gain_nm_per_a", s.get("gain_nm_per_a"), 0.0),
+                hysteresis_nm=_number(name, "hysteresis_nm", s.get("hysteresis_nm"), 0.0),
+                current_a=_numbers(name, "current_a", s.get("current_a")),
+                torque_nm=_numbers(name, "torque_nm", s.get("torque_nm")),
+                rising_nm=tuple(float(v) for v in s.get("rising_nm", [])),
+                falling_nm=tuple(float(v) for v in s.get("falling_nm", [])))
+            try:
+                b.curve()
+            except ParameterError as exc:
+                raise ParameterError(f"{name}.{exc.field.split('.', 1)[-1]}", exc.value,
+                                     exc.reason) from None
+            brakes.append(b)
+        cal["brakes"] = tuple(brakes)
+    return Calibration(**cal)
+
+
+def parse_calibration(text: str) -> Calibration:
+    """Check the checksum, parse, migrate and validate. Errors (:class:`ParameterError`)
+    name the field: ``calibration.checksum`` for an edited or damaged file."""
+    body, tail = _split(text)
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError("calibration", None, f"not valid TOML: {exc}") from None
+    stored = doc.get("integrity", {}).get("checksum")
+    if stored != checksum(body):
+        raise ParameterError("calibration.checksum", stored,
+                             "does not match the contents: the file was edited or damaged "
+                             "(recalibrate, or restore the previous file)")
+    doc.pop("integrity", None)
+    return from_document(doc)
+
+
+# --------------------------------------------------------------------------- format
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_fmt(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r}")
+
+
+def _table(name: str, items: list[tuple[str, Any]], array: bool = False) -> str:
+    head = f"[[{name}]]" if array else f"[{name}]"
+    return head + "\n" + "".join(f"{k} = {_fmt(v)}\n" for k, v in items) + "\n"
+
+
+def format_calibration(cal: Calibration) -> str:
+    """The file's text, checksum included (round-trips through :func:`parse_calibration`)."""
+    out = ["# casterbrake calibration, written by `casterbrake calibrate`. Do not edit: the\n"
+           "# checksum below covers every byte above it; the firmware refuses a changed file.\n\n"]
+    out.append(_table("calibration", [("version", VERSION), ("robot_id", cal.robot_id),
+                                      ("caster_count", cal.caster_count),
+                                      ("created", cal.created), ("updated", cal.updated)]))
+    if cal.ft_bias is not None:
+        out.append(_table("ft_bias", [("date", cal.ft_bias_date), ("values", list(cal.ft_bias)),
+                                      ("std", list(cal.ft_bias_std))]))
+    if cal.pivot_zero_counts is not None:
+        out.append(_table("pivot_zero", [("date", cal.pivot_zero_date),
+                                         ("counts", list(cal.pivot_zero_counts)),
+                                         ("spread_deg", list(cal.pivot_zero_spread_deg))]))
+    if cal.encoders is not None:
+        e = cal.encoders
+        out.append(_table("encoders", [(k, e[k]) for k in (
+            "date", "passed", "wheel_direction", "wheel_counts_per_rev", "pivot_direction")]))
+    for b in cal.brakes or ():
+        out.append(_table("brake", [
+            ("date", b.date), ("residual_torque_nm", b.residual_torque_nm),
+            ("gain_nm_per_a", b.gain_nm_per_a), ("hysteresis_nm", b.hysteresis_nm),
+            ("current_a", list(b.current_a)), ("torque_nm", list(b.torque_nm)),
+            ("rising_nm", list(b.rising_nm)), ("falling_nm", list(b.falling_nm))], array=True))
+    body = "".join(out)
+    return body + INTEGRITY_HEADER + f'checksum = "{checksum(body)}"\n'

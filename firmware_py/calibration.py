@@ -1,0 +1,405 @@
+"""Calibration procedures on a robot behind the HAL (any backend: the code cannot tell the
+simulated robot from the real one).
+
+A :class:`CalibrationSession` runs a fixed-rate loop on the injected clock — read the
+encoders and the F/T sensor, write the brake currents the procedure wants — and records raw
+data; the maths is :mod:`control.calibration`. Each procedure tells the person what to do
+through an :class:`Operator` (the terminal, or a script), waits for the robot to do it
+(at rest, moving steadily, stopped again) within a timeout, and either returns its result
+or raises :class:`~control.calibration.CalibrationError` saying what went wrong. Nothing
+here writes the calibration file: a failed run changes nothing.
+
+This is commissioning, not the 1 kHz control loop: it builds Python lists as it records.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Protocol
+
+from control import RobotParameters
+from control.calibration import (BrakeFit, CalibrationError, EncoderCheck, FtBias, PivotZero,
+                                 brake_torques, check_encoders, fit_brake_curve, fit_damping,
+                                 ft_bias, heading_change_rad, pivot_zero, wrench_about_wheel)
+from hal.errors import HalError
+from hal.interfaces import RobotIO
+
+TWO_PI = 2.0 * math.pi
+
+
+class Operator(Protocol):
+    """The person being guided (or a script standing in for them)."""
+
+    def instruct(self, text: str) -> None:
+        """A new instruction: what to do now."""
+
+    def progress(self, fraction: float, reading: str) -> None:
+        """Live feedback, about 10 times a second: a fraction done and a reading."""
+
+
+class SilentOperator:
+    def instruct(self, text: str) -> None:
+        pass
+
+    def progress(self, fraction: float, reading: str) -> None:
+        pass
+
+
+@dataclass(frozen=True)
+class SessionSettings:
+    handle_m: tuple[float, float]
+    ft_mount_yaw_rad: float
+    ft_bias: tuple[float, ...]               # the bias in use (from the calibration, or 0)
+    pivot_zero_counts: tuple[int, ...]
+    rate_hz: float = 1000.0
+    speed_window_s: float = 0.05             # speed from the wheel counts over this window
+
+
+@dataclass(frozen=True)
+class Steady:
+    speed_m_s: float
+    force_n: float
+    moment_nm: float
+    accel_m_s2: float
+    turn_rate_rad_s: float
+    turn_accel_rad_s2: float
+    pivot_rad: list
+
+
+@dataclass(frozen=True)
+class BrakeCurveResult:
+    fits: tuple[BrakeFit, ...]
+    damping_n_s_per_m: float
+    drag_n: float                            # speed-independent drag with no current
+    points: tuple[tuple[int, float, bool, float, float], ...]  # brake, I, rising, T, speed
+
+
+class CalibrationSession:
+    def __init__(self, io: RobotIO, params: RobotParameters, settings: SessionSettings,
+                 operator: Operator | None = None) -> None:
+        if params.caster_count != 2:
+            raise ValueError("the calibration procedures are written for two casters")
+        self.io = io
+        self.params = params
+        self.settings = settings
+        self.operator = operator or SilentOperator()
+        self.clock = io.clock
+        self.n = params.caster_count
+        self.period_s = 1.0 / settings.rate_hz
+        enc = io.encoders
+        self._modulus = enc.counter_modulus
+        self._wheel_m_per_count = TWO_PI * params.wheel_radius_m / enc.wheel_counts_per_rev
+        self._pivot_rad_per_count = TWO_PI / enc.pivot_counts_per_rev
+        wx, wy = params.rigid_wheel_m
+        self.caster_x = tuple(cx - wx for cx, _ in params.caster_pivots_m)
+        self.caster_y = tuple(cy - wy for _, cy in params.caster_pivots_m)
+        self.currents = [0.0] * self.n
+        # state, updated each cycle
+        self.wheel_counts = [0] * self.n          # unwrapped since open()
+        self.pivot_counts = [0] * self.n
+        self._raw_wheel = [0] * self.n
+        self._raw_pivot = [0] * self.n
+        self.ft_raw = [0.0] * 6
+        self.force_n = self.moment_nm = 0.0
+        self.speed_m_s = 0.0
+        self.pivot_rad = [0.0] * self.n
+        self._history: list[tuple[float, float]] = []   # (t, mean wheel travel)
+        self._turn_history: list[tuple[float, float]] = []   # (t, heading from the wheels)
+        self.turn_rate_rad_s = 0.0
+        self.now = 0.0
+        self._next = 0.0
+        self._opened = False
+        self._last_progress = -math.inf
+
+    # ------------------------------------------------------------------ loop
+    def open(self) -> None:
+        io = self.io
+        try:
+            io.configure()
+            io.activate()
+            self.now = self.clock.now()
+            enc = io.encoders.read(self.now)
+            self._raw_wheel = list(enc.wheel_counts)
+            self._raw_pivot = list(enc.pivot_counts)
+            self.pivot_counts = list(enc.pivot_counts)
+        except HalError as exc:
+            raise CalibrationError("start", f"the robot's devices did not come up: {exc}") from None
+        self._next = self.now
+        self._opened = True
+
+    def close(self) -> None:
+        """Brakes to their safe hold; the caller shuts the backend down."""
+        try:
+            self.io.brakes.hold()
+        except HalError:
+            pass
+
+    def cycle(self, step: str) -> None:
+        """One period: sleep to the deadline, read, update the estimates, write currents."""
+        self._next += self.period_s
+        self.clock.sleep_until(self._next)
+        now = self.now = self.clock.now()
+        io = self.io
+        try:
+            enc = io.encoders.read(now)
+            ft = io.ft_sensor.read(now)
+            io.brakes.write(self.currents)
+        except HalError as exc:
+            raise CalibrationError(step, f"device error, calibration stopped: {exc}") from None
+        m, half = self._modulus, self._modulus // 2
+        for i in range(self.n):
+            d = (enc.wheel_counts[i] - self._raw_wheel[i]) % m
+            self.wheel_counts[i] += d - m if d >= half else d
+            self._raw_wheel[i] = enc.wheel_counts[i]
+            d = (enc.pivot_counts[i] - self._raw_pivot[i]) % m
+            self.pivot_counts[i] += d - m if d >= half else d
+            self._raw_pivot[i] = enc.pivot_counts[i]
+            # the zero is a raw counter value: fold the difference into ±half the counter
+            d = (self.pivot_counts[i] - self.settings.pivot_zero_counts[i]) % m
+            if d >= half:
+                d -= m
+            self.pivot_rad[i] = math.remainder(d * self._pivot_rad_per_count, TWO_PI)
+        travel = self.travel_m()
+        self._history.append((now, sum(travel) / self.n))
+        self._turn_history.append((now, heading_change_rad(travel, self.caster_y)))
+        window = self.settings.speed_window_s
+        while len(self._history) > 2 and self._history[1][0] <= now - window:
+            self._history.pop(0)
+            self._turn_history.pop(0)
+        (t0, d0), (t1, d1) = self._history[0], self._history[-1]
+        self.speed_m_s = (d1 - d0) / (t1 - t0) if t1 > t0 else 0.0
+        # body turn rate from the two wheels' travel (casters trailing in line)
+        (_, e0), (_, e1) = self._turn_history[0], self._turn_history[-1]
+        self.turn_rate_rad_s = (e1 - e0) / (t1 - t0) if t1 > t0 else 0.0
+        self.ft_raw[0:3] = ft.force_n
+        self.ft_raw[3:6] = ft.torque_nm
+        s = self.settings
+        fx, _, moment = wrench_about_wheel(ft.force_n, ft.torque_nm, s.ft_bias,
+                                           s.ft_mount_yaw_rad, s.handle_m, self.params.rigid_wheel_m)
+        self.force_n, self.moment_nm = fx, moment
+
+    def travel_m(self) -> list[float]:
+        return [c * self._wheel_m_per_count for c in self.wheel_counts]
+
+    def _progress(self, fraction: float, reading: str) -> None:
+        if self.now - self._last_progress >= 0.1:
+            self._last_progress = self.now
+            self.operator.progress(min(max(fraction, 0.0), 1.0), reading)
+
+    def _reading(self) -> str:
+        return (f"v={self.speed_m_s:+.2f} m/s F={self.force_n:+6.1f} N M={self.moment_nm:+5.2f} N·m "
+                f"pivots={', '.join(f'{math.degrees(p):+5.1f}°' for p in self.pivot_rad)}")
+
+    def wait_for(self, step: str, condition: Callable[[], bool], timeout_s: float,
+                 what: str, hold_s: float = 0.0) -> None:
+        """Cycle until ``condition`` has held for ``hold_s``; a timeout is an error."""
+        start = self.now
+        since = None
+        while True:
+            self.cycle(step)
+            if condition():
+                since = self.now if since is None else since
+                if self.now - since >= hold_s:
+                    return
+            else:
+                since = None
+            if self.now - start > timeout_s:
+                raise CalibrationError(step, f"gave up after {timeout_s:.0f} s waiting for "
+                                             f"{what} ({self._reading()})")
+            self._progress((self.now - start) / timeout_s, f"waiting for {what}: {self._reading()}")
+
+    def at_rest(self) -> bool:
+        return abs(self.speed_m_s) < 0.01
+
+    # ------------------------------------------------------------------ procedures
+    def measure_ft_bias(self, duration_s: float = 2.0, **limits) -> FtBias:
+        step = "ft-bias"
+        self.currents[:] = [self.io.brakes.limits.safe_current_a] * self.n   # robot held
+        self.operator.instruct("Take your hands off the handle and keep clear of the robot.")
+        self.wait_for(step, self.at_rest, 10.0, "the robot to be at rest", hold_s=0.5)
+        samples = []
+        start = self.now
+        while self.now - start < duration_s:
+            self.cycle(step)
+            samples.append(list(self.ft_raw))
+            self._progress((self.now - start) / duration_s,
+                           f"F=({self.ft_raw[0]:+.2f}, {self.ft_raw[1]:+.2f}, {self.ft_raw[2]:+.2f}) N")
+        return ft_bias(samples, **limits)
+
+    def _record_push(self, step: str, max_s: float, min_travel_m: float,
+                     sample: Callable[[], None]) -> None:
+        """From the first motion until the robot stands again (after ``min_travel_m``)."""
+        self.wait_for(step, lambda: self.speed_m_s > 0.1, 30.0, "the push to start")
+        start = self.now
+        start_travel = sum(self.travel_m()) / self.n
+        still_since = None
+        while True:
+            self.cycle(step)
+            gone = sum(self.travel_m()) / self.n - start_travel
+            if not self.at_rest():              # a person creeping up to a mark still moves
+                sample()
+                still_since = None
+            elif still_since is None:
+                still_since = self.now
+            if still_since is not None and self.now - still_since > 0.5:
+                if gone >= min_travel_m:
+                    return
+                raise CalibrationError(step, f"the robot stopped after {gone:.2f} m (need "
+                                             f"{min_travel_m:.2f} m): keep pushing until told")
+            if self.now - start > max_s:
+                raise CalibrationError(step, f"still moving after {max_s:.0f} s: stop at the mark")
+            self._progress(gone / max(min_travel_m, 1e-3), self._reading())
+
+    def measure_pivot_zero(self, min_travel_m: float = 0.8, **limits) -> PivotZero:
+        step = "pivot-zero"
+        self.currents[:] = [0.0] * self.n
+        self.operator.instruct("Push the robot straight ahead, handle first, for about a "
+                               "metre at a walking pace, then stop.")
+        self.wait_for(step, self.at_rest, 10.0, "the robot to be at rest", hold_s=0.3)
+        base = self.travel_m()
+        travel, pivots = [], []
+
+        def sample():
+            if self.speed_m_s > 0.1:      # going forward: rolling back swings the casters round
+                travel.append([t - b for t, b in zip(self.travel_m(), base)])
+                pivots.append(list(self.pivot_counts))
+        self._record_push(step, 30.0, min_travel_m, sample)
+        result = pivot_zero(travel, pivots, self.io.encoders.pivot_counts_per_rev, self.caster_y,
+                            min_travel_m=min_travel_m, **limits)
+        # counts are unwrapped from open(); the stored zero is a raw counter value
+        m = self._modulus
+        raw = tuple((z - self.pivot_counts[i] + self._raw_pivot[i]) % m
+                    for i, z in enumerate(result.zero_counts))
+        return PivotZero(zero_counts=raw, spread_deg=result.spread_deg,
+                         travel_m=result.travel_m, heading_change_deg=result.heading_change_deg)
+
+    def check_encoders(self, distance_m: float, tolerance: float = 0.03) -> EncoderCheck:
+        step = "encoders"
+        self.currents[:] = [0.0] * self.n
+        self.operator.instruct(f"With the casters trailing (push it forward a little first), "
+                               f"put the robot on a start mark, then push it straight ahead "
+                               f"exactly {distance_m:.2f} m to a second mark and stop there.")
+        self.wait_for(step, self.at_rest, 10.0, "the robot to be at rest", hold_s=0.3)
+        wheel0 = list(self.wheel_counts)
+        pivot_ref = list(self.pivot_counts)
+
+        def last_forward():
+            # the casters trail in line while the robot goes forward; any roll back at the
+            # mark swings them, so the reference is the last forward sample
+            if self.speed_m_s > 0.1:
+                pivot_ref[:] = self.pivot_counts
+        self._record_push(step, 60.0, 0.5 * distance_m, last_forward)
+        wheel1 = list(self.wheel_counts)
+        self.operator.instruct("Now push on, turning to the left (about a quarter turn), "
+                               "then stop.")
+        sums = [0.0] * self.n
+        count = [0]
+
+        def sample():
+            if self.speed_m_s > 0.1:
+                for i in range(self.n):
+                    sums[i] += self.pivot_counts[i] - pivot_ref[i]
+                count[0] += 1
+        self._record_push(step, 60.0, 0.3, sample)
+        wheel2 = list(self.wheel_counts)
+        enc = self.io.encoders
+        mean_pivot = [s / max(count[0], 1) for s in sums]
+        return check_encoders([b - a for a, b in zip(wheel0, wheel1)], distance_m,
+                              [b - a for a, b in zip(wheel1, wheel2)], mean_pivot,
+                              self.params.wheel_radius_m, enc.wheel_counts_per_rev,
+                              enc.pivot_counts_per_rev, self.caster_x, self.caster_y,
+                              tolerance=tolerance)
+
+    def _steady(self, step: str, seconds: float, what: str, min_speed: float = 0.15,
+                max_wait_s: float = 10.0, differ_from: float | None = None) -> "Steady":
+        """Averages over ``seconds`` of steady motion."""
+        def ok():
+            return (self.speed_m_s > min_speed and
+                    (differ_from is None or abs(self.speed_m_s - differ_from) >= 0.15))
+        deadline = self.now + max_wait_s
+        while True:
+            self.wait_for(step, ok, max(deadline - self.now, 0.5), what, hold_s=0.3)
+            u, f, mo, w = [], [], [], []
+            piv = [0.0] * self.n
+            start = self.now
+            while self.now - start < seconds:
+                self.cycle(step)
+                u.append(self.speed_m_s)
+                f.append(self.force_n)
+                mo.append(self.moment_nm)
+                w.append(self.turn_rate_rad_s)
+                for i in range(self.n):
+                    piv[i] += self.pivot_rad[i]
+                if self.speed_m_s < 0.05:
+                    raise CalibrationError(step, "the robot stopped: the person stopped "
+                                                 "pushing. Nothing was changed; run it again "
+                                                 "and keep walking until told")
+            mean_u = sum(u) / len(u)
+            spread = max(u) - min(u)
+            if spread < 0.1 * mean_u + 0.03:
+                # mean acceleration: the slope of a straight line through the speeds
+                return Steady(speed_m_s=mean_u, force_n=sum(f) / len(f),
+                              moment_nm=sum(mo) / len(mo), accel_m_s2=self._slope(u),
+                              turn_rate_rad_s=sum(w) / len(w), turn_accel_rad_s2=self._slope(w),
+                              pivot_rad=[p / len(u) for p in piv])
+            if self.now > deadline:
+                raise CalibrationError(step, f"the speed never settled ({min(u):.2f}–{max(u):.2f} "
+                                             "m/s): walk at a steady pace")
+
+    def _slope(self, values: list[float]) -> float:
+        """Mean rate of change of a per-cycle series: a least-squares line's slope."""
+        k = len(values)
+        mk = 0.5 * (k - 1)
+        mv = sum(values) / k
+        sxx = sum((j - mk) ** 2 for j in range(k)) or 1.0
+        return sum((j - mk) * (v - mv) for j, v in enumerate(values)) / sxx / self.period_s
+
+    def measure_brake_curve(self, levels: int = 6, settle_s: float = 0.4,
+                            average_s: float = 0.5) -> BrakeCurveResult:
+        step = "brake-curve"
+        p = self.params
+        limits = self.io.brakes.limits
+        top = limits.max_current_a
+        currents = [top * k / (levels - 1) for k in range(levels)]
+        sweep = [(c, True) for c in currents] + [(c, False) for c in reversed(currents[:-1])]
+        self.currents[:] = [0.0] * self.n
+        self.operator.instruct("Walk the robot straight ahead SLOWLY (about 0.3 m/s) and "
+                               "keep going until told.")
+        slow = self._steady(step, 1.0, "a slow steady walk", max_wait_s=20.0)
+        self.operator.instruct("Now walk BRISKLY (about 0.6 m/s), still straight.")
+        brisk = self._steady(step, 1.0, "a brisker steady walk", differ_from=slow.speed_m_s,
+                             max_wait_s=20.0)
+        damping, drag = fit_damping(
+            [slow.speed_m_s, brisk.speed_m_s],
+            [s.force_n - p.mass_kg * s.accel_m_s2 for s in (slow, brisk)])
+        self.operator.instruct("Walk at your normal pace, straight, and keep it steady: the "
+                               "brakes will pull one after the other. Keep pushing until told.")
+        nominal = (p.brake_max_torque_nm - p.brake_residual_torque_nm) / p.brake_rated_current_a
+        points, fits = [], []
+        total = self.n * len(sweep)
+        done = 0
+        for b in range(self.n):
+            per_brake = []
+            for current, rising in sweep:
+                self.currents[:] = [0.0] * self.n
+                self.currents[b] = current
+                end = self.now + settle_s
+                while self.now < end:
+                    self.cycle(step)
+                m = self._steady(step, average_s, "a steady walk", min_speed=0.1)
+                torques = brake_torques(m.force_n, m.moment_nm, m.speed_m_s, m.accel_m_s2,
+                                        m.pivot_rad, damping, p.mass_kg, p.wheel_radius_m,
+                                        self.caster_x, self.caster_y, m.turn_rate_rad_s,
+                                        m.turn_accel_rad_s2, p.inertia_kgm2,
+                                        p.damping_n_m_s_per_rad)
+                per_brake.append((current, rising, torques[b]))
+                points.append((b, current, rising, torques[b], m.speed_m_s))
+                done += 1
+                self._progress(done / total, f"brake {b} at {current:.2f} A: "
+                                             f"{torques[b]:.3f} N·m at {m.speed_m_s:.2f} m/s")
+            self.currents[:] = [0.0] * self.n
+            # fit now: a brake that does not respond stops the run before the next one
+            fits.append(fit_brake_curve(per_brake, b, nominal, p.brake_max_torque_nm))
+        return BrakeCurveResult(fits=tuple(fits), damping_n_s_per_m=damping, drag_n=drag,
+                                points=tuple(points))

@@ -1,0 +1,97 @@
+"""The calibration file on disk: read with clear errors, written atomically.
+
+:func:`save` writes a temporary file next to the target, flushes and fsyncs it, renames it
+over the target (atomic on POSIX) and fsyncs the folder, so a crash, a full disk or an
+aborted calibration leaves either the old file or the new one, never a mix. The format and
+its checks are :mod:`control.calibration_file`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+from control import ParameterError
+from control.calibration_file import Calibration, format_calibration, parse_calibration
+from hal.errors import ConfigurationError
+
+
+def load(path: str | Path) -> Calibration:
+    """Read and check a calibration file; errors name the file and the field."""
+    path = Path(path)
+    try:
+        text = path.read_text("utf-8")
+    except FileNotFoundError:
+        raise ConfigurationError("calibration", "calibration.file", str(path),
+                                 "no such file: calibrate the robot first "
+                                 "(`casterbrake calibrate ft-bias|pivot-zero|brake-curve`)") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigurationError("calibration", "calibration.file", str(path),
+                                 f"cannot read it: {exc}") from None
+    try:
+        return parse_calibration(text)
+    except ParameterError as exc:
+        raise ConfigurationError("calibration", exc.field, exc.value,
+                                 f"{exc.reason} (in {path})") from None
+
+
+def check_robot(cal: Calibration, robot_id: str, caster_count: int, path: str | Path) -> None:
+    """Refuse a calibration made on another robot (or for another caster count)."""
+    if cal.robot_id != robot_id:
+        raise ConfigurationError("calibration", "calibration.robot_id", cal.robot_id,
+                                 f"the file {path} is for robot {cal.robot_id!r}, this is "
+                                 f"{robot_id!r}: calibrate this robot or point "
+                                 "[calibration] file at its own file")
+    if cal.caster_count != caster_count:
+        raise ConfigurationError("calibration", "calibration.caster_count", cal.caster_count,
+                                 f"the file {path} has {cal.caster_count} casters, the robot "
+                                 f"{caster_count}")
+
+
+def save(path: str | Path, cal: Calibration) -> None:
+    path = Path(path)
+    text = format_calibration(cal)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise
+    try:
+        fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    except OSError:
+        pass
+
+
+def updated(path: str | Path, robot_id: str, caster_count: int, now_iso: str,
+            replace: bool = False, **sections) -> Calibration:
+    """The file's calibration with ``sections`` (fields of :class:`Calibration`) replaced,
+    or a new one. An existing file that is corrupt or belongs to another robot is an error
+    unless ``replace``: its other sections cannot be kept, and it is not ours to drop."""
+    path = Path(path)
+    base = None
+    if path.exists() and not replace:
+        try:
+            base = load(path)
+            check_robot(base, robot_id, caster_count, path)
+        except ConfigurationError as exc:
+            raise ConfigurationError(exc.device, exc.field, exc.value,
+                                     f"{exc.reason}; the existing file was left as it is "
+                                     "(pass --replace to start a new one)") from None
+    if base is None:
+        base = Calibration(robot_id=robot_id, caster_count=caster_count, created=now_iso,
+                           updated=now_iso)
+    return dataclasses.replace(base, updated=now_iso, migrated_from=None, **sections)
