@@ -334,7 +334,7 @@ def fit_brake_curve(points: Sequence[tuple[float, bool, float]], brake: int,
     curve there is their mean. The ends have one branch each (the top is only reached
     rising, 0 A only left falling, the rising 0 A point still inside the band), so they
     are corrected by ±h/2. A straight line through the curve below the saturation plateau
-    (levels within 10 % of ``max_torque_nm``, or where the rise per step drops under 85 % of
+    (levels within 3 % of ``max_torque_nm``, or where the rise per step drops under 85 % of
     the typical step) gives the gain and, extrapolated to 0 A, the residual torque. The
     table keeps the measured curve, made monotone, for the controller's current ↔ torque
     map."""
@@ -353,11 +353,15 @@ def fit_brake_curve(points: Sequence[tuple[float, bool, float]], brake: int,
                                      f"(expected ≈ {expected:.2f}); check its coil, amplifier "
                                      "and wiring")
     both = [c for c in levels[1:] if c in rising and c in falling]
-    hysteresis = max(_mean([falling[c] - rising[c] for c in both]), 0.0) if both else 0.0
+    # the band's width from the lower levels, far from the plateau: just below it the
+    # falling branch can still sit on the plateau's band (τ_max − h/2) instead of its own
+    low = [c for c in both if c <= 0.6 * levels[-1]] or both
+    hysteresis = max(_mean([falling[c] - rising[c] for c in low]), 0.0) if low else 0.0
     half = 0.5 * hysteresis
     curve = []
     for c in levels[1:]:
-        if c in rising and c in falling:
+        if (c in rising and c in falling
+                and abs(falling[c] - rising[c] - hysteresis) <= 0.1 * hysteresis + 0.003):
             curve.append(0.5 * (rising[c] + falling[c]))
         elif c in rising:
             curve.append(rising[c] + half)
@@ -368,10 +372,12 @@ def fit_brake_curve(points: Sequence[tuple[float, bool, float]], brake: int,
     steps = [curve[k] - curve[k - 1] for k in range(1, len(curve))]
     typical = median(steps) if steps else 0.0
     for k, t in enumerate(curve):
-        if t >= 0.9 * max_torque_nm or (k >= 1 and steps[k - 1] < 0.85 * typical):
+        if t >= 0.97 * max_torque_nm or (k >= 1 and steps[k - 1] < 0.85 * typical):
             end = k
             break
     saturated = xs_all[end] if end < len(xs_all) else None
+    if saturated is not None and end > 2:
+        end -= 1          # the level below the plateau: its falling point may sit on its band
     xs, ys = xs_all[:end], curve[:end]
     if len(xs) < 2:
         raise CalibrationError(step, f"brake {brake}: saturated from {xs_all[min(end, 1)]:.2f} A, "

@@ -14,6 +14,7 @@ This is commissioning, not the 1 kHz control loop: it builds Python lists as it 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Callable, Protocol
@@ -111,6 +112,7 @@ class CalibrationSession:
         self._next = 0.0
         self._opened = False
         self._last_progress = -math.inf
+        self.recorded: dict = {}     # the last procedure's raw data (for records and tests)
 
     # ------------------------------------------------------------------ loop
     def open(self) -> None:
@@ -225,6 +227,7 @@ class CalibrationSession:
             samples.append(list(self.ft_raw))
             self._progress((self.now - start) / duration_s,
                            f"F=({self.ft_raw[0]:+.2f}, {self.ft_raw[1]:+.2f}, {self.ft_raw[2]:+.2f}) N")
+        self.recorded = {"ft_samples": samples}
         return ft_bias(samples, **limits)
 
     def _record_push(self, step: str, max_s: float, min_travel_m: float,
@@ -265,11 +268,13 @@ class CalibrationSession:
                 travel.append([t - b for t, b in zip(self.travel_m(), base)])
                 pivots.append(list(self.pivot_counts))
         self._record_push(step, 30.0, min_travel_m, sample)
+        self.recorded = {"travel_m": travel, "pivot_counts": pivots}
         result = pivot_zero(travel, pivots, self.io.encoders.pivot_counts_per_rev, self.caster_y,
                             min_travel_m=min_travel_m, **limits)
-        # counts are unwrapped from open(); the stored zero is a raw counter value
+        # counts are unwrapped from open(); the stored zero is a raw counter value, folded
+        # into ±half the counter's range (the controller takes it modulo the counter)
         m = self._modulus
-        raw = tuple((z - self.pivot_counts[i] + self._raw_pivot[i]) % m
+        raw = tuple(((z - self.pivot_counts[i] + self._raw_pivot[i]) + m // 2) % m - m // 2
                     for i, z in enumerate(result.zero_counts))
         return PivotZero(zero_counts=raw, spread_deg=result.spread_deg,
                          travel_m=result.travel_m, heading_change_deg=result.heading_change_deg)
@@ -370,6 +375,8 @@ class CalibrationSession:
         self.operator.instruct("Now walk BRISKLY (about 0.6 m/s), still straight.")
         brisk = self._steady(step, 1.0, "a brisker steady walk", differ_from=slow.speed_m_s,
                              max_wait_s=20.0)
+        self.recorded = {"baseline": [dataclasses.asdict(slow), dataclasses.asdict(brisk)],
+                         "levels": []}
         damping, drag = fit_damping(
             [slow.speed_m_s, brisk.speed_m_s],
             [s.force_n - p.mass_kg * s.accel_m_s2 for s in (slow, brisk)])
@@ -394,6 +401,8 @@ class CalibrationSession:
                                         m.turn_accel_rad_s2, p.inertia_kgm2,
                                         p.damping_n_m_s_per_rad)
                 per_brake.append((current, rising, torques[b]))
+                self.recorded["levels"].append({"brake": b, "current_a": current,
+                                                "rising": rising, **dataclasses.asdict(m)})
                 points.append((b, current, rising, torques[b], m.speed_m_s))
                 done += 1
                 self._progress(done / total, f"brake {b} at {current:.2f} A: "

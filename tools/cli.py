@@ -129,6 +129,15 @@ def build_parser() -> argparse.ArgumentParser:
     run_tool.add_arguments(p)
     p.set_defaults(func=run_tool.main)
 
+    from . import calibrate as calibrate_tool
+    p = sub.add_parser("calibrate", help="commission the robot: F/T bias, encoders, pivot "
+                                         "zeros, brake curves; show, verify",
+                       description=calibrate_tool.__doc__.split("\n\n")[0],
+                       epilog="\n\n".join(calibrate_tool.__doc__.split("\n\n")[1:]),
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    calibrate_tool.add_arguments(p)
+    p.set_defaults(func=calibrate_tool.main)
+
     p = sub.add_parser("plot", help="draw the sim figures from a firmware telemetry log")
     from . import plot as plot_tool
     plot_tool.add_arguments(p)

@@ -1,0 +1,346 @@
+"""``casterbrake calibrate``: commission a robot — measure what the controller must know and
+write it to the calibration file the firmware reads.
+
+Steps (run them in this order on a new robot)::
+
+    ft-bias      hands off: the F/T sensor's offsets (rejected if the handle is touched)
+    encoders     push a measured distance, then turn: directions and counts per revolution
+    pivot-zero   push straight about a metre: each pivot encoder's count at φ = 0
+    brake-curve  walk at a steady pace while each brake's current steps up and down
+    show         print the calibration file and check it
+    verify       a short path-following run with the calibration, reporting tracking error
+
+Each step tells the person what to do, shows a live reading and a progress bar, and only
+writes the file (atomically) if the whole step succeeded: a failed or aborted run leaves
+the previous file as it was. ``--yes`` (or no terminal) runs without waiting for Enter.
+
+On the simulated backends the person is simulated too: each step comes with a scripted
+commissioning person (``SIM_PEOPLE``), and ``--sim-truth-seed N`` draws random true
+parameters (F/T bias, pivot zeros, brake gains, residual torques, hysteresis) so the run
+can be checked against the truth, which is printed at the end.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import datetime
+import math
+import random
+import sys
+from pathlib import Path
+
+from control.calibration import CalibrationError
+from control.calibration_file import BrakeCalibration
+from firmware_py import calibration_store as store
+from firmware_py.calibration import CalibrationSession, SessionSettings
+from firmware_py.config import SHIPPED_CONFIGS, parse_firmware, read_document
+from hal.errors import ConfigurationError, HalError
+from hal.registry import create_io
+
+STEPS = ("ft-bias", "encoders", "pivot-zero", "brake-curve", "show", "verify")
+SIM_BACKENDS = ("sim", "can-sim")
+DEFAULT_FILE = "out/calibration.toml"
+
+
+def _walk(until, speed, **kw):
+    return {"until_s": until, "action": "walk", "speed_m_s": speed, **kw}
+
+
+# The simulated commissioning person for each step: what a person following the prompts
+# does, on a timeline long enough for the step (the procedures wait for the robot, so the
+# timing need not match exactly).
+SIM_PEOPLE = {
+    "ft-bias": [{"until_s": 60.0, "action": "off"}],
+    "pivot-zero": [{"until_s": 1.0, "action": "off"}, _walk(8.0, 0.5, distance_m=1.2),
+                   {"until_s": 60.0, "action": "hold"}],
+    "encoders": [{"until_s": 1.0, "action": "off"}, _walk(7.0, 0.5, distance_m=1.0),
+                 {"until_s": 8.0, "action": "hold"},
+                 _walk(16.0, 0.4, heading_deg=90.0, distance_m=1.5),
+                 {"until_s": 120.0, "action": "hold"}],
+    "brake-curve": [{"until_s": 1.0, "action": "off"}, _walk(4.5, 0.3), _walk(8.0, 0.6),
+                    _walk(120.0, 0.4)],
+    "verify": None,                     # the scenario's own person (the path follower)
+}
+
+
+def random_truth(seed: int, caster_count: int) -> dict:
+    """Randomised true parameters for the simulated robot (``[sim]`` options)."""
+    rng = random.Random(seed)
+    n = caster_count
+    return {
+        "ft": {"bias": [rng.uniform(-5.0, 5.0) for _ in range(3)]
+               + [rng.uniform(-0.3, 0.3) for _ in range(3)]},
+        "encoders": {"pivot_zero_counts": [rng.randrange(-3000, 3000) for _ in range(n)]},
+        "brakes": {"gain_scale": [rng.uniform(0.85, 1.15) for _ in range(n)],
+                   "residual_torque_nm": [rng.uniform(0.02, 0.10) for _ in range(n)],
+                   "hysteresis_nm": [rng.uniform(0.0, 0.10) for _ in range(n)]},
+    }
+
+
+class TerminalOperator:
+    """Prompts on stdout, a live progress bar on stderr; waits for Enter unless ``auto``."""
+
+    def __init__(self, auto: bool, stream=None) -> None:
+        self.auto = auto
+        self.out = stream or sys.stdout
+        self.bar = sys.stderr.isatty()
+        self._drawn = False
+
+    def instruct(self, text: str) -> None:
+        self._clear()
+        print(f"==> {text}", file=self.out, flush=True)
+        if not self.auto:
+            input("    press Enter when ready ")
+
+    def progress(self, fraction: float, reading: str) -> None:
+        if not self.bar:
+            return
+        filled = int(round(20 * fraction))
+        sys.stderr.write(f"\r    [{'#' * filled}{'.' * (20 - filled)}] {fraction:4.0%} {reading}"[:160]
+                         + "\x1b[K")
+        sys.stderr.flush()
+        self._drawn = True
+
+    def _clear(self) -> None:
+        if self._drawn:
+            sys.stderr.write("\r\x1b[K")
+            self._drawn = False
+
+
+def add_arguments(p) -> None:
+    p.add_argument("step", choices=STEPS, help="what to calibrate (see the list above)")
+    p.add_argument("--config", default=None,
+                   help="firmware config TOML (default: the shipped paper robot on the sim)")
+    p.add_argument("--backend", default=None, help="backend name (overrides the config)")
+    p.add_argument("--file", default=None,
+                   help=f"calibration file (default: the config's [calibration] file, else "
+                        f"{DEFAULT_FILE})")
+    p.add_argument("--yes", action="store_true", help="do not wait for Enter at each prompt")
+    p.add_argument("--replace", action="store_true",
+                   help="start a new file even if the existing one is corrupt or another robot's")
+    p.add_argument("--distance", type=float, default=1.0,
+                   help="encoders: the measured distance between the two floor marks (m)")
+    p.add_argument("--levels", type=int, default=6,
+                   help="brake-curve: current levels from 0 A to the maximum (≥ 4)")
+    p.add_argument("--duration", type=float, default=10.0, help="verify: run length (s)")
+    p.add_argument("--sim-truth-seed", type=int, default=None,
+                   help="simulated backends: draw random true parameters with this seed")
+    p.add_argument("--realtime", action="store_true",
+                   help="simulated backends: run in real time (default: as fast as it goes)")
+
+
+def _document(args):
+    document, source = read_document(args.config or "robot", SHIPPED_CONFIGS, "configs",
+                                     "--config")
+    document = copy.deepcopy(document)
+    if args.backend:
+        document.setdefault("scenario", {})["backend"] = args.backend
+    table = document.pop("calibration", {})
+    if not isinstance(table, dict):
+        raise ConfigurationError("config", "calibration", table, "must be a table")
+    path = args.file or table.get("file") or DEFAULT_FILE
+    return document, source, path
+
+
+def _sim_options(document, step: str, args) -> None:
+    """Set the simulated person for the step (and random truth) in the document's [sim]."""
+    sim = document.setdefault("sim", {})
+    sim["realtime"] = bool(args.realtime)
+    if args.sim_truth_seed is not None:
+        n = 2
+        for key, values in random_truth(args.sim_truth_seed, n).items():
+            sim.setdefault(key, {}).update(values)
+        rng = random.Random(args.sim_truth_seed + 1000)
+        sim["start_pivot_deg"] = [rng.uniform(-90.0, 90.0) for _ in range(n)]
+    else:
+        sim.setdefault("encoders", {}).setdefault("pivot_zero_counts", [0, 0])
+    if step == "encoders":
+        sim["start_pivot_deg"] = [0.0, 0.0]     # the prompt: casters trailing at the start
+    people = SIM_PEOPLE.get(step)
+    if people is not None:
+        sim["person"] = {"behaviour": "script", "max_force_n": 150.0, "max_moment_nm": 20.0,
+                         "phases": people}
+
+
+def _now() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat()
+
+
+def _fmt(values, digits=3) -> str:
+    return "[" + ", ".join(f"{v:.{digits}f}" for v in values) + "]"
+
+
+def _show(path: str) -> int:
+    cal = store.load(path)
+    print(f"{path}: robot {cal.robot_id!r}, {cal.caster_count} casters, created {cal.created}, "
+          f"updated {cal.updated}; checksum OK"
+          + (f" (migrated from version {cal.migrated_from})" if cal.migrated_from else ""))
+    if cal.ft_bias is not None:
+        print(f"  ft-bias ({cal.ft_bias_date}): {_fmt(cal.ft_bias, 4)} (N, N·m)")
+    if cal.encoders is not None:
+        e = cal.encoders
+        print(f"  encoders ({e['date']}): {'passed' if e['passed'] else 'FAILED'}; wheel "
+              f"counts/rev {_fmt(e['wheel_counts_per_rev'], 0)}, directions "
+              f"{list(e['wheel_direction'])} / pivots {list(e['pivot_direction'])}")
+    if cal.pivot_zero_counts is not None:
+        print(f"  pivot-zero ({cal.pivot_zero_date}): counts {list(cal.pivot_zero_counts)}")
+    for k, b in enumerate(cal.brakes or ()):
+        print(f"  brake {k} ({b.date}): residual {b.residual_torque_nm:.4f} N·m, gain "
+              f"{b.gain_nm_per_a:.4f} N·m/A, hysteresis {b.hysteresis_nm:.4f} N·m; table "
+              f"{_fmt(b.current_a, 2)} A → {_fmt(b.torque_nm)} N·m")
+    missing = cal.missing()
+    if missing:
+        print(f"  not calibrated yet: {', '.join(missing)}")
+    return 0
+
+
+def _verify(args, document, source, path) -> int:
+    document = copy.deepcopy(document)
+    document["calibration"] = {"file": str(path), "required": True}
+    document.setdefault("telemetry", {})["enabled"] = False
+    config = parse_firmware(document, source)
+    from firmware_py.firmware import Firmware, State
+    sc = config.scenario
+    if sc.controller.law != "path":
+        raise ConfigurationError("calibrate", "scenario.law", sc.controller.law,
+                                 "verify follows the path law: use a path scenario config")
+    io = create_io(sc.backend, sc.params, sc.backend_options)
+    fw = Firmware(config, io)
+    errors, truth = [], []
+    world = io.truth
+
+    def hook(f):
+        if f.state is State.RUNNING and f.controller.report.mode == "running":
+            errors.append(f.controller.report.lateral_error_m)
+            if world is not None:
+                from control.laws import path_reference
+                px, py = world.representative_point()
+                cfg = sc.controller.path
+                truth.append(py - path_reference(px, 0.0, cfg.period_m, cfg.amplitude_m)[0])
+    try:
+        fw.run(duration_s=args.duration, on_cycle=hook)
+    finally:
+        io.shutdown()
+    if fw.fault_reason or not errors:
+        print(f"verify: FAILED: {fw.fault_reason or 'the controller never ran'}")
+        return 1
+    rms = math.sqrt(sum(e * e for e in errors) / len(errors))
+    print(f"verify: {len(errors)} cycles following the path with {path}: lateral error "
+          f"(estimate) RMS {rms * 100:.1f} cm, max {max(abs(e) for e in errors) * 100:.1f} cm")
+    if truth:
+        t_rms = math.sqrt(sum(e * e for e in truth) / len(truth))
+        print(f"  simulated truth: RMS {t_rms * 100:.1f} cm, max "
+              f"{max(abs(e) for e in truth) * 100:.1f} cm")
+    return 0
+
+
+def run_step(args, operator=None) -> int:
+    document, source, path = _document(args)
+    if args.step == "show":
+        return _show(path)
+    backend = document.get("scenario", {}).get("backend") or "sim"
+    if backend in SIM_BACKENDS:
+        _sim_options(document, args.step, args)
+    if args.step == "verify":
+        return _verify(args, document, source, path)
+    if args.step == "brake-curve" and args.levels < 4:
+        raise ConfigurationError("calibrate", "--levels", args.levels, "must be ≥ 4")
+    if args.step == "encoders" and not args.distance > 0:
+        raise ConfigurationError("calibrate", "--distance", args.distance, "must be > 0 m")
+    config = parse_firmware(document, source)
+    sc = config.scenario
+    params = sc.params
+    n = params.caster_count
+    existing = None
+    if Path(path).exists() and not args.replace:
+        existing = store.load(path)                    # corrupt → a clear error, nothing run
+        store.check_robot(existing, params.name, n, path)
+    ctrl = sc.controller
+    settings = SessionSettings(
+        handle_m=ctrl.handle_m, ft_mount_yaw_rad=ctrl.ft_mount_yaw_rad,
+        ft_bias=tuple(existing.ft_bias) if existing and existing.ft_bias else ctrl.ft_bias,
+        pivot_zero_counts=(tuple(existing.pivot_zero_counts)
+                           if existing and existing.pivot_zero_counts is not None
+                           else (ctrl.pivot_zero_counts or (0,) * n)),
+        rate_hz=config.loop.rate_hz)
+    operator = operator or TerminalOperator(args.yes or not sys.stdin.isatty())
+    io = create_io(sc.backend, params, sc.backend_options)
+    session = CalibrationSession(io, params, settings, operator)
+    date = _now()
+    try:
+        session.open()
+        if args.step == "ft-bias":
+            r = session.measure_ft_bias()
+            sections = dict(ft_bias=r.bias, ft_bias_std=r.std, ft_bias_date=date)
+            print(f"ft-bias: {_fmt(r.bias, 4)} (N, N·m) from {r.samples} samples, std "
+                  f"{_fmt(r.std, 4)}")
+        elif args.step == "pivot-zero":
+            r = session.measure_pivot_zero()
+            sections = dict(pivot_zero_counts=r.zero_counts, pivot_zero_spread_deg=r.spread_deg,
+                            pivot_zero_date=date)
+            print(f"pivot-zero: counts {list(r.zero_counts)} (spread {_fmt(r.spread_deg, 3)}°, "
+                  f"push {r.travel_m:.2f} m, turned {r.heading_change_deg:+.2f}°)")
+        elif args.step == "encoders":
+            r = session.check_encoders(args.distance)
+            sections = dict(encoders={"date": date, "passed": r.passed,
+                                      "wheel_direction": r.wheel_direction,
+                                      "wheel_counts_per_rev": r.wheel_counts_per_rev,
+                                      "pivot_direction": r.pivot_direction})
+            for i in range(n):
+                print(f"encoders: wheel {i} direction {r.wheel_direction[i]:+d}, "
+                      f"{r.wheel_counts_per_rev[i]:.0f} counts/rev ({r.wheel_error[i]:+.2%}); "
+                      f"pivot {i} direction {r.pivot_direction[i]:+d}")
+            for problem in r.problems:
+                print(f"  problem: {problem}")
+        else:
+            r = session.measure_brake_curve(levels=args.levels)
+            sections = dict(brakes=tuple(BrakeCalibration(
+                date=date, residual_torque_nm=f.residual_torque_nm,
+                gain_nm_per_a=f.gain_nm_per_a, hysteresis_nm=f.hysteresis_nm,
+                current_a=f.current_a, torque_nm=f.torque_nm, rising_nm=f.rising_nm,
+                falling_nm=f.falling_nm) for f in r.fits))
+            print(f"brake-curve: damping {r.damping_n_s_per_m:.2f} N·s/m, drag {r.drag_n:.2f} N "
+                  f"at 0 A")
+            for k, f in enumerate(r.fits):
+                print(f"  brake {k}: residual {f.residual_torque_nm:.4f} N·m, gain "
+                      f"{f.gain_nm_per_a:.4f} N·m/A, hysteresis {f.hysteresis_nm:.4f} N·m, fit "
+                      f"rms {f.fit_rms_nm:.4f} N·m"
+                      + (f", saturated from {f.saturated_from_a:.2f} A" if f.saturated_from_a
+                         else ""))
+    except CalibrationError as exc:
+        print(f"calibration failed: {exc}\nThe calibration file was not changed.")
+        return 1
+    finally:
+        session.close()
+        io.shutdown()
+    if args.step == "encoders" and not r.passed:
+        print(f"encoders: FAILED; recorded in {path}: fix the problems above and run it again")
+    cal = store.updated(path, params.name, n, date, replace=args.replace, **sections)
+    store.save(path, cal)
+    print(f"written {path}")
+    if io.truth is not None and args.sim_truth_seed is not None:
+        _print_truth(io.truth, params)
+    return 0 if args.step != "encoders" or r.passed else 1
+
+
+def _print_truth(world, params) -> None:
+    o = world.opts
+    nominal = (params.brake_max_torque_nm - params.brake_residual_torque_nm) / \
+        params.brake_rated_current_a
+    print(f"simulated truth: ft bias {_fmt(o.ft_bias, 4)}; pivot zero "
+          f"{list(o.pivot_zero_counts)}; brakes "
+          + "; ".join(f"gain {b.gain_nm_per_a:.4f} (×{b.gain_nm_per_a / nominal:.3f}) residual "
+                      f"{b.residual_torque_nm:.4f} hysteresis {b.hysteresis_nm:.4f}"
+                      for b in o.brakes))
+
+
+def main(args) -> int:
+    try:
+        return run_step(args)
+    except (ConfigurationError, HalError) as exc:
+        print(f"casterbrake calibrate: error: {exc}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, EOFError):
+        print("\ncalibration aborted; the calibration file was not changed.", file=sys.stderr)
+        return 130
