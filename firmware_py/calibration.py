@@ -112,7 +112,9 @@ class CalibrationSession:
         self._next = 0.0
         self._opened = False
         self._last_progress = -math.inf
-        self.recorded: dict = {}     # the last procedure's raw data (for records and tests)
+        self.recorded: dict = {}
+        self._slow_since: float | None = None
+        self._walking = False     # the last procedure's raw data (for records and tests)
 
     # ------------------------------------------------------------------ loop
     def open(self) -> None:
@@ -194,12 +196,16 @@ class CalibrationSession:
                 f"pivots={', '.join(f'{math.degrees(p):+5.1f}°' for p in self.pivot_rad)}")
 
     def wait_for(self, step: str, condition: Callable[[], bool], timeout_s: float,
-                 what: str, hold_s: float = 0.0) -> None:
-        """Cycle until ``condition`` has held for ``hold_s``; a timeout is an error."""
+                 what: str, hold_s: float = 0.0, watch: Callable[[str], None] | None = None
+                 ) -> None:
+        """Cycle until ``condition`` has held for ``hold_s``; a timeout is an error.
+        ``watch(step)`` runs each cycle and may raise (the person stopped, ...)."""
         start = self.now
         since = None
         while True:
             self.cycle(step)
+            if watch is not None:
+                watch(step)
             if condition():
                 since = self.now if since is None else since
                 if self.now - since >= hold_s:
@@ -213,6 +219,17 @@ class CalibrationSession:
 
     def at_rest(self) -> bool:
         return abs(self.speed_m_s) < 0.01
+
+    def keep_pushing(self, step: str) -> None:
+        """Once walking has started: standing for a second means the person gave up."""
+        if self.speed_m_s < 0.05:
+            if self._slow_since is None:
+                self._slow_since = self.now
+            elif self.now - self._slow_since > 1.0:
+                raise CalibrationError(step, "the robot stopped: the person stopped pushing. "
+                                             "Run it again and keep walking until told")
+        else:
+            self._slow_since = None
 
     # ------------------------------------------------------------------ procedures
     def measure_ft_bias(self, duration_s: float = 2.0, **limits) -> FtBias:
@@ -324,7 +341,8 @@ class CalibrationSession:
                     (differ_from is None or abs(self.speed_m_s - differ_from) >= 0.15))
         deadline = self.now + max_wait_s
         while True:
-            self.wait_for(step, ok, max(deadline - self.now, 0.5), what, hold_s=0.3)
+            self.wait_for(step, ok, max(deadline - self.now, 0.5), what, hold_s=0.3,
+                          watch=self.keep_pushing if self._walking else None)
             u, f, mo, w = [], [], [], []
             piv = [0.0] * self.n
             start = self.now
@@ -336,10 +354,7 @@ class CalibrationSession:
                 w.append(self.turn_rate_rad_s)
                 for i in range(self.n):
                     piv[i] += self.pivot_rad[i]
-                if self.speed_m_s < 0.05:
-                    raise CalibrationError(step, "the robot stopped: the person stopped "
-                                                 "pushing. Nothing was changed; run it again "
-                                                 "and keep walking until told")
+                self.keep_pushing(step)
             mean_u = sum(u) / len(u)
             spread = max(u) - min(u)
             if spread < 0.1 * mean_u + 0.03:
@@ -371,7 +386,9 @@ class CalibrationSession:
         self.currents[:] = [0.0] * self.n
         self.operator.instruct("Walk the robot straight ahead SLOWLY (about 0.3 m/s) and "
                                "keep going until told.")
+        self._walking = False
         slow = self._steady(step, 1.0, "a slow steady walk", max_wait_s=20.0)
+        self._walking = True            # from here on the robot must keep moving
         self.operator.instruct("Now walk BRISKLY (about 0.6 m/s), still straight.")
         brisk = self._steady(step, 1.0, "a brisker steady walk", differ_from=slow.speed_m_s,
                              max_wait_s=20.0)
@@ -394,6 +411,7 @@ class CalibrationSession:
                 end = self.now + settle_s
                 while self.now < end:
                     self.cycle(step)
+                    self.keep_pushing(step)
                 m = self._steady(step, average_s, "a steady walk", min_speed=0.1)
                 torques = brake_torques(m.force_n, m.moment_nm, m.speed_m_s, m.accel_m_s2,
                                         m.pivot_rad, damping, p.mass_kg, p.wheel_radius_m,

@@ -1,0 +1,178 @@
+"""`casterbrake calibrate` end to end on the simulated robot with randomised true parameters
+(the acceptance of issue #6), bad runs that must change nothing, and the firmware refusing
+a missing, corrupt or mismatched calibration."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+import pytest
+
+from control import paper_robot
+from firmware_py import calibration_store as store
+from firmware_py.config import parse_firmware
+from hal.errors import ConfigurationError
+from tools import calibrate
+from tools.cli import main as cli_main
+
+P = paper_robot()
+NOMINAL_GAIN = (P.brake_max_torque_nm - P.brake_residual_torque_nm) / P.brake_rated_current_a
+
+
+def _args(step, path, **kw):
+    base = dict(step=step, config=None, backend=None, file=str(path), yes=True, replace=False,
+                distance=1.0, levels=6, duration=6.0, sim_truth_seed=None, realtime=False)
+    base.update(kw)
+    return argparse.Namespace(**base)
+
+
+def _signed(counts):
+    return (counts + 2 ** 31) % 2 ** 32 - 2 ** 31
+
+
+@pytest.mark.parametrize("seed", [11, 12])
+def test_commissioning_recovers_the_randomised_truth(tmp_path, seed, capsys):
+    path = tmp_path / "cal.toml"
+    for step in ("ft-bias", "encoders", "pivot-zero", "brake-curve"):
+        assert calibrate.run_step(_args(step, path, sim_truth_seed=seed)) == 0, step
+    cal = store.load(path)
+    truth = calibrate.random_truth(seed, 2)
+    assert cal.missing() == [] and cal.encoders["passed"]
+    # F/T bias within 0.05 N (and the torques within 0.005 N·m)
+    for k, (got, true) in enumerate(zip(cal.ft_bias, truth["ft"]["bias"])):
+        assert abs(got - true) < (0.05 if k < 3 else 0.005), k
+    # pivot zeros within 0.5°
+    for got, true in zip(cal.pivot_zero_counts, truth["encoders"]["pivot_zero_counts"]):
+        assert abs(_signed(got - true)) * 360.0 / 10000 < 0.5
+    # brake gains within 3 %, residual torques within 0.02 N·m
+    for b, brake in enumerate(cal.brakes):
+        true_gain = NOMINAL_GAIN * truth["brakes"]["gain_scale"][b]
+        assert abs(brake.gain_nm_per_a / true_gain - 1.0) < 0.03
+        assert abs(brake.residual_torque_nm - truth["brakes"]["residual_torque_nm"][b]) < 0.02
+    out = capsys.readouterr().out
+    assert "simulated truth" in out and "written" in out
+    # the firmware takes the file, and a short path run tracks with it
+    assert calibrate.run_step(_args("verify", path, sim_truth_seed=seed)) == 0
+    assert "lateral error (estimate) RMS" in capsys.readouterr().out
+    assert calibrate.run_step(_args("show", path)) == 0
+    assert "checksum OK" in capsys.readouterr().out
+
+
+def _good_file(tmp_path):
+    path = tmp_path / "cal.toml"
+    assert calibrate.run_step(_args("ft-bias", path, sim_truth_seed=3)) == 0
+    return path, path.read_bytes()
+
+
+def test_touching_the_handle_during_bias_changes_nothing(tmp_path, monkeypatch, capsys):
+    path, before = _good_file(tmp_path)
+    monkeypatch.setitem(calibrate.SIM_PEOPLE, "ft-bias",
+                        [{"until_s": 1.2, "action": "off"}, {"until_s": 60.0, "action": "touch"}])
+    assert calibrate.run_step(_args("ft-bias", path, sim_truth_seed=3)) == 1
+    out = capsys.readouterr().out
+    assert "the handle was touched" in out and "not changed" in out
+    assert path.read_bytes() == before
+
+
+def test_a_person_who_stops_pushing_changes_nothing(tmp_path, monkeypatch, capsys):
+    path, before = _good_file(tmp_path)
+    people = list(calibrate.SIM_PEOPLE["brake-curve"][:-1]) + [
+        {"until_s": 14.0, "action": "walk", "speed_m_s": 0.4},
+        {"until_s": 120.0, "action": "off"}]
+    monkeypatch.setitem(calibrate.SIM_PEOPLE, "brake-curve", people)
+    assert calibrate.run_step(_args("brake-curve", path, sim_truth_seed=3)) == 1
+    out = capsys.readouterr().out
+    assert "the person stopped pushing" in out and "not changed" in out
+    assert path.read_bytes() == before
+
+
+def test_a_brake_that_does_not_respond_changes_nothing(tmp_path, capsys):
+    path, before = _good_file(tmp_path)
+    config = tmp_path / "robot.toml"
+    config.write_text('[firmware]\nscenario = "path"\n[sim.brakes]\ngain_scale = [1.0, 0.0]\n')
+    assert calibrate.run_step(_args("brake-curve", path, config=str(config))) == 1
+    out = capsys.readouterr().out
+    assert "brake 1 does not respond" in out and "not changed" in out
+    assert path.read_bytes() == before
+
+
+def test_a_crooked_push_is_refused(tmp_path, monkeypatch, capsys):
+    path, before = _good_file(tmp_path)
+    monkeypatch.setitem(calibrate.SIM_PEOPLE, "pivot-zero", [
+        {"until_s": 1.0, "action": "off"},
+        {"until_s": 8.0, "action": "walk", "speed_m_s": 0.5, "distance_m": 1.2,
+         "heading_deg": 25.0, "turn_rate_deg_s": 10.0},
+        {"until_s": 60.0, "action": "hold"}])
+    assert calibrate.run_step(_args("pivot-zero", path, sim_truth_seed=3)) == 1
+    assert "not straight" in capsys.readouterr().out
+    assert path.read_bytes() == before
+
+
+def test_bad_arguments_and_files_are_clear_errors(tmp_path, capsys):
+    assert cli_main(["calibrate", "brake-curve", "--levels", "2", "--yes",
+                     "--file", str(tmp_path / "c.toml")]) == 2
+    assert "--levels = 2: must be ≥ 4" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[calibration]\nversion = 2\n")
+    assert cli_main(["calibrate", "show", "--file", str(bad)]) == 2
+    assert "calibration.integrity" in capsys.readouterr().err
+    # a corrupt existing file is not overwritten by a new step (nothing runs)
+    assert cli_main(["calibrate", "ft-bias", "--yes", "--file", str(bad)]) == 2
+    assert bad.read_text() == "[calibration]\nversion = 2\n"
+
+
+def _firmware_doc(path, **calibration):
+    return {"firmware": {"scenario": "path"}, "telemetry": {"enabled": False},
+            "calibration": {"file": str(path), **calibration}}
+
+
+def test_the_firmware_refuses_missing_corrupt_or_mismatched_calibration(tmp_path):
+    path = tmp_path / "cal.toml"
+    with pytest.raises(ConfigurationError, match="no such file"):
+        parse_firmware(_firmware_doc(path))
+    for step in ("ft-bias", "pivot-zero"):
+        assert calibrate.run_step(_args(step, path, sim_truth_seed=4)) == 0
+    # named and intact but incomplete: fine unless required, then the missing step is named
+    config = parse_firmware(_firmware_doc(path))
+    assert config.scenario.controller.ft_bias == store.load(path).ft_bias
+    with pytest.raises(ConfigurationError, match="has no brake section"):
+        parse_firmware(_firmware_doc(path, required=True))
+    # the hardware backends require one
+    with pytest.raises(ConfigurationError, match="backend 'can' needs the robot's calibration"):
+        parse_firmware({"firmware": {"scenario": "path"}, "scenario": {"backend": "can"}})
+    # corrupt
+    text = path.read_text()
+    path.write_text(text.replace("[ft_bias]", "[ft_bias]\n# edited"))
+    with pytest.raises(ConfigurationError, match="checksum"):
+        parse_firmware(_firmware_doc(path))
+    # another robot's
+    path.write_text(text)
+    import tomllib
+    from pathlib import Path
+
+    import control
+    robot = tomllib.loads((Path(control.__file__).parent / "robots" / "paper_robot.toml")
+                          .read_text())["robot"]
+    doc = _firmware_doc(path)
+    doc["robot"] = {**robot, "name": "robot-7"}
+    with pytest.raises(ConfigurationError, match="is for robot 'paper-robot', this is 'robot-7'"):
+        parse_firmware(doc)
+
+
+def test_the_controller_uses_each_brakes_own_curve(tmp_path):
+    path = tmp_path / "cal.toml"
+    assert calibrate.run_step(_args("brake-curve", path, sim_truth_seed=6)) == 0
+    config = parse_firmware(_firmware_doc(path))
+    from firmware_py.firmware import Firmware
+    from hal.registry import create_io
+    sc = config.scenario
+    io = create_io(sc.backend, sc.params, {**sc.backend_options, "realtime": False})
+    fw = Firmware(config, io)
+    cal = store.load(path)
+    for curve, brake in zip(fw.controller.curves, cal.brakes):
+        assert curve.torque_nm == brake.torque_nm
+        # the current for 1 N·m differs between the two brakes as their gains do
+    c0, c1 = (c.current_from_torque(1.0) for c in fw.controller.curves)
+    assert not math.isclose(c0, c1, rel_tol=1e-3)
+    io.shutdown()
