@@ -105,7 +105,8 @@ class CalibrationSession:
         self.force_n = self.moment_nm = 0.0
         self.speed_m_s = 0.0
         self.pivot_rad = [0.0] * self.n
-        self._history: list[tuple[float, float]] = []   # (t, mean wheel travel)
+        self._history: list[tuple[float, list[float]]] = []   # (t, each wheel's travel)
+        self.motion_m_s = 0.0     # mean |wheel speed|: motion even with an encoder reversed
         self._turn_history: list[tuple[float, float]] = []   # (t, heading from the wheels)
         self.turn_rate_rad_s = 0.0
         self.now = 0.0
@@ -165,14 +166,19 @@ class CalibrationSession:
                 d -= m
             self.pivot_rad[i] = math.remainder(d * self._pivot_rad_per_count, TWO_PI)
         travel = self.travel_m()
-        self._history.append((now, sum(travel) / self.n))
+        self._history.append((now, travel))
         self._turn_history.append((now, heading_change_rad(travel, self.caster_y)))
         window = self.settings.speed_window_s
         while len(self._history) > 2 and self._history[1][0] <= now - window:
             self._history.pop(0)
             self._turn_history.pop(0)
         (t0, d0), (t1, d1) = self._history[0], self._history[-1]
-        self.speed_m_s = (d1 - d0) / (t1 - t0) if t1 > t0 else 0.0
+        if t1 > t0:
+            rates = [(b - a) / (t1 - t0) for a, b in zip(d0, d1)]
+            self.speed_m_s = sum(rates) / self.n
+            self.motion_m_s = sum(abs(v) for v in rates) / self.n
+        else:
+            self.speed_m_s = self.motion_m_s = 0.0
         # body turn rate from the two wheels' travel (casters trailing in line)
         (_, e0), (_, e1) = self._turn_history[0], self._turn_history[-1]
         self.turn_rate_rad_s = (e1 - e0) / (t1 - t0) if t1 > t0 else 0.0
@@ -218,7 +224,7 @@ class CalibrationSession:
             self._progress((self.now - start) / timeout_s, f"waiting for {what}: {self._reading()}")
 
     def at_rest(self) -> bool:
-        return abs(self.speed_m_s) < 0.01
+        return self.motion_m_s < 0.01
 
     def keep_pushing(self, step: str) -> None:
         """Once walking has started: standing for a second means the person gave up."""
@@ -250,13 +256,14 @@ class CalibrationSession:
     def _record_push(self, step: str, max_s: float, min_travel_m: float,
                      sample: Callable[[], None]) -> None:
         """From the first motion until the robot stands again (after ``min_travel_m``)."""
-        self.wait_for(step, lambda: self.speed_m_s > 0.1, 30.0, "the push to start")
+        self.wait_for(step, lambda: self.motion_m_s > 0.1, 30.0, "the push to start")
         start = self.now
-        start_travel = sum(self.travel_m()) / self.n
+        start_travel = self.travel_m()
         still_since = None
         while True:
             self.cycle(step)
-            gone = sum(self.travel_m()) / self.n - start_travel
+            # how far, whatever each encoder's direction (the encoders step checks those)
+            gone = sum(abs(t - s) for t, s in zip(self.travel_m(), start_travel)) / self.n
             if not self.at_rest():              # a person creeping up to a mark still moves
                 sample()
                 still_since = None
@@ -309,7 +316,7 @@ class CalibrationSession:
         def last_forward():
             # the casters trail in line while the robot goes forward; any roll back at the
             # mark swings them, so the reference is the last forward sample
-            if self.speed_m_s > 0.1:
+            if self.motion_m_s > 0.1:
                 pivot_ref[:] = self.pivot_counts
         self._record_push(step, 60.0, 0.5 * distance_m, last_forward)
         wheel1 = list(self.wheel_counts)
@@ -319,7 +326,7 @@ class CalibrationSession:
         count = [0]
 
         def sample():
-            if self.speed_m_s > 0.1:
+            if self.motion_m_s > 0.1:
                 for i in range(self.n):
                     sums[i] += self.pivot_counts[i] - pivot_ref[i]
                 count[0] += 1

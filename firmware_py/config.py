@@ -332,6 +332,10 @@ def _calibration(root: Table, scenario: ScenarioConfig, base_dir: Path | None):
         path = base_dir / path
     cal = load(path)
     check_robot(cal, scenario.params.name, scenario.params.caster_count, path)
+    if cal.encoders is not None and not cal.encoders["passed"]:
+        raise ConfigurationError("calibration", "encoders.passed", False,
+                                 f"the last encoder check in {path} failed: fix the wiring "
+                                 "and run `casterbrake calibrate encoders` again")
     if required and cal.missing():
         raise ConfigurationError("calibration", "calibration.file", str(path),
                                  f"has no {', '.join(cal.missing())} section(s) yet: run "

@@ -5,6 +5,7 @@ a missing, corrupt or mismatched calibration."""
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 import math
 
 import pytest
@@ -176,3 +177,71 @@ def test_the_controller_uses_each_brakes_own_curve(tmp_path):
     c0, c1 = (c.current_from_torque(1.0) for c in fw.controller.curves)
     assert not math.isclose(c0, c1, rel_tol=1e-3)
     io.shutdown()
+
+
+@pytest.mark.parametrize("sim, needles", [
+    ("wheel_direction = [1, -1]", ["wheel encoder 1 counts backwards"]),
+    ("pivot_direction = [-1, 1]", ["pivot encoder 0 counts backwards"]),
+    ("", []),
+])
+def test_encoders_step_finds_a_miswired_encoder(tmp_path, capsys, sim, needles):
+    config = tmp_path / "robot.toml"
+    config.write_text(f'[firmware]\nscenario = "path"\n[sim.encoders]\n{sim}\n')
+    path = tmp_path / "cal.toml"
+    rc = calibrate.run_step(_args("encoders", path, config=str(config)))
+    out = capsys.readouterr().out
+    for needle in needles:
+        assert needle in out
+    assert rc == (1 if needles else 0)
+    enc = store.load(path).encoders                   # the result is recorded either way
+    assert enc["passed"] is not bool(needles)
+    assert all(abs(c / 10000 - 1) < 0.01 for c in enc["wheel_counts_per_rev"])
+    if needles:                                       # and the firmware will not run on it
+        with pytest.raises(ConfigurationError, match="last encoder check .* failed"):
+            parse_firmware(_firmware_doc(path))
+
+
+def test_interactive_mode_prompts_and_draws_progress_on_a_terminal(tmp_path):
+    """On a terminal the tool waits for Enter at each instruction and draws a live bar."""
+    import os
+    import select
+    import subprocess
+    import sys
+    import time
+    master, slave = os.openpty()
+    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "calibrate", "ft-bias",
+                             "--file", str(tmp_path / "c.toml"), "--sim-truth-seed", "1",
+                             "--realtime"],
+                            stdin=slave, stdout=slave, stderr=slave, close_fds=True,
+                            cwd=Path(__file__).resolve().parents[1])
+    os.close(slave)
+    seen = b""
+    sent = False
+    deadline = time.monotonic() + 60.0
+    try:
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([master], [], [], 0.5)
+            if ready:
+                try:
+                    chunk = os.read(master, 4096)
+                except OSError:
+                    break
+                if not chunk:
+                    break
+                seen += chunk
+            if not sent and b"press Enter when ready" in seen:
+                assert proc.poll() is None               # waiting for the person
+                time.sleep(0.3)
+                assert b"%" not in seen.split(b"press Enter")[-1]   # nothing measured yet
+                os.write(master, b"\n")
+                sent = True
+            if proc.poll() is not None and not ready:
+                break
+    finally:
+        proc.kill() if proc.poll() is None else None
+        os.close(master)
+    assert sent and proc.wait(5) == 0
+    text = seen.decode(errors="replace")
+    assert "==> Take your hands off the handle" in text
+    assert "[" in text and "#" in text and "%" in text          # the progress bar
+    assert "written" in text

@@ -54,6 +54,8 @@ class SimOptions:
     pivot_counts_per_rev: int = 10000
     counter_bits: int = 32
     pivot_zero_counts: tuple[int, ...] = ()
+    wheel_direction: tuple[int, ...] = ()     # −1: an encoder wired backwards (A/B swapped)
+    pivot_direction: tuple[int, ...] = ()
     encoder_max_age_s: float = 0.003
     ft_rate_hz: float = 1000.0
     ft_noise_force_n: float = 0.1
@@ -104,6 +106,13 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
     if (not isinstance(zero_raw, list) or len(zero_raw) != n
             or any(isinstance(z, bool) or not isinstance(z, int) for z in zero_raw)):
         raise e.error("pivot_zero_counts", zero_raw, f"must be a list of {n} integers")
+    directions = {}
+    for key in ("wheel_direction", "pivot_direction"):
+        raw = e._get(key, [1] * n)
+        if not isinstance(raw, list) or len(raw) != n or any(v not in (1, -1) or isinstance(v, bool)
+                                                             for v in raw):
+            raise e.error(key, raw, f"must be a list of {n} values, each 1 or -1")
+        directions[key] = tuple(raw)
     enc_age = e.number("max_age_s", d.encoder_max_age_s, positive=True)
     e.done()
     f = t.table("ft", {})
@@ -164,6 +173,8 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
         pivot_counts_per_rev=pivot_cpr,
         counter_bits=bits,
         pivot_zero_counts=tuple(zero_raw),
+        wheel_direction=directions["wheel_direction"],
+        pivot_direction=directions["pivot_direction"],
         encoder_max_age_s=enc_age,
         ft_rate_hz=ft_rate,
         ft_noise_force_n=noise_f,
@@ -335,8 +346,10 @@ class SimWorld:
     def encoder_counts(self, i: int) -> tuple[int, int]:
         """Unwrapped (wheel, pivot) counts of caster i as its encoders latched them."""
         o = self.opts
-        wheel = math.floor(self.encoder_wheel_rad[i] / TWO_PI * o.wheel_counts_per_rev)
-        pivot = math.floor(self.encoder_pivot_rad[i] / TWO_PI * o.pivot_counts_per_rev)
+        wheel = o.wheel_direction[i] * math.floor(
+            self.encoder_wheel_rad[i] / TWO_PI * o.wheel_counts_per_rev)
+        pivot = o.pivot_direction[i] * math.floor(
+            self.encoder_pivot_rad[i] / TWO_PI * o.pivot_counts_per_rev)
         return wheel + self.wheel_glitch_counts[i], pivot + o.pivot_zero_counts[i]
 
     # ------------------------------------------------------------- truth
