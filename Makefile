@@ -5,11 +5,13 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: help setup test bench run clean install-service
+.PHONY: help setup test bench run calibrate clean install-service
 
 help:
 	@echo "make run    set up, run the paper's experiments on the simulated robot, print a table,"
-	@echo "            then the real-time firmware loop for 10 s"
+	@echo "            commission it (make calibrate), then the real-time firmware loop for 10 s"
+	@echo "make calibrate  commission the simulated robot (random true parameters, seed 1):"
+	@echo "            every calibration step, then show and verify (out/calibration.toml)"
 	@echo "make test   set up and run the whole test suite"
 	@echo "make bench  benchmarks: allocation (ours vs lsq_linear, OSQP, naive numpy), simulation,"
 	@echo "            the real-time loop vs a bare loop"
@@ -33,8 +35,18 @@ bench: $(STAMP)
 	-$(PY) benchmarks/bench_sim.py
 	-$(PY) benchmarks/bench_loop.py
 
+CAL_FILE ?= out/calibration.toml
+calibrate: $(STAMP)
+	rm -f $(CAL_FILE)
+	for step in ft-bias encoders pivot-zero brake-curve show verify; do \
+		$(VENV)/bin/casterbrake calibrate $$step --yes --file $(CAL_FILE) --sim-truth-seed 1 || exit 1; \
+	done
+
 run: $(STAMP)
 	$(VENV)/bin/casterbrake sim --suite
+	@echo
+	@echo "commissioning the simulated robot (casterbrake calibrate, random true parameters):"
+	$(MAKE) --no-print-directory calibrate
 	@echo
 	@echo "the firmware's real 1 kHz loop for 10 s on the simulated robot (casterbrake run):"
 	$(VENV)/bin/casterbrake run --duration 10

@@ -316,7 +316,7 @@ class CalibrationSession:
         def last_forward():
             # the casters trail in line while the robot goes forward; any roll back at the
             # mark swings them, so the reference is the last forward sample
-            if self.motion_m_s > 0.1:
+            if self.motion_m_s > 0.2:
                 pivot_ref[:] = self.pivot_counts
         self._record_push(step, 60.0, 0.5 * distance_m, last_forward)
         wheel1 = list(self.wheel_counts)
@@ -325,10 +325,15 @@ class CalibrationSession:
         sums = [0.0] * self.n
         count = [0]
 
+        rev = self.io.encoders.pivot_counts_per_rev
+
         def sample():
-            if self.motion_m_s > 0.1:
+            if self.motion_m_s > 0.2:          # walking, not shuffling at the mark
                 for i in range(self.n):
-                    sums[i] += self.pivot_counts[i] - pivot_ref[i]
+                    # within one turn of the caster: one that swung right round while the
+                    # robot rolled back at the mark is back in line, not 360° off
+                    d = (self.pivot_counts[i] - pivot_ref[i] + rev / 2) % rev - rev / 2
+                    sums[i] += d
                 count[0] += 1
         self._record_push(step, 60.0, 0.3, sample)
         wheel2 = list(self.wheel_counts)

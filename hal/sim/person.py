@@ -158,6 +158,7 @@ class ScriptedPerson:
         self.speed_integral = 0.0
         self.heading_integral = 0.0
         self.heading_target: float | None = None
+        self._approach = False
         self._last_t = 0.0
 
     def wrench(self, t_s: float, speed_m_s: float, turn_rate_rad_s: float,
@@ -198,13 +199,22 @@ class ScriptedPerson:
         if phase.action == "walk" and phase.distance_m > 0.0:
             # walking to a mark: slowing down on the way, and back if past it
             remaining = phase.distance_m - math.copysign(self.walked_m, target)
-            limit = min(math.sqrt(2.0 * self.DECEL_M_S2 * abs(remaining)), 2.0 * abs(remaining))
+            limit = math.sqrt(2.0 * self.DECEL_M_S2 * abs(remaining))
+            # the last centimetres at a creep, not ever slower (the brakes' residual drag
+            # would stall a person who slowed to nothing), then a stop within 3 mm
+            limit = max(limit, 0.05) if abs(remaining) > 0.003 else 0.0
+            if limit < abs(target):
+                # slowing for the mark: a person lets go of the effort they were holding
+                # rather than winding it up (an integrator here overshoots and hunts)
+                self.speed_integral *= max(0.0, 1.0 - dt / 0.2)
+                self._approach = True
             target = math.copysign(min(abs(target), limit), target * remaining)
         effort = min(1.0, (t_s - self.phase_start_s) / self.RAMP_S)
         error = target - speed_m_s
         force = m.speed_gain_n_per_m_s * error + self.SPEED_KI * self.speed_integral
-        if abs(force) < m.max_force_n:
+        if abs(force) < m.max_force_n and not self._approach:
             self.speed_integral += error * dt
+        self._approach = False
         force = max(-m.max_force_n, min(m.max_force_n, force))
         h_err = self.heading_target - heading_rad
         h_err = math.atan2(math.sin(h_err), math.cos(h_err))
