@@ -151,6 +151,7 @@ def _sim_options(document, step: str, args) -> None:
         n = 2
         for key, values in random_truth(args.sim_truth_seed, n).items():
             sim.setdefault(key, {}).update(values)
+        sim.setdefault("seed", args.sim_truth_seed)          # and its own sensor noise
         rng = random.Random(args.sim_truth_seed + 1000)
         sim["start_pivot_deg"] = [rng.uniform(-90.0, 90.0) for _ in range(n)]
     else:
