@@ -286,10 +286,16 @@ class FirmwareConfig:
     source: str
     calibration: Any = None           # control.calibration_file.Calibration, or None
     calibration_file: str | None = None
+    lock_file: str | None = None      # see firmware_py/instance_lock.py
 
 
 FIRMWARE_TABLES = ("firmware", "loop", "realtime", "safety", "telemetry", "calibration")
 HARDWARE_BACKENDS = ("can", "sysfs")
+
+
+def default_lock(backend: str) -> str | None:
+    from .instance_lock import DEFAULT_HARDWARE_LOCK
+    return DEFAULT_HARDWARE_LOCK if backend in HARDWARE_BACKENDS else None
 
 
 def apply_calibration(scenario: ScenarioConfig, cal) -> ScenarioConfig:
@@ -353,6 +359,7 @@ def parse_firmware(document: dict[str, Any], source: str = "<table>") -> Firmwar
     root = Table(document, "")
     fw = root.table("firmware", {})
     base_name = fw.string("scenario", "path")
+    lock_file = fw.string("lock_file", "") or None
     fw.done()
     base = _scenario_text(base_name)
     merged = _merge(base, {k: v for k, v in document.items() if k not in FIRMWARE_TABLES})
@@ -407,7 +414,8 @@ def parse_firmware(document: dict[str, Any], source: str = "<table>") -> Firmwar
         root._used.add(key)
     return FirmwareConfig(scenario=scenario, loop=loop, realtime=realtime, safety=safety,
                           telemetry=telemetry, source=source, calibration=calibration,
-                          calibration_file=calibration_file)
+                          calibration_file=calibration_file,
+                          lock_file=lock_file or default_lock(scenario.backend))
 
 
 def load_firmware_config(name_or_path: str | None) -> FirmwareConfig:

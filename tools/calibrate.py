@@ -36,7 +36,7 @@ from firmware_py import calibration_store as store
 from firmware_py.calibration import CalibrationSession, SessionSettings
 from firmware_py.config import SHIPPED_CONFIGS, parse_firmware, read_document
 from hal.errors import ConfigurationError, HalError
-from hal.registry import create_io
+from tools.run import open_robot
 
 STEPS = ("ft-bias", "encoders", "pivot-zero", "brake-curve", "show", "verify")
 SIM_BACKENDS = ("sim", "can-sim")
@@ -206,7 +206,7 @@ def _verify(args, document, source, path) -> int:
     if sc.controller.law != "path":
         raise ConfigurationError("calibrate", "scenario.law", sc.controller.law,
                                  "verify follows the path law: use a path scenario config")
-    io = create_io(sc.backend, sc.params, sc.backend_options)
+    io = open_robot(config, "casterbrake calibrate verify")
     fw = Firmware(config, io)
     errors, truth = [], []
     world = io.truth
@@ -266,7 +266,7 @@ def run_step(args, operator=None) -> int:
                            else (ctrl.pivot_zero_counts or (0,) * n)),
         rate_hz=config.loop.rate_hz)
     operator = operator or TerminalOperator(args.yes or not sys.stdin.isatty())
-    io = create_io(sc.backend, params, sc.backend_options)
+    io = open_robot(config, f"casterbrake calibrate {args.step}")
     session = CalibrationSession(io, params, settings, operator)
     date = _now()
     try:

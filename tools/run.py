@@ -56,8 +56,25 @@ def build(args):
         config = dataclasses.replace(
             config, telemetry=dataclasses.replace(config.telemetry, folder=args.telemetry))
     sc = config.scenario
-    io = create_io(sc.backend, sc.params, sc.backend_options)
+    io = open_robot(config, "casterbrake run")
     return config, io
+
+
+def open_robot(config, who: str):
+    """The config's backend, after taking the robot's lock (if it has one): the lock is
+    released when the backend shuts down."""
+    from firmware_py.instance_lock import InstanceLock
+    sc = config.scenario
+    lock = InstanceLock(config.lock_file).acquire(who) if config.lock_file else None
+    try:
+        io = create_io(sc.backend, sc.params, sc.backend_options)
+    except BaseException:
+        if lock is not None:
+            lock.release()
+        raise
+    if lock is not None:
+        io.closers.append(lock.release)
+    return io
 
 
 def main(args) -> int:

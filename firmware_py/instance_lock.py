@@ -1,0 +1,75 @@
+"""One program at a time drives a robot's brakes: the firmware service and `casterbrake
+calibrate` both take an exclusive ``flock`` on the robot's lock file before they open its
+devices (the CAN bus would take setpoints from both, and the node would obey whichever came
+last). The lock goes with the process, so a crash cannot leave it held.
+
+The path is ``[firmware] lock_file``; by default ``/run/casterbrake/robot.lock`` on the
+hardware backends (the unit's ``RuntimeDirectory=casterbrake``) and none on the simulated
+ones, where every process has its own robot.
+"""
+
+from __future__ import annotations
+
+import errno
+import fcntl
+import os
+from pathlib import Path
+
+from hal.errors import ConfigurationError, HalError
+
+DEFAULT_HARDWARE_LOCK = "/run/casterbrake/robot.lock"
+
+
+class RobotBusy(HalError):
+    """Another process holds the robot."""
+
+
+class InstanceLock:
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._fd: int | None = None
+
+    def acquire(self, who: str) -> "InstanceLock":
+        writable = True
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+            except PermissionError:
+                # made by another user (root's calibrate, the service's dynamic user):
+                # flock needs only a read descriptor
+                fd = os.open(self.path, os.O_RDONLY | os.O_CLOEXEC)
+                writable = False
+        except OSError as exc:
+            raise ConfigurationError("lock", "firmware.lock_file", str(self.path),
+                                     f"cannot open it: {exc.strerror}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            holder = ""
+            try:
+                holder = os.pread(fd, 200, 0).decode(errors="replace").strip()
+            except OSError:
+                pass
+            os.close(fd)
+            if exc.errno in (errno.EWOULDBLOCK, errno.EACCES):
+                raise RobotBusy("robot", f"another program drives this robot"
+                                         f"{' (' + holder + ')' if holder else ''}: stop it "
+                                         "first (systemctl stop casterbrake)") from None
+            raise
+        if writable:                   # who holds it, for the next one's error message
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{who} pid {os.getpid()}\n".encode(), 0)
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> "InstanceLock":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
