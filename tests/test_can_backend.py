@@ -202,16 +202,21 @@ def test_bus_off_is_a_bus_error():
     io.shutdown()
 
 
-def test_full_transmit_queue_is_a_bus_error_and_the_loop_survives():
-    fw, io = _firmware()
+def _enobufs(io):
     _, client = io.truth.can
     real_send = client.bus.send
 
-    def enobufs(msg, timeout=None):
-        if fw.clock.now() >= 0.5:
-            raise can.CanOperationError("Failed to transmit: No buffer space available [Error Code 105]")
+    def send(msg, timeout=None):
+        if io.clock.now() >= 0.5:
+            raise can.CanOperationError("Failed to transmit: No buffer space available "
+                                         "[Error Code 105]")
         return real_send(msg, timeout)
-    client.bus.send = enobufs
+    client.bus.send = send
+
+
+def test_full_transmit_queue_is_a_bus_error_and_the_loop_survives():
+    fw, io = _firmware(patch=_enobufs)
+    _, client = io.truth.can
     fw.run(duration_s=1.0)
     assert "No buffer space" in fw.fault_reason
     assert isinstance(fw.controller.report.fault, BusError)
@@ -266,17 +271,6 @@ def test_unplugged_sensor_is_a_bus_error_and_the_safe_hold():
     assert "ft_sensor" in fw.fault_reason
     assert io.truth.amp_setpoint_a == [pytest.approx(fw.safe_current_a, abs=1e-4)] * 2
     io.shutdown()
-
-
-def _enobufs(io):
-    _, client = io.truth.can
-    real_send = client.bus.send
-
-    def send(msg, timeout=None):
-        if io.clock.now() >= 0.5:
-            raise can.CanOperationError("Failed to transmit: No buffer space available")
-        return real_send(msg, timeout)
-    client.bus.send = send
 
 
 @pytest.mark.parametrize("sim, patch, needle", [
