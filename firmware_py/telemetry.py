@@ -23,7 +23,7 @@ from typing import Sequence
 
 
 class TelemetryRing:
-    __slots__ = ("columns", "width", "capacity", "buffer", "head", "tail", "dropped")
+    __slots__ = ("columns", "width", "capacity", "buffer", "head", "tail", "dropped", "_bytes")
 
     def __init__(self, columns: Sequence[str], capacity: int) -> None:
         self.columns = list(columns)
@@ -33,6 +33,7 @@ class TelemetryRing:
         self.head = 0          # records committed by the loop
         self.tail = 0          # records taken by the writer
         self.dropped = 0       # records the loop could not store (ring full)
+        self._bytes = memoryview(self.buffer).cast("B")      # the writer's zero-copy view
 
     def slot(self) -> int:
         """Index of the first value of the next record, or −1 if the ring is full (the
@@ -44,6 +45,21 @@ class TelemetryRing:
 
     def commit(self) -> None:
         self.head += 1
+
+    def pending(self, limit: int) -> tuple[memoryview | None, int]:
+        """Writer side, zero-copy: a view of up to ``limit`` committed records (stopping at
+        the ring's end) and their count; :meth:`release` frees them once written. The loop
+        cannot overwrite them meanwhile: their slots stay taken until ``tail`` moves."""
+        count = min(self.head - self.tail, limit)
+        if count <= 0:
+            return None, 0
+        start = self.tail % self.capacity
+        count = min(count, self.capacity - start)
+        size = 8 * self.width
+        return self._bytes[start * size:(start + count) * size], count
+
+    def release(self, count: int) -> None:
+        self.tail += count
 
     def take(self, limit: int) -> bytes:
         """Copy out up to ``limit`` committed records (writer side) and free their slots."""
@@ -104,18 +120,23 @@ class TelemetryWriter:
                 pass
 
     def _drain(self) -> None:
+        ring = self.ring
         while True:
-            chunk = self.ring.take(256)      # small copies: the GIL is held briefly
-            if not chunk:
+            # straight from the ring's memory, no copy (the slots stay taken until release)
+            view, records = ring.pending(256)
+            if not records:
                 return
-            records = len(chunk) // (8 * self.ring.width)
             try:
                 if self._file is None:
                     self._file = self._opener(self.folder / "telemetry.f64")
-                self._file.write(chunk)
+                self._file.write(view)
                 self._file.flush()
                 self.written += records
+                view.release()
+                ring.release(records)
             except OSError as exc:          # disk full, drive gone: count, carry on
+                view.release()
+                ring.release(records)
                 self.errors += 1
                 self.lost_on_disk += records
                 self.last_error = f"{type(exc).__name__}: {exc}"

@@ -1,5 +1,8 @@
 """Steady state allocates nothing: 100 000 firmware cycles on the sim backend under
-tracemalloc, with telemetry on, show no growth and no numpy allocation."""
+tracemalloc, with telemetry on, show no growth and no numpy allocation.
+
+The telemetry writer writes straight from the ring's memory (it used to copy a ~14 KiB
+chunk per write, which a snapshot could catch in flight)."""
 
 from __future__ import annotations
 
