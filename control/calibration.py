@@ -115,8 +115,19 @@ class PivotZero:
 
 def heading_change_rad(travel_m: Sequence[float], caster_y_m: Sequence[float]) -> float:
     """Turn of the body from the caster wheels' travel (two casters, trailing, aligned):
-    each wheel rolls ≈ u − α̇·y_i, so Δα = (d_1 − d_0)/(y_0 − y_1)."""
+    each wheel rolls ≈ u − α̇·y_i, so Δα = (d_1 − d_0)/(y_0 − y_1). Casters side by side
+    at the same y cannot tell a turn (callers check the geometry first)."""
     return (travel_m[1] - travel_m[0]) / (caster_y_m[0] - caster_y_m[1])
+
+
+def check_geometry(caster_y_m: Sequence[float]) -> None:
+    """The procedures need two casters at different lateral positions."""
+    if len(caster_y_m) != 2:
+        raise CalibrationError("start", f"{len(caster_y_m)} casters: the procedures are "
+                                        "written for two")
+    if abs(caster_y_m[0] - caster_y_m[1]) < 1e-3:
+        raise CalibrationError("start", "the two casters are at the same lateral position: "
+                                        "the wheels cannot tell a turn")
 
 
 def pivot_zero(travel_m: Sequence[Sequence[float]], pivot_counts: Sequence[Sequence[int]],
@@ -132,6 +143,9 @@ def pivot_zero(travel_m: Sequence[Sequence[float]], pivot_counts: Sequence[Seque
     if len(travel_m) < 10 or len(travel_m) != len(pivot_counts):
         raise CalibrationError(step, f"{len(travel_m)} samples: the robot was not pushed")
     n = len(travel_m[0])
+    for k, (row, counts) in enumerate(zip(travel_m, pivot_counts)):
+        if len(row) != n or len(counts) != n or not all(math.isfinite(v) for v in row):
+            raise CalibrationError(step, f"sample {k} is malformed: {row} {counts}")
     final = travel_m[-1]
     for i in range(n):
         if final[i] < 0.0:
@@ -198,9 +212,11 @@ def check_encoders(straight_wheel_counts: Sequence[int], distance_m: float,
     problems = []
     n = len(straight_wheel_counts)
     directions, cprs, errors = [], [], []
-    revs = distance_m / (TWO_PI * wheel_radius_m)
-    if not distance_m > 0.0:
+    if not (distance_m > 0.0 and math.isfinite(distance_m)):
         raise CalibrationError("encoders", f"distance_m = {distance_m}: must be > 0")
+    if not wheel_radius_m > 0.0:
+        raise CalibrationError("encoders", f"wheel_radius_m = {wheel_radius_m}: must be > 0")
+    revs = distance_m / (TWO_PI * wheel_radius_m)
     for i, d in enumerate(straight_wheel_counts):
         direction = 1 if d > 0 else -1
         directions.append(direction)
@@ -218,6 +234,11 @@ def check_encoders(straight_wheel_counts: Sequence[int], distance_m: float,
             problems.append(f"wheel encoder {i}: {cpr:.0f} counts/rev measured, "
                             f"{wheel_counts_per_rev} configured ({err:+.1%}; check the wheel "
                             "radius, the encoder resolution or the distance)")
+    if (n == 2 and all(abs(e) > tolerance for e in errors)
+            and abs(errors[0] - errors[1]) < 0.01):
+        # both wheels agree with each other: more likely the distance than two encoders
+        problems.append(f"both wheels read {errors[0]:+.1%}: was the robot pushed exactly "
+                        f"{distance_m:.2f} m, from mark to mark?")
     # the turn, from the wheels with their measured directions applied
     travel = [directions[i] * turn_wheel_counts[i] / wheel_counts_per_rev * TWO_PI * wheel_radius_m
               for i in range(n)]
@@ -283,6 +304,10 @@ def fit_damping(speeds_m_s: Sequence[float], forces_n: Sequence[float],
     viscous part D (N·s/m) and the speed-independent drag S (N; the brakes' residual
     torques over r plus any rolling friction). Needs two speeds at least
     ``min_speed_span_m_s`` apart — at one speed the two cannot be told apart."""
+    if len(speeds_m_s) != len(forces_n) or not all(
+            math.isfinite(v) for v in list(speeds_m_s) + list(forces_n)):
+        raise CalibrationError("brake-curve", f"{len(speeds_m_s)} speeds, {len(forces_n)} "
+                                              "forces, all finite, are needed")
     if len(speeds_m_s) < 2 or max(speeds_m_s) - min(speeds_m_s) < min_speed_span_m_s:
         span = (max(speeds_m_s) - min(speeds_m_s)) if speeds_m_s else 0.0
         raise CalibrationError("brake-curve", f"the baseline speeds differ by {span:.2f} m/s "
@@ -334,11 +359,19 @@ def fit_brake_curve(points: Sequence[tuple[float, bool, float]], brake: int,
     curve there is their mean. The ends have one branch each (the top is only reached
     rising, 0 A only left falling, the rising 0 A point still inside the band), so they
     are corrected by ±h/2. A straight line through the curve below the saturation plateau
-    (levels within 3 % of ``max_torque_nm``, or where the rise per step drops under 85 % of
+    (levels within 3 % of ``max_torque_nm``, or where the rise per step drops under 60 % of
     the typical step) gives the gain and, extrapolated to 0 A, the residual torque. The
     table keeps the measured curve, made monotone, for the controller's current ↔ torque
     map."""
     step = "brake-curve"
+    for c, _, t in points:
+        if not (math.isfinite(c) and math.isfinite(t)):
+            raise CalibrationError(step, f"brake {brake}: a non-finite measurement ({c} A, "
+                                         f"{t} N·m)")
+        if t < -0.05:
+            raise CalibrationError(step, f"brake {brake}: {t:.3f} N·m measured at {c:.2f} A, "
+                                         "below zero: the push was not steady or the F/T "
+                                         "bias is off (run ft-bias first)")
     rising = {round(c, 6): t for c, up, t in points if up}
     falling = {round(c, 6): t for c, up, t in points if not up}
     levels = sorted(set(rising) | set(falling))
@@ -372,7 +405,7 @@ def fit_brake_curve(points: Sequence[tuple[float, bool, float]], brake: int,
     steps = [curve[k] - curve[k - 1] for k in range(1, len(curve))]
     typical = median(steps) if steps else 0.0
     for k, t in enumerate(curve):
-        if t >= 0.97 * max_torque_nm or (k >= 1 and steps[k - 1] < 0.85 * typical):
+        if t >= 0.97 * max_torque_nm or (k >= 1 and steps[k - 1] < 0.6 * typical):
             end = k
             break
     saturated = xs_all[end] if end < len(xs_all) else None
@@ -390,7 +423,7 @@ def fit_brake_curve(points: Sequence[tuple[float, bool, float]], brake: int,
     if residual < 0.0:
         residual = 0.0
     # the table: residual at 0 A, then the measured curve, monotone and strictly increasing
-    table = _isotonic([residual] + curve)
+    table = [max(t, 0.0) for t in _isotonic([residual] + curve)]
     currents = [0.0] + xs_all
     out_c, out_t = [currents[0]], [table[0]]
     for c, t in zip(currents[1:], table[1:]):

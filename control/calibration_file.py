@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -30,6 +31,9 @@ from .errors import ParameterError
 
 VERSION = 2
 INTEGRITY_HEADER = "[integrity]\n"
+# the whole tail after the checksummed body: nothing else may follow it (a table added after
+# the checksum would be parsed but not covered)
+_TAIL = re.compile(r'\[integrity\]\nchecksum = "sha256:[0-9a-f]{64}"\n?\Z')
 
 
 @dataclass(frozen=True)
@@ -82,7 +86,12 @@ def _split(text: str) -> tuple[str, str]:
     if k < 0:
         raise ParameterError("calibration.integrity", None,
                              "missing: the file is truncated or not a calibration file")
-    return text[:k + 1], text[k + 1:]
+    body, tail = text[:k + 1], text[k + 1:]
+    if not _TAIL.match(tail):
+        raise ParameterError("calibration.integrity", tail[:80],
+                             "must be the file's last table, holding only the checksum: "
+                             "anything after it is not covered (edited or damaged)")
+    return body, tail
 
 
 # --------------------------------------------------------------------------- migrations
@@ -91,6 +100,9 @@ def _split(text: str) -> tuple[str, str]:
 def _v1_to_v2(doc: dict[str, Any]) -> dict[str, Any]:
     """Version 1 (draft): ``[calibration] robot, date``; ``[ft] bias``; ``[pivots]
     zero_counts``; one ``[brake_curve] current_a, torque_nm`` for every brake."""
+    for key in ("calibration", "ft", "pivots", "brake_curve"):
+        if key in doc and not isinstance(doc[key], dict):
+            raise ParameterError(key, doc[key], "must be a table (version 1 file)")
     head = doc.get("calibration", {})
     date = head.get("date", "")
     zero = doc.get("pivots", {}).get("zero_counts")
@@ -150,6 +162,27 @@ def _numbers(section: str, key: str, value: Any, length: int | None = None,
     return tuple(int(v) if integer else float(v) for v in value)
 
 
+def _maybe_numbers(section: str, key: str, value: Any) -> tuple[float, ...]:
+    """Measured values where a missing point is ``nan``."""
+    if (not isinstance(value, list)
+            or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value)):
+        raise ParameterError(f"{section}.{key}", value, "must be a list of numbers (nan: none)")
+    return tuple(float(v) for v in value)
+
+
+def _section(doc: dict[str, Any], key: str) -> dict[str, Any]:
+    value = doc[key]
+    if not isinstance(value, dict):
+        raise ParameterError(key, value, "must be a table")
+    return value
+
+
+def _date(section: str, value: Any) -> str:
+    if not isinstance(value, str):
+        raise ParameterError(f"{section}.date", value, "must be a date string")
+    return value
+
+
 def _number(section: str, key: str, value: Any, low: float | None = None) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise ParameterError(f"{section}.{key}", value, "must be a finite number")
@@ -176,46 +209,58 @@ def from_document(doc: dict[str, Any]) -> Calibration:
                created=_string("calibration", "created", head.get("created")),
                updated=_string("calibration", "updated", head.get("updated")),
                migrated_from=original if original != VERSION else None)
+    known = {"calibration", "ft_bias", "pivot_zero", "encoders", "brake"}
+    for key in doc:
+        if key not in known:
+            raise ParameterError(key, doc[key], f"unknown table (known: {', '.join(sorted(known))})")
     if "ft_bias" in doc:
-        s = doc["ft_bias"]
+        s = _section(doc, "ft_bias")
         cal["ft_bias"] = _numbers("ft_bias", "values", s.get("values"), 6)
-        cal["ft_bias_std"] = _numbers("ft_bias", "std", s.get("std", []), None)
-        cal["ft_bias_date"] = s.get("date", "")
+        std = _numbers("ft_bias", "std", s.get("std", []), None)
+        if len(std) not in (0, 6):
+            raise ParameterError("ft_bias.std", list(std), "must be 6 numbers (or none)")
+        cal["ft_bias_std"] = std
+        cal["ft_bias_date"] = _date("ft_bias", s.get("date", ""))
     if "pivot_zero" in doc:
-        s = doc["pivot_zero"]
+        s = _section(doc, "pivot_zero")
         cal["pivot_zero_counts"] = _numbers("pivot_zero", "counts", s.get("counts"), n, True)
         cal["pivot_zero_spread_deg"] = _numbers("pivot_zero", "spread_deg",
                                                 s.get("spread_deg", []), None)
-        cal["pivot_zero_date"] = s.get("date", "")
+        cal["pivot_zero_date"] = _date("pivot_zero", s.get("date", ""))
     if "encoders" in doc:
-        s = doc["encoders"]
+        s = _section(doc, "encoders")
         if not isinstance(s.get("passed"), bool):
             raise ParameterError("encoders.passed", s.get("passed"), "must be true or false")
-        cal["encoders"] = {
-            "date": s.get("date", ""), "passed": s["passed"],
-            "wheel_direction": _numbers("encoders", "wheel_direction",
-                                        s.get("wheel_direction"), n, True),
-            "wheel_counts_per_rev": _numbers("encoders", "wheel_counts_per_rev",
-                                             s.get("wheel_counts_per_rev"), n),
-            "pivot_direction": _numbers("encoders", "pivot_direction",
-                                        s.get("pivot_direction"), n, True)}
+        enc = {"date": _date("encoders", s.get("date", "")), "passed": s["passed"]}
+        for key in ("wheel_direction", "pivot_direction"):
+            enc[key] = _numbers("encoders", key, s.get(key), n, True)
+            if any(v not in (-1, 0, 1) for v in enc[key]):
+                raise ParameterError(f"encoders.{key}", list(enc[key]),
+                                     "must be 1, -1 (backwards) or 0 (unchecked) each")
+        enc["wheel_counts_per_rev"] = _numbers("encoders", "wheel_counts_per_rev",
+                                               s.get("wheel_counts_per_rev"), n)
+        if any(v < 0 for v in enc["wheel_counts_per_rev"]):
+            raise ParameterError("encoders.wheel_counts_per_rev",
+                                 list(enc["wheel_counts_per_rev"]), "must be ≥ 0")
+        cal["encoders"] = enc
     if "brake" in doc:
         entries = doc["brake"]
-        if not isinstance(entries, list) or len(entries) != n:
+        if (not isinstance(entries, list) or len(entries) != n
+                or not all(isinstance(e, dict) for e in entries)):
             raise ParameterError("brake", entries, f"must be {n} [[brake]] tables, one per brake")
         brakes = []
         for k, s in enumerate(entries):
             name = f"brake[{k}]"
             b = BrakeCalibration(
-                date=s.get("date", ""),
+                date=_date(name, s.get("date", "")),
                 residual_torque_nm=_number(name, "residual_torque_nm",
                                            s.get("residual_torque_nm"), 0.0),
                 gain_nm_per_a=_number(name, "gain_nm_per_a", s.get("gain_nm_per_a"), 0.0),
                 hysteresis_nm=_number(name, "hysteresis_nm", s.get("hysteresis_nm"), 0.0),
                 current_a=_numbers(name, "current_a", s.get("current_a")),
                 torque_nm=_numbers(name, "torque_nm", s.get("torque_nm")),
-                rising_nm=tuple(float(v) for v in s.get("rising_nm", [])),
-                falling_nm=tuple(float(v) for v in s.get("falling_nm", [])))
+                rising_nm=_maybe_numbers(name, "rising_nm", s.get("rising_nm", [])),
+                falling_nm=_maybe_numbers(name, "falling_nm", s.get("falling_nm", [])))
             try:
                 b.curve()
             except ParameterError as exc:

@@ -22,7 +22,8 @@ from typing import Callable, Protocol
 from control import RobotParameters
 from control.calibration import (BrakeFit, CalibrationError, EncoderCheck, FtBias, PivotZero,
                                  brake_torques, check_encoders, fit_brake_curve, fit_damping,
-                                 ft_bias, heading_change_rad, pivot_zero, wrench_about_wheel)
+                                 check_geometry, ft_bias, heading_change_rad, pivot_zero,
+                                 wrench_about_wheel)
 from hal.errors import HalError
 from hal.interfaces import RobotIO
 
@@ -79,8 +80,8 @@ class BrakeCurveResult:
 class CalibrationSession:
     def __init__(self, io: RobotIO, params: RobotParameters, settings: SessionSettings,
                  operator: Operator | None = None) -> None:
-        if params.caster_count != 2:
-            raise ValueError("the calibration procedures are written for two casters")
+        wx, wy = params.rigid_wheel_m
+        check_geometry([cy - wy for _, cy in params.caster_pivots_m])
         self.io = io
         self.params = params
         self.settings = settings

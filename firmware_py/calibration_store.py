@@ -49,6 +49,20 @@ def check_robot(cal: Calibration, robot_id: str, caster_count: int, path: str | 
                                  f"{caster_count}")
 
 
+def check_writable(path: str | Path) -> None:
+    """Before a step makes the person work: can the file be written where it is asked?"""
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigurationError("calibration", "file", str(path),
+                                 f"cannot create its folder: {exc.strerror}") from None
+    target = path if path.exists() else path.parent
+    if not os.access(target, os.W_OK) or (path.exists() and not os.access(path.parent, os.W_OK)):
+        raise ConfigurationError("calibration", "file", str(path),
+                                 "not writable here (the file or its folder)")
+
+
 def save(path: str | Path, cal: Calibration) -> None:
     path = Path(path)
     text = format_calibration(cal)

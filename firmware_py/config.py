@@ -318,6 +318,17 @@ def brake_curves(config: "FirmwareConfig"):
     return [b.curve() for b in cal.brakes]
 
 
+def calibration_path(file: str, base_dir: Path | None) -> Path:
+    """``[calibration] file``: relative to the config file's folder (the current folder for
+    the shipped configs). The firmware and `casterbrake calibrate` both resolve it here."""
+    path = Path(file)
+    return base_dir / path if base_dir is not None and not path.is_absolute() else path
+
+
+def config_dir(source: str) -> Path | None:
+    return Path(source).parent if source and not source.startswith(("shipped:", "<")) else None
+
+
 def _calibration(root: Table, scenario: ScenarioConfig, base_dir: Path | None):
     """``[calibration] file`` and ``required`` (default: on the hardware backends). A named
     file must exist, be intact and be this robot's; a required one must have every section
@@ -333,9 +344,7 @@ def _calibration(root: Table, scenario: ScenarioConfig, base_dir: Path | None):
                                      f"missing: backend {scenario.backend!r} needs the robot's "
                                      "calibration (`casterbrake calibrate ...` writes it)")
         return None, None
-    path = Path(file)
-    if base_dir is not None and not path.is_absolute() and not path.exists():
-        path = base_dir / path
+    path = calibration_path(file, base_dir)
     cal = load(path)
     check_robot(cal, scenario.params.name, scenario.params.caster_count, path)
     if cal.encoders is not None and not cal.encoders["passed"]:
@@ -406,8 +415,7 @@ def parse_firmware(document: dict[str, Any], source: str = "<table>") -> Firmwar
         capacity=tt.integer("capacity", dt.capacity, low=16),
     )
     tt.done()
-    base_dir = Path(source).parent if source and not source.startswith(("shipped:", "<")) else None
-    calibration, calibration_file = _calibration(root, scenario, base_dir)
+    calibration, calibration_file = _calibration(root, scenario, config_dir(source))
     if calibration is not None:
         scenario = apply_calibration(scenario, calibration)
     for key in document:

@@ -25,6 +25,8 @@ a non-real-time thread (or :meth:`drain_events`) turns into log lines.
 
 from __future__ import annotations
 
+import dataclasses
+
 import enum
 import logging
 import math
@@ -74,8 +76,15 @@ class Firmware:
         self.config = config
         self.io = io
         self.clock = io.clock
-        self.controller = controller or Controller(sc.params, io, sc.controller,
-                                                   brake_curves(config))
+        curves = brake_curves(config)
+        params = sc.params
+        if curves:
+            # the allocation's brake box from the measured brakes: the largest residual
+            # torque (no brake can go below its own) and the smallest top torque
+            params = dataclasses.replace(
+                params, brake_residual_torque_nm=max(c.residual_torque_nm for c in curves),
+                brake_max_torque_nm=min(c.max_torque_nm for c in curves))
+        self.controller = controller or Controller(params, io, sc.controller, curves)
         self.controller.hold_on_fault = False          # we ramp to the hold ourselves
         n = sc.params.caster_count
         self.n = n
@@ -138,6 +147,12 @@ class Firmware:
             io.activate()
             if not all(c.torque_nm for c in self.controller.curves):
                 raise HalError("brakes", "no brake calibration")
+            top = io.brakes.limits.max_current_a
+            for i, c in enumerate(self.controller.curves):
+                if c.max_current_a > top * 1.001:
+                    raise HalError("brakes", f"brake {i}'s calibration table goes to "
+                                             f"{c.max_current_a:.3f} A, the amplifiers stop at "
+                                             f"{top:.3f} A: calibrate with this configuration")
             deadline = self.clock.now() + self.config.safety.selftest_s
             first = None
             while True:

@@ -23,7 +23,8 @@ NOMINAL_GAIN = (P.brake_max_torque_nm - P.brake_residual_torque_nm) / P.brake_ra
 
 def _args(step, path, **kw):
     base = dict(step=step, config=None, backend=None, file=str(path), yes=True, replace=False,
-                distance=1.0, levels=6, duration=6.0, sim_truth_seed=None, realtime=False)
+                distance=1.0, levels=6, duration=6.0, max_rms=0.05, sim_truth_seed=None,
+                realtime=False)
     base.update(kw)
     return argparse.Namespace(**base)
 
@@ -60,14 +61,16 @@ def test_commissioning_recovers_the_randomised_truth(tmp_path, seed, capsys):
     assert "checksum OK" in capsys.readouterr().out
 
 
-def _good_file(tmp_path):
+def _good_file(tmp_path, **kw):
+    """A file with what brake-curve needs first (F/T bias, pivot zeros)."""
     path = tmp_path / "cal.toml"
-    assert calibrate.run_step(_args("ft-bias", path, sim_truth_seed=3)) == 0
+    for step in ("ft-bias", "pivot-zero"):
+        assert calibrate.run_step(_args(step, path, **kw)) == 0
     return path, path.read_bytes()
 
 
 def test_touching_the_handle_during_bias_changes_nothing(tmp_path, monkeypatch, capsys):
-    path, before = _good_file(tmp_path)
+    path, before = _good_file(tmp_path, sim_truth_seed=3)
     monkeypatch.setitem(calibrate.SIM_PEOPLE, "ft-bias",
                         [{"until_s": 1.2, "action": "off"}, {"until_s": 60.0, "action": "touch"}])
     assert calibrate.run_step(_args("ft-bias", path, sim_truth_seed=3)) == 1
@@ -77,7 +80,7 @@ def test_touching_the_handle_during_bias_changes_nothing(tmp_path, monkeypatch, 
 
 
 def test_a_person_who_stops_pushing_changes_nothing(tmp_path, monkeypatch, capsys):
-    path, before = _good_file(tmp_path)
+    path, before = _good_file(tmp_path, sim_truth_seed=3)
     people = list(calibrate.SIM_PEOPLE["brake-curve"][:-1]) + [
         {"until_s": 14.0, "action": "walk", "speed_m_s": 0.4},
         {"until_s": 120.0, "action": "off"}]
@@ -89,9 +92,9 @@ def test_a_person_who_stops_pushing_changes_nothing(tmp_path, monkeypatch, capsy
 
 
 def test_a_brake_that_does_not_respond_changes_nothing(tmp_path, capsys):
-    path, before = _good_file(tmp_path)
     config = tmp_path / "robot.toml"
     config.write_text('[firmware]\nscenario = "path"\n[sim.brakes]\ngain_scale = [1.0, 0.0]\n')
+    path, before = _good_file(tmp_path, config=str(config))
     assert calibrate.run_step(_args("brake-curve", path, config=str(config))) == 1
     out = capsys.readouterr().out
     assert "brake 1 does not respond" in out and "not changed" in out
@@ -99,7 +102,7 @@ def test_a_brake_that_does_not_respond_changes_nothing(tmp_path, capsys):
 
 
 def test_a_crooked_push_is_refused(tmp_path, monkeypatch, capsys):
-    path, before = _good_file(tmp_path)
+    path, before = _good_file(tmp_path, sim_truth_seed=3)
     monkeypatch.setitem(calibrate.SIM_PEOPLE, "pivot-zero", [
         {"until_s": 1.0, "action": "off"},
         {"until_s": 8.0, "action": "walk", "speed_m_s": 0.5, "distance_m": 1.2,
@@ -162,7 +165,7 @@ def test_the_firmware_refuses_missing_corrupt_or_mismatched_calibration(tmp_path
 
 
 def test_the_controller_uses_each_brakes_own_curve(tmp_path):
-    path = tmp_path / "cal.toml"
+    path, _ = _good_file(tmp_path, sim_truth_seed=6)
     assert calibrate.run_step(_args("brake-curve", path, sim_truth_seed=6)) == 0
     config = parse_firmware(_firmware_doc(path))
     from firmware_py.firmware import Firmware
@@ -174,8 +177,17 @@ def test_the_controller_uses_each_brakes_own_curve(tmp_path):
     for curve, brake in zip(fw.controller.curves, cal.brakes):
         assert curve.torque_nm == brake.torque_nm
         # the current for 1 N·m differs between the two brakes as their gains do
+    # each brake's current for 1 N·m is its own true one (gain ×0.85–1.15 apart)
+    truth = calibrate.random_truth(6, 2)["brakes"]
+    for b, curve in enumerate(fw.controller.curves):
+        true_current = (1.0 - truth["residual_torque_nm"][b]) / (
+            NOMINAL_GAIN * truth["gain_scale"][b])
+        assert curve.current_from_torque(1.0) == pytest.approx(true_current, rel=0.02)
     c0, c1 = (c.current_from_torque(1.0) for c in fw.controller.curves)
-    assert not math.isclose(c0, c1, rel_tol=1e-3)
+    assert not math.isclose(c0, c1, rel_tol=0.02)
+    # the allocation's brake box comes from the measured brakes
+    assert fw.controller.params.brake_residual_torque_nm == max(
+        b.residual_torque_nm for b in cal.brakes)
     io.shutdown()
 
 
@@ -193,12 +205,23 @@ def test_encoders_step_finds_a_miswired_encoder(tmp_path, capsys, sim, needles):
     for needle in needles:
         assert needle in out
     assert rc == (1 if needles else 0)
-    enc = store.load(path).encoders                   # the result is recorded either way
-    assert enc["passed"] is not bool(needles)
-    assert all(abs(c / 10000 - 1) < 0.01 for c in enc["wheel_counts_per_rev"])
-    if needles:                                       # and the firmware will not run on it
-        with pytest.raises(ConfigurationError, match="last encoder check .* failed"):
-            parse_firmware(_firmware_doc(path))
+    if needles:                                       # a failed check changes nothing
+        assert "not changed" in out and not path.exists()
+    else:
+        enc = store.load(path).encoders
+        assert enc["passed"] and all(abs(c / 10000 - 1) < 0.01
+                                     for c in enc["wheel_counts_per_rev"])
+
+
+def test_the_firmware_refuses_a_recorded_failed_encoder_check(tmp_path):
+    """(A file written elsewhere, or by hand and re-signed, that records a failed check.)"""
+    path = tmp_path / "cal.toml"
+    assert calibrate.run_step(_args("encoders", path)) == 0
+    cal = store.load(path)
+    import dataclasses
+    store.save(path, dataclasses.replace(cal, encoders={**cal.encoders, "passed": False}))
+    with pytest.raises(ConfigurationError, match="last encoder check .* failed"):
+        parse_firmware(_firmware_doc(path))
 
 
 def test_interactive_mode_prompts_and_draws_progress_on_a_terminal(tmp_path):
@@ -245,3 +268,89 @@ def test_interactive_mode_prompts_and_draws_progress_on_a_terminal(tmp_path):
     assert "==> Take your hands off the handle" in text
     assert "[" in text and "#" in text and "%" in text          # the progress bar
     assert "written" in text
+
+
+# ------------------------------------------------------------------ review findings
+
+
+def test_calibrate_runs_on_a_hardware_config_without_a_calibration_yet(tmp_path, capsys):
+    """The hardware backends require a calibration to *run*; the tool that makes one must
+    get as far as opening the devices (here: there is no CAN interface)."""
+    config = tmp_path / "robot.toml"
+    config.write_text('[firmware]\nscenario = "path"\nlock_file = "%s"\n[scenario]\n'
+                      'backend = "can"\n[calibration]\nfile = "cal.toml"\n' % (tmp_path / "l"))
+    assert cli_main(["calibrate", "ft-bias", "--yes", "--config", str(config)]) == 2
+    err = capsys.readouterr().err
+    assert "cannot open CAN" in err and "calibration.file" not in err
+
+
+def test_a_bad_encoders_run_keeps_the_good_file(tmp_path, monkeypatch, capsys):
+    path = tmp_path / "cal.toml"
+    assert calibrate.run_step(_args("encoders", path)) == 0
+    before = path.read_bytes()
+    people = [{"until_s": 1.0, "action": "off"},
+              {"until_s": 7.0, "action": "walk", "speed_m_s": 0.5, "distance_m": 0.6},
+              {"until_s": 8.0, "action": "hold"},
+              {"until_s": 16.0, "action": "walk", "speed_m_s": 0.4, "heading_deg": 90.0,
+               "distance_m": 1.5}, {"until_s": 120.0, "action": "hold"}]
+    monkeypatch.setitem(calibrate.SIM_PEOPLE, "encoders", people)   # stopped at 0.6 of 1.0 m
+    assert calibrate.run_step(_args("encoders", path)) == 1
+    out = capsys.readouterr().out
+    assert "both wheels read -39.7%" in out and "was the robot pushed exactly 1.00 m" in out
+    assert path.read_bytes() == before
+
+
+def test_brake_curve_needs_bias_and_pivot_zero_first(tmp_path, capsys):
+    path = tmp_path / "cal.toml"
+    assert cli_main(["calibrate", "brake-curve", "--yes", "--file", str(path)]) == 2
+    assert "run ft-bias and pivot-zero first" in capsys.readouterr().err
+    assert calibrate.run_step(_args("ft-bias", path)) == 0
+    assert cli_main(["calibrate", "brake-curve", "--yes", "--file", str(path)]) == 2
+    assert "run pivot-zero first" in capsys.readouterr().err
+
+
+def test_an_unusable_fit_is_not_written(tmp_path, monkeypatch, capsys):
+    import dataclasses
+
+    import firmware_py.calibration as session_module
+    path, before = _good_file(tmp_path, sim_truth_seed=3)
+    real = session_module.fit_brake_curve
+
+    def broken(*a, **kw):
+        return dataclasses.replace(real(*a, **kw), residual_torque_nm=float("nan"))
+    monkeypatch.setattr(session_module, "fit_brake_curve", broken)
+    assert calibrate.run_step(_args("brake-curve", path, sim_truth_seed=3)) == 1
+    out = capsys.readouterr().out
+    assert "result is not usable" in out and "residual_torque_nm" in out
+    assert path.read_bytes() == before
+
+
+def test_a_relative_calibration_file_is_next_to_the_config(tmp_path, monkeypatch):
+    folder = tmp_path / "etc"
+    folder.mkdir()
+    config = folder / "robot.toml"
+    config.write_text('[firmware]\nscenario = "path"\n[calibration]\nfile = "cal.toml"\n')
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    assert calibrate.run_step(_args("ft-bias", None, file=None, config=str(config))) == 0
+    assert (folder / "cal.toml").exists() and not (elsewhere / "cal.toml").exists()
+    from firmware_py.config import load_firmware_config
+    assert load_firmware_config(str(config)).calibration_file == str(folder / "cal.toml")
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["verify", "--duration", "nan"], "--duration = nan: must be > 0 s"),
+    (["encoders", "--distance", "-1"], "--distance = -1.0: must be > 0 m"),
+    (["ft-bias", "--file", "/proc/no/cal.toml"], "cannot create its folder"),
+])
+def test_bad_arguments_name_the_field(argv, needle, capsys):
+    assert cli_main(["calibrate", *argv, "--yes"]) == 2
+    assert needle in capsys.readouterr().err
+
+
+def test_a_bad_calibration_table_in_the_config_names_the_field(tmp_path, capsys):
+    config = tmp_path / "robot.toml"
+    config.write_text('[firmware]\nscenario = "path"\n[calibration]\nfile = 5\n')
+    assert cli_main(["calibrate", "ft-bias", "--yes", "--config", str(config)]) == 2
+    assert "calibration.file = 5: must be a string" in capsys.readouterr().err

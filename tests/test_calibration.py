@@ -52,29 +52,36 @@ def test_ft_bias_on_recorded_data():
         assert abs(got - true) < 0.05                     # 200 recorded samples at 0.1 N noise
 
 
-@given(st.lists(st.floats(-50, 50), min_size=3, max_size=3),
-       st.lists(st.floats(-5, 5), min_size=3, max_size=3),
-       st.floats(-math.pi, math.pi))
-def test_wrench_about_wheel_is_the_controllers_transform(force, torque, yaw):
-    """The calibration reads the push exactly as the controller does each cycle."""
-    import types
+def test_wrench_about_wheel_is_the_controllers_transform():
+    """The calibration reads the push exactly as the controller does each cycle: the
+    controller runs on the simulated robot with a biased, yawed sensor, and its reported
+    push equals the pure function on the sample it read."""
+    import dataclasses
 
     from firmware_py.config import ControllerConfig
     from firmware_py.controller import Controller
-    bias = (0.3, -0.2, 0.0, 0.0, 0.0, 0.01)
-    fx, fy, m = wrench_about_wheel(force, torque, bias, yaw, (-0.3, 0.05), P.rigid_wheel_m)
-    assert fx == pytest.approx(math.cos(yaw) * (force[0] - 0.3) - math.sin(yaw) * (force[1] + 0.2))
-    # the controller's own lines, run on the same numbers
-    ctl = Controller.__new__(Controller)
-    ctl._ft_cos, ctl._ft_sin, ctl._ft_bias = math.cos(yaw), math.sin(yaw), list(bias)
-    ctl._handle_x, ctl._handle_y = -0.3, 0.05
-    ctl._wx, ctl._wy = P.rigid_wheel_m
-    fs0, fs1, mz = force[0] - bias[0], force[1] - bias[1], torque[2] - bias[5]
-    cfx = ctl._ft_cos * fs0 - ctl._ft_sin * fs1
-    cfy = ctl._ft_sin * fs0 + ctl._ft_cos * fs1
-    cm = (ctl._handle_x - ctl._wx) * cfy - (ctl._handle_y - ctl._wy) * cfx + mz
-    assert (fx, fy, m) == pytest.approx((cfx, cfy, cm), abs=1e-9)
-    assert types and ControllerConfig        # (imports used)
+    from hal.registry import create_io
+    bias = (0.3, -0.2, 0.1, 0.0, 0.0, 0.01)
+    yaw = math.radians(25.0)
+    io = create_io("sim", P, {"ft": {"bias": list(bias), "mount_yaw_deg": 25.0},
+                              "handle_m": [-0.3, 0.05]})
+    io.configure()
+    io.activate()
+    config = dataclasses.replace(ControllerConfig(), handle_m=(-0.3, 0.05), ft_bias=bias,
+                                 ft_mount_yaw_rad=yaw)
+    ctl = Controller(P, io, config)
+    seen = 0
+    for k in range(1, 1500):
+        io.clock.sleep_until(k * 0.001)
+        rep = ctl.step()
+        s = io.ft_sensor.sample
+        fx, _, m = wrench_about_wheel(s.force_n, s.torque_nm, bias, yaw, (-0.3, 0.05),
+                                      P.rigid_wheel_m)
+        if rep.human_force_n != 0.0:
+            seen += 1
+            assert (rep.human_force_n, rep.human_moment_nm) == pytest.approx((fx, m), abs=1e-12)
+    assert seen > 1000
+    io.shutdown()
 
 
 # --------------------------------------------------------------------------- pivots
@@ -267,6 +274,42 @@ def test_a_damaged_file_is_refused_naming_the_field(damage, field):
     with pytest.raises(ParameterError) as info:
         parse_calibration(damage(format_calibration(_calibration())))
     assert info.value.field == field
+
+
+def test_nothing_may_follow_the_checksum():
+    """A table appended after [integrity] would be parsed but not covered by the checksum."""
+    text = format_calibration(_calibration())
+    appended = text + "\n[[brake]]\ncurrent_a = [0.0, 0.001]\ntorque_nm = [0.0, 2.0]\n"
+    with pytest.raises(ParameterError) as info:
+        parse_calibration(appended)
+    assert info.value.field == "calibration.integrity"
+    with pytest.raises(ParameterError):
+        parse_calibration(text.replace('checksum = "', 'extra = 1\nchecksum = "'))
+
+
+@pytest.mark.parametrize("old, new, field", [
+    ("rising_nm = [0.98, nan]", 'rising_nm = ["abc"]', "brake[0].rising_nm"),
+    ("rising_nm = [0.98, nan]", "rising_nm = 3", "brake[0].rising_nm"),
+    ("wheel_direction = [1, 1]", "wheel_direction = [7, 0]", "encoders.wheel_direction"),
+    ('[ft_bias]\ndate = "2026-12-13"', "[ft_bias]\ndate = 5", "ft_bias.date"),
+])
+def test_wrong_types_name_the_field(old, new, field):
+    text = format_calibration(_calibration())
+    assert old in text
+    with pytest.raises(ParameterError) as info:
+        parse_calibration(_resign(text.replace(old, new, 1)))
+    assert info.value.field == field
+
+
+def test_a_section_that_is_not_a_table_is_named():
+    text = format_calibration(_calibration(encoders=None))
+    with pytest.raises(ParameterError) as info:                 # (top-level keys come first)
+        parse_calibration(_resign("encoders = 3\n" + text))
+    assert info.value.field == "encoders"
+    v1 = "ft = 3\n" + V1.replace("[ft]\nbias = [0.5, 0.0, 0.0, 0.0, 0.0, 0.01]\n", "")
+    with pytest.raises(ParameterError) as info:
+        parse_calibration(_resign(v1 + "\n[integrity]\nchecksum = \"x\"\n"))
+    assert info.value.field == "ft"
 
 
 def _resign(text: str) -> str:

@@ -26,9 +26,11 @@ def test_a_second_holder_is_refused_naming_the_first(tmp_path):
 def test_the_lock_dies_with_its_process(tmp_path):
     path = tmp_path / "robot.lock"
     code = (f"from firmware_py.instance_lock import InstanceLock; "
-            f"InstanceLock({str(path)!r}).acquire('crashing'); import os; os._exit(1)")
-    subprocess.run([sys.executable, "-c", code], check=False,
-                   cwd=os.path.dirname(os.path.dirname(__file__)))
+            f"InstanceLock({str(path)!r}).acquire('crashing'); import os; os._exit(3)")
+    done = subprocess.run([sys.executable, "-c", code], check=False,
+                          cwd=os.path.dirname(os.path.dirname(__file__)))
+    assert done.returncode == 3                   # it took the lock, then died holding it
+    assert "crashing pid" in path.read_text()
     InstanceLock(path).acquire("after the crash").release()
 
 

@@ -31,11 +31,14 @@ import sys
 from pathlib import Path
 
 from control.calibration import CalibrationError
-from control.calibration_file import BrakeCalibration
+from control import ParameterError
+from control.calibration_file import BrakeCalibration, format_calibration, parse_calibration
 from firmware_py import calibration_store as store
 from firmware_py.calibration import CalibrationSession, SessionSettings
-from firmware_py.config import SHIPPED_CONFIGS, parse_firmware, read_document
+from firmware_py.config import (SHIPPED_CONFIGS, calibration_path, config_dir, parse_firmware,
+                                read_document)
 from hal.errors import ConfigurationError, HalError
+from hal.tables import Table
 from tools.run import open_robot
 
 STEPS = ("ft-bias", "encoders", "pivot-zero", "brake-curve", "show", "verify")
@@ -124,6 +127,8 @@ def add_arguments(p) -> None:
     p.add_argument("--levels", type=int, default=6,
                    help="brake-curve: current levels from 0 A to the maximum (≥ 4)")
     p.add_argument("--duration", type=float, default=10.0, help="verify: run length (s)")
+    p.add_argument("--max-rms", type=float, default=0.05,
+                   help="verify: the lateral RMS error (m, the controller's estimate) it passes at")
     p.add_argument("--sim-truth-seed", type=int, default=None,
                    help="simulated backends: draw random true parameters with this seed")
     p.add_argument("--realtime", action="store_true",
@@ -136,10 +141,20 @@ def _document(args):
     document = copy.deepcopy(document)
     if args.backend:
         document.setdefault("scenario", {})["backend"] = args.backend
-    table = document.pop("calibration", {})
-    if not isinstance(table, dict):
-        raise ConfigurationError("config", "calibration", table, "must be a table")
-    path = args.file or table.get("file") or DEFAULT_FILE
+    # the file this tool writes: --file (relative to here), else the config's [calibration]
+    # file, resolved as the firmware resolves it; the config is read without it (there may
+    # be none yet, and the hardware backends would otherwise insist on one)
+    t = Table(document.pop("calibration", {}), "calibration", device="config")
+    file = t.string("file", "")
+    t.boolean("required", True)
+    t.done()
+    document["calibration"] = {"required": False}
+    if args.file:
+        path = Path(args.file)
+    elif file:
+        path = calibration_path(file, config_dir(source))
+    else:
+        path = Path(DEFAULT_FILE)
     return document, source, path
 
 
@@ -197,6 +212,10 @@ def _show(path: str) -> int:
 
 
 def _verify(args, document, source, path) -> int:
+    if not (args.duration > 0 and math.isfinite(args.duration)):
+        raise ConfigurationError("calibrate", "--duration", args.duration, "must be > 0 s")
+    if not (args.max_rms > 0 and math.isfinite(args.max_rms)):
+        raise ConfigurationError("calibrate", "--max-rms", args.max_rms, "must be > 0 m")
     document = copy.deepcopy(document)
     document["calibration"] = {"file": str(path), "required": True}
     document.setdefault("telemetry", {})["enabled"] = False
@@ -233,6 +252,10 @@ def _verify(args, document, source, path) -> int:
         t_rms = math.sqrt(sum(e * e for e in truth) / len(truth))
         print(f"  simulated truth: RMS {t_rms * 100:.1f} cm, max "
               f"{max(abs(e) for e in truth) * 100:.1f} cm")
+    if rms > args.max_rms:
+        print(f"verify: FAILED: RMS {rms * 100:.1f} cm above {args.max_rms * 100:.1f} cm")
+        return 1
+    print(f"verify: passed (≤ {args.max_rms * 100:.1f} cm)")
     return 0
 
 
@@ -247,16 +270,33 @@ def run_step(args, operator=None) -> int:
         return _verify(args, document, source, path)
     if args.step == "brake-curve" and args.levels < 4:
         raise ConfigurationError("calibrate", "--levels", args.levels, "must be ≥ 4")
-    if args.step == "encoders" and not args.distance > 0:
+    if args.step == "encoders" and not (args.distance > 0 and math.isfinite(args.distance)):
         raise ConfigurationError("calibrate", "--distance", args.distance, "must be > 0 m")
     config = parse_firmware(document, source)
     sc = config.scenario
     params = sc.params
     n = params.caster_count
+    if n != 2:
+        raise ConfigurationError("calibrate", "robot.caster_pivots_m", n,
+                                 "the calibration procedures are written for two casters")
     existing = None
     if Path(path).exists() and not args.replace:
         existing = store.load(path)                    # corrupt → a clear error, nothing run
         store.check_robot(existing, params.name, n, path)
+    store.check_writable(path)                         # before the person does the work
+    if args.step == "brake-curve":
+        # the brake torques are read through the F/T bias and the casters' angles
+        missing = [name for name, value in (
+            ("ft-bias", existing and existing.ft_bias),
+            ("pivot-zero", existing and existing.pivot_zero_counts)) if not value]
+        if missing:
+            raise ConfigurationError("calibrate", "step", "brake-curve",
+                                     f"run {' and '.join(missing)} first: the brake torques "
+                                     f"are measured through them ({path} has "
+                                     f"{'no such sections' if existing else 'not been written'})")
+    elif args.step in ("ft-bias", "pivot-zero") and existing and existing.brakes:
+        print(f"note: the brake curves in {path} were measured with the previous "
+              f"{args.step}; run brake-curve again afterwards")
     ctrl = sc.controller
     settings = SessionSettings(
         handle_m=ctrl.handle_m, ft_mount_yaw_rad=ctrl.ft_mount_yaw_rad,
@@ -267,9 +307,10 @@ def run_step(args, operator=None) -> int:
         rate_hz=config.loop.rate_hz)
     operator = operator or TerminalOperator(args.yes or not sys.stdin.isatty())
     io = open_robot(config, f"casterbrake calibrate {args.step}")
-    session = CalibrationSession(io, params, settings, operator)
     date = _now()
+    session = None
     try:
+        session = CalibrationSession(io, params, settings, operator)
         session.open()
         if args.step == "ft-bias":
             r = session.measure_ft_bias()
@@ -313,16 +354,31 @@ def run_step(args, operator=None) -> int:
         print(f"calibration failed: {exc}\nThe calibration file was not changed.")
         return 1
     finally:
-        session.close()
+        if session is not None:
+            session.close()
         io.shutdown()
-    if args.step == "encoders" and not r.passed:
-        print(f"encoders: FAILED; recorded in {path}: fix the problems above and run it again")
-    cal = store.updated(path, params.name, n, date, replace=args.replace, **sections)
-    store.save(path, cal)
-    print(f"written {path}")
     if io.truth is not None and args.sim_truth_seed is not None:
         _print_truth(io.truth, params)
-    return 0 if args.step != "encoders" or r.passed else 1
+    if args.step == "encoders" and not r.passed:
+        print(f"encoders: FAILED: fix the problems above and run it again. The calibration "
+              "file was not changed.")
+        return 1
+    cal = store.updated(path, params.name, n, date, replace=args.replace, **sections)
+    try:
+        # what is written must read back: a fit the firmware would refuse is not saved
+        parse_calibration(format_calibration(cal))
+    except ParameterError as exc:
+        print(f"calibration failed: the result is not usable ({exc}).\nThe calibration file "
+              "was not changed.")
+        return 1
+    try:
+        store.save(path, cal)
+    except OSError as exc:
+        raise ConfigurationError("calibrate", "--file", str(path),
+                                 f"cannot write it: {exc.strerror}; the results above were "
+                                 "not saved") from None
+    print(f"written {path}")
+    return 0
 
 
 def _print_truth(world, params) -> None:
