@@ -44,6 +44,9 @@ from tools.run import open_robot
 STEPS = ("ft-bias", "encoders", "pivot-zero", "brake-curve", "show", "verify")
 SIM_BACKENDS = ("sim", "can-sim")
 DEFAULT_FILE = "out/calibration.toml"
+# above this scatter of the brake points about their line (N·m), the 3 % gain target is at
+# risk with 6 levels (a per-level noise of 0.01 N·m misses it in 7 % of sweeps)
+NOISY_FIT_NM = 0.01
 
 
 def _walk(until, speed, **kw):
@@ -126,6 +129,8 @@ def add_arguments(p) -> None:
                    help="encoders: the measured distance between the two floor marks (m)")
     p.add_argument("--levels", type=int, default=6,
                    help="brake-curve: current levels from 0 A to the maximum (≥ 4)")
+    p.add_argument("--average", type=float, default=0.5,
+                   help="brake-curve: seconds of steady walking averaged per current level")
     p.add_argument("--duration", type=float, default=10.0, help="verify: run length (s)")
     p.add_argument("--max-rms", type=float, default=0.05,
                    help="verify: the lateral RMS error (m, the controller's estimate) it passes at")
@@ -270,6 +275,9 @@ def run_step(args, operator=None) -> int:
         return _verify(args, document, source, path)
     if args.step == "brake-curve" and args.levels < 4:
         raise ConfigurationError("calibrate", "--levels", args.levels, "must be ≥ 4")
+    average = getattr(args, "average", 0.5)
+    if args.step == "brake-curve" and not (0.05 <= average <= 10.0):
+        raise ConfigurationError("calibrate", "--average", average, "must be 0.05–10 s")
     if args.step == "encoders" and not (args.distance > 0 and math.isfinite(args.distance)):
         raise ConfigurationError("calibrate", "--distance", args.distance, "must be > 0 m")
     config = parse_firmware(document, source)
@@ -336,7 +344,7 @@ def run_step(args, operator=None) -> int:
             for problem in r.problems:
                 print(f"  problem: {problem}")
         else:
-            r = session.measure_brake_curve(levels=args.levels)
+            r = session.measure_brake_curve(levels=args.levels, average_s=average)
             sections = dict(brakes=tuple(BrakeCalibration(
                 date=date, residual_torque_nm=f.residual_torque_nm,
                 gain_nm_per_a=f.gain_nm_per_a, hysteresis_nm=f.hysteresis_nm,
@@ -350,6 +358,10 @@ def run_step(args, operator=None) -> int:
                       f"rms {f.fit_rms_nm:.4f} N·m"
                       + (f", saturated from {f.saturated_from_a:.2f} A" if f.saturated_from_a
                          else ""))
+                if f.fit_rms_nm > NOISY_FIT_NM:
+                    print(f"  note: brake {k}'s points scatter by {f.fit_rms_nm:.3f} N·m about "
+                          "the line (a push that was not steady): the gain may be off by a few "
+                          "per cent; run it again with more --levels or a longer --average")
     except CalibrationError as exc:
         print(f"calibration failed: {exc}\nThe calibration file was not changed.")
         return 1
