@@ -391,3 +391,27 @@ def test_store_errors_name_the_file(tmp_path):
     store.save(other, _calibration(robot_id="robot-7"))
     with pytest.raises(ConfigurationError, match="is for robot 'robot-7'"):
         store.check_robot(store.load(other), "paper-robot", 2, other)
+
+
+_finite = st.floats(-1e6, 1e6, allow_nan=False)
+
+
+@given(bias=st.lists(_finite, min_size=6, max_size=6),
+       zero=st.lists(st.integers(-2 ** 31, 2 ** 31 - 1), min_size=2, max_size=2),
+       robot=st.text(st.characters(blacklist_categories=("Cs",)), min_size=1, max_size=20),
+       steps=st.lists(st.floats(1e-3, 1.0), min_size=1, max_size=8))
+def test_any_calibration_round_trips(bias, zero, robot, steps):
+    """Whatever the numbers and the robot's name (quotes, backslashes, unicode), the file
+    reads back exactly as written, checksum included."""
+    current = [0.0]
+    torque = [0.01]
+    for s in steps:
+        current.append(current[-1] + s)
+        torque.append(torque[-1] + s)
+    brake = BrakeCalibration(date="d", residual_torque_nm=0.01, gain_nm_per_a=1.0,
+                             hysteresis_nm=0.0, current_a=tuple(current), torque_nm=tuple(torque))
+    cal = _calibration(robot_id=robot, ft_bias=tuple(bias), pivot_zero_counts=tuple(zero),
+                       brakes=(brake, brake))
+    back = parse_calibration(format_calibration(cal))
+    assert back.robot_id == robot and back.ft_bias == tuple(bias)
+    assert back.pivot_zero_counts == tuple(zero) and back.brakes[1].current_a == tuple(current)
