@@ -354,3 +354,16 @@ def test_a_bad_calibration_table_in_the_config_names_the_field(tmp_path, capsys)
     config.write_text('[firmware]\nscenario = "path"\n[calibration]\nfile = 5\n')
     assert cli_main(["calibrate", "ft-bias", "--yes", "--config", str(config)]) == 2
     assert "calibration.file = 5: must be a string" in capsys.readouterr().err
+
+
+def test_commissioning_through_the_wire(tmp_path):
+    """The same steps through the real drivers: the CAN node (24-bit counters) and the
+    Bota sensor on a pty (`can-sim`)."""
+    path = tmp_path / "cal.toml"
+    for step in ("ft-bias", "pivot-zero"):
+        assert calibrate.run_step(_args(step, path, backend="can-sim", sim_truth_seed=2)) == 0
+    cal = store.load(path)
+    truth = calibrate.random_truth(2, 2)
+    assert all(abs(a - b) < 0.05 for a, b in zip(cal.ft_bias[:3], truth["ft"]["bias"][:3]))
+    for got, true in zip(cal.pivot_zero_counts, truth["encoders"]["pivot_zero_counts"]):
+        assert abs(((got - true + 2 ** 23) % 2 ** 24) - 2 ** 23) * 360.0 / 10000 < 0.5
