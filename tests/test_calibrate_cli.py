@@ -69,14 +69,21 @@ def _good_file(tmp_path, **kw):
     return path, path.read_bytes()
 
 
+def _fails_and_changes_nothing(args, path, before, capsys, *needles):
+    """The run ends with the reason, says so, and leaves the file byte for byte."""
+    assert calibrate.run_step(args) == 1
+    out = capsys.readouterr().out
+    for needle in needles + ("not changed",):
+        assert needle in out
+    assert path.read_bytes() == before
+
+
 def test_touching_the_handle_during_bias_changes_nothing(tmp_path, monkeypatch, capsys):
     path, before = _good_file(tmp_path, sim_truth_seed=3)
     monkeypatch.setitem(calibrate.SIM_PEOPLE, "ft-bias",
                         [{"until_s": 1.2, "action": "off"}, {"until_s": 60.0, "action": "touch"}])
-    assert calibrate.run_step(_args("ft-bias", path, sim_truth_seed=3)) == 1
-    out = capsys.readouterr().out
-    assert "the handle was touched" in out and "not changed" in out
-    assert path.read_bytes() == before
+    _fails_and_changes_nothing(_args("ft-bias", path, sim_truth_seed=3), path, before, capsys,
+                               "the handle was touched")
 
 
 def test_a_person_who_stops_pushing_changes_nothing(tmp_path, monkeypatch, capsys):
@@ -85,20 +92,16 @@ def test_a_person_who_stops_pushing_changes_nothing(tmp_path, monkeypatch, capsy
         {"until_s": 14.0, "action": "walk", "speed_m_s": 0.4},
         {"until_s": 120.0, "action": "off"}]
     monkeypatch.setitem(calibrate.SIM_PEOPLE, "brake-curve", people)
-    assert calibrate.run_step(_args("brake-curve", path, sim_truth_seed=3)) == 1
-    out = capsys.readouterr().out
-    assert "the person stopped pushing" in out and "not changed" in out
-    assert path.read_bytes() == before
+    _fails_and_changes_nothing(_args("brake-curve", path, sim_truth_seed=3), path, before, capsys,
+                               "the person stopped pushing")
 
 
 def test_a_brake_that_does_not_respond_changes_nothing(tmp_path, capsys):
     config = tmp_path / "robot.toml"
     config.write_text('[firmware]\nscenario = "path"\n[sim.brakes]\ngain_scale = [1.0, 0.0]\n')
     path, before = _good_file(tmp_path, config=str(config))
-    assert calibrate.run_step(_args("brake-curve", path, config=str(config))) == 1
-    out = capsys.readouterr().out
-    assert "brake 1 does not respond" in out and "not changed" in out
-    assert path.read_bytes() == before
+    _fails_and_changes_nothing(_args("brake-curve", path, config=str(config)), path, before, capsys,
+                               "brake 1 does not respond")
 
 
 def test_a_crooked_push_is_refused(tmp_path, monkeypatch, capsys):
@@ -294,10 +297,8 @@ def test_a_bad_encoders_run_keeps_the_good_file(tmp_path, monkeypatch, capsys):
               {"until_s": 16.0, "action": "walk", "speed_m_s": 0.4, "heading_deg": 90.0,
                "distance_m": 1.5}, {"until_s": 120.0, "action": "hold"}]
     monkeypatch.setitem(calibrate.SIM_PEOPLE, "encoders", people)   # stopped at 0.6 of 1.0 m
-    assert calibrate.run_step(_args("encoders", path)) == 1
-    out = capsys.readouterr().out
-    assert "both wheels read -39.7%" in out and "was the robot pushed exactly 1.00 m" in out
-    assert path.read_bytes() == before
+    _fails_and_changes_nothing(_args("encoders", path), path, before, capsys,
+                               "both wheels read -39.7%", "was the robot pushed exactly 1.00 m")
 
 
 def test_brake_curve_needs_bias_and_pivot_zero_first(tmp_path, capsys):
@@ -319,10 +320,8 @@ def test_an_unusable_fit_is_not_written(tmp_path, monkeypatch, capsys):
     def broken(*a, **kw):
         return dataclasses.replace(real(*a, **kw), residual_torque_nm=float("nan"))
     monkeypatch.setattr(session_module, "fit_brake_curve", broken)
-    assert calibrate.run_step(_args("brake-curve", path, sim_truth_seed=3)) == 1
-    out = capsys.readouterr().out
-    assert "result is not usable" in out and "residual_torque_nm" in out
-    assert path.read_bytes() == before
+    _fails_and_changes_nothing(_args("brake-curve", path, sim_truth_seed=3), path, before, capsys,
+                               "result is not usable", "residual_torque_nm")
 
 
 def test_a_relative_calibration_file_is_next_to_the_config(tmp_path, monkeypatch):
