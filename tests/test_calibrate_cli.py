@@ -126,7 +126,10 @@ def test_bad_arguments_and_files_are_clear_errors(tmp_path, capsys):
     assert "calibration.integrity" in capsys.readouterr().err
     # a corrupt existing file is not overwritten by a new step (nothing runs)
     assert cli_main(["calibrate", "ft-bias", "--yes", "--file", str(bad)]) == 2
+    assert "pass --replace to start a new one" in capsys.readouterr().err
     assert bad.read_text() == "[calibration]\nversion = 2\n"
+    assert cli_main(["calibrate", "ft-bias", "--yes", "--replace", "--file", str(bad)]) == 0
+    assert store.load(bad).ft_bias is not None
 
 
 def _firmware_doc(path, **calibration):

@@ -289,8 +289,13 @@ def run_step(args, operator=None) -> int:
                                  "the calibration procedures are written for two casters")
     existing = None
     if Path(path).exists() and not args.replace:
-        existing = store.load(path)                    # corrupt → a clear error, nothing run
-        store.check_robot(existing, params.name, n, path)
+        try:                                           # corrupt → a clear error, nothing run
+            existing = store.load(path)
+            store.check_robot(existing, params.name, n, path)
+        except ConfigurationError as exc:
+            raise ConfigurationError(exc.device, exc.field, exc.value,
+                                     f"{exc.reason}; the existing file was left as it is "
+                                     "(pass --replace to start a new one)") from None
     store.check_writable(path)                         # before the person does the work
     if args.step == "brake-curve":
         # the brake torques are read through the F/T bias and the casters' angles
@@ -300,8 +305,11 @@ def run_step(args, operator=None) -> int:
         if missing:
             raise ConfigurationError("calibrate", "step", "brake-curve",
                                      f"run {' and '.join(missing)} first: the brake torques "
-                                     f"are measured through them ({path} has "
-                                     f"{'no such sections' if existing else 'not been written'})")
+                                     "are measured through them (" + (
+                                         f"{path} has no such sections" if existing else
+                                         "--replace: the existing file is not read"
+                                         if args.replace and Path(path).exists() else
+                                         f"{path} has not been written") + ")")
     elif args.step in ("ft-bias", "pivot-zero") and existing and existing.brakes:
         print(f"note: the brake curves in {path} were measured with the previous "
               f"{args.step}; run brake-curve again afterwards")
