@@ -38,6 +38,19 @@ ENCODER_WHEELS_ID = 0x120
 ENCODER_PIVOTS_ID = 0x121
 BRAKE_STATUS_ID = 0x122
 BRAKE_SETPOINT_ID = 0x200
+# Linux kernel CAN error frames (include/uapi/linux/can/error.h): class bits in the ID
+CAN_ERR_CRTL = 0x004            # controller problems, details in data[1]
+CAN_ERR_PROT = 0x008            # protocol violations
+CAN_ERR_BUSOFF = 0x040
+CAN_ERR_RESTARTED = 0x100
+CAN_ERR_CRTL_RX_PASSIVE = 0x10
+CAN_ERR_CRTL_TX_PASSIVE = 0x20
+CAN_ERR_CRTL_ACTIVE = 0x40
+
+# ENCODER_* status bits (the node's quadrature decoder)
+ENCODER_STATUS_ILLEGAL_TRANSITION = 0x01    # both channels changed at once: counts lost
+ENCODER_STATUS_SIGNAL_LOST = 0x02           # a channel stuck or disconnected
+
 NODE_CONFIG_ID = 0x500
 NODE_CONFIG_ACK_ID = 0x501
 NODE_HEARTBEAT_ID = 0x700

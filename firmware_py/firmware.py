@@ -243,6 +243,7 @@ class Firmware:
                     self._reset_requested = False
                     self._do_reset()
                 else:
+                    self._drain_inputs(wake)
                     self._ramp_to_hold()
             done = clock.now()
             compute_us = (done - wake) * 1e6
@@ -275,6 +276,18 @@ class Firmware:
                 self.overrun_streak = 0
         self._finish()
         return self.state
+
+    def _drain_inputs(self, now: float) -> None:
+        """In FAULT the controller no longer reads; the devices still are, so their queues
+        (a CAN socket, a serial line) do not fill up while the robot holds, and a reset
+        starts from fresh samples. Errors here are the fault already being handled."""
+        io = self.io
+        for device in (io.encoders, io.ft_sensor, io.brakes):
+            if device.state is LifecycleState.ACTIVE:
+                try:
+                    device.read(now)
+                except HalError:
+                    pass
 
     def _ramp_to_hold(self) -> bool:
         """One step of the ramp from the last command to the safe current; True when there.

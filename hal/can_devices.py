@@ -49,11 +49,21 @@ class CanEncoderBank(EncoderBank):
             self._corrupt_seen = client.counters["corrupt"]
             raise CorruptData(self.role, f"malformed frame from the I/O node "
                                          f"({self._corrupt_seen} so far)")
-        if client.encoder_sequence < 0:
-            raise DeviceTimeout(self.role, "no encoder frame from the I/O node yet")
+        if client.encoder_sequence < 0 or client.pivot_sequence < 0:
+            raise DeviceTimeout(self.role, "no encoder frames from the I/O node yet")
+        status = client.encoder_status | client.pivot_status
+        if status:
+            raise DeviceFault(self.role, "the I/O node reports "
+                              + ", ".join(name for bit, name in (
+                                  (p.ENCODER_STATUS_ILLEGAL_TRANSITION, "counts lost"),
+                                  (p.ENCODER_STATUS_SIGNAL_LOST, "a channel lost"))
+                                  if status & bit)
+                              + f" (wheel status 0x{client.encoder_status:02x}, pivot status "
+                                f"0x{client.pivot_status:02x})")
         sample.wheel_counts[0], sample.wheel_counts[1] = client.wheel_counts
         sample.pivot_counts[0], sample.pivot_counts[1] = client.pivot_counts
-        sample.timestamp_s = client.encoder_time_s
+        # as old as its older half: pivot frames that stop coming age the sample too
+        sample.timestamp_s = min(client.encoder_time_s, client.pivot_time_s)
         sample.sequence = client.encoder_sequence
 
 
@@ -67,14 +77,20 @@ class CanBrakeAmplifiers(BrakeAmplifiers):
     run on a node whose watchdog is not the one the safety case assumes."""
 
     CONFIG_ACK_TIMEOUT_S = 0.1
+    # BRAKE_STATUS frames in a row that may say "safe" while we send setpoints (the node
+    # answers a setpoint in its next 1 ms cycle) before it counts as not taking them
+    SAFE_GRACE_READS = 10
 
     def __init__(self, client: IoNodeClient, limits: AmplifierLimits,
-                 node_config: tuple[int, Clock] | None = None) -> None:
-        super().__init__(2, limits)
+                 node_config: tuple[int, Clock] | None = None,
+                 status_max_age_s: float | None = None) -> None:
+        super().__init__(2, limits, status_max_age_s)
         self.client = client
         self.node_config = node_config
+        self._safe_reads = 0
 
     def _on_configure(self) -> None:
+        self._safe_reads = 0
         if self.node_config is not None:
             watchdog_ms, clock = self.node_config
             safe_a = self.limits.safe_current_a
@@ -106,5 +122,12 @@ class CanBrakeAmplifiers(BrakeAmplifiers):
         status.fault_bits[0], status.fault_bits[1] = c.faults
         if c.node_state == p.NODE_FAULT and not (c.faults[0] or c.faults[1]):
             status.fault_bits[0] = status.fault_bits[1] = 0x80    # node-level fault
+        # the node in its own safe hold while we send setpoints: they do not reach it (bad
+        # CRC on the wire, its watchdog tripped): we are not steering, whatever we send
         status.timestamp_s = c.status_time_s
+        self._safe_reads = self._safe_reads + 1 if c.node_state == p.NODE_SAFE else 0
+        if self._safe_reads > self.SAFE_GRACE_READS:
+            raise DeviceFault(self.role, f"the I/O node is in its own safe hold: our setpoints "
+                                         f"do not reach it (node: {c.heartbeat[2]} watchdog "
+                                         "trips so far)")
 

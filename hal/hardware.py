@@ -59,5 +59,6 @@ def create(params: RobotParameters, options: Mapping[str, Any], bus=None, port=N
                                 o.encoder_max_age_s),
         ft_sensor=ft_sensor,
         brakes=CanBrakeAmplifiers(client, AmplifierLimits(o.max_current_a, o.safe_current_a),
-                                  node_config=(watchdog_ms, clock)),
+                                  node_config=(watchdog_ms, clock),
+                                  status_max_age_s=o.encoder_max_age_s),
         closers=closers)

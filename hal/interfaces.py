@@ -256,8 +256,12 @@ class BrakeAmplifiers(Device):
 
     role = "brakes"
 
-    def __init__(self, brake_count: int, limits: AmplifierLimits) -> None:
+    def __init__(self, brake_count: int, limits: AmplifierLimits,
+                 status_max_age_s: float | None = None) -> None:
         super().__init__()
+        if status_max_age_s is not None:
+            _check_age(self.role, status_max_age_s)
+        self.status_max_age_s = status_max_age_s
         if not (math.isfinite(limits.max_current_a) and limits.max_current_a > 0):
             raise ConfigurationError(self.role, "max_current_a", limits.max_current_a, "must be > 0")
         if not (0.0 <= limits.safe_current_a <= limits.max_current_a):
@@ -293,10 +297,13 @@ class BrakeAmplifiers(Device):
 
     def read(self, now_s: float) -> AmplifierStatus:
         """Fill and return :attr:`status`; raises ``DeviceFault`` if any amplifier reports a
-        fault (the status is filled either way)."""
+        fault (the status is filled either way), ``StaleSample`` if the backend's status is
+        older than ``status_max_age_s`` (a status that stopped coming cannot report a fault)."""
         self._require(LifecycleState.ACTIVE, LifecycleState.INACTIVE)
         st = self.status
         self._read(st)
+        if self.status_max_age_s is not None:
+            _check_fresh(self.role, now_s, st.timestamp_s, self.status_max_age_s)
         for i in range(self.brake_count):
             if st.fault_bits[i]:
                 raise DeviceFault(self.role, f"amplifier {i} fault bits 0x{st.fault_bits[i]:x}")

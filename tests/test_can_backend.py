@@ -367,3 +367,154 @@ def test_24_bit_counter_wrap_through_the_can_driver():
     assert math.dist(start, (ph.x_m, ph.y_m)) > 0.3
     assert max(errors) < 0.002
     io.shutdown()
+
+
+# -------------------------------------------- what socketcan really reports, and frame loss
+
+
+def _run_with(faults=None, patch=None, duration=1.0):
+    fw, io = _firmware(faults, patch)
+    seen = {}
+
+    def watch(f):
+        if f.state is State.FAULT and "t" not in seen:
+            seen["t"] = f.clock.now()
+    fw.run(duration_s=duration, on_cycle=watch)
+    io.shutdown()
+    return fw, io, seen.get("t")
+
+
+def test_bus_off_from_the_kernels_error_frame_is_a_bus_error():
+    """socketcan does not track `bus.state`: the kernel reports bus-off as an error frame
+    with CAN_ERR_BUSOFF, which must fault the robot at once, not 20 ms later as stale."""
+    fw, io, t = _run_with({"bus_off": [[0.5, 9.0]]})
+    assert isinstance(fw.controller.report.fault, BusError)
+    assert "bus-off (error frame" in fw.fault_reason and t - 0.5 <= 0.002
+    assert io.truth.amp_setpoint_a == [pytest.approx(fw.safe_current_a, abs=1e-4)] * 2
+
+
+def test_error_passive_from_the_kernels_error_frames_is_counted_and_survived():
+    fw, io, t = _run_with({"error_passive": [[0.3, 0.4], [0.6, 0.7]]})
+    assert t is None and fw.fault_reason is None
+    diag = fw.summary()["devices"]["encoders"]
+    assert diag["error_passive"] == 2 and diag["bus_state"] == "ACTIVE"
+
+
+def test_protocol_error_frames_are_only_counted():
+    fw, io, t = _run_with({"error_frames": [[0.2, 0.4]]})
+    assert t is None and io.truth.can[1].counters["error_frames"] >= 190
+
+
+def test_a_receive_error_is_a_bus_error_not_a_crash():
+    def patch(io):
+        _, client = io.truth.can
+        real = client.bus.recv
+
+        def recv(timeout=None):
+            if io.clock.now() >= 0.5:
+                raise can.CanOperationError("Error receiving: Network is down [Error Code 100]")
+            return real(timeout)
+        client.bus.recv = recv
+    fw, io, t = _run_with(patch=patch)
+    assert isinstance(fw.controller.report.fault, BusError)
+    assert "Network is down" in fw.fault_reason and fw.state is State.STOPPED
+    assert io.truth.amp_setpoint_a == [pytest.approx(fw.safe_current_a, abs=1e-4)] * 2
+
+
+def _dropping(frame_id, from_s=0.5):
+    def patch(io):
+        _, client = io.truth.can
+        real = client.bus.recv
+
+        def recv(timeout=None):
+            while True:
+                msg = real(timeout)
+                if msg is None or msg.arbitration_id != frame_id or io.clock.now() < from_s:
+                    return msg
+        client.bus.recv = recv
+    return patch
+
+
+@pytest.mark.parametrize("frame_id, role", [(p.ENCODER_PIVOTS_ID, "encoders"),
+                                            (p.BRAKE_STATUS_ID, "brakes")])
+def test_losing_one_kind_of_frame_is_stale(frame_id, role):
+    """Pivot counts or amplifier status that stop coming age out like the wheel counts:
+    steering on 0.5 s old pivot angles, or missing an amplifier fault, is not allowed."""
+    fw, io, t = _run_with(patch=_dropping(frame_id))
+    assert isinstance(fw.controller.report.fault, StaleSample)
+    assert fw.fault_reason.startswith(f"{role}:") and t - 0.5 <= 0.005
+
+
+def test_setpoints_that_do_not_reach_the_node_are_a_fault():
+    """The node in its own safe hold while the host believes it steers: every setpoint
+    arrives with a bad CRC, the node's watchdog trips, and the host notices."""
+    def patch(io):
+        _, client = io.truth.can
+        real = client.bus.send
+
+        def send(msg, timeout=None):
+            if msg.arbitration_id == p.BRAKE_SETPOINT_ID and io.clock.now() >= 0.5:
+                msg = can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False,
+                                  data=bytes(msg.data[:7]) + bytes([msg.data[7] ^ 0xFF]))
+            return real(msg, timeout)
+        client.bus.send = send
+    fw, io, t = _run_with(patch=patch)
+    assert isinstance(fw.controller.report.fault, DeviceFault)
+    assert "own safe hold" in fw.fault_reason
+    assert t - 0.5 <= 0.020 + 0.015          # the node's watchdog, then the grace reads
+
+
+def test_encoder_status_bits_are_a_fault():
+    def patch(io):
+        node, _ = io.truth.can
+        real = p.pack_encoder
+
+        def pack(out, c0, c1, seq, status):
+            real(out, c0, c1, seq, p.ENCODER_STATUS_SIGNAL_LOST if io.clock.now() >= 0.5
+                 else status)
+        node_module = __import__("hal.sim.io_node", fromlist=["p"])
+        node_module.p = types.SimpleNamespace(**{**vars(p), "pack_encoder": pack})
+        io.truth._restore = lambda: setattr(node_module, "p", p)
+    fw, io = _firmware(patch=patch)
+    try:
+        fw.run(duration_s=1.0)
+    finally:
+        io.truth._restore()
+        io.shutdown()
+    assert isinstance(fw.controller.report.fault, DeviceFault)
+    assert "a channel lost" in fw.fault_reason
+
+
+def test_sequence_gaps_are_counted():
+    """Every 10th wheel frame lost: each loss is one gap, and the robot carries on (a
+    frame a millisecond late does not age the sample past its limit)."""
+    def patch(io):
+        _, client = io.truth.can
+        real = client.bus.recv
+        count = [0]
+
+        def recv(timeout=None):
+            while True:
+                msg = real(timeout)
+                if msg is None or msg.arbitration_id != p.ENCODER_WHEELS_ID:
+                    return msg
+                count[0] += 1
+                if count[0] % 10:
+                    return msg
+        client.bus.recv = recv
+    fw, io, t = _run_with(patch=patch)
+    gaps = io.truth.can[1].counters["sequence_gaps"]
+    assert t is None and 90 <= gaps <= 115
+
+
+def test_the_receive_queue_is_drained_while_holding_in_fault():
+    fw, io = _firmware({"corrupt": [[0.5, 0.6]]})
+    node_bus = io.truth.can[1].bus
+    fw.run(duration_s=3.0)
+    assert fw.fault_reason and fw.state is State.STOPPED
+    # 2.4 s in FAULT at 3 frames/ms: without draining ~7000 frames would be waiting
+    waiting = 0
+    while node_bus.recv(timeout=0.0) is not None:
+        waiting += 1
+    assert waiting < 20
+    io.shutdown()

@@ -472,7 +472,7 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
     ``virtual`` bus; the encoders and brakes go through the real CAN driver and protocol.
     ``[sim.can]``: ``watchdog_ms`` (node watchdog the host configures by NODE_CONFIG, 20;
     the node powers up with 100), ``faults`` (``silent``, ``corrupt``,
-    ``error_frames`` time windows). The F/T sensor is a simulated Bota device on a pty pair,
+    ``error_frames``, ``bus_off``, ``error_passive`` time windows). The F/T sensor is a simulated Bota device on a pty pair,
     read through the real serial driver; ``[sim.serial.faults]``: ``garbage``, ``unplug``."""
     import uuid
 
@@ -490,7 +490,8 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
     can_table = Table(options.pop("can", {}), "sim.can", device="sim")
     watchdog_ms = can_table.integer("watchdog_ms", 20, low=1, high=1000)
     ft = can_table.table("faults", {})
-    faults = {name: ft.windows(name) for name in ("silent", "corrupt", "error_frames")}
+    faults = {name: ft.windows(name) for name in ("silent", "corrupt", "error_frames",
+                                                  "bus_off", "error_passive")}
     ft.done()
     can_table.done()
     serial_table = Table(options.pop("serial", {}), "sim.serial", device="sim")
@@ -522,7 +523,8 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
     encoders = CanEncoderBank(client, clock, opts.wheel_counts_per_rev, opts.pivot_counts_per_rev,
                               opts.encoder_max_age_s)
     brakes = CanBrakeAmplifiers(client, AmplifierLimits(opts.max_current_a, opts.safe_current_a),
-                                node_config=(watchdog_ms, clock))
+                                node_config=(watchdog_ms, clock),
+                                status_max_age_s=opts.encoder_max_age_s)
     ft_sensor = SerialForceTorqueSensor(port, clock, opts.ft_max_age_s)
     world.can = (node, client)                           # for tests
     world.serial = (sensor, ft_sensor)

@@ -9,7 +9,9 @@ another, answered by NODE_CONFIG_ACK) it applies the safe current by itself and 
 state ``safe`` until setpoints come again. A NODE_CONFIG with a bad CRC or a zero timeout is
 refused (ACK result 1) and changes nothing. Fault knobs (time windows): ``silent``
 (the node sends nothing), ``corrupt`` (encoder frames go out 7 bytes long), ``error_frames``
-(an error frame each ms).
+(a protocol-violation error frame each ms), ``bus_off`` (the kernel's bus-off error frame at
+the start, nothing heard inside, "restarted" at the end), ``error_passive`` (the controller
+error-passive frame at the start, "active again" at the end).
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ class SimIoNode:
         self.sequence_gaps = 0
         self.bad_checksums = 0
         self.configured = 0
+        self._inside: dict[str, bool] = {}
         self._last_host_seq = -1
         self._next_heartbeat_s = 0.0
         self._wheels = can.Message(arbitration_id=p.ENCODER_WHEELS_ID, is_extended_id=False, data=bytes(8))
@@ -98,13 +101,34 @@ class SimIoNode:
             self.state = p.NODE_SAFE
 
     # ----------------------------------------------------------------- node → host
+    def _error_frame(self, cls: int, detail: int = 0) -> None:
+        """What the host's kernel would deliver (include/uapi/linux/can/error.h): on the
+        virtual bus the simulated node stands in for the host's own CAN controller."""
+        data = bytearray(8)
+        data[1] = detail
+        self.bus.send(can.Message(is_error_frame=True, arbitration_id=cls, data=data))
+
+    def _edge(self, name: str, now_s: float) -> tuple[bool, bool]:
+        """(inside the window now, entered or left it since the last call)."""
+        inside = self._active(name, now_s)
+        changed = inside != self._inside.get(name, False)
+        self._inside[name] = inside
+        return inside, changed
+
     def publish(self, now_s: float) -> None:
         """The 1 ms frames from the simulated devices (and the 100 ms heartbeat)."""
-        if self._active("silent", now_s):
-            return
+        passive, changed = self._edge("error_passive", now_s)
+        if changed:
+            self._error_frame(p.CAN_ERR_CRTL, p.CAN_ERR_CRTL_RX_PASSIVE if passive
+                              else p.CAN_ERR_CRTL_ACTIVE)
+        bus_off, changed = self._edge("bus_off", now_s)
+        if changed:
+            self._error_frame(p.CAN_ERR_BUSOFF if bus_off else p.CAN_ERR_RESTARTED)
+        if bus_off or self._active("silent", now_s):
+            return                       # a bus-off controller hears nothing
         world = self.world
         if self._active("error_frames", now_s):
-            self.bus.send(can.Message(is_error_frame=True, arbitration_id=0x40, data=bytes(8)))
+            self._error_frame(p.CAN_ERR_PROT)             # a protocol violation: counted only
         self.sequence = (self.sequence + 1) & 0xFF
         w0, p0 = world.encoder_counts(0)
         w1, p1 = world.encoder_counts(1)
