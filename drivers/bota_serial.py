@@ -13,8 +13,12 @@ Configuration is ASCII, each command answered by a line: ``C`` enters configurat
 (``r,0,C,0``); ``c,<tempcomp>,<calib>,<0 binary>,<baud code>``; ``f,<sinc>,<chop>,<fast>,
 <fir_off>``; ``b,<fx>,…,<mz>`` sensor offsets (the negated bias); ``s`` save; ``R`` run.
 
-Only the protocol lives here; another sensor (Robotiq FT 300, Leptrino) is one more module
-with the same :class:`FrameParser`-like interface.
+Only the protocol lives here. What the HAL's serial F/T device needs of a protocol module
+(``hal/serial_devices.py``, ``FT_PROTOCOLS``): ``NAME``, ``BAUD_CODES``, a ``FrameParser()``
+with ``feed(bytes) -> frames completed``, ``wrench`` (6 floats), ``status``, ``frames``,
+``crc_errors``, ``skipped``; ``status_problem(status) -> str | None``; and
+``setup_commands(sinc, baud) -> list[bytes]``. Another sensor (Robotiq FT 300, Leptrino) is
+one more module with these names and one more entry there.
 """
 
 from __future__ import annotations
@@ -139,3 +143,20 @@ def config_commands(sinc: int = 512, baud: int = 460800, temperature_compensatio
 def offset_command(bias) -> bytes:
     """``b,…``: the sensor subtracts these offsets (the negated bias) from now on."""
     return ("b," + ",".join(f"{-v:.6f}" for v in bias)).encode()
+
+
+NAME = "bota"
+
+
+def status_problem(status: int) -> str | None:
+    """Why a frame with these status bits must not be used, or None. Over-range is refused
+    like invalid: a saturated reading under-reports the push (a person leaning hard)."""
+    if status & STATUS_INVALID:
+        return f"sensor reports invalid measurements (status 0x{status:04x})"
+    if status & STATUS_OVERRANGE:
+        return f"sensor over-range (status 0x{status:04x}): the push exceeds its range"
+    return None
+
+
+def setup_commands(sinc: int, baud: int) -> list[bytes]:
+    return config_commands(sinc=sinc, baud=baud)

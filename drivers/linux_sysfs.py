@@ -52,6 +52,10 @@ def _read_text(path: Path) -> str:
     fd = _open(path, os.O_RDONLY)
     try:
         return os.read(fd, 4096).decode().strip()
+    except OSError as exc:
+        raise SysfsError("io", path, f"reading: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise SysfsError("corrupt", path, "not text") from None
     finally:
         os.close(fd)
 
@@ -102,7 +106,11 @@ class SysfsPwm:
         self._duty_fd: int | None = None
 
     def setup(self) -> None:
-        npwm = int(_read_text(self.chip / "npwm"))
+        text = _read_text(self.chip / "npwm")
+        try:
+            npwm = int(text)
+        except ValueError:
+            raise SysfsError("corrupt", self.chip / "npwm", f"not a channel count: {text!r}") from None
         if self.channel >= npwm:
             raise SysfsError("missing", self.chip, f"channel {self.channel} of {npwm}")
         if not self.folder.exists():

@@ -17,12 +17,19 @@ from .errors import BusError, CorruptData
 from .interfaces import Clock, ForceTorqueSensor, WrenchSample
 
 
+# serial F/T protocols by the name in ``[hardware] ft_protocol``: one module each (the
+# interface is in drivers/bota_serial.py's docstring)
+FT_PROTOCOLS = {bota_serial.NAME: bota_serial}
+
+
 class SerialForceTorqueSensor(ForceTorqueSensor):
-    def __init__(self, port, clock: Clock, max_age_s: float, setup_commands=()) -> None:
+    def __init__(self, port, clock: Clock, max_age_s: float, setup_commands=(),
+                 protocol=bota_serial) -> None:
         super().__init__(max_age_s)
         self.port = port
         self.clock = clock
-        self.parser = bota_serial.FrameParser()
+        self.protocol = protocol
+        self.parser = protocol.FrameParser()
         self.setup_commands = list(setup_commands)
         self._sequence = -1
         self._arrival = float("-inf")
@@ -47,9 +54,9 @@ class SerialForceTorqueSensor(ForceTorqueSensor):
         if data and self.parser.feed(data):
             self._sequence += 1
             self._arrival = self.clock.now()
-            if self.parser.status & bota_serial.STATUS_INVALID:
-                raise CorruptData(self.role, f"sensor reports invalid measurements "
-                                             f"(status 0x{self.parser.status:04x})")
+            problem = self.protocol.status_problem(self.parser.status)
+            if problem is not None:
+                raise CorruptData(self.role, problem)
         w = self.parser.wrench
         sample.force_n[0], sample.force_n[1], sample.force_n[2] = w[0], w[1], w[2]
         sample.torque_nm[0], sample.torque_nm[1], sample.torque_nm[2] = w[3], w[4], w[5]
@@ -70,6 +77,7 @@ class DeviceOptions:
 
     serial_port: str
     serial_baud: int
+    ft_protocol: str
     ft_sinc: int
     wheel_counts_per_rev: int
     pivot_counts_per_rev: int
@@ -82,12 +90,14 @@ class DeviceOptions:
 def read_device_options(t, rated_current_a: float) -> DeviceOptions:
     """Read the shared options from a :class:`hal.tables.Table` (errors name the field)."""
     serial_port = t.string("serial_port", "/dev/ttyUSB0")
+    protocol = t.string("ft_protocol", bota_serial.NAME, choices=sorted(FT_PROTOCOLS))
     baud = t.integer("serial_baud", 460_800)
-    if baud not in bota_serial.BAUD_CODES:
-        raise t.error("serial_baud", baud, f"must be one of {sorted(bota_serial.BAUD_CODES)}")
+    if baud not in FT_PROTOCOLS[protocol].BAUD_CODES:
+        raise t.error("serial_baud", baud,
+                      f"must be one of {sorted(FT_PROTOCOLS[protocol].BAUD_CODES)}")
     max_current = t.number("max_current_a", rated_current_a, positive=True)
     return DeviceOptions(
-        serial_port=serial_port, serial_baud=baud,
+        serial_port=serial_port, serial_baud=baud, ft_protocol=protocol,
         ft_sinc=t.integer("ft_sinc", 512, low=32, high=4096),
         wheel_counts_per_rev=t.integer("wheel_counts_per_rev", 10000, low=4),
         pivot_counts_per_rev=t.integer("pivot_counts_per_rev", 10000, low=4),
@@ -107,5 +117,7 @@ def serial_ft_sensor(o: DeviceOptions, clock: Clock, port=None) -> SerialForceTo
             port = serial.Serial(o.serial_port, baudrate=o.serial_baud, timeout=0)
         except (serial.SerialException, OSError) as exc:
             raise BusError("hardware", f"cannot open {o.serial_port}: {exc}") from None
+    protocol = FT_PROTOCOLS[o.ft_protocol]
     return SerialForceTorqueSensor(port, clock, o.ft_max_age_s,
-                                   bota_serial.config_commands(sinc=o.ft_sinc, baud=o.serial_baud))
+                                   protocol.setup_commands(sinc=o.ft_sinc, baud=o.serial_baud),
+                                   protocol)

@@ -43,6 +43,10 @@ def test_resync_after_garbage_and_crc_rejection():
     assert p.feed(stream) == 4
     assert p.wrench[0] == 4.0 and p.timestamp_us == 4
     assert p.crc_errors >= 1 and p.skipped > 0
+    # the corrupted frame itself is rejected: after it the newest sample is still frame 1
+    p = b.FrameParser()
+    assert p.feed(good[1] + bytes(bad)) == 1 and p.timestamp_us == 1
+    assert p.crc_errors == 1 and p.feed(good[3]) == 1 and p.timestamp_us == 3
 
 
 def test_byte_by_byte_delivery():
@@ -90,3 +94,36 @@ def test_stream_over_a_pty_pair():
     os.close(slave)
     assert parser.timestamp_us == 199 and parser.wrench[0] == pytest.approx(99.5)
     assert parser.frames >= 195                     # a frame after each garbage burst may go
+
+
+@pytest.mark.parametrize("status, needle", [(b.STATUS_OVERRANGE, "over-range"),
+                                            (b.STATUS_INVALID, "invalid measurements"),
+                                            (b.STATUS_TOO_LONG, None)])
+def test_status_bits_through_the_hal_device(status, needle):
+    """The HAL device refuses frames whose status says the reading cannot be used
+    (over-range: a saturated push; invalid) and takes the others."""
+    from hal.errors import CorruptData
+    from hal.serial_devices import SerialForceTorqueSensor
+
+    class Clock:
+        def now(self):
+            return 1.0
+    master, slave = os.openpty()
+    port = serial.Serial(os.ttyname(slave), baudrate=460800, timeout=0)
+    try:
+        dev = SerialForceTorqueSensor(port, Clock(), 0.5)
+        dev.configure()
+        dev.activate()
+        os.write(master, b.pack_frame(status, [1, 2, 3, 0, 0, 0], 7, 25.0))
+        deadline = time.monotonic() + 2.0
+        while port.in_waiting < b.FRAME and time.monotonic() < deadline:
+            time.sleep(0.001)
+        if needle is None:
+            assert dev.read(1.0).force_n == [1.0, 2.0, 3.0]
+        else:
+            with pytest.raises(CorruptData, match=needle):
+                dev.read(1.0)
+    finally:
+        port.close()
+        os.close(master)
+        os.close(slave)

@@ -267,7 +267,8 @@ def test_unplugged_sensor_is_a_bus_error_and_the_safe_hold():
     fw, io = _serial_firmware({"unplug": [[0.5, 9.0]]})
     fw.run(duration_s=1.0)
     assert fw.state is State.STOPPED
-    assert isinstance(fw.controller.report.fault, (BusError, StaleSample))
+    assert isinstance(fw.controller.report.fault, BusError)         # EIO, not only "old"
+    assert "Errno 5" in fw.fault_reason or "Input/output" in fw.fault_reason
     assert "ft_sensor" in fw.fault_reason
     assert io.truth.amp_setpoint_a == [pytest.approx(fw.safe_current_a, abs=1e-4)] * 2
     io.shutdown()
@@ -518,3 +519,18 @@ def test_the_receive_queue_is_drained_while_holding_in_fault():
         waiting += 1
     assert waiting < 20
     io.shutdown()
+
+
+def test_invalid_measurements_from_the_sensor_are_corrupt_data():
+    """The sensor's own status bits through the wire: an invalid-measurement frame (the sim
+    flags a NaN sample so) faults with the status named."""
+    config = parse_firmware({"firmware": {"scenario": "path"}, "scenario": {"backend": "can-sim"},
+                             "sim": {"realtime": False, "faults": {"ft_nan": [[0.5, 0.6]]}},
+                             "telemetry": {"enabled": False}})
+    sc = config.scenario
+    io = create_io(sc.backend, sc.params, sc.backend_options)
+    fw = Firmware(config, io)
+    fw.run(duration_s=1.0)
+    io.shutdown()
+    assert isinstance(fw.controller.report.fault, CorruptData)
+    assert "invalid measurements (status 0x0004)" in fw.fault_reason

@@ -78,9 +78,15 @@ def test_configure_sends_node_config_and_sensor_setup(answer):
 
 
 def test_missing_devices_and_bad_options():
-    with pytest.raises(BusError, match="cannot open"):
+    with pytest.raises(BusError, match="cannot open /dev/does-not-exist"):
         create_io("can", paper_robot(), {"can_interface": "virtual", "can_channel": "hw-test-2",
                                           "serial_port": "/dev/does-not-exist"})
+    # no CAN interface at all (this machine has no can0, and no socketcan module)
+    with pytest.raises(BusError, match="cannot open CAN socketcan:can-missing"):
+        create_io("can", paper_robot(), {"can_channel": "can-missing"})
+    with pytest.raises(ConfigurationError) as info:
+        create_io("can", paper_robot(), {"ft_protocol": "robotiq"})
+    assert info.value.field == "hardware.ft_protocol"
     with pytest.raises(ConfigurationError) as info:
         create_io("can", paper_robot(), {"serial_baud": 12345})
     assert info.value.field == "hardware.serial_baud"

@@ -109,4 +109,4 @@ def test_bus_load_at_1khz_from_the_dbc():
             bits_per_s += 1000.0 / message.cycle_time * p.frame_bits(message.length)
     load = bits_per_s / 1e6
     assert load == pytest.approx((4 * 135 * 1000 + 10 * 135) / 1e6)   # 4 frames/ms + heartbeat
-    assert load <= 0.60                                                 # 55.4 %
+    assert load <= 0.60                                                 # 54.1 %

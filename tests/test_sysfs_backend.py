@@ -9,7 +9,7 @@ import pytest
 import serial
 
 from control import paper_robot
-from hal.errors import BusError
+from hal.errors import BusError, CorruptData
 from hal.sysfs_devices import create
 
 
@@ -70,6 +70,36 @@ def test_missing_counter_is_a_bus_error_naming_the_file(tmp_path):
         with pytest.raises(BusError, match="counter3/count0/count"):
             io.configure()
     finally:
+        io.shutdown()
+        os.close(master)
+        os.close(slave)
+
+
+@pytest.mark.parametrize("damage, error, needle", [
+    (lambda root: (root / "pwm" / "pwmchip0" / "npwm").write_text("garbage"),
+     CorruptData, "npwm.*not a channel count: 'garbage'"),
+    (lambda root: (root / "pwm" / "pwmchip0" / "pwm1" / "enable").unlink(),
+     BusError, "pwm1/enable"),
+    ("deny", BusError, "permission"),
+])
+def test_pwm_faults_are_hal_errors_naming_the_file(tmp_path, monkeypatch, damage, error, needle):
+    root = _tree(tmp_path)
+    if damage == "deny":                 # no udev rule giving us the PWM files
+        real_open = os.open
+
+        def denied(path, flags, *args):
+            if "pwmchip0" in str(path) and flags & os.O_WRONLY:
+                raise PermissionError(13, "Permission denied")
+            return real_open(path, flags, *args)
+        monkeypatch.setattr(os, "open", denied)
+    else:
+        damage(root)
+    io, master, slave = _io(root)
+    try:
+        with pytest.raises(error, match=needle):
+            io.configure()
+    finally:
+        monkeypatch.undo()
         io.shutdown()
         os.close(master)
         os.close(slave)
