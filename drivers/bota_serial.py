@@ -9,20 +9,22 @@ Synchronisation: find 0xAA, check the CRC; on a mismatch skip one byte and searc
 (garbage on the line costs frames, never a wrong sample). Status bits: b0 app took too long,
 b1 over-range, b2 invalid measurements, b3 raw measurements.
 
-Configuration is ASCII, each command answered by a line: ``C`` enters configuration mode
-(``r,0,C,0``); ``c,<tempcomp>,<calib>,<0 binary>,<baud code>``; ``f,<sinc>,<chop>,<fast>,
+Configuration is ASCII, each command answered by a line ``r,<status>,<letter>,<code>``
+(status 0: done): ``C`` enters configuration mode and stops the stream (``r,0,C,0``); ``c,<tempcomp>,<calib>,<0 binary>,<baud code>``; ``f,<sinc>,<chop>,<fast>,
 <fir_off>``; ``b,<fx>,…,<mz>`` sensor offsets (the negated bias); ``s`` save; ``R`` run.
 
 Only the protocol lives here. What the HAL's serial F/T device needs of a protocol module
 (``hal/serial_devices.py``, ``FT_PROTOCOLS``): ``NAME``, ``BAUD_CODES``, a ``FrameParser()``
 with ``feed(bytes) -> frames completed``, ``wrench`` (6 floats), ``status``, ``frames``,
-``crc_errors``, ``skipped``; ``status_problem(status) -> str | None``; and
-``setup_commands(sinc, baud) -> list[bytes]``. Another sensor (Robotiq FT 300, Leptrino) is
+``crc_errors``, ``skipped``; ``status_problem(status) -> str | None``;
+``setup_commands(sinc, baud) -> list[bytes]``; and for the answers to them
+``ACK_TIMEOUT_S``, ``ack_letter(command)``, ``find_ack(buffer, letter)``. Another sensor (Robotiq FT 300, Leptrino) is
 one more module with these names and one more entry there.
 """
 
 from __future__ import annotations
 
+import re
 import struct
 
 HEADER = 0xAA
@@ -160,3 +162,26 @@ def status_problem(status: int) -> str | None:
 
 def setup_commands(sinc: int, baud: int) -> list[bytes]:
     return config_commands(sinc=sinc, baud=baud)
+
+
+ACK_TIMEOUT_S = 0.5
+_ACK = re.compile(rb"r,(\d+),([A-Za-z]),(\d+)")
+
+
+def ack_letter(command: bytes) -> str:
+    """The letter the sensor's answer to ``command`` names (``r,<status>,<letter>,<code>``)."""
+    return chr(command[0])
+
+
+def find_ack(buffer: bytes, letter: str) -> tuple[int, int] | None:
+    """(status, code) of the sensor's answer to the command ``letter`` in what arrived, or
+    None if it has not come yet (binary frames may surround it)."""
+    for m in _ACK.finditer(buffer):
+        if m.group(2).decode() == letter:
+            return int(m.group(1)), int(m.group(3))
+    return None
+
+
+def ack_line(letter: str, status: int = 0, code: int = 0) -> bytes:
+    """What the sensor sends back (for the simulated device)."""
+    return f"r,{status},{letter},{code}\r\n".encode()

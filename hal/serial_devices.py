@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 from drivers import bota_serial
 
-from .errors import BusError, CorruptData
+from .errors import BusError, CorruptData, DeviceFault, DeviceTimeout
 from .interfaces import Clock, ForceTorqueSensor, WrenchSample
 
 
@@ -39,9 +39,31 @@ class SerialForceTorqueSensor(ForceTorqueSensor):
         return {"frames": p.frames, "crc_errors": p.crc_errors, "skipped_bytes": p.skipped}
 
     def _on_configure(self) -> None:
+        """Send each setup command and wait, through the injected clock, for the sensor's
+        answer to it: a sensor that is not there, or refuses a setting, stops the start."""
+        proto = self.protocol
         try:
             for command in self.setup_commands:
                 self.port.write(command + b"\n")
+                letter = proto.ack_letter(command)
+                received = b""
+                start = now = self.clock.now()
+                while True:
+                    waiting = self.port.in_waiting
+                    if waiting:
+                        received += self.port.read(waiting)
+                    ack = proto.find_ack(received, letter)
+                    if ack is not None:
+                        break
+                    if now - start > proto.ACK_TIMEOUT_S:
+                        raise DeviceTimeout(self.role, f"no answer to {command.decode()!r} "
+                                                       f"within {proto.ACK_TIMEOUT_S:.1f} s: "
+                                                       "is the sensor connected and powered?")
+                    self.clock.sleep_until(now + 0.001)
+                    now = self.clock.now()
+                if ack[0] != 0:
+                    raise DeviceFault(self.role, f"the sensor refused {command.decode()!r} "
+                                                 f"(status {ack[0]}, code {ack[1]})")
         except OSError as exc:
             raise BusError(self.role, f"cannot configure the sensor: {exc}") from None
 

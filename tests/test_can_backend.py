@@ -73,11 +73,12 @@ def test_node_config_is_acknowledged_and_applied():
     io = _io(can={"watchdog_ms": 15}, amplifiers={"safe_current_a": 0.4})
     node, client = io.truth.can
     assert node.watchdog_s == SimIoNode.FACTORY_WATCHDOG_MS / 1000   # power-up value
-    io.configure()
+    t0 = io.clock.now()
+    io.brakes.configure()
     assert node.configured == 1 and node.watchdog_s == pytest.approx(0.015)
     assert node.safe_current_a == pytest.approx(0.4, abs=1e-4)
     assert client.config_ack == (15, pytest.approx(0.4, abs=1e-4), 0)
-    assert io.clock.now() <= 0.002                   # answered in the next node cycle
+    assert io.clock.now() - t0 <= 0.002              # answered in the next node cycle
     io.shutdown()
 
 
@@ -534,3 +535,20 @@ def test_invalid_measurements_from_the_sensor_are_corrupt_data():
     io.shutdown()
     assert isinstance(fw.controller.report.fault, CorruptData)
     assert "invalid measurements (status 0x0004)" in fw.fault_reason
+
+
+def test_the_sensor_setup_is_answered_through_the_pty():
+    fw, io = _serial_firmware({})
+    fw.run(duration_s=0.2)
+    sensor, _ = io.truth.serial
+    assert [c[:1] for c in sensor.commands] == [b"C", b"c", b"f", b"R"]
+    assert fw.fault_reason is None and sensor.streaming
+    io.shutdown()
+
+
+def test_a_sensor_that_does_not_answer_fails_the_selftest():
+    fw, io = _serial_firmware({"mute": [[0.0, 9.0]]})
+    fw.run(duration_s=1.0)
+    assert "selftest" in fw.fault_reason and "no answer to 'C'" in fw.fault_reason
+    assert fw.state is State.STOPPED
+    io.shutdown()

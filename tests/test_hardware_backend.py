@@ -13,9 +13,10 @@ import serial
 
 from control import paper_robot
 from drivers import io_node_protocol as p
-from hal.errors import BusError, ConfigurationError, DeviceTimeout
+from hal.errors import BusError, ConfigurationError, HalError
 from hal.hardware import create
 from hal.registry import create_io
+from wire_devices import SensorResponder
 
 
 class NodeResponder(threading.Thread):
@@ -41,22 +42,30 @@ class NodeResponder(threading.Thread):
                                           is_extended_id=False, data=ack))
 
 
-@pytest.mark.parametrize("answer", [True, False])
-def test_configure_sends_node_config_and_sensor_setup(answer):
-    bus = can.Bus(interface="virtual", channel=f"hw-test-1-{answer}")
-    node = NodeResponder(can.Bus(interface="virtual", channel=f"hw-test-1-{answer}"), answer)
+@pytest.mark.parametrize("node_answers, sensor, needle", [
+    (True, dict(), None),
+    (False, dict(), "brakes: no NODE_CONFIG_ACK .* within 100 ms"),
+    (True, dict(answer=False), "ft_sensor: no answer to 'C' within 0.5 s"),
+    (True, dict(refuse="f"), "ft_sensor: the sensor refused 'f,512,0,0,1' \\(status 1"),
+])
+def test_configure_sends_node_config_and_sensor_setup(node_answers, sensor, needle):
+    channel = f"hw-test-1-{node_answers}-{sorted(sensor.items())}"
+    bus = can.Bus(interface="virtual", channel=channel)
+    node = NodeResponder(can.Bus(interface="virtual", channel=channel), node_answers)
     node.start()
     master, slave = os.openpty()
     port = serial.Serial(os.ttyname(slave), baudrate=460800, timeout=0)
+    responder = SensorResponder(master, **sensor)
+    responder.start()
     try:
         io = create(paper_robot(), {"node_watchdog_ms": 25, "safe_current_a": 0.3}, bus=bus,
                     port=port)
         assert io.backend == "can" and io.encoders.counter_modulus == 1 << 24
-        if not answer:     # a node that never answers: the robot does not start on it
+        if needle:         # a device that does not answer or refuses: the robot does not start
             t0 = time.monotonic()
-            with pytest.raises(DeviceTimeout, match="no NODE_CONFIG_ACK .* within 100 ms"):
+            with pytest.raises(HalError, match=needle):
                 io.configure()
-            assert 0.09 <= time.monotonic() - t0 < 1.0
+            assert time.monotonic() - t0 < 2.0
             return
         io.configure()
         time.sleep(0.05)
@@ -65,9 +74,11 @@ def test_configure_sends_node_config_and_sensor_setup(answer):
         assert config and p.unpack_config(config[0].data) == (25, pytest.approx(0.3), 0, True)
         setpoints = [m for m in msgs if m.arbitration_id == p.BRAKE_SETPOINT_ID]
         assert setpoints and p.unpack_setpoint(setpoints[-1].data)[:2] == (pytest.approx(0.3),) * 2
-        written = os.read(master, 4096)
-        assert written.startswith(b"C\n") and b"R\n" in written
+        assert responder.lines[0] == b"C" and responder.lines[-1] == b"R"
+        assert len(responder.lines) == 4               # each sent once, after the last's answer
     finally:
+        responder.stop.set()
+        responder.join()
         node.stop.set()
         node.join()
         port.close()

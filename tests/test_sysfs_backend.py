@@ -11,6 +11,7 @@ import serial
 from control import paper_robot
 from hal.errors import BusError, CorruptData
 from hal.sysfs_devices import create
+from wire_devices import SensorResponder
 
 
 def _tree(root):
@@ -35,9 +36,16 @@ def _tree(root):
 def _io(root, **extra):
     master, slave = os.openpty()
     port = serial.Serial(os.ttyname(slave), baudrate=460800, timeout=0)
+    sensor = SensorResponder(master)            # the F/T sensor answering its setup
+    sensor.start()
     io = create(paper_robot(), {"sysfs_root_counter": str(root / "counter"),
                                 "sysfs_root_pwm": str(root / "pwm"), "max_current_a": 0.5,
                                 "safe_current_a": 0.4, **extra}, port=port)
+
+    def stop_sensor():
+        sensor.stop.set()
+        sensor.join()
+    io.closers.insert(0, stop_sensor)          # after the backend's own closers (they pop last-first)
     return io, master, slave
 
 

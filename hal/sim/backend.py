@@ -496,7 +496,7 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
     can_table.done()
     serial_table = Table(options.pop("serial", {}), "sim.serial", device="sim")
     sf = serial_table.table("faults", {})
-    serial_faults = {name: sf.windows(name) for name in ("garbage", "unplug")}
+    serial_faults = {name: sf.windows(name) for name in ("garbage", "unplug", "mute")}
     sf.done()
     serial_table.done()
     opts = parse_options(params, options)
@@ -525,7 +525,9 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
     brakes = CanBrakeAmplifiers(client, AmplifierLimits(opts.max_current_a, opts.safe_current_a),
                                 node_config=(watchdog_ms, clock),
                                 status_max_age_s=opts.encoder_max_age_s)
-    ft_sensor = SerialForceTorqueSensor(port, clock, opts.ft_max_age_s)
+    from drivers import bota_serial
+    ft_sensor = SerialForceTorqueSensor(port, clock, opts.ft_max_age_s,
+                                        bota_serial.config_commands(sinc=512, baud=460800))
     world.can = (node, client)                           # for tests
     world.serial = (sensor, ft_sensor)
 

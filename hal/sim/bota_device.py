@@ -2,7 +2,7 @@
 physics sim: each new simulated sample goes out as a binary frame (its own rate, mounting
 yaw, bias and noise come from the sim's F/T model). Fault knobs (time windows):
 ``garbage`` (random bytes between frames), ``unplug`` (the device disappears: the master
-closes and the host's reads fail with EIO)."""
+closes and the host's reads fail with EIO), ``mute`` (it does not answer commands)."""
 
 from __future__ import annotations
 
@@ -25,12 +25,38 @@ class SimBotaDevice:
         self._sent_sequence = world.ft_sequence - 1   # the current sample goes out first
         self.unplugged = False
         self.written = 0
+        self.streaming = True          # until the host's ``C``; again after ``R``
+        self.commands: list[bytes] = []
+        self._command = b""
 
     def _active(self, name: str, t: float) -> bool:
         return any(start <= t < end for start, end in self.faults.get(name, ()))
 
     def receive(self, now_s: float) -> None:
-        """Host → sensor: nothing to apply (the setup commands only matter on hardware)."""
+        """Host → sensor: answer each command line as the sensor does (``r,0,<letter>,0``);
+        ``C`` stops the stream until ``R``. The settings themselves are the sim's."""
+        if self.unplugged or self._active("mute", now_s):
+            return
+        try:
+            data = os.read(self.fd, 4096)
+        except (BlockingIOError, OSError):
+            return
+        self._command += data
+        while b"\n" in self._command:
+            line, self._command = self._command.split(b"\n", 1)
+            line = line.strip()
+            if not line:
+                continue
+            letter = chr(line[0])
+            self.commands.append(line)
+            if letter == "C":
+                self.streaming = False
+            elif letter == "R":
+                self.streaming = True
+            try:
+                os.write(self.fd, bota_serial.ack_line(letter))
+            except OSError:
+                pass
 
     def publish(self, now_s: float) -> None:
         if self.unplugged:
@@ -40,6 +66,8 @@ class SimBotaDevice:
             os.close(self.fd)
             return
         w = self.world
+        if not self.streaming:
+            return
         if w.ft_sequence == self._sent_sequence:
             return                                  # no new sample since the last frame
         self._sent_sequence = w.ft_sequence

@@ -1,0 +1,37 @@
+"""Stand-ins for wire devices in tests that use a backend's real drivers without the
+simulated robot: the F/T sensor's answers on a pty's master side."""
+
+from __future__ import annotations
+
+import os
+import select
+import threading
+
+from drivers import bota_serial as b
+
+
+class SensorResponder(threading.Thread):
+    """The sensor's side of the setup on the pty's master: answers each command line with
+    ``r,<status>,<letter>,0`` (``refuse``: that letter gets status 1), records them."""
+
+    def __init__(self, fd, answer=True, refuse=None):
+        super().__init__(daemon=True)
+        self.fd, self.answer, self.refuse, self.lines = fd, answer, refuse, []
+        self.stop = threading.Event()
+
+    def run(self):
+        pending = b""
+        while not self.stop.is_set():
+            ready, _, _ = select.select([self.fd], [], [], 0.01)
+            if not ready:
+                continue
+            try:
+                pending += os.read(self.fd, 4096)
+            except OSError:
+                return
+            while b"\n" in pending:
+                line, pending = pending.split(b"\n", 1)
+                self.lines.append(line)
+                if self.answer:
+                    letter = chr(line[0])
+                    os.write(self.fd, b.ack_line(letter, 1 if letter == self.refuse else 0))
