@@ -81,7 +81,9 @@ class CalibrationSession:
     def __init__(self, io: RobotIO, params: RobotParameters, settings: SessionSettings,
                  operator: Operator | None = None) -> None:
         wx, wy = params.rigid_wheel_m
-        check_geometry([cy - wy for _, cy in params.caster_pivots_m])
+        self.caster_x = tuple(cx - wx for cx, _ in params.caster_pivots_m)
+        self.caster_y = tuple(cy - wy for _, cy in params.caster_pivots_m)
+        check_geometry(self.caster_y)
         self.io = io
         self.params = params
         self.settings = settings
@@ -93,9 +95,6 @@ class CalibrationSession:
         self._modulus = enc.counter_modulus
         self._wheel_m_per_count = TWO_PI * params.wheel_radius_m / enc.wheel_counts_per_rev
         self._pivot_rad_per_count = TWO_PI / enc.pivot_counts_per_rev
-        wx, wy = params.rigid_wheel_m
-        self.caster_x = tuple(cx - wx for cx, _ in params.caster_pivots_m)
-        self.caster_y = tuple(cy - wy for _, cy in params.caster_pivots_m)
         self.currents = [0.0] * self.n
         # state, updated each cycle
         self.wheel_counts = [0] * self.n          # unwrapped since open()
@@ -112,11 +111,10 @@ class CalibrationSession:
         self.turn_rate_rad_s = 0.0
         self.now = 0.0
         self._next = 0.0
-        self._opened = False
         self._last_progress = -math.inf
-        self.recorded: dict = {}
+        self.recorded: dict = {}  # the last procedure's raw data (for records and tests)
         self._slow_since: float | None = None
-        self._walking = False     # the last procedure's raw data (for records and tests)
+        self._walking = False     # brake-curve: from the first steady walk on, keep moving
 
     # ------------------------------------------------------------------ loop
     def open(self) -> None:
@@ -132,7 +130,6 @@ class CalibrationSession:
         except HalError as exc:
             raise CalibrationError("start", f"the robot's devices did not come up: {exc}") from None
         self._next = self.now
-        self._opened = True
 
     def close(self) -> None:
         """Brakes to their safe hold; the caller shuts the backend down."""

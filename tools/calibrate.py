@@ -23,7 +23,6 @@ can be checked against the truth, which is printed at the end.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import datetime
 import math
 import random
@@ -115,7 +114,7 @@ class TerminalOperator:
 
 
 def add_arguments(p) -> None:
-    p.add_argument("step", choices=STEPS, help="what to calibrate (see the list above)")
+    p.add_argument("step", choices=STEPS, help="what to calibrate (the steps are listed below)")
     p.add_argument("--config", default=None,
                    help="firmware config TOML (default: the shipped paper robot on the sim)")
     p.add_argument("--backend", default=None, help="backend name (overrides the config)")
@@ -380,7 +379,7 @@ def run_step(args, operator=None) -> int:
     if io.truth is not None and args.sim_truth_seed is not None:
         _print_truth(io.truth, params)
     if args.step == "encoders" and not r.passed:
-        print(f"encoders: FAILED: fix the problems above and run it again. The calibration "
+        print("encoders: FAILED: fix the problems above and run it again. The calibration "
               "file was not changed.")
         return 1
     cal = store.updated(path, params.name, n, date, replace=args.replace, **sections)

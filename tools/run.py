@@ -55,7 +55,6 @@ def build(args):
     if args.telemetry:
         config = dataclasses.replace(
             config, telemetry=dataclasses.replace(config.telemetry, folder=args.telemetry))
-    sc = config.scenario
     io = open_robot(config, "casterbrake run")
     return config, io
 
