@@ -369,3 +369,22 @@ def test_commissioning_through_the_wire(tmp_path):
     assert all(abs(a - b) < 0.05 for a, b in zip(cal.ft_bias[:3], truth["ft"]["bias"][:3]))
     for got, true in zip(cal.pivot_zero_counts, truth["encoders"]["pivot_zero_counts"]):
         assert abs(((got - true + 2 ** 23) % 2 ** 24) - 2 ** 23) * 360.0 / 10000 < 0.5
+
+
+def test_a_table_beyond_the_amplifiers_current_fails_the_selftest(tmp_path):
+    """A calibration made with 0.5 A amplifiers, run on a configuration limited to 0.4 A:
+    the top of each table is out of reach, so the firmware will not start on it."""
+    path, _ = _good_file(tmp_path, sim_truth_seed=6)
+    assert calibrate.run_step(_args("brake-curve", path, sim_truth_seed=6)) == 0
+    from firmware_py.firmware import Firmware, State
+    from hal.registry import create_io
+    doc = _firmware_doc(path)
+    doc["sim"] = {"realtime": False, "amplifiers": {"max_current_a": 0.4}}
+    config = parse_firmware(doc)
+    sc = config.scenario
+    io = create_io(sc.backend, sc.params, sc.backend_options)
+    fw = Firmware(config, io)
+    fw.run(duration_s=0.2)
+    io.shutdown()
+    assert fw.state is State.STOPPED
+    assert "calibration table goes to 0.500 A, the amplifiers stop at 0.400 A" in fw.fault_reason
