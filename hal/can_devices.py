@@ -95,17 +95,14 @@ class CanBrakeAmplifiers(BrakeAmplifiers):
             watchdog_ms, clock = self.node_config
             safe_a = self.limits.safe_current_a
             client = self.client
+            def acknowledged() -> bool:
+                client.poll(clock.now())
+                return client.check_config_ack(watchdog_ms, safe_a)
             try:
                 client.send_config(watchdog_ms, safe_a)
-                now = start = clock.now()
-                while not client.check_config_ack(watchdog_ms, safe_a):
-                    if now - start >= self.CONFIG_ACK_TIMEOUT_S:
-                        raise DeviceTimeout(
-                            self.role, f"no NODE_CONFIG_ACK from the I/O node within "
-                                       f"{self.CONFIG_ACK_TIMEOUT_S * 1000:.0f} ms")
-                    clock.sleep_until(now + 0.001)
-                    now = clock.now()
-                    client.poll(now)
+                if not clock.wait_until(acknowledged, self.CONFIG_ACK_TIMEOUT_S):
+                    raise DeviceTimeout(self.role, f"no NODE_CONFIG_ACK from the I/O node within "
+                                                   f"{self.CONFIG_ACK_TIMEOUT_S * 1000:.0f} ms")
             except IoNodeError as exc:
                 raise _hal_error(self.role, exc) from None
         super()._on_configure()
@@ -122,9 +119,9 @@ class CanBrakeAmplifiers(BrakeAmplifiers):
         status.fault_bits[0], status.fault_bits[1] = c.faults
         if c.node_state == p.NODE_FAULT and not (c.faults[0] or c.faults[1]):
             status.fault_bits[0] = status.fault_bits[1] = 0x80    # node-level fault
+        status.timestamp_s = c.status_time_s
         # the node in its own safe hold while we send setpoints: they do not reach it (bad
         # CRC on the wire, its watchdog tripped): we are not steering, whatever we send
-        status.timestamp_s = c.status_time_s
         self._safe_reads = self._safe_reads + 1 if c.node_state == p.NODE_SAFE else 0
         if self._safe_reads > self.SAFE_GRACE_READS:
             raise DeviceFault(self.role, f"the I/O node is in its own safe hold: our setpoints "

@@ -174,6 +174,18 @@ class Clock(ABC):
     def sleep_until(self, deadline_s: float) -> None:
         """Return at (or just after) ``deadline_s``; returns at once if it has passed."""
 
+    def wait_until(self, ready, timeout_s: float, step_s: float = 0.001) -> bool:
+        """Start-up handshakes, not the loop: call ``ready()`` each ``step_s`` until it
+        returns true (→ True) or ``timeout_s`` has passed (→ False). In simulation the
+        steps advance the world, so a simulated device answers in simulated time."""
+        start = now = self.now()
+        while not ready():
+            if now - start >= timeout_s:
+                return False
+            self.sleep_until(now + step_s)
+            now = self.now()
+        return True
+
 
 class EncoderBank(Device):
     """Quadrature encoders on every caster's wheel shaft and pivot shaft."""

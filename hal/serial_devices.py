@@ -46,21 +46,18 @@ class SerialForceTorqueSensor(ForceTorqueSensor):
             for command in self.setup_commands:
                 self.port.write(command + b"\n")
                 letter = proto.ack_letter(command)
-                received = b""
-                start = now = self.clock.now()
-                while True:
+                received = bytearray()
+
+                def answered() -> bool:
                     waiting = self.port.in_waiting
                     if waiting:
-                        received += self.port.read(waiting)
-                    ack = proto.find_ack(received, letter)
-                    if ack is not None:
-                        break
-                    if now - start > proto.ACK_TIMEOUT_S:
-                        raise DeviceTimeout(self.role, f"no answer to {command.decode()!r} "
-                                                       f"within {proto.ACK_TIMEOUT_S:.1f} s: "
-                                                       "is the sensor connected and powered?")
-                    self.clock.sleep_until(now + 0.001)
-                    now = self.clock.now()
+                        received.extend(self.port.read(waiting))
+                    return proto.find_ack(bytes(received), letter) is not None
+                if not self.clock.wait_until(answered, proto.ACK_TIMEOUT_S):
+                    raise DeviceTimeout(self.role, f"no answer to {command.decode()!r} within "
+                                                   f"{proto.ACK_TIMEOUT_S:.1f} s: is the "
+                                                   "sensor connected and powered?")
+                ack = proto.find_ack(bytes(received), letter)
                 if ack[0] != 0:
                     raise DeviceFault(self.role, f"the sensor refused {command.decode()!r} "
                                                  f"(status {ack[0]}, code {ack[1]})")
