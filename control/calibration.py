@@ -41,6 +41,17 @@ def _mean(values: Sequence[float]) -> float:
     return math.fsum(values) / len(values)
 
 
+def line_fit(xs: Sequence[float], ys: Sequence[float]) -> tuple[float, float]:
+    """Least-squares straight line ``y = slope·x + intercept`` (slope 0 if the xs do not
+    spread)."""
+    mx, my = _mean(xs), _mean(ys)
+    sxx = math.fsum((x - mx) ** 2 for x in xs)
+    if sxx == 0.0:
+        return 0.0, my
+    slope = math.fsum((x - mx) * (y - my) for x, y in zip(xs, ys)) / sxx
+    return slope, my - slope * mx
+
+
 def _std(values: Sequence[float]) -> float:
     m = _mean(values)
     return math.sqrt(math.fsum((v - m) ** 2 for v in values) / len(values))
@@ -313,11 +324,7 @@ def fit_damping(speeds_m_s: Sequence[float], forces_n: Sequence[float],
         raise CalibrationError("brake-curve", f"the baseline speeds differ by {span:.2f} m/s "
                                               f"(need {min_speed_span_m_s}): walk slowly, then "
                                               "briskly, as asked")
-    mu, mf = _mean(speeds_m_s), _mean(forces_n)
-    sxx = math.fsum((u - mu) ** 2 for u in speeds_m_s)
-    sxy = math.fsum((u - mu) * (f - mf) for u, f in zip(speeds_m_s, forces_n))
-    d = sxy / sxx
-    return d, mf - d * mu
+    return line_fit(speeds_m_s, forces_n)
 
 
 @dataclass(frozen=True)
@@ -415,10 +422,7 @@ def fit_brake_curve(points: Sequence[tuple[float, bool, float]], brake: int,
     if len(xs) < 2:
         raise CalibrationError(step, f"brake {brake}: saturated from {xs_all[min(end, 1)]:.2f} A, "
                                      "too few levels below the plateau to fit (use more levels)")
-    mx, my = _mean(xs), _mean(ys)
-    sxx = math.fsum((x - mx) ** 2 for x in xs)
-    gain = math.fsum((x - mx) * (y - my) for x, y in zip(xs, ys)) / sxx
-    residual = my - gain * mx
+    gain, residual = line_fit(xs, ys)
     rms = math.sqrt(_mean([(y - residual - gain * x) ** 2 for x, y in zip(xs, ys)]))
     if residual < 0.0:
         residual = 0.0

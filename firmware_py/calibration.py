@@ -22,8 +22,8 @@ from typing import Callable, Protocol
 from control import RobotParameters
 from control.calibration import (BrakeFit, CalibrationError, EncoderCheck, FtBias, PivotZero,
                                  brake_torques, check_encoders, fit_brake_curve, fit_damping,
-                                 check_geometry, ft_bias, heading_change_rad, pivot_zero,
-                                 wrench_about_wheel)
+                                 check_geometry, ft_bias, heading_change_rad, line_fit,
+                                 pivot_zero, wrench_about_wheel)
 from hal.errors import HalError
 from hal.interfaces import RobotIO
 
@@ -379,11 +379,7 @@ class CalibrationSession:
 
     def _slope(self, values: list[float]) -> float:
         """Mean rate of change of a per-cycle series: a least-squares line's slope."""
-        k = len(values)
-        mk = 0.5 * (k - 1)
-        mv = sum(values) / k
-        sxx = sum((j - mk) ** 2 for j in range(k)) or 1.0
-        return sum((j - mk) * (v - mv) for j, v in enumerate(values)) / sxx / self.period_s
+        return line_fit([j * self.period_s for j in range(len(values))], values)[0]
 
     def measure_brake_curve(self, levels: int = 6, settle_s: float = 0.4,
                             average_s: float = 0.5) -> BrakeCurveResult:
