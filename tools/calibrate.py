@@ -225,6 +225,7 @@ def _verify(args, document, source, path) -> int:
     document.setdefault("telemetry", {})["enabled"] = False
     config = parse_firmware(document, source)
     from firmware_py.firmware import Firmware, State
+    from tools.sim import true_lateral_error_m
     sc = config.scenario
     if sc.controller.law != "path":
         raise ConfigurationError("calibrate", "scenario.law", sc.controller.law,
@@ -238,10 +239,8 @@ def _verify(args, document, source, path) -> int:
         if f.state is State.RUNNING and f.controller.report.mode == "running":
             errors.append(f.controller.report.lateral_error_m)
             if world is not None:
-                from control.laws import path_reference
-                px, py = world.representative_point()
-                cfg = sc.controller.path
-                truth.append(py - path_reference(px, 0.0, cfg.period_m, cfg.amplitude_m)[0])
+                truth.append(true_lateral_error_m(world.representative_point(),
+                                                  sc.controller.path))
     try:
         fw.run(duration_s=args.duration, on_cycle=hook)
     finally:

@@ -53,6 +53,11 @@ class RunResult:
     metrics: dict[str, Any]
 
 
+def true_lateral_error_m(point_p, path_cfg) -> float:
+    """The true P's distance from the reference path (eq. 19), for metrics and checks."""
+    return point_p[1] - path_reference(point_p[0], 0.0, path_cfg.period_m, path_cfg.amplitude_m)[0]
+
+
 def column_names(n: int) -> list[str]:
     return SCALAR_COLUMNS + [f"{c}_{i}" for c in CASTER_COLUMNS for i in range(n)]
 
@@ -93,8 +98,7 @@ def run_scenario(scenario: ScenarioConfig, progress=None) -> RunResult:
             rep.desired_force_n, rep.desired_moment_nm, rep.achieved_force_n,
             rep.achieved_moment_nm, ph.brake_force_n, ph.brake_moment_nm, rep.flags,
             MODE_CODES[rep.mode], rep.clearance_m, world.min_clearance_now_m,
-            (tp[1] - path_reference(tp[0], 0.0, path_cfg.period_m, path_cfg.amplitude_m)[0])
-            if law == "path" else 0.0,
+            true_lateral_error_m(tp, path_cfg) if law == "path" else 0.0,
         )
         for i in range(n):
             row[k_pivot + i] = rep.pivot_angle_rad[i]
