@@ -8,6 +8,7 @@ Usage: python benchmarks/bench_sim.py [--repeats N]
 from __future__ import annotations
 
 import argparse
+import contextlib
 import gc
 import json
 import statistics
@@ -30,28 +31,40 @@ def scenario(name, backend=None):
                                          no_brakes=False))
 
 
-def breakdown(sc):
-    """Per-cycle µs of controller.step and of the physics, timed separately."""
+def summary(values) -> dict:
+    return {"median": statistics.median(values), "p99": sorted(values)[int(0.99 * len(values))]}
+
+
+@contextlib.contextmanager
+def running_io(sc):
+    """The scenario's backend, configured and active, with the GC off while timing."""
     io = create_io(sc.backend, sc.params, sc.backend_options)
     io.configure()
     io.activate()
-    ctl = Controller(sc.params, io, sc.controller)
+    gc.disable()
+    try:
+        yield io
+    finally:
+        gc.enable()
+        io.shutdown()
+
+
+def breakdown(sc):
+    """Per-cycle µs of controller.step and of the physics, timed separately."""
     period = 1.0 / sc.controller.rate_hz
     steps, physics = [], []
     clock = time.perf_counter_ns
-    gc.disable()
-    try:
+    with running_io(sc) as io:
+        ctl = Controller(sc.params, io, sc.controller)
+        t_start = io.clock.now()          # after start-up (the handshakes take a few ms)
         for k in range(int(sc.duration_s / period)):
             t0 = clock()
             ctl.step()
             t1 = clock()
-            io.clock.sleep_until((k + 1) * period)
+            io.clock.sleep_until(t_start + (k + 1) * period)
             t2 = clock()
             steps.append((t1 - t0) / 1000)
             physics.append((t2 - t1) / 1000)
-    finally:
-        gc.enable()
-        io.shutdown()
     return steps, physics
 
 
@@ -61,17 +74,13 @@ def io_calls(sc, cycles=5000):
     encoder and amplifier calls are the CAN driver on the virtual bus (poll: three 1 ms
     frames and the heartbeat; send: one setpoint) and the F/T read is the serial driver on
     the pty (one 19-byte frame per ms); the simulated devices run untimed in between."""
-    io = create_io(sc.backend, sc.params, sc.backend_options)
-    io.configure()
-    io.activate()
     clock = time.perf_counter_ns
     names = ("encoders.read", "ft_sensor.read", "brakes.read", "brakes.write")
     times = {n: [] for n in names}
     setpoint = [0.1, 0.1]
     period = 1.0 / sc.controller.rate_hz
-    t_start = io.clock.now()
-    gc.disable()
-    try:
+    with running_io(sc) as io:
+        t_start = io.clock.now()
         for k in range(cycles):
             now = io.clock.now()
             t0 = clock()
@@ -86,11 +95,7 @@ def io_calls(sc, cycles=5000):
             for n, a, b in zip(names, (t0, t1, t2, t3), (t1, t2, t3, t4)):
                 times[n].append((b - a) / 1000)
             io.clock.sleep_until(t_start + (k + 1) * period)
-    finally:
-        gc.enable()
-        io.shutdown()
-    return {n: {"median": statistics.median(v), "p99": sorted(v)[int(0.99 * len(v))]}
-            for n, v in times.items()}
+    return {n: summary(v) for n, v in times.items()}
 
 
 def main(argv=None) -> int:
@@ -108,17 +113,14 @@ def main(argv=None) -> int:
             walls.append(m["wall_s"])
             sims.append(m["duration_s"])
         steps, physics = breakdown(sc)
-        s_sorted, p_sorted = sorted(steps), sorted(physics)
         wall = statistics.median(walls)
         sim = statistics.median(sims)
         row = {
             "simulated_s": sim, "wall_s_median": wall, "wall_s_all": walls,
             "realtime_factor": sim / wall,
             "wall_per_20_s": wall * 20.0 / sim,
-            "controller_step_us": {"median": statistics.median(steps),
-                                   "p99": s_sorted[int(0.99 * len(s_sorted))]},
-            "physics_us_per_cycle": {"median": statistics.median(physics),
-                                     "p99": p_sorted[int(0.99 * len(p_sorted))]},
+            "controller_step_us": summary(steps),
+            "physics_us_per_cycle": summary(physics),
         }
         report[name] = row
         print(f"{name}: {sim:.1f} s simulated in {wall:.2f} s wall (median of {args.repeats}), "
@@ -134,10 +136,9 @@ def main(argv=None) -> int:
     # the serial driver (pty), against the sim backend's direct devices
     direct, _ = breakdown(scenario("path"))
     wired, wired_devices = breakdown(scenario("path", "can-sim"))
-    d50, w50 = statistics.median(direct), statistics.median(wired)
-    d99, w99 = sorted(direct)[int(0.99 * len(direct))], sorted(wired)[int(0.99 * len(wired))]
-    report["io_cost"] = {"controller_step_us_sim": {"median": d50, "p99": d99},
-                         "controller_step_us_can_sim": {"median": w50, "p99": w99},
+    d, w = summary(direct), summary(wired)
+    d50, w50, d99, w99 = d["median"], w["median"], d["p99"], w["p99"]
+    report["io_cost"] = {"controller_step_us_sim": d, "controller_step_us_can_sim": w,
                          "io_cost_us_median": w50 - d50,
                          "simulated_devices_us_median": statistics.median(wired_devices)}
     print(f"I/O cost per cycle (controller step on can-sim − on sim): median {w50 - d50:.1f} µs "
