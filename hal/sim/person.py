@@ -154,11 +154,10 @@ class ScriptedPerson:
         self.model = model
         self.index = 0
         self.phase_start_s = 0.0
-        self.start_point: tuple[float, float] | None = None
+        self.walked_m: float | None = None          # along the robot's x since the phase began
         self.speed_integral = 0.0
         self.heading_integral = 0.0
         self.heading_target: float | None = None
-        self._approach = False
         self._last_t = 0.0
 
     def wrench(self, t_s: float, speed_m_s: float, turn_rate_rad_s: float,
@@ -171,7 +170,7 @@ class ScriptedPerson:
         while self.index < len(phases) and t_s >= phases[self.index].until_s:
             self.phase_start_s = phases[self.index].until_s
             self.index += 1
-            self.start_point = None
+            self.walked_m = None
             self.heading_target = None
         if self.index >= len(phases):
             return (0.0, 0.0, 0.0, True)                    # script done: hands off
@@ -184,10 +183,7 @@ class ScriptedPerson:
             tt = t_s - self.phase_start_s
             f = m.touch_force_n * (0.6 * math.sin(7.3 * tt) + 0.4 * math.sin(2.9 * tt + 1.0))
             return (f, 0.5 * f, 0.05 * f, False)
-        if self.start_point is None:
-            self.start_point = robot_point_world
-            self.walked_m = 0.0
-        self.walked_m += speed_m_s * dt            # along the robot's x, signed
+        self.walked_m = (self.walked_m or 0.0) + speed_m_s * dt     # signed
         if self.heading_target is None:
             self.heading_target = heading_rad
         # the heading the person steers for swings towards the phase's at a limited rate
@@ -196,6 +192,7 @@ class ScriptedPerson:
         swing = math.radians(phase.turn_rate_deg_s) * dt
         self.heading_target += max(-swing, min(swing, gap))
         target = phase.speed_m_s if phase.action == "walk" else 0.0
+        approaching = False
         if phase.action == "walk" and phase.distance_m > 0.0:
             # walking to a mark: slowing down on the way, and back if past it
             remaining = phase.distance_m - math.copysign(self.walked_m, target)
@@ -207,14 +204,13 @@ class ScriptedPerson:
                 # slowing for the mark: a person lets go of the effort they were holding
                 # rather than winding it up (an integrator here overshoots and hunts)
                 self.speed_integral *= max(0.0, 1.0 - dt / 0.2)
-                self._approach = True
+                approaching = True
             target = math.copysign(min(abs(target), limit), target * remaining)
         effort = min(1.0, (t_s - self.phase_start_s) / self.RAMP_S)
         error = target - speed_m_s
         force = m.speed_gain_n_per_m_s * error + self.SPEED_KI * self.speed_integral
-        if abs(force) < m.max_force_n and not self._approach:
+        if abs(force) < m.max_force_n and not approaching:
             self.speed_integral += error * dt
-        self._approach = False
         force = max(-m.max_force_n, min(m.max_force_n, force))
         h_err = self.heading_target - heading_rad
         h_err = math.atan2(math.sin(h_err), math.cos(h_err))
