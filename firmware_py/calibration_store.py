@@ -90,22 +90,35 @@ def save(path: str | Path, cal: Calibration) -> None:
         pass
 
 
-def updated(path: str | Path, robot_id: str, caster_count: int, now_iso: str,
-            replace: bool = False, **sections) -> Calibration:
-    """The file's calibration with ``sections`` (fields of :class:`Calibration`) replaced,
-    or a new one. An existing file that is corrupt or belongs to another robot is an error
-    unless ``replace``: its other sections cannot be kept, and it is not ours to drop."""
+def existing(path: str | Path, robot_id: str, caster_count: int,
+             replace: bool = False) -> Calibration | None:
+    """The calibration a step builds on: the file's, or None if there is none (or with
+    ``replace``). One that is corrupt or belongs to another robot is an error unless
+    ``replace``: its other sections cannot be kept, and it is not ours to drop."""
     path = Path(path)
-    base = None
-    if path.exists() and not replace:
-        try:
-            base = load(path)
-            check_robot(base, robot_id, caster_count, path)
-        except ConfigurationError as exc:
-            raise ConfigurationError(exc.device, exc.field, exc.value,
-                                     f"{exc.reason}; the existing file was left as it is "
-                                     "(pass --replace to start a new one)") from None
+    if replace or not path.exists():
+        return None
+    try:
+        base = load(path)
+        check_robot(base, robot_id, caster_count, path)
+    except ConfigurationError as exc:
+        raise ConfigurationError(exc.device, exc.field, exc.value,
+                                 f"{exc.reason}; the existing file was left as it is "
+                                 "(pass --replace to start a new one)") from None
+    return base
+
+
+def revised(base: Calibration | None, robot_id: str, caster_count: int, now_iso: str,
+            **sections) -> Calibration:
+    """``base`` with ``sections`` (fields of :class:`Calibration`) replaced, or a new one."""
     if base is None:
         base = Calibration(robot_id=robot_id, caster_count=caster_count, created=now_iso,
                            updated=now_iso)
     return dataclasses.replace(base, updated=now_iso, migrated_from=None, **sections)
+
+
+def updated(path: str | Path, robot_id: str, caster_count: int, now_iso: str,
+            replace: bool = False, **sections) -> Calibration:
+    """The file's calibration (see :func:`existing`) with ``sections`` replaced."""
+    return revised(existing(path, robot_id, caster_count, replace), robot_id, caster_count,
+                   now_iso, **sections)

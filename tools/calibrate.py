@@ -285,15 +285,8 @@ def run_step(args, operator=None) -> int:
     if n != 2:
         raise ConfigurationError("calibrate", "robot.caster_pivots_m", n,
                                  "the calibration procedures are written for two casters")
-    existing = None
-    if Path(path).exists() and not args.replace:
-        try:                                           # corrupt → a clear error, nothing run
-            existing = store.load(path)
-            store.check_robot(existing, params.name, n, path)
-        except ConfigurationError as exc:
-            raise ConfigurationError(exc.device, exc.field, exc.value,
-                                     f"{exc.reason}; the existing file was left as it is "
-                                     "(pass --replace to start a new one)") from None
+    # corrupt or another robot's → a clear error before anything runs
+    existing = store.existing(path, params.name, n, args.replace)
     store.check_writable(path)                         # before the person does the work
     if args.step == "brake-curve":
         # the brake torques are read through the F/T bias and the casters' angles
@@ -381,7 +374,7 @@ def run_step(args, operator=None) -> int:
         print("encoders: FAILED: fix the problems above and run it again. The calibration "
               "file was not changed.")
         return 1
-    cal = store.updated(path, params.name, n, date, replace=args.replace, **sections)
+    cal = store.revised(existing, params.name, n, date, **sections)
     try:
         # what is written must read back: a fit the firmware would refuse is not saved
         parse_calibration(format_calibration(cal))
