@@ -47,17 +47,21 @@ class SerialForceTorqueSensor(ForceTorqueSensor):
                 self.port.write(command + b"\n")
                 letter = proto.ack_letter(command)
                 received = bytearray()
+                found = []
 
                 def answered() -> bool:
                     waiting = self.port.in_waiting
                     if waiting:
                         received.extend(self.port.read(waiting))
-                    return proto.find_ack(bytes(received), letter) is not None
+                        ack = proto.find_ack(bytes(received), letter)
+                        if ack is not None:
+                            found.append(ack)
+                    return bool(found)
                 if not self.clock.wait_until(answered, proto.ACK_TIMEOUT_S):
                     raise DeviceTimeout(self.role, f"no answer to {command.decode()!r} within "
                                                    f"{proto.ACK_TIMEOUT_S:.1f} s: is the "
                                                    "sensor connected and powered?")
-                ack = proto.find_ack(bytes(received), letter)
+                ack = found[0]
                 if ack[0] != 0:
                     raise DeviceFault(self.role, f"the sensor refused {command.decode()!r} "
                                                  f"(status {ack[0]}, code {ack[1]})")
