@@ -1,61 +1,81 @@
-"""The controller: one :meth:`Controller.step` = read → estimate → control → allocate → write.
+"""The brake controller: a pure ``update(state, t) -> command`` in four stages.
 
-It talks to the robot only through the HAL roles and computes with the pure functions of
-``control/``: it cannot tell the simulator from hardware. Its pose comes from odometry of
-the encoder counts, never from a simulator's true state.
+The firmware reads every device once per cycle into a :class:`~hal.interfaces.RobotState`
+(SI values, calibration applied by the HAL), calls :meth:`Controller.update`, and writes
+the returned coil currents. The controller touches no device, reads no clock and keeps no
+fault latch: a bad estimate raises, and the firmware's one fault path takes it from there.
 
-Per step:
+Stages, each a small object built once at construction (chosen then, never by string
+compares in the cycle), with preallocated buffers:
 
-1. **read** the encoder counts, the F/T sample and the amplifiers' status at the clock's time;
-2. **estimate** wheel increments (counter wrap handled), pivot angles, the world pose by
-   odometry, wheel and pivot rates over a short window (a 1 ms count difference is far too
-   coarse at 10 000 counts/rev), the body twist, and the person's wrench F_h about the
-   rigid wheel from the F/T sample;
-3. **control**: the configured law gives a virtual force at P and so F_d (eq. 19–30,
-   derivations.md); the stop rule overrides it when the footprint is too close to an
-   obstacle;
-4. **allocate** feasible brake torques for F_d in the wheels' motion (eq. 7, 15–18);
-5. **write** the coil currents from the brake curve.
+1. :class:`Estimator` — odometry of the world pose (one forward-kinematics solve per cycle,
+   eq. 1–6, derivations.md), wheel rates and the body twist over a short window (a 1 ms
+   count difference is far too coarse at 10 000 counts/rev), the representative point P
+   and its velocity, and the person's wrench F_h about the rigid wheel;
+2. a control law (:class:`PathLaw`, :class:`AvoidLaw`, :class:`NoLaw`): the virtual force
+   at P (eq. 19–26), mapped to the desired wrench F_d (eq. 27–30 corrected);
+3. safety rules: :class:`StopRule` (brake to a stop when the footprint gets too close to an
+   obstacle for the stopping distance) and :class:`HandsOff` (the person let go);
+4. :class:`CommandStage`: motion classification, feasible allocation (eq. 7, 15–18) and the
+   brake curve (torque → coil current).
 
-A HAL error in any read, or a non-finite estimate, puts the controller in its fault state:
-every brake holds the amplifier's safe current until :meth:`reset`. (The firmware loop
-adds the state machine and watchdogs around this.)
-
-All buffers are allocated in ``__init__``; ``step`` allocates no arrays.
+``update`` allocates no arrays (a tracemalloc test checks 100 000 cycles).
 """
 
 from __future__ import annotations
 
+import enum
 import math
 from typing import Sequence
 
-from control import (BrakeAllocator, BrakeCurve, MotionClassifier, Odometry, RobotParameters,
-                     twist_from_caster_rates, wrap_angle)
+from control import BrakeAllocator, BrakeCurve, MotionClassifier, Odometry, RobotParameters
 from control.allocation import CLIPPED
+from control.calibration import wrench_about_wheel
 from control.laws import (footprint_clearance, path_force, path_reference, potential_force,
-                          stopping_distance, virtual_force_to_wrench)
-from hal.errors import CorruptData, HalError
-from hal.interfaces import RobotIO
+                          representative_point, stopping_distance, virtual_force_to_wrench)
+from hal.errors import CorruptData
+from hal.interfaces import RobotState
 
 from .config import ControllerConfig
 
-TWO_PI = 2.0 * math.pi
+_NO_BIAS = (0.0,) * 6          # the HAL has removed the bias and the mounting yaw
 
-# report.mode values
-MODE_STARTING = "starting"
-MODE_RUNNING = "running"
-MODE_STOPPING = "stop_rule"
-MODE_HANDS_OFF = "hands_off"
-MODE_FAULT = "fault"
+
+class Mode(enum.IntEnum):
+    """What the controller did this cycle (telemetry code = the value)."""
+
+    STARTING = 0
+    RUNNING = 1
+    STOP_RULE = 2
+    FAULT = 3           # kept for the log format: the firmware's FAULT, not the controller's
+    HANDS_OFF = 4
+
+
+class Status(enum.IntEnum):
+    """What a controller's ``update`` tells the firmware besides its currents."""
+
+    OK = 0
+    FINISHED = 1        # a procedure (calibration, verify) is done: the firmware stops
+
+
+class Command:
+    """The currents a controller wants written this cycle, and its status (one instance,
+    rewritten every cycle)."""
+
+    __slots__ = ("current_a", "status")
+
+    def __init__(self, n: int) -> None:
+        self.current_a = [0.0] * n
+        self.status = Status.OK
 
 
 class ControllerReport:
-    """Everything one step computed; one instance, rewritten every step (telemetry source)."""
+    """Everything one update computed; one instance, rewritten every cycle (telemetry)."""
 
     __slots__ = ("time_s", "dt_s", "pose", "twist", "point_p", "pivot_angle_rad",
                  "wheel_rate_rad_s", "human_force_n", "human_moment_nm", "desired_force_n",
                  "desired_moment_nm", "achieved_force_n", "achieved_moment_nm", "brake_torque_nm",
-                 "current_a", "motion_signs", "flags", "mode", "fault", "clearance_m",
+                 "current_a", "motion_signs", "flags", "mode", "clearance_m",
                  "lateral_error_m", "steps")
 
     def __init__(self, n: int) -> None:
@@ -76,24 +96,338 @@ class ControllerReport:
         self.current_a = [0.0] * n
         self.motion_signs = [0] * n
         self.flags = 0
-        self.mode = MODE_STARTING
-        self.fault: HalError | None = None
+        self.mode = Mode.STARTING
         self.clearance_m = math.inf
         self.lateral_error_m = 0.0
         self.steps = 0
 
 
-class Controller:
-    """Brake controller for one robot behind a :class:`~hal.interfaces.RobotIO`."""
+# ----------------------------------------------------------------------------- estimator
 
-    def __init__(self, params: RobotParameters, io: RobotIO, config: ControllerConfig,
+
+class Estimator:
+    """Pose, twist, rates, P and the person's wrench from one cycle's :class:`RobotState`.
+
+    The pose is dead reckoning from the wheel increments and pivot angles (the odometry's
+    twist over the step is the cycle's one forward-kinematics solve). The control twist is
+    that step twist averaged over the last ``rate_window`` samples (the body displacement
+    over the window divided by its span), and the wheel rates likewise.
+    """
+
+    __slots__ = ("params", "n", "odometry", "pose", "twist", "wheel_rate_rad_s",
+                 "pivot_angle_rad", "point_p", "point_p_velocity", "human_force_n",
+                 "human_lateral_force_n", "human_moment_nm", "dt_s", "_prev_pivot", "_started",
+                 "_window", "_ring_time", "_ring_wheel", "_ring_disp", "_head", "_count",
+                 "_disp", "_handle", "_wheel", "_px", "_py", "_R")
+
+    def __init__(self, params: RobotParameters, config: ControllerConfig) -> None:
+        n = params.caster_count
+        self.params = params
+        self.n = n
+        self.odometry = Odometry(params, config.start_pose)
+        self.pose = [0.0, 0.0, 0.0]
+        self.twist = [0.0, 0.0, 0.0]
+        self.wheel_rate_rad_s = [0.0] * n
+        self.pivot_angle_rad = [0.0] * n
+        self.point_p = [0.0, 0.0]
+        self.point_p_velocity = [0.0, 0.0]       # world frame
+        self.human_force_n = 0.0                 # F_h along body x
+        self.human_lateral_force_n = 0.0
+        self.human_moment_nm = 0.0               # about the rigid wheel
+        self.dt_s = 0.0
+        self._prev_pivot = [0.0] * n
+        self._started = False
+        k = config.rate_window + 1
+        self._window = k
+        self._ring_time = [0.0] * k
+        self._ring_wheel = [[0.0] * n for _ in range(k)]
+        self._ring_disp = [[0.0, 0.0, 0.0] for _ in range(k)]
+        self._head = 0
+        self._count = 0
+        self._disp = [0.0, 0.0, 0.0]             # body displacement summed since reset
+        self._handle = config.handle_m
+        self._wheel = params.rigid_wheel_m
+        self._R = params.representative_distance_m
+        self._px = params.rigid_wheel_m[0] + params.representative_distance_m
+        self._py = params.rigid_wheel_m[1]
+        self.reset(config.start_pose)
+
+    def reset(self, pose: Sequence[float]) -> None:
+        """Forget all history; the next update is the new reference (nothing jumps)."""
+        self.odometry.reset(pose)
+        self.pose[0], self.pose[1], self.pose[2] = pose[0], pose[1], pose[2]
+        self._started = False
+        self._count = 0
+        self._disp[0] = self._disp[1] = self._disp[2] = 0.0
+
+    def update(self, state: RobotState) -> None:
+        j = state.joints
+        n = self.n
+        piv = j.pivot_angle_rad
+        prev = self._prev_pivot
+        if not self._started:
+            for i in range(n):
+                prev[i] = piv[i]
+            self._started = True
+            self._push(j.timestamp_s, j.wheel_angle_rad)
+        dt = j.dt_s
+        self.dt_s = dt
+        odo = self.odometry
+        if j.new and dt > 0.0:
+            odo.update(j.wheel_increment_rad, prev, piv, dt)
+            vx, vy, wz = odo.twist
+            d = self._disp
+            d[0] += vx * dt
+            d[1] += vy * dt
+            d[2] += wz * dt
+            self._push(j.timestamp_s, j.wheel_angle_rad)
+        for i in range(n):
+            prev[i] = piv[i]
+            self.pivot_angle_rad[i] = piv[i]
+        pose = self.pose
+        pose[0], pose[1], pose[2] = odo.x_m, odo.y_m, odo.heading_rad
+        self._window_rates()
+        # P and its world velocity (the body velocity of P, rotated)
+        px, py = representative_point(pose, self._wheel, self._R)
+        self.point_p[0], self.point_p[1] = px, py
+        vx, vy, wz = self.twist
+        bvx = vx - wz * self._py
+        bvy = vy + wz * self._px
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        self.point_p_velocity[0] = c * bvx - s * bvy
+        self.point_p_velocity[1] = s * bvx + c * bvy
+        w = state.wrench
+        fx, fy, m = wrench_about_wheel(w.force_n, w.torque_nm, _NO_BIAS, 0.0, self._handle,
+                                       self._wheel)
+        self.human_force_n = fx
+        self.human_lateral_force_n = fy
+        self.human_moment_nm = m
+
+    def _push(self, t: float, wheel_angle: Sequence[float]) -> None:
+        h = self._head
+        self._ring_time[h] = t
+        ring = self._ring_wheel[h]
+        for i in range(self.n):
+            ring[i] = wheel_angle[i]
+        disp, d = self._ring_disp[h], self._disp
+        disp[0], disp[1], disp[2] = d[0], d[1], d[2]
+        self._head = (h + 1) % self._window
+        if self._count < self._window:
+            self._count += 1
+
+    def _window_rates(self) -> None:
+        """Mean rates over the window: (newest − oldest) / the time between them."""
+        count = self._count
+        newest = (self._head - 1) % self._window
+        oldest = (self._head - count) % self._window
+        span = self._ring_time[newest] - self._ring_time[oldest]
+        rates, tw = self.wheel_rate_rad_s, self.twist
+        if count < 2 or not span > 0.0:
+            for i in range(self.n):
+                rates[i] = 0.0
+            tw[0] = tw[1] = tw[2] = 0.0
+            return
+        inv = 1.0 / span
+        a, b = self._ring_wheel[newest], self._ring_wheel[oldest]
+        for i in range(self.n):
+            rates[i] = (a[i] - b[i]) * inv
+        da, db = self._ring_disp[newest], self._ring_disp[oldest]
+        tw[0] = (da[0] - db[0]) * inv
+        tw[1] = (da[1] - db[1]) * inv
+        tw[2] = (da[2] - db[2]) * inv
+
+
+# ---------------------------------------------------------------------------- the laws
+
+
+class NoLaw:
+    """No steering: F_d = 0 (the brakes only keep their residual)."""
+
+    __slots__ = ()
+
+    def force(self, est: Estimator, report: ControllerReport) -> tuple[float, float]:
+        return (0.0, 0.0)
+
+
+class PathLaw:
+    """Eq. (19)–(21): follow ``y = b·cos(2πx/a)`` with a PD force on P's lateral error."""
+
+    __slots__ = ("period_m", "amplitude_m", "kp", "kd")
+
+    def __init__(self, config: ControllerConfig) -> None:
+        p = config.path
+        self.period_m, self.amplitude_m = p.period_m, p.amplitude_m
+        self.kp, self.kd = p.kp_n_per_m, p.kd_n_s_per_m
+
+    def force(self, est: Estimator, report: ControllerReport) -> tuple[float, float]:
+        px, py = est.point_p
+        pvx, pvy = est.point_p_velocity
+        y_des, y_rate_des = path_reference(px, pvx, self.period_m, self.amplitude_m)
+        report.lateral_error_m = py - y_des
+        return path_force(py, pvy, y_des, y_rate_des, self.kp, self.kd)
+
+
+class AvoidLaw:
+    """Eq. (24)–(26): the repulsive potential of the known obstacles, acting at P."""
+
+    __slots__ = ("obstacles", "influence_m", "gain", "inflation_m")
+
+    def __init__(self, config: ControllerConfig) -> None:
+        a = config.avoid
+        self.obstacles = config.obstacles
+        self.influence_m, self.gain, self.inflation_m = a.influence_m, a.gain, a.inflation_m
+
+    def force(self, est: Estimator, report: ControllerReport) -> tuple[float, float]:
+        return potential_force(est.point_p, self.obstacles, self.influence_m, self.gain,
+                               self.inflation_m)
+
+
+def make_law(config: ControllerConfig) -> NoLaw | PathLaw | AvoidLaw:
+    """The configured law, chosen once at construction."""
+    if config.law == "path":
+        return PathLaw(config)
+    if config.law == "avoid":
+        return AvoidLaw(config)
+    return NoLaw()
+
+
+# ------------------------------------------------------------------------ safety rules
+
+
+class StopRule:
+    """Brake to a stop (latched until reset) when the footprint's clearance to an obstacle
+    falls below ``stop_clearance_m`` plus the stopping distance at the closing speed (how
+    fast the clearance shrinks, over the rate window). Independent of the potential, whose
+    force vanishes at contact (derivations.md, "Weakness")."""
+
+    __slots__ = ("enabled", "obstacles", "footprint", "clearance_m", "max_brake_force_n",
+                 "mass_kg", "brake_lag_s", "latched", "_ring", "_times", "_head")
+
+    def __init__(self, params: RobotParameters, config: ControllerConfig) -> None:
+        self.enabled = config.avoid.stop_rule and bool(config.obstacles)
+        self.obstacles = config.obstacles
+        self.footprint = config.footprint_m
+        self.clearance_m = config.avoid.stop_clearance_m
+        # all brakes at τ_max, casters aligned with the motion
+        self.max_brake_force_n = (params.caster_count * params.brake_max_torque_nm
+                                  / params.wheel_radius_m)
+        self.mass_kg = params.mass_kg
+        self.brake_lag_s = config.avoid.brake_lag_s
+        k = config.rate_window + 1
+        self._ring = [math.inf] * k
+        self._times = [-math.inf] * k
+        self._head = 0
+        self.latched = False
+
+    def reset(self) -> None:
+        self.latched = False
+        for k in range(len(self._ring)):
+            self._ring[k] = math.inf
+            self._times[k] = -math.inf
+
+    def update(self, est: Estimator, now: float, report: ControllerReport) -> bool:
+        if not self.obstacles:
+            return False
+        clearance = footprint_clearance(est.pose, self.footprint, self.obstacles)
+        report.clearance_m = clearance
+        k = self._head
+        older, older_t = self._ring[k], self._times[k]
+        self._ring[k] = clearance
+        self._times[k] = now
+        self._head = (k + 1) % len(self._ring)
+        closing = (older - clearance) / (now - older_t) if now > older_t else 0.0
+        if not closing > 0.0:
+            closing = 0.0
+        if self.enabled and clearance < self.clearance_m + stopping_distance(
+                closing, est.human_force_n, self.max_brake_force_n, self.mass_kg,
+                self.brake_lag_s):
+            self.latched = True
+        return self.latched
+
+
+class HandsOff:
+    """The person let go: |F_h| below ``hands_off_force_n`` for ``hands_off_time_s``.
+    Releases as soon as the person holds the handle again. Off when the force is 0."""
+
+    __slots__ = ("force_n", "time_s", "_last_on")
+
+    def __init__(self, config: ControllerConfig) -> None:
+        self.force_n = config.hands_off_force_n
+        self.time_s = config.hands_off_time_s
+        self._last_on = -math.inf
+
+    def reset(self) -> None:
+        self._last_on = -math.inf
+
+    def update(self, est: Estimator, now: float) -> bool:
+        if not self.force_n > 0.0:
+            return False
+        if math.hypot(est.human_force_n, est.human_lateral_force_n) >= self.force_n:
+            self._last_on = now
+            return False
+        return now - self._last_on >= self.time_s
+
+
+# ----------------------------------------------------------------------- command stage
+
+
+class CommandStage:
+    """Motion classification, the feasible allocation and the brake curves."""
+
+    __slots__ = ("n", "allocator", "classifier", "curves", "enabled", "tau_max", "_stop_current")
+
+    def __init__(self, params: RobotParameters, config: ControllerConfig,
+                 curves: Sequence[BrakeCurve]) -> None:
+        self.n = params.caster_count
+        self.allocator = BrakeAllocator(params, weight=config.allocation_weight,
+                                        regularisation=config.regularisation)
+        self.classifier = MotionClassifier(self.n, config.start_threshold_rad_s,
+                                           config.stop_threshold_rad_s)
+        self.curves = list(curves)
+        self.enabled = config.brakes_enabled
+        self.tau_max = params.brake_max_torque_nm
+        self._stop_current = [c.current_from_torque(self.tau_max) for c in self.curves]
+
+    def reset(self) -> None:
+        self.classifier.reset()
+
+    def allocate(self, est: Estimator, fd: float, md: float, stop: bool,
+                 report: ControllerReport, out_current_a: list[float]) -> None:
+        n = self.n
+        signs = self.classifier.update(est.wheel_rate_rad_s)
+        torque = report.brake_torque_nm
+        enabled = self.enabled
+        for i in range(n):
+            report.motion_signs[i] = signs[i]
+        if stop:
+            # every brake at τ_max, opposing its wheel (holding at rest)
+            for i in range(n):
+                torque[i] = -signs[i] * self.tau_max
+                out_current_a[i] = self._stop_current[i] if enabled else 0.0
+            report.flags = CLIPPED
+            report.achieved_force_n = report.achieved_moment_nm = 0.0
+            return
+        res = self.allocator.allocate(est.pivot_angle_rad, signs, fd, md)
+        report.flags = res.flags
+        report.achieved_force_n = res.force_n
+        report.achieved_moment_nm = res.moment_nm
+        curves = self.curves
+        for i in range(n):
+            torque[i] = res.brake_torque_nm[i]
+            out_current_a[i] = (curves[i].current_from_torque(res.command_torque_nm[i])
+                                if enabled else 0.0)
+
+
+# -------------------------------------------------------------------------- controller
+
+
+class Controller:
+    """The robot's brake controller: ``update(state, t) -> Command``, pure and in stages."""
+
+    def __init__(self, params: RobotParameters, config: ControllerConfig,
                  brake_curve: "BrakeCurve | Sequence[BrakeCurve] | None" = None) -> None:
         n = params.caster_count
-        if io.encoders.caster_count != n or io.brakes.brake_count != n:
-            raise ValueError(f"robot has {n} casters but the backend provides "
-                             f"{io.encoders.caster_count} encoders / {io.brakes.brake_count} brakes")
         self.params = params
-        self.io = io
         self.config = config
         self.n = n
         # one current ↔ torque map per brake (the calibration's), or the nominal linear one
@@ -105,293 +439,65 @@ class Controller:
         if len(curves) != n:
             raise ValueError(f"{len(curves)} brake curves for {n} brakes")
         self.curves = curves
-        self.curve = curves[0]
-        self.allocator = BrakeAllocator(params, weight=config.allocation_weight,
-                                        regularisation=config.regularisation)
-        self.classifier = MotionClassifier(n, config.start_threshold_rad_s,
-                                           config.stop_threshold_rad_s)
-        self.odometry = Odometry(params, config.start_pose)
+        self.estimator = Estimator(params, config)
+        self.law = make_law(config)
+        self.stop_rule = StopRule(params, config)
+        self.hands_off = HandsOff(config)
+        self.command_stage = CommandStage(params, config, curves)
         self.report = ControllerReport(n)
-        enc = io.encoders
-        self._wheel_rad_per_count = TWO_PI / enc.wheel_counts_per_rev
-        self._pivot_rad_per_count = TWO_PI / enc.pivot_counts_per_rev
-        self._modulus = enc.counter_modulus
-        self._half_modulus = enc.counter_modulus // 2
-        zero = config.pivot_zero_counts or (0,) * n
-        self._pivot_zero = list(zero)
-        # last counts and the rate window (ring buffers of cumulative angles and times)
-        self._last_wheel_counts = [0] * n
-        self._wheel_total_rad = [0.0] * n
-        self._pivot_prev_rad = [0.0] * n
-        self._pivot_now_rad = [0.0] * n
-        self._increments = [0.0] * n
-        k = config.rate_window + 1
-        self._window = k
-        self._ring_time = [0.0] * k
-        self._ring_wheel = [[0.0] * n for _ in range(k)]
-        self._ring_pivot = [[0.0] * n for _ in range(k)]       # unwrapped pivot angles
-        self._pivot_unwrapped = [0.0] * n
-        self._ring_head = 0
-        self._ring_count = 0
-        self._pivot_rate = [0.0] * n
-        self._currents = [0.0] * n
-        self._last_time = -math.inf
-        self._started = False
-        self._stop_latched = False
-        # cached configuration (nothing reads config inside step)
-        self._handle_x, self._handle_y = config.handle_m
-        self._ft_cos = math.cos(config.ft_mount_yaw_rad)
-        self._ft_sin = math.sin(config.ft_mount_yaw_rad)
-        self._ft_bias = list(config.ft_bias)
-        self._wx, self._wy = params.rigid_wheel_m
-        self._px = params.rigid_wheel_m[0] + params.representative_distance_m
-        self._py = params.rigid_wheel_m[1]
-        self._R = params.representative_distance_m
-        self._law = config.law
-        self._path = config.path
-        self._avoid = config.avoid
-        self._obstacles = config.obstacles
-        self._footprint = config.footprint_m
-        self._brakes_enabled = config.brakes_enabled
-        self._tau_max = params.brake_max_torque_nm
-        # all brakes at τ_max, casters aligned with the motion
-        self._max_brake_force_n = n * params.brake_max_torque_nm / params.wheel_radius_m
-        self._brake_lag_s = config.avoid.brake_lag_s
-        self._max_wheel_rate = config.max_wheel_rate_rad_s
-        self._hands_off_force = config.hands_off_force_n
-        self._hands_off_time = config.hands_off_time_s
-        self._hands_on_since = 0.0
-        self._hands_last_on = -math.inf
-        self.hold_on_fault = True
-        self._clear_ring = [math.inf] * k
-        self._clear_time = [-math.inf] * k
-        self._clear_head = 0
+        self.command = Command(n)
 
-    # --------------------------------------------------------------------- control
-    def reset(self, pose: tuple[float, float, float] | None = None) -> None:
-        """Forget all history (after a fault, or to start again): the next step re-reads the
-        encoders as its reference, so nothing jumps. ``pose`` resets the odometry."""
-        self.odometry.reset(pose if pose is not None else self.config.start_pose)
-        self.classifier.reset()
-        self._started = False
-        self._ring_count = 0
-        self._stop_latched = False
-        self._hands_last_on = -math.inf
-        rep = self.report
-        rep.mode = MODE_STARTING
-        rep.fault = None
+    @property
+    def curve(self) -> BrakeCurve:
+        return self.curves[0]
 
-    def step(self) -> ControllerReport:
-        """One control cycle through the HAL; returns the (reused) report."""
-        io = self.io
+    def reset(self, pose: Sequence[float] | None = None) -> None:
+        """Forget all history (at activation, after a reset): the next update is the new
+        reference, so nothing jumps. ``pose`` resets the odometry (default: the start pose)."""
+        self.estimator.reset(pose if pose is not None else self.config.start_pose)
+        self.stop_rule.reset()
+        self.hands_off.reset()
+        self.command_stage.reset()
+        self.report.mode = Mode.STARTING
+
+    def update(self, state: RobotState, t: float) -> Command:
+        """One control cycle on the state the firmware read at ``t``. Raises
+        ``CorruptData`` for a non-finite estimate (the firmware faults)."""
         rep = self.report
-        now = io.clock.now()
-        rep.time_s = now
+        est = self.estimator
+        rep.time_s = t
         rep.steps += 1
-        if rep.mode == MODE_FAULT:
-            if self.hold_on_fault:
-                self._hold()
-            return rep
-        try:
-            enc = io.encoders.read(now)
-            ft = io.ft_sensor.read(now)
-            io.brakes.read(now)
-        except HalError as exc:
-            return self._fault(exc)
-        n = self.n
-        # ---- estimate
-        modulus, half = self._modulus, self._half_modulus
-        wheel_k, pivot_k = self._wheel_rad_per_count, self._pivot_rad_per_count
-        prev = self._pivot_prev_rad
-        now_piv = self._pivot_now_rad
-        for i in range(n):
-            k = (enc.pivot_counts[i] - self._pivot_zero[i]) % modulus
-            if k >= half:
-                k -= modulus
-            now_piv[i] = wrap_angle(k * pivot_k)
-        if not self._started:
-            for i in range(n):
-                self._last_wheel_counts[i] = enc.wheel_counts[i]
-                prev[i] = now_piv[i]
-                self._pivot_unwrapped[i] = now_piv[i]
-            self._last_time = enc.timestamp_s
-            self._started = True
-            self._push_window(enc.timestamp_s)
-            rep.mode = MODE_RUNNING
-        dt = enc.timestamp_s - self._last_time
-        self._last_time = enc.timestamp_s
-        inc = self._increments
-        # plausibility: no wheel turns faster than max_wheel_rate_rad_s (with one count of
-        # quantisation slack); more is a glitch or a lost frame, not motion
-        limit = self._max_wheel_rate * (dt if dt > 0.0 else 0.0) / wheel_k + 2.0
-        for i in range(n):
-            d = (enc.wheel_counts[i] - self._last_wheel_counts[i]) % modulus
-            if d >= half:
-                d -= modulus
-            if d > limit or -d > limit:
-                return self._fault(CorruptData(
-                    "encoders", f"wheel {i} jumped {d} counts in {dt * 1e3:.2f} ms "
-                                f"(limit {limit:.0f})"))
-            self._last_wheel_counts[i] = enc.wheel_counts[i]
-            inc[i] = d * wheel_k
-            self._wheel_total_rad[i] += inc[i]
-            self._pivot_unwrapped[i] += wrap_angle(now_piv[i] - prev[i])
-        if dt > 0.0:
-            pose = self.odometry.update(inc, prev, now_piv, dt)
-            self._push_window(enc.timestamp_s)
-        else:
-            pose = (self.odometry.x_m, self.odometry.y_m, self.odometry.heading_rad)
-        for i in range(n):
-            prev[i] = now_piv[i]
-        rates = rep.wheel_rate_rad_s
-        self._window_rates(rates, self._pivot_rate)
-        vx, vy, wz = twist_from_caster_rates(self.params, now_piv, rates, self._pivot_rate)
-        x, y, alpha = pose
-        rep.dt_s = dt
-        rep.pose[0], rep.pose[1], rep.pose[2] = x, y, alpha
-        rep.twist[0], rep.twist[1], rep.twist[2] = vx, vy, wz
-        for i in range(n):
-            rep.pivot_angle_rad[i] = now_piv[i]
-        # person's wrench about the rigid wheel, from the sensor frame
-        fs0 = ft.force_n[0] - self._ft_bias[0]
-        fs1 = ft.force_n[1] - self._ft_bias[1]
-        mz = ft.torque_nm[2] - self._ft_bias[5]
-        fx = self._ft_cos * fs0 - self._ft_sin * fs1
-        fy = self._ft_sin * fs0 + self._ft_cos * fs1
-        rep.human_force_n = fx
-        rep.human_moment_nm = (self._handle_x - self._wx) * fy - (self._handle_y - self._wy) * fx + mz
-        # ---- control
-        c, s = math.cos(alpha), math.sin(alpha)
-        px = x + c * self._px - s * self._py
-        py = y + s * self._px + c * self._py
-        rep.point_p[0], rep.point_p[1] = px, py
-        # velocity of P in the world: body velocity of P rotated
-        bvx = vx - wz * self._py
-        bvy = vy + wz * self._px
-        pvx = c * bvx - s * bvy
-        pvy = s * bvx + c * bvy
-        f_world_x = f_world_y = 0.0
-        law = self._law
-        if law == "path":
-            cfg = self._path
-            y_des, y_rate_des = path_reference(px, pvx, cfg.period_m, cfg.amplitude_m)
-            rep.lateral_error_m = py - y_des
-            f_world_x, f_world_y = path_force(py, pvy, y_des, y_rate_des, cfg.kp_n_per_m,
-                                              cfg.kd_n_s_per_m)
-        elif law == "avoid":
-            cfg = self._avoid
-            f_world_x, f_world_y = potential_force((px, py), self._obstacles, cfg.influence_m,
-                                                   cfg.gain, cfg.inflation_m)
-        fd, md = virtual_force_to_wrench((f_world_x, f_world_y), alpha, self._R)
+        est.update(state)
+        # ---- control law → F_d (eq. 27–30, corrected)
+        fx_w, fy_w = self.law.force(est, rep)
+        pose = est.pose
+        fd, md = virtual_force_to_wrench((fx_w, fy_w), pose[2], est._R)
+        # ---- safety rules
+        stop = self.stop_rule.update(est, t, rep)
+        hands_off = self.hands_off.update(est, t)
+        # ---- command
+        command = self.command
+        self.command_stage.allocate(est, fd, md, stop or hands_off, rep, command.current_a)
+        rep.mode = (Mode.STOP_RULE if stop else Mode.HANDS_OFF) if (stop or hands_off) \
+            else Mode.RUNNING
+        tw = est.twist
+        check = pose[0] + pose[1] + pose[2] + tw[0] + tw[1] + tw[2] + fd + md
+        if check - check != 0.0:
+            raise CorruptData("controller", "non-finite estimate")
+        # ---- report
+        rep.dt_s = est.dt_s
+        rep.pose[0], rep.pose[1], rep.pose[2] = pose[0], pose[1], pose[2]
+        rep.twist[0], rep.twist[1], rep.twist[2] = tw[0], tw[1], tw[2]
+        rep.point_p[0], rep.point_p[1] = est.point_p[0], est.point_p[1]
+        for i in range(self.n):
+            rep.pivot_angle_rad[i] = est.pivot_angle_rad[i]
+            rep.current_a[i] = command.current_a[i]
+        for i in range(self.n):
+            rep.wheel_rate_rad_s[i] = est.wheel_rate_rad_s[i]
+        rep.human_force_n = est.human_force_n
+        rep.human_moment_nm = est.human_moment_nm
         rep.desired_force_n = fd
         rep.desired_moment_nm = md
-        if self._obstacles:
-            clearance = footprint_clearance(pose, self._footprint, self._obstacles)
-            rep.clearance_m = clearance
-            # closing speed: how fast the clearance shrinks, over the rate window
-            k = self._clear_head
-            older = self._clear_ring[k]
-            self._clear_ring[k] = clearance
-            self._clear_time[k], older_t = now, self._clear_time[k]
-            self._clear_head = (k + 1) % len(self._clear_ring)
-            closing = (older - clearance) / (now - older_t) if now > older_t else 0.0
-            if not closing > 0.0:
-                closing = 0.0
-            if self._avoid.stop_rule and clearance < self._avoid.stop_clearance_m + \
-                    stopping_distance(closing, fx, self._max_brake_force_n,
-                                      self.params.mass_kg, self._brake_lag_s):
-                self._stop_latched = True
-        # "hands off": the person let go (|F_h| below the threshold for the configured time)
-        hands_off = False
-        if self._hands_off_force > 0.0:
-            if math.hypot(fx, fy) >= self._hands_off_force:
-                self._hands_last_on = now
-            elif now - self._hands_last_on >= self._hands_off_time:
-                hands_off = True
-        # ---- allocate
-        signs = self.classifier.update(rates)
-        for i in range(n):
-            rep.motion_signs[i] = signs[i]
-        torque = rep.brake_torque_nm
-        currents = self._currents
-        if self._stop_latched or hands_off:
-            # stop rule or hands off: every brake at τ_max, opposing its wheel (holding at
-            # rest); hands-off releases as soon as the person holds the handle again
-            rep.mode = MODE_STOPPING if self._stop_latched else MODE_HANDS_OFF
-            fa = ma = 0.0
-            for i in range(n):
-                torque[i] = -signs[i] * self._tau_max
-                currents[i] = (self.curves[i].current_from_torque(self._tau_max)
-                               if self._brakes_enabled else 0.0)
-            rep.flags = CLIPPED
-        else:
-            rep.mode = MODE_RUNNING
-            res = self.allocator.allocate(now_piv, signs, fd, md)
-            fa, ma = res.force_n, res.moment_nm
-            rep.flags = res.flags
-            for i in range(n):
-                torque[i] = res.brake_torque_nm[i]
-                currents[i] = (self.curves[i].current_from_torque(res.command_torque_nm[i])
-                               if self._brakes_enabled else 0.0)
-        rep.achieved_force_n = fa
-        rep.achieved_moment_nm = ma
-        check = x + y + alpha + vx + vy + wz + fd + md
-        if check - check != 0.0:
-            return self._fault(CorruptData("controller", "non-finite estimate"))
-        # ---- write
-        try:
-            io.brakes.write(currents)
-        except HalError as exc:
-            return self._fault(exc)
-        for i in range(n):
-            rep.current_a[i] = currents[i]
-        return rep
+        command.status = Status.OK
+        return command
 
-    # -------------------------------------------------------------------- helpers
-    def _push_window(self, t: float) -> None:
-        h = self._ring_head
-        self._ring_time[h] = t
-        wheel = self._ring_wheel[h]
-        pivot = self._ring_pivot[h]
-        for i in range(self.n):
-            wheel[i] = self._wheel_total_rad[i]
-            pivot[i] = self._pivot_unwrapped[i]
-        self._ring_head = (h + 1) % self._window
-        if self._ring_count < self._window:
-            self._ring_count += 1
-
-    def _window_rates(self, wheel_out, pivot_out) -> None:
-        """Mean rates over the window: (newest − oldest) / time between them."""
-        count = self._ring_count
-        newest = (self._ring_head - 1) % self._window
-        oldest = (self._ring_head - count) % self._window
-        span = self._ring_time[newest] - self._ring_time[oldest]
-        if count < 2 or not span > 0.0:
-            for i in range(self.n):
-                wheel_out[i] = 0.0
-                pivot_out[i] = 0.0
-            return
-        a, b = self._ring_wheel[newest], self._ring_wheel[oldest]
-        pa, pb = self._ring_pivot[newest], self._ring_pivot[oldest]
-        inv = 1.0 / span
-        for i in range(self.n):
-            wheel_out[i] = (a[i] - b[i]) * inv
-            pivot_out[i] = (pa[i] - pb[i]) * inv
-
-    def _hold(self) -> None:
-        try:
-            self.io.brakes.hold()
-        except HalError:
-            pass
-
-    def _fault(self, exc: HalError) -> ControllerReport:
-        """Latch the fault. With ``hold_on_fault`` (standalone use) every brake holds the
-        safe current at once; the firmware clears it and ramps to the hold itself."""
-        rep = self.report
-        rep.mode = MODE_FAULT
-        rep.fault = exc
-        if self.hold_on_fault:
-            for i in range(self.n):
-                rep.current_a[i] = self.io.brakes.limits.safe_current_a
-            self._hold()
-        return rep

@@ -1,5 +1,8 @@
-"""The firmware: a fixed-rate loop around :meth:`Controller.step`, a state machine with safe
-states, watchdogs, timing statistics, telemetry and the systemd hooks.
+"""The firmware: it owns the cycle — ``io.read(t)`` → ``controller.update(state, t)`` →
+``io.write(command)`` — at a fixed rate, with the state machine, the one fault path, timing
+statistics, telemetry and the systemd hooks. The same firmware runs the robot
+(``casterbrake run``), the simulator (``casterbrake sim``) and calibration (its procedures
+are controllers run in RUNNING, like ros2_control's).
 
 States and transitions (each recorded with its time and reason)::
 
@@ -8,9 +11,11 @@ States and transitions (each recorded with its time and reason)::
                  └──────► FAULT        └──► STOPPED ◄── stop requested (SIGTERM, duration)
 
 * SELFTEST: every device configures and activates, and over ``selftest_s`` answers with
-  fresh samples; encoders plausible (no jump); brake calibration present. READY=1 to systemd.
-* RUNNING: the controller steps at the loop rate.
-* FAULT: any HAL error, non-finite value, encoder jump or overrun streak. The brakes ramp
+  fresh samples (these cycles are the loop's own); encoders plausible (no jump); brake
+  calibration present. READY=1 to systemd.
+* RUNNING: the active controller updates at the loop rate.
+* FAULT: any error of any type in a cycle (a HAL error, a non-finite estimate, an encoder
+  jump, a bug), or an overrun streak: here, and only here. The brakes ramp
   from their last current to the safe holding current over ``safe_ramp_s`` and hold. Only
   an explicit :meth:`reset` leaves it (it resets the controller, so nothing jumps).
 * STOPPED: after a stop request the brakes ramp to the hold, devices deactivate, the loop
@@ -26,50 +31,78 @@ a non-real-time thread (or :meth:`drain_events`) turns into log lines.
 from __future__ import annotations
 
 import dataclasses
-
 import enum
 import logging
 import math
 import queue
 import threading
+import traceback
+from typing import Any, Callable, Protocol
 
+from control import BrakeCurve, RobotParameters
 from hal.errors import HalError
-from hal.interfaces import LifecycleState, RobotIO
+from hal.interfaces import LifecycleState, RobotIO, RobotState
 
 from .config import FirmwareConfig, brake_curves
-from .controller import MODE_FAULT, Controller
+from .controller import Command, Controller, Status
 from .stats import Histogram
-from .telemetry import TelemetryRing, TelemetryWriter
+from .telemetry import Column, TelemetryRing, TelemetryWriter, compile_recorder, firmware_columns
 
 log = logging.getLogger("casterbrake.firmware")
 
 
-class State(enum.Enum):
-    BOOT = "BOOT"
-    SELFTEST = "SELFTEST"
-    READY = "READY"
-    RUNNING = "RUNNING"
-    FAULT = "FAULT"
-    STOPPED = "STOPPED"
+class State(enum.IntEnum):
+    """The firmware's states (telemetry code = the value)."""
+
+    BOOT = 0
+    SELFTEST = 1
+    READY = 2
+    RUNNING = 3
+    FAULT = 4
+    STOPPED = 5
 
 
-STATE_CODES = {s: k for k, s in enumerate(State)}
-
-TELEMETRY_COLUMNS = [
-    "t_s", "state", "mode", "x_m", "y_m", "heading_rad", "p_x_m", "p_y_m", "vx_m_s", "vy_m_s",
-    "wz_rad_s", "human_force_n", "human_moment_nm", "desired_force_n", "desired_moment_nm",
-    "achieved_force_n", "achieved_moment_nm", "flags", "clearance_m", "lateral_error_m",
-    "lateness_us", "compute_us",
-]
-CASTER_COLUMNS = ["pivot_rad", "wheel_rate_rad_s", "brake_torque_nm", "current_a", "motion_sign"]
-MODE_CODE = {"starting": 0, "running": 1, "stop_rule": 2, "fault": 3, "hands_off": 4}
+STATE_CODES = {s: int(s) for s in State}
 
 
-def telemetry_columns(n: int) -> list[str]:
-    return TELEMETRY_COLUMNS + [f"{c}_{i}" for c in CASTER_COLUMNS for i in range(n)]
+def describe(exc: BaseException) -> str:
+    """A fault reason: a HAL error says its device and what happened; anything else is
+    named by its type too (it was not expected)."""
+    return str(exc) if isinstance(exc, HalError) else f"{type(exc).__name__}: {exc}"
+
+
+class Recorder(Protocol):
+    """Called after every cycle with the cycle's timing (the simulator's truth log)."""
+
+    def record(self, fw: "Firmware", wake_s: float, late_us: float, compute_us: float
+               ) -> None: ...
+
+
+class ActiveController(Protocol):
+    """What the firmware runs in RUNNING: the robot's :class:`Controller`, or a procedure
+    (calibration, verify) built the same way, like ros2_control's controllers."""
+
+    report: Any
+
+    def reset(self, pose: Any = None) -> None: ...
+
+    def update(self, state: RobotState, t: float) -> Command: ...
+
+
+def controller_parameters(params: RobotParameters, curves: list[BrakeCurve] | None
+                          ) -> RobotParameters:
+    """The allocation's brake box from the measured brakes: the largest residual torque (no
+    brake can go below its own) and the smallest top torque."""
+    if not curves:
+        return params
+    return dataclasses.replace(
+        params, brake_residual_torque_nm=max(c.residual_torque_nm for c in curves),
+        brake_max_torque_nm=min(c.max_torque_nm for c in curves))
 
 
 class Firmware:
+    """The loop, the state machine and the one fault path around an active controller."""
+
     def __init__(self, config: FirmwareConfig, io: RobotIO, controller: Controller | None = None,
                  telemetry: bool | None = None) -> None:
         sc = config.scenario
@@ -77,20 +110,20 @@ class Firmware:
         self.io = io
         self.clock = io.clock
         curves = brake_curves(config)
-        params = sc.params
-        if curves:
-            # the allocation's brake box from the measured brakes: the largest residual
-            # torque (no brake can go below its own) and the smallest top torque
-            params = dataclasses.replace(
-                params, brake_residual_torque_nm=max(c.residual_torque_nm for c in curves),
-                brake_max_torque_nm=min(c.max_torque_nm for c in curves))
-        self.controller = controller or Controller(params, io, sc.controller, curves)
-        self.controller.hold_on_fault = False          # we ramp to the hold ourselves
+        self.controller = controller or Controller(controller_parameters(sc.params, curves),
+                                                   sc.controller, curves)
+        self.active: ActiveController = self.controller
         n = sc.params.caster_count
         self.n = n
+        # the HAL applies the calibration once, for every consumer
+        cc = sc.controller
+        io.encoders.set_calibration(pivot_zero_counts=cc.pivot_zero_counts or None)
+        io.encoders.set_max_wheel_rate(cc.max_wheel_rate_rad_s)
+        io.ft_sensor.set_calibration(bias=cc.ft_bias, mount_yaw_rad=cc.ft_mount_yaw_rad)
         self.period_s = 1.0 / config.loop.rate_hz
         self.state = State.BOOT
         self.fault_reason: str | None = None
+        self.fault_error: BaseException | None = None
         self.transitions: list[tuple[float, str, str, str]] = []
         self.events: "queue.SimpleQueue[tuple]" = queue.SimpleQueue()
         # timing statistics
@@ -110,19 +143,30 @@ class Firmware:
         self.safe_current_a = min(self.safe_current_a, limits.max_current_a)
         ramp = config.safety.safe_ramp_s
         self._ramp_step = (limits.max_current_a * self.period_s / ramp) if ramp > 0 else math.inf
-        self._command = [0.0] * n
+        # what was written last (the ramp starts from it); the amplifiers start at the hold
+        self.command_a = [limits.safe_current_a] * n
+        self._selftest_end = math.inf
+        self._selftest_first: list[float] | None = None
         # stop requests (signal handlers set it; the loop reads it)
         self._stop_requested = False
         self._reset_requested = False
+        self._stopping = False
         # telemetry
         use = config.telemetry.enabled if telemetry is None else telemetry
-        self.ring = TelemetryRing(telemetry_columns(n), config.telemetry.capacity) if use else None
+        self.ring = TelemetryRing(firmware_columns(n), config.telemetry.capacity) if use else None
+        self._record = compile_recorder(self.ring.columns) if self.ring is not None else None
         self.writer: TelemetryWriter | None = None
+        self.recorder: Recorder | None = None
 
     # ------------------------------------------------------------------ control
     def request_stop(self) -> None:
         """Ask the loop to stop at the end of the cycle (safe from a signal handler)."""
         self._stop_requested = True
+
+    @property
+    def stopping(self) -> bool:
+        """A stop was requested or the duration is over: the brakes ramp to the hold."""
+        return self._stopping or self._stop_requested
 
     def request_reset(self) -> None:
         """Ask the loop to leave FAULT at the next cycle (explicit reset)."""
@@ -131,12 +175,25 @@ class Firmware:
     def _transition(self, new: State, reason: str) -> None:
         old = self.state
         self.state = new
-        record = (self.clock.now(), old.value, new.value, reason)
+        record = (self.clock.now(), old.name, new.name, reason)
         self.transitions.append(record)
         self.events.put(("transition",) + record)
 
-    def selftest(self) -> bool:
-        """BOOT → SELFTEST → READY, or FAULT with the reason. Not real-time."""
+    def _enter_fault(self, reason: str, exc: BaseException | None = None) -> None:
+        self.fault_reason = reason
+        self.fault_error = exc
+        for device in self.io.devices:
+            if isinstance(exc, HalError) and exc.device == device.role:
+                device.last_error = exc
+        if exc is not None and not isinstance(exc, HalError):
+            # not a device's report: a bug or an unexpected condition; keep the traceback
+            self.events.put(("traceback", "".join(traceback.format_exception(exc))))
+        self._transition(State.FAULT, reason)
+
+    # --------------------------------------------------------------- start-up
+    def _start(self) -> bool:
+        """BOOT → SELFTEST: open and activate every device, check the calibration fits the
+        amplifiers. The cycles of the self-test then run in the loop."""
         self._transition(State.SELFTEST, "boot")
         io = self.io
         try:
@@ -153,60 +210,64 @@ class Firmware:
                     raise HalError("brakes", f"brake {i}'s calibration table goes to "
                                              f"{c.max_current_a:.3f} A, the amplifiers stop at "
                                              f"{top:.3f} A: calibrate with this configuration")
-            deadline = self.clock.now() + self.config.safety.selftest_s
-            first = None
-            while True:
-                now = self.clock.now()
-                enc = io.encoders.read(now)
-                io.ft_sensor.read(now)
-                io.brakes.read(now)
-                # hold every cycle: the setpoint stream is what keeps the I/O node's
-                # watchdog fed, and a trip here would be counted like a real one
-                io.brakes.hold()
-                if first is None:
-                    first = list(enc.wheel_counts)
-                if now >= deadline:
-                    break
-                self.clock.sleep_until(now + self.period_s)
-            io.brakes.hold()
-            # plausibility: over the self-test the robot may roll, but not faster than the
-            # controller's wheel-rate limit
-            limit = (self.controller._max_wheel_rate * (self.config.safety.selftest_s + 0.01)
-                     / self.controller._wheel_rad_per_count)
-            for i, (a, b) in enumerate(zip(first, enc.wheel_counts)):
-                d = (b - a) % io.encoders.counter_modulus
-                d = min(d, io.encoders.counter_modulus - d)
-                if d > limit:
-                    raise HalError("encoders", f"wheel {i} moved {d} counts during self-test")
-        except HalError as exc:
+        except Exception as exc:  # noqa: BLE001 - every error ends in FAULT
             self._enter_fault(f"selftest: {exc}", exc)
             return False
+        self._selftest_end = self.clock.now() + self.config.safety.selftest_s
+        self._selftest_first = None
+        return True
+
+    def _selftest_cycle(self, state: RobotState, now: float) -> None:
+        """SELFTEST, one cycle: every device answered with a fresh sample (``read`` raised
+        otherwise); the brakes hold (the setpoint stream feeds the I/O node's watchdog);
+        at the end the wheels may have rolled, but not faster than the wheel-rate limit."""
+        self.io.brakes.hold()
+        wheels = state.joints.wheel_angle_rad
+        if self._selftest_first is None:
+            self._selftest_first = list(wheels)
+        if now < self._selftest_end:
+            return
+        limit = (self.io.encoders.max_wheel_rate_rad_s
+                 * (self.config.safety.selftest_s + 0.01))
+        for i, (a, b) in enumerate(zip(self._selftest_first, wheels)):
+            if abs(b - a) > limit:
+                raise HalError("encoders", f"wheel {i} turned {abs(b - a):.2f} rad during "
+                                           f"the self-test (limit {limit:.2f} rad)")
         cal = self.config.calibration
         self._transition(State.READY, "selftest passed (calibration: " + (
             f"{self.config.calibration_file}, updated {cal.updated}" if cal is not None
             else "none, nominal linear brake curve") + ")")
-        return True
 
-    def _enter_fault(self, reason: str, exc: HalError | None = None) -> None:
-        self.fault_reason = reason
-        for device in self.io.devices:
-            if exc is not None and getattr(exc, "device", None) == device.role:
-                device.last_error = exc
-        self._transition(State.FAULT, reason)
+    def selftest(self) -> bool:
+        """BOOT → SELFTEST → READY (True), or FAULT with the reason (False). The self-test's
+        cycles are the loop's own (same read, same fault path); not real-time critical."""
+        if self.state is State.BOOT and self._start():
+            self._loop(None, None, until_selftest=True)
+        return self.state is State.READY
 
     # --------------------------------------------------------------------- loop
-    def run(self, duration_s: float | None = None, on_cycle=None) -> State:
-        """Self-test, then the loop until a stop request, ``duration_s``, or forever.
-        ``on_cycle(firmware)`` (tests, status) is called after each cycle."""
-        if self.state is State.BOOT and not self.selftest():
-            pass                                  # FAULT: keep cycling in the safe hold
+    def run(self, duration_s: float | None = None,
+            on_cycle: "Callable[[Firmware], None] | None" = None,
+            controller: ActiveController | None = None) -> State:
+        """Self-test (if not done), then the loop until a stop request, ``duration_s``, the
+        active controller finishing, or forever. ``controller`` replaces the robot's
+        controller for this run (a calibration procedure). ``on_cycle(firmware)`` (tests,
+        the simulator's recorder) is called after each cycle."""
+        if controller is not None:
+            self.active = controller
+        if self.state is State.BOOT:
+            self.selftest()
         if self.state is State.READY:
-            self.controller.reset()
-            self._transition(State.RUNNING, "start")
+            self._go_running("start")
         if self.ring is not None and self.writer is None:
             self.writer = TelemetryWriter(self.ring, self.config.telemetry.folder,
                                           self.config.loop.rate_hz)
             self.writer.start()
+        self._loop(duration_s, on_cycle)
+        self._finish()
+        return self.state
+
+    def _loop(self, duration_s: float | None, on_cycle, until_selftest: bool = False) -> None:
         clock = self.clock
         period = self.period_s
         start = clock.now()
@@ -215,8 +276,7 @@ class Firmware:
         last_wake = start
         policy_skip = self.config.loop.overrun_policy == "skip"
         streak_limit = self.config.loop.overrun_fault_streak
-        stopping = False
-        stop_ramp_done = False
+        ring = self._record is not None
         while True:
             clock.sleep_until(deadline)
             wake = clock.now()
@@ -224,37 +284,24 @@ class Firmware:
             self.lateness.add(lateness_us)
             self.period.add((wake - last_wake) * 1e6)
             last_wake = wake
-            # ---- one cycle
-            if self._stop_requested or wake >= end:
-                if not stopping:
-                    stopping = True
-                    self.events.put(("stopping", wake))
-                stop_ramp_done = self._ramp_to_hold()
-            elif self.state is State.RUNNING:
-                rep = self.controller.step()
-                if rep.mode == MODE_FAULT:
-                    self._enter_fault(str(rep.fault), rep.fault)
-                    self._ramp_to_hold()
-                else:
-                    for i in range(self.n):
-                        self._command[i] = rep.current_a[i]
-            elif self.state is State.FAULT:
-                if self._reset_requested:
-                    self._reset_requested = False
-                    self._do_reset()
-                else:
-                    self._drain_inputs(wake)
-                    self._ramp_to_hold()
+            if not self._stopping and (self._stop_requested or wake >= end):
+                self._stopping = True
+                self.events.put(("stopping", wake))
+            done_stopping = self._cycle(wake)
             done = clock.now()
             compute_us = (done - wake) * 1e6
             self.compute.add(compute_us)
-            if self.ring is not None:
-                self._record(wake, lateness_us, compute_us)
+            if ring:
+                self._log(wake, lateness_us, compute_us)
+            if self.recorder is not None:
+                self.recorder.record(self, wake, lateness_us, compute_us)
             self.cycles += 1
             if on_cycle is not None:
                 on_cycle(self)
-            if stopping and stop_ramp_done:
-                break
+            if done_stopping:
+                return
+            if until_selftest and self.state is not State.SELFTEST:
+                return
             # ---- next deadline
             deadline += period
             if done > deadline:
@@ -274,19 +321,60 @@ class Firmware:
                     self._enter_fault(f"overrun streak: {self.overrun_streak} cycles late in a row")
             else:
                 self.overrun_streak = 0
-        self._finish()
-        return self.state
+
+    def _cycle(self, wake: float) -> bool:
+        """One cycle: read every device once → the active controller's update → write its
+        currents. Any error of any type → FAULT, and from then on the ramp to the hold.
+        Returns True when a stop has finished ramping."""
+        io = self.io
+        state = self.state
+        if not self._stopping:
+            if state is State.RUNNING:
+                try:
+                    robot = io.read(wake)
+                    command = self.active.update(robot, wake)
+                    currents = command.current_a
+                    io.write(currents)
+                    out = self.command_a
+                    for i in range(self.n):
+                        out[i] = currents[i]
+                    if command.status is Status.FINISHED:
+                        self.request_stop()
+                    return False
+                except Exception as exc:  # noqa: BLE001 - every error ends in FAULT
+                    self._enter_fault(describe(exc), exc)
+            elif state is State.SELFTEST:
+                try:
+                    self._selftest_cycle(io.read(wake), wake)
+                    return False
+                except Exception as exc:  # noqa: BLE001
+                    self._enter_fault(f"selftest: {exc}", exc)
+            elif self.state is State.FAULT and self._reset_requested:
+                self._reset_requested = False
+                self._do_reset()
+                return False
+        # FAULT, READY, or stopping: the devices are still read (their queues must not fill
+        # up while the robot holds, and a reset starts from fresh samples); errors here are
+        # the fault already being handled
+        self._drain_inputs(wake)
+        return self._ramp_to_hold() and self._stopping
+
+    def _go_running(self, reason: str) -> None:
+        self.active.reset()
+        self._transition(State.RUNNING, reason)
 
     def _drain_inputs(self, now: float) -> None:
-        """In FAULT the controller no longer reads; the devices still are, so their queues
-        (a CAN socket, a serial line) do not fill up while the robot holds, and a reset
-        starts from fresh samples. Errors here are the fault already being handled."""
         io = self.io
+        try:
+            for t in io.transports:
+                t.poll(now)
+        except Exception:  # noqa: BLE001
+            pass
         for device in (io.encoders, io.ft_sensor, io.brakes):
             if device.state is LifecycleState.ACTIVE:
                 try:
                     device.read(now)
-                except HalError:
+                except Exception:  # noqa: BLE001
                     pass
 
     def _ramp_to_hold(self) -> bool:
@@ -295,8 +383,9 @@ class Firmware:
         target = self.safe_current_a
         step = self._ramp_step
         done = True
+        cmd = self.command_a
         for i in range(self.n):
-            c = self._command[i]
+            c = cmd[i]
             if c < target - step:
                 c += step
                 done = False
@@ -305,16 +394,16 @@ class Firmware:
                 done = False
             else:
                 c = target
-            self._command[i] = c
+            cmd[i] = c
         try:
             if self.io.brakes.state is LifecycleState.ACTIVE:
-                self.io.brakes.write(self._command)
+                self.io.brakes.write(cmd)
             else:
                 self.io.brakes.hold()
-        except HalError:
+        except Exception:  # noqa: BLE001
             try:
                 self.io.brakes.hold()
-            except HalError:
+            except Exception:  # noqa: BLE001
                 pass
         return done
 
@@ -326,62 +415,36 @@ class Firmware:
                     d.configure()
                 if d.state is LifecycleState.INACTIVE:
                     d.activate()
-        except HalError as exc:
+                elif d.state is LifecycleState.ACTIVE and d is self.io.encoders:
+                    d.deactivate()
+                    d.activate()
+        except Exception as exc:  # noqa: BLE001
             self._enter_fault(f"reset failed: {exc}", exc)
             return
         self.fault_reason = None
+        self.fault_error = None
         self.overrun_streak = 0
         self._transition(State.READY, "reset")
-        self.controller.reset(tuple(self.controller.report.pose))
+        self.active.reset(tuple(self.controller.report.pose))
         self._transition(State.RUNNING, "start after reset")
 
-    def _record(self, wake_s: float, lateness_us: float, compute_us: float) -> None:
+    def _log(self, wake_s: float, lateness_us: float, compute_us: float) -> None:
         # t_s is the cycle's wake time, not the controller's sample time: in FAULT the
-        # controller no longer steps and its report is frozen, but the log must go on
+        # controller no longer updates and its report is frozen, but the log must go on
         # showing every cycle of the ramp and the hold.
         ring = self.ring
-        base = ring.slot()
+        base = ring.slot()  # type: ignore[union-attr]
         if base < 0:
             return
-        b = ring.buffer
-        r = self.controller.report
-        b[base] = wake_s
-        b[base + 1] = STATE_CODES[self.state]
-        b[base + 2] = MODE_CODE.get(r.mode, -1)
-        b[base + 3] = r.pose[0]
-        b[base + 4] = r.pose[1]
-        b[base + 5] = r.pose[2]
-        b[base + 6] = r.point_p[0]
-        b[base + 7] = r.point_p[1]
-        b[base + 8] = r.twist[0]
-        b[base + 9] = r.twist[1]
-        b[base + 10] = r.twist[2]
-        b[base + 11] = r.human_force_n
-        b[base + 12] = r.human_moment_nm
-        b[base + 13] = r.desired_force_n
-        b[base + 14] = r.desired_moment_nm
-        b[base + 15] = r.achieved_force_n
-        b[base + 16] = r.achieved_moment_nm
-        b[base + 17] = r.flags
-        b[base + 18] = r.clearance_m
-        b[base + 19] = r.lateral_error_m
-        b[base + 20] = lateness_us
-        b[base + 21] = compute_us
-        k = base + 22
-        n = self.n
-        for i in range(n):
-            b[k + i] = r.pivot_angle_rad[i]
-            b[k + n + i] = r.wheel_rate_rad_s[i]
-            b[k + 2 * n + i] = r.brake_torque_nm[i]
-            b[k + 3 * n + i] = self._command[i]
-            b[k + 4 * n + i] = r.motion_signs[i]
-        ring.commit()
+        self._record(ring.buffer, base, self, self.controller.report,  # type: ignore[misc,union-attr]
+                     wake_s, lateness_us, compute_us, None)
+        ring.commit()  # type: ignore[union-attr]
 
     def _finish(self) -> None:
         self._transition(State.STOPPED, "stop requested" if self._stop_requested else "duration")
         try:
             self.io.deactivate()
-        except HalError:
+        except Exception:  # noqa: BLE001
             pass
         if self.writer is not None:
             self.writer.stop()
@@ -392,7 +455,7 @@ class Firmware:
         r = self.controller.report
         lat = self.lateness
         comp = self.compute
-        text = (f"{self.state.value} v={r.twist[0]:+.2f}m/s mode={r.mode} "
+        text = (f"{self.state.name} v={r.twist[0]:+.2f}m/s mode={r.mode.name.lower()} "
                 f"late p99={lat.percentile(0.99):.0f}us max={lat.maximum:.0f}us "
                 f"compute p99={comp.percentile(0.99):.0f}us overruns={self.overruns}")
         if self.fault_reason:
@@ -403,7 +466,7 @@ class Firmware:
 
     def summary(self) -> dict:
         return {
-            "state": self.state.value, "cycles": self.cycles, "overruns": self.overruns,
+            "state": self.state.name, "cycles": self.cycles, "overruns": self.overruns,
             "skipped": self.skipped, "fault": self.fault_reason,
             "lateness_us": self.lateness.summary(), "compute_us": self.compute.summary(),
             "period_us": self.period.summary(),
@@ -432,6 +495,8 @@ class Firmware:
                 _, t, total, suppressed = event
                 log.warning("t=%.3f loop overrun (total %d, %d more since last warning)",
                             t, total, suppressed)
+            elif kind == "traceback":
+                log.error("the fault's traceback:\n%s", event[1])
             elif kind == "stopping":
                 log.info("t=%.3f stopping: ramping the brakes to the safe hold", event[1])
 

@@ -18,15 +18,123 @@ import json
 import threading
 import time
 from array import array
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Callable, Sequence
+
+
+# ------------------------------------------------------------------------------ schema
+
+
+@dataclass(frozen=True)
+class Column:
+    """One telemetry column: its ``name``, ``unit`` ("" for codes and counts) and its
+    ``getter``, a Python expression over the recorder's arguments (``fw`` the firmware,
+    ``r`` the controller's report, ``wake``, ``late_us``, ``compute_us``, and for the
+    simulator ``truth`` with ``tp``/``pp``/``pw``, its true pose, P and the person's
+    wrench). Per-caster columns use ``{i}`` in name and getter."""
+
+    name: str
+    unit: str
+    getter: str
+
+
+# What the firmware logs every cycle (``casterbrake run``, ``casterbrake sim``, ``plot``).
+FIRMWARE_COLUMNS = (
+    Column("t_s", "s", "wake"),                  # the cycle's wake time (goes on in FAULT)
+    Column("state", "", "fw.state"),             # firmware State code
+    Column("mode", "", "r.mode"),                # controller Mode code
+    Column("x_m", "m", "r.pose[0]"),
+    Column("y_m", "m", "r.pose[1]"),
+    Column("heading_rad", "rad", "r.pose[2]"),
+    Column("p_x_m", "m", "r.point_p[0]"),
+    Column("p_y_m", "m", "r.point_p[1]"),
+    Column("vx_m_s", "m/s", "r.twist[0]"),
+    Column("vy_m_s", "m/s", "r.twist[1]"),
+    Column("wz_rad_s", "rad/s", "r.twist[2]"),
+    Column("human_force_n", "N", "r.human_force_n"),
+    Column("human_moment_nm", "N·m", "r.human_moment_nm"),
+    Column("desired_force_n", "N", "r.desired_force_n"),
+    Column("desired_moment_nm", "N·m", "r.desired_moment_nm"),
+    Column("achieved_force_n", "N", "r.achieved_force_n"),
+    Column("achieved_moment_nm", "N·m", "r.achieved_moment_nm"),
+    Column("flags", "", "r.flags"),
+    Column("clearance_m", "m", "r.clearance_m"),
+    Column("lateral_error_m", "m", "r.lateral_error_m"),
+    Column("lateness_us", "us", "late_us"),
+    Column("compute_us", "us", "compute_us"),
+)
+FIRMWARE_CASTER_COLUMNS = (
+    Column("pivot_rad_{i}", "rad", "r.pivot_angle_rad[{i}]"),
+    Column("wheel_rate_rad_s_{i}", "rad/s", "r.wheel_rate_rad_s[{i}]"),
+    Column("brake_torque_nm_{i}", "N·m", "r.brake_torque_nm[{i}]"),
+    Column("current_a_{i}", "A", "fw.command_a[{i}]"),     # what was written, ramp included
+    Column("motion_sign_{i}", "", "r.motion_signs[{i}]"),
+)
+
+
+def expand(columns: Sequence[Column], caster_columns: Sequence[Column], n: int) -> list[Column]:
+    """The schema's columns for ``n`` casters: the scalars, then each per-caster column for
+    caster 0 … n−1."""
+    out = list(columns)
+    for c in caster_columns:
+        for i in range(n):
+            out.append(Column(c.name.format(i=i), c.unit, c.getter.format(i=i)))
+    return out
+
+
+def firmware_columns(n: int) -> list[Column]:
+    return expand(FIRMWARE_COLUMNS, FIRMWARE_CASTER_COLUMNS, n)
+
+
+# The simulator's ground truth beside the firmware's columns (``casterbrake sim``).
+SIM_TRUTH_PRELUDE = ("tp = truth.true_pose()", "pp = truth.true_point_p()",
+                     "pw = truth.person_wrench")
+SIM_TRUTH_COLUMNS = (
+    Column("true_x_m", "m", "tp[0]"),
+    Column("true_y_m", "m", "tp[1]"),
+    Column("true_heading_rad", "rad", "tp[2]"),
+    Column("true_p_x_m", "m", "pp[0]"),
+    Column("true_p_y_m", "m", "pp[1]"),
+    Column("true_speed_m_s", "m/s", "truth.speed_m_s"),
+    Column("true_turn_rate_rad_s", "rad/s", "truth.turn_rate_rad_s"),
+    Column("true_distance_m", "m", "truth.distance_m"),
+    Column("true_person_force_n", "N", "pw[0]"),
+    Column("true_person_moment_nm", "N·m", "pw[2]"),
+    Column("true_brake_force_n", "N", "truth.brake_force_n"),
+    Column("true_brake_moment_nm", "N·m", "truth.brake_moment_nm"),
+    Column("true_clearance_m", "m", "truth.clearance_now_m"),
+    Column("true_lateral_error_m", "m", "lateral_error(pp)"),
+)
+SIM_TRUTH_CASTER_COLUMNS = (
+    Column("true_pivot_rad_{i}", "rad", "truth.true_pivot_rad({i})"),
+    Column("true_wheel_rate_rad_s_{i}", "rad/s", "truth.true_wheel_rate_rad_s({i})"),
+    Column("true_brake_torque_nm_{i}", "N·m", "truth.true_brake_torque_nm({i})"),
+)
+
+RECORDER_ARGS = ("b", "k", "fw", "r", "wake", "late_us", "compute_us", "truth")
+
+
+def compile_recorder(columns: Sequence[Column], prelude: Sequence[str] = (),
+                     env: dict[str, Any] | None = None) -> Callable[..., None]:
+    """One function that writes a row of ``columns`` into a flat float buffer at index
+    ``k``: ``record(b, k, fw, r, wake, late_us, compute_us, truth)``. Compiled once from the
+    getters (as :func:`collections.namedtuple` does), so a row costs one call and plain
+    stores, not a call per column. ``prelude`` lines run first (e.g. ``tp =
+    truth.true_pose()``)."""
+    lines = [f"def record({', '.join(RECORDER_ARGS)}):"]
+    lines += [f"    {p}" for p in prelude]
+    lines += [f"    b[k + {j}] = {c.getter}" for j, c in enumerate(columns)]
+    namespace: dict[str, Any] = dict(env or {})
+    exec(compile("\n".join(lines), "<telemetry recorder>", "exec"), namespace)  # noqa: S102
+    return namespace["record"]  # type: ignore[no-any-return]
 
 
 class TelemetryRing:
     __slots__ = ("columns", "width", "capacity", "buffer", "head", "tail", "dropped", "_bytes")
 
-    def __init__(self, columns: Sequence[str], capacity: int) -> None:
-        self.columns = list(columns)
+    def __init__(self, columns: Sequence[Column | str], capacity: int) -> None:
+        self.columns = [c if isinstance(c, Column) else Column(c, "", "") for c in columns]
         self.width = len(self.columns)
         self.capacity = capacity
         self.buffer = array("d", bytes(8 * self.width * capacity))
@@ -98,7 +206,9 @@ class TelemetryWriter:
     def start(self) -> None:
         self.folder.mkdir(parents=True, exist_ok=True)
         (self.folder / "columns.json").write_text(json.dumps(
-            {"columns": self.ring.columns, "rate_hz": self.rate_hz, "started": time.time()}))
+            {"columns": [c.name for c in self.ring.columns],
+             "units": [c.unit for c in self.ring.columns],
+             "rate_hz": self.rate_hz, "started": time.time()}))
         self._thread.start()
 
     def stop(self, timeout_s: float = 5.0) -> None:

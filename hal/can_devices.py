@@ -10,7 +10,7 @@ from drivers.io_node_can import IoNodeClient, IoNodeError
 
 from .errors import BusError, CorruptData, DeviceFault, DeviceTimeout
 from .interfaces import (AmplifierLimits, AmplifierStatus, BrakeAmplifiers, Clock, EncoderBank,
-                         EncoderSample)
+                         EncoderSample, Transport)
 
 
 def _hal_error(role: str, exc: IoNodeError):
@@ -21,6 +21,22 @@ def _hal_error(role: str, exc: IoNodeError):
     if exc.kind == "config":
         return DeviceFault(role, str(exc))
     return DeviceTimeout(role, str(exc))
+
+
+class IoNodeTransport(Transport):
+    """The CAN I/O node's bus, polled once per cycle by :meth:`RobotIO.read` before the
+    encoder bank and the brake amplifiers read the frames it decoded."""
+
+    role = "io_node"
+
+    def __init__(self, client: IoNodeClient) -> None:
+        self.client = client
+
+    def poll(self, now_s: float) -> None:
+        try:
+            self.client.poll(now_s)
+        except IoNodeError as exc:
+            raise _hal_error(self.role, exc) from None
 
 
 class CanEncoderBank(EncoderBank):
@@ -40,11 +56,8 @@ class CanEncoderBank(EncoderBank):
                 "node_sequence_gaps": c.heartbeat[3]}
 
     def _read(self, sample: EncoderSample) -> None:
+        # the frames were taken by IoNodeTransport.poll earlier in this cycle
         client = self.client
-        try:
-            client.poll(self.clock.now())
-        except IoNodeError as exc:
-            raise _hal_error(self.role, exc) from None
         if client.counters["corrupt"] != self._corrupt_seen:
             self._corrupt_seen = client.counters["corrupt"]
             raise CorruptData(self.role, f"malformed frame from the I/O node "

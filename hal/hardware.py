@@ -21,7 +21,7 @@ from typing import Any, Mapping
 from control import RobotParameters
 from drivers.io_node_can import IoNodeClient
 
-from .can_devices import CanBrakeAmplifiers, CanEncoderBank
+from .can_devices import CanBrakeAmplifiers, CanEncoderBank, IoNodeTransport
 from .clock import MonotonicClock
 from .errors import BusError, ConfigurationError
 from .interfaces import AmplifierLimits, RobotIO
@@ -61,4 +61,4 @@ def create(params: RobotParameters, options: Mapping[str, Any], bus=None, port=N
         brakes=CanBrakeAmplifiers(client, AmplifierLimits(o.max_current_a, o.safe_current_a),
                                   node_config=(watchdog_ms, clock),
                                   status_max_age_s=o.encoder_max_age_s),
-        closers=closers)
+        closers=closers, transports=[IoNodeTransport(client)])

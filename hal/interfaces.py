@@ -40,6 +40,9 @@ from .errors import (ConfigurationError, CorruptData, DeviceFault, HalError, Lif
                      StaleSample)
 
 
+_TWO_PI = 2.0 * math.pi
+
+
 class LifecycleState(enum.Enum):
     UNCONFIGURED = "unconfigured"
     INACTIVE = "inactive"
@@ -119,7 +122,9 @@ class Device(ABC):
 
 
 class EncoderSample:
-    """Raw counts of every caster's wheel and pivot encoder, latched at ``timestamp_s``.
+    """Raw counts of every caster's wheel and pivot encoder, latched at ``timestamp_s``, as a
+    backend delivers them. Only the encoder bank's shared :meth:`EncoderBank.read` looks at
+    these; everything above the HAL reads :class:`CasterJointState`.
 
     Counts are unsigned and wrap at ``EncoderBank.counter_modulus``; ``sequence`` increases
     by one per new sample from the device.
@@ -134,15 +139,50 @@ class EncoderSample:
         self.sequence = -1
 
 
-class WrenchSample:
-    """One 6-axis F/T sample in the sensor's own frame: ``force_n`` (Fx, Fy, Fz) and
-    ``torque_nm`` (Tx, Ty, Tz), the device's ``status`` bits (0 = all good)."""
+class CasterJointState:
+    """Every caster's joints in SI, with the calibration applied (what consumers read).
 
-    __slots__ = ("force_n", "torque_nm", "timestamp_s", "status", "sequence")
+    * ``wheel_angle_rad`` — each wheel's angle since the bank was activated (counter wrap
+      undone, direction applied), positive rolling forward;
+    * ``wheel_increment_rad`` — its change since the previous *new* sample (0 when the
+      sample is not new);
+    * ``pivot_angle_rad`` — each pivot's angle from its calibrated zero, in (−π, π];
+    * ``pivot_uncorrected_rad`` — the same before the zero is applied (calibration uses it
+      to find the zero), unwrapped since activation;
+    * ``timestamp_s`` / ``dt_s`` — when the sample was latched, and the time since the
+      previous new one (0 when not new); ``new`` — the source advanced its sequence;
+    * ``sequence`` — the source's sample counter.
+    """
+
+    __slots__ = ("wheel_angle_rad", "wheel_increment_rad", "pivot_angle_rad",
+                 "pivot_uncorrected_rad", "timestamp_s", "dt_s", "new", "sequence")
+
+    def __init__(self, caster_count: int) -> None:
+        self.wheel_angle_rad = [0.0] * caster_count
+        self.wheel_increment_rad = [0.0] * caster_count
+        self.pivot_angle_rad = [0.0] * caster_count
+        self.pivot_uncorrected_rad = [0.0] * caster_count
+        self.timestamp_s = -math.inf
+        self.dt_s = 0.0
+        self.new = False
+        self.sequence = -1
+
+
+class WrenchSample:
+    """One 6-axis F/T sample. ``force_n`` (Fx, Fy, Fz) and ``torque_nm`` (Tx, Ty, Tz) are in
+    the robot's body frame at the sensor, with the calibrated bias removed and the sensor's
+    mounting yaw undone; ``raw_force_n`` / ``raw_torque_nm`` are what the sensor sent, in its
+    own frame (calibration measures the bias from them). ``status`` is the device's bits
+    (0 = all good)."""
+
+    __slots__ = ("force_n", "torque_nm", "raw_force_n", "raw_torque_nm", "timestamp_s",
+                 "status", "sequence")
 
     def __init__(self) -> None:
         self.force_n = [0.0, 0.0, 0.0]
         self.torque_nm = [0.0, 0.0, 0.0]
+        self.raw_force_n = [0.0, 0.0, 0.0]
+        self.raw_torque_nm = [0.0, 0.0, 0.0]
         self.timestamp_s = -math.inf
         self.status = 0
         self.sequence = -1
@@ -157,6 +197,20 @@ class AmplifierStatus:
         self.current_a = [0.0] * brake_count
         self.fault_bits = [0] * brake_count
         self.timestamp_s = -math.inf
+
+
+class RobotState:
+    """Everything one cycle read, in SI: the firmware's ``read`` fills it, the active
+    controller's ``update`` reads it. One instance per robot, refilled in place."""
+
+    __slots__ = ("time_s", "joints", "wrench", "amplifiers")
+
+    def __init__(self, joints: CasterJointState, wrench: WrenchSample,
+                 amplifiers: AmplifierStatus) -> None:
+        self.time_s = -math.inf
+        self.joints = joints
+        self.wrench = wrench
+        self.amplifiers = amplifiers
 
 
 # ------------------------------------------------------------------------------- roles
@@ -188,7 +242,14 @@ class Clock(ABC):
 
 
 class EncoderBank(Device):
-    """Quadrature encoders on every caster's wheel shaft and pivot shaft."""
+    """Quadrature encoders on every caster's wheel shaft and pivot shaft.
+
+    A backend delivers raw counts (:class:`EncoderSample`); the shared :meth:`read` turns
+    them into :class:`CasterJointState` once, for every consumer: counter wrap undone,
+    each encoder's direction and pivot zero applied (:meth:`set_calibration`), counts
+    converted to radians, and the plausibility of the wheel increments checked (no wheel
+    turns faster than ``max_wheel_rate_rad_s``; more is a glitch or a lost frame).
+    """
 
     role = "encoders"
 
@@ -209,16 +270,127 @@ class EncoderBank(Device):
         self.counter_modulus = 1 << counter_bits
         self.max_age_s = max_age_s
         self.sample = EncoderSample(caster_count)
+        self.joints = CasterJointState(caster_count)
+        self.wheel_rad_per_count = 2.0 * math.pi / wheel_counts_per_rev
+        self.pivot_rad_per_count = 2.0 * math.pi / pivot_counts_per_rev
+        self.max_wheel_rate_rad_s = math.inf
+        self._pivot_zero = [0] * caster_count
+        self._wheel_sign = [1] * caster_count
+        self._pivot_sign = [1] * caster_count
+        self._last_wheel = [0] * caster_count
+        self._last_pivot = [0] * caster_count
+        self._pivot_total = [0] * caster_count      # unwrapped pivot counts since activation
+        self._started = False
 
-    def read(self, now_s: float) -> EncoderSample:
-        """Fill and return :attr:`sample`. Raises ``StaleSample`` if the newest sample is
-        older than ``max_age_s``, ``DeviceTimeout``/``BusError``/``CorruptData`` from the
-        backend."""
+    def set_calibration(self, pivot_zero_counts: Sequence[int] | None = None,
+                        wheel_direction: Sequence[int] | None = None,
+                        pivot_direction: Sequence[int] | None = None) -> None:
+        """Apply the robot's calibration: each pivot's zero as a raw counter value, and each
+        encoder's direction (+1, or −1 for one wired backwards). Takes effect at once."""
+        n = self.caster_count
+        for name, values, allowed in (("pivot_zero_counts", pivot_zero_counts, None),
+                                      ("wheel_direction", wheel_direction, (1, -1)),
+                                      ("pivot_direction", pivot_direction, (1, -1))):
+            if values is None:
+                continue
+            if len(values) != n or any(isinstance(v, bool) or not isinstance(v, int)
+                                       or (allowed is not None and v not in allowed)
+                                       for v in values):
+                raise ConfigurationError(self.role, name, list(values),
+                                         f"must be {n} integers" + (
+                                             "" if allowed is None else ", each 1 or -1"))
+        if pivot_zero_counts is not None:
+            self._pivot_zero[:] = [z % self.counter_modulus for z in pivot_zero_counts]
+        if wheel_direction is not None:
+            self._wheel_sign[:] = wheel_direction
+        if pivot_direction is not None:
+            self._pivot_sign[:] = pivot_direction
+
+    def set_max_wheel_rate(self, rate_rad_s: float) -> None:
+        """Plausibility limit for :meth:`read` (rad/s; ``inf`` turns the check off)."""
+        if not rate_rad_s > 0.0:
+            raise ConfigurationError(self.role, "max_wheel_rate_rad_s", rate_rad_s, "must be > 0")
+        self.max_wheel_rate_rad_s = rate_rad_s
+
+    def _on_activate(self) -> None:
+        # the first sample after activation is the reference: nothing jumps after a reset
+        self._started = False
+
+    def read(self, now_s: float) -> CasterJointState:
+        """Fill and return :attr:`joints`. Raises ``StaleSample`` if the newest sample is
+        older than ``max_age_s``, ``CorruptData`` if a wheel moved implausibly far since the
+        previous sample, ``DeviceTimeout``/``BusError``/``CorruptData``/``DeviceFault`` from
+        the backend."""
         self._require(LifecycleState.ACTIVE)
         s = self.sample
         self._read(s)
         _check_fresh(self.role, now_s, s.timestamp_s, self.max_age_s)
-        return s
+        j = self.joints
+        n = self.caster_count
+        modulus = self.counter_modulus
+        half = modulus >> 1
+        wheel_k = self.wheel_rad_per_count
+        pivot_k = self.pivot_rad_per_count
+        if not self._started:
+            for i in range(n):
+                self._last_wheel[i] = s.wheel_counts[i]
+                self._last_pivot[i] = s.pivot_counts[i]
+                d = (s.pivot_counts[i] - self._pivot_zero[i]) % modulus
+                self._pivot_total[i] = d - modulus if d >= half else d
+                j.wheel_angle_rad[i] = 0.0
+                j.wheel_increment_rad[i] = 0.0
+            self._started = True
+            j.new = True
+            j.dt_s = 0.0
+        elif s.sequence == j.sequence:
+            j.new = False
+            j.dt_s = 0.0
+            for i in range(n):
+                j.wheel_increment_rad[i] = 0.0
+            return j
+        else:
+            dt = s.timestamp_s - j.timestamp_s
+            limit = self.max_wheel_rate_rad_s * (dt if dt > 0.0 else 0.0) / wheel_k + 2.0
+            for i in range(n):
+                d = (s.wheel_counts[i] - self._last_wheel[i]) % modulus
+                if d >= half:
+                    d -= modulus
+                if d > limit or -d > limit:
+                    raise CorruptData(self.role, f"wheel {i} jumped {d} counts in "
+                                                 f"{dt * 1e3:.2f} ms (limit {limit:.0f})")
+                self._last_wheel[i] = s.wheel_counts[i]
+                inc = self._wheel_sign[i] * d * wheel_k
+                j.wheel_increment_rad[i] = inc
+                j.wheel_angle_rad[i] += inc
+                d = (s.pivot_counts[i] - self._last_pivot[i]) % modulus
+                if d >= half:
+                    d -= modulus
+                self._last_pivot[i] = s.pivot_counts[i]
+                self._pivot_total[i] += d
+            j.new = True
+            j.dt_s = dt
+        for i in range(n):
+            # the zero was folded in at the reference sample; the total stays unwrapped
+            angle = self._pivot_sign[i] * self._pivot_total[i] * pivot_k
+            j.pivot_angle_rad[i] = math.remainder(angle, _TWO_PI)
+        self._uncorrected(j)
+        j.timestamp_s = s.timestamp_s
+        j.sequence = s.sequence
+        return j
+
+    def _uncorrected(self, j: CasterJointState) -> None:
+        modulus = self.counter_modulus
+        half = modulus >> 1
+        k = self.pivot_rad_per_count
+        for i in range(self.caster_count):
+            z = self._pivot_zero[i]
+            z = z - modulus if z >= half else z
+            j.pivot_uncorrected_rad[i] = self._pivot_sign[i] * (self._pivot_total[i] + z) * k
+
+    def pivot_counts_from_rad(self, angle_rad: float) -> int:
+        """Raw counter value of a pivot angle before any zero (calibration stores zeros as
+        counter values): the inverse of ``pivot_uncorrected_rad`` for direction +1."""
+        return round(angle_rad / self.pivot_rad_per_count)
 
     @abstractmethod
     def _read(self, sample: EncoderSample) -> None:
@@ -226,7 +398,9 @@ class EncoderBank(Device):
 
 
 class ForceTorqueSensor(Device):
-    """The 6-axis force/torque sensor in the handle."""
+    """The 6-axis force/torque sensor in the handle. The shared :meth:`read` applies the
+    calibration once (:meth:`set_calibration`: bias, mounting yaw), so every consumer reads
+    newtons in the robot's body frame."""
 
     role = "ft_sensor"
 
@@ -235,6 +409,24 @@ class ForceTorqueSensor(Device):
         _check_age(self.role, max_age_s)
         self.max_age_s = max_age_s
         self.sample = WrenchSample()
+        self._bias = [0.0] * 6
+        self._cos = 1.0
+        self._sin = 0.0
+
+    def set_calibration(self, bias: Sequence[float] | None = None,
+                        mount_yaw_rad: float | None = None) -> None:
+        """The sensor's bias (Fx, Fy, Fz, Tx, Ty, Tz in its own frame, subtracted) and its
+        mounting yaw in the body frame (rad)."""
+        if bias is not None:
+            if len(bias) != 6 or not all(math.isfinite(b) for b in bias):
+                raise ConfigurationError(self.role, "ft_bias", list(bias),
+                                         "must be 6 finite numbers")
+            self._bias[:] = [float(b) for b in bias]
+        if mount_yaw_rad is not None:
+            if not math.isfinite(mount_yaw_rad):
+                raise ConfigurationError(self.role, "mount_yaw_rad", mount_yaw_rad,
+                                         "must be finite")
+            self._cos, self._sin = math.cos(mount_yaw_rad), math.sin(mount_yaw_rad)
 
     def read(self, now_s: float) -> WrenchSample:
         """Fill and return :attr:`sample`; ``StaleSample`` if older than ``max_age_s``,
@@ -243,15 +435,27 @@ class ForceTorqueSensor(Device):
         s = self.sample
         self._read(s)
         _check_fresh(self.role, now_s, s.timestamp_s, self.max_age_s)
-        f, t = s.force_n, s.torque_nm
+        f, t = s.raw_force_n, s.raw_torque_nm
         total = f[0] + f[1] + f[2] + t[0] + t[1] + t[2]
         if total - total != 0.0:
             raise CorruptData(self.role, f"non-finite sample {f} {t}")
+        b = self._bias
+        c, sn = self._cos, self._sin
+        f0, f1 = f[0] - b[0], f[1] - b[1]
+        t0, t1 = t[0] - b[3], t[1] - b[4]
+        out_f, out_t = s.force_n, s.torque_nm
+        out_f[0] = c * f0 - sn * f1
+        out_f[1] = sn * f0 + c * f1
+        out_f[2] = f[2] - b[2]
+        out_t[0] = c * t0 - sn * t1
+        out_t[1] = sn * t0 + c * t1
+        out_t[2] = t[2] - b[5]
         return s
 
     @abstractmethod
     def _read(self, sample: WrenchSample) -> None:
-        """Backend: write the newest wrench, timestamp, status and sequence into ``sample``."""
+        """Backend: write the newest raw wrench (``raw_force_n``, ``raw_torque_nm``, in the
+        sensor's frame), timestamp, status and sequence into ``sample``."""
 
 
 @dataclass(frozen=True)
@@ -355,9 +559,109 @@ def _check_age(role: str, max_age_s: float) -> None:
         raise ConfigurationError(role, "max_age_s", max_age_s, "must be a positive number")
 
 
+class Transport(ABC):
+    """A wire shared by several device roles (the CAN I/O node carries the encoders and the
+    brake amplifiers). :meth:`RobotIO.read` polls each transport once per cycle, before any
+    device reads, so no device depends on another having been read first."""
+
+    role = "transport"
+
+    @abstractmethod
+    def poll(self, now_s: float) -> None:
+        """Take everything the wire has received (never blocks); raise a ``HalError`` for a
+        wire that failed (bus-off, interface down)."""
+
+    def diagnostics(self) -> dict[str, object]:
+        return {}
+
+
+class SimTruth(ABC):
+    """The simulator's ground truth, for metrics, figures and tests. The controller never
+    reads it; on hardware :attr:`RobotIO.truth` is None."""
+
+    @property
+    @abstractmethod
+    def time_s(self) -> float: ...
+
+    @abstractmethod
+    def true_pose(self) -> tuple[float, float, float]:
+        """Frame origin's world pose (x_m, y_m, heading_rad)."""
+
+    @abstractmethod
+    def true_point_p(self) -> tuple[float, float]:
+        """World position of the representative point P."""
+
+    @property
+    @abstractmethod
+    def speed_m_s(self) -> float:
+        """Forward speed of the frame origin."""
+
+    @property
+    @abstractmethod
+    def turn_rate_rad_s(self) -> float: ...
+
+    @property
+    @abstractmethod
+    def distance_m(self) -> float:
+        """Path length the robot has travelled since the start (m)."""
+
+    @abstractmethod
+    def true_pivot_rad(self, i: int) -> float: ...
+
+    @abstractmethod
+    def true_wheel_rate_rad_s(self, i: int) -> float: ...
+
+    @abstractmethod
+    def true_brake_torque_nm(self, i: int) -> float: ...
+
+    @property
+    @abstractmethod
+    def brake_force_n(self) -> float: ...
+
+    @property
+    @abstractmethod
+    def brake_moment_nm(self) -> float: ...
+
+    @property
+    @abstractmethod
+    def person_wrench(self) -> tuple[float, float, float]:
+        """The person's true (fx, fy, mz) on the handle, body frame."""
+
+    @property
+    @abstractmethod
+    def collided(self) -> bool: ...
+
+    @property
+    @abstractmethod
+    def at_goal(self) -> bool: ...
+
+    @property
+    @abstractmethod
+    def goal_reached(self) -> bool: ...
+
+    @property
+    @abstractmethod
+    def min_clearance_m(self) -> float:
+        """Smallest true footprint clearance over the run (inf without obstacles)."""
+
+    @property
+    @abstractmethod
+    def clearance_now_m(self) -> float: ...
+
+    @property
+    @abstractmethod
+    def rest_band_rad_s(self) -> float:
+        """Wheel rate below which the simulated brake holds statically."""
+
+    @property
+    @abstractmethod
+    def brake_work_j(self) -> float: ...
+
+
 @dataclass
 class RobotIO:
-    """The device roles of one robot, as a backend provides them."""
+    """The device roles of one robot, as a backend provides them, and the one place that
+    reads them all (:meth:`read`) and writes the brakes (:meth:`write`) each cycle."""
 
     backend: str
     clock: Clock
@@ -366,13 +670,35 @@ class RobotIO:
     brakes: BrakeAmplifiers
     # The simulator's ground truth (None on hardware). Tools and tests read it for metrics;
     # the controller never does.
-    truth: object = None
+    truth: SimTruth | None = None
     # called after the devices shut down (closing buses and ports the backend opened)
     closers: list = field(default_factory=list)
+    # wires polled once per cycle before the devices read (the CAN I/O node)
+    transports: list[Transport] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.state = RobotState(self.encoders.joints, self.ft_sensor.sample, self.brakes.status)
 
     @property
     def devices(self) -> tuple[Device, ...]:
         return (self.encoders, self.ft_sensor, self.brakes)
+
+    def read(self, now_s: float) -> RobotState:
+        """Every transport polled once, then every device read once, in SI: the cycle's
+        :class:`RobotState`. The first error stops the read and propagates (the firmware
+        decides what it means)."""
+        for t in self.transports:
+            t.poll(now_s)
+        self.encoders.read(now_s)
+        self.ft_sensor.read(now_s)
+        self.brakes.read(now_s)
+        state = self.state
+        state.time_s = now_s
+        return state
+
+    def write(self, currents_a: Sequence[float]) -> None:
+        """The cycle's brake setpoints (A)."""
+        self.brakes.write(currents_a)
 
     def configure(self) -> None:
         for d in self.devices:

@@ -81,8 +81,9 @@ class SerialForceTorqueSensor(ForceTorqueSensor):
             if problem is not None:
                 raise CorruptData(self.role, problem)
         w = self.parser.wrench
-        sample.force_n[0], sample.force_n[1], sample.force_n[2] = w[0], w[1], w[2]
-        sample.torque_nm[0], sample.torque_nm[1], sample.torque_nm[2] = w[3], w[4], w[5]
+        f, t = sample.raw_force_n, sample.raw_torque_nm
+        f[0], f[1], f[2] = w[0], w[1], w[2]
+        t[0], t[1], t[2] = w[3], w[4], w[5]
         sample.status = self.parser.status
         sample.timestamp_s = self._arrival
         sample.sequence = self._sequence

@@ -11,7 +11,7 @@ import math
 import pytest
 
 from firmware_py.config import load_firmware_config, parse_firmware
-from firmware_py.controller import MODE_HANDS_OFF
+from firmware_py.controller import Mode
 from firmware_py.firmware import Firmware, State
 from firmware_py.telemetry import TelemetryRing, TelemetryWriter, read_log
 from hal.errors import ConfigurationError
@@ -47,7 +47,7 @@ def test_states_boot_to_stopped(tmp_path):
     assert final is State.STOPPED
     states = [t[2] for t in fw.transitions]
     assert states == ["SELFTEST", "READY", "RUNNING", "STOPPED"]
-    assert 1000 <= fw.cycles <= 1000 + 101                    # + the 0.1 s stop ramp
+    assert 1050 <= fw.cycles <= 1050 + 101      # + the 50 self-test cycles and the 0.1 s stop ramp
     assert fw.overruns == 0
     assert io.truth.amp_setpoint_a == [fw.safe_current_a] * 2  # left holding
 
@@ -113,14 +113,14 @@ def test_reset_leaves_fault_without_a_jump(tmp_path):
 
 def test_overrun_streak_is_a_fault_and_missed_cycles_are_skipped(tmp_path):
     fw, io = _firmware(tmp_path, loop={"overrun_fault_streak": 5})
-    step = fw.controller.step
+    update = fw.controller.update
 
-    def slow_step():
-        rep = step()
+    def slow_update(state, t):
+        command = update(state, t)
         if fw.clock.now() > 0.5:
             io.truth.advance_to(fw.clock.now() + 0.0025)     # 2.5 ms of "compute"
-        return rep
-    fw.controller.step = slow_step
+        return command
+    fw.controller.update = slow_update
     fw.run(duration_s=1.0)
     assert "overrun streak" in (fw.fault_reason or "")
     assert fw.overruns >= 5 and fw.skipped >= 2 * 5
@@ -129,16 +129,16 @@ def test_overrun_streak_is_a_fault_and_missed_cycles_are_skipped(tmp_path):
 
 def test_catch_up_policy_runs_missed_cycles(tmp_path):
     fw, io = _firmware(tmp_path, loop={"overrun_policy": "catch_up", "overrun_fault_streak": 1000})
-    step = fw.controller.step
+    update = fw.controller.update
     done = []
 
-    def once_slow():
-        rep = step()
+    def once_slow(state, t):
+        command = update(state, t)
         if 0.5 < fw.clock.now() and not done:
             done.append(1)
             io.truth.advance_to(fw.clock.now() + 0.0105)     # one 10.5 ms stall
-        return rep
-    fw.controller.step = once_slow
+        return command
+    fw.controller.update = once_slow
     fw.run(duration_s=1.0)
     assert fw.skipped == 0 and fw.overruns >= 10              # ran them back to back
     assert fw.cycles >= 1000
@@ -157,9 +157,9 @@ def test_hands_off_brakes_to_a_stop_and_holds(tmp_path):
         modes.append((t, f.controller.report.mode, io.truth.physics.speed_m_s))
     fw.run(duration_s=4.0, on_cycle=hook)
     running = [m for t, m, v in modes if 1.0 < t < 1.5]
-    assert set(running) == {"running"}
+    assert set(running) == {Mode.RUNNING}
     late = [(m, v) for t, m, v in modes if t > 3.0]
-    assert {m for m, _ in late} == {MODE_HANDS_OFF}
+    assert {m for m, _ in late} == {Mode.HANDS_OFF}
     assert max(abs(v) for _, v in late) < 0.01               # stopped, held
 
 

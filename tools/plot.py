@@ -16,7 +16,9 @@ from firmware_py.config import load_firmware_config
 from firmware_py.telemetry import read_log
 from hal.errors import ConfigurationError
 
-from .sim import MODE_CODES, RunResult, write_figures
+from firmware_py.controller import Mode
+from firmware_py.figures import write_figures
+from firmware_py.simulation import RunResult
 
 
 def add_arguments(p) -> None:
@@ -43,7 +45,7 @@ def main(args) -> int:
     out = Path(args.out) if args.out else folder
     out.mkdir(parents=True, exist_ok=True)
     figures = write_figures(result, out)
-    running = int(np.count_nonzero(data[:, col["mode"]] == MODE_CODES["running"])) if "mode" in col else 0
+    running = int(np.count_nonzero(data[:, col["mode"]] == Mode.RUNNING)) if "mode" in col else 0
     print(f"{folder}: {data.shape[0]} records ({running} running) at {meta.get('rate_hz')} Hz")
     for f in figures:
         print(f"  wrote {f}")

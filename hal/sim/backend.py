@@ -19,7 +19,7 @@ from control import RobotParameters
 
 from ..errors import ConfigurationError, DeviceTimeout
 from ..interfaces import (AmplifierLimits, AmplifierStatus, BrakeAmplifiers, Clock, EncoderBank,
-                          EncoderSample, ForceTorqueSensor, RobotIO, WrenchSample)
+                          EncoderSample, ForceTorqueSensor, RobotIO, SimTruth, WrenchSample)
 from ..tables import Table
 from .person import PersonModel
 from .physics import BrakeTruth, RobotPhysics, rectangle_clearance
@@ -201,8 +201,9 @@ def _inside(windows: Sequence[tuple[float, float]], t: float) -> bool:
     return False
 
 
-class SimWorld:
-    """The simulated world: robot physics, person, obstacles, and the devices' raw state."""
+class SimWorld(SimTruth):
+    """The simulated world: robot physics, person, obstacles, and the devices' raw state.
+    It is also the run's ground truth (:class:`~hal.interfaces.SimTruth`)."""
 
     def __init__(self, params: RobotParameters, opts: SimOptions) -> None:
         self.params = params
@@ -217,13 +218,14 @@ class SimWorld:
         self.time_s = 0.0
         self.amp_setpoint_a = [opts.safe_current_a] * n
         self.amp_fault = False
-        self.person_wrench = (0.0, 0.0, 0.0)
+        self._person_wrench = (0.0, 0.0, 0.0)
         self.person = opts.person.actor()
-        self.at_goal = False
-        self.goal_reached = False          # latched: the person reached the goal once
-        self.collided = False
-        self.min_clearance_m = math.inf     # over the whole run
+        self._at_goal = False
+        self._goal_reached = False          # latched: the person reached the goal once
+        self._collided = False
+        self._min_clearance_m = math.inf     # over the whole run
         self.min_clearance_now_m = math.inf
+        self._distance_m = 0.0
         self._glitch_next = 0
         self.wheel_glitch_counts = [0] * n
         # sensor snapshots for latency: (time, wheel angles, pivot angles)
@@ -246,7 +248,7 @@ class SimWorld:
     # ---------------------------------------------------------------- time
     def advance_to(self, t_s: float) -> None:
         """Run the physics until ``t_s`` (in fixed steps), sampling the sensors on the way."""
-        if self.collided:
+        if self._collided:
             self.step_index = max(self.step_index, int(math.ceil(t_s / self.dt - 1e-9)))
             self.time_s = self.step_index * self.dt
             self._sample_encoders()
@@ -258,13 +260,14 @@ class SimWorld:
             t = self.step_index * self.dt
             self.amp_fault = _inside(o.faults.amplifier_fault, t)
             wx, wy = ph.point_world(*self.params.rigid_wheel_m)
-            fx, fy, mz, self.at_goal = self.person.wrench(
+            fx, fy, mz, self._at_goal = self.person.wrench(
                 t, ph.speed_m_s, ph.turn_rate_rad_s, (wx, wy), ph.heading_rad)
-            self.person_wrench = (fx, fy, mz)
-            if self.at_goal:
-                self.goal_reached = True
+            self._person_wrench = (fx, fy, mz)
+            if self._at_goal:
+                self._goal_reached = True
             command = (0.0,) * self.n if self.amp_fault else self.amp_setpoint_a
             ph.step(self.dt, command, fx, fy, mz, hx, hy)
+            self._distance_m += abs(ph.speed_m_s) * self.dt
             self.step_index += 1
             self.time_s = self.step_index * self.dt
             while self.ft_next_s <= self.time_s + 1e-12:
@@ -278,10 +281,10 @@ class SimWorld:
             c = rectangle_clearance(self.physics, self.opts.footprint_m, obstacle)
             if c < now:
                 now = c
-            if c < self.min_clearance_m:
-                self.min_clearance_m = c
+            if c < self._min_clearance_m:
+                self._min_clearance_m = c
             if c <= 0.0:
-                self.collided = True
+                self._collided = True
                 self.physics.speed_m_s = 0.0
                 self.physics.turn_rate_rad_s = 0.0
         self.min_clearance_now_m = now
@@ -318,7 +321,7 @@ class SimWorld:
         faults = o.faults
         if _inside(faults.ft_dropout, t):
             return
-        fx, fy, mz = self.person_wrench
+        fx, fy, mz = self._person_wrench
         latency = faults.latency_s
         if latency > 0.0:
             self._wrench_history.append((t, fx, fy, mz))
@@ -335,7 +338,7 @@ class SimWorld:
         # the sensor measures the handle wrench in its own (yawed) frame
         c, s = math.cos(o.ft_mount_yaw_rad), math.sin(o.ft_mount_yaw_rad)
         clean = (c * fx + s * fy, -s * fx + c * fy, 0.0, 0.0, 0.0, mz)
-        scale = o.ft_noise_burst_factor if _inside(faults.ft_noise_burst, t) else 1.0
+        scale = faults.ft_noise_burst_factor if _inside(faults.ft_noise_burst, t) else 1.0
         gauss = self.rng.gauss
         for k in range(6):
             sigma = (o.ft_noise_force_n if k < 3 else o.ft_noise_torque_nm) * scale
@@ -357,6 +360,82 @@ class SimWorld:
         p = self.params
         return self.physics.point_world(p.rigid_wheel_m[0] + p.representative_distance_m,
                                         p.rigid_wheel_m[1])
+
+    @property
+    def time_s(self) -> float:
+        return self._time_s
+
+    @time_s.setter
+    def time_s(self, value: float) -> None:
+        self._time_s = value
+
+    def true_pose(self) -> tuple[float, float, float]:
+        ph = self.physics
+        return (ph.x_m, ph.y_m, ph.heading_rad)
+
+    def true_point_p(self) -> tuple[float, float]:
+        return self.representative_point()
+
+    @property
+    def speed_m_s(self) -> float:
+        return self.physics.speed_m_s
+
+    @property
+    def turn_rate_rad_s(self) -> float:
+        return self.physics.turn_rate_rad_s
+
+    @property
+    def distance_m(self) -> float:
+        return self._distance_m
+
+    def true_pivot_rad(self, i: int) -> float:
+        return self.physics.pivot_angle_rad[i]
+
+    def true_wheel_rate_rad_s(self, i: int) -> float:
+        return self.physics.wheel_rate_rad_s[i]
+
+    def true_brake_torque_nm(self, i: int) -> float:
+        return self.physics.brake_torque_nm[i]
+
+    @property
+    def brake_force_n(self) -> float:
+        return self.physics.brake_force_n
+
+    @property
+    def brake_moment_nm(self) -> float:
+        return self.physics.brake_moment_nm
+
+    @property
+    def person_wrench(self) -> tuple[float, float, float]:
+        return self._person_wrench
+
+    @property
+    def collided(self) -> bool:
+        return self._collided
+
+    @property
+    def at_goal(self) -> bool:
+        return self._at_goal
+
+    @property
+    def goal_reached(self) -> bool:
+        return self._goal_reached
+
+    @property
+    def min_clearance_m(self) -> float:
+        return self._min_clearance_m
+
+    @property
+    def clearance_now_m(self) -> float:
+        return self.min_clearance_now_m
+
+    @property
+    def rest_band_rad_s(self) -> float:
+        return self.opts.brakes[0].rest_band_rad_s
+
+    @property
+    def brake_work_j(self) -> float:
+        return self.physics.work_j
 
 
 class SimClock(Clock):
@@ -429,8 +508,9 @@ class SimForceTorqueSensor(ForceTorqueSensor):
     def _read(self, sample: WrenchSample) -> None:
         w = self.world
         v = w.ft_values
-        sample.force_n[0], sample.force_n[1], sample.force_n[2] = v[0], v[1], v[2]
-        sample.torque_nm[0], sample.torque_nm[1], sample.torque_nm[2] = v[3], v[4], v[5]
+        f, t = sample.raw_force_n, sample.raw_torque_nm
+        f[0], f[1], f[2] = v[0], v[1], v[2]
+        t[0], t[1], t[2] = v[3], v[4], v[5]
         sample.timestamp_s = w.ft_time_s
         sample.sequence = w.ft_sequence
         sample.status = 0
@@ -480,7 +560,7 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
 
     from drivers.io_node_can import IoNodeClient
 
-    from ..can_devices import CanBrakeAmplifiers, CanEncoderBank
+    from ..can_devices import CanBrakeAmplifiers, CanEncoderBank, IoNodeTransport
     from .io_node import SimIoNode
 
     if params.caster_count != 2:
@@ -536,5 +616,5 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
             sensor.unplugged = True
             os.close(master)
     return RobotIO(backend="can-sim", clock=clock, encoders=encoders, ft_sensor=ft_sensor,
-                   brakes=brakes, truth=world,
+                   brakes=brakes, truth=world, transports=[IoNodeTransport(client)],
                    closers=[host_bus.shutdown, node_bus.shutdown, close_master])

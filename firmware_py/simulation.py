@@ -1,0 +1,260 @@
+"""A scenario on the simulated robot, through the firmware: self-test, state machine, the
+one fault path and the safe ramp, in simulated time (faster than real time).
+
+:func:`run_scenario` builds the same :class:`~firmware_py.firmware.Firmware` that drives the
+robot, on a simulated backend, and attaches a :class:`SimRecorder` (the firmware's columns
+plus the simulator's ground truth, every cycle). The run ends at the scenario's duration,
+at a collision, at the goal (stopped), when the stop rule has held the robot still for a
+second, or — after a FAULT — once the robot has stopped (at most 2 s after the fault), so
+the figures show what the hold did. :func:`compute_metrics` turns the record into the
+metrics JSON.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from array import array
+from typing import Any, Callable
+
+import numpy as np
+
+from control.laws import path_reference
+from hal.interfaces import SimTruth
+from hal.registry import create_io
+
+from .config import (FirmwareConfig, LoopConfig, SafetyConfig, ScenarioConfig,
+                     TelemetryConfig)
+from .controller import Mode
+from .firmware import Firmware, State
+from .realtime import RealtimeConfig
+from .telemetry import (FIRMWARE_CASTER_COLUMNS, FIRMWARE_COLUMNS, SIM_TRUTH_CASTER_COLUMNS,
+                        SIM_TRUTH_COLUMNS, SIM_TRUTH_PRELUDE, Column, compile_recorder, expand)
+
+AFTER_FAULT_S = 2.0          # a run goes on this long after a FAULT, or until stopped
+
+
+@dataclasses.dataclass
+class RunResult:
+    scenario: ScenarioConfig
+    columns: list[str]
+    telemetry: np.ndarray          # (cycles, columns)
+    metrics: dict[str, Any]
+    units: list[str] = dataclasses.field(default_factory=list)
+
+
+def true_lateral_error_m(point_p: tuple[float, float] | list[float], path_cfg: Any) -> float:
+    """The true P's distance in y from the reference path (eq. 19), for metrics and checks."""
+    return point_p[1] - path_reference(point_p[0], 0.0, path_cfg.period_m,
+                                       path_cfg.amplitude_m)[0]
+
+
+def sim_columns(n: int) -> list[Column]:
+    """The simulator's record: the firmware's telemetry schema, then the ground truth."""
+    return expand(FIRMWARE_COLUMNS + SIM_TRUTH_COLUMNS,
+                  FIRMWARE_CASTER_COLUMNS + SIM_TRUTH_CASTER_COLUMNS, n)
+
+
+def firmware_config(scenario: ScenarioConfig) -> FirmwareConfig:
+    """The firmware configuration a scenario runs with in the simulator: the loop at the
+    controller's rate, the default safety settings, no telemetry files (the recorder keeps
+    every cycle in memory)."""
+    return FirmwareConfig(scenario=scenario, loop=LoopConfig(rate_hz=scenario.controller.rate_hz),
+                          realtime=RealtimeConfig(), safety=SafetyConfig(),
+                          telemetry=TelemetryConfig(enabled=False), source=scenario.source)
+
+
+class SimRecorder:
+    """Every cycle's firmware columns and ground truth, into a preallocated flat buffer
+    (one compiled store function per row, see :func:`~firmware_py.telemetry.compile_recorder`).
+    """
+
+    def __init__(self, scenario: ScenarioConfig, truth: SimTruth, max_cycles: int) -> None:
+        self.columns = sim_columns(scenario.params.caster_count)
+        self.width = len(self.columns)
+        self.max_cycles = max_cycles
+        self.buffer = array("d", bytes(8 * self.width * max_cycles))
+        self.rows = 0
+        self.truth = truth
+        path = scenario.controller.path
+        lateral: Callable[[Any], float] = (
+            (lambda pp: true_lateral_error_m(pp, path)) if scenario.controller.law == "path"
+            else (lambda pp: 0.0))
+        self._store = compile_recorder(self.columns, SIM_TRUTH_PRELUDE,
+                                       {"lateral_error": lateral})
+
+    def record(self, fw: Firmware, wake_s: float, late_us: float, compute_us: float) -> None:
+        if self.rows >= self.max_cycles:
+            return
+        self._store(self.buffer, self.rows * self.width, fw, fw.controller.report, wake_s,
+                    late_us, compute_us, self.truth)
+        self.rows += 1
+
+    def data(self) -> np.ndarray:
+        flat = np.frombuffer(self.buffer, dtype=np.float64, count=self.rows * self.width)
+        return flat.reshape(self.rows, self.width).copy()
+
+
+class _EndConditions:
+    """The on-cycle hook that ends a simulated run (see the module docstring)."""
+
+    def __init__(self, scenario: ScenarioConfig, truth: SimTruth,
+                 progress: Callable[[float, float], None] | None) -> None:
+        self.scenario = scenario
+        self.truth = truth
+        self.progress = progress
+        self.ended_by = "duration"
+        self.stopped_since: float | None = None
+        self.fault_time_s: float | None = None
+        self.fault_distance_m = 0.0
+        self.stopped_after_fault_s: float | None = None
+        self._last_report = -1.0
+
+    def __call__(self, fw: Firmware) -> None:
+        t = fw.clock.now()
+        truth = self.truth
+        if self.progress is not None and t - self._last_report >= 0.5:
+            self._last_report = t
+            self.progress(t, self.scenario.duration_s)
+        if fw.stopping:
+            return
+        slow = abs(truth.speed_m_s) < 0.01 and abs(truth.turn_rate_rad_s) < 0.02
+        if fw.state is State.FAULT:
+            if self.fault_time_s is None:
+                self.fault_time_s = t
+                self.fault_distance_m = truth.distance_m
+                self.ended_by = "fault"
+            if slow or t - self.fault_time_s >= AFTER_FAULT_S:
+                if slow:
+                    self.stopped_after_fault_s = t - self.fault_time_s
+                fw.request_stop()
+            return
+        if truth.collided:
+            self.ended_by = "collision"
+            fw.request_stop()
+            return
+        if self.scenario.end_at_goal and truth.at_goal and slow:
+            self.ended_by = "goal"
+            fw.request_stop()
+            return
+        if fw.controller.report.mode is Mode.STOP_RULE and fw.state is State.RUNNING and slow:
+            self.stopped_since = t if self.stopped_since is None else self.stopped_since
+            if t - self.stopped_since >= 1.0:
+                self.ended_by = "stopped"
+                fw.request_stop()
+        else:
+            self.stopped_since = None
+
+
+def run_scenario(scenario: ScenarioConfig,
+                 progress: Callable[[float, float], None] | None = None,
+                 config: FirmwareConfig | None = None) -> RunResult:
+    """Run one scenario through the firmware on its (simulated) backend."""
+    config = config or firmware_config(scenario)
+    params = scenario.params
+    io = create_io(scenario.backend, params, scenario.backend_options)
+    truth = io.truth
+    if truth is None:
+        io.shutdown()
+        raise ValueError(f"backend {scenario.backend!r} is not simulated: no ground truth")
+    fw = Firmware(config, io, telemetry=False)
+    period = 1.0 / config.loop.rate_hz
+    extra_s = config.safety.selftest_s + AFTER_FAULT_S + config.safety.safe_ramp_s + 0.5
+    recorder = SimRecorder(scenario, truth, int((scenario.duration_s + extra_s) / period) + 10)
+    fw.recorder = recorder
+    ends = _EndConditions(scenario, truth, progress)
+    wall_start = time.perf_counter()
+    try:
+        fw.run(duration_s=scenario.duration_s, on_cycle=ends)
+    finally:
+        io.shutdown()
+    wall = time.perf_counter() - wall_start
+    columns = [c.name for c in recorder.columns]
+    telemetry = recorder.data()
+    metrics = compute_metrics(scenario, columns, telemetry, truth, wall, ends, fw)
+    return RunResult(scenario, columns, telemetry, metrics, [c.unit for c in recorder.columns])
+
+
+def compute_metrics(scenario: ScenarioConfig, columns: list[str], telemetry: np.ndarray,
+                    truth: SimTruth, wall_s: float, ends: _EndConditions, fw: Firmware
+                    ) -> dict[str, Any]:
+    """The metrics JSON.
+
+    * ``lateral_rms_m`` / ``lateral_max_m`` (path law): true P's distance in y from the path,
+      over the cycles in RUNNING after P has gone 0.5 m along x;
+    * ``min_clearance_m``: smallest true distance of the footprint to an obstacle surface;
+    * ``constraint_violations``: RUNNING cycles in which a commanded torque broke eq. (7)
+      against the *true* wheel rate (τ·ω > 0 on a wheel the controller classified as moving
+      and that truly turns faster than the simulated brake's rest band) or exceeded τ_max;
+    * ``infeasible_fraction``: fraction of controlled cycles whose F_d was clipped;
+    * ``mean_operator_force_n``: mean magnitude of the person's true force;
+    * ``transitions``: the firmware's ``[t_s, from, to, reason]``; ``fault_time_s``,
+      ``fault_reason``, ``stopped_after_fault_s`` (null if not stopped within 2 s) and
+      ``distance_after_fault_m`` (the true travel after the fault), null without a fault.
+    """
+    params = scenario.params
+    n = params.caster_count
+    col = {c: k for k, c in enumerate(columns)}
+    t = telemetry[:, col["t_s"]]
+    period = 1.0 / fw.config.loop.rate_hz
+    duration = float(t[-1] - t[0]) + period if len(t) else 0.0
+    state = telemetry[:, col["state"]]
+    running = state == State.RUNNING
+    tau = np.stack([telemetry[:, col[f"brake_torque_nm_{i}"]] for i in range(n)], axis=1)
+    omega = np.stack([telemetry[:, col[f"true_wheel_rate_rad_s_{i}"]] for i in range(n)], axis=1)
+    sign = np.stack([telemetry[:, col[f"motion_sign_{i}"]] for i in range(n)], axis=1)
+    # A wheel slower than the simulated brake's rest band is stuck: its brake torque is a
+    # static holding torque of either sign, so only truly turning wheels are judged.
+    turning = np.abs(omega) > truth.rest_band_rad_s
+    bad = (np.abs(tau) > params.brake_max_torque_nm * (1 + 1e-12)) | (
+        (tau * omega > 0) & (sign != 0) & turning)
+    violations = int(np.count_nonzero(np.any(bad, axis=1) & running))
+    mode = telemetry[:, col["mode"]]
+    controlled = (mode == Mode.RUNNING) & running
+    clipped = (telemetry[:, col["flags"]].astype(int) & 2) != 0
+    law = scenario.controller.law
+    faulted = ends.fault_time_s is not None
+    end_distance = truth.distance_m
+    pose = truth.true_pose()
+    metrics: dict[str, Any] = {
+        "scenario": scenario.name,
+        "source": scenario.source,
+        "law": law,
+        "brakes_enabled": scenario.controller.brakes_enabled,
+        "seed": int(scenario.backend_options.get("seed", 0)),
+        "duration_s": round(duration, 6),
+        "wall_s": round(wall_s, 4),
+        "realtime_factor": round(duration / wall_s, 2) if wall_s > 0 else None,
+        "cycles": int(len(t)),
+        "ended_by": ends.ended_by,
+        "collided": bool(truth.collided),
+        "reached_goal": bool(truth.goal_reached),
+        "stopped_by_stop_rule": bool(np.any((mode == Mode.STOP_RULE) & running)),
+        "min_clearance_m": (None if not math.isfinite(truth.min_clearance_m)
+                            else round(float(truth.min_clearance_m), 5)),
+        "constraint_violations": violations,
+        "infeasible_fraction": round(float(np.mean(clipped[controlled])) if controlled.any()
+                                     else 0.0, 4),
+        "mean_operator_force_n": round(float(np.mean(np.abs(
+            telemetry[:, col["true_person_force_n"]]))), 3),
+        "final_true_pose": [round(float(v), 4) for v in pose],
+        "odometry_error_m": round(math.hypot(telemetry[-1, col["x_m"]] - pose[0],
+                                             telemetry[-1, col["y_m"]] - pose[1]), 5),
+        "brake_energy_j": round(float(truth.brake_work_j), 3),
+        "fault": fw.fault_reason,
+        "transitions": [[round(tr[0], 6), tr[1], tr[2], tr[3]] for tr in fw.transitions],
+        "fault_time_s": None if not faulted else round(ends.fault_time_s or 0.0, 6),
+        "fault_reason": fw.fault_reason if faulted else None,
+        "stopped_after_fault_s": (None if ends.stopped_after_fault_s is None
+                                  else round(ends.stopped_after_fault_s, 4)),
+        "distance_after_fault_m": (None if not faulted
+                                   else round(end_distance - ends.fault_distance_m, 5)),
+    }
+    if law == "path":
+        px = telemetry[:, col["true_p_x_m"]]
+        after = (px >= px[0] + 0.5) & running
+        err = telemetry[after, col["true_lateral_error_m"]]
+        metrics["lateral_rms_m"] = round(float(np.sqrt(np.mean(err ** 2))), 5) if err.size else None
+        metrics["lateral_max_m"] = round(float(np.max(np.abs(err))), 5) if err.size else None
+    return metrics
