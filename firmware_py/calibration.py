@@ -1,13 +1,18 @@
-"""Calibration procedures on a robot behind the HAL (any backend: the code cannot tell the
-simulated robot from the real one).
+"""Calibration procedures, run by the firmware like any controller (any backend: the code
+cannot tell the simulated robot from the real one).
 
-A :class:`CalibrationSession` runs a fixed-rate loop on the injected clock — read the
-encoders and the F/T sensor, write the brake currents the procedure wants — and records raw
-data; the maths is :mod:`control.calibration`. Each procedure tells the person what to do
-through an :class:`Operator` (the terminal, or a script), waits for the robot to do it
-(at rest, moving steadily, stopped again) within a timeout, and either returns its result
-or raises :class:`~control.calibration.CalibrationError` saying what went wrong. Nothing
-here writes the calibration file: a failed run changes nothing.
+A :class:`CalibrationSession` is an active controller for :meth:`Firmware.run
+<firmware_py.firmware.Firmware.run>`: each cycle the firmware reads every device once (in
+SI, through the HAL), calls :meth:`CalibrationSession.update`, and writes the currents it
+returns, with the self-test before, the state machine around and the one fault path (a
+device error is a FAULT, the brakes ramp to the hold, and the procedure ends). A procedure
+is a generator: ``yield`` hands the cycle back to the firmware, and the next update resumes
+it on the new state. Each procedure tells the person what to do through an
+:class:`Operator` (the terminal, or a script), waits for the robot to do it (at rest,
+moving steadily, stopped again) within a timeout, and either returns its result or raises
+:class:`~control.calibration.CalibrationError` saying what went wrong. The maths is
+:mod:`control.calibration`. Nothing here writes the calibration file: a failed run changes
+nothing.
 
 This is commissioning, not the 1 kHz control loop: it builds Python lists as it records.
 """
@@ -17,17 +22,21 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Callable, Protocol
+from typing import Any, Callable, Generator, Protocol
 
 from control import RobotParameters
 from control.calibration import (BrakeFit, CalibrationError, EncoderCheck, FtBias, PivotZero,
-                                 brake_torques, check_encoders, fit_brake_curve, fit_damping,
-                                 check_geometry, ft_bias, heading_change_rad, line_fit,
-                                 pivot_zero, wrench_about_wheel)
-from hal.errors import HalError
-from hal.interfaces import RobotIO
+                                 brake_torques, check_encoders, check_geometry, fit_brake_curve,
+                                 fit_damping, ft_bias, heading_change_rad, line_fit, pivot_zero,
+                                 wrench_about_wheel)
+from hal.interfaces import AmplifierLimits, RobotState
+
+from .controller import Command, Status
 
 TWO_PI = 2.0 * math.pi
+_NO_BIAS = (0.0,) * 6        # the HAL removed the bias in use and undid the mounting yaw
+
+Procedure = Generator[None, None, Any]
 
 
 class Operator(Protocol):
@@ -51,11 +60,12 @@ class SilentOperator:
 @dataclass(frozen=True)
 class SessionSettings:
     handle_m: tuple[float, float]
-    ft_mount_yaw_rad: float
-    ft_bias: tuple[float, ...]               # the bias in use (from the calibration, or 0)
-    pivot_zero_counts: tuple[int, ...]
+    limits: AmplifierLimits                  # the brake amplifiers' (safe and top current)
+    wheel_counts_per_rev: int                # what the encoders are declared to have
+    pivot_counts_per_rev: int
+    counter_modulus: int
     rate_hz: float = 1000.0
-    speed_window_s: float = 0.05             # speed from the wheel counts over this window
+    speed_window_s: float = 0.05             # speed from the wheel angles over this window
 
 
 @dataclass(frozen=True)
@@ -78,91 +88,88 @@ class BrakeCurveResult:
 
 
 class CalibrationSession:
-    def __init__(self, io: RobotIO, params: RobotParameters, settings: SessionSettings,
+    """The estimates every procedure needs, updated each cycle from the firmware's state,
+    and the procedures themselves (generators)."""
+
+    def __init__(self, params: RobotParameters, settings: SessionSettings,
                  operator: Operator | None = None) -> None:
         wx, wy = params.rigid_wheel_m
         self.caster_x = tuple(cx - wx for cx, _ in params.caster_pivots_m)
         self.caster_y = tuple(cy - wy for _, cy in params.caster_pivots_m)
         check_geometry(self.caster_y)
-        self.io = io
         self.params = params
         self.settings = settings
         self.operator = operator or SilentOperator()
-        self.clock = io.clock
         self.n = params.caster_count
         self.period_s = 1.0 / settings.rate_hz
-        enc = io.encoders
-        self._modulus = enc.counter_modulus
-        self._wheel_m_per_count = TWO_PI * params.wheel_radius_m / enc.wheel_counts_per_rev
-        self._pivot_rad_per_count = TWO_PI / enc.pivot_counts_per_rev
-        self.currents = [0.0] * self.n
-        # state, updated each cycle
-        self.wheel_counts = [0] * self.n          # unwrapped since open()
-        self.pivot_counts = [0] * self.n
-        self._raw_wheel = [0] * self.n
-        self._raw_pivot = [0] * self.n
+        self._pivot_counts_per_rad = settings.pivot_counts_per_rev / TWO_PI
+        self._wheel_counts_per_rad = settings.wheel_counts_per_rev / TWO_PI
+        self.command = Command(self.n)
+        self.currents = self.command.current_a
+        self.report = None               # the firmware's log shows the robot's controller
+        self._procedure: Procedure | None = None
+        self.result: Any = None
+        self.error: CalibrationError | None = None
+        self.finished = False
+        self.reset()
+
+    def reset(self, pose: Any = None) -> None:
+        """At activation: forget the estimates (the joints restart from the new sample)."""
+        n = self.n
+        self.wheel_counts = [0.0] * n           # wheel angle since activation, in counts
+        self.pivot_counts = [0.0] * n           # pivot angle without the zero, in counts
         self.ft_raw = [0.0] * 6
         self.force_n = self.moment_nm = 0.0
         self.speed_m_s = 0.0
-        self.pivot_rad = [0.0] * self.n
+        self.pivot_rad = [0.0] * n
         self._history: list[tuple[float, list[float]]] = []   # (t, each wheel's travel)
         self.motion_m_s = 0.0     # mean |wheel speed|: motion even with an encoder reversed
         self._turn_history: list[tuple[float, float]] = []   # (t, heading from the wheels)
         self.turn_rate_rad_s = 0.0
         self.now = 0.0
-        self._next = 0.0
         self._last_progress = -math.inf
         self.recorded: dict = {}  # the last procedure's raw data (for records and tests)
         self._slow_since: float | None = None
         self._walking = False     # brake-curve: from the first steady walk on, keep moving
 
     # ------------------------------------------------------------------ loop
-    def open(self) -> None:
-        io = self.io
-        try:
-            io.configure()
-            io.activate()
-            self.now = self.clock.now()
-            enc = io.encoders.read(self.now)
-            self._raw_wheel = list(enc.wheel_counts)
-            self._raw_pivot = list(enc.pivot_counts)
-            self.pivot_counts = list(enc.pivot_counts)
-        except HalError as exc:
-            raise CalibrationError("start", f"the robot's devices did not come up: {exc}") from None
-        self._next = self.now
+    def start(self, procedure: Procedure) -> None:
+        """The procedure the next firmware run executes (one of the ``measure_*`` /
+        ``check_*`` generators)."""
+        self._procedure = procedure
+        self.result = self.error = None
+        self.finished = False
 
-    def close(self) -> None:
-        """Brakes to their safe hold; the caller shuts the backend down."""
+    def update(self, state: RobotState, t: float) -> Command:
+        """One firmware cycle: new estimates from the state, then the procedure runs on
+        until it yields (or ends: :attr:`Status.FINISHED`, the firmware stops)."""
+        self.now = t
+        self._estimate(state)
+        if self.finished or self._procedure is None:
+            self.command.status = Status.FINISHED
+            return self.command
         try:
-            self.io.brakes.hold()
-        except HalError:
-            pass
+            next(self._procedure)
+        except StopIteration as done:
+            self.result = done.value
+            self.finished = True
+        except CalibrationError as exc:
+            self.error = exc
+            self.finished = True
+        self.command.status = Status.FINISHED if self.finished else Status.OK
+        return self.command
 
-    def cycle(self, step: str) -> None:
-        """One period: sleep to the deadline, read, update the estimates, write currents."""
-        self._next += self.period_s
-        self.clock.sleep_until(self._next)
-        now = self.now = self.clock.now()
-        io = self.io
-        try:
-            enc = io.encoders.read(now)
-            ft = io.ft_sensor.read(now)
-            io.brakes.write(self.currents)
-        except HalError as exc:
-            raise CalibrationError(step, f"device error, calibration stopped: {exc}") from None
-        m, half = self._modulus, self._modulus // 2
+    def cycle(self) -> Procedure:
+        """Wait one firmware cycle (the estimates are then the new cycle's)."""
+        yield
+
+    def _estimate(self, state: RobotState) -> None:
+        j = state.joints
         for i in range(self.n):
-            d = (enc.wheel_counts[i] - self._raw_wheel[i]) % m
-            self.wheel_counts[i] += d - m if d >= half else d
-            self._raw_wheel[i] = enc.wheel_counts[i]
-            d = (enc.pivot_counts[i] - self._raw_pivot[i]) % m
-            self.pivot_counts[i] += d - m if d >= half else d
-            self._raw_pivot[i] = enc.pivot_counts[i]
-            # the zero is a raw counter value: fold the difference into ±half the counter
-            d = (self.pivot_counts[i] - self.settings.pivot_zero_counts[i]) % m
-            if d >= half:
-                d -= m
-            self.pivot_rad[i] = math.remainder(d * self._pivot_rad_per_count, TWO_PI)
+            self.wheel_counts[i] = j.wheel_angle_rad[i] * self._wheel_counts_per_rad
+            self.pivot_counts[i] = j.pivot_uncorrected_rad[i] * self._pivot_counts_per_rad
+            self.pivot_rad[i] = j.pivot_angle_rad[i]
+        now = self.now
         travel = self.travel_m()
         self._history.append((now, travel))
         self._turn_history.append((now, heading_change_rad(travel, self.caster_y)))
@@ -180,15 +187,16 @@ class CalibrationSession:
         # body turn rate from the two wheels' travel (casters trailing in line)
         (_, e0), (_, e1) = self._turn_history[0], self._turn_history[-1]
         self.turn_rate_rad_s = (e1 - e0) / (t1 - t0) if t1 > t0 else 0.0
-        self.ft_raw[0:3] = ft.force_n
-        self.ft_raw[3:6] = ft.torque_nm
-        s = self.settings
-        fx, _, moment = wrench_about_wheel(ft.force_n, ft.torque_nm, s.ft_bias,
-                                           s.ft_mount_yaw_rad, s.handle_m, self.params.rigid_wheel_m)
+        w = state.wrench
+        self.ft_raw[0:3] = w.raw_force_n
+        self.ft_raw[3:6] = w.raw_torque_nm
+        fx, _, moment = wrench_about_wheel(w.force_n, w.torque_nm, _NO_BIAS, 0.0,
+                                           self.settings.handle_m, self.params.rigid_wheel_m)
         self.force_n, self.moment_nm = fx, moment
 
     def travel_m(self) -> list[float]:
-        return [c * self._wheel_m_per_count for c in self.wheel_counts]
+        r = self.params.wheel_radius_m
+        return [c / self._wheel_counts_per_rad * r for c in self.wheel_counts]
 
     def _progress(self, fraction: float, reading: str) -> None:
         if self.now - self._last_progress >= 0.1:
@@ -201,13 +209,13 @@ class CalibrationSession:
 
     def wait_for(self, step: str, condition: Callable[[], bool], timeout_s: float,
                  what: str, hold_s: float = 0.0, watch: Callable[[str], None] | None = None
-                 ) -> None:
+                 ) -> Procedure:
         """Cycle until ``condition`` has held for ``hold_s``; a timeout is an error.
         ``watch(step)`` runs each cycle and may raise (the person stopped, ...)."""
         start = self.now
         since = None
         while True:
-            self.cycle(step)
+            yield from self.cycle()
             if watch is not None:
                 watch(step)
             if condition():
@@ -236,15 +244,16 @@ class CalibrationSession:
             self._slow_since = None
 
     # ------------------------------------------------------------------ procedures
-    def measure_ft_bias(self, duration_s: float = 2.0, **limits) -> FtBias:
+    def measure_ft_bias(self, duration_s: float = 2.0, **limits: Any) -> Procedure:
+        """Hands off: the F/T sensor's offsets (returns :class:`FtBias`)."""
         step = "ft-bias"
-        self.currents[:] = [self.io.brakes.limits.safe_current_a] * self.n   # robot held
+        self.currents[:] = [self.settings.limits.safe_current_a] * self.n   # robot held
         self.operator.instruct("Take your hands off the handle and keep clear of the robot.")
-        self.wait_for(step, self.at_rest, 10.0, "the robot to be at rest", hold_s=0.5)
+        yield from self.wait_for(step, self.at_rest, 10.0, "the robot to be at rest", hold_s=0.5)
         samples = []
         start = self.now
         while self.now - start < duration_s:
-            self.cycle(step)
+            yield from self.cycle()
             samples.append(list(self.ft_raw))
             self._progress((self.now - start) / duration_s,
                            f"F=({self.ft_raw[0]:+.2f}, {self.ft_raw[1]:+.2f}, {self.ft_raw[2]:+.2f}) N")
@@ -252,14 +261,14 @@ class CalibrationSession:
         return ft_bias(samples, **limits)
 
     def _record_push(self, step: str, max_s: float, min_travel_m: float,
-                     sample: Callable[[], None]) -> None:
+                     sample: Callable[[], None]) -> Procedure:
         """From the first motion until the robot stands again (after ``min_travel_m``)."""
-        self.wait_for(step, lambda: self.motion_m_s > 0.1, 30.0, "the push to start")
+        yield from self.wait_for(step, lambda: self.motion_m_s > 0.1, 30.0, "the push to start")
         start = self.now
         start_travel = self.travel_m()
         still_since = None
         while True:
-            self.cycle(step)
+            yield from self.cycle()
             # how far, whatever each encoder's direction (the encoders step checks those)
             gone = sum(abs(t - s) for t, s in zip(self.travel_m(), start_travel)) / self.n
             if not self.at_rest():              # a person creeping up to a mark still moves
@@ -276,12 +285,13 @@ class CalibrationSession:
                 raise CalibrationError(step, f"still moving after {max_s:.0f} s: stop at the mark")
             self._progress(gone / max(min_travel_m, 1e-3), self._reading())
 
-    def measure_pivot_zero(self, min_travel_m: float = 0.8, **limits) -> PivotZero:
+    def measure_pivot_zero(self, min_travel_m: float = 0.8, **limits: Any) -> Procedure:
+        """A straight push: each pivot's raw count at φ = 0 (returns :class:`PivotZero`)."""
         step = "pivot-zero"
         self.currents[:] = [0.0] * self.n
         self.operator.instruct("Push the robot straight ahead, handle first, for about a "
                                "metre at a walking pace, then stop.")
-        self.wait_for(step, self.at_rest, 10.0, "the robot to be at rest", hold_s=0.3)
+        yield from self.wait_for(step, self.at_rest, 10.0, "the robot to be at rest", hold_s=0.3)
         base = self.travel_m()
         travel, pivots = [], []
 
@@ -289,25 +299,25 @@ class CalibrationSession:
             if self.speed_m_s > 0.1:      # going forward: rolling back swings the casters round
                 travel.append([t - b for t, b in zip(self.travel_m(), base)])
                 pivots.append(list(self.pivot_counts))
-        self._record_push(step, 30.0, min_travel_m, sample)
+        yield from self._record_push(step, 30.0, min_travel_m, sample)
         self.recorded = {"travel_m": travel, "pivot_counts": pivots}
-        result = pivot_zero(travel, pivots, self.io.encoders.pivot_counts_per_rev, self.caster_y,
+        result = pivot_zero(travel, pivots, self.settings.pivot_counts_per_rev, self.caster_y,
                             min_travel_m=min_travel_m, **limits)
-        # counts are unwrapped from open(); the stored zero is a raw counter value, folded
-        # into ±half the counter's range (the controller takes it modulo the counter)
-        m = self._modulus
-        raw = tuple(((z - self.pivot_counts[i] + self._raw_pivot[i]) + m // 2) % m - m // 2
-                    for i, z in enumerate(result.zero_counts))
+        # the pivot counts are the raw counter's, unwrapped: the stored zero is a raw
+        # counter value, folded into ±half the counter's range (the HAL takes it modulo)
+        m = self.settings.counter_modulus
+        raw = tuple((round(z) + m // 2) % m - m // 2 for z in result.zero_counts)
         return PivotZero(zero_counts=raw, spread_deg=result.spread_deg,
                          travel_m=result.travel_m, heading_change_deg=result.heading_change_deg)
 
-    def check_encoders(self, distance_m: float, tolerance: float = 0.03) -> EncoderCheck:
+    def check_encoders(self, distance_m: float, tolerance: float = 0.03) -> Procedure:
+        """Directions and counts per revolution (returns :class:`EncoderCheck`)."""
         step = "encoders"
         self.currents[:] = [0.0] * self.n
         self.operator.instruct(f"With the casters trailing (push it forward a little first), "
                                f"put the robot on a start mark, then push it straight ahead "
                                f"exactly {distance_m:.2f} m to a second mark and stop there.")
-        self.wait_for(step, self.at_rest, 10.0, "the robot to be at rest", hold_s=0.3)
+        yield from self.wait_for(step, self.at_rest, 10.0, "the robot to be at rest", hold_s=0.3)
         wheel0 = list(self.wheel_counts)
         pivot_ref = list(self.pivot_counts)
 
@@ -316,14 +326,14 @@ class CalibrationSession:
             # mark swings them, so the reference is the last forward sample
             if self.motion_m_s > 0.2:
                 pivot_ref[:] = self.pivot_counts
-        self._record_push(step, 60.0, 0.5 * distance_m, last_forward)
+        yield from self._record_push(step, 60.0, 0.5 * distance_m, last_forward)
         wheel1 = list(self.wheel_counts)
         self.operator.instruct("Now push on, turning to the left (about a quarter turn), "
                                "then stop.")
         sums = [0.0] * self.n
         count = [0]
 
-        rev = self.io.encoders.pivot_counts_per_rev
+        rev = self.settings.pivot_counts_per_rev
 
         def sample():
             if self.motion_m_s > 0.2:          # walking, not shuffling at the mark
@@ -333,31 +343,31 @@ class CalibrationSession:
                     d = (self.pivot_counts[i] - pivot_ref[i] + rev / 2) % rev - rev / 2
                     sums[i] += d
                 count[0] += 1
-        self._record_push(step, 60.0, 0.3, sample)
+        yield from self._record_push(step, 60.0, 0.3, sample)
         wheel2 = list(self.wheel_counts)
-        enc = self.io.encoders
+        st = self.settings
         mean_pivot = [s / max(count[0], 1) for s in sums]
-        return check_encoders([b - a for a, b in zip(wheel0, wheel1)], distance_m,
-                              [b - a for a, b in zip(wheel1, wheel2)], mean_pivot,
-                              self.params.wheel_radius_m, enc.wheel_counts_per_rev,
-                              enc.pivot_counts_per_rev, self.caster_x, self.caster_y,
+        return check_encoders([round(b - a) for a, b in zip(wheel0, wheel1)], distance_m,
+                              [round(b - a) for a, b in zip(wheel1, wheel2)], mean_pivot,
+                              self.params.wheel_radius_m, st.wheel_counts_per_rev,
+                              st.pivot_counts_per_rev, self.caster_x, self.caster_y,
                               tolerance=tolerance)
 
     def _steady(self, step: str, seconds: float, what: str, min_speed: float = 0.15,
-                max_wait_s: float = 10.0, differ_from: float | None = None) -> "Steady":
+                max_wait_s: float = 10.0, differ_from: float | None = None) -> Procedure:
         """Averages over ``seconds`` of steady motion."""
         def ok():
             return (self.speed_m_s > min_speed and
                     (differ_from is None or abs(self.speed_m_s - differ_from) >= 0.15))
         deadline = self.now + max_wait_s
         while True:
-            self.wait_for(step, ok, max(deadline - self.now, 0.5), what, hold_s=0.3,
+            yield from self.wait_for(step, ok, max(deadline - self.now, 0.5), what, hold_s=0.3,
                           watch=self.keep_pushing if self._walking else None)
             u, f, mo, w = [], [], [], []
             piv = [0.0] * self.n
             start = self.now
             while self.now - start < seconds:
-                self.cycle(step)
+                yield from self.cycle()
                 u.append(self.speed_m_s)
                 f.append(self.force_n)
                 mo.append(self.moment_nm)
@@ -382,21 +392,21 @@ class CalibrationSession:
         return line_fit([j * self.period_s for j in range(len(values))], values)[0]
 
     def measure_brake_curve(self, levels: int = 6, settle_s: float = 0.4,
-                            average_s: float = 0.5) -> BrakeCurveResult:
+                            average_s: float = 0.5) -> Procedure:
+        """Each brake's current ↔ torque curve (returns :class:`BrakeCurveResult`)."""
         step = "brake-curve"
         p = self.params
-        limits = self.io.brakes.limits
-        top = limits.max_current_a
+        top = self.settings.limits.max_current_a
         currents = [top * k / (levels - 1) for k in range(levels)]
         sweep = [(c, True) for c in currents] + [(c, False) for c in reversed(currents[:-1])]
         self.currents[:] = [0.0] * self.n
         self.operator.instruct("Walk the robot straight ahead SLOWLY (about 0.3 m/s) and "
                                "keep going until told.")
         self._walking = False
-        slow = self._steady(step, 1.0, "a slow steady walk", max_wait_s=20.0)
+        slow = yield from self._steady(step, 1.0, "a slow steady walk", max_wait_s=20.0)
         self._walking = True            # from here on the robot must keep moving
         self.operator.instruct("Now walk BRISKLY (about 0.6 m/s), still straight.")
-        brisk = self._steady(step, 1.0, "a brisker steady walk", differ_from=slow.speed_m_s,
+        brisk = yield from self._steady(step, 1.0, "a brisker steady walk", differ_from=slow.speed_m_s,
                              max_wait_s=20.0)
         self.recorded = {"baseline": [dataclasses.asdict(slow), dataclasses.asdict(brisk)],
                          "levels": []}
@@ -416,9 +426,9 @@ class CalibrationSession:
                 self.currents[b] = current
                 end = self.now + settle_s
                 while self.now < end:
-                    self.cycle(step)
+                    yield from self.cycle()
                     self.keep_pushing(step)
-                m = self._steady(step, average_s, "a steady walk", min_speed=0.1)
+                m = yield from self._steady(step, average_s, "a steady walk", min_speed=0.1)
                 torques = brake_torques(m.force_n, m.moment_nm, m.speed_m_s, m.accel_m_s2,
                                         m.pivot_rad, damping, p.mass_kg, p.wheel_radius_m,
                                         self.caster_x, self.caster_y, m.turn_rate_rad_s,
@@ -436,3 +446,28 @@ class CalibrationSession:
             fits.append(fit_brake_curve(per_brake, b, nominal, p.brake_max_torque_nm))
         return BrakeCurveResult(fits=tuple(fits), damping_n_s_per_m=damping, drag_n=drag,
                                 points=tuple(points))
+
+
+def run_procedure(firmware: Any, session: CalibrationSession, procedure: Procedure,
+                  step: str) -> Any:
+    """Run one procedure as the firmware's active controller: self-test, RUNNING until the
+    procedure ends, then the ramp to the hold. Returns its result; raises
+    :class:`CalibrationError` for a failed procedure, and for a FAULT (the firmware's hold
+    ends the run: a device error stops the calibration)."""
+    from .firmware import State
+    session.start(procedure)
+
+    def end_on_fault(fw: Any) -> None:
+        if fw.state is State.FAULT and not fw.stopping:
+            fw.request_stop()
+    firmware.run(controller=session, on_cycle=end_on_fault)
+    if session.error is not None:
+        raise session.error
+    reason = firmware.fault_reason
+    if reason is not None:
+        if not any(t[2] == "RUNNING" for t in firmware.transitions):
+            raise CalibrationError("start", f"the robot's devices did not come up: {reason}")
+        raise CalibrationError(step, f"device error, calibration stopped: {reason}")
+    if not session.finished:
+        raise CalibrationError(step, "the run stopped before the procedure ended")
+    return session.result

@@ -481,7 +481,10 @@ class Controller:
         rep.mode = (Mode.STOP_RULE if stop else Mode.HANDS_OFF) if (stop or hands_off) \
             else Mode.RUNNING
         tw = est.twist
-        check = pose[0] + pose[1] + pose[2] + tw[0] + tw[1] + tw[2] + fd + md
+        check = (pose[0] + pose[1] + pose[2] + tw[0] + tw[1] + tw[2] + fd + md
+                 + est.human_force_n + est.human_moment_nm)
+        for i in range(self.n):
+            check += est.pivot_angle_rad[i]
         if check - check != 0.0:
             raise CorruptData("controller", "non-finite estimate")
         # ---- report

@@ -1,5 +1,6 @@
-"""The controller's step() through the HAL on the sim backend: estimation from encoder
-counts only, the wrench from the F/T sensor, allocation to currents, and the fault path."""
+"""The controller's pure update(state, t) on states the sim backend's HAL read: estimation
+from the encoders' joint state only, the wrench from the F/T sensor, allocation to currents;
+the HAL's typed errors that the firmware's fault path turns into FAULT."""
 
 from __future__ import annotations
 
@@ -10,31 +11,82 @@ import pytest
 
 from control import paper_robot
 from firmware_py.config import ControllerConfig, load_scenario, parse_scenario
-from firmware_py.controller import MODE_FAULT, MODE_STOPPING, Controller
+from firmware_py.controller import Command, Controller, Mode, Status
 from hal.errors import ConfigurationError, CorruptData, DeviceFault, DeviceTimeout, StaleSample
 from hal.registry import create_io
 
 
 def _setup(options=None, **config):
+    """The sim backend with the HAL's calibration applied as the firmware applies it, and a
+    controller that never sees the backend."""
     params = paper_robot()
     io = create_io("sim", params, options or {})
-    io.configure()
-    io.activate()
     cfg = dataclasses.replace(ControllerConfig(), start_pose=tuple(
         (options or {}).get("start_pose", (0.0, 0.0, 0.0))), **config)
-    return io, Controller(params, io, cfg)
+    io.encoders.set_calibration(pivot_zero_counts=cfg.pivot_zero_counts or None)
+    io.encoders.set_max_wheel_rate(cfg.max_wheel_rate_rad_s)
+    io.ft_sensor.set_calibration(bias=cfg.ft_bias, mount_yaw_rad=cfg.ft_mount_yaw_rad)
+    io.configure()
+    io.activate()
+    return io, Controller(params, cfg)
 
 
 def _run(io, controller, seconds, period=0.001, each=None):
+    """read → update → write, as the firmware's cycle does it (without its fault path)."""
     steps = int(round(seconds / period))
     start = round(io.clock.now() / period)
     rep = None
     for k in range(steps):
-        rep = controller.step()
+        now = io.clock.now()
+        command = controller.update(io.read(now), now)
+        io.write(command.current_a)
+        rep = controller.report
         if each:
             each(rep)
         io.clock.sleep_until((start + k + 1) * period)
     return rep
+
+
+def _state(n=2):
+    from hal.interfaces import AmplifierStatus, CasterJointState, RobotState, WrenchSample
+    joints = CasterJointState(n)
+    return RobotState(joints, WrenchSample(), AmplifierStatus(n))
+
+
+def test_update_is_pure_it_needs_no_devices():
+    """The controller runs on a hand-made state: no HAL, no clock, the same answer twice."""
+    params = paper_robot()
+
+    def once():
+        ctl = Controller(params, dataclasses.replace(ControllerConfig(), law="path"))
+        state = _state()
+        joints, wrench = state.joints, state.wrench
+        out = []
+        for k in range(200):
+            joints.timestamp_s = k * 0.001
+            joints.dt_s = 0.001 if k else 0.0
+            joints.new = True
+            joints.sequence = k
+            for i in range(2):
+                joints.wheel_increment_rad[i] = 0.01 if k else 0.0
+                joints.wheel_angle_rad[i] += joints.wheel_increment_rad[i]
+            wrench.force_n[0] = 20.0
+            command = ctl.update(state, k * 0.001)
+            out.append(tuple(command.current_a))
+        assert isinstance(command, Command) and command.status is Status.OK
+        return out, tuple(ctl.report.pose)
+    first, second = once(), once()
+    assert first == second
+    x = first[1][0]
+    assert math.isclose(x, 199 * 0.01 * params.wheel_radius_m, rel_tol=0.02)
+
+
+def test_non_finite_state_raises_for_the_firmware():
+    ctl = Controller(paper_robot(), ControllerConfig())
+    state = _state()
+    state.joints.pivot_angle_rad[0] = math.nan
+    with pytest.raises(CorruptData):
+        ctl.update(state, 0.0)
 
 
 def test_pose_comes_from_odometry_not_from_the_simulator():
@@ -87,7 +139,7 @@ def test_currents_follow_the_allocation_and_brakes_disabled_means_zero():
     io, ctl = _setup(law="path")
     _run(io, ctl, 3.0)
     rep = ctl.report
-    for cmd, i in zip(ctl.allocator.result.command_torque_nm, rep.current_a):
+    for cmd, i in zip(ctl.command_stage.allocator.result.command_torque_nm, rep.current_a):
         assert i == pytest.approx(ctl.curve.current_from_torque(cmd))
     assert io.truth.amp_setpoint_a == rep.current_a
     io2, ctl2 = _setup(law="path", brakes_enabled=False)
@@ -100,33 +152,27 @@ def test_currents_follow_the_allocation_and_brakes_disabled_means_zero():
     ({"encoder_dropout": [[1.0, 5.0]]}, DeviceTimeout),
     ({"ft_nan": [[1.0, 5.0]]}, CorruptData),
     ({"amplifier_fault": [[1.0, 5.0]]}, DeviceFault),
+    ({"encoder_glitches": [[1.0, 0, 3000]]}, CorruptData),
 ])
-def test_faults_put_the_brakes_in_the_safe_hold(faults, error):
-    io, ctl = _setup({"faults": faults, "amplifiers": {"safe_current_a": 0.4}})
-    first_fault = []
-
-    def watch(rep):
-        if rep.mode == MODE_FAULT and not first_fault:
-            first_fault.append(rep.time_s)
-    _run(io, ctl, 1.5, each=watch)
-    rep = ctl.report
-    assert rep.mode == MODE_FAULT and isinstance(rep.fault, error)
-    # detected within the sensor's age limit (+ a cycle) of the fault's start
-    assert first_fault[0] - 1.0 <= 0.0075
-    assert io.truth.amp_setpoint_a == [0.4, 0.4]
-    # the fault latches until reset; reset re-reads the encoders as the new reference
-    _run(io, ctl, 0.5)
-    assert ctl.report.mode == MODE_FAULT
+def test_the_hal_read_raises_each_fault_typed(faults, error):
+    """Detected by the one shared read, within the sensor's age limit (+ a cycle)."""
+    io, ctl = _setup({"faults": faults})
+    with pytest.raises(error):
+        _run(io, ctl, 1.5)
+    assert io.clock.now() - 1.0 <= 0.0075
 
 
-def test_reset_after_fault_resumes_without_a_jump():
+def test_reset_resumes_without_a_jump():
     io, ctl = _setup({"faults": {"ft_dropout": [[1.0, 1.2]]}})
-    _run(io, ctl, 1.5)
-    assert ctl.report.mode == MODE_FAULT
+    with pytest.raises(StaleSample):
+        _run(io, ctl, 1.5)
+    io.clock.sleep_until(1.3)
     pose = list(ctl.report.pose)
+    io.encoders.deactivate()
+    io.encoders.activate()              # the next sample is the encoders' new reference
     ctl.reset(tuple(pose))
     _run(io, ctl, 0.01)
-    assert ctl.report.mode != MODE_FAULT
+    assert ctl.report.mode is Mode.RUNNING
     assert math.dist(ctl.report.pose[:2], pose[:2]) < 0.02
 
 
@@ -135,9 +181,9 @@ def test_stop_rule_latches_and_holds():
     io = create_io("sim", sc.params, sc.backend_options)
     io.configure()
     io.activate()
-    ctl = Controller(sc.params, io, sc.controller)
+    ctl = Controller(sc.params, sc.controller)
     _run(io, ctl, 12.0)
-    assert ctl.report.mode == MODE_STOPPING
+    assert ctl.report.mode is Mode.STOP_RULE
     assert not io.truth.collided
     assert abs(io.truth.physics.speed_m_s) < 0.01
     top = ctl.curve.current_from_torque(sc.params.brake_max_torque_nm)

@@ -23,6 +23,7 @@ can be checked against the truth, which is printed at the end.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import datetime
 import math
 import random
@@ -33,9 +34,9 @@ from control.calibration import CalibrationError
 from control import ParameterError
 from control.calibration_file import BrakeCalibration, format_calibration, parse_calibration
 from firmware_py import calibration_store as store
-from firmware_py.calibration import CalibrationSession, SessionSettings
-from firmware_py.config import (SHIPPED_CONFIGS, calibration_path, config_dir, parse_firmware,
-                                read_document)
+from firmware_py.calibration import CalibrationSession, SessionSettings, run_procedure
+from firmware_py.config import (SHIPPED_CONFIGS, apply_calibration, calibration_path,
+                                config_dir, parse_firmware, read_document)
 from hal.errors import ConfigurationError, HalError
 from hal.tables import Table
 from tools.run import open_robot
@@ -224,8 +225,9 @@ def _verify(args, document, source, path) -> int:
     document["calibration"] = {"file": str(path), "required": True}
     document.setdefault("telemetry", {})["enabled"] = False
     config = parse_firmware(document, source)
+    from firmware_py.controller import Mode
     from firmware_py.firmware import Firmware, State
-    from tools.sim import true_lateral_error_m
+    from firmware_py.simulation import true_lateral_error_m
     sc = config.scenario
     if sc.controller.law != "path":
         raise ConfigurationError("calibrate", "scenario.law", sc.controller.law,
@@ -236,11 +238,10 @@ def _verify(args, document, source, path) -> int:
     world = io.truth
 
     def hook(f):
-        if f.state is State.RUNNING and f.controller.report.mode == "running":
+        if f.state is State.RUNNING and f.controller.report.mode is Mode.RUNNING:
             errors.append(f.controller.report.lateral_error_m)
             if world is not None:
-                truth.append(true_lateral_error_m(world.representative_point(),
-                                                  sc.controller.path))
+                truth.append(true_lateral_error_m(world.true_point_p(), sc.controller.path))
     try:
         fw.run(duration_s=args.duration, on_cycle=hook)
     finally:
@@ -304,34 +305,39 @@ def run_step(args, operator=None) -> int:
     elif args.step in ("ft-bias", "pivot-zero") and existing and existing.brakes:
         print(f"note: the brake curves in {path} were measured with the previous "
               f"{args.step}; run brake-curve again afterwards")
-    ctrl = sc.controller
-    settings = SessionSettings(
-        handle_m=ctrl.handle_m, ft_mount_yaw_rad=ctrl.ft_mount_yaw_rad,
-        ft_bias=tuple(existing.ft_bias) if existing and existing.ft_bias else ctrl.ft_bias,
-        pivot_zero_counts=(tuple(existing.pivot_zero_counts)
-                           if existing and existing.pivot_zero_counts is not None
-                           else (ctrl.pivot_zero_counts or (0,) * n)),
-        rate_hz=config.loop.rate_hz)
+    if existing is not None:
+        # the bias and zeros in use: the HAL applies them (the steps read raw values where
+        # they measure them anew)
+        config = dataclasses.replace(config, scenario=apply_calibration(sc, existing))
     operator = operator or TerminalOperator(args.yes or not sys.stdin.isatty())
     io = open_robot(config, f"casterbrake calibrate {args.step}")
     date = _now()
-    session = None
     try:
-        session = CalibrationSession(io, params, settings, operator)
-        session.open()
+        from firmware_py.firmware import Firmware
+        firmware = Firmware(config, io, telemetry=False)
+        enc = io.encoders
+        settings = SessionSettings(
+            handle_m=sc.controller.handle_m, limits=io.brakes.limits,
+            wheel_counts_per_rev=enc.wheel_counts_per_rev,
+            pivot_counts_per_rev=enc.pivot_counts_per_rev,
+            counter_modulus=enc.counter_modulus, rate_hz=config.loop.rate_hz)
+        session = CalibrationSession(params, settings, operator)
+
+        def run(procedure):
+            return run_procedure(firmware, session, procedure, args.step)
         if args.step == "ft-bias":
-            r = session.measure_ft_bias()
+            r = run(session.measure_ft_bias())
             sections = dict(ft_bias=r.bias, ft_bias_std=r.std, ft_bias_date=date)
             print(f"ft-bias: {_fmt(r.bias, 4)} (N, N·m) from {r.samples} samples, std "
                   f"{_fmt(r.std, 4)}")
         elif args.step == "pivot-zero":
-            r = session.measure_pivot_zero()
+            r = run(session.measure_pivot_zero())
             sections = dict(pivot_zero_counts=r.zero_counts, pivot_zero_spread_deg=r.spread_deg,
                             pivot_zero_date=date)
             print(f"pivot-zero: counts {list(r.zero_counts)} (spread {_fmt(r.spread_deg, 3)}°, "
                   f"push {r.travel_m:.2f} m, turned {r.heading_change_deg:+.2f}°)")
         elif args.step == "encoders":
-            r = session.check_encoders(args.distance)
+            r = run(session.check_encoders(args.distance))
             sections = dict(encoders={"date": date, "passed": r.passed,
                                       "wheel_direction": r.wheel_direction,
                                       "wheel_counts_per_rev": r.wheel_counts_per_rev,
@@ -343,7 +349,7 @@ def run_step(args, operator=None) -> int:
             for problem in r.problems:
                 print(f"  problem: {problem}")
         else:
-            r = session.measure_brake_curve(levels=args.levels, average_s=average)
+            r = run(session.measure_brake_curve(levels=args.levels, average_s=average))
             sections = dict(brakes=tuple(BrakeCalibration(
                 date=date, residual_torque_nm=f.residual_torque_nm,
                 gain_nm_per_a=f.gain_nm_per_a, hysteresis_nm=f.hysteresis_nm,
@@ -365,8 +371,6 @@ def run_step(args, operator=None) -> int:
         print(f"calibration failed: {exc}\nThe calibration file was not changed.")
         return 1
     finally:
-        if session is not None:
-            session.close()
         io.shutdown()
     if io.truth is not None and args.sim_truth_seed is not None:
         _print_truth(io.truth, params)
