@@ -65,17 +65,19 @@ def test_wrench_about_wheel_is_the_controllers_transform():
     yaw = math.radians(25.0)
     io = create_io("sim", P, {"ft": {"bias": list(bias), "mount_yaw_deg": 25.0},
                               "handle_m": [-0.3, 0.05]})
+    io.ft_sensor.set_calibration(bias=bias, mount_yaw_rad=yaw)   # as the firmware does
     io.configure()
     io.activate()
     config = dataclasses.replace(ControllerConfig(), handle_m=(-0.3, 0.05), ft_bias=bias,
                                  ft_mount_yaw_rad=yaw)
-    ctl = Controller(P, io, config)
+    ctl = Controller(P, config)
     seen = 0
     for k in range(1, 1500):
         io.clock.sleep_until(k * 0.001)
-        rep = ctl.step()
-        s = io.ft_sensor.sample
-        fx, _, m = wrench_about_wheel(s.force_n, s.torque_nm, bias, yaw, (-0.3, 0.05),
+        ctl.update(io.read(io.clock.now()), io.clock.now())
+        rep = ctl.report
+        s = io.ft_sensor.sample                  # what the sensor sent, bias and yaw in it
+        fx, _, m = wrench_about_wheel(s.raw_force_n, s.raw_torque_nm, bias, yaw, (-0.3, 0.05),
                                       P.rigid_wheel_m)
         if rep.human_force_n != 0.0:
             seen += 1

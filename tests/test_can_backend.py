@@ -160,7 +160,7 @@ def test_wire_faults_reach_fault_and_the_hold(faults, error, needle):
         if f.state is State.FAULT and "t" not in seen:
             seen["t"] = f.clock.now()
     fw.run(duration_s=1.0, on_cycle=watch)
-    assert isinstance(fw.controller.report.fault, error)
+    assert isinstance(fw.fault_error, error)
     assert needle in fw.fault_reason
     assert seen["t"] - 0.5 <= 0.005
     # the hold reached the node: the last setpoints are the safe current
@@ -199,7 +199,7 @@ def test_bus_off_is_a_bus_error():
             client.bus = wrapped
     fw.run(duration_s=1.0, on_cycle=hook)
     assert "bus-off" in fw.fault_reason
-    assert isinstance(fw.controller.report.fault, BusError)
+    assert isinstance(fw.fault_error, BusError)
     io.shutdown()
 
 
@@ -220,7 +220,7 @@ def test_full_transmit_queue_is_a_bus_error_and_the_loop_survives():
     _, client = io.truth.can
     fw.run(duration_s=1.0)
     assert "No buffer space" in fw.fault_reason
-    assert isinstance(fw.controller.report.fault, BusError)
+    assert isinstance(fw.fault_error, BusError)
     assert fw.state is State.STOPPED and fw.cycles >= 1000      # kept cycling in FAULT
     assert client.counters["send_errors"] >= 1
     io.shutdown()
@@ -268,7 +268,7 @@ def test_unplugged_sensor_is_a_bus_error_and_the_safe_hold():
     fw, io = _serial_firmware({"unplug": [[0.5, 9.0]]})
     fw.run(duration_s=1.0)
     assert fw.state is State.STOPPED
-    assert isinstance(fw.controller.report.fault, BusError)         # EIO, not only "old"
+    assert isinstance(fw.fault_error, BusError)         # EIO, not only "old"
     assert "Errno 5" in fw.fault_reason or "Input/output" in fw.fault_reason
     assert "ft_sensor" in fw.fault_reason
     assert io.truth.amp_setpoint_a == [pytest.approx(fw.safe_current_a, abs=1e-4)] * 2
@@ -305,7 +305,11 @@ def test_no_telemetry_is_lost_under_wire_faults(tmp_path, caplog, sim, patch, ne
     states = data[:, columns.index("state")]
     current = data[:, columns.index("current_a_0")]
     if needle is None:                                          # survived
-        assert fw.fault_reason is None and set(states) == {STATE_CODES[State.RUNNING]}
+        # the self-test's cycles are logged too (they are the loop's own), then RUNNING
+        assert fw.fault_reason is None
+        assert set(states) == {STATE_CODES[State.SELFTEST], STATE_CODES[State.READY],
+                               STATE_CODES[State.RUNNING]}
+        assert states[-1] == STATE_CODES[State.RUNNING]
     else:
         assert needle in fw.fault_reason
         faulted = np.flatnonzero(states == STATE_CODES[State.FAULT])
@@ -390,7 +394,7 @@ def test_bus_off_from_the_kernels_error_frame_is_a_bus_error():
     """socketcan does not track `bus.state`: the kernel reports bus-off as an error frame
     with CAN_ERR_BUSOFF, which must fault the robot at once, not 20 ms later as stale."""
     fw, io, t = _run_with({"bus_off": [[0.5, 9.0]]})
-    assert isinstance(fw.controller.report.fault, BusError)
+    assert isinstance(fw.fault_error, BusError)
     assert "bus-off (error frame" in fw.fault_reason and t - 0.5 <= 0.002
     assert io.truth.amp_setpoint_a == [pytest.approx(fw.safe_current_a, abs=1e-4)] * 2
 
@@ -418,7 +422,7 @@ def test_a_receive_error_is_a_bus_error_not_a_crash():
             return real(timeout)
         client.bus.recv = recv
     fw, io, t = _run_with(patch=patch)
-    assert isinstance(fw.controller.report.fault, BusError)
+    assert isinstance(fw.fault_error, BusError)
     assert "Network is down" in fw.fault_reason and fw.state is State.STOPPED
     assert io.truth.amp_setpoint_a == [pytest.approx(fw.safe_current_a, abs=1e-4)] * 2
 
@@ -443,7 +447,7 @@ def test_losing_one_kind_of_frame_is_stale(frame_id, role):
     """Pivot counts or amplifier status that stop coming age out like the wheel counts:
     steering on 0.5 s old pivot angles, or missing an amplifier fault, is not allowed."""
     fw, io, t = _run_with(patch=_dropping(frame_id))
-    assert isinstance(fw.controller.report.fault, StaleSample)
+    assert isinstance(fw.fault_error, StaleSample)
     assert fw.fault_reason.startswith(f"{role}:") and t - 0.5 <= 0.005
 
 
@@ -461,7 +465,7 @@ def test_setpoints_that_do_not_reach_the_node_are_a_fault():
             return real(msg, timeout)
         client.bus.send = send
     fw, io, t = _run_with(patch=patch)
-    assert isinstance(fw.controller.report.fault, DeviceFault)
+    assert isinstance(fw.fault_error, DeviceFault)
     assert "own safe hold" in fw.fault_reason
     assert t - 0.5 <= 0.020 + 0.015          # the node's watchdog, then the grace reads
 
@@ -483,7 +487,7 @@ def test_encoder_status_bits_are_a_fault():
     finally:
         io.truth._restore()
         io.shutdown()
-    assert isinstance(fw.controller.report.fault, DeviceFault)
+    assert isinstance(fw.fault_error, DeviceFault)
     assert "a channel lost" in fw.fault_reason
 
 
@@ -533,7 +537,7 @@ def test_invalid_measurements_from_the_sensor_are_corrupt_data():
     fw = Firmware(config, io)
     fw.run(duration_s=1.0)
     io.shutdown()
-    assert isinstance(fw.controller.report.fault, CorruptData)
+    assert isinstance(fw.fault_error, CorruptData)
     assert "invalid measurements (status 0x0004)" in fw.fault_reason
 
 

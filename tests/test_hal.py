@@ -86,8 +86,12 @@ def test_reads_fill_preallocated_samples():
     s1 = io.encoders.read(io.clock.now())
     io.clock.sleep_until(0.001)
     s2 = io.encoders.read(io.clock.now())
-    assert s1 is s2 is io.encoders.sample
+    assert s1 is s2 is io.encoders.joints
     assert s2.sequence == 2 and s2.timestamp_s == pytest.approx(0.001)
+    assert s2.new and s2.dt_s == pytest.approx(0.001)
+    s3 = io.encoders.read(io.clock.now())           # the same sample again: not new
+    assert s3.sequence == 2 and not s3.new and s3.dt_s == 0.0
+    assert s3.wheel_increment_rad == [0.0, 0.0]
     w = io.ft_sensor.read(io.clock.now())
     assert w is io.ft_sensor.sample and w.status == 0
 
@@ -130,10 +134,11 @@ def test_encoder_glitch_and_frozen_sensor():
              ft={"noise_force_n": 0.5})
     io.configure()
     io.activate()
-    before = list(io.encoders.read(0.0).wheel_counts)
+    before = list(io.encoders.read(0.0).wheel_angle_rad)
     io.clock.sleep_until(0.006)
-    after = io.encoders.read(io.clock.now()).wheel_counts
-    assert after[1] - before[1] == 500 and after[0] == before[0]
+    after = io.encoders.read(io.clock.now()).wheel_angle_rad
+    k = io.encoders.wheel_rad_per_count
+    assert after[1] - before[1] == pytest.approx(500 * k) and after[0] == before[0]
     io.clock.sleep_until(0.02)
     a = list(io.ft_sensor.read(io.clock.now()).force_n)
     seq = io.ft_sensor.sample.sequence

@@ -46,7 +46,10 @@ def test_path_tracking_with_brakes_only(path_runs):
 def test_path_metrics_keys_and_speed(path_runs):
     braked, _ = path_runs
     assert REQUIRED_KEYS <= set(braked)
-    assert braked["duration_s"] == pytest.approx(20.0)
+    # the scenario's 20 s, after the 0.05 s self-test, and the 0.1 s ramp to the hold
+    assert braked["duration_s"] == pytest.approx(20.0 + 0.05 + 0.1, abs=0.002)
+    assert [t[2] for t in braked["transitions"]] == ["SELFTEST", "READY", "RUNNING", "STOPPED"]
+    assert braked["fault_time_s"] is None and braked["distance_after_fault_m"] is None
     assert braked["odometry_error_m"] < 0.05
 
 

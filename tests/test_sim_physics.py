@@ -169,7 +169,8 @@ def test_encoders_quantise_and_wrap():
     seen = []
     for k in range(1, 1001):
         io.clock.sleep_until(k * 0.001)
-        seen.append(io.encoders.read(io.clock.now()).wheel_counts[0])
+        io.encoders.read(io.clock.now())
+        seen.append(io.encoders.sample.wheel_counts[0])      # the backend's raw counts
     assert max(seen) < 4096 and min(seen) >= 0
     assert any(b < a for a, b in zip(seen, seen[1:]))             # it wrapped
     angle = world.physics.wheel_angle_rad[0]

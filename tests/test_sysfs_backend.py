@@ -55,7 +55,8 @@ def test_counts_and_duty(tmp_path):
     try:
         io.configure()
         io.activate()
-        s = io.encoders.read(io.clock.now())
+        io.encoders.read(io.clock.now())
+        s = io.encoders.sample                   # the raw counts the counters gave
         assert s.wheel_counts == [0, 100] and s.pivot_counts == [200, 300]
         assert io.encoders.counter_modulus == 1 << 32
         # configure held the safe current: 0.4 of 0.5 A full duty

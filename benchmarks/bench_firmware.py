@@ -1,0 +1,145 @@
+"""Where a firmware cycle's time goes, on the sim backend (one run, ratios comparable):
+
+* ``io.read`` (every device once, SI out of the HAL) and ``io.write`` (the setpoints);
+* the controller's pure ``update(state, t)``;
+* the firmware's own overhead: everything else between waking and going back to sleep
+  (state machine, statistics, the telemetry row, the timing bookkeeping).
+
+The simulated clock's ``sleep_until`` runs the physics; it is timed apart and left out.
+Each part is timed by a wrapper around the call; the wrapper's own cost (measured on a
+no-op, ``wrapper_us``) is taken off the overhead. Targets (issue #10): controller update
+median ≤ 25 µs; firmware overhead median ≤ 10 µs.
+
+Usage: python benchmarks/bench_firmware.py [--seconds S] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from firmware_py.config import parse_firmware  # noqa: E402
+from firmware_py.firmware import Firmware  # noqa: E402
+from hal.registry import create_io  # noqa: E402
+
+clock_ns = time.perf_counter_ns
+
+
+def summary(values: list[float]) -> dict[str, float]:
+    s = sorted(values)
+    return {"median": statistics.median(s), "p99": s[int(0.99 * len(s))], "mean": sum(s) / len(s)}
+
+
+def wrapper_cost_us(samples: int = 20000) -> float:
+    """µs one timing wrapper adds around a call (median, measured on a no-op)."""
+    times: list[int] = []
+
+    def noop(*_a: object) -> None:
+        return None
+
+    def wrapped(*a: object) -> None:
+        t0 = clock_ns()
+        noop(*a)
+        times.append(clock_ns() - t0)
+    costs = []
+    for _ in range(samples):
+        t0 = clock_ns()
+        wrapped(1.0)
+        costs.append(clock_ns() - t0)
+    return (statistics.median(costs) - statistics.median(times)) / 1000
+
+
+def measure(seconds: float, law: str = "path", backend: str = "sim",
+            telemetry_dir: str = "out/bench_firmware") -> dict[str, object]:
+    document = {"firmware": {"scenario": law}, "scenario": {"backend": backend},
+                "sim": {"realtime": False},
+                "telemetry": {"enabled": True, "folder": telemetry_dir}}
+    config = parse_firmware(document, "bench")
+    sc = config.scenario
+    io = create_io(sc.backend, sc.params, sc.backend_options)
+    fw = Firmware(config, io)
+    part = {"read": [0], "update": [0], "write": [0], "sleep": [0]}
+    rows: dict[str, list[float]] = {"cycle": [], "read": [], "update": [], "write": [],
+                                    "overhead": []}
+
+    def timed(fn, key):
+        acc = part[key]
+
+        def call(*a):
+            t0 = clock_ns()
+            out = fn(*a)
+            acc[0] += clock_ns() - t0
+            return out
+        return call
+    io.read = timed(io.read, "read")                      # type: ignore[method-assign]
+    io.write = timed(io.write, "write")                   # type: ignore[method-assign]
+    fw.controller.update = timed(fw.controller.update, "update")  # type: ignore[method-assign]
+    sleep = io.clock.sleep_until
+    state = {"woke": 0}
+
+    def sleep_until(deadline):
+        t_enter = clock_ns()
+        if state["woke"]:
+            cycle = t_enter - state["woke"]
+            r, u, w = part["read"][0], part["update"][0], part["write"][0]
+            rows["cycle"].append(cycle / 1000)
+            rows["read"].append(r / 1000)
+            rows["update"].append(u / 1000)
+            rows["write"].append(w / 1000)
+            rows["overhead"].append((cycle - r - u - w) / 1000)
+        sleep(deadline)
+        part["read"][0] = part["update"][0] = part["write"][0] = 0
+        state["woke"] = clock_ns()
+    io.clock.sleep_until = sleep_until                    # type: ignore[method-assign]
+    gc.disable()
+    try:
+        fw.run(duration_s=seconds)
+    finally:
+        gc.enable()
+        io.shutdown()
+    # only RUNNING cycles that did all three calls (not the self-test or the stop ramp)
+    keep = [k for k in range(len(rows["cycle"])) if rows["update"][k] > 0]
+    wrap = wrapper_cost_us()
+    out = {key: summary([rows[key][k] for k in keep]) for key in rows}
+    over = [rows["overhead"][k] - 3 * wrap for k in keep]
+    out["overhead_net"] = summary(over)
+    out["wrapper_us"] = wrap
+    out["cycles"] = len(keep)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--json", default=str(ROOT / "out" / "bench_firmware.json"))
+    args = parser.parse_args(argv)
+    report = {law: measure(args.seconds, law) for law in ("path", "avoid")}
+    ok = True
+    for law, r in report.items():
+        u, o = r["update"], r["overhead_net"]  # type: ignore[index]
+        print(f"{law}: {r['cycles']} RUNNING cycles; µs median (p99): "
+              f"read {r['read']['median']:.1f} ({r['read']['p99']:.1f}), "  # type: ignore[index]
+              f"update {u['median']:.1f} ({u['p99']:.1f}), "
+              f"write {r['write']['median']:.1f} ({r['write']['p99']:.1f}), "  # type: ignore[index]
+              f"firmware overhead {o['median']:.1f} ({o['p99']:.1f}) "
+              f"[wrapper {r['wrapper_us']:.2f} µs taken off ×3]")
+        good_u, good_o = u["median"] <= 25.0, o["median"] <= 10.0
+        ok &= good_u and good_o
+        print(f"  target: controller update median ≤ 25 µs: {'PASS' if good_u else 'FAIL'}; "
+              f"firmware overhead median ≤ 10 µs: {'PASS' if good_o else 'FAIL'}")
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.json).write_text(json.dumps(report, indent=2))
+    print(f"written {args.json}")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
