@@ -181,9 +181,9 @@ class Estimator:
             d[1] += vy * dt
             d[2] += wz * dt
             self._push(j.timestamp_s, j.wheel_angle_rad)
+        mine = self.pivot_angle_rad
         for i in range(n):
-            prev[i] = piv[i]
-            self.pivot_angle_rad[i] = piv[i]
+            prev[i] = mine[i] = piv[i]
         pose = self.pose
         pose[0], pose[1], pose[2] = odo.x_m, odo.y_m, odo.heading_rad
         self._window_rates()
@@ -446,6 +446,11 @@ class Controller:
         self.command_stage = CommandStage(params, config, curves)
         self.report = ControllerReport(n)
         self.command = Command(n)
+        # the report shows the stages' own buffers (no copies per cycle)
+        est, rep = self.estimator, self.report
+        rep.pose, rep.twist, rep.point_p = est.pose, est.twist, est.point_p
+        rep.pivot_angle_rad, rep.wheel_rate_rad_s = est.pivot_angle_rad, est.wheel_rate_rad_s
+        rep.current_a = self.command.current_a
 
     @property
     def curve(self) -> BrakeCurve:
@@ -487,16 +492,8 @@ class Controller:
             check += est.pivot_angle_rad[i]
         if check - check != 0.0:
             raise CorruptData("controller", "non-finite estimate")
-        # ---- report
+        # ---- report (pose, twist, P, pivots, rates and currents are the stages' own lists)
         rep.dt_s = est.dt_s
-        rep.pose[0], rep.pose[1], rep.pose[2] = pose[0], pose[1], pose[2]
-        rep.twist[0], rep.twist[1], rep.twist[2] = tw[0], tw[1], tw[2]
-        rep.point_p[0], rep.point_p[1] = est.point_p[0], est.point_p[1]
-        for i in range(self.n):
-            rep.pivot_angle_rad[i] = est.pivot_angle_rad[i]
-            rep.current_a[i] = command.current_a[i]
-        for i in range(self.n):
-            rep.wheel_rate_rad_s[i] = est.wheel_rate_rad_s[i]
         rep.human_force_n = est.human_force_n
         rep.human_moment_nm = est.human_moment_nm
         rep.desired_force_n = fd

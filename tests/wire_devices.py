@@ -14,15 +14,27 @@ class SensorResponder(threading.Thread):
     """The sensor's side of the setup on the pty's master: answers each command line with
     ``r,<status>,<letter>,0`` (``refuse``: that letter gets status 1), records them."""
 
-    def __init__(self, fd, answer=True, refuse=None):
+    def __init__(self, fd, answer=True, refuse=None, stream_hz=0.0, wrench=(0.0,) * 6):
         super().__init__(daemon=True)
         self.fd, self.answer, self.refuse, self.lines = fd, answer, refuse, []
+        self.stream_hz, self.wrench, self.frames = stream_hz, wrench, 0
         self.stop = threading.Event()
 
     def run(self):
+        import time
         pending = b""
+        period = 1.0 / self.stream_hz if self.stream_hz else 0.01
+        next_frame = time.monotonic()
         while not self.stop.is_set():
-            ready, _, _ = select.select([self.fd], [], [], 0.01)
+            ready, _, _ = select.select([self.fd], [], [], min(period, 0.01))
+            if self.stream_hz and time.monotonic() >= next_frame:
+                # a measurement frame (the sensor streams whatever it is told)
+                try:
+                    os.write(self.fd, b.pack_frame(0, self.wrench, self.frames * 1000, 25.0))
+                except OSError:
+                    return
+                self.frames += 1
+                next_frame += period
             if not ready:
                 continue
             try:

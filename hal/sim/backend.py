@@ -547,13 +547,18 @@ def create(params: RobotParameters, options: Mapping[str, Any]) -> RobotIO:
 # ------------------------------------------------------------------------- can-sim
 
 
+# [sim.can.faults] and [sim.serial.faults] knobs (time windows each), documented in docs/hal.md
+CAN_FAULTS = ("silent", "corrupt", "error_frames", "bus_off", "error_passive")
+SERIAL_FAULTS = ("garbage", "unplug", "mute")
+
+
 def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> RobotIO:
     """Backend ``can-sim``: the physics sim behind a simulated I/O node on python-can's
     ``virtual`` bus; the encoders and brakes go through the real CAN driver and protocol.
     ``[sim.can]``: ``watchdog_ms`` (node watchdog the host configures by NODE_CONFIG, 20;
     the node powers up with 100), ``faults`` (``silent``, ``corrupt``,
     ``error_frames``, ``bus_off``, ``error_passive`` time windows). The F/T sensor is a simulated Bota device on a pty pair,
-    read through the real serial driver; ``[sim.serial.faults]``: ``garbage``, ``unplug``."""
+    read through the real serial driver; ``[sim.serial.faults]``: ``garbage``, ``unplug``, ``mute``."""
     import uuid
 
     import can
@@ -570,13 +575,12 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
     can_table = Table(options.pop("can", {}), "sim.can", device="sim")
     watchdog_ms = can_table.integer("watchdog_ms", 20, low=1, high=1000)
     ft = can_table.table("faults", {})
-    faults = {name: ft.windows(name) for name in ("silent", "corrupt", "error_frames",
-                                                  "bus_off", "error_passive")}
+    faults = {name: ft.windows(name) for name in CAN_FAULTS}
     ft.done()
     can_table.done()
     serial_table = Table(options.pop("serial", {}), "sim.serial", device="sim")
     sf = serial_table.table("faults", {})
-    serial_faults = {name: sf.windows(name) for name in ("garbage", "unplug", "mute")}
+    serial_faults = {name: sf.windows(name) for name in SERIAL_FAULTS}
     sf.done()
     serial_table.done()
     opts = parse_options(params, options)

@@ -1,0 +1,94 @@
+"""Every fault knob the docs list, turned on through the firmware: each ends in its typed
+FAULT with the brakes on their ramp to the hold, or — for the knobs that model a
+degradation the robot is meant to ride through — runs to the end without a fault.
+
+A second test checks that the knobs named in docs/hal.md are exactly the knobs the
+simulator parses, so a knob cannot be documented without being tested here, or added
+without being documented."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from firmware_py.config import parse_firmware
+from firmware_py.firmware import Firmware, State
+from hal.errors import BusError, CorruptData, DeviceFault, DeviceTimeout, StaleSample
+from hal.registry import create_io
+from hal.sim.backend import SimFaults
+
+ROOT = Path(__file__).resolve().parents[1]
+ON = [[0.5, 9.0]]
+
+# (backend, [sim] table, the typed error it must end in or None: ridden through, the bound
+# from the fault's start to FAULT in s)
+KNOBS = {
+    "ft_dropout": ("sim", {"faults": {"ft_dropout": ON}}, StaleSample, 0.007),
+    # frozen values with an advancing sequence and time stamp pass today's checks (the
+    # sensor's own time stamp is not checked yet): ridden through
+    "ft_frozen": ("sim", {"faults": {"ft_frozen": ON}}, None, None),
+    "ft_noise_burst": ("sim", {"faults": {"ft_noise_burst": ON}}, None, None),
+    "ft_noise_burst_factor": ("sim", {"faults": {"ft_noise_burst": ON,
+                                                 "ft_noise_burst_factor": 5.0}}, None, None),
+    "ft_nan": ("sim", {"faults": {"ft_nan": ON}}, CorruptData, 0.003),
+    "encoder_dropout": ("sim", {"faults": {"encoder_dropout": ON}}, DeviceTimeout, 0.003),
+    "encoder_glitches": ("sim", {"faults": {"encoder_glitches": [[0.5, 0, 3000]]}},
+                         CorruptData, 0.003),
+    "amplifier_fault": ("sim", {"faults": {"amplifier_fault": ON}}, DeviceFault, 0.003),
+    "latency_s": ("sim", {"faults": {"latency_s": 0.02}}, StaleSample, 0.03),
+    "silent": ("can-sim", {"can": {"faults": {"silent": ON}}}, StaleSample, 0.025),
+    "corrupt": ("can-sim", {"can": {"faults": {"corrupt": ON}}}, CorruptData, 0.003),
+    "error_frames": ("can-sim", {"can": {"faults": {"error_frames": ON}}}, None, None),
+    "bus_off": ("can-sim", {"can": {"faults": {"bus_off": ON}}}, BusError, 0.003),
+    "error_passive": ("can-sim", {"can": {"faults": {"error_passive": ON}}}, None, None),
+    "garbage": ("can-sim", {"serial": {"faults": {"garbage": [[0.5, 0.8]]}}}, None, None),
+    "unplug": ("can-sim", {"serial": {"faults": {"unplug": ON}}}, BusError, 0.003),
+    # the sensor answers no setup command: the self-test fails before anything moves
+    "mute": ("can-sim", {"serial": {"faults": {"mute": [[0.0, 9.0]]}}}, DeviceTimeout, None),
+}
+
+
+@pytest.mark.parametrize("knob", sorted(KNOBS))
+def test_each_knob_ends_in_its_typed_fault_and_the_hold(knob):
+    backend, sim, error, within_s = KNOBS[knob]
+    config = parse_firmware({"firmware": {"scenario": "path"}, "scenario": {"backend": backend},
+                             "sim": {"realtime": False, **sim},
+                             "telemetry": {"enabled": False}}, "test")
+    sc = config.scenario
+    io = create_io(sc.backend, sc.params, sc.backend_options)
+    fw = Firmware(config, io)
+    seen = {}
+
+    def watch(f):
+        if f.state is State.FAULT and "fault" not in seen:
+            seen["fault"] = f.clock.now()
+    try:
+        fw.run(duration_s=1.2, on_cycle=watch)
+    finally:
+        io.shutdown()
+    assert fw.state is State.STOPPED
+    if error is None:
+        assert fw.fault_reason is None, fw.fault_reason
+        return
+    assert isinstance(fw.fault_error, error), (fw.fault_reason, type(fw.fault_error))
+    assert fw.fault_reason
+    if within_s is not None:
+        assert seen["fault"] - 0.5 <= within_s + 0.001
+    # the last command was the hold (the ramp got there)
+    assert fw.command_a == [fw.safe_current_a] * 2
+
+
+def _documented_knobs() -> set[str]:
+    text = (ROOT / "docs" / "hal.md").read_text()
+    section = text[text.index("### Fault knobs"):]
+    section = section[:section.index("What the firmware does under each wire fault")]
+    return set(re.findall(r"^\| `(\w+)` \|", section, flags=re.M))
+
+
+def test_the_documented_knobs_are_the_simulators_and_all_are_tested():
+    from hal.sim.backend import CAN_FAULTS, SERIAL_FAULTS
+    code = set(SimFaults.__dataclass_fields__) | set(CAN_FAULTS) | set(SERIAL_FAULTS)
+    assert _documented_knobs() == code
+    assert set(KNOBS) == code
