@@ -33,6 +33,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	-$(PY) benchmarks/bench_allocation.py
 	-$(PY) benchmarks/bench_sim.py
+	-$(PY) benchmarks/bench_firmware.py
 	-$(PY) benchmarks/bench_loop.py
 
 CAL_FILE ?= out/calibration.toml

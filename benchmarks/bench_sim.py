@@ -1,6 +1,7 @@
-"""Simulation benchmark: wall time of a 20 s scenario at 1 kHz (target ≤ 2 s, ≥ 10× real
-time), and where the time goes per cycle: the controller's step (read → estimate → control →
-allocate → write through the HAL) and the simulator's physics (2 substeps per cycle).
+"""Simulation benchmark: wall time of a 20 s scenario at 1 kHz through the firmware (target
+≤ 2 s, ≥ 10× real time), and where the time goes per cycle: one controller cycle as the
+firmware runs it (``io.read`` → ``controller.update`` → ``io.write``) and the simulator's
+physics (2 substeps per cycle).
 
 Usage: python benchmarks/bench_sim.py [--repeats N]
 """
@@ -50,16 +51,18 @@ def running_io(sc):
 
 
 def breakdown(sc):
-    """Per-cycle µs of controller.step and of the physics, timed separately."""
+    """Per-cycle µs of one controller cycle (read → update → write) and of the physics,
+    timed separately."""
     period = 1.0 / sc.controller.rate_hz
     steps, physics = [], []
     clock = time.perf_counter_ns
     with running_io(sc) as io:
-        ctl = Controller(sc.params, io, sc.controller)
+        ctl = Controller(sc.params, sc.controller)
         t_start = io.clock.now()          # after start-up (the handshakes take a few ms)
         for k in range(int(sc.duration_s / period)):
             t0 = clock()
-            ctl.step()
+            now = io.clock.now()
+            io.write(ctl.update(io.read(now), now).current_a)
             t1 = clock()
             io.clock.sleep_until(t_start + (k + 1) * period)
             t2 = clock()
@@ -70,12 +73,14 @@ def breakdown(sc):
 
 def io_calls(sc, cycles=5000):
     """Per-cycle µs of each host-side HAL call, timed one by one, with the controller's
-    setpoint pattern (read encoders, F/T, amplifier status; write setpoints). On can-sim the
-    encoder and amplifier calls are the CAN driver on the virtual bus (poll: three 1 ms
-    frames and the heartbeat; send: one setpoint) and the F/T read is the serial driver on
-    the pty (one 19-byte frame per ms); the simulated devices run untimed in between."""
+    setpoint pattern (poll the transports, read encoders, F/T, amplifier status; write
+    setpoints). On can-sim the transport poll is the CAN driver on the virtual bus (three
+    1 ms frames and the heartbeat), the setpoint write one frame, and the F/T read the
+    serial driver on the pty (one frame per sensor period); the simulated devices run
+    untimed in between."""
     clock = time.perf_counter_ns
-    names = ("encoders.read", "ft_sensor.read", "brakes.read", "brakes.write")
+    names = ("transports.poll", "encoders.read", "ft_sensor.read", "brakes.read",
+             "brakes.write")
     times = {n: [] for n in names}
     setpoint = [0.1, 0.1]
     period = 1.0 / sc.controller.rate_hz
@@ -83,6 +88,9 @@ def io_calls(sc, cycles=5000):
         t_start = io.clock.now()
         for k in range(cycles):
             now = io.clock.now()
+            tp = clock()
+            for transport in io.transports:
+                transport.poll(now)
             t0 = clock()
             io.encoders.read(now)
             t1 = clock()
@@ -92,7 +100,7 @@ def io_calls(sc, cycles=5000):
             t3 = clock()
             io.brakes.write(setpoint)
             t4 = clock()
-            for n, a, b in zip(names, (t0, t1, t2, t3), (t1, t2, t3, t4)):
+            for n, a, b in zip(names, (tp, t0, t1, t2, t3), (t0, t1, t2, t3, t4)):
                 times[n].append((b - a) / 1000)
             io.clock.sleep_until(t_start + (k + 1) * period)
     return {n: summary(v) for n, v in times.items()}
@@ -125,7 +133,7 @@ def main(argv=None) -> int:
         report[name] = row
         print(f"{name}: {sim:.1f} s simulated in {wall:.2f} s wall (median of {args.repeats}), "
               f"{sim / wall:.1f}× real time; per 20 s: {row['wall_per_20_s']:.2f} s")
-        print(f"  per cycle: controller step median {row['controller_step_us']['median']:.1f} µs "
+        print(f"  per cycle: controller cycle median {row['controller_step_us']['median']:.1f} µs "
               f"(p99 {row['controller_step_us']['p99']:.1f}), physics median "
               f"{row['physics_us_per_cycle']['median']:.1f} µs "
               f"(p99 {row['physics_us_per_cycle']['p99']:.1f}); the rest is telemetry")
@@ -141,7 +149,7 @@ def main(argv=None) -> int:
     report["io_cost"] = {"controller_step_us_sim": d, "controller_step_us_can_sim": w,
                          "io_cost_us_median": w50 - d50,
                          "simulated_devices_us_median": statistics.median(wired_devices)}
-    print(f"I/O cost per cycle (controller step on can-sim − on sim): median {w50 - d50:.1f} µs "
+    print(f"I/O cost per cycle (controller cycle on can-sim − on sim): median {w50 - d50:.1f} µs "
           f"(step {d50:.1f} → {w50:.1f} µs, p99 {d99:.1f} → {w99:.1f} µs); the simulated node and "
           f"sensor take {statistics.median(wired_devices):.1f} µs on the device side")
     # … and split by wire: each HAL call timed alone, sim devices vs the real drivers
@@ -151,8 +159,8 @@ def main(argv=None) -> int:
     for n in split["sim"]:
         a, b = split["sim"][n], split["can-sim"][n]
         print(f"  {n:<16} {a['median']:7.1f} ({a['p99']:6.1f})   {b['median']:7.1f} ({b['p99']:6.1f})")
-    can_us = sum(split["can-sim"][n]["median"] for n in ("encoders.read", "brakes.read",
-                                                        "brakes.write"))
+    can_us = sum(split["can-sim"][n]["median"] for n in ("transports.poll", "encoders.read",
+                                                        "brakes.read", "brakes.write"))
     serial_us = split["can-sim"]["ft_sensor.read"]["median"]
     report["io_split_us_median"] = {"can_virtual_bus": can_us, "serial_pty": serial_us}
     print(f"  CAN (virtual bus): {can_us:.1f} µs per cycle; serial (pty): {serial_us:.1f} µs")

@@ -275,6 +275,7 @@ class EncoderBank(Device):
         self.pivot_rad_per_count = 2.0 * math.pi / pivot_counts_per_rev
         self.max_wheel_rate_rad_s = math.inf
         self._pivot_zero = [0] * caster_count
+        self._zero_folded = [0] * caster_count     # the zero in ±half the counter's range
         self._wheel_sign = [1] * caster_count
         self._pivot_sign = [1] * caster_count
         self._last_wheel = [0] * caster_count
@@ -300,7 +301,9 @@ class EncoderBank(Device):
                                          f"must be {n} integers" + (
                                              "" if allowed is None else ", each 1 or -1"))
         if pivot_zero_counts is not None:
-            self._pivot_zero[:] = [z % self.counter_modulus for z in pivot_zero_counts]
+            m = self.counter_modulus
+            self._pivot_zero[:] = [z % m for z in pivot_zero_counts]
+            self._zero_folded[:] = [z - m if z >= m >> 1 else z for z in self._pivot_zero]
         if wheel_direction is not None:
             self._wheel_sign[:] = wheel_direction
         if pivot_direction is not None:
@@ -369,28 +372,16 @@ class EncoderBank(Device):
                 self._pivot_total[i] += d
             j.new = True
             j.dt_s = dt
+        total, sign, zero = self._pivot_total, self._pivot_sign, self._zero_folded
+        out, raw_out = j.pivot_angle_rad, j.pivot_uncorrected_rad
         for i in range(n):
             # the zero was folded in at the reference sample; the total stays unwrapped
-            angle = self._pivot_sign[i] * self._pivot_total[i] * pivot_k
-            j.pivot_angle_rad[i] = math.remainder(angle, _TWO_PI)
-        self._uncorrected(j)
+            angle = sign[i] * total[i] * pivot_k
+            out[i] = math.remainder(angle, _TWO_PI)
+            raw_out[i] = angle + sign[i] * zero[i] * pivot_k
         j.timestamp_s = s.timestamp_s
         j.sequence = s.sequence
         return j
-
-    def _uncorrected(self, j: CasterJointState) -> None:
-        modulus = self.counter_modulus
-        half = modulus >> 1
-        k = self.pivot_rad_per_count
-        for i in range(self.caster_count):
-            z = self._pivot_zero[i]
-            z = z - modulus if z >= half else z
-            j.pivot_uncorrected_rad[i] = self._pivot_sign[i] * (self._pivot_total[i] + z) * k
-
-    def pivot_counts_from_rad(self, angle_rad: float) -> int:
-        """Raw counter value of a pivot angle before any zero (calibration stores zeros as
-        counter values): the inverse of ``pivot_uncorrected_rad`` for direction +1."""
-        return round(angle_rad / self.pivot_rad_per_count)
 
     @abstractmethod
     def _read(self, sample: EncoderSample) -> None:
