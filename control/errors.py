@@ -1,21 +1,17 @@
 """Errors raised by the pure control core.
 
 The control core never raises inside the per-cycle functions (they return flags instead);
-these errors are for construction-time validation of parameters and tables.
+its errors are for construction-time validation of parameters and tables, and they are the
+one configuration error of the whole project, :class:`control.config.ConfigError`.
+``ParameterError`` is its name here, kept for the code and the users that know it.
 """
 
 from __future__ import annotations
 
+from .config import ConfigError
 
-class ParameterError(ValueError):
-    """A robot parameter, table or option is invalid.
+#: A robot parameter, table or option is invalid: the same class as
+#: :class:`~control.config.ConfigError` (``field``, ``value``, ``reason``, ``source``).
+ParameterError = ConfigError
 
-    ``field`` is the dotted name of the offending entry (e.g. ``robot.wheel_radius_m``),
-    ``value`` the value that was given, ``reason`` what is wrong with it.
-    """
-
-    def __init__(self, field: str, value: object, reason: str) -> None:
-        self.field = field
-        self.value = value
-        self.reason = reason
-        super().__init__(f"{field} = {value!r}: {reason}")
+__all__ = ["ConfigError", "ParameterError"]

@@ -12,9 +12,8 @@ import dataclasses
 import os
 from pathlib import Path
 
-from control import ParameterError
 from control.calibration_file import Calibration, format_calibration, parse_calibration
-from hal.errors import ConfigurationError
+from control.config import ConfigError
 
 
 def load(path: str | Path) -> Calibration:
@@ -23,30 +22,31 @@ def load(path: str | Path) -> Calibration:
     try:
         text = path.read_text("utf-8")
     except FileNotFoundError:
-        raise ConfigurationError("calibration", "calibration.file", str(path),
-                                 "no such file: calibrate the robot first "
-                                 "(`casterbrake calibrate ft-bias|pivot-zero|brake-curve`)") from None
+        raise ConfigError("calibration.file", str(path),
+                          "no such file: calibrate the robot first "
+                          "(`casterbrake calibrate ft-bias|pivot-zero|brake-curve`)",
+                          source="calibration") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigurationError("calibration", "calibration.file", str(path),
-                                 f"cannot read it: {exc}") from None
+        raise ConfigError("calibration.file", str(path),
+                          f"cannot read it: {exc}", source="calibration") from None
     try:
         return parse_calibration(text)
-    except ParameterError as exc:
-        raise ConfigurationError("calibration", exc.field, exc.value,
-                                 f"{exc.reason} (in {path})") from None
+    except ConfigError as exc:
+        raise ConfigError(exc.field, exc.value,
+                          f"{exc.reason} (in {path})", source="calibration") from None
 
 
 def check_robot(cal: Calibration, robot_id: str, caster_count: int, path: str | Path) -> None:
     """Refuse a calibration made on another robot (or for another caster count)."""
     if cal.robot_id != robot_id:
-        raise ConfigurationError("calibration", "calibration.robot_id", cal.robot_id,
-                                 f"the file {path} is for robot {cal.robot_id!r}, this is "
-                                 f"{robot_id!r}: calibrate this robot or point "
-                                 "[calibration] file at its own file")
+        raise ConfigError("calibration.robot_id", cal.robot_id,
+                          f"the file {path} is for robot {cal.robot_id!r}, this is "
+                          f"{robot_id!r}: calibrate this robot or point "
+                          "[calibration] file at its own file", source="calibration")
     if cal.caster_count != caster_count:
-        raise ConfigurationError("calibration", "calibration.caster_count", cal.caster_count,
-                                 f"the file {path} has {cal.caster_count} casters, the robot "
-                                 f"{caster_count}")
+        raise ConfigError("calibration.caster_count", cal.caster_count,
+                          f"the file {path} has {cal.caster_count} casters, the robot "
+                          f"{caster_count}", source="calibration")
 
 
 def check_writable(path: str | Path) -> None:
@@ -55,12 +55,12 @@ def check_writable(path: str | Path) -> None:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise ConfigurationError("calibration", "file", str(path),
-                                 f"cannot create its folder: {exc.strerror}") from None
+        raise ConfigError("file", str(path), f"cannot create its folder: {exc.strerror}",
+                          source="calibration") from None
     target = path if path.exists() else path.parent
     if not os.access(target, os.W_OK) or (path.exists() and not os.access(path.parent, os.W_OK)):
-        raise ConfigurationError("calibration", "file", str(path),
-                                 "not writable here (the file or its folder)")
+        raise ConfigError("file", str(path),
+                          "not writable here (the file or its folder)", source="calibration")
 
 
 def save(path: str | Path, cal: Calibration) -> None:
@@ -101,10 +101,10 @@ def existing(path: str | Path, robot_id: str, caster_count: int,
     try:
         base = load(path)
         check_robot(base, robot_id, caster_count, path)
-    except ConfigurationError as exc:
-        raise ConfigurationError(exc.device, exc.field, exc.value,
-                                 f"{exc.reason}; the existing file was left as it is "
-                                 "(pass --replace to start a new one)") from None
+    except ConfigError as exc:
+        raise ConfigError(exc.field, exc.value,
+                          f"{exc.reason}; the existing file was left as it is "
+                          "(pass --replace to start a new one)", source=exc.source) from None
     return base
 
 

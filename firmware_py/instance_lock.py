@@ -15,9 +15,11 @@ import fcntl
 import os
 from pathlib import Path
 
-from hal.errors import ConfigurationError, HalError
+from control.config import ConfigError
+from hal.errors import HalError
+from hal.registry import HARDWARE_LOCK_FILE
 
-DEFAULT_HARDWARE_LOCK = "/run/casterbrake/robot.lock"
+DEFAULT_HARDWARE_LOCK = HARDWARE_LOCK_FILE     # the hardware backends' (hal/registry.py)
 
 
 class RobotBusy(HalError):
@@ -41,8 +43,8 @@ class InstanceLock:
                 fd = os.open(self.path, os.O_RDONLY | os.O_CLOEXEC)
                 writable = False
         except OSError as exc:
-            raise ConfigurationError("lock", "firmware.lock_file", str(self.path),
-                                     f"cannot open it: {exc.strerror}") from None
+            raise ConfigError("firmware.lock_file", str(self.path),
+                              f"cannot open it: {exc.strerror}", source="lock") from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as exc:

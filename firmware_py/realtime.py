@@ -13,7 +13,9 @@ import ctypes.util
 import gc
 import os
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+from control.config import spec
 
 MCL_CURRENT = 1
 MCL_FUTURE = 2
@@ -22,11 +24,13 @@ PR_SET_TIMERSLACK = 29
 
 @dataclass(frozen=True)
 class RealtimeConfig:
+    """``[realtime]``: which start-up steps to take (each one refused is reported)."""
+
     sched_fifo: bool = True
-    priority: int = 80
-    cpu_affinity: tuple[int, ...] = ()
+    priority: int = field(default=80, metadata=spec(low=1, high=99))       # SCHED_FIFO's
+    cpu_affinity: tuple[int, ...] = field(default=(), metadata=spec(low=0, unit="CPU numbers"))
     mlockall: bool = True
-    timer_slack_ns: int = 1
+    timer_slack_ns: int = field(default=1, metadata=spec(low=0, unit="ns"))
     gc_freeze: bool = True
 
 

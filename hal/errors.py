@@ -4,7 +4,6 @@ Every device failure the firmware must react to is one of these, so the loop can
 to a fault reason without parsing messages::
 
     HalError
-    ├── ConfigurationError     bad device configuration (names the field and value)
     ├── LifecycleError         a call in the wrong lifecycle state (a programming error)
     ├── DeviceTimeout          no sample/answer within the deadline
     ├── StaleSample            a sample arrived but is older than allowed or repeats
@@ -13,9 +12,15 @@ to a fault reason without parsing messages::
     └── DeviceFault            the device reports a fault of its own (amplifier fault bit)
 
 Each error carries the ``device`` role name so a report says which device failed.
+
+A bad setting is not a device failure: configuration errors are
+:class:`control.config.ConfigError` (a ``ValueError``), never a ``HalError``, so the loop's
+fault handling cannot mistake one for a device fault.
 """
 
 from __future__ import annotations
+
+from control.config import ConfigError
 
 
 class HalError(Exception):
@@ -26,15 +31,17 @@ class HalError(Exception):
         super().__init__(f"{device}: {message}")
 
 
-class ConfigurationError(HalError):
-    """A device or backend configuration value is invalid."""
+class ConfigurationError(ConfigError):
+    """Deprecated: raise :class:`control.config.ConfigError` (``source=`` the device role).
+
+    Kept, with its old argument order (the device first), only so that the device classes
+    of ``hal/interfaces.py`` and ``tools/sim.py``, being rewritten on another branch, merge
+    without churn; it is a ``ConfigError`` and not a ``HalError``. Nothing new uses it
+    (``tests/test_config.py`` keeps it from spreading); remove it once those have moved.
+    """
 
     def __init__(self, device: str, field: str, value: object, reason: str) -> None:
-        self.field = field
-        self.value = value
-        self.reason = reason
-        shown = f"{field}: {reason}" if value is None else f"{field} = {value!r}: {reason}"
-        super().__init__(device, shown)
+        super().__init__(field, value, reason, source=device)
 
 
 class LifecycleError(HalError):

@@ -16,39 +16,62 @@ within 100 ms; then the sensor's setup commands.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, Mapping
 
 from control import RobotParameters
-from drivers.io_node_can import IoNodeClient
+from control.config import ConfigError, Table
 
-from .can_devices import CanBrakeAmplifiers, CanEncoderBank
 from .clock import MonotonicClock
-from .errors import BusError, ConfigurationError
+from .errors import BusError
 from .interfaces import AmplifierLimits, RobotIO
-from .serial_devices import read_device_options, serial_ft_sensor
-from .tables import Table
+from .serial_devices import DeviceOptions, read_device_options, serial_ft_sensor
 
 
-def create(params: RobotParameters, options: Mapping[str, Any], bus=None, port=None) -> RobotIO:
-    """Factory named in :data:`hal.registry.BACKENDS`. ``bus``/``port`` may be passed in
-    (tests: python-can's virtual bus and a pty)."""
+@dataclass(frozen=True)
+class CanOptions:
+    """The ``can`` backend's ``[hardware]`` options."""
+
+    can_interface: str
+    can_channel: str
+    can_bitrate: int
+    node_watchdog_ms: int
+    devices: DeviceOptions
+
+
+def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> CanOptions:
+    """The ``can`` backend's validator (:mod:`hal.registry`): the whole ``[hardware]`` table
+    checked, nothing opened; errors are :class:`ConfigError` naming ``hardware.<key>``."""
     if params.caster_count != 2:
-        raise ConfigurationError("hardware", "robot.caster_pivots_m", params.caster_count,
-                                 "the I/O node protocol carries 2 casters")
-    t = Table(options, "hardware", device="hardware")
+        raise ConfigError("robot.caster_pivots_m", params.caster_count,
+                          "the I/O node protocol carries 2 casters", source="hardware")
+    t = Table(options, "hardware", source="hardware")
     interface = t.string("can_interface", "socketcan")
     channel = t.string("can_channel", "can0")
     bitrate = t.integer("can_bitrate", 1_000_000, low=10_000, high=1_000_000)
-    o = read_device_options(t, params.brake_rated_current_a)
+    devices = read_device_options(t, params.brake_rated_current_a)
     watchdog_ms = t.integer("node_watchdog_ms", 20, low=1, high=1000)
     t.done()
+    return CanOptions(interface, channel, bitrate, watchdog_ms, devices)
+
+
+def create(params: RobotParameters, options: Mapping[str, Any], bus=None, port=None) -> RobotIO:
+    """The ``can`` backend's factory (:data:`hal.registry.BACKENDS`). ``bus``/``port`` may
+    be passed in (tests: python-can's virtual bus and a pty)."""
+    # imported here: validating a [hardware] table needs no CAN support on the machine
+    from drivers.io_node_can import IoNodeClient
+
+    from .can_devices import CanBrakeAmplifiers, CanEncoderBank
+    c = parse_options(params, options)
+    o = c.devices
     closers = []
     if bus is None:
         import can
         try:
-            bus = can.Bus(interface=interface, channel=channel, bitrate=bitrate)
+            bus = can.Bus(interface=c.can_interface, channel=c.can_channel, bitrate=c.can_bitrate)
         except (can.CanError, OSError, ValueError) as exc:
-            raise BusError("hardware", f"cannot open CAN {interface}:{channel}: {exc}") from None
+            raise BusError("hardware", f"cannot open CAN {c.can_interface}:{c.can_channel}: "
+                                       f"{exc}") from None
         closers.append(bus.shutdown)
     clock = MonotonicClock()
     ft_sensor = serial_ft_sensor(o, clock, port)
@@ -59,6 +82,6 @@ def create(params: RobotParameters, options: Mapping[str, Any], bus=None, port=N
                                 o.encoder_max_age_s),
         ft_sensor=ft_sensor,
         brakes=CanBrakeAmplifiers(client, AmplifierLimits(o.max_current_a, o.safe_current_a),
-                                  node_config=(watchdog_ms, clock),
+                                  node_config=(c.node_watchdog_ms, clock),
                                   status_max_age_s=o.encoder_max_age_s),
         closers=closers)

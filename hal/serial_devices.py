@@ -111,7 +111,8 @@ class DeviceOptions:
 
 
 def read_device_options(t, rated_current_a: float) -> DeviceOptions:
-    """Read the shared options from a :class:`hal.tables.Table` (errors name the field)."""
+    """Read the shared options from a :class:`control.config.Table` (errors name the
+    field)."""
     serial_port = t.string("serial_port", "/dev/ttyUSB0")
     protocol = t.string("ft_protocol", bota_serial.NAME, choices=sorted(FT_PROTOCOLS))
     baud = t.integer("serial_baud", 460_800)

@@ -18,17 +18,18 @@ linearly, full duty = ``max_current_a``.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
 from control import RobotParameters
+from control.config import Table
 from drivers.linux_sysfs import SysfsCounter, SysfsError, SysfsPwm
 
 from .clock import MonotonicClock
 from .errors import BusError, CorruptData
 from .interfaces import (AmplifierLimits, AmplifierStatus, BrakeAmplifiers, EncoderBank,
                          EncoderSample, RobotIO)
-from .serial_devices import read_device_options, serial_ft_sensor
-from .tables import Table
+from .serial_devices import DeviceOptions, read_device_options, serial_ft_sensor
 
 
 def _hal_error(role: str, exc: SysfsError):
@@ -99,35 +100,53 @@ class SysfsBrakeAmplifiers(BrakeAmplifiers):
         status.timestamp_s = self.clock.now()
 
 
-def create(params: RobotParameters, options: Mapping[str, Any], port=None) -> RobotIO:
-    t = Table(options, "hardware", device="hardware")
-    n = params.caster_count
-    counter_root = t.string("sysfs_root_counter", "/sys/bus/counter/devices")
-    pwm_root = t.string("sysfs_root_pwm", "/sys/class/pwm")
+@dataclass(frozen=True)
+class SysfsOptions:
+    """The ``sysfs`` backend's ``[hardware]`` options."""
 
-    def names(key, default):
-        value = t._get(key, default)
-        if not isinstance(value, list) or len(value) != n or not all(isinstance(v, str) for v in value):
-            raise t.error(key, value, f"must list {n} counter device names")
-        return value
-    wheels = names("wheel_counters", [f"counter{i}" for i in range(n)])
-    pivots = names("pivot_counters", [f"counter{n + i}" for i in range(n)])
-    chip = t.integer("pwm_chip", 0, low=0)
-    channels = t._get("pwm_channels", list(range(n)))
-    if not isinstance(channels, list) or len(channels) != n or not all(
-            isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in channels):
-        raise t.error("pwm_channels", channels, f"must list {n} channel numbers")
-    period = t.integer("pwm_period_ns", 50_000, low=1000, high=100_000_000)
-    o = read_device_options(t, params.brake_rated_current_a)
+    sysfs_root_counter: str
+    sysfs_root_pwm: str
+    wheel_counters: tuple[str, ...]
+    pivot_counters: tuple[str, ...]
+    pwm_chip: int
+    pwm_channels: tuple[int, ...]
+    pwm_period_ns: int
+    devices: DeviceOptions
+
+
+def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SysfsOptions:
+    """The ``sysfs`` backend's validator (:mod:`hal.registry`): the whole ``[hardware]``
+    table checked, no device opened; errors are :class:`ConfigError` naming the field."""
+    t = Table(options, "hardware", source="hardware")
+    n = params.caster_count
+    out = SysfsOptions(
+        sysfs_root_counter=t.string("sysfs_root_counter", "/sys/bus/counter/devices"),
+        sysfs_root_pwm=t.string("sysfs_root_pwm", "/sys/class/pwm"),
+        wheel_counters=t.string_list("wheel_counters", n, [f"counter{i}" for i in range(n)]),
+        pivot_counters=t.string_list("pivot_counters", n, [f"counter{n + i}" for i in range(n)]),
+        pwm_chip=t.integer("pwm_chip", 0, low=0),
+        pwm_channels=t.int_list("pwm_channels", n, list(range(n)), low=0),
+        pwm_period_ns=t.integer("pwm_period_ns", 50_000, low=1000, high=100_000_000),
+        devices=read_device_options(t, params.brake_rated_current_a),
+    )
     t.done()
+    return out
+
+
+def create(params: RobotParameters, options: Mapping[str, Any], port=None) -> RobotIO:
+    """The ``sysfs`` backend's factory (:data:`hal.registry.BACKENDS`); ``port``: an open
+    serial port for the F/T sensor (tests)."""
+    c = parse_options(params, options)
+    o = c.devices
     clock = MonotonicClock()
+    root = c.sysfs_root_counter
     return RobotIO(
         backend="sysfs", clock=clock,
-        encoders=SysfsEncoderBank([SysfsCounter(d, 0, counter_root) for d in wheels],
-                                  [SysfsCounter(d, 0, counter_root) for d in pivots],
+        encoders=SysfsEncoderBank([SysfsCounter(d, 0, root) for d in c.wheel_counters],
+                                  [SysfsCounter(d, 0, root) for d in c.pivot_counters],
                                   clock, o.wheel_counts_per_rev, o.pivot_counts_per_rev,
                                   o.encoder_max_age_s),
         ft_sensor=serial_ft_sensor(o, clock, port),
-        brakes=SysfsBrakeAmplifiers([SysfsPwm(chip, c, period, pwm_root) for c in channels],
+        brakes=SysfsBrakeAmplifiers([SysfsPwm(c.pwm_chip, ch, c.pwm_period_ns, c.sysfs_root_pwm)
+                                     for ch in c.pwm_channels],
                                     AmplifierLimits(o.max_current_a, o.safe_current_a), clock))
-

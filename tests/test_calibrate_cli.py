@@ -11,9 +11,9 @@ import math
 import pytest
 
 from control import paper_robot
+from control.config import ConfigError
 from firmware_py import calibration_store as store
 from firmware_py.config import parse_firmware
-from hal.errors import ConfigurationError
 from tools import calibrate
 from tools.cli import main as cli_main
 
@@ -139,22 +139,22 @@ def _firmware_doc(path, **calibration):
 
 def test_the_firmware_refuses_missing_corrupt_or_mismatched_calibration(tmp_path):
     path = tmp_path / "cal.toml"
-    with pytest.raises(ConfigurationError, match="no such file"):
+    with pytest.raises(ConfigError, match="no such file"):
         parse_firmware(_firmware_doc(path))
     for step in ("ft-bias", "pivot-zero"):
         assert calibrate.run_step(_args(step, path, sim_truth_seed=4)) == 0
     # named and intact but incomplete: fine unless required, then the missing step is named
     config = parse_firmware(_firmware_doc(path))
     assert config.scenario.controller.ft_bias == store.load(path).ft_bias
-    with pytest.raises(ConfigurationError, match="has no brake section"):
+    with pytest.raises(ConfigError, match="has no brake section"):
         parse_firmware(_firmware_doc(path, required=True))
     # the hardware backends require one
-    with pytest.raises(ConfigurationError, match="backend 'can' needs the robot's calibration"):
+    with pytest.raises(ConfigError, match="backend 'can' needs the robot's calibration"):
         parse_firmware({"firmware": {"scenario": "path"}, "scenario": {"backend": "can"}})
     # corrupt
     text = path.read_text()
     path.write_text(text.replace("[ft_bias]", "[ft_bias]\n# edited"))
-    with pytest.raises(ConfigurationError, match="checksum"):
+    with pytest.raises(ConfigError, match="checksum"):
         parse_firmware(_firmware_doc(path))
     # another robot's
     path.write_text(text)
@@ -166,7 +166,7 @@ def test_the_firmware_refuses_missing_corrupt_or_mismatched_calibration(tmp_path
                           .read_text())["robot"]
     doc = _firmware_doc(path)
     doc["robot"] = {**robot, "name": "robot-7"}
-    with pytest.raises(ConfigurationError, match="is for robot 'paper-robot', this is 'robot-7'"):
+    with pytest.raises(ConfigError, match="is for robot 'paper-robot', this is 'robot-7'"):
         parse_firmware(doc)
 
 
@@ -226,7 +226,7 @@ def test_the_firmware_refuses_a_recorded_failed_encoder_check(tmp_path):
     cal = store.load(path)
     import dataclasses
     store.save(path, dataclasses.replace(cal, encoders={**cal.encoders, "passed": False}))
-    with pytest.raises(ConfigurationError, match="last encoder check .* failed"):
+    with pytest.raises(ConfigError, match="last encoder check .* failed"):
         parse_firmware(_firmware_doc(path))
 
 

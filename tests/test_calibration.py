@@ -18,8 +18,8 @@ from control.calibration import (CalibrationError, brake_torques, check_encoders
                                  wrench_about_wheel)
 from control.calibration_file import (VERSION, BrakeCalibration, Calibration, checksum,
                                       format_calibration, migrate, parse_calibration)
+from control.config import ConfigError
 from firmware_py import calibration_store as store
-from hal.errors import ConfigurationError
 
 DATA = json.loads((Path(__file__).parent / "data" / "calibration_run.json").read_text())
 P = paper_robot()
@@ -378,18 +378,18 @@ def test_save_is_atomic_and_a_failed_write_keeps_the_old_file(tmp_path, monkeypa
 
 
 def test_store_errors_name_the_file(tmp_path):
-    with pytest.raises(ConfigurationError, match="no such file: calibrate the robot first"):
+    with pytest.raises(ConfigError, match="no such file: calibrate the robot first"):
         store.load(tmp_path / "none.toml")
     path = tmp_path / "cal.toml"
     store.save(path, _calibration())
     path.write_text(path.read_text().replace("0.05", "0.06", 1))
-    with pytest.raises(ConfigurationError, match=r"calibration.checksum.*edited or damaged.*cal.toml"):
+    with pytest.raises(ConfigError, match=r"calibration.checksum.*edited or damaged.*cal.toml"):
         store.load(path)
-    with pytest.raises(ConfigurationError, match="existing file was left as it is"):
+    with pytest.raises(ConfigError, match="existing file was left as it is"):
         store.updated(path, "paper-robot", 2, "now", ft_bias=(0.0,) * 6)
     other = tmp_path / "other.toml"
     store.save(other, _calibration(robot_id="robot-7"))
-    with pytest.raises(ConfigurationError, match="is for robot 'robot-7'"):
+    with pytest.raises(ConfigError, match="is for robot 'robot-7'"):
         store.check_robot(store.load(other), "paper-robot", 2, other)
 
 

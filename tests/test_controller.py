@@ -9,9 +9,10 @@ import math
 import pytest
 
 from control import paper_robot
+from control.config import ConfigError
 from firmware_py.config import ControllerConfig, load_scenario, parse_scenario
 from firmware_py.controller import MODE_FAULT, MODE_STOPPING, Controller
-from hal.errors import ConfigurationError, CorruptData, DeviceFault, DeviceTimeout, StaleSample
+from hal.errors import CorruptData, DeviceFault, DeviceTimeout, StaleSample
 from hal.registry import create_io
 
 
@@ -158,6 +159,6 @@ def test_scenario_validation_names_fields():
         ({**base, "sim": {"person": {"max_force_n": -1}}}, "sim.person.max_force_n"),
     ]
     for document, field in cases:
-        with pytest.raises(ConfigurationError) as info:
+        with pytest.raises(ConfigError) as info:
             parse_scenario(document)
         assert info.value.field == field, document

@@ -10,11 +10,11 @@ import math
 
 import pytest
 
+from control.config import ConfigError
 from firmware_py.config import load_firmware_config, parse_firmware
 from firmware_py.controller import MODE_HANDS_OFF
 from firmware_py.firmware import Firmware, State
 from firmware_py.telemetry import TelemetryRing, TelemetryWriter, read_log
-from hal.errors import ConfigurationError
 from hal.registry import create_io
 
 
@@ -220,6 +220,6 @@ def test_disk_errors_are_counted_not_raised(tmp_path):
     ({"controller": {"hands_off_force_n": -2}}, "controller.hands_off_force_n"),
 ])
 def test_bad_firmware_config_names_the_field(document, field):
-    with pytest.raises(ConfigurationError) as info:
+    with pytest.raises(ConfigError) as info:
         parse_firmware(document)
     assert info.value.field == field

@@ -7,8 +7,9 @@ import math
 import pytest
 
 from control import paper_robot
-from hal.errors import (ConfigurationError, CorruptData, DeviceFault, DeviceTimeout, HalError,
-                        LifecycleError, StaleSample)
+from control.config import ConfigError
+from hal.errors import (CorruptData, DeviceFault, DeviceTimeout, HalError, LifecycleError,
+                        StaleSample)
 from hal.interfaces import LifecycleState
 from hal.registry import available_backends, create_io
 
@@ -21,14 +22,15 @@ def test_backend_chosen_by_name():
     assert "sim" in available_backends()
     io = _io()
     assert io.backend == "sim"
-    with pytest.raises(ConfigurationError, match="unknown backend; known: can, can-sim, sim, sysfs"):
+    with pytest.raises(ConfigError, match="unknown backend; known: can, can-sim, sim, sysfs"):
         create_io("vcan0", paper_robot(), {})
 
 
 def test_error_tree():
-    for cls in (ConfigurationError, LifecycleError, DeviceTimeout, StaleSample, CorruptData,
-                DeviceFault):
+    for cls in (LifecycleError, DeviceTimeout, StaleSample, CorruptData, DeviceFault):
         assert issubclass(cls, HalError)
+    # a bad setting is not a device failure: the loop's HalError handling must not take it
+    assert not issubclass(ConfigError, HalError)
 
 
 def test_lifecycle_states_and_guards():
@@ -154,6 +156,6 @@ def test_encoder_glitch_and_frozen_sensor():
     ({"gravity": 9.81}, "sim.gravity"),
 ])
 def test_bad_sim_options_name_the_field(options, field):
-    with pytest.raises(ConfigurationError) as info:
+    with pytest.raises(ConfigError) as info:
         _io(**options)
     assert info.value.field == field

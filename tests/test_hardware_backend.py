@@ -12,8 +12,9 @@ import pytest
 import serial
 
 from control import paper_robot
+from control.config import ConfigError
 from drivers import io_node_protocol as p
-from hal.errors import BusError, ConfigurationError, HalError
+from hal.errors import BusError, HalError
 from hal.hardware import create
 from hal.registry import create_io
 from wire_devices import SensorResponder
@@ -95,12 +96,12 @@ def test_missing_devices_and_bad_options():
     # no CAN interface at all (this machine has no can0, and no socketcan module)
     with pytest.raises(BusError, match="cannot open CAN socketcan:can-missing"):
         create_io("can", paper_robot(), {"can_channel": "can-missing"})
-    with pytest.raises(ConfigurationError) as info:
+    with pytest.raises(ConfigError) as info:
         create_io("can", paper_robot(), {"ft_protocol": "robotiq"})
     assert info.value.field == "hardware.ft_protocol"
-    with pytest.raises(ConfigurationError) as info:
+    with pytest.raises(ConfigError) as info:
         create_io("can", paper_robot(), {"serial_baud": 12345})
     assert info.value.field == "hardware.serial_baud"
-    with pytest.raises(ConfigurationError) as info:
+    with pytest.raises(ConfigError) as info:
         create_io("can", paper_robot(), {"can_chanel": "can0"})
     assert info.value.field == "hardware.can_chanel"

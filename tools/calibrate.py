@@ -30,18 +30,17 @@ import sys
 from pathlib import Path
 
 from control.calibration import CalibrationError
-from control import ParameterError
 from control.calibration_file import BrakeCalibration, format_calibration, parse_calibration
+from control.config import ConfigError, Table
 from firmware_py import calibration_store as store
 from firmware_py.calibration import CalibrationSession, SessionSettings
 from firmware_py.config import (SHIPPED_CONFIGS, calibration_path, config_dir, parse_firmware,
                                 read_document)
-from hal.errors import ConfigurationError, HalError
-from hal.tables import Table
+from hal.errors import HalError
+from hal.registry import DEFAULT_BACKEND, backend_spec
 from tools.run import open_robot
 
 STEPS = ("ft-bias", "encoders", "pivot-zero", "brake-curve", "show", "verify")
-SIM_BACKENDS = ("sim", "can-sim")
 DEFAULT_FILE = "out/calibration.toml"
 # above this scatter of the brake points about their line (N·m), the 3 % gain target is at
 # risk with 6 levels (a per-level noise of 0.01 N·m misses it in 7 % of sweeps)
@@ -148,7 +147,7 @@ def _document(args):
     # the file this tool writes: --file (relative to here), else the config's [calibration]
     # file, resolved as the firmware resolves it; the config is read without it (there may
     # be none yet, and the hardware backends would otherwise insist on one)
-    t = Table(document.pop("calibration", {}), "calibration", device="config")
+    t = Table(document.pop("calibration", {}), "calibration", source="config")
     file = t.string("file", "")
     t.boolean("required", True)
     t.done()
@@ -217,9 +216,9 @@ def _show(path: str) -> int:
 
 def _verify(args, document, source, path) -> int:
     if not (args.duration > 0 and math.isfinite(args.duration)):
-        raise ConfigurationError("calibrate", "--duration", args.duration, "must be > 0 s")
+        raise ConfigError("--duration", args.duration, "must be > 0 s", source="calibrate")
     if not (args.max_rms > 0 and math.isfinite(args.max_rms)):
-        raise ConfigurationError("calibrate", "--max-rms", args.max_rms, "must be > 0 m")
+        raise ConfigError("--max-rms", args.max_rms, "must be > 0 m", source="calibrate")
     document = copy.deepcopy(document)
     document["calibration"] = {"file": str(path), "required": True}
     document.setdefault("telemetry", {})["enabled"] = False
@@ -228,8 +227,9 @@ def _verify(args, document, source, path) -> int:
     from tools.sim import true_lateral_error_m
     sc = config.scenario
     if sc.controller.law != "path":
-        raise ConfigurationError("calibrate", "scenario.law", sc.controller.law,
-                                 "verify follows the path law: use a path scenario config")
+        raise ConfigError("scenario.law", sc.controller.law,
+                          "verify follows the path law: use a path scenario config",
+                          source="calibrate")
     io = open_robot(config, "casterbrake calibrate verify")
     fw = Firmware(config, io)
     errors, truth = [], []
@@ -266,25 +266,28 @@ def run_step(args, operator=None) -> int:
     document, source, path = _document(args)
     if args.step == "show":
         return _show(path)
-    backend = document.get("scenario", {}).get("backend") or "sim"
-    if backend in SIM_BACKENDS:
+    backend = backend_spec(document.get("scenario", {}).get("backend") or DEFAULT_BACKEND,
+                           "scenario.backend")
+    if not backend.drives_hardware:
+        # a simulated robot: the person (and the truth) of the step are simulated too
         _sim_options(document, args.step, args)
     if args.step == "verify":
         return _verify(args, document, source, path)
     if args.step == "brake-curve" and args.levels < 4:
-        raise ConfigurationError("calibrate", "--levels", args.levels, "must be ≥ 4")
+        raise ConfigError("--levels", args.levels, "must be ≥ 4", source="calibrate")
     average = getattr(args, "average", 0.5)
     if args.step == "brake-curve" and not (0.05 <= average <= 10.0):
-        raise ConfigurationError("calibrate", "--average", average, "must be 0.05–10 s")
+        raise ConfigError("--average", average, "must be 0.05–10 s", source="calibrate")
     if args.step == "encoders" and not (args.distance > 0 and math.isfinite(args.distance)):
-        raise ConfigurationError("calibrate", "--distance", args.distance, "must be > 0 m")
+        raise ConfigError("--distance", args.distance, "must be > 0 m", source="calibrate")
     config = parse_firmware(document, source)
     sc = config.scenario
     params = sc.params
     n = params.caster_count
     if n != 2:
-        raise ConfigurationError("calibrate", "robot.caster_pivots_m", n,
-                                 "the calibration procedures are written for two casters")
+        raise ConfigError("robot.caster_pivots_m", n,
+                          "the calibration procedures are written for two casters",
+                          source="calibrate")
     # corrupt or another robot's → a clear error before anything runs
     existing = store.existing(path, params.name, n, args.replace)
     store.check_writable(path)                         # before the person does the work
@@ -294,13 +297,13 @@ def run_step(args, operator=None) -> int:
             ("ft-bias", existing and existing.ft_bias),
             ("pivot-zero", existing and existing.pivot_zero_counts)) if not value]
         if missing:
-            raise ConfigurationError("calibrate", "step", "brake-curve",
-                                     f"run {' and '.join(missing)} first: the brake torques "
-                                     "are measured through them (" + (
-                                         f"{path} has no such sections" if existing else
-                                         "--replace: the existing file is not read"
-                                         if args.replace and Path(path).exists() else
-                                         f"{path} has not been written") + ")")
+            raise ConfigError("step", "brake-curve",
+                              f"run {' and '.join(missing)} first: the brake torques "
+                              "are measured through them (" + (
+                                  f"{path} has no such sections" if existing else
+                                  "--replace: the existing file is not read"
+                                  if args.replace and Path(path).exists() else
+                                  f"{path} has not been written") + ")", source="calibrate")
     elif args.step in ("ft-bias", "pivot-zero") and existing and existing.brakes:
         print(f"note: the brake curves in {path} were measured with the previous "
               f"{args.step}; run brake-curve again afterwards")
@@ -378,16 +381,16 @@ def run_step(args, operator=None) -> int:
     try:
         # what is written must read back: a fit the firmware would refuse is not saved
         parse_calibration(format_calibration(cal))
-    except ParameterError as exc:
+    except ConfigError as exc:
         print(f"calibration failed: the result is not usable ({exc}).\nThe calibration file "
               "was not changed.")
         return 1
     try:
         store.save(path, cal)
     except OSError as exc:
-        raise ConfigurationError("calibrate", "--file", str(path),
-                                 f"cannot write it: {exc.strerror}; the results above were "
-                                 "not saved") from None
+        raise ConfigError("--file", str(path),
+                          f"cannot write it: {exc.strerror}; the results above were "
+                          "not saved", source="calibrate") from None
     print(f"written {path}")
     return 0
 
@@ -406,7 +409,7 @@ def _print_truth(world, params) -> None:
 def main(args) -> int:
     try:
         return run_step(args)
-    except (ConfigurationError, HalError) as exc:
+    except (ConfigError, HalError) as exc:
         print(f"casterbrake calibrate: error: {exc}", file=sys.stderr)
         return 2
     except (KeyboardInterrupt, EOFError):

@@ -19,9 +19,10 @@ import math
 import sys
 from importlib import metadata
 
+from control import (BrakeAllocator, MotionClassifier, flag_names, force_map, load_parameters,
+                     motion_type, paper_robot)
+from control.config import ConfigError
 from hal.errors import HalError
-from control import (BrakeAllocator, MotionClassifier, ParameterError, flag_names, force_map,
-                     load_parameters, motion_type, paper_robot)
 
 
 def _load(path: str | None):
@@ -50,8 +51,8 @@ def _cmd_allocate(args: argparse.Namespace) -> int:
     for name in ("pivot_deg", "rate"):
         values = getattr(args, name)
         if len(values) != n:
-            raise ParameterError(f"--{name.replace('_', '-')}", values,
-                                 f"needs {n} values, one per caster")
+            raise ConfigError(f"--{name.replace('_', '-')}", values,
+                              f"needs {n} values, one per caster")
     allocator = BrakeAllocator(params, regularisation=args.regularisation)
     classifier = MotionClassifier(n)
     signs = classifier.update(args.rate)
@@ -150,7 +151,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ParameterError, HalError) as exc:
+    except (ConfigError, HalError) as exc:
+        # bad input (a config error) and a device that failed both end here: exit status 2
         print(f"casterbrake: error: {exc}", file=sys.stderr)
         return 2
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from firmware_py.config import load_firmware_config
 from firmware_py.telemetry import read_log
-from hal.errors import ConfigurationError
+from control.config import ConfigError
 
 from .sim import MODE_CODES, RunResult, write_figures
 
@@ -28,11 +28,12 @@ def add_arguments(p) -> None:
 def main(args) -> int:
     folder = Path(args.log)
     if not (folder / "columns.json").is_file() or not (folder / "telemetry.f64").is_file():
-        raise ConfigurationError("plot", str(folder), None,
-                                 "not a telemetry log (needs columns.json and telemetry.f64)")
+        raise ConfigError(str(folder), None,
+                          "not a telemetry log (needs columns.json and telemetry.f64)",
+                          source="plot")
     columns, data, meta = read_log(folder)
     if data.shape[0] == 0:
-        raise ConfigurationError("plot", str(folder), None, "the log holds no records")
+        raise ConfigError(str(folder), None, "the log holds no records", source="plot")
     config = load_firmware_config(args.config)
     col = {c: k for k, c in enumerate(columns)}
     clearance = data[:, col["clearance_m"]] if "clearance_m" in col else np.array([np.inf])

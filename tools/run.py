@@ -17,6 +17,7 @@ import sys
 import threading
 from pathlib import Path
 
+from control.config import ConfigError
 from firmware_py.config import load_firmware_config
 from firmware_py.firmware import EventLogger, Firmware, State
 from firmware_py.notify import Notifier, WatchdogPinger
@@ -40,11 +41,10 @@ def add_arguments(p) -> None:
 
 def build(args):
     if args.duration is not None and not args.duration > 0:
-        from hal.errors import ConfigurationError
-        raise ConfigurationError("run", "--duration", args.duration, "must be > 0 seconds")
+        raise ConfigError("--duration", args.duration, "must be > 0 seconds", source="run")
     if args.backend:
-        # re-read the document with the backend set, so its options come from the right
-        # table ([sim] for sim and can-sim, [hardware] for can)
+        # re-read the document with the backend set, so its options come from the table
+        # the backend's spec names ([sim] or [hardware])
         from firmware_py.config import SHIPPED_CONFIGS, parse_firmware, read_document
         document, source = read_document(args.config or "robot", SHIPPED_CONFIGS, "configs",
                                          "--config")

@@ -17,10 +17,11 @@ from typing import Any, Mapping, Sequence
 
 from control import RobotParameters
 
-from ..errors import ConfigurationError, DeviceTimeout
+from control.config import ConfigError, Table
+
+from ..errors import DeviceTimeout
 from ..interfaces import (AmplifierLimits, AmplifierStatus, BrakeAmplifiers, Clock, EncoderBank,
                           EncoderSample, ForceTorqueSensor, RobotIO, WrenchSample)
-from ..tables import Table
 from .person import PersonModel
 from .physics import BrakeTruth, RobotPhysics, rectangle_clearance
 
@@ -73,8 +74,13 @@ class SimOptions:
 
 
 def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOptions:
-    """Validate the sim backend's table; errors name ``sim.<key>``."""
-    t = Table(options, "sim", device="sim")
+    """The ``sim`` backend's options (its validator in :mod:`hal.registry`), checked
+    completely; errors are :class:`ConfigError` naming ``sim.<key>``.
+
+    The world (``obstacles``, ``footprint_m``), the start pose, the handle, the F/T mounting
+    and the pivot zeros are the simulator's truth; a scenario fills in what it does not set
+    from what the controller believes (``firmware_py/config.py``)."""
+    t = Table(options, "sim", source="sim")
     n = params.caster_count
     d = SimOptions()
     # the brakes' true properties: a number for both, or a list with one per brake
@@ -102,17 +108,10 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
     wheel_cpr = e.integer("wheel_counts_per_rev", d.wheel_counts_per_rev, low=4)
     pivot_cpr = e.integer("pivot_counts_per_rev", d.pivot_counts_per_rev, low=4)
     bits = e.integer("counter_bits", d.counter_bits, low=8, high=64)
-    zero_raw = e._get("pivot_zero_counts", [0] * n)
-    if (not isinstance(zero_raw, list) or len(zero_raw) != n
-            or any(isinstance(z, bool) or not isinstance(z, int) for z in zero_raw)):
-        raise e.error("pivot_zero_counts", zero_raw, f"must be a list of {n} integers")
-    directions = {}
-    for key in ("wheel_direction", "pivot_direction"):
-        raw = e._get(key, [1] * n)
-        if not isinstance(raw, list) or len(raw) != n or any(v not in (1, -1) or isinstance(v, bool)
-                                                             for v in raw):
-            raise e.error(key, raw, f"must be a list of {n} values, each 1 or -1")
-        directions[key] = tuple(raw)
+    zero = e.int_list("pivot_zero_counts", n, (0,) * n)
+    # −1: an encoder wired backwards (A/B swapped)
+    wheel_direction = e.int_list("wheel_direction", n, (1,) * n, choices=(1, -1))
+    pivot_direction = e.int_list("pivot_direction", n, (1,) * n, choices=(1, -1))
     enc_age = e.number("max_age_s", d.encoder_max_age_s, positive=True)
     e.done()
     f = t.table("ft", {})
@@ -128,7 +127,7 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
     safe_current = a.number("safe_current_a", max_current, low=0.0, high=max_current)
     a.done()
     fl = t.table("faults", {})
-    glitches_raw = fl._get("encoder_glitches", [])
+    glitches_raw = fl.value("encoder_glitches", [])
     glitches = []
     if not isinstance(glitches_raw, list):
         raise fl.error("encoder_glitches", glitches_raw, "must be a list of [t_s, caster, counts]")
@@ -151,16 +150,6 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
         latency_s=fl.number("latency_s", 0.0, low=0.0, high=1.0),
     )
     fl.done()
-    obstacles = []
-    for k, o in enumerate(t._get("obstacles", [])):
-        if (not isinstance(o, (list, tuple)) or len(o) != 3
-                or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in o)
-                or not all(math.isfinite(v) for v in o) or not o[2] > 0):
-            raise t.error(f"obstacles[{k}]", o, "must be [x_m, y_m, radius_m] with radius > 0")
-        obstacles.append((float(o[0]), float(o[1]), float(o[2])))
-    footprint = t.vector("footprint_m", 4, d.footprint_m)
-    if not (footprint[0] < footprint[1] and footprint[2] < footprint[3]):
-        raise t.error("footprint_m", list(footprint), "must be [x_min, x_max, y_min, y_max]")
     start_pivot = t.vector("start_pivot_deg", n, (0.0,) * n)
     opts = SimOptions(
         seed=t.integer("seed", 0),
@@ -172,9 +161,9 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
         wheel_counts_per_rev=wheel_cpr,
         pivot_counts_per_rev=pivot_cpr,
         counter_bits=bits,
-        pivot_zero_counts=tuple(zero_raw),
-        wheel_direction=directions["wheel_direction"],
-        pivot_direction=directions["pivot_direction"],
+        pivot_zero_counts=zero,
+        wheel_direction=wheel_direction,
+        pivot_direction=pivot_direction,
         encoder_max_age_s=enc_age,
         ft_rate_hz=ft_rate,
         ft_noise_force_n=noise_f,
@@ -185,8 +174,8 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
         max_current_a=max_current,
         safe_current_a=safe_current,
         handle_m=t.vector("handle_m", 2, d.handle_m),
-        footprint_m=footprint,
-        obstacles=tuple(obstacles),
+        footprint_m=t.rectangle("footprint_m", d.footprint_m),
+        obstacles=t.obstacles("obstacles"),
         person=PersonModel.from_table(t.table("person", {})),
         faults=faults,
     )
@@ -456,7 +445,7 @@ class SimBrakeAmplifiers(BrakeAmplifiers):
 
 
 def create(params: RobotParameters, options: Mapping[str, Any]) -> RobotIO:
-    """Factory named in :data:`hal.registry.BACKENDS`."""
+    """The ``sim`` backend's factory (:data:`hal.registry.BACKENDS`)."""
     world = SimWorld(params, parse_options(params, options))
     clock = SimClock(world, realtime=world.opts.realtime)
     return RobotIO(backend="sim", clock=clock, encoders=SimEncoderBank(world),
@@ -465,6 +454,41 @@ def create(params: RobotParameters, options: Mapping[str, Any]) -> RobotIO:
 
 
 # ------------------------------------------------------------------------- can-sim
+
+
+@dataclass(frozen=True)
+class CanSimOptions:
+    """The ``can-sim`` backend's options: the sim's, and its simulated wire devices'."""
+
+    sim: SimOptions
+    watchdog_ms: int                                  # [sim.can] watchdog_ms
+    can_faults: dict[str, tuple[tuple[float, float], ...]]
+    serial_faults: dict[str, tuple[tuple[float, float], ...]]
+
+
+CAN_FAULTS = ("silent", "corrupt", "error_frames", "bus_off", "error_passive")
+SERIAL_FAULTS = ("garbage", "unplug", "mute")
+
+
+def parse_can_sim_options(params: RobotParameters, options: Mapping[str, Any]) -> CanSimOptions:
+    """The ``can-sim`` backend's options (its validator in :mod:`hal.registry`): the ``sim``
+    options plus ``[sim.can]`` and ``[sim.serial]``, checked without opening anything."""
+    if params.caster_count != 2:
+        raise ConfigError("robot.caster_pivots_m", params.caster_count,
+                          "the I/O node protocol carries 2 casters", source="sim")
+    options = dict(options)
+    can_table = Table(options.pop("can", {}), "sim.can", source="sim")
+    watchdog_ms = can_table.integer("watchdog_ms", 20, low=1, high=1000)
+    ft = can_table.table("faults", {})
+    faults = {name: ft.windows(name) for name in CAN_FAULTS}
+    ft.done()
+    can_table.done()
+    serial_table = Table(options.pop("serial", {}), "sim.serial", source="sim")
+    sf = serial_table.table("faults", {})
+    serial_faults = {name: sf.windows(name) for name in SERIAL_FAULTS}
+    sf.done()
+    serial_table.done()
+    return CanSimOptions(parse_options(params, options), watchdog_ms, faults, serial_faults)
 
 
 def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> RobotIO:
@@ -483,23 +507,9 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
     from ..can_devices import CanBrakeAmplifiers, CanEncoderBank
     from .io_node import SimIoNode
 
-    if params.caster_count != 2:
-        raise ConfigurationError("sim", "robot.caster_pivots_m", params.caster_count,
-                                 "the I/O node protocol carries 2 casters")
-    options = dict(options)
-    can_table = Table(options.pop("can", {}), "sim.can", device="sim")
-    watchdog_ms = can_table.integer("watchdog_ms", 20, low=1, high=1000)
-    ft = can_table.table("faults", {})
-    faults = {name: ft.windows(name) for name in ("silent", "corrupt", "error_frames",
-                                                  "bus_off", "error_passive")}
-    ft.done()
-    can_table.done()
-    serial_table = Table(options.pop("serial", {}), "sim.serial", device="sim")
-    sf = serial_table.table("faults", {})
-    serial_faults = {name: sf.windows(name) for name in ("garbage", "unplug", "mute")}
-    sf.done()
-    serial_table.done()
-    opts = parse_options(params, options)
+    parsed = parse_can_sim_options(params, options)
+    opts, watchdog_ms = parsed.sim, parsed.watchdog_ms
+    faults, serial_faults = parsed.can_faults, parsed.serial_faults
     world = SimWorld(params, opts)
     channel = f"casterbrake-{uuid.uuid4().hex}"
     host_bus = can.Bus(interface="virtual", channel=channel)

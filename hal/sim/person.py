@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ..tables import Table
+from control.config import Table
 
 
 PHASE_ACTIONS = ("off", "touch", "walk", "hold")
