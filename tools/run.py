@@ -22,14 +22,15 @@ from firmware_py.config import load_firmware_config
 from firmware_py.firmware import EventLogger, Firmware, State
 from firmware_py.notify import Notifier, WatchdogPinger
 from firmware_py import realtime
-from hal.registry import create_io
+from hal.registry import available_backends, create_io
 
 
 def add_arguments(p) -> None:
     p.add_argument("--config", default=None,
                    help="firmware config TOML (default: the shipped paper robot on the sim)")
     p.add_argument("--backend", default=None,
-                   help="backend name: sim, can-sim, can, sysfs (overrides the config's [scenario] backend)")
+                   help=f"backend name: {', '.join(available_backends())} (overrides the "
+                        "config's [scenario] backend)")
     p.add_argument("--duration", type=float, default=None,
                    help="stop cleanly after this many seconds (default: run until SIGTERM)")
     p.add_argument("--telemetry", default=None, help="telemetry log folder (overrides config)")

@@ -1,0 +1,331 @@
+"""The one config module (control/config.py) and the backend registry's specs: one error
+type, one table reader, ranges declared beside the fields, every shipped file parsing on
+every backend, and the start pose in [controller]."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import importlib
+import math
+import pickle
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+
+from control import ParameterError, paper_robot
+from control.config import ConfigError, Table, describe, field_spec, from_table, spec
+from firmware_py.config import (SHIPPED_CONFIGS, SHIPPED_SCENARIOS, AvoidLawConfig,
+                                ControllerConfig, LoopConfig, PathLawConfig, SafetyConfig,
+                                TelemetryConfig, parse_firmware, parse_scenario, read_document)
+from firmware_py.controller import Controller
+from firmware_py.realtime import RealtimeConfig
+from hal.errors import ConfigurationError, HalError
+from hal.registry import (BACKENDS, HARDWARE_LOCK_FILE, available_backends, backend_spec,
+                          create_io, options_tables)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# ------------------------------------------------------------------ the error type
+
+def test_config_error_is_one_type_and_not_a_hal_error():
+    assert ParameterError is ConfigError
+    assert issubclass(ConfigError, ValueError)
+    assert not issubclass(ConfigError, HalError)
+    # the deprecated name is a ConfigError too, never a device error
+    assert issubclass(ConfigurationError, ConfigError)
+    assert not issubclass(ConfigurationError, HalError)
+    old = ConfigurationError("encoders", "counter_bits", 4, "must be 8…64")
+    assert (old.field, old.value, old.reason, old.source) == ("counter_bits", 4, "must be 8…64",
+                                                              "encoders")
+
+
+def test_config_error_names_field_value_and_source():
+    e = ConfigError("controller.rate_hz", 1.0, "must be ≥ 10.0", source="robot.toml")
+    assert str(e) == "robot.toml: controller.rate_hz = 1.0: must be ≥ 10.0"
+    assert str(ConfigError("robot.mass_kg", None, "missing")) == "robot.mass_kg: missing"
+    assert e.located("other") is e                       # keeps the first source
+    assert str(ConfigError("x", 2, "bad").located("f.toml")) == "f.toml: x = 2: bad"
+    back = pickle.loads(pickle.dumps(e))                  # crosses process boundaries intact
+    assert (back.field, back.value, back.reason, back.source) == (
+        e.field, e.value, e.reason, e.source)
+
+
+# ------------------------------------------------------------------ the table reader
+
+def test_table_accessors_name_the_dotted_field():
+    t = Table({"zeros": [1, 2.0], "dirs": [1, 0], "names": ["a", 3], "obstacles": [[0, 0, 0]],
+               "box": [1, 0, 0, 1]}, "sim.encoders", source="sim")
+    cases = [(lambda: t.int_list("zeros", 2), "sim.encoders.zeros"),
+             (lambda: t.int_list("dirs", 2, choices=(1, -1)), "sim.encoders.dirs"),
+             (lambda: t.string_list("names", 2), "sim.encoders.names"),
+             (lambda: t.obstacles(), "sim.encoders.obstacles[0]"),
+             (lambda: t.rectangle("box"), "sim.encoders.box"),
+             (lambda: t.value("absent"), "sim.encoders.absent")]
+    for read, name in cases:
+        with pytest.raises(ConfigError) as info:
+            read()
+        assert info.value.field == name and info.value.source == "sim"
+        assert str(info.value).startswith(f"sim: {name}")
+
+
+def test_table_value_and_mark_used_satisfy_done():
+    t = Table({"raw": {"any": "shape"}, "other": 1, "typo": 2}, "x")
+    assert t.value("raw") == {"any": "shape"}
+    assert t.value("missing", 7) == 7
+    t.mark_used("other")
+    with pytest.raises(ConfigError) as info:
+        t.done()
+    assert info.value.field == "x.typo" and info.value.reason == "unknown key"
+    assert t.int_list("absent", None, [3, 4], low=0) == (3, 4)
+
+
+def test_no_private_table_access_outside_the_config_module():
+    needle = "._" + "get("          # spelt apart so this file does not match itself
+    offenders = [str(p.relative_to(ROOT)) for p in ROOT.rglob("*.py")
+                 if ".venv" not in p.parts and p != ROOT / "control" / "config.py"
+                 and needle in p.read_text("utf-8")]
+    assert offenders == []
+    assert not (ROOT / "hal" / "tables.py").exists()
+
+
+def test_the_deprecated_error_name_does_not_spread():
+    # kept for the two files being rewritten on main; remove it once they have moved
+    allowed = {"hal/errors.py", "hal/interfaces.py", "tools/sim.py", "tests/test_config.py"}
+    users = {str(p.relative_to(ROOT)) for p in ROOT.rglob("*.py")
+             if ".venv" not in p.parts and "ConfigurationError" in p.read_text("utf-8")}
+    assert users <= allowed
+
+
+# ------------------------------------------------------- fields declare their ranges
+
+@dataclass(frozen=True)
+class _Inner:
+    gain: float = field(default=2.0, metadata=spec(low=0.0, unit="N/m"))
+
+
+@dataclass(frozen=True)
+class _Example:
+    count: int = field(default=3, metadata=spec(low=1, high=9))
+    mode: str = field(default="a", metadata=spec(choices=("a", "b")))
+    limit_a: float | None = field(default=None, metadata=spec(positive=True, unit="A"))
+    yaw_rad: float = field(default=0.0, metadata=spec(key="yaw_deg", convert=math.radians))
+    pair: tuple[float, float] = (1.0, 2.0)
+    ids: tuple[int, ...] = field(default=(), metadata=spec(low=0))
+    inner: _Inner = field(default_factory=_Inner)
+    law: str = field(default="none", metadata=spec(elsewhere="scenario.law"))
+
+
+def test_from_table_reads_every_declared_field():
+    e = from_table(_Example, Table({}, "ex"), law="path")
+    assert e == _Example(law="path")
+    e = from_table(_Example, Table({"count": 9, "mode": "b", "limit_a": 2, "yaw_deg": 90,
+                                    "pair": [3, 4], "ids": [0, 5], "inner": {"gain": 1}}, "ex"),
+                   law="path")
+    assert e == _Example(9, "b", 2.0, math.pi / 2, (3.0, 4.0), (0, 5), _Inner(1.0), "path")
+    assert from_table(_Example, Table({}, "ex"), defaults={"count": 5}, law="x").count == 5
+
+
+@pytest.mark.parametrize("table, name", [
+    ({"count": 0}, "ex.count"), ({"count": 2.0}, "ex.count"), ({"mode": "c"}, "ex.mode"),
+    ({"limit_a": 0.0}, "ex.limit_a"), ({"pair": [1]}, "ex.pair"), ({"ids": [-1]}, "ex.ids"),
+    ({"inner": {"gain": -1.0}}, "ex.inner.gain"), ({"inner": {"k": 1}}, "ex.inner.k"),
+    ({"law": "path"}, "ex.law"),           # not in this table: an unknown key here
+])
+def test_from_table_errors_name_the_field(table, name):
+    with pytest.raises(ConfigError) as info:
+        from_table(_Example, Table(table, "ex"), law="none")
+    assert info.value.field == name
+
+
+def test_from_table_insists_on_values_read_elsewhere():
+    with pytest.raises(TypeError, match="scenario.law"):
+        from_table(_Example, Table({}, "ex"))
+    with pytest.raises(TypeError, match="no fields"):
+        from_table(_Example, Table({}, "ex"), law="x", colour="red")
+
+
+def test_describe_lists_units_and_ranges():
+    lines = describe(_Example, "ex")
+    assert "ex.inner.gain = 2.0 N/m (≥ 0.0)" in lines
+    assert "ex.limit_a = None A (> 0)" in lines
+    assert not any(line.startswith("ex.law") for line in lines)
+    assert any(line.startswith("controller.path.kp_n_per_m = 300.0 N/m")
+               for line in describe(ControllerConfig, "controller"))
+
+
+def _violations():
+    """(table path, config class) → one out-of-range value per declared bound."""
+    tables = [("controller", ControllerConfig), ("controller.path", PathLawConfig),
+              ("controller.avoid", AvoidLawConfig), ("loop", LoopConfig),
+              ("realtime", RealtimeConfig), ("safety", SafetyConfig),
+              ("telemetry", TelemetryConfig)]
+    for path, cls in tables:
+        hints = {f.name: f for f in dataclasses.fields(cls)}
+        for f in hints.values():
+            s = field_spec(f)
+            if s.elsewhere is not None:
+                continue
+            key = s.key or f.name
+            integer = f.type in ("int", "tuple[int, ...]")
+            bad = []
+            if s.low is not None:
+                bad.append(int(s.low) - 1 if integer else s.low - 1.0)
+            if s.high is not None:
+                bad.append(int(s.high) + 1 if integer else s.high + 1.0)
+            if s.positive:
+                bad.append(0.0)
+            if s.choices is not None:
+                bad.append("none of them")
+            for value in bad:
+                if f.type == "tuple[int, ...]":
+                    value = [value]
+                yield pytest.param(path, key, value, id=f"{path}.{key}={value}")
+
+
+@pytest.mark.parametrize("path, key, value", list(_violations()))
+def test_every_declared_range_is_enforced_and_names_the_field(path, key, value):
+    document = {}
+    node = document
+    for part in path.split("."):
+        node = node.setdefault(part, {})
+    node[key] = value
+    with pytest.raises(ConfigError) as info:
+        if path.startswith("controller"):
+            document["scenario"] = {"name": "x", "duration_s": 1.0}
+            parse_scenario(document)
+        else:
+            parse_firmware(document)
+    assert info.value.field == f"{path}.{key}"
+    assert f"{path}.{key} = {value!r}" in str(info.value)
+
+
+def test_cross_field_threshold_check_stays():
+    with pytest.raises(ConfigError) as info:
+        parse_scenario({"scenario": {"name": "x", "duration_s": 1.0},
+                        "controller": {"start_threshold_rad_s": 0.1,
+                                       "stop_threshold_rad_s": 0.2}})
+    assert info.value.field == "controller.stop_threshold_rad_s"
+    assert "start_threshold_rad_s = 0.1" in info.value.reason
+
+
+# ---------------------------------------------------------- every shipped file parses
+
+@pytest.mark.parametrize("backend", available_backends())
+@pytest.mark.parametrize("name", SHIPPED_SCENARIOS)
+def test_every_shipped_scenario_parses_on_every_backend(name, backend):
+    document, source = read_document(name, SHIPPED_SCENARIOS, "scenarios")
+    document.setdefault("scenario", {})["backend"] = backend
+    sc = parse_scenario(document, source)                   # runs the backend's validator
+    spec_ = backend_spec(backend)
+    assert sc.backend == backend
+    assert sc.controller.start_pose == (-0.8, 0.0, 0.0)
+    assert (sc.backend_options.get("start_pose") == [-0.8, 0.0, 0.0]) == (
+        not spec_.drives_hardware)
+
+
+@pytest.mark.parametrize("backend", available_backends())
+@pytest.mark.parametrize("name", SHIPPED_CONFIGS)
+def test_every_shipped_firmware_config_parses_on_every_backend(name, backend):
+    document, source = read_document(name, SHIPPED_CONFIGS, "configs")
+    document.setdefault("scenario", {})["backend"] = backend
+    document["calibration"] = {"required": False}          # no robot here to calibrate
+    config = parse_firmware(document, source)
+    assert config.lock_file == backend_spec(backend).default_lock_file
+
+
+def test_a_bad_scenario_error_names_its_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[scenario]\nname = "b"\nduration_s = 1.0\n[controller.path]\n'
+                   'kp_n_per_m = -3.0\n')
+    from firmware_py.config import load_scenario
+    with pytest.raises(ConfigError) as info:
+        load_scenario(str(bad))
+    assert info.value.source == str(bad)
+    assert str(info.value) == f"{bad}: controller.path.kp_n_per_m = -3.0: must be ≥ 0.0"
+
+
+# ------------------------------------------------------------ start pose in [controller]
+
+def _scenario(**tables):
+    document = {"scenario": {"name": "pose", "duration_s": 1.0, "law": "none"},
+                "sim": {"person": {"behaviour": "follower", "start_delay_s": 5.0}}}
+    for name, table in tables.items():
+        document.setdefault(name, {}).update(copy.deepcopy(table))
+    return parse_scenario(document)
+
+
+def _first_pose(sc):
+    io = create_io(sc.backend, sc.params, sc.backend_options)
+    io.configure()
+    io.activate()
+    try:
+        rep = Controller(sc.params, io, sc.controller).step()
+        ph = io.truth.physics
+        return tuple(rep.pose), (ph.x_m, ph.y_m, ph.heading_rad)
+    finally:
+        io.shutdown()
+
+
+def test_controller_start_pose_starts_odometry_and_the_simulated_robot():
+    sc = _scenario(controller={"start_pose": [1.5, -0.5, 0.25]})
+    assert sc.controller.start_pose == (1.5, -0.5, 0.25)
+    estimate, truth = _first_pose(sc)
+    assert estimate == pytest.approx((1.5, -0.5, 0.25), abs=1e-9)
+    assert truth == pytest.approx((1.5, -0.5, 0.25), abs=1e-9)
+
+
+def test_sim_start_pose_may_differ_from_the_controllers_belief():
+    sc = _scenario(controller={"start_pose": [1.5, -0.5, 0.25]},
+                   sim={"start_pose": [0.0, 0.0, 0.0]})
+    estimate, truth = _first_pose(sc)
+    assert estimate == pytest.approx((1.5, -0.5, 0.25), abs=1e-9)
+    assert truth == pytest.approx((0.0, 0.0, 0.0), abs=1e-9)
+
+
+def test_start_pose_is_checked_where_it_is_read():
+    for tables, name in (({"controller": {"start_pose": [1.0, 2.0]}}, "controller.start_pose"),
+                         ({"sim": {"start_pose": [0, 0, "north"]}}, "sim.start_pose")):
+        with pytest.raises(ConfigError) as info:
+            _scenario(**tables)
+        assert info.value.field == name
+
+
+# ------------------------------------------------------------------ registry specs
+
+@pytest.mark.parametrize("name", available_backends())
+def test_registry_specs_are_consistent(name):
+    spec_ = BACKENDS[name]
+    assert spec_.name == name and backend_spec(name) is spec_
+    for target in (spec_.factory, spec_.validator):       # "module:function", importable
+        module, _, function = target.partition(":")
+        assert callable(getattr(importlib.import_module(module), function))
+    assert options_tables() == ("hardware", "sim")
+    assert spec_.options_table in options_tables()
+    # real brakes: the robot's calibration and one program at a time; a simulated robot
+    # is every process's own
+    assert spec_.needs_calibration == spec_.drives_hardware
+    assert spec_.default_lock_file == (HARDWARE_LOCK_FILE if spec_.drives_hardware else None)
+    assert (spec_.options_table == "hardware") == spec_.drives_hardware
+    # the validator accepts the defaults (an empty table) and names a misspelt key
+    params = paper_robot()
+    spec_.validate(params, {})
+    with pytest.raises(ConfigError) as info:
+        spec_.validate(params, {"no_such_option": 1})
+    assert info.value.field == f"{spec_.options_table}.no_such_option"
+
+
+def test_unknown_backend_in_a_scenario_names_the_field():
+    with pytest.raises(ConfigError) as info:
+        parse_scenario({"scenario": {"name": "x", "duration_s": 1.0, "backend": "vcan0"}})
+    assert info.value.field == "scenario.backend"
+    assert "unknown backend; known: can, can-sim, sim, sysfs" in str(info.value)
+
+
+def test_a_bad_hardware_table_fails_at_parse_time_not_at_open():
+    with pytest.raises(ConfigError) as info:
+        parse_scenario({"scenario": {"name": "x", "duration_s": 1.0, "backend": "can"},
+                        "hardware": {"can_bitrate": 5}})
+    assert info.value.field == "hardware.can_bitrate"
