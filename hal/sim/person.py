@@ -23,9 +23,9 @@ The first two start after ``start_delay_s`` and ramp their effort in over ``ramp
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
-from control.config import Table
+from control.config import Table, from_table, spec
 
 
 PHASE_ACTIONS = ("off", "touch", "walk", "hold")
@@ -33,53 +33,45 @@ PHASE_ACTIONS = ("off", "touch", "walk", "hold")
 
 @dataclass(frozen=True)
 class PersonPhase:
-    until_s: float
-    action: str
-    speed_m_s: float = 0.0
-    heading_deg: float = 0.0
-    distance_m: float = 0.0          # walk: stop after this far (0: walk on until until_s)
-    turn_rate_deg_s: float = 30.0    # how fast the person swings the robot to heading_deg
+    """One ``[[sim.person.phases]]`` entry."""
+
+    until_s: float = field(metadata=spec(positive=True, unit="s"))
+    action: str = field(metadata=spec(choices=PHASE_ACTIONS))
+    speed_m_s: float = field(default=0.0, metadata=spec(low=-3.0, high=3.0, unit="m/s"))
+    heading_deg: float = field(default=0.0, metadata=spec(low=-360.0, high=360.0, unit="deg"))
+    # walk: stop after this far (0: walk on until until_s)
+    distance_m: float = field(default=0.0, metadata=spec(low=0.0, unit="m"))
+    # how fast the person swings the robot to heading_deg
+    turn_rate_deg_s: float = field(default=30.0, metadata=spec(positive=True, unit="deg/s"))
 
 
 @dataclass(frozen=True)
 class PersonModel:
-    behaviour: str = "follower"
-    walking_speed_m_s: float = 0.6
-    speed_gain_n_per_m_s: float = 80.0
-    max_force_n: float = 40.0
-    start_delay_s: float = 0.2
-    ramp_s: float = 0.8
+    """``[sim.person]``."""
+
+    behaviour: str = field(default="follower", metadata=spec(choices=("follower", "goal",
+                                                                      "script")))
+    walking_speed_m_s: float = field(default=0.6, metadata=spec(low=0.0, unit="m/s"))
+    speed_gain_n_per_m_s: float = field(default=80.0, metadata=spec(low=0.0, unit="N·s/m"))
+    max_force_n: float = field(default=40.0, metadata=spec(low=0.0, unit="N"))
+    start_delay_s: float = field(default=0.2, metadata=spec(low=0.0, unit="s"))
+    ramp_s: float = field(default=0.8, metadata=spec(low=0.0, unit="s"))
     goal_m: tuple[float, float] = (6.0, 0.0)
-    goal_tolerance_m: float = 0.3
-    slow_down_radius_m: float = 1.0
-    heading_gain_nm_per_rad: float = 6.0
-    heading_damping_nm_s_per_rad: float = 3.0
-    max_moment_nm: float = 3.0
-    phases: tuple[PersonPhase, ...] = ()
-    touch_force_n: float = 3.0
+    goal_tolerance_m: float = field(default=0.3, metadata=spec(positive=True, unit="m"))
+    slow_down_radius_m: float = field(default=1.0, metadata=spec(positive=True, unit="m"))
+    heading_gain_nm_per_rad: float = field(default=6.0, metadata=spec(low=0.0, unit="N·m/rad"))
+    heading_damping_nm_s_per_rad: float = field(default=3.0, metadata=spec(
+        low=0.0, unit="N·m·s/rad"))
+    max_moment_nm: float = field(default=3.0, metadata=spec(low=0.0, unit="N·m"))
+    phases: tuple[PersonPhase, ...] = field(default=(), metadata=spec(
+        elsewhere="sim.person.phases, an array of tables"))
+    touch_force_n: float = field(default=3.0, metadata=spec(low=0.0, unit="N"))
 
     @classmethod
     def from_table(cls, t: Table) -> "PersonModel":
-        d = cls()
-        person = cls(
-            behaviour=t.string("behaviour", d.behaviour, choices=("follower", "goal", "script")),
-            walking_speed_m_s=t.number("walking_speed_m_s", d.walking_speed_m_s, low=0.0),
-            speed_gain_n_per_m_s=t.number("speed_gain_n_per_m_s", d.speed_gain_n_per_m_s, low=0.0),
-            max_force_n=t.number("max_force_n", d.max_force_n, low=0.0),
-            start_delay_s=t.number("start_delay_s", d.start_delay_s, low=0.0),
-            ramp_s=t.number("ramp_s", d.ramp_s, low=0.0),
-            goal_m=t.vector("goal_m", 2, d.goal_m),
-            goal_tolerance_m=t.number("goal_tolerance_m", d.goal_tolerance_m, positive=True),
-            slow_down_radius_m=t.number("slow_down_radius_m", d.slow_down_radius_m, positive=True),
-            heading_gain_nm_per_rad=t.number("heading_gain_nm_per_rad", d.heading_gain_nm_per_rad,
-                                             low=0.0),
-            heading_damping_nm_s_per_rad=t.number("heading_damping_nm_s_per_rad",
-                                                  d.heading_damping_nm_s_per_rad, low=0.0),
-            max_moment_nm=t.number("max_moment_nm", d.max_moment_nm, low=0.0),
-            phases=tuple(_phase(p) for p in t.tables("phases")),
-            touch_force_n=t.number("touch_force_n", d.touch_force_n, low=0.0),
-        )
-        t.done()
+        """The person of ``[sim.person]``; errors name ``sim.person.<key>``."""
+        person = from_table(cls, t, phases=tuple(from_table(PersonPhase, p)
+                                                 for p in t.tables("phases")))
         for k in range(1, len(person.phases)):
             if not person.phases[k].until_s > person.phases[k - 1].until_s:
                 raise t.error(f"phases[{k}].until_s", person.phases[k].until_s,
@@ -123,19 +115,6 @@ class PersonModel:
         force = self.speed_gain_n_per_m_s * (target - speed_m_s)
         force = max(-self.max_force_n, min(self.max_force_n, force))
         return (effort * force, 0.0, effort * moment, at_goal)
-
-
-def _phase(t: Table) -> PersonPhase:
-    phase = PersonPhase(
-        until_s=t.number("until_s", positive=True),
-        action=t.string("action", choices=PHASE_ACTIONS),
-        speed_m_s=t.number("speed_m_s", 0.0, low=-3.0, high=3.0),
-        heading_deg=t.number("heading_deg", 0.0, low=-360.0, high=360.0),
-        distance_m=t.number("distance_m", 0.0, low=0.0),
-        turn_rate_deg_s=t.number("turn_rate_deg_s", 30.0, positive=True),
-    )
-    t.done()
-    return phase
 
 
 class ScriptedPerson:
