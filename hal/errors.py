@@ -43,6 +43,11 @@ class ConfigurationError(ConfigError):
     def __init__(self, device: str, field: str, value: object, reason: str) -> None:
         super().__init__(field, value, reason, source=device)
 
+    @property
+    def device(self) -> str | None:
+        """The old name of ``source``."""
+        return self.source
+
 
 class LifecycleError(HalError):
     """A method was called in a lifecycle state that does not allow it."""

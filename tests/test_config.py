@@ -329,3 +329,20 @@ def test_a_bad_hardware_table_fails_at_parse_time_not_at_open():
         parse_scenario({"scenario": {"name": "x", "duration_s": 1.0, "backend": "can"},
                         "hardware": {"can_bitrate": 5}})
     assert info.value.field == "hardware.can_bitrate"
+
+
+def test_a_bad_device_setting_is_a_config_error_naming_the_device():
+    from hal.interfaces import AmplifierLimits, BrakeAmplifiers
+
+    class Amplifiers(BrakeAmplifiers):
+        def _write(self, currents_a):
+            pass
+
+        def _read(self, status):
+            pass
+
+    with pytest.raises(ConfigError) as info:
+        Amplifiers(2, AmplifierLimits(max_current_a=0.0, safe_current_a=0.0))
+    assert not isinstance(info.value, HalError)
+    assert info.value.field == "max_current_a" and info.value.source == "brakes"
+    assert str(info.value) == "brakes: max_current_a = 0.0: must be > 0"

@@ -16,7 +16,6 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
 from control import RobotParameters
-
 from control.config import ConfigError, Table
 
 from ..errors import DeviceTimeout
