@@ -36,7 +36,9 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Sequence
 
-from .errors import (ConfigurationError, CorruptData, DeviceFault, HalError, LifecycleError,
+from control.config import ConfigError
+
+from .errors import (CorruptData, DeviceFault, HalError, LifecycleError,
                      StaleSample)
 
 
@@ -260,9 +262,9 @@ class EncoderBank(Device):
                             ("pivot_counts_per_rev", pivot_counts_per_rev),
                             ("counter_bits", counter_bits)):
             if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
-                raise ConfigurationError(self.role, name, value, "must be a positive integer")
+                raise ConfigError(name, value, "must be a positive integer", source=self.role)
         if not (8 <= counter_bits <= 64):
-            raise ConfigurationError(self.role, "counter_bits", counter_bits, "must be 8…64")
+            raise ConfigError("counter_bits", counter_bits, "must be 8…64", source=self.role)
         _check_age(self.role, max_age_s)
         self.caster_count = caster_count
         self.wheel_counts_per_rev = wheel_counts_per_rev
@@ -297,9 +299,8 @@ class EncoderBank(Device):
             if len(values) != n or any(isinstance(v, bool) or not isinstance(v, int)
                                        or (allowed is not None and v not in allowed)
                                        for v in values):
-                raise ConfigurationError(self.role, name, list(values),
-                                         f"must be {n} integers" + (
-                                             "" if allowed is None else ", each 1 or -1"))
+                raise ConfigError(name, list(values), f"must be {n} integers" + (
+                                             "" if allowed is None else ", each 1 or -1"), source=self.role)
         if pivot_zero_counts is not None:
             m = self.counter_modulus
             self._pivot_zero[:] = [z % m for z in pivot_zero_counts]
@@ -312,7 +313,7 @@ class EncoderBank(Device):
     def set_max_wheel_rate(self, rate_rad_s: float) -> None:
         """Plausibility limit for :meth:`read` (rad/s; ``inf`` turns the check off)."""
         if not rate_rad_s > 0.0:
-            raise ConfigurationError(self.role, "max_wheel_rate_rad_s", rate_rad_s, "must be > 0")
+            raise ConfigError("max_wheel_rate_rad_s", rate_rad_s, "must be > 0", source=self.role)
         self.max_wheel_rate_rad_s = rate_rad_s
 
     def _on_activate(self) -> None:
@@ -410,13 +411,11 @@ class ForceTorqueSensor(Device):
         mounting yaw in the body frame (rad)."""
         if bias is not None:
             if len(bias) != 6 or not all(math.isfinite(b) for b in bias):
-                raise ConfigurationError(self.role, "ft_bias", list(bias),
-                                         "must be 6 finite numbers")
+                raise ConfigError("ft_bias", list(bias), "must be 6 finite numbers", source=self.role)
             self._bias[:] = [float(b) for b in bias]
         if mount_yaw_rad is not None:
             if not math.isfinite(mount_yaw_rad):
-                raise ConfigurationError(self.role, "mount_yaw_rad", mount_yaw_rad,
-                                         "must be finite")
+                raise ConfigError("mount_yaw_rad", mount_yaw_rad, "must be finite", source=self.role)
             self._cos, self._sin = math.cos(mount_yaw_rad), math.sin(mount_yaw_rad)
 
     def read(self, now_s: float) -> WrenchSample:
@@ -470,10 +469,9 @@ class BrakeAmplifiers(Device):
             _check_age(self.role, status_max_age_s)
         self.status_max_age_s = status_max_age_s
         if not (math.isfinite(limits.max_current_a) and limits.max_current_a > 0):
-            raise ConfigurationError(self.role, "max_current_a", limits.max_current_a, "must be > 0")
+            raise ConfigError("max_current_a", limits.max_current_a, "must be > 0", source=self.role)
         if not (0.0 <= limits.safe_current_a <= limits.max_current_a):
-            raise ConfigurationError(self.role, "safe_current_a", limits.safe_current_a,
-                                     f"must be in [0, max_current_a = {limits.max_current_a}]")
+            raise ConfigError("safe_current_a", limits.safe_current_a, f"must be in [0, max_current_a = {limits.max_current_a}]", source=self.role)
         self.brake_count = brake_count
         self.limits = limits
         self.status = AmplifierStatus(brake_count)
@@ -547,7 +545,7 @@ def _check_fresh(role: str, now_s: float, timestamp_s: float, max_age_s: float) 
 
 def _check_age(role: str, max_age_s: float) -> None:
     if not (isinstance(max_age_s, (int, float)) and math.isfinite(max_age_s) and max_age_s > 0):
-        raise ConfigurationError(role, "max_age_s", max_age_s, "must be a positive number")
+        raise ConfigError("max_age_s", max_age_s, "must be a positive number", source=role)
 
 
 class Transport(ABC):

@@ -17,18 +17,20 @@ import sys
 import threading
 from pathlib import Path
 
+from control.config import ConfigError
 from firmware_py.config import load_firmware_config
 from firmware_py.firmware import EventLogger, Firmware, State
 from firmware_py.notify import Notifier, WatchdogPinger
 from firmware_py import realtime
-from hal.registry import create_io
+from hal.registry import available_backends, create_io
 
 
 def add_arguments(p) -> None:
     p.add_argument("--config", default=None,
                    help="firmware config TOML (default: the shipped paper robot on the sim)")
     p.add_argument("--backend", default=None,
-                   help="backend name: sim, can-sim, can, sysfs (overrides the config's [scenario] backend)")
+                   help=f"backend name: {', '.join(available_backends())} (overrides the "
+                        "config's [scenario] backend)")
     p.add_argument("--duration", type=float, default=None,
                    help="stop cleanly after this many seconds (default: run until SIGTERM)")
     p.add_argument("--telemetry", default=None, help="telemetry log folder (overrides config)")
@@ -40,11 +42,10 @@ def add_arguments(p) -> None:
 
 def build(args):
     if args.duration is not None and not args.duration > 0:
-        from hal.errors import ConfigurationError
-        raise ConfigurationError("run", "--duration", args.duration, "must be > 0 seconds")
+        raise ConfigError("--duration", args.duration, "must be > 0 seconds", source="run")
     if args.backend:
-        # re-read the document with the backend set, so its options come from the right
-        # table ([sim] for sim and can-sim, [hardware] for can)
+        # re-read the document with the backend set, so its options come from the table
+        # the backend's spec names ([sim] or [hardware])
         from firmware_py.config import SHIPPED_CONFIGS, parse_firmware, read_document
         document, source = read_document(args.config or "robot", SHIPPED_CONFIGS, "configs",
                                          "--config")

@@ -97,10 +97,10 @@ def apply_setting(document: dict, assignment: str) -> None:
     """``--set table.key=value``: the value is read as TOML (numbers, true/false, "strings",
     [lists]); a bare word is taken as a string."""
     import tomllib
-    from hal.errors import ConfigurationError
+    from control.config import ConfigError
     key, sep, raw = assignment.partition("=")
     if not sep or not key.strip():
-        raise ConfigurationError("config", "--set", assignment, "must be table.key=value")
+        raise ConfigError("--set", assignment, "must be table.key=value")
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
@@ -110,7 +110,7 @@ def apply_setting(document: dict, assignment: str) -> None:
     for part in parts[:-1]:
         node = node.setdefault(part, {})
         if not isinstance(node, dict):
-            raise ConfigurationError("config", "--set", assignment, f"{part} is not a table")
+            raise ConfigError("--set", assignment, f"{part} is not a table")
     node[parts[-1]] = value
 
 
