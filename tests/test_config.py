@@ -257,7 +257,9 @@ def _first_pose(sc):
     io.configure()
     io.activate()
     try:
-        rep = Controller(sc.params, io, sc.controller).step()
+        ctl = Controller(sc.params, sc.controller)
+        ctl.update(io.read(io.clock.now()), io.clock.now())
+        rep = ctl.report
         ph = io.truth.physics
         return tuple(rep.pose), (ph.x_m, ph.y_m, ph.heading_rad)
     finally:
