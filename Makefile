@@ -61,7 +61,7 @@ PREFIX  ?= /opt/casterbrake
 DESTDIR ?=
 install-service:
 	mkdir -p $(DESTDIR)$(PREFIX)
-	cp -r README.md pyproject.toml control hal drivers firmware_py tools $(DESTDIR)$(PREFIX)/
+	cp -r README.md docs pyproject.toml control hal drivers firmware_py tools $(DESTDIR)$(PREFIX)/
 	$(PYTHON) -m venv $(DESTDIR)$(PREFIX)/.venv
 	$(DESTDIR)$(PREFIX)/.venv/bin/pip install --quiet $(DESTDIR)$(PREFIX)
 	install -D -m 0644 systemd/casterbrake.service $(DESTDIR)/etc/systemd/system/casterbrake.service

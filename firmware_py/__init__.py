@@ -1,3 +1,4 @@
-"""The controller and the fixed-rate firmware loop that wires HAL roles to the control core.
-Built in issues #3 and #4; nothing here yet.
+"""The firmware: the fixed-rate loop that owns the read → update → write cycle, its state
+machine and fault path, the pure controller in stages, telemetry, the systemd service
+hooks, calibration procedures run as controllers, and the simulated runs the tools share.
 """

@@ -1,4 +1,5 @@
 """Hardware abstraction layer: one abstract interface per device role (encoder bank,
-force/torque sensor, brake amplifiers, clock) and the backend registry, with the simulated
-robot as one backend. Built in issue #3; nothing here yet.
+force/torque sensor, brake amplifiers, clock) with a lifecycle, the shared reads that turn
+raw device data into SI once, and the backend registry; the simulated robot is one backend
+(``hal/sim``), chosen by name like the hardware ones.
 """

@@ -135,7 +135,7 @@ def _check_optimal(problem, other) -> None:
     value = ref.objective(params, alloc.weight, lam, phis, theirs, force, moment)
     note(f"ours={ours} theirs={value} tau={res.brake_torque_nm} ref_tau={theirs}")
     # relative to the optimum, with an absolute floor at rounding level of the problem size;
-    # λ > 0 goes through normal equations whose conditioning grows with 1/λ (README)
+    # λ > 0 goes through normal equations whose conditioning grows with 1/λ (docs/control.md)
     rel = 1e-9 if lam == 0.0 else 1e-6
     assert ours <= value * (1 + rel) + 1e-13 * _scale(alloc, phis, lo, hi, force, moment)
 

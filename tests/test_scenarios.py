@@ -65,7 +65,7 @@ def test_avoidance_reaches_the_goal_clear_of_every_obstacle(avoid_runs):
 
 def test_paper_gain_is_too_weak_here():
     """k = 8 (the paper's) without inflation: the stop rule has to end the run short of the
-    goal (README documents this with a figure)."""
+    goal (docs/tuning.md documents this with a figure)."""
     m = _run("avoid", "controller.avoid.gain=8.0", "controller.avoid.inflation_m=0.0")
     assert not m["collided"]
     assert not m["reached_goal"]
