@@ -5,7 +5,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: help setup test bench run calibrate clean install-service
+.PHONY: help setup test bench run calibrate figures clean install-service
 
 help:
 	@echo "make run    set up, run the paper's experiments on the simulated robot, print a table,"
@@ -15,6 +15,7 @@ help:
 	@echo "make test   set up and run the whole test suite"
 	@echo "make bench  benchmarks: allocation (ours vs lsq_linear, OSQP, naive numpy), simulation,"
 	@echo "            the real-time loop vs a bare loop"
+	@echo "make figures  re-draw docs/figures from runs through the firmware on the simulated robot"
 	@echo "make install-service  install the firmware as a systemd service (PREFIX, DESTDIR)"
 
 $(STAMP): pyproject.toml
@@ -51,6 +52,20 @@ run: $(STAMP)
 	@echo
 	@echo "the firmware's real 1 kHz loop for 10 s on the simulated robot (casterbrake run):"
 	$(VENV)/bin/casterbrake run --duration 10
+
+# The figures in docs/figures, re-drawn from runs through the firmware on the simulated robot
+FIG := out/figures
+figures: $(STAMP)
+	$(VENV)/bin/casterbrake sim --suite --out $(FIG)
+	$(VENV)/bin/casterbrake sim --scenario avoid --set controller.avoid.gain=8 \
+		--set controller.avoid.inflation_m=0 --out $(FIG)/avoid_paper_gain
+	cp $(FIG)/path/fig11_path.png docs/figures/path.png
+	cp $(FIG)/path/feasible_set.png docs/figures/feasible_set_path.png
+	cp $(FIG)/path_nobrakes/fig11_path.png docs/figures/path_nobrakes.png
+	cp $(FIG)/avoid/fig14_avoid.png docs/figures/avoid.png
+	cp $(FIG)/avoid_nobrakes/fig14_avoid.png docs/figures/avoid_nobrakes.png
+	cp $(FIG)/avoid_paper_gain/fig14_avoid.png docs/figures/avoid_paper_gain.png
+	cp $(FIG)/avoid_dead_ahead/fig14_avoid.png docs/figures/avoid_dead_ahead.png
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis
