@@ -20,9 +20,10 @@ from typing import Any, Callable
 
 import numpy as np
 
+from control.config import ConfigError
 from control.laws import path_reference
 from hal.interfaces import SimTruth
-from hal.registry import create_io
+from hal.registry import backend_spec, create_io
 
 from .config import (FirmwareConfig, LoopConfig, SafetyConfig, ScenarioConfig,
                      TelemetryConfig)
@@ -151,13 +152,18 @@ def run_scenario(scenario: ScenarioConfig,
                  progress: Callable[[float, float], None] | None = None,
                  config: FirmwareConfig | None = None) -> RunResult:
     """Run one scenario through the firmware on its (simulated) backend."""
+    if backend_spec(scenario.backend, "scenario.backend").drives_hardware:
+        # never open the robot's bus from the simulator (no lock, no calibration)
+        raise ConfigError("scenario.backend", scenario.backend,
+                          "drives hardware: casterbrake sim runs only simulated backends "
+                          "(use casterbrake run for the robot)")
     config = config or firmware_config(scenario)
     params = scenario.params
     io = create_io(scenario.backend, params, scenario.backend_options)
     truth = io.truth
     if truth is None:
         io.shutdown()
-        raise ValueError(f"backend {scenario.backend!r} is not simulated: no ground truth")
+        raise ConfigError("scenario.backend", scenario.backend, "has no ground truth")
     fw = Firmware(config, io, telemetry=False)
     period = 1.0 / config.loop.rate_hz
     extra_s = config.safety.selftest_s + AFTER_FAULT_S + config.safety.safe_ramp_s + 0.5

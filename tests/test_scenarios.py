@@ -117,3 +117,18 @@ def test_cli_npz_and_bad_input(tmp_path, capsys):
     assert "not valid TOML" in capsys.readouterr().err
     assert cli_main(["sim", "--scenario", "path", "--set", "nonsense"]) == 2
     assert "must be table.key=value" in capsys.readouterr().err
+
+
+def test_sim_refuses_a_hardware_backend():
+    """`casterbrake sim` never opens the robot's bus (no lock, no calibration, no truth)."""
+    import types
+
+    from control.config import ConfigError
+    from firmware_py.simulation import run_scenario
+    for backend in ("can", "sysfs"):
+        sc = prepare(types.SimpleNamespace(scenario="path", config=None, seed=None,
+                                           set=[f"scenario.backend={backend}"],
+                                           no_brakes=False))
+        with pytest.raises(ConfigError) as info:
+            run_scenario(sc)
+        assert info.value.field == "scenario.backend" and "drives hardware" in str(info.value)
