@@ -35,7 +35,7 @@ def main() -> int:
             m = run("avoid", f"controller.avoid.gain={k}",
                     f"controller.avoid.inflation_m={inflation}", "scenario.duration_s=30")
             end = m["ended_by"]
-            t = m["transitions"][-2][0] if len(m["transitions"]) > 1 else m["duration_s"]
+            t = m["ended_at_s"]
             outcome = {"goal": f"**goal** at {t:.1f} s", "stopped": "stopped by the stop rule",
                        "collision": "**collision**"}.get(end, "stalled (no goal in 30 s)")
             cells.append(f"{m['min_clearance_m']:.3f} m, {outcome}")

@@ -106,6 +106,7 @@ class _EndConditions:
         self.truth = truth
         self.progress = progress
         self.ended_by = "duration"
+        self.ended_at_s: float | None = None
         self.stopped_since: float | None = None
         self.fault_time_s: float | None = None
         self.fault_distance_m = 0.0
@@ -119,6 +120,8 @@ class _EndConditions:
             self._last_report = t
             self.progress(t, self.scenario.duration_s)
         if fw.stopping:
+            if self.ended_at_s is None:
+                self.ended_at_s = t
             return
         slow = abs(truth.speed_m_s) < 0.01 and abs(truth.turn_rate_rad_s) < 0.02
         if fw.state is State.FAULT:
@@ -193,6 +196,7 @@ def compute_metrics(scenario: ScenarioConfig, columns: list[str], telemetry: np.
     * ``constraint_violations``: RUNNING cycles in which a commanded torque broke eq. (7)
       against the *true* wheel rate (τ·ω > 0 on a wheel the controller classified as moving
       and that truly turns faster than the simulated brake's rest band) or exceeded τ_max;
+    * ``ended_by`` / ``ended_at_s``: what ended the run and when (before the ramp to the hold);
     * ``infeasible_fraction``: fraction of controlled cycles whose F_d was clipped;
     * ``mean_operator_force_n``: mean magnitude of the person's true force;
     * ``transitions``: the firmware's ``[t_s, from, to, reason]``; ``fault_time_s``,
@@ -234,6 +238,7 @@ def compute_metrics(scenario: ScenarioConfig, columns: list[str], telemetry: np.
         "realtime_factor": round(duration / wall_s, 2) if wall_s > 0 else None,
         "cycles": int(len(t)),
         "ended_by": ends.ended_by,
+        "ended_at_s": None if ends.ended_at_s is None else round(ends.ended_at_s, 6),
         "collided": bool(truth.collided),
         "reached_goal": bool(truth.goal_reached),
         "stopped_by_stop_rule": bool(np.any((mode == Mode.STOP_RULE) & running)),
