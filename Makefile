@@ -5,7 +5,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: help setup test bench run calibrate clean install-service
+.PHONY: help setup test lint bench run calibrate clean install-service
 
 help:
 	@echo "make run    set up, run the paper's experiments on the simulated robot, print a table,"
@@ -28,6 +28,20 @@ setup: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q
+
+# static checks: ruff over the whole tree, mypy over the packages (strict for control and
+# hal, see pyproject.toml); both run, and either failing fails the target. The tools come
+# from the `lint` extra, installed into the venv on first use.
+LINT_STAMP := $(VENV)/.installed-lint
+$(LINT_STAMP): $(STAMP)
+	$(PY) -m pip install --quiet -e '.[lint]'
+	touch $(LINT_STAMP)
+
+lint: $(LINT_STAMP)
+	status=0; \
+	$(VENV)/bin/ruff check . || status=1; \
+	$(VENV)/bin/mypy control hal drivers firmware_py tools || status=1; \
+	exit $$status
 
 # each benchmark prints PASS/FAIL per target; `-` lets the others run after a miss
 bench: $(STAMP)
