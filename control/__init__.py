@@ -13,13 +13,36 @@ Nothing here imports anything of casterbrake's outside ``control``, reads a cloc
 I/O beyond reading a parameter file when asked to.
 """
 
-from .allocation import (CLIPPED, FEASIBLE, INVALID_INPUT, NEAR_SINGULAR, SATURATED,
-                         AllocationResult, BrakeAllocator, flag_names, force_map)
-from .brakes import (AT_REST, MOVING_BACKWARD, MOVING_FORWARD, BrakeCurve, MotionClassifier,
-                     brake_constraint_holds, feasible_box, motion_type)
+from .allocation import (
+    CLIPPED,
+    FEASIBLE,
+    INVALID_INPUT,
+    NEAR_SINGULAR,
+    SATURATED,
+    AllocationResult,
+    BrakeAllocator,
+    flag_names,
+    force_map,
+)
+from .brakes import (
+    AT_REST,
+    MOVING_BACKWARD,
+    MOVING_FORWARD,
+    BrakeCurve,
+    MotionClassifier,
+    brake_constraint_holds,
+    feasible_box,
+    motion_type,
+)
 from .errors import ParameterError
-from .kinematics import (Odometry, caster_rates_from_twist, integrate_twist,
-                         paper_forward_kinematics, twist_from_caster_rates, wrap_angle)
+from .kinematics import (
+    Odometry,
+    caster_rates_from_twist,
+    integrate_twist,
+    paper_forward_kinematics,
+    twist_from_caster_rates,
+    wrap_angle,
+)
 from .parameters import RobotParameters, load_parameters, paper_robot
 
 __all__ = [

@@ -30,12 +30,16 @@ preallocated lists: a call allocates no numpy arrays.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Iterable, MutableSequence, Sequence
+from typing import Any
 
 from .brakes import feasible_box
 from .errors import ParameterError
 from .parameters import RobotParameters
 from .zonotope import LeastBrakingSolver, gram
+
+# W as given to BrakeAllocator: a pair (w_f, w_n) for a diagonal, or a 2×2 nested sequence
+Weight = Sequence[float] | Sequence[Sequence[float]]
 
 # Result flags (bit mask).
 FEASIBLE = 1         # F_w = F_d: the brakes realise the whole desired wrench
@@ -68,7 +72,7 @@ def force_map(params: RobotParameters, pivot_angles_rad: Sequence[float]) -> lis
     inv_r = 1.0 / params.wheel_radius_m
     wx, wy = params.rigid_wheel_m
     rows: list[list[float]] = [[], []]
-    for (cx, cy), phi in zip(params.caster_pivots_m, pivot_angles_rad):
+    for (cx, cy), phi in zip(params.caster_pivots_m, pivot_angles_rad, strict=False):
         c, s = math.cos(phi), math.sin(phi)
         rows[0].append(c * inv_r)
         rows[1].append(((cx - wx) * s - (cy - wy) * c) * inv_r)
@@ -118,7 +122,7 @@ class BrakeAllocator:
     def __init__(
         self,
         params: RobotParameters,
-        weight: object = None,
+        weight: Weight | None = None,
         regularisation: float = 0.0,
         near_singular_ratio: float = 1e-2,
         method: str = "auto",
@@ -295,7 +299,16 @@ class BrakeAllocator:
         return res
 
     # --------------------------------------------------------------- internals
-    def _allocate_two(self, pivot_angles_rad, lo0, hi0, lo1, hi1, force_n, moment_nm):
+    def _allocate_two(
+        self,
+        pivot_angles_rad: Sequence[float],
+        lo0: float,
+        hi0: float,
+        lo1: float,
+        hi1: float,
+        force_n: float,
+        moment_nm: float,
+    ) -> AllocationResult:
         """The two-caster closed form with every loop unrolled (same maths as the N path)."""
         res = self.result
         phi0 = pivot_angles_rad[0]
@@ -362,7 +375,14 @@ class BrakeAllocator:
         res.flags = flags
         return res
 
-    def _safe_command(self, pivot_angles_rad, lower_nm, upper_nm, force_n, moment_nm):
+    def _safe_command(
+        self,
+        pivot_angles_rad: Sequence[float],
+        lower_nm: Sequence[float],
+        upper_nm: Sequence[float],
+        force_n: float,
+        moment_nm: float,
+    ) -> AllocationResult:
         """Every brake commanded to the safe magnitude; predicted torque from the box side."""
         res = self.result
         safe = self.safe_torque_nm
@@ -402,7 +422,16 @@ class BrakeAllocator:
         res.flags = INVALID_INPUT
         return res
 
-    def _active_set_solve(self, g0, g1, lo, hi, t0, t1, tau) -> int:
+    def _active_set_solve(
+        self,
+        g0: list[float],
+        g1: list[float],
+        lo: Sequence[float],
+        hi: Sequence[float],
+        t0: float,
+        t1: float,
+        tau: list[float],
+    ) -> int:
         """N casters: λ > 0 by the active-set method, λ = 0 by the exact geometric method
         (:mod:`control.zonotope`). Returns the number of iterations."""
         if self.regularisation > 0.0:
@@ -411,22 +440,28 @@ class BrakeAllocator:
         return self._least_braking.solve(g0, g1, lo, hi, t0, t1, tau)
 
 
-def _all_finite(values) -> bool:
+def _all_finite(values: Iterable[float]) -> bool:
     for v in values:
         if v - v != 0.0:
             return False
     return True
 
 
-def _weight_matrix(params: RobotParameters, weight: object) -> tuple[tuple[float, float], ...]:
+def _weight_matrix(
+    params: RobotParameters, weight: Weight | None
+) -> tuple[tuple[float, ...], ...]:
     if weight is None:
         w_f, w_n = params.inverse_inertia_weight
         return ((w_f, 0.0), (0.0, w_n))
+    # Checked here at run time whatever its declared type: the option comes from a config
+    # file, and anything but numbers as a pair or nested 2×2 raises (TypeError: named below).
+    spec: Any = weight
+    w: tuple[tuple[float, ...], ...]
     try:
-        if len(weight) == 2 and all(isinstance(v, (int, float)) for v in weight):
-            w = ((float(weight[0]), 0.0), (0.0, float(weight[1])))
+        if len(spec) == 2 and all(isinstance(v, (int, float)) for v in spec):
+            w = ((float(spec[0]), 0.0), (0.0, float(spec[1])))
         else:
-            w = tuple(tuple(float(v) for v in row) for row in weight)
+            w = tuple(tuple(float(v) for v in row) for row in spec)
     except TypeError:
         raise ParameterError("allocation.weight", weight,
                              "must be a pair (w_f, w_n) or a 2×2 matrix") from None
@@ -441,7 +476,10 @@ def _weight_matrix(params: RobotParameters, weight: object) -> tuple[tuple[float
     return w
 
 
-def _closed_form_2(g00, g01, g10, g11, t0, t1, lo0, hi0, lo1, hi1, lam, tau) -> float:
+def _closed_form_2(
+    g00: float, g01: float, g10: float, g11: float, t0: float, t1: float,
+    lo0: float, hi0: float, lo1: float, hi1: float, lam: float, tau: MutableSequence[float],
+) -> float:
     """Exact minimiser of |Gτ − t|² + λ|τ|² over a 2-D box; writes ``tau``.
 
     Returns σ_min/σ_max of G. Interior solution if it lies in the box, else the best of the
@@ -514,7 +552,10 @@ def _closed_form_2(g00, g01, g10, g11, t0, t1, lo0, hi0, lo1, hi1, lam, tau) -> 
     return ratio
 
 
-def _rank_one_min_norm(g00, g01, g10, g11, t0, t1, lo0, hi0, lo1, hi1, tau) -> None:
+def _rank_one_min_norm(
+    g00: float, g01: float, g10: float, g11: float, t0: float, t1: float,
+    lo0: float, hi0: float, lo1: float, hi1: float, tau: MutableSequence[float],
+) -> None:
     """λ → 0⁺ on the singular set: G = σ·u·vᵀ. The optimal set is ``{τ ∈ box: v·τ = t}``
     with ``t`` the clamp of ``u·target/σ`` to the box's range of ``v·τ``; take its point
     nearest the origin (least braking)."""
@@ -559,7 +600,21 @@ def _rank_one_min_norm(g00, g01, g10, g11, t0, t1, lo0, hi0, lo1, hi1, tau) -> N
     tau[1] = lo1 if x1 < lo1 else (hi1 if x1 > hi1 else x1)
 
 
-def _active_set(n, g0, g1, lo, hi, t0, t1, lam, tau, fixed, cand, max_iterations, warm) -> int:
+def _active_set(
+    n: int,
+    g0: Sequence[float],
+    g1: Sequence[float],
+    lo: Sequence[float],
+    hi: Sequence[float],
+    t0: float,
+    t1: float,
+    lam: float,
+    tau: MutableSequence[float],
+    fixed: MutableSequence[int],
+    cand: MutableSequence[float],
+    max_iterations: int,
+    warm: bool,
+) -> int:
     """Primal active-set method for min |Gτ − t|² + λ|τ|², lo ≤ τ ≤ hi (λ > 0).
 
     ``fixed[i]`` is −1/+1 for a brake held at its lower/upper bound, 0 for a free one.
@@ -674,7 +729,7 @@ def _active_set(n, g0, g1, lo, hi, t0, t1, lam, tau, fixed, cand, max_iterations
     return iteration
 
 
-def _singular_ratio(n, g0, g1) -> float:
+def _singular_ratio(n: int, g0: Sequence[float], g1: Sequence[float]) -> float:
     """σ_min/σ_max of the 2×N matrix G, from its Gram matrix (determinant by Cauchy–Binet)."""
     m00, _, m11, det = gram(n, g0, g1)
     trace = m00 + m11
@@ -687,7 +742,10 @@ def _singular_ratio(n, g0, g1) -> float:
     return math.sqrt(max(small, 0.0) / large)
 
 
-def _free_system(n, g0, g1, fixed, tau, t0, t1):
+def _free_system(
+    n: int, g0: Sequence[float], g1: Sequence[float], fixed: Sequence[int],
+    tau: Sequence[float], t0: float, t1: float,
+) -> tuple[float, float, float, float, float]:
     """The free brakes' 2×2 system: ``r = t − G_B τ_B`` and ``G_F G_Fᵀ`` (upper entries)."""
     r0 = t0
     r1 = t1
@@ -703,7 +761,7 @@ def _free_system(n, g0, g1, fixed, tau, t0, t1):
     return r0, r1, m00, m01, m11
 
 
-def _gram_det(n, g0, g1, fixed) -> float:
+def _gram_det(n: int, g0: Sequence[float], g1: Sequence[float], fixed: Sequence[int]) -> float:
     """det(G_F G_Fᵀ) over the free columns, as the sum of squared 2×2 minors (Cauchy–Binet):
     accurate even for nearly parallel columns, where m00·m11 − m01² is lost to cancellation."""
     det = 0.0

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import bisect
 import math
-from typing import MutableSequence, Sequence
+from collections.abc import MutableSequence, Sequence
 
 from .errors import ParameterError
 
@@ -61,9 +61,10 @@ class MotionClassifier:
     """Classifies each wheel as moving forward (+1), at rest (0) or backward (−1).
 
     A wheel at rest starts moving when ``|ω| > start_threshold_rad_s``; a moving wheel comes
-    to rest when ``|ω| < stop_threshold_rad_s``, a lower threshold (hysteresis). A moving wheel whose rate changes sign beyond
-    the start threshold is reclassified at once. A non-finite rate leaves that wheel's state
-    unchanged (the caller's watchdog deals with the bad sample).
+    to rest when ``|ω| < stop_threshold_rad_s``, a lower threshold (hysteresis). A moving
+    wheel whose rate changes sign beyond the start threshold is reclassified at once. A
+    non-finite rate leaves that wheel's state unchanged (the caller's watchdog deals with the
+    bad sample).
 
     With the two thresholds the sign reported for a moving wheel always equals the sign of
     its current rate (since ``stop_threshold_rad_s > 0``).
@@ -178,7 +179,7 @@ class BrakeCurve:
 
     @classmethod
     def linear(cls, residual_torque_nm: float, max_torque_nm: float,
-               rated_current_a: float) -> "BrakeCurve":
+               rated_current_a: float) -> BrakeCurve:
         """The default: residual torque at 0 A rising linearly to τ_max at the rated current."""
         return cls((0.0, rated_current_a), (residual_torque_nm, max_torque_nm))
 

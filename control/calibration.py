@@ -20,9 +20,9 @@ forward push, moments about the rigid wheel ``w``, counter-clockwise positive.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from statistics import median
-from typing import Sequence
 
 TWO_PI = 2.0 * math.pi
 
@@ -48,7 +48,7 @@ def line_fit(xs: Sequence[float], ys: Sequence[float]) -> tuple[float, float]:
     sxx = math.fsum((x - mx) ** 2 for x in xs)
     if sxx == 0.0:
         return 0.0, my
-    slope = math.fsum((x - mx) * (y - my) for x, y in zip(xs, ys)) / sxx
+    slope = math.fsum((x - mx) * (y - my) for x, y in zip(xs, ys, strict=False)) / sxx
     return slope, my - slope * mx
 
 
@@ -79,7 +79,7 @@ def wrench_about_wheel(force_n: Sequence[float], torque_nm: Sequence[float],
 
 @dataclass(frozen=True)
 class FtBias:
-    bias: tuple[float, ...]          # fx, fy, fz (N), tx, ty, tz (N·m): what the sensor reads at rest
+    bias: tuple[float, ...]          # fx, fy, fz (N), tx, ty, tz (N·m): the reading at rest
     std: tuple[float, ...]           # spread of each channel over the run
     samples: int
 
@@ -94,7 +94,7 @@ def ft_bias(samples: Sequence[Sequence[float]], max_force_std_n: float = 0.5,
     if len(samples) < min_samples:
         raise CalibrationError("ft-bias", f"only {len(samples)} samples (need {min_samples}): "
                                           "the sensor did not stream")
-    channels = list(zip(*samples))
+    channels = list(zip(*samples, strict=False))
     if len(channels) != 6:
         raise CalibrationError("ft-bias", f"samples have {len(channels)} channels, not 6")
     for k, ch in enumerate(channels):
@@ -154,7 +154,7 @@ def pivot_zero(travel_m: Sequence[Sequence[float]], pivot_counts: Sequence[Seque
     if len(travel_m) < 10 or len(travel_m) != len(pivot_counts):
         raise CalibrationError(step, f"{len(travel_m)} samples: the robot was not pushed")
     n = len(travel_m[0])
-    for k, (row, counts) in enumerate(zip(travel_m, pivot_counts)):
+    for k, (row, counts) in enumerate(zip(travel_m, pivot_counts, strict=True)):
         if len(row) != n or len(counts) != n or not all(math.isfinite(v) for v in row):
             raise CalibrationError(step, f"sample {k} is malformed: {row} {counts}")
     final = travel_m[-1]
@@ -423,14 +423,14 @@ def fit_brake_curve(points: Sequence[tuple[float, bool, float]], brake: int,
         raise CalibrationError(step, f"brake {brake}: saturated from {xs_all[min(end, 1)]:.2f} A, "
                                      "too few levels below the plateau to fit (use more levels)")
     gain, residual = line_fit(xs, ys)
-    rms = math.sqrt(_mean([(y - residual - gain * x) ** 2 for x, y in zip(xs, ys)]))
+    rms = math.sqrt(_mean([(y - residual - gain * x) ** 2 for x, y in zip(xs, ys, strict=True)]))
     if residual < 0.0:
         residual = 0.0
     # the table: residual at 0 A, then the measured curve, monotone and strictly increasing
     table = [max(t, 0.0) for t in _isotonic([residual] + curve)]
     currents = [0.0] + xs_all
     out_c, out_t = [currents[0]], [table[0]]
-    for c, t in zip(currents[1:], table[1:]):
+    for c, t in zip(currents[1:], table[1:], strict=True):
         if t > out_t[-1] + 1e-6:
             out_c.append(c)
             out_t.append(t)

@@ -23,8 +23,9 @@ import hashlib
 import math
 import re
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 from .brakes import BrakeCurve
 from .errors import ParameterError
@@ -150,8 +151,10 @@ def migrate(doc: dict[str, Any]) -> tuple[dict[str, Any], int]:
 # --------------------------------------------------------------------------- parse
 
 
-def _numbers(section: str, key: str, value: Any, length: int | None = None,
-             integer: bool = False) -> tuple:
+def _checked_list(section: str, key: str, value: Any, length: int | None,
+                  integer: bool) -> list[Any]:
+    """``value`` itself if it is a list of finite numbers (integers with ``integer``), of
+    ``length`` items unless None; else a ParameterError naming ``section.key``."""
     kind = "integers" if integer else "numbers"
     if (not isinstance(value, list) or (length is not None and len(value) != length)
             or any(isinstance(v, bool) or not isinstance(v, int if integer else (int, float))
@@ -159,7 +162,15 @@ def _numbers(section: str, key: str, value: Any, length: int | None = None,
             or not all(math.isfinite(v) for v in value)):
         want = f"a list of {length} {kind}" if length is not None else f"a list of {kind}"
         raise ParameterError(f"{section}.{key}", value, f"must be {want}")
-    return tuple(int(v) if integer else float(v) for v in value)
+    return value
+
+
+def _numbers(section: str, key: str, value: Any, length: int | None = None) -> tuple[float, ...]:
+    return tuple(float(v) for v in _checked_list(section, key, value, length, integer=False))
+
+
+def _integers(section: str, key: str, value: Any, length: int) -> tuple[int, ...]:
+    return tuple(int(v) for v in _checked_list(section, key, value, length, integer=True))
 
 
 def _maybe_numbers(section: str, key: str, value: Any) -> tuple[float, ...]:
@@ -204,36 +215,44 @@ def from_document(doc: dict[str, Any]) -> Calibration:
     n = head.get("caster_count")
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ParameterError("calibration.caster_count", n, "must be an integer ≥ 1")
-    cal = dict(robot_id=_string("calibration", "robot_id", head.get("robot_id")),
-               caster_count=n,
-               created=_string("calibration", "created", head.get("created")),
-               updated=_string("calibration", "updated", head.get("updated")),
-               migrated_from=original if original != VERSION else None)
+    robot_id = _string("calibration", "robot_id", head.get("robot_id"))
+    created = _string("calibration", "created", head.get("created"))
+    updated = _string("calibration", "updated", head.get("updated"))
+    # the sections, as the Calibration defaults until found in the file
+    ft_bias: tuple[float, ...] | None = None
+    ft_bias_std: tuple[float, ...] = ()
+    ft_bias_date = ""
+    pivot_zero_counts: tuple[int, ...] | None = None
+    pivot_zero_spread_deg: tuple[float, ...] = ()
+    pivot_zero_date = ""
+    encoders: dict[str, Any] | None = None
+    brakes: tuple[BrakeCalibration, ...] | None = None
     known = {"calibration", "ft_bias", "pivot_zero", "encoders", "brake"}
     for key in doc:
         if key not in known:
-            raise ParameterError(key, doc[key], f"unknown table (known: {', '.join(sorted(known))})")
+            raise ParameterError(key, doc[key],
+                                 f"unknown table (known: {', '.join(sorted(known))})")
     if "ft_bias" in doc:
         s = _section(doc, "ft_bias")
-        cal["ft_bias"] = _numbers("ft_bias", "values", s.get("values"), 6)
-        std = _numbers("ft_bias", "std", s.get("std", []), None)
-        if len(std) not in (0, 6):
-            raise ParameterError("ft_bias.std", list(std), "must be 6 numbers (or none)")
-        cal["ft_bias_std"] = std
-        cal["ft_bias_date"] = _date("ft_bias", s.get("date", ""))
+        ft_bias = _numbers("ft_bias", "values", s.get("values"), 6)
+        ft_bias_std = _numbers("ft_bias", "std", s.get("std", []), None)
+        if len(ft_bias_std) not in (0, 6):
+            raise ParameterError("ft_bias.std", list(ft_bias_std), "must be 6 numbers (or none)")
+        ft_bias_date = _date("ft_bias", s.get("date", ""))
     if "pivot_zero" in doc:
         s = _section(doc, "pivot_zero")
-        cal["pivot_zero_counts"] = _numbers("pivot_zero", "counts", s.get("counts"), n, True)
-        cal["pivot_zero_spread_deg"] = _numbers("pivot_zero", "spread_deg",
-                                                s.get("spread_deg", []), None)
-        cal["pivot_zero_date"] = _date("pivot_zero", s.get("date", ""))
+        pivot_zero_counts = _integers("pivot_zero", "counts", s.get("counts"), n)
+        pivot_zero_spread_deg = _numbers("pivot_zero", "spread_deg", s.get("spread_deg", []),
+                                         None)
+        pivot_zero_date = _date("pivot_zero", s.get("date", ""))
     if "encoders" in doc:
         s = _section(doc, "encoders")
         if not isinstance(s.get("passed"), bool):
             raise ParameterError("encoders.passed", s.get("passed"), "must be true or false")
-        enc = {"date": _date("encoders", s.get("date", "")), "passed": s["passed"]}
+        enc: dict[str, Any] = {"date": _date("encoders", s.get("date", "")),
+                               "passed": s["passed"]}
         for key in ("wheel_direction", "pivot_direction"):
-            enc[key] = _numbers("encoders", key, s.get(key), n, True)
+            enc[key] = _integers("encoders", key, s.get(key), n)
             if any(v not in (-1, 0, 1) for v in enc[key]):
                 raise ParameterError(f"encoders.{key}", list(enc[key]),
                                      "must be 1, -1 (backwards) or 0 (unchecked) each")
@@ -242,13 +261,13 @@ def from_document(doc: dict[str, Any]) -> Calibration:
         if any(v < 0 for v in enc["wheel_counts_per_rev"]):
             raise ParameterError("encoders.wheel_counts_per_rev",
                                  list(enc["wheel_counts_per_rev"]), "must be ≥ 0")
-        cal["encoders"] = enc
+        encoders = enc
     if "brake" in doc:
         entries = doc["brake"]
         if (not isinstance(entries, list) or len(entries) != n
                 or not all(isinstance(e, dict) for e in entries)):
             raise ParameterError("brake", entries, f"must be {n} [[brake]] tables, one per brake")
-        brakes = []
+        found = []
         for k, s in enumerate(entries):
             name = f"brake[{k}]"
             b = BrakeCalibration(
@@ -266,9 +285,14 @@ def from_document(doc: dict[str, Any]) -> Calibration:
             except ParameterError as exc:
                 raise ParameterError(f"{name}.{exc.field.split('.', 1)[-1]}", exc.value,
                                      exc.reason) from None
-            brakes.append(b)
-        cal["brakes"] = tuple(brakes)
-    return Calibration(**cal)
+            found.append(b)
+        brakes = tuple(found)
+    return Calibration(robot_id=robot_id, caster_count=n, created=created, updated=updated,
+                       ft_bias=ft_bias, ft_bias_std=ft_bias_std, ft_bias_date=ft_bias_date,
+                       pivot_zero_counts=pivot_zero_counts,
+                       pivot_zero_spread_deg=pivot_zero_spread_deg,
+                       pivot_zero_date=pivot_zero_date, encoders=encoders, brakes=brakes,
+                       migrated_from=original if original != VERSION else None)
 
 
 def parse_calibration(text: str) -> Calibration:

@@ -19,7 +19,7 @@ than numpy and allocate no arrays. A twist is ``(v_x, v_y, α̇)`` of the frame 
 from __future__ import annotations
 
 import math
-from typing import MutableSequence, Sequence
+from collections.abc import MutableSequence, Sequence
 
 from .parameters import RobotParameters
 
@@ -84,16 +84,28 @@ def twist_from_caster_rates(
         m0, m1, m2 = c, sn, cx * sn - cy * c
         if rigid_wheel_constraint:
             m1, m2 = 0.0, m2 - m1 * wx
-        a00 += m0 * m0; a01 += m0 * m1; a02 += m0 * m2
-        a11 += m1 * m1; a12 += m1 * m2; a22 += m2 * m2
-        b0 += m0 * rolling; b1 += m1 * rolling; b2 += m2 * rolling
+        a00 += m0 * m0
+        a01 += m0 * m1
+        a02 += m0 * m2
+        a11 += m1 * m1
+        a12 += m1 * m2
+        a22 += m2 * m2
+        b0 += m0 * rolling
+        b1 += m1 * rolling
+        b2 += m2 * rolling
         # row 2: (−sn, c, cx·c + cy·sn − s) · q = s ω_s
         m0, m1, m2 = -sn, c, cx * c + cy * sn - s
         if rigid_wheel_constraint:
             m1, m2 = 0.0, m2 - m1 * wx
-        a00 += m0 * m0; a01 += m0 * m1; a02 += m0 * m2
-        a11 += m1 * m1; a12 += m1 * m2; a22 += m2 * m2
-        b0 += m0 * swivel; b1 += m1 * swivel; b2 += m2 * swivel
+        a00 += m0 * m0
+        a01 += m0 * m1
+        a02 += m0 * m2
+        a11 += m1 * m1
+        a12 += m1 * m2
+        a22 += m2 * m2
+        b0 += m0 * swivel
+        b1 += m1 * swivel
+        b2 += m2 * swivel
     if rigid_wheel_constraint:
         # The constraint: the rigid wheel's velocity v_o + α̇ ẑ×w has no y component,
         # v_y = −α̇·w_x; substituted above (column 1 folded into column 2 with factor −w_x).
@@ -155,7 +167,7 @@ def paper_jacobian_terms(
     sum_s_cos_phi = sum(s * math.cos(p) for p in phis)
     sum_sin_th = sum(math.sin(t) for t in thetas)
     sum_cos_th = sum(math.cos(t) for t in thetas)
-    sum_s_cos_d = sum(s * math.cos(t - p) for t, p in zip(thetas, phis))
+    sum_s_cos_d = sum(s * math.cos(t - p) for t, p in zip(thetas, phis, strict=False))
     R = [
         [1.0, 0.0, 0.5 * sum_s_sin_phi],
         [0.0, 1.0, -0.5 * sum_s_cos_phi],

@@ -12,7 +12,7 @@ which reproduces eq. (22)–(23) exactly for ``F = (0, f_p)``; the lateral part 
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 
 def virtual_force_to_wrench(

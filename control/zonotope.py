@@ -22,6 +22,7 @@ Everything runs on preallocated lists of floats.
 from __future__ import annotations
 
 import math
+from collections.abc import MutableSequence, Sequence
 
 # Generators whose directions differ by less than this (sine of the angle) are parallel.
 _PARALLEL = 1e-12
@@ -29,7 +30,7 @@ _PARALLEL = 1e-12
 _ACCEPT = 1e-12
 
 
-def gram(n, g0, g1) -> tuple[float, float, float, float]:
+def gram(n: int, g0: Sequence[float], g1: Sequence[float]) -> tuple[float, float, float, float]:
     """Entries (m00, m01, m11) of G Gᵀ for the 2×N matrix with rows g0, g1, and its
     determinant as the sum of squared 2×2 minors (Cauchy–Binet): accurate even when the
     columns are nearly parallel, where m00·m11 − m01² is lost to cancellation."""
@@ -69,7 +70,16 @@ class LeastBrakingSolver:
         self.used_fallback = False
 
     # ------------------------------------------------------------------ entry point
-    def solve(self, g0, g1, lo, hi, t0, t1, tau) -> int:
+    def solve(
+        self,
+        g0: Sequence[float],
+        g1: Sequence[float],
+        lo: Sequence[float],
+        hi: Sequence[float],
+        t0: float,
+        t1: float,
+        tau: MutableSequence[float],
+    ) -> int:
         """Write the least-braking optimal torques into ``tau``; returns iterations used."""
         n = self.n
         mid, half, v0, v1, vn = self.mid, self.half, self.v0, self.v1, self.vnorm
@@ -146,7 +156,18 @@ class LeastBrakingSolver:
         return 0
 
     # ----------------------------------------------------------------- boundary
-    def _nearest_edge(self, g0, g1, lo, hi, t0, t1, c0, c1, tau) -> None:
+    def _nearest_edge(
+        self,
+        g0: Sequence[float],
+        g1: Sequence[float],
+        lo: Sequence[float],
+        hi: Sequence[float],
+        t0: float,
+        t1: float,
+        c0: float,
+        c1: float,
+        tau: MutableSequence[float],
+    ) -> None:
         n = self.n
         v0, v1, vn = self.v0, self.v1, self.vnorm
         best = math.inf
@@ -205,7 +226,13 @@ class LeastBrakingSolver:
         # _min_norm_1d clamps the target to their range: the point stays on the edge.
         self._min_norm_1d(lo, hi, u0 * rest0 + u1 * rest1, tau)
 
-    def _min_norm_1d(self, lo, hi, target, tau) -> None:
+    def _min_norm_1d(
+        self,
+        lo: Sequence[float],
+        hi: Sequence[float],
+        target: float,
+        tau: MutableSequence[float],
+    ) -> None:
         """Least-norm ``τ_j`` (members only) with ``Σ a_j τ_j = target``, ``lo ≤ τ ≤ hi``;
         the target is clamped to what the members can reach. ``τ_j(μ) = clip(μ·a_j)``:
         ``S(μ) = Σ a_j τ_j(μ)`` is non-decreasing and piecewise linear; find its crossing."""
@@ -279,7 +306,7 @@ class LeastBrakingSolver:
                 x = mu * coef[j]
                 tau[j] = lo[j] if x < lo[j] else (hi[j] if x > hi[j] else x)
 
-    def _s(self, mu, lo, hi) -> float:
+    def _s(self, mu: float, lo: Sequence[float], hi: Sequence[float]) -> float:
         total = 0.0
         for j in range(self.n):
             if self.member[j]:
@@ -290,7 +317,17 @@ class LeastBrakingSolver:
         return total
 
     # ----------------------------------------------------------------- interior
-    def _interior(self, g0, g1, lo, hi, t0, t1, tau, scale) -> int:
+    def _interior(
+        self,
+        g0: Sequence[float],
+        g1: Sequence[float],
+        lo: Sequence[float],
+        hi: Sequence[float],
+        t0: float,
+        t1: float,
+        tau: MutableSequence[float],
+        scale: float,
+    ) -> int:
         """t inside Z: least-norm τ with Gτ = t.
 
         The dual ``τ(y) = clip(Gᵀy)`` finds which brakes sit at which bound (a semismooth
@@ -398,7 +435,16 @@ class LeastBrakingSolver:
         self._enumerate(g0, g1, lo, hi, t0, t1, tau, scale)
         return iterations
 
-    def _kkt_holds(self, g0, g1, lo, hi, y0, y1, tau) -> bool:
+    def _kkt_holds(
+        self,
+        g0: Sequence[float],
+        g1: Sequence[float],
+        lo: Sequence[float],
+        hi: Sequence[float],
+        y0: float,
+        y1: float,
+        tau: Sequence[float],
+    ) -> bool:
         """Every brake not free at ``y`` is held on the side its multiplier allows."""
         free = self.free
         for i in range(self.n):
@@ -412,8 +458,21 @@ class LeastBrakingSolver:
                 return False
         return True
 
-    def _solve_free(self, g0, g1, lo, hi, r0, r1, t0, t1, fixed_tau, out, tol,
-                    slack_factor=1e-12) -> bool:
+    def _solve_free(
+        self,
+        g0: Sequence[float],
+        g1: Sequence[float],
+        lo: Sequence[float],
+        hi: Sequence[float],
+        r0: float,
+        r1: float,
+        t0: float,
+        t1: float,
+        fixed_tau: Sequence[float],
+        out: MutableSequence[float],
+        tol: float,
+        slack_factor: float = 1e-12,
+    ) -> bool:
         """Least-norm ``τ_F`` with ``G_F τ_F = r`` over the brakes marked in :attr:`free`
         (into ``out``); True if it lies in the box (to rounding) and the whole τ (``out`` on
         the free brakes, ``fixed_tau`` elsewhere) reproduces ``t`` within ``tol``."""
@@ -486,7 +545,18 @@ class LeastBrakingSolver:
             e1 += g1[i] * x
         return abs(e0) + abs(e1) <= tol
 
-    def _dual(self, g0, g1, lo, hi, t0, t1, y0, y1, out) -> float:
+    def _dual(
+        self,
+        g0: Sequence[float],
+        g1: Sequence[float],
+        lo: Sequence[float],
+        hi: Sequence[float],
+        t0: float,
+        t1: float,
+        y0: float,
+        y1: float,
+        out: MutableSequence[float],
+    ) -> float:
         """D(y) = Σ ψ_i(g_i·y) − y·t (convex), writing τ(y) = clip(Gᵀy) into ``out``."""
         total = -(y0 * t0 + y1 * t1)
         for i in range(self.n):
@@ -503,7 +573,17 @@ class LeastBrakingSolver:
             out[i] = x
         return total
 
-    def _enumerate(self, g0, g1, lo, hi, t0, t1, tau, scale) -> None:
+    def _enumerate(
+        self,
+        g0: Sequence[float],
+        g1: Sequence[float],
+        lo: Sequence[float],
+        hi: Sequence[float],
+        t0: float,
+        t1: float,
+        tau: MutableSequence[float],
+        scale: float,
+    ) -> None:
         """Every assignment of each brake to {lower bound, upper bound, free}: the free ones
         take the least-norm least-squares solution of G_F τ_F = t − G_B τ_B. Among the
         candidates inside the box, the smallest residual wins, and among those equal to it
