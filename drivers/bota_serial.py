@@ -10,22 +10,27 @@ Synchronisation: find 0xAA, check the CRC; on a mismatch skip one byte and searc
 b1 over-range, b2 invalid measurements, b3 raw measurements.
 
 Configuration is ASCII, each command answered by a line ``r,<status>,<letter>,<code>``
-(status 0: done): ``C`` enters configuration mode and stops the stream (``r,0,C,0``); ``c,<tempcomp>,<calib>,<0 binary>,<baud code>``; ``f,<sinc>,<chop>,<fast>,
-<fir_off>``; ``b,<fx>,…,<mz>`` sensor offsets (the negated bias); ``s`` save; ``R`` run.
+(status 0: done): ``C`` enters configuration mode and stops the stream (``r,0,C,0``);
+``c,<tempcomp>,<calib>,<0 binary>,<baud code>``; ``f,<sinc>,<chop>,<fast>,<fir_off>``;
+``b,<fx>,…,<mz>`` sensor offsets (the negated bias); ``s`` save; ``R`` run.
 
 Only the protocol lives here. What the HAL's serial F/T device needs of a protocol module
 (``hal/serial_devices.py``, ``FT_PROTOCOLS``): ``NAME``, ``BAUD_CODES``, a ``FrameParser()``
 with ``feed(bytes) -> frames completed``, ``wrench`` (6 floats), ``status``, ``frames``,
 ``crc_errors``, ``skipped``; ``status_problem(status) -> str | None``;
 ``setup_commands(sinc, baud) -> list[bytes]``; and for the answers to them
-``ACK_TIMEOUT_S``, ``ack_letter(command)``, ``find_ack(buffer, letter)``. Another sensor (Robotiq FT 300, Leptrino) is
-one more module with these names and one more entry there.
+``ACK_TIMEOUT_S``, ``ack_letter(command)``, ``find_ack(buffer, letter)``. Another sensor
+(Robotiq FT 300, Leptrino) is one more module with these names and one more entry there.
 """
 
 from __future__ import annotations
 
 import re
 import struct
+from collections.abc import Iterable, Sequence
+
+# bytes as read from the port, or the parser's buffer
+Data = bytes | bytearray
 
 HEADER = 0xAA
 PAYLOAD = 34
@@ -41,7 +46,7 @@ STATUS_RAW = 8
 BAUD_CODES = {9600: 0, 57600: 1, 115200: 2, 230400: 3, 460800: 4}
 
 
-def crc16_x25(data, start: int = 0, length: int | None = None) -> int:
+def crc16_x25(data: Data, start: int = 0, length: int | None = None) -> int:
     crc = 0xFFFF
     end = len(data) if length is None else start + length
     for k in range(start, end):
@@ -64,7 +69,7 @@ def _crc_table() -> list[int]:
 _TABLE = _crc_table()
 
 
-def crc16_fast(data, start: int, length: int) -> int:
+def crc16_fast(data: Data, start: int, length: int) -> int:
     """Table-driven CRC-16/X-25 (the parser's hot path)."""
     crc = 0xFFFF
     table = _TABLE
@@ -73,7 +78,8 @@ def crc16_fast(data, start: int, length: int) -> int:
     return crc ^ 0xFFFF
 
 
-def pack_frame(status: int, wrench, timestamp_us: int, temperature_c: float) -> bytes:
+def pack_frame(status: int, wrench: Sequence[float], timestamp_us: int,
+               temperature_c: float) -> bytes:
     payload = _PAYLOAD.pack(status & 0xFFFF, *wrench, timestamp_us & 0xFFFFFFFF, temperature_c)
     return bytes([HEADER]) + payload + _CRC.pack(crc16_fast(payload, 0, PAYLOAD))
 
@@ -138,11 +144,11 @@ def config_commands(sinc: int = 512, baud: int = 460800, temperature_compensatio
     """The ASCII commands that set a sensor up for binary streaming."""
     if baud not in BAUD_CODES:
         raise ValueError(f"baud {baud} not one of {sorted(BAUD_CODES)}")
-    return [b"C", f"c,{int(temperature_compensation)},{int(calibration)},0,{BAUD_CODES[baud]}".encode(),
-            f"f,{sinc},0,0,1".encode(), b"R"]
+    setup = f"c,{int(temperature_compensation)},{int(calibration)},0,{BAUD_CODES[baud]}"
+    return [b"C", setup.encode(), f"f,{sinc},0,0,1".encode(), b"R"]
 
 
-def offset_command(bias) -> bytes:
+def offset_command(bias: Iterable[float]) -> bytes:
     """``b,…``: the sensor subtracts these offsets (the negated bias) from now on."""
     return ("b," + ",".join(f"{-v:.6f}" for v in bias)).encode()
 

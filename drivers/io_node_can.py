@@ -103,10 +103,10 @@ class IoNodeClient:
                 self.pivot_status = status
                 self.pivot_time_s = now_s
             elif frame_id == p.BRAKE_STATUS_ID:
-                i0, i1, f0, f1, _, state = p.unpack_status(data)
+                i0, i1, f0, f1, _, node_state = p.unpack_status(data)
                 self.currents_a[0], self.currents_a[1] = i0, i1
                 self.faults[0], self.faults[1] = f0, f1
-                self.node_state = state
+                self.node_state = node_state
                 self.status_time_s = now_s
             elif frame_id == p.NODE_HEARTBEAT_ID:
                 self.heartbeat = p.unpack_heartbeat(data)

@@ -32,6 +32,9 @@ from __future__ import annotations
 import struct
 from pathlib import Path
 
+# a frame's data bytes (python-can's Message.data is a bytearray)
+Data = bytes | bytearray
+
 DBC_PATH = Path(__file__).with_name("io_node.dbc")
 
 ENCODER_WHEELS_ID = 0x120
@@ -82,7 +85,7 @@ def _crc8_table() -> bytes:
 _CRC8 = _crc8_table()
 
 
-def crc8(data, length: int = 7) -> int:
+def crc8(data: Data, length: int = 7) -> int:
     """CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, xorout 0xFF) of the first ``length`` bytes."""
     crc = 0xFF
     table = _CRC8
@@ -99,9 +102,9 @@ def current_to_raw(current_a: float) -> int:
 # ------------------------------------------------------------------------ node → host
 
 
-def unpack_encoder(data) -> tuple[int, int, int, int]:
+def unpack_encoder(data: Data) -> tuple[int, int, int, int]:
     """ENCODER_WHEELS / ENCODER_PIVOTS → (count_0, count_1, sequence, status)."""
-    word = _WORD.unpack_from(data)[0]
+    word: int = _WORD.unpack_from(data)[0]
     return word & COUNTER_MASK, (word >> 24) & COUNTER_MASK, (word >> 48) & 0xFF, word >> 56
 
 
@@ -110,7 +113,7 @@ def pack_encoder(out: bytearray, count_0: int, count_1: int, sequence: int, stat
                     | ((sequence & 0xFF) << 48) | ((status & 0xFF) << 56))
 
 
-def unpack_status(data) -> tuple[float, float, int, int, int, int]:
+def unpack_status(data: Data) -> tuple[float, float, int, int, int, int]:
     """BRAKE_STATUS → (current_0 A, current_1 A, fault_0, fault_1, sequence, node_state)."""
     i0, i1, f0, f1, seq, state = _STATUS.unpack_from(data)
     return i0 * CURRENT_LSB_A, i1 * CURRENT_LSB_A, f0, f1, seq, state
@@ -122,7 +125,7 @@ def pack_status(out: bytearray, current_0: float, current_1: float, fault_0: int
                       fault_0 & 0xFF, fault_1 & 0xFF, sequence & 0xFF, node_state & 0xFF)
 
 
-def unpack_heartbeat(data) -> tuple[int, int, int, int, int]:
+def unpack_heartbeat(data: Data) -> tuple[int, int, int, int, int]:
     """NODE_HEARTBEAT → (node_state, fault_bits, watchdog_trips, sequence_gaps, uptime_10ms)."""
     return _HEARTBEAT.unpack_from(data)
 
@@ -133,7 +136,7 @@ def pack_heartbeat(out: bytearray, node_state: int, fault_bits: int, watchdog_tr
                          sequence_gaps & 0xFFFF, uptime_10ms & 0xFFFF)
 
 
-def unpack_config_ack(data) -> tuple[int, float, int]:
+def unpack_config_ack(data: Data) -> tuple[int, float, int]:
     """NODE_CONFIG_ACK → (watchdog_timeout_ms, safe_current A, result)."""
     wd, safe, result, _ = _CONFIG_ACK.unpack_from(data)
     return wd, safe * CURRENT_LSB_A, result
@@ -155,7 +158,7 @@ def pack_setpoint(out: bytearray, current_0: float, current_1: float, sequence: 
     out[7] = crc8(out)
 
 
-def unpack_setpoint(data) -> tuple[float, float, int, int, bool]:
+def unpack_setpoint(data: Data) -> tuple[float, float, int, int, bool]:
     """BRAKE_SETPOINT → (setpoint_0 A, setpoint_1 A, sequence, enable, checksum_ok)."""
     i0, i1, seq, enable, _, checksum = _SETPOINT.unpack_from(data)
     return i0 * CURRENT_LSB_A, i1 * CURRENT_LSB_A, seq, enable, checksum == crc8(data)
@@ -168,7 +171,7 @@ def pack_config(out: bytearray, watchdog_ms: int, safe_current_a: float,
     out[7] = crc8(out)
 
 
-def unpack_config(data) -> tuple[int, float, int, bool]:
+def unpack_config(data: Data) -> tuple[int, float, int, bool]:
     """NODE_CONFIG → (watchdog_timeout_ms, safe_current A, counter_reset, checksum_ok)."""
     wd, safe, reset, _, checksum = _CONFIG.unpack_from(data)
     return wd, safe * CURRENT_LSB_A, reset, checksum == crc8(data)

@@ -31,7 +31,8 @@ def _open(path: Path, flags: int) -> int:
     try:
         return os.open(path, flags)
     except FileNotFoundError:
-        raise SysfsError("missing", path, "no such file (driver not loaded, wrong index?)") from None
+        raise SysfsError("missing", path,
+                         "no such file (driver not loaded, wrong index?)") from None
     except PermissionError:
         raise SysfsError("permission", path, "permission denied (udev rule or group?)") from None
     except OSError as exc:
@@ -98,7 +99,8 @@ class SysfsPwm:
     def __init__(self, chip: int = 0, channel: int = 0, period_ns: int = 50_000,
                  root: str | Path = "/sys/class/pwm") -> None:
         if not (isinstance(period_ns, int) and period_ns > 0):
-            raise SysfsError("corrupt", "period_ns", f"must be a positive integer, not {period_ns!r}")
+            raise SysfsError("corrupt", "period_ns",
+                             f"must be a positive integer, not {period_ns!r}")
         self.chip = Path(root) / f"pwmchip{chip}"
         self.channel = channel
         self.folder = self.chip / f"pwm{channel}"
@@ -110,7 +112,8 @@ class SysfsPwm:
         try:
             npwm = int(text)
         except ValueError:
-            raise SysfsError("corrupt", self.chip / "npwm", f"not a channel count: {text!r}") from None
+            raise SysfsError("corrupt", self.chip / "npwm",
+                             f"not a channel count: {text!r}") from None
         if self.channel >= npwm:
             raise SysfsError("missing", self.chip, f"channel {self.channel} of {npwm}")
         if not self.folder.exists():
