@@ -88,13 +88,14 @@ def bench_robot(params, count, repeats, rng):
     gc.collect()
     gc.disable()
     try:
-        results["ours"] = time_calls(lambda p: ours.allocate(p[0], p[1], p[4], p[5]), problems, repeats)
+        results["ours"] = time_calls(lambda p: ours.allocate(p[0], p[1], p[4], p[5]), problems,
+                                     repeats)
 
         # The reference solvers are timed twice: the full call from (φ, F_d) to τ, the same
         # work ours does (A(φ), the QP's matrices, the solve), and the solver call alone.
-        from scipy.optimize import lsq_linear
         import osqp
         import scipy.sparse as sp
+        from scipy.optimize import lsq_linear
         U = ref.weight_factor(weight)
 
         def build(p):

@@ -87,7 +87,8 @@ def main(argv=None) -> int:
     bare = bare_loop(args.seconds, period)
     firmware = firmware_loop(args.seconds, str(ROOT / "out" / "bench_loop_log"))
     realtime.undo_gc()
-    print(f"\n{args.seconds:g} s at {config.loop.rate_hz:g} Hz, SCHED_FIFO {'on' if fifo else 'off'}")
+    print(f"\n{args.seconds:g} s at {config.loop.rate_hz:g} Hz, "
+          f"SCHED_FIFO {'on' if fifo else 'off'}")
     print(f"  {'loop':10s} {'lateness p50':>12s} {'p99':>7s} {'max':>8s}   "
           f"{'compute p50':>11s} {'p99':>7s} {'max':>8s}  overruns")
     for name, r in (("bare", bare), ("firmware", firmware)):

@@ -92,7 +92,7 @@ def io_calls(sc, cycles=5000):
             t3 = clock()
             io.brakes.write(setpoint)
             t4 = clock()
-            for n, a, b in zip(names, (t0, t1, t2, t3), (t1, t2, t3, t4)):
+            for n, a, b in zip(names, (t0, t1, t2, t3), (t1, t2, t3, t4), strict=True):
                 times[n].append((b - a) / 1000)
             io.clock.sleep_until(t_start + (k + 1) * period)
     return {n: summary(v) for n, v in times.items()}
@@ -150,7 +150,8 @@ def main(argv=None) -> int:
     print("host-side HAL calls per cycle, µs median (p99):   sim backend   can-sim (wire)")
     for n in split["sim"]:
         a, b = split["sim"][n], split["can-sim"][n]
-        print(f"  {n:<16} {a['median']:7.1f} ({a['p99']:6.1f})   {b['median']:7.1f} ({b['p99']:6.1f})")
+        print(f"  {n:<16} {a['median']:7.1f} ({a['p99']:6.1f})   "
+              f"{b['median']:7.1f} ({b['p99']:6.1f})")
     can_us = sum(split["can-sim"][n]["median"] for n in ("encoders.read", "brakes.read",
                                                         "brakes.write"))
     serial_us = split["can-sim"]["ft_sensor.read"]["median"]
