@@ -453,8 +453,9 @@ def _weight_matrix(
     if weight is None:
         w_f, w_n = params.inverse_inertia_weight
         return ((w_f, 0.0), (0.0, w_n))
-    # Checked here at run time whatever its declared type: the option comes from a config
-    # file, and anything but numbers as a pair or nested 2×2 raises (TypeError: named below).
+    # Checked at run time whatever its declared type (the option may come from a config
+    # file): a value that is not a sequence of numbers or of sequences raises a TypeError
+    # here, reported as a ParameterError.
     spec: Any = weight
     w: tuple[tuple[float, ...], ...]
     try:
