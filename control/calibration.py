@@ -205,7 +205,7 @@ class EncoderCheck:
 
 
 def check_encoders(straight_wheel_counts: Sequence[int], distance_m: float,
-                   turn_wheel_counts: Sequence[int], turn_pivot_counts: Sequence[int],
+                   turn_wheel_counts: Sequence[int], turn_pivot_counts: Sequence[float],
                    wheel_radius_m: float, wheel_counts_per_rev: int, pivot_counts_per_rev: int,
                    caster_x_m: Sequence[float], caster_y_m: Sequence[float],
                    tolerance: float = 0.03, min_turn_deg: float = 20.0) -> EncoderCheck:

@@ -27,8 +27,9 @@ import dataclasses
 import math
 import types
 import typing
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any, Callable, Iterable, Mapping
+from typing import Any
 
 
 class ConfigError(ValueError):
@@ -49,11 +50,11 @@ class ConfigError(ValueError):
         shown = f"{field}: {reason}" if value is None else f"{field} = {value!r}: {reason}"
         super().__init__(f"{source}: {shown}" if source else shown)
 
-    def __reduce__(self):
+    def __reduce__(self) -> tuple[Any, ...]:
         # the constructor's arguments are not the message: rebuild from the fields
         return (ConfigError, (self.field, self.value, self.reason, self.source))
 
-    def located(self, source: str | None) -> "ConfigError":
+    def located(self, source: str | None) -> ConfigError:
         """The same error naming ``source``, unless it already names one."""
         if self.source or not source:
             return self
@@ -155,7 +156,7 @@ class Table:
             raise self.error(key, value, f"must be ≥ {low}")
         if high is not None and value > high:
             raise self.error(key, value, f"must be ≤ {high}")
-        return value
+        return int(value)
 
     def boolean(self, key: str, default: Any = REQUIRED) -> bool:
         value = self.value(key, default)
@@ -216,7 +217,8 @@ class Table:
             raise self.error(key, value, f"must be a list of {count}strings")
         return tuple(value)
 
-    def per_item(self, key: str, count: int, default: float, **limits) -> tuple[float, ...]:
+    def per_item(self, key: str, count: int, default: float, **limits: Any
+                 ) -> tuple[float, ...]:
         """A number for every item (``key = 0.5``) or one each (``key = [0.4, 0.6]``);
         ``limits`` as for :meth:`number`, checked on each."""
         value = self.value(key, default)
@@ -265,11 +267,11 @@ class Table:
         return box  # type: ignore[return-value]
 
     # ------------------------------------------------------------- sub-tables
-    def table(self, key: str, default: Any = REQUIRED) -> "Table":
+    def table(self, key: str, default: Any = REQUIRED) -> Table:
         """The sub-table ``key`` (``default``, e.g. ``{}``, if absent)."""
         return Table(self.value(key, default), self.name(key), self.source)
 
-    def tables(self, key: str) -> list["Table"]:
+    def tables(self, key: str) -> list[Table]:
         """An array of tables (``[[key]]`` in TOML); default empty."""
         value = self.value(key, [])
         if not isinstance(value, (list, tuple)):
@@ -319,12 +321,13 @@ def spec(*, low: float | None = None, high: float | None = None, positive: bool 
                                  length=length, key=key, convert=convert, elsewhere=elsewhere)}
 
 
-def field_spec(f: dataclasses.Field) -> FieldSpec:
+def field_spec(f: dataclasses.Field[Any]) -> FieldSpec:
     """The :class:`FieldSpec` a dataclass field declares (a plain one if none)."""
-    return f.metadata.get(_SPEC_KEY, _PLAIN)
+    spec_: FieldSpec = f.metadata.get(_SPEC_KEY, _PLAIN)
+    return spec_
 
 
-def _default(f: dataclasses.Field) -> Any:
+def _default(f: dataclasses.Field[Any]) -> Any:
     if f.default is not dataclasses.MISSING:
         return f.default
     if f.default_factory is not dataclasses.MISSING:
@@ -398,7 +401,7 @@ def _read(table: Table, key: str, tp: Any, s: FieldSpec, default: Any) -> Any:
         if args[0] is int:
             return table.int_list(key, length, default, low=s.low, high=s.high,  # type: ignore[arg-type]
                                   choices=s.choices)
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         return from_table(tp, table.table(key, {}))
     raise TypeError(f"{key}: from_table cannot read a field of type {tp}")
 

@@ -16,10 +16,11 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from .errors import ParameterError
 
@@ -66,7 +67,7 @@ class RobotParameters:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def from_table(cls, table: Mapping[str, Any], prefix: str = _TABLE) -> "RobotParameters":
+    def from_table(cls, table: Mapping[str, Any], prefix: str = _TABLE) -> RobotParameters:
         """Validate a TOML table and build the parameters.
 
         Unknown keys, missing keys, wrong types, non-finite numbers and physically
@@ -92,7 +93,8 @@ class RobotParameters:
             if not math.isfinite(value):
                 raise ParameterError(name, value, "must be finite")
             if positive and (value < 0.0 or (value == 0.0 and not allow_zero)):
-                raise ParameterError(name, value, "must be > 0" if not allow_zero else "must be ≥ 0")
+                raise ParameterError(name, value,
+                                     "must be > 0" if not allow_zero else "must be ≥ 0")
             return value
 
         def point(key: str, value: object) -> tuple[float, float]:

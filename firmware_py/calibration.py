@@ -21,14 +21,26 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable, Generator
 from dataclasses import dataclass
-from typing import Any, Callable, Generator, Protocol
+from typing import Any, Protocol
 
 from control import RobotParameters
-from control.calibration import (BrakeFit, CalibrationError, EncoderCheck, FtBias, PivotZero,
-                                 brake_torques, check_encoders, check_geometry, fit_brake_curve,
-                                 fit_damping, ft_bias, heading_change_rad, line_fit, pivot_zero,
-                                 wrench_about_wheel)
+from control.calibration import (
+    BrakeFit,
+    CalibrationError,
+    PivotZero,
+    brake_torques,
+    check_encoders,
+    check_geometry,
+    fit_brake_curve,
+    fit_damping,
+    ft_bias,
+    heading_change_rad,
+    line_fit,
+    pivot_zero,
+    wrench_about_wheel,
+)
 from hal.interfaces import AmplifierLimits, RobotState
 
 from .controller import Command, Status
@@ -179,7 +191,7 @@ class CalibrationSession:
             self._turn_history.pop(0)
         (t0, d0), (t1, d1) = self._history[0], self._history[-1]
         if t1 > t0:
-            rates = [(b - a) / (t1 - t0) for a, b in zip(d0, d1)]
+            rates = [(b - a) / (t1 - t0) for a, b in zip(d0, d1, strict=True)]
             self.speed_m_s = sum(rates) / self.n
             self.motion_m_s = sum(abs(v) for v in rates) / self.n
         else:
@@ -204,7 +216,8 @@ class CalibrationSession:
             self.operator.progress(min(max(fraction, 0.0), 1.0), reading)
 
     def _reading(self) -> str:
-        return (f"v={self.speed_m_s:+.2f} m/s F={self.force_n:+6.1f} N M={self.moment_nm:+5.2f} N·m "
+        return (f"v={self.speed_m_s:+.2f} m/s F={self.force_n:+6.1f} N "
+                f"M={self.moment_nm:+5.2f} N·m "
                 f"pivots={', '.join(f'{math.degrees(p):+5.1f}°' for p in self.pivot_rad)}")
 
     def wait_for(self, step: str, condition: Callable[[], bool], timeout_s: float,
@@ -256,7 +269,8 @@ class CalibrationSession:
             yield from self.cycle()
             samples.append(list(self.ft_raw))
             self._progress((self.now - start) / duration_s,
-                           f"F=({self.ft_raw[0]:+.2f}, {self.ft_raw[1]:+.2f}, {self.ft_raw[2]:+.2f}) N")
+                           f"F=({self.ft_raw[0]:+.2f}, {self.ft_raw[1]:+.2f}, "
+                           f"{self.ft_raw[2]:+.2f}) N")
         self.recorded = {"ft_samples": samples}
         return ft_bias(samples, **limits)
 
@@ -270,7 +284,8 @@ class CalibrationSession:
         while True:
             yield from self.cycle()
             # how far, whatever each encoder's direction (the encoders step checks those)
-            gone = sum(abs(t - s) for t, s in zip(self.travel_m(), start_travel)) / self.n
+            gone = sum(abs(t - s) for t, s in zip(self.travel_m(), start_travel, strict=True))
+            gone /= self.n
             if not self.at_rest():              # a person creeping up to a mark still moves
                 sample()
                 still_since = None
@@ -297,8 +312,8 @@ class CalibrationSession:
 
         def sample():
             if self.speed_m_s > 0.1:      # going forward: rolling back swings the casters round
-                travel.append([t - b for t, b in zip(self.travel_m(), base)])
-                pivots.append(list(self.pivot_counts))
+                travel.append([t - b for t, b in zip(self.travel_m(), base, strict=True)])
+                pivots.append([round(c) for c in self.pivot_counts])
         yield from self._record_push(step, 30.0, min_travel_m, sample)
         self.recorded = {"travel_m": travel, "pivot_counts": pivots}
         result = pivot_zero(travel, pivots, self.settings.pivot_counts_per_rev, self.caster_y,
@@ -347,8 +362,9 @@ class CalibrationSession:
         wheel2 = list(self.wheel_counts)
         st = self.settings
         mean_pivot = [s / max(count[0], 1) for s in sums]
-        return check_encoders([round(b - a) for a, b in zip(wheel0, wheel1)], distance_m,
-                              [round(b - a) for a, b in zip(wheel1, wheel2)], mean_pivot,
+        straight = [round(b - a) for a, b in zip(wheel0, wheel1, strict=True)]
+        turning = [round(b - a) for a, b in zip(wheel1, wheel2, strict=True)]
+        return check_encoders(straight, distance_m, turning, mean_pivot,
                               self.params.wheel_radius_m, st.wheel_counts_per_rev,
                               st.pivot_counts_per_rev, self.caster_x, self.caster_y,
                               tolerance=tolerance)
@@ -406,7 +422,8 @@ class CalibrationSession:
         slow = yield from self._steady(step, 1.0, "a slow steady walk", max_wait_s=20.0)
         self._walking = True            # from here on the robot must keep moving
         self.operator.instruct("Now walk BRISKLY (about 0.6 m/s), still straight.")
-        brisk = yield from self._steady(step, 1.0, "a brisker steady walk", differ_from=slow.speed_m_s,
+        brisk = yield from self._steady(step, 1.0, "a brisker steady walk",
+                                        differ_from=slow.speed_m_s,
                              max_wait_s=20.0)
         self.recorded = {"baseline": [dataclasses.asdict(slow), dataclasses.asdict(brisk)],
                          "levels": []}

@@ -20,10 +20,11 @@ import copy
 import dataclasses
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from control import RobotParameters, paper_robot
 from control.config import ConfigError, Table, from_table, spec
@@ -248,7 +249,7 @@ class TelemetryConfig:
 class FirmwareConfig:
     scenario: ScenarioConfig          # with the calibration's values applied
     loop: LoopConfig
-    realtime: "object"
+    realtime: object
     safety: SafetyConfig
     telemetry: TelemetryConfig
     source: str
@@ -268,11 +269,11 @@ def apply_calibration(scenario: ScenarioConfig, cal) -> ScenarioConfig:
         changes["ft_bias"] = tuple(cal.ft_bias)
     if cal.pivot_zero_counts is not None:
         changes["pivot_zero_counts"] = tuple(cal.pivot_zero_counts)
-    return dataclasses.replace(scenario,
-                               controller=dataclasses.replace(scenario.controller, **changes))
+    controller = dataclasses.replace(scenario.controller, **changes)  # type: ignore[arg-type]
+    return dataclasses.replace(scenario, controller=controller)
 
 
-def brake_curves(config: "FirmwareConfig"):
+def brake_curves(config: FirmwareConfig):
     """Per-brake current ↔ torque maps from the calibration, or None (nominal linear)."""
     cal = config.calibration
     if cal is None or cal.brakes is None:

@@ -26,13 +26,20 @@ from __future__ import annotations
 
 import enum
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 from control import BrakeAllocator, BrakeCurve, MotionClassifier, Odometry, RobotParameters
 from control.allocation import CLIPPED
 from control.calibration import wrench_about_wheel
-from control.laws import (footprint_clearance, path_force, path_reference, potential_force,
-                          representative_point, stopping_distance, virtual_force_to_wrench)
+from control.laws import (
+    footprint_clearance,
+    path_force,
+    path_reference,
+    potential_force,
+    representative_point,
+    stopping_distance,
+    virtual_force_to_wrench,
+)
 from hal.errors import CorruptData
 from hal.interfaces import RobotState
 
@@ -425,7 +432,7 @@ class Controller:
     """The robot's brake controller: ``update(state, t) -> Command``, pure and in stages."""
 
     def __init__(self, params: RobotParameters, config: ControllerConfig,
-                 brake_curve: "BrakeCurve | Sequence[BrakeCurve] | None" = None) -> None:
+                 brake_curve: BrakeCurve | Sequence[BrakeCurve] | None = None) -> None:
         n = params.caster_count
         self.params = params
         self.config = config

@@ -43,7 +43,8 @@ def write_figures(result: Any, path: Path, instants: int = 4) -> list[Path]:
     d = result.telemetry
     t = d[:, col["t_s"]]
     out: list[Path] = []
-    title = f"{sc.name}: {sc.description}" + ("" if sc.controller.brakes_enabled else " — BRAKES DISABLED")
+    title = f"{sc.name}: {sc.description}" + (
+        "" if sc.controller.brakes_enabled else " — BRAKES DISABLED")
 
     def path_axes(ax):
         ax.plot(d[:, col["true_p_x_m"]], d[:, col["true_p_y_m"]], label=f"P ({tag})", lw=1.5)
@@ -70,7 +71,8 @@ def write_figures(result: Any, path: Path, instants: int = 4) -> list[Path]:
         ax.set_title("(a) path of the robot (P) and heading")
         ax = axes[0, 1]
         ax.plot(t, d[:, col["true_p_y_m"]], label="y of P")
-        ydes = [path_reference(x, 0, cfg.period_m, cfg.amplitude_m)[0] for x in d[:, col["true_p_x_m"]]]
+        ydes = [path_reference(x, 0, cfg.period_m, cfg.amplitude_m)[0]
+                for x in d[:, col["true_p_x_m"]]]
         ax.plot(t, ydes, "k:", label="y_des")
         ax.set_title("(b) position y")
         ax.legend(fontsize=7)
@@ -139,7 +141,8 @@ def write_figures(result: Any, path: Path, instants: int = 4) -> list[Path]:
                f"stop rule {'on' if av.stop_rule else 'off'}; " if sc.controller.law == "avoid"
                else "")
         ax.set_title(f"(Fig. 14a) {title}\n{law}min clearance {m['min_clearance_m']} m, "
-                     f"collided {m['collided']}, goal {m['reached_goal']}, ended by {m['ended_by']}",
+                     f"collided {m['collided']}, goal {m['reached_goal']}, "
+                     f"ended by {m['ended_by']}",
                      fontsize=9)
         fig.tight_layout()
         target = path / "fig14_avoid.png"
@@ -152,19 +155,21 @@ def write_figures(result: Any, path: Path, instants: int = 4) -> list[Path]:
     if running.size:
         picks = running[np.linspace(running.size // 8, running.size - 1, instants).astype(int)]
         fig, axes = plt.subplots(1, instants, figsize=(4 * instants, 4))
-        for ax, k in zip(np.atleast_1d(axes), picks):
+        for ax, k in zip(np.atleast_1d(axes), picks, strict=True):
             phis = [d[k, col[f"pivot_rad_{i}"]] for i in range(n)]
             signs = [int(d[k, col[f"motion_sign_{i}"]]) for i in range(n)]
             lo, hi = [0.0] * n, [0.0] * n
             feasible_box(signs, params.brake_max_torque_nm, params.brake_residual_torque_nm, lo, hi)
             corners = zonotope_vertices(force_map(params, phis), lo, hi)
             ax.add_patch(Polygon(corners, alpha=0.3, label="feasible F_b"))
-            ax.plot(d[k, col["desired_force_n"]], d[k, col["desired_moment_nm"]], "rx", ms=9, label="F_d")
-            ax.plot(d[k, col["achieved_force_n"]], d[k, col["achieved_moment_nm"]], "ko", ms=5, label="F_w")
-            xs = [c[0] for c in corners] + [d[k, col["desired_force_n"]], 0]
-            ys = [c[1] for c in corners] + [d[k, col["desired_moment_nm"]], 0]
-            ax.set_xlim(min(xs) - 5, max(xs) + 5)
-            ax.set_ylim(min(ys) - 2, max(ys) + 2)
+            ax.plot(d[k, col["desired_force_n"]], d[k, col["desired_moment_nm"]], "rx", ms=9,
+                    label="F_d")
+            ax.plot(d[k, col["achieved_force_n"]], d[k, col["achieved_moment_nm"]], "ko", ms=5,
+                    label="F_w")
+            fs = [c[0] for c in corners] + [float(d[k, col["desired_force_n"]]), 0.0]
+            ms = [c[1] for c in corners] + [float(d[k, col["desired_moment_nm"]]), 0.0]
+            ax.set_xlim(min(fs) - 5, max(fs) + 5)
+            ax.set_ylim(min(ms) - 2, max(ms) + 2)
             ax.axhline(0, color="0.7", lw=0.5)
             ax.axvline(0, color="0.7", lw=0.5)
             ax.set_xlabel("f [N]")

@@ -37,7 +37,8 @@ import math
 import queue
 import threading
 import traceback
-from typing import Any, Callable, Protocol
+from collections.abc import Callable
+from typing import Any, Protocol
 
 from control import BrakeCurve, RobotParameters
 from hal.errors import HalError
@@ -46,7 +47,7 @@ from hal.interfaces import LifecycleState, RobotIO, RobotState
 from .config import FirmwareConfig, brake_curves
 from .controller import Command, Controller, Status
 from .stats import Histogram
-from .telemetry import Column, TelemetryRing, TelemetryWriter, compile_recorder, firmware_columns
+from .telemetry import TelemetryRing, TelemetryWriter, compile_recorder, firmware_columns
 
 log = logging.getLogger("casterbrake.firmware")
 
@@ -74,7 +75,7 @@ def describe(exc: BaseException) -> str:
 class Recorder(Protocol):
     """Called after every cycle with the cycle's timing (the simulator's truth log)."""
 
-    def record(self, fw: "Firmware", wake_s: float, late_us: float, compute_us: float
+    def record(self, fw: Firmware, wake_s: float, late_us: float, compute_us: float
                ) -> None: ...
 
 
@@ -125,7 +126,7 @@ class Firmware:
         self.fault_reason: str | None = None
         self.fault_error: BaseException | None = None
         self.transitions: list[tuple[float, str, str, str]] = []
-        self.events: "queue.SimpleQueue[tuple]" = queue.SimpleQueue()
+        self.events: queue.SimpleQueue[tuple] = queue.SimpleQueue()
         # timing statistics
         self.lateness = Histogram()
         self.compute = Histogram()
@@ -229,7 +230,7 @@ class Firmware:
             return
         limit = (self.io.encoders.max_wheel_rate_rad_s
                  * (self.config.safety.selftest_s + 0.01))
-        for i, (a, b) in enumerate(zip(self._selftest_first, wheels)):
+        for i, (a, b) in enumerate(zip(self._selftest_first, wheels, strict=True)):
             if abs(b - a) > limit:
                 raise HalError("encoders", f"wheel {i} turned {abs(b - a):.2f} rad during "
                                            f"the self-test (limit {limit:.2f} rad)")
@@ -247,7 +248,7 @@ class Firmware:
 
     # --------------------------------------------------------------------- loop
     def run(self, duration_s: float | None = None,
-            on_cycle: "Callable[[Firmware], None] | None" = None,
+            on_cycle: Callable[[Firmware], None] | None = None,
             controller: ActiveController | None = None) -> State:
         """Self-test (if not done), then the loop until a stop request, ``duration_s``, the
         active controller finishing, or forever. ``controller`` replaces the robot's

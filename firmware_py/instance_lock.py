@@ -31,7 +31,7 @@ class InstanceLock:
         self.path = Path(path)
         self._fd: int | None = None
 
-    def acquire(self, who: str) -> "InstanceLock":
+    def acquire(self, who: str) -> InstanceLock:
         writable = True
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -70,7 +70,7 @@ class InstanceLock:
             os.close(self._fd)
             self._fd = None
 
-    def __enter__(self) -> "InstanceLock":
+    def __enter__(self) -> InstanceLock:
         return self
 
     def __exit__(self, *exc) -> None:

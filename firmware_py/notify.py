@@ -18,8 +18,8 @@ class Notifier:
     def __init__(self, environ=None) -> None:
         env = os.environ if environ is None else environ
         address = env.get("NOTIFY_SOCKET")
-        self.sock = None
-        self.address = None
+        self.sock: socket.socket | None = None
+        self.address: str | None = None
         if address:
             if address.startswith("@"):
                 address = "\0" + address[1:]         # abstract namespace
@@ -46,7 +46,7 @@ class Notifier:
         if self.sock is None:
             return False
         try:
-            self.sock.sendto("\n".join(fields).encode(), self.address)
+            self.sock.sendto("\n".join(fields).encode(), self.address or "")
             self.sent += 1
             return True
         except OSError:

@@ -16,7 +16,8 @@ import dataclasses
 import math
 import time
 from array import array
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -25,13 +26,20 @@ from control.laws import path_reference
 from hal.interfaces import SimTruth
 from hal.registry import backend_spec, create_io
 
-from .config import (FirmwareConfig, LoopConfig, SafetyConfig, ScenarioConfig,
-                     TelemetryConfig)
+from .config import FirmwareConfig, LoopConfig, SafetyConfig, ScenarioConfig, TelemetryConfig
 from .controller import Mode
 from .firmware import Firmware, State
 from .realtime import RealtimeConfig
-from .telemetry import (FIRMWARE_CASTER_COLUMNS, FIRMWARE_COLUMNS, SIM_TRUTH_CASTER_COLUMNS,
-                        SIM_TRUTH_COLUMNS, SIM_TRUTH_PRELUDE, Column, compile_recorder, expand)
+from .telemetry import (
+    FIRMWARE_CASTER_COLUMNS,
+    FIRMWARE_COLUMNS,
+    SIM_TRUTH_CASTER_COLUMNS,
+    SIM_TRUTH_COLUMNS,
+    SIM_TRUTH_PRELUDE,
+    Column,
+    compile_recorder,
+    expand,
+)
 
 AFTER_FAULT_S = 2.0          # a run goes on this long after a FAULT, or until stopped
 

@@ -18,10 +18,10 @@ import json
 import threading
 import time
 from array import array
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
-
+from typing import Any
 
 # ------------------------------------------------------------------------------ schema
 
@@ -201,7 +201,7 @@ class TelemetryWriter:
         self._opener = opener or (lambda path: open(path, "ab"))
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="telemetry-writer", daemon=True)
-        self._file = None
+        self._file: Any = None
 
     def start(self) -> None:
         self.folder.mkdir(parents=True, exist_ok=True)
@@ -234,7 +234,7 @@ class TelemetryWriter:
         while True:
             # straight from the ring's memory, no copy (the slots stay taken until release)
             view, records = ring.pending(256)
-            if not records:
+            if view is None or not records:
                 return
             try:
                 if self._file is None:

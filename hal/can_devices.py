@@ -3,17 +3,24 @@ brake amplifiers. The driver's error kinds map onto the HAL's error tree here.""
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 from drivers import io_node_protocol as p
 from drivers.io_node_can import IoNodeClient, IoNodeError
 
-from .errors import BusError, CorruptData, DeviceFault, DeviceTimeout
-from .interfaces import (AmplifierLimits, AmplifierStatus, BrakeAmplifiers, Clock, EncoderBank,
-                         EncoderSample, Transport)
+from .errors import BusError, CorruptData, DeviceFault, DeviceTimeout, HalError
+from .interfaces import (
+    AmplifierLimits,
+    AmplifierStatus,
+    BrakeAmplifiers,
+    Clock,
+    EncoderBank,
+    EncoderSample,
+    Transport,
+)
 
 
-def _hal_error(role: str, exc: IoNodeError):
+def _hal_error(role: str, exc: IoNodeError) -> HalError:
     if exc.kind == "bus":
         return BusError(role, str(exc))
     if exc.kind == "corrupt":
@@ -49,7 +56,7 @@ class CanEncoderBank(EncoderBank):
         self.clock = clock
         self._corrupt_seen = 0
 
-    def diagnostics(self) -> dict:
+    def diagnostics(self) -> dict[str, object]:
         c = self.client
         return {**c.counters, "bus_state": c.bus_state.name,
                 "node_state": c.heartbeat[0], "node_watchdog_trips": c.heartbeat[2],

@@ -20,6 +20,7 @@ fault handling cannot mistake one for a device fault.
 
 from __future__ import annotations
 
+
 class HalError(Exception):
     """Base of every HAL error. ``device`` names the role (``"encoders"``, ``"ft_sensor"`` …)."""
 

@@ -16,8 +16,9 @@ within 100 ms; then the sensor's setup commands.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 from control import RobotParameters
 from control.config import ConfigError, Table
@@ -55,7 +56,8 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> CanOpt
     return CanOptions(interface, channel, bitrate, watchdog_ms, devices)
 
 
-def create(params: RobotParameters, options: Mapping[str, Any], bus=None, port=None) -> RobotIO:
+def create(params: RobotParameters, options: Mapping[str, Any], bus: Any = None,
+           port: Any = None) -> RobotIO:
     """The ``can`` backend's factory (:data:`hal.registry.BACKENDS`). ``bus``/``port`` may
     be passed in (tests: python-can's virtual bus and a pty)."""
     # imported here: validating a [hardware] table needs no CAN support on the machine

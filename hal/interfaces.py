@@ -33,14 +33,12 @@ from __future__ import annotations
 import enum
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 from control.config import ConfigError
 
-from .errors import (CorruptData, DeviceFault, HalError, LifecycleError,
-                     StaleSample)
-
+from .errors import CorruptData, DeviceFault, HalError, LifecycleError, StaleSample
 
 _TWO_PI = 2.0 * math.pi
 
@@ -53,7 +51,7 @@ class LifecycleState(enum.Enum):
     FINALIZED = "finalized"
 
 
-class Device(ABC):
+class Device(ABC):  # noqa: B024 - abstract as a base: every role adds its abstract I/O
     """Lifecycle shared by every device role. ``role`` names the device in errors."""
 
     role = "device"
@@ -93,7 +91,7 @@ class Device(ABC):
             pass
         self._state = LifecycleState.ERROR
 
-    def diagnostics(self) -> dict:
+    def diagnostics(self) -> dict[str, object]:
         """Wire and driver counters for the run summary (frames, CRC errors, sequence gaps,
         bus state, ...). Not for the hot path: it builds a dict."""
         return {}
@@ -106,12 +104,21 @@ class Device(ABC):
             finally:
                 self._state = LifecycleState.FINALIZED
 
-    # -- backend hooks (defaults do nothing)
-    def _on_configure(self) -> None: ...
-    def _on_activate(self) -> None: ...
-    def _on_deactivate(self) -> None: ...
-    def _on_error(self, error: HalError) -> None: ...
-    def _on_shutdown(self) -> None: ...
+    # -- backend hooks: optional, so they do nothing unless a backend overrides them
+    def _on_configure(self) -> None:
+        return None
+
+    def _on_activate(self) -> None:
+        return None
+
+    def _on_deactivate(self) -> None:
+        return None
+
+    def _on_error(self, error: HalError) -> None:
+        return None
+
+    def _on_shutdown(self) -> None:
+        return None
 
     def _require(self, *states: LifecycleState) -> None:
         if self._state not in states:
@@ -230,7 +237,8 @@ class Clock(ABC):
     def sleep_until(self, deadline_s: float) -> None:
         """Return at (or just after) ``deadline_s``; returns at once if it has passed."""
 
-    def wait_until(self, ready, timeout_s: float, step_s: float = 0.001) -> bool:
+    def wait_until(self, ready: Callable[[], bool], timeout_s: float, step_s: float = 0.001
+                   ) -> bool:
         """Start-up handshakes, not the loop: call ``ready()`` each ``step_s`` until it
         returns true (→ True) or ``timeout_s`` has passed (→ False). In simulation the
         steps advance the world, so a simulated device answers in simulated time."""
@@ -300,7 +308,8 @@ class EncoderBank(Device):
                                        or (allowed is not None and v not in allowed)
                                        for v in values):
                 raise ConfigError(name, list(values), f"must be {n} integers" + (
-                                             "" if allowed is None else ", each 1 or -1"), source=self.role)
+                                             "" if allowed is None else ", each 1 or -1"),
+                                  source=self.role)
         if pivot_zero_counts is not None:
             m = self.counter_modulus
             self._pivot_zero[:] = [z % m for z in pivot_zero_counts]
@@ -411,11 +420,13 @@ class ForceTorqueSensor(Device):
         mounting yaw in the body frame (rad)."""
         if bias is not None:
             if len(bias) != 6 or not all(math.isfinite(b) for b in bias):
-                raise ConfigError("ft_bias", list(bias), "must be 6 finite numbers", source=self.role)
+                raise ConfigError("ft_bias", list(bias), "must be 6 finite numbers",
+                                  source=self.role)
             self._bias[:] = [float(b) for b in bias]
         if mount_yaw_rad is not None:
             if not math.isfinite(mount_yaw_rad):
-                raise ConfigError("mount_yaw_rad", mount_yaw_rad, "must be finite", source=self.role)
+                raise ConfigError("mount_yaw_rad", mount_yaw_rad, "must be finite",
+                                  source=self.role)
             self._cos, self._sin = math.cos(mount_yaw_rad), math.sin(mount_yaw_rad)
 
     def read(self, now_s: float) -> WrenchSample:
@@ -469,9 +480,12 @@ class BrakeAmplifiers(Device):
             _check_age(self.role, status_max_age_s)
         self.status_max_age_s = status_max_age_s
         if not (math.isfinite(limits.max_current_a) and limits.max_current_a > 0):
-            raise ConfigError("max_current_a", limits.max_current_a, "must be > 0", source=self.role)
+            raise ConfigError("max_current_a", limits.max_current_a, "must be > 0",
+                              source=self.role)
         if not (0.0 <= limits.safe_current_a <= limits.max_current_a):
-            raise ConfigError("safe_current_a", limits.safe_current_a, f"must be in [0, max_current_a = {limits.max_current_a}]", source=self.role)
+            raise ConfigError("safe_current_a", limits.safe_current_a,
+                              f"must be in [0, max_current_a = {limits.max_current_a}]",
+                              source=self.role)
         self.brake_count = brake_count
         self.limits = limits
         self.status = AmplifierStatus(brake_count)
@@ -661,7 +675,7 @@ class RobotIO:
     # the controller never does.
     truth: SimTruth | None = None
     # called after the devices shut down (closing buses and ports the backend opened)
-    closers: list = field(default_factory=list)
+    closers: list[Callable[[], object]] = field(default_factory=list)
     # wires polled once per cycle before the devices read (the CAN I/O node)
     transports: list[Transport] = field(default_factory=list)
 

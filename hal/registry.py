@@ -16,8 +16,9 @@ Every factory is ``create(params, options) -> RobotIO``; every validator is
 from __future__ import annotations
 
 import importlib
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping
+from typing import Any
 
 from control import RobotParameters
 from control.config import ConfigError
@@ -34,7 +35,8 @@ DEFAULT_BACKEND = "sim"
 
 def _load(target: str) -> Callable[..., Any]:
     module_name, _, function = target.partition(":")
-    return getattr(importlib.import_module(module_name), function)
+    factory: Callable[..., Any] = getattr(importlib.import_module(module_name), function)
+    return factory
 
 
 @dataclass(frozen=True)

@@ -9,13 +9,15 @@ only frames (the sample then ages, and the age limit catches a line that stays b
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
+from control.config import Table
 from drivers import bota_serial
 
 from .errors import BusError, CorruptData, DeviceFault, DeviceTimeout
 from .interfaces import Clock, ForceTorqueSensor, WrenchSample
-
 
 # serial F/T protocols by the name in ``[hardware] ft_protocol``: one module each (the
 # interface is in drivers/bota_serial.py's docstring)
@@ -23,8 +25,8 @@ FT_PROTOCOLS = {bota_serial.NAME: bota_serial}
 
 
 class SerialForceTorqueSensor(ForceTorqueSensor):
-    def __init__(self, port, clock: Clock, max_age_s: float, setup_commands=(),
-                 protocol=bota_serial) -> None:
+    def __init__(self, port: Any, clock: Clock, max_age_s: float,
+                 setup_commands: Sequence[bytes] = (), protocol: Any = bota_serial) -> None:
         super().__init__(max_age_s)
         self.port = port
         self.clock = clock
@@ -34,39 +36,42 @@ class SerialForceTorqueSensor(ForceTorqueSensor):
         self._sequence = -1
         self._arrival = float("-inf")
 
-    def diagnostics(self) -> dict:
+    def diagnostics(self) -> dict[str, object]:
         p = self.parser
         return {"frames": p.frames, "crc_errors": p.crc_errors, "skipped_bytes": p.skipped}
 
     def _on_configure(self) -> None:
         """Send each setup command and wait, through the injected clock, for the sensor's
         answer to it: a sensor that is not there, or refuses a setting, stops the start."""
-        proto = self.protocol
         try:
             for command in self.setup_commands:
-                self.port.write(command + b"\n")
-                letter = proto.ack_letter(command)
-                received = bytearray()
-                found = []
-
-                def answered() -> bool:
-                    waiting = self.port.in_waiting
-                    if waiting:
-                        received.extend(self.port.read(waiting))
-                        ack = proto.find_ack(bytes(received), letter)
-                        if ack is not None:
-                            found.append(ack)
-                    return bool(found)
-                if not self.clock.wait_until(answered, proto.ACK_TIMEOUT_S):
-                    raise DeviceTimeout(self.role, f"no answer to {command.decode()!r} within "
-                                                   f"{proto.ACK_TIMEOUT_S:.1f} s: is the "
-                                                   "sensor connected and powered?")
-                ack = found[0]
-                if ack[0] != 0:
-                    raise DeviceFault(self.role, f"the sensor refused {command.decode()!r} "
-                                                 f"(status {ack[0]}, code {ack[1]})")
+                self._command(command)
         except OSError as exc:
             raise BusError(self.role, f"cannot configure the sensor: {exc}") from None
+
+    def _command(self, command: bytes) -> None:
+        proto = self.protocol
+        self.port.write(command + b"\n")
+        letter = proto.ack_letter(command)
+        received = bytearray()
+        found: list[tuple[int, int]] = []
+
+        def answered() -> bool:
+            waiting = self.port.in_waiting
+            if waiting:
+                received.extend(self.port.read(waiting))
+                ack = proto.find_ack(bytes(received), letter)
+                if ack is not None:
+                    found.append(ack)
+            return bool(found)
+        if not self.clock.wait_until(answered, proto.ACK_TIMEOUT_S):
+            raise DeviceTimeout(self.role, f"no answer to {command.decode()!r} within "
+                                           f"{proto.ACK_TIMEOUT_S:.1f} s: is the "
+                                           "sensor connected and powered?")
+        status, code = found[0]
+        if status != 0:
+            raise DeviceFault(self.role, f"the sensor refused {command.decode()!r} "
+                                         f"(status {status}, code {code})")
 
     def _read(self, sample: WrenchSample) -> None:
         try:
@@ -111,7 +116,7 @@ class DeviceOptions:
     safe_current_a: float
 
 
-def read_device_options(t, rated_current_a: float) -> DeviceOptions:
+def read_device_options(t: Table, rated_current_a: float) -> DeviceOptions:
     """Read the shared options from a :class:`control.config.Table` (errors name the
     field)."""
     serial_port = t.string("serial_port", "/dev/ttyUSB0")
@@ -133,7 +138,8 @@ def read_device_options(t, rated_current_a: float) -> DeviceOptions:
     )
 
 
-def serial_ft_sensor(o: DeviceOptions, clock: Clock, port=None) -> SerialForceTorqueSensor:
+def serial_ft_sensor(o: DeviceOptions, clock: Clock, port: Any = None
+                     ) -> SerialForceTorqueSensor:
     """The F/T sensor on ``o.serial_port`` (or an already open ``port``); a port that cannot
     be opened is a ``BusError`` naming it."""
     if port is None:

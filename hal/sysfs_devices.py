@@ -18,26 +18,35 @@ linearly, full duty = ``max_current_a``.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 from control import RobotParameters
 from control.config import Table
 from drivers.linux_sysfs import SysfsCounter, SysfsError, SysfsPwm
 
 from .clock import MonotonicClock
-from .errors import BusError, CorruptData
-from .interfaces import (AmplifierLimits, AmplifierStatus, BrakeAmplifiers, EncoderBank,
-                         EncoderSample, RobotIO)
+from .errors import BusError, CorruptData, HalError
+from .interfaces import (
+    AmplifierLimits,
+    AmplifierStatus,
+    BrakeAmplifiers,
+    Clock,
+    EncoderBank,
+    EncoderSample,
+    RobotIO,
+)
 from .serial_devices import DeviceOptions, read_device_options, serial_ft_sensor
 
 
-def _hal_error(role: str, exc: SysfsError):
+def _hal_error(role: str, exc: SysfsError) -> HalError:
     return CorruptData(role, str(exc)) if exc.kind == "corrupt" else BusError(role, str(exc))
 
 
 class SysfsEncoderBank(EncoderBank):
-    def __init__(self, wheels: Sequence[SysfsCounter], pivots: Sequence[SysfsCounter], clock,
+    def __init__(self, wheels: Sequence[SysfsCounter], pivots: Sequence[SysfsCounter],
+                 clock: Clock,
                  wheel_cpr: int, pivot_cpr: int, max_age_s: float) -> None:
         super().__init__(len(wheels), wheel_cpr, pivot_cpr, 32, max_age_s)
         self.wheels, self.pivots, self.clock = list(wheels), list(pivots), clock
@@ -69,7 +78,7 @@ class SysfsBrakeAmplifiers(BrakeAmplifiers):
     """Current setpoints as PWM duty (duty = current / max_current_a). No readback: the
     status repeats the setpoints and reports no faults."""
 
-    def __init__(self, pwms: Sequence[SysfsPwm], limits: AmplifierLimits, clock) -> None:
+    def __init__(self, pwms: Sequence[SysfsPwm], limits: AmplifierLimits, clock: Clock) -> None:
         super().__init__(len(pwms), limits)
         self.pwms, self.clock = list(pwms), clock
         self._ready = False
@@ -88,7 +97,7 @@ class SysfsBrakeAmplifiers(BrakeAmplifiers):
             return
         top = self.limits.max_current_a
         try:
-            for p, c in zip(self.pwms, currents_a):
+            for p, c in zip(self.pwms, currents_a, strict=True):
                 p.set_fraction(c / top)
         except SysfsError as exc:
             raise _hal_error(self.role, exc) from None
@@ -133,7 +142,7 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SysfsO
     return out
 
 
-def create(params: RobotParameters, options: Mapping[str, Any], port=None) -> RobotIO:
+def create(params: RobotParameters, options: Mapping[str, Any], port: Any = None) -> RobotIO:
     """The ``sysfs`` backend's factory (:data:`hal.registry.BACKENDS`); ``port``: an open
     serial port for the F/T sensor (tests)."""
     c = parse_options(params, options)

@@ -20,7 +20,7 @@ def force_matrix(params, pivot_angles) -> np.ndarray:
     c_i; its x component and its moment about the rigid wheel w per unit torque."""
     wx, wy = params.rigid_wheel_m
     cols = []
-    for (cx, cy), phi in zip(params.caster_pivots_m, pivot_angles):
+    for (cx, cy), phi in zip(params.caster_pivots_m, pivot_angles, strict=True):
         h = np.array([math.cos(phi), math.sin(phi)]) / params.wheel_radius_m
         arm = np.array([cx - wx, cy - wy])
         cols.append([h[0], arm[0] * h[1] - arm[1] * h[0]])
@@ -93,7 +93,7 @@ def grid_best(params, weight, lam, pivot_angles, lo, hi, force, moment, points: 
     U = weight_factor(weight)
     G = U @ A
     g = U @ np.array([force, moment])
-    axes = [np.linspace(l, h, points) for l, h in zip(lo, hi)]
+    axes = [np.linspace(a, b, points) for a, b in zip(lo, hi, strict=True)]
     mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(lo))
     e = mesh @ G.T - g
     return float(np.min(np.einsum("ij,ij->i", e, e) + lam * np.einsum("ij,ij->i", mesh, mesh)))
@@ -105,7 +105,7 @@ def naive_allocate(params, weight, lam, pivot_angles, lo, hi, force, moment) -> 
     A = np.array([[math.cos(p) for p in pivot_angles],
                   [((cx - params.rigid_wheel_m[0]) * math.sin(p)
                     - (cy - params.rigid_wheel_m[1]) * math.cos(p))
-                   for (cx, cy), p in zip(params.caster_pivots_m, pivot_angles)]])
+                   for (cx, cy), p in zip(params.caster_pivots_m, pivot_angles, strict=True)]])
     A /= params.wheel_radius_m
     W = np.asarray(weight, dtype=float)
     F = np.array([force, moment])

@@ -11,10 +11,19 @@ from hypothesis import given, note
 from hypothesis import strategies as st
 
 import reference_solvers as ref
-from control import (CLIPPED, FEASIBLE, INVALID_INPUT, NEAR_SINGULAR, BrakeAllocator,
-                     MotionClassifier, ParameterError, brake_constraint_holds, feasible_box,
-                     paper_robot)
 from conftest import angles, finite, near_singular_angles, robot_layouts
+from control import (
+    CLIPPED,
+    FEASIBLE,
+    INVALID_INPUT,
+    NEAR_SINGULAR,
+    BrakeAllocator,
+    MotionClassifier,
+    ParameterError,
+    brake_constraint_holds,
+    feasible_box,
+    paper_robot,
+)
 
 signs = st.sampled_from([-1, 0, 1])
 forces = st.floats(-300.0, 300.0, **finite)
@@ -130,7 +139,8 @@ def _check_optimal(problem, other) -> None:
     force, moment = other["fd"]
     res = alloc.allocate(phis, motion, force, moment)
     ours = ref.objective(params, alloc.weight, lam, phis, res.brake_torque_nm, force, moment)
-    assert ours == pytest.approx(res.objective, rel=1e-7, abs=1e-12 * _scale(alloc, phis, lo, hi, force, moment))
+    assert ours == pytest.approx(res.objective, rel=1e-7,
+                                 abs=1e-12 * _scale(alloc, phis, lo, hi, force, moment))
     theirs = other["solve"](params, alloc.weight, lam, phis, lo, hi, force, moment)
     value = ref.objective(params, alloc.weight, lam, phis, theirs, force, moment)
     note(f"ours={ours} theirs={value} tau={res.brake_torque_nm} ref_tau={theirs}")
@@ -164,7 +174,7 @@ def _grid_argmin(params, weight, lam, phis, lo, hi, force, moment, points):
     A = ref.force_matrix(params, phis)
     U = ref.weight_factor(weight)
     G, g = U @ A, U @ np.array([force, moment])
-    axes = [np.linspace(l, h, points) for l, h in zip(lo, hi)]
+    axes = [np.linspace(a, b, points) for a, b in zip(lo, hi, strict=True)]
     mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(lo))
     e = mesh @ G.T - g
     values = np.einsum("ij,ij->i", e, e) + lam * np.einsum("ij,ij->i", mesh, mesh)
@@ -187,9 +197,11 @@ def test_closed_form_agrees_with_active_set(problem, force, moment):
     # F_w is unique (the projection onto the feasible set) whatever the method; with λ > 0
     # both solve a normal-equation system whose rounding grows with 1/λ
     tol = 1e-8 if lam == 0.0 else 1e-6
-    assert np.linalg.norm(U @ [a.force_n - b.force_n, a.moment_nm - b.moment_nm]) <= tol * math.sqrt(scale)
+    fw_gap = U @ [a.force_n - b.force_n, a.moment_nm - b.moment_nm]
+    assert np.linalg.norm(fw_gap) <= tol * math.sqrt(scale)
     if lam >= 1e-2:
-        assert a.brake_torque_nm == pytest.approx(b.brake_torque_nm, abs=1e-6 * params.brake_max_torque_nm)
+        assert a.brake_torque_nm == pytest.approx(b.brake_torque_nm,
+                                                  abs=1e-6 * params.brake_max_torque_nm)
 
 
 # ------------------------------------------------------------------- singular set
@@ -221,7 +233,8 @@ def test_continuity_across_the_singular_set(params, phi1, motion, force, moment,
     G = U @ A
     g = U @ np.array([force, moment])
     fw0 = U @ np.array([at.force_n, at.moment_nm])
-    direction = np.array([data.draw(st.floats(-1, 1, **finite)), data.draw(st.floats(-1, 1, **finite))])
+    direction = np.array([data.draw(st.floats(-1, 1, **finite)),
+                          data.draw(st.floats(-1, 1, **finite))])
     direction /= max(np.linalg.norm(direction), 1e-9)
     reach = np.maximum(np.abs(lo), np.abs(hi))
     for delta in (1e-3, 1e-5, 1e-7, 1e-9):
@@ -262,7 +275,8 @@ def test_flags_feasible_and_clipped():
     res = alloc.allocate([0.0, 0.0], [1, 1], +20.0, 0.0)       # cannot push: clipped
     assert res.flags & CLIPPED and not res.flags & FEASIBLE
     assert res.brake_torque_nm == pytest.approx([-params.brake_residual_torque_nm] * 2)
-    assert res.residual_force_n == pytest.approx(20.0 + 2 * params.brake_residual_torque_nm / params.wheel_radius_m)
+    assert res.residual_force_n == pytest.approx(
+        20.0 + 2 * params.brake_residual_torque_nm / params.wheel_radius_m)
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
@@ -347,7 +361,8 @@ def test_closed_form_exact_just_off_the_singular_curve():
     force, moment = 16.42850809652434, -5.826668159845342      # = A·(1, −0.2)
     res = BrakeAllocator(params).allocate(phis, [0, 0], force, moment)
     assert res.flags & FEASIBLE
-    assert math.hypot(res.residual_force_n, res.residual_moment_nm) < 1e-9 * math.hypot(force, moment)
+    residual = math.hypot(res.residual_force_n, res.residual_moment_nm)
+    assert residual < 1e-9 * math.hypot(force, moment)
 
 
 def test_huge_finite_wrench_is_not_invalid():

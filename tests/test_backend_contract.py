@@ -22,9 +22,8 @@ from firmware_py.firmware import Firmware, State
 from hal.errors import CorruptData, LifecycleError
 from hal.interfaces import LifecycleState, RobotIO
 from hal.registry import create_io
-from wire_devices import SensorResponder
-
 from test_sysfs_backend import _tree
+from wire_devices import SensorResponder
 
 BACKENDS = ("sim", "can-sim", "sysfs")
 
@@ -125,7 +124,7 @@ def test_one_read_hands_out_si_with_the_calibration_applied(rig):
     state = io.read(io.clock.now())
     k = io.encoders.pivot_rad_per_count
     moved = [math.remainder(a - b, 2 * math.pi)
-             for a, b in zip(state.joints.pivot_angle_rad, before_pivot)]
+             for a, b in zip(state.joints.pivot_angle_rad, before_pivot, strict=True)]
     # (the simulated casters may swing a little in a millisecond; sysfs counters stand still)
     assert moved[0] == pytest.approx(-100 * k, abs=2e-3)
     assert moved[1] == pytest.approx(200 * k, abs=2e-3)

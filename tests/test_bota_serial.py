@@ -24,7 +24,8 @@ def test_crc16_x25_check_value():
     assert b.crc16_fast(data, 3, 34) == b.crc16_x25(data, 3, 34)
 
 
-@given(st.integers(0, 0xFFFF), st.lists(f32, min_size=6, max_size=6), st.integers(0, 2**32 - 1), f32)
+@given(st.integers(0, 0xFFFF), st.lists(f32, min_size=6, max_size=6),
+       st.integers(0, 2**32 - 1), f32)
 def test_frame_round_trip(status, wrench, stamp, temp):
     frame = b.pack_frame(status, wrench, stamp, temp)
     assert len(frame) == b.FRAME and frame[0] == 0xAA
@@ -38,7 +39,8 @@ def test_resync_after_garbage_and_crc_rejection():
     good = [b.pack_frame(0, [k, 0, 0, 0, 0, 0], k, 25.0) for k in range(5)]
     bad = bytearray(good[2])
     bad[10] ^= 0x01                                   # one bit flipped: CRC fails
-    stream = b"\x00\xAA\x13\xAA" + good[0] + b"garbage\xAA" + good[1] + bytes(bad) + good[3] + good[4]
+    stream = (b"\x00\xAA\x13\xAA" + good[0] + b"garbage\xAA" + good[1] + bytes(bad)
+              + good[3] + good[4])
     p = b.FrameParser()
     assert p.feed(stream) == 4
     assert p.wrench[0] == 4.0 and p.timestamp_us == 4
@@ -59,7 +61,8 @@ def test_byte_by_byte_delivery():
 
 def test_config_commands():
     cmds = b.config_commands(sinc=256, baud=460800)
-    assert cmds[0] == b"C" and cmds[1] == b"c,1,1,0,4" and cmds[2] == b"f,256,0,0,1" and cmds[-1] == b"R"
+    assert cmds[0] == b"C" and cmds[1] == b"c,1,1,0,4"
+    assert cmds[2] == b"f,256,0,0,1" and cmds[-1] == b"R"
     assert b.offset_command([1, -2, 0, 0, 0, 0.5]).startswith(b"b,-1.000000,2.000000")
     with pytest.raises(ValueError, match="baud"):
         b.config_commands(baud=12345)

@@ -9,10 +9,18 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from control import (AT_REST, MOVING_BACKWARD, MOVING_FORWARD, BrakeCurve, MotionClassifier,
-                     ParameterError, brake_constraint_holds, feasible_box, motion_type)
-
 from conftest import finite
+from control import (
+    AT_REST,
+    MOVING_BACKWARD,
+    MOVING_FORWARD,
+    BrakeCurve,
+    MotionClassifier,
+    ParameterError,
+    brake_constraint_holds,
+    feasible_box,
+    motion_type,
+)
 
 
 def test_constraint_basic_cases():
@@ -98,7 +106,7 @@ def test_table_curve_round_trip(di, dt, data):
     k = min(len(di), len(dt))
     currents = [0.0]
     torques = [0.03]
-    for a, b in zip(di[:k], dt[:k]):
+    for a, b in zip(di[:k], dt[:k], strict=True):
         currents.append(currents[-1] + a)
         torques.append(torques[-1] + b)
     curve = BrakeCurve(currents, torques)

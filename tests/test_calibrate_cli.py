@@ -5,8 +5,8 @@ a missing, corrupt or mismatched calibration."""
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 import math
+from pathlib import Path
 
 import pytest
 
@@ -23,8 +23,8 @@ NOMINAL_GAIN = (P.brake_max_torque_nm - P.brake_residual_torque_nm) / P.brake_ra
 
 def _args(step, path, **kw):
     base = dict(step=step, config=None, backend=None, file=str(path), yes=True, replace=False,
-                distance=1.0, levels=6, average=0.5, duration=6.0, max_rms=0.05, sim_truth_seed=None,
-                realtime=False)
+                distance=1.0, levels=6, average=0.5, duration=6.0, max_rms=0.05,
+                sim_truth_seed=None, realtime=False)
     base.update(kw)
     return argparse.Namespace(**base)
 
@@ -42,10 +42,11 @@ def test_commissioning_recovers_the_randomised_truth(tmp_path, seed, capsys):
     truth = calibrate.random_truth(seed, 2)
     assert cal.missing() == [] and cal.encoders["passed"]
     # F/T bias within 0.05 N (and the torques within 0.005 N·m)
-    for k, (got, true) in enumerate(zip(cal.ft_bias, truth["ft"]["bias"])):
+    for k, (got, true) in enumerate(zip(cal.ft_bias, truth["ft"]["bias"], strict=True)):
         assert abs(got - true) < (0.05 if k < 3 else 0.005), k
     # pivot zeros within 0.5°
-    for got, true in zip(cal.pivot_zero_counts, truth["encoders"]["pivot_zero_counts"]):
+    pivot_truth = truth["encoders"]["pivot_zero_counts"]
+    for got, true in zip(cal.pivot_zero_counts, pivot_truth, strict=True):
         assert abs(_signed(got - true)) * 360.0 / 10000 < 0.5
     # brake gains within 3 %, residual torques within 0.02 N·m
     for b, brake in enumerate(cal.brakes):
@@ -180,7 +181,7 @@ def test_the_controller_uses_each_brakes_own_curve(tmp_path):
     io = create_io(sc.backend, sc.params, {**sc.backend_options, "realtime": False})
     fw = Firmware(config, io)
     cal = store.load(path)
-    for curve, brake in zip(fw.controller.curves, cal.brakes):
+    for curve, brake in zip(fw.controller.curves, cal.brakes, strict=True):
         assert curve.torque_nm == brake.torque_nm
         # the current for 1 N·m differs between the two brakes as their gains do
     # each brake's current for 1 N·m is its own true one (gain ×0.85–1.15 apart)
@@ -366,8 +367,10 @@ def test_commissioning_through_the_wire(tmp_path):
         assert calibrate.run_step(_args(step, path, backend="can-sim", sim_truth_seed=2)) == 0
     cal = store.load(path)
     truth = calibrate.random_truth(2, 2)
-    assert all(abs(a - b) < 0.05 for a, b in zip(cal.ft_bias[:3], truth["ft"]["bias"][:3]))
-    for got, true in zip(cal.pivot_zero_counts, truth["encoders"]["pivot_zero_counts"]):
+    assert all(abs(a - b) < 0.05
+               for a, b in zip(cal.ft_bias[:3], truth["ft"]["bias"][:3], strict=True))
+    pivot_truth = truth["encoders"]["pivot_zero_counts"]
+    for got, true in zip(cal.pivot_zero_counts, pivot_truth, strict=True):
         assert abs(((got - true + 2 ** 23) % 2 ** 24) - 2 ** 23) * 360.0 / 10000 < 0.5
 
 

@@ -13,11 +13,25 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from control import BrakeCurve, ParameterError, paper_robot
-from control.calibration import (CalibrationError, brake_torques, check_encoders,
-                                 fit_brake_curve, fit_damping, ft_bias, pivot_zero,
-                                 wrench_about_wheel)
-from control.calibration_file import (VERSION, BrakeCalibration, Calibration, checksum,
-                                      format_calibration, migrate, parse_calibration)
+from control.calibration import (
+    CalibrationError,
+    brake_torques,
+    check_encoders,
+    fit_brake_curve,
+    fit_damping,
+    ft_bias,
+    pivot_zero,
+    wrench_about_wheel,
+)
+from control.calibration_file import (
+    VERSION,
+    BrakeCalibration,
+    Calibration,
+    checksum,
+    format_calibration,
+    migrate,
+    parse_calibration,
+)
 from control.config import ConfigError
 from firmware_py import calibration_store as store
 
@@ -37,7 +51,7 @@ def test_ft_bias_is_the_mean_and_a_touch_is_refused():
     rest = [[b + rng.gauss(0, 0.1 if k < 3 else 0.005) for k, b in enumerate(bias)]
             for _ in range(2000)]
     r = ft_bias(rest)
-    assert all(abs(a - b) < 0.01 for a, b in zip(r.bias, bias))
+    assert all(abs(a - b) < 0.01 for a, b in zip(r.bias, bias, strict=True))
     touched = [[v + (3.0 * math.sin(0.01 * j) if k == 1 else 0.0) for k, v in enumerate(s)]
                for j, s in enumerate(rest)]
     with pytest.raises(CalibrationError, match="handle was touched: fy varied by"):
@@ -48,7 +62,7 @@ def test_ft_bias_is_the_mean_and_a_touch_is_refused():
 
 def test_ft_bias_on_recorded_data():
     r = ft_bias(DATA["ft_samples"])
-    for got, true in zip(r.bias[:3], DATA["truth"]["ft"]["bias"][:3]):
+    for got, true in zip(r.bias[:3], DATA["truth"]["ft"]["bias"][:3], strict=True):
         assert abs(got - true) < 0.05                     # 200 recorded samples at 0.1 N noise
 
 
@@ -125,7 +139,8 @@ def test_pivot_zero_refuses_a_pull():
 def test_pivot_zero_on_recorded_data():
     push = DATA["pivot_push"]
     r = pivot_zero(push["travel_m"], push["pivot_counts"], 10000, Y)
-    for got, true in zip(r.zero_counts, DATA["truth"]["encoders"]["pivot_zero_counts"]):
+    pivot_truth = DATA["truth"]["encoders"]["pivot_zero_counts"]
+    for got, true in zip(r.zero_counts, pivot_truth, strict=True):
         # raw counter values (32-bit) against the signed truth, within 0.5°
         d = (got - true + 2 ** 31) % 2 ** 32 - 2 ** 31
         assert abs(d) * 360 / 10000 < 0.5
@@ -137,7 +152,7 @@ def _encoder_args(wheel=(1, 1), cpr=10000.0, pivot=(1, 1)):
     revs = 1.0 / (2 * math.pi * 0.05)
     straight = [int(s * revs * cpr) for s in wheel]
     # a left turn: the right wheel (y < 0) rolls further; trailing casters swing negative
-    turn_wheels = [int(w * c) for w, c in zip(wheel, (1500, 20000))]
+    turn_wheels = [int(w * c) for w, c in zip(wheel, (1500, 20000), strict=True)]
     return dict(straight_wheel_counts=straight, distance_m=1.0,
                 turn_wheel_counts=turn_wheels, turn_pivot_counts=[-300 * p for p in pivot],
                 wheel_radius_m=0.05, wheel_counts_per_rev=10000, pivot_counts_per_rev=10000,
@@ -169,9 +184,9 @@ def test_brake_torques_invert_the_balance(t0, t1, phi0, phi1, u, a, w, wdot):
     pulling along the wheel headings); the calibration recovers the torques."""
     r, D, m, J, Dr = 0.05, 5.0, 30.0, 2.5, 1.0
     phis = (phi0, phi1)
-    force = D * u + m * a + sum(t * math.cos(p) / r for t, p in zip((t0, t1), phis))
+    force = D * u + m * a + sum(t * math.cos(p) / r for t, p in zip((t0, t1), phis, strict=True))
     moment = Dr * w + J * wdot + sum(t * (x * math.sin(p) - y * math.cos(p)) / r
-                                     for t, p, x, y in zip((t0, t1), phis, X, Y))
+                                     for t, p, x, y in zip((t0, t1), phis, X, Y, strict=True))
     got = brake_torques(force, moment, u, a, phis, D, m, r, X, Y, w, wdot, J, Dr)
     assert got == pytest.approx((t0, t1), abs=1e-9)
 

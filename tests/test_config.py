@@ -16,14 +16,30 @@ import pytest
 
 from control import ParameterError, paper_robot
 from control.config import ConfigError, Table, describe, field_spec, from_table, spec
-from firmware_py.config import (SHIPPED_CONFIGS, SHIPPED_SCENARIOS, AvoidLawConfig,
-                                ControllerConfig, LoopConfig, PathLawConfig, SafetyConfig,
-                                TelemetryConfig, parse_firmware, parse_scenario, read_document)
+from firmware_py.config import (
+    SHIPPED_CONFIGS,
+    SHIPPED_SCENARIOS,
+    AvoidLawConfig,
+    ControllerConfig,
+    LoopConfig,
+    PathLawConfig,
+    SafetyConfig,
+    TelemetryConfig,
+    parse_firmware,
+    parse_scenario,
+    read_document,
+)
 from firmware_py.controller import Controller
 from firmware_py.realtime import RealtimeConfig
 from hal.errors import HalError
-from hal.registry import (BACKENDS, HARDWARE_LOCK_FILE, available_backends, backend_spec,
-                          create_io, options_tables)
+from hal.registry import (
+    BACKENDS,
+    HARDWARE_LOCK_FILE,
+    available_backends,
+    backend_spec,
+    create_io,
+    options_tables,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -343,3 +359,9 @@ def test_a_bad_device_setting_is_a_config_error_naming_the_device():
     assert not isinstance(info.value, HalError)
     assert info.value.field == "max_current_a" and info.value.source == "brakes"
     assert str(info.value) == "brakes: max_current_a = 0.0: must be > 0"
+
+
+def test_numbers_keep_their_fraction_and_integers_stay_integers():
+    t = Table({"age": 0.02, "whole": 3, "count": 7}, "x")
+    assert t.number("age") == 0.02 and isinstance(t.number("whole"), float)
+    assert t.integer("count") == 7 and type(t.integer("count")) is int

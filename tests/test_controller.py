@@ -117,7 +117,7 @@ def test_pivot_zero_offset_is_applied():
     io, ctl = _setup({"encoders": {"pivot_zero_counts": [1234, -77]}},
                      pivot_zero_counts=(1234, -77))
     _run(io, ctl, 1.0)
-    for est, true in zip(ctl.report.pivot_angle_rad, io.truth.physics.pivot_angle_rad):
+    for est, true in zip(ctl.report.pivot_angle_rad, io.truth.physics.pivot_angle_rad, strict=True):
         assert est == pytest.approx(math.remainder(true, 2 * math.pi), abs=1e-3)
 
 
@@ -140,7 +140,8 @@ def test_currents_follow_the_allocation_and_brakes_disabled_means_zero():
     io, ctl = _setup(law="path")
     _run(io, ctl, 3.0)
     rep = ctl.report
-    for cmd, i in zip(ctl.command_stage.allocator.result.command_torque_nm, rep.current_a):
+    torques = ctl.command_stage.allocator.result.command_torque_nm
+    for cmd, i in zip(torques, rep.current_a, strict=True):
         assert i == pytest.approx(ctl.curve.current_from_torque(cmd))
     assert io.truth.amp_setpoint_a == rep.current_a
     io2, ctl2 = _setup(law="path", brakes_enabled=False)

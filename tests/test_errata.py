@@ -13,8 +13,13 @@ import pytest
 
 from control import caster_rates_from_twist, force_map, paper_robot
 from control.kinematics import paper_forward_kinematics
-from control.laws import (path_reference, potential, potential_force, printed_wrench_eq27_30,
-                          virtual_force_to_wrench)
+from control.laws import (
+    path_reference,
+    potential,
+    potential_force,
+    printed_wrench_eq27_30,
+    virtual_force_to_wrench,
+)
 from control.parameters import RobotParameters
 
 PAPER_THETAS = [math.pi / 2, 3 * math.pi / 2]
@@ -61,7 +66,7 @@ def test_eq5_general_layout_erratum():
     ours = _forward(params, thetas, phis, omega, printed=False)
     assert np.allclose(ours, twist, atol=1e-12)
     # Printed R but corrected J: only the eq. (5) erratum is left, and it alone is wrong.
-    from control.kinematics import paper_jacobian_terms, _solve3
+    from control.kinematics import _solve3, paper_jacobian_terms
     L = 0.2
     R_printed, _ = paper_jacobian_terms(params.wheel_radius_m, params.caster_offset_m, L,
                                         thetas, phis, printed=True)
@@ -83,7 +88,8 @@ def test_eq11_force_map_matches_printed_for_paper_layout():
     for phis in ([0.3, -1.2], [2.0, 0.1], [-3.0, 1.5]):
         p1, p2 = phis
         printed = np.array([[math.cos(p1), math.cos(p2)],
-                            [-B * math.sin(p1) - L * math.cos(p1), -B * math.sin(p2) + L * math.cos(p2)]]) / r
+                            [-B * math.sin(p1) - L * math.cos(p1),
+                             -B * math.sin(p2) + L * math.cos(p2)]]) / r
         assert np.allclose(force_map(params, phis), printed, atol=1e-12)
 
 
@@ -113,7 +119,8 @@ def test_eq13_singular_set_is_a_curve():
         a = np.array(force_map(params, [phi1, phi2]))
         assert np.linalg.svd(a, compute_uv=False)[-1] < 1e-12 * np.linalg.norm(a)
         # both force lines (through each pivot along h_i) cross x = B at the same point
-        ys = [cy + (B - cx) * math.tan(p) for (cx, cy), p in zip(params.caster_pivots_m, [phi1, phi2])]
+        ys = [cy + (B - cx) * math.tan(p)
+              for (cx, cy), p in zip(params.caster_pivots_m, [phi1, phi2], strict=True)]
         assert ys[0] == pytest.approx(ys[1], abs=1e-9)
 
 
@@ -136,7 +143,8 @@ def test_eq20_velocity_sign_erratum():
     a, b, xdot = 4.0, 0.25, 0.7
     for x in (0.3, 1.1, 2.6, 3.5):
         h = 1e-6
-        numeric = (path_reference(x + xdot * h, xdot)[0] - path_reference(x - xdot * h, xdot)[0]) / (2 * h)
+        numeric = (path_reference(x + xdot * h, xdot)[0]
+                   - path_reference(x - xdot * h, xdot)[0]) / (2 * h)
         ours = path_reference(x, xdot)[1]
         printed = 2 * math.pi * b * xdot / a * math.sin(2 * math.pi * x / a)
         assert ours == pytest.approx(numeric, rel=1e-6)
@@ -150,7 +158,8 @@ def test_eq26_potential_gradient_erratum():
     obstacle = (1.5, 0.5, 0.1)
     for point in ((1.9, 0.6), (1.2, 0.1), (1.5, 1.0)):
         def U(p):
-            return potential(math.hypot(p[0] - obstacle[0], p[1] - obstacle[1]) - obstacle[2], rho0, k)
+            distance = math.hypot(p[0] - obstacle[0], p[1] - obstacle[1]) - obstacle[2]
+            return potential(distance, rho0, k)
         h = 1e-6
         grad = np.array([(U((point[0] + h, point[1])) - U((point[0] - h, point[1]))) / (2 * h),
                          (U((point[0], point[1] + h)) - U((point[0], point[1] - h))) / (2 * h)])
@@ -208,7 +217,8 @@ def test_potential_weakness_needs_a_stop_rule():
     assert footprint_clearance((0.05, 0.0, 0.0), footprint, [obstacle]) == pytest.approx(1.0)
     assert footprint_clearance((1.2, 0.0, 0.0), footprint, [obstacle]) < 0      # overlapping
     # heading −90°: the side y = +0.3 faces +x, at world x = 1.3; the surface is at 1.7
-    assert footprint_clearance((1.0, 0.0, -math.pi / 2), footprint, [obstacle]) == pytest.approx(0.4)
+    assert (footprint_clearance((1.0, 0.0, -math.pi / 2), footprint, [obstacle])
+            == pytest.approx(0.4))
     assert footprint_clearance((0, 0, 0), footprint, []) == math.inf
 
 

@@ -88,7 +88,7 @@ def test_fault_ramp_is_gradual(tmp_path):
                        safety={"safe_ramp_s": 0.1, "safe_current_a": 0.5})
     currents = []
     fw.run(duration_s=0.8, on_cycle=lambda f: currents.append(list(io.truth.amp_setpoint_a)))
-    steps = [abs(b[0] - a[0]) for a, b in zip(currents, currents[1:])]
+    steps = [abs(b[0] - a[0]) for a, b in zip(currents, currents[1:], strict=False)]
     assert max(steps) <= 0.5 * 0.001 / 0.1 + 1e-12          # never a jump to the hold
 
 

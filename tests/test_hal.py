@@ -8,8 +8,14 @@ import pytest
 
 from control import paper_robot
 from control.config import ConfigError
-from hal.errors import (CorruptData, DeviceFault, DeviceTimeout, HalError, LifecycleError,
-                        StaleSample)
+from hal.errors import (
+    CorruptData,
+    DeviceFault,
+    DeviceTimeout,
+    HalError,
+    LifecycleError,
+    StaleSample,
+)
 from hal.interfaces import LifecycleState
 from hal.registry import available_backends, create_io
 

@@ -9,11 +9,16 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from control import (Odometry, caster_rates_from_twist, integrate_twist, paper_forward_kinematics,
-                     paper_robot, twist_from_caster_rates)
-from control.kinematics import wrap_angle
-
 from conftest import angles, finite, robot_layouts
+from control import (
+    Odometry,
+    caster_rates_from_twist,
+    integrate_twist,
+    paper_forward_kinematics,
+    paper_robot,
+    twist_from_caster_rates,
+)
+from control.kinematics import wrap_angle
 
 speeds = st.floats(-3.0, 3.0, **finite)
 turn_rates = st.floats(-4.0, 4.0, **finite)
@@ -53,8 +58,9 @@ def test_round_trip_without_constraint(params, vx, vy, wz, data):
     pivot = [0.0] * params.caster_count
     caster_rates_from_twist(params, (vx, vy, wz), phis, wheel, pivot)
     # Contact points must be distinct for the twist to be observable (module docstring).
-    contacts = [(cx - params.caster_offset_m * math.cos(p), cy - params.caster_offset_m * math.sin(p))
-                for (cx, cy), p in zip(params.caster_pivots_m, phis)]
+    offset = params.caster_offset_m
+    contacts = [(cx - offset * math.cos(p), cy - offset * math.sin(p))
+                for (cx, cy), p in zip(params.caster_pivots_m, phis, strict=True)]
     assume(max(math.dist(contacts[0], c) for c in contacts[1:]) > 1e-3)
     got = twist_from_caster_rates(params, phis, wheel, pivot, rigid_wheel_constraint=False)
     scale = 1 + abs(vx) + abs(vy) + abs(wz)
@@ -81,9 +87,10 @@ def test_least_squares_uses_all_casters():
     wheel = list(rng.normal(size=2))
     pivot = list(rng.normal(size=2))
     rows, rhs = [], []
-    for i, ((cx, cy), p) in enumerate(zip(params.caster_pivots_m, phis)):
+    for i, ((cx, cy), p) in enumerate(zip(params.caster_pivots_m, phis, strict=True)):
         c, s = math.cos(p), math.sin(p)
-        rows.append([c, s, cx * s - cy * c]); rhs.append(params.wheel_radius_m * wheel[i])
+        rows.append([c, s, cx * s - cy * c])
+        rhs.append(params.wheel_radius_m * wheel[i])
         rows.append([-s, c, cx * c + cy * s - params.caster_offset_m])
         rhs.append(params.caster_offset_m * pivot[i])
     expected = np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)[0]

@@ -14,7 +14,8 @@ from drivers.linux_sysfs import SysfsCounter, SysfsError, SysfsPwm
 def _counter_tree(root, count="0"):
     folder = root / "counter0" / "count0"
     folder.mkdir(parents=True)
-    (folder / "function_available").write_text("increase\ndecrease\npulse-direction\nquadrature x4\n")
+    (folder / "function_available").write_text(
+        "increase\ndecrease\npulse-direction\nquadrature x4\n")
     for name in ("function", "ceiling", "enable"):
         (folder / name).write_text("")
     (folder / "count").write_text(count + "\n")

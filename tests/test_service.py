@@ -39,7 +39,7 @@ def _messages(sock, seconds):
     while time.monotonic() < end:
         try:
             data = sock.recv(4096).decode()
-        except socket.timeout:
+        except TimeoutError:
             continue
         out.append((time.monotonic(), data))
     return out
@@ -66,7 +66,7 @@ def test_service_notifies_ready_watchdog_status_and_stopping(notify_socket, tmp_
     assert any("READY=1" in m for m in texts)
     pings = [t for t, m in got if "WATCHDOG=1" in m]
     assert len(pings) >= 10
-    gaps = [b - a for a, b in zip(pings, pings[1:])]
+    gaps = [b - a for a, b in zip(pings, pings[1:], strict=False)]
     assert max(gaps) <= 0.1 + 0.05               # at least every half of WATCHDOG_USEC
     assert any(m.startswith("STATUS=RUNNING") or "\nSTATUS=RUNNING" in m for m in texts)
     assert any("STOPPING=1" in m for m in texts)
@@ -98,7 +98,7 @@ def test_sigterm_gives_the_safe_command_within_two_cycles(tmp_path):
     target = fw.safe_current_a
     before, after = marks["before"], marks["after"]
     # within two cycles every brake is on its ramp towards the hold …
-    for b, a in zip(before, after):
+    for b, a in zip(before, after, strict=True):
         assert abs(a - target) < abs(b - target) or a == target
     # … and the run ends holding
     assert io.truth.amp_setpoint_a == [target, target]
@@ -152,7 +152,7 @@ def test_unit_file_keeps_what_the_firmware_needs():
 def test_unit_file_security_exposure_at_most_3():
     out = subprocess.run(["systemd-analyze", "security", "--offline=yes", str(UNIT)],
                          capture_output=True, text=True, timeout=60)
-    lines = [l for l in out.stdout.splitlines() if "Overall exposure level" in l]
+    lines = [line for line in out.stdout.splitlines() if "Overall exposure level" in line]
     assert lines, out.stdout + out.stderr
     score = float(lines[-1].split("level for")[1].split(":")[1].split()[0])
     assert score <= 3.0, lines[-1]

@@ -10,11 +10,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from conftest import finite
 from control import caster_rates_from_twist, paper_robot
 from hal.registry import create_io
 from hal.sim.physics import BrakeTruth, RobotPhysics
-
-from conftest import finite
 
 
 def _brakes(**changes) -> BrakeTruth:
@@ -43,10 +42,10 @@ def test_brakes_only_ever_resist(currents, force, moment, start_speed):
     ph.speed_m_s = start_speed
 
     def check(p):
-        for tau, omega in zip(p.brake_torque_nm, p.wheel_rate_rad_s):
+        for tau, _omega in zip(p.brake_torque_nm, p.wheel_rate_rad_s, strict=True):
             assert abs(tau) <= 2.0 + 1e-12
     _push(ph, 0.5, force, currents, moment, each=check)
-    for i in range(2):
+    for _ in range(2):
         # the torque of the last step was computed at the step's start rate; sign check there
         assert ph.work_j >= -1e-9
     # torque sign against the rate at which it was evaluated
@@ -55,7 +54,7 @@ def test_brakes_only_ever_resist(currents, force, moment, start_speed):
     for _ in range(200):
         rates = list(ph2.wheel_rate_rad_s)
         ph2.step(0.0005, currents, force, 0.0, moment, -0.3, 0.0)
-        for tau, omega in zip(ph2.brake_torque_nm, rates):
+        for tau, omega in zip(ph2.brake_torque_nm, rates, strict=True):
             assert tau * omega <= 1e-15
 
 
@@ -127,13 +126,14 @@ def test_brake_torque_lags_the_current():
         times.append((k + 1) * dt)
         torque.append(ph.torque_magnitude_nm[0])
     target = 0.04 + 0.63 * (2.0 - 0.04)
-    t63 = next(t for t, q in zip(times, torque) if q >= target)
+    t63 = next(t for t, q in zip(times, torque, strict=True) if q >= target)
     assert 0.030 <= t63 <= 0.040          # two first-order lags in series: ≈ 0.035 s
     assert torque[-1] == pytest.approx(2.0, rel=2e-3)
 
 
 def test_residual_torque_saturation_and_hysteresis():
-    ph = RobotPhysics(paper_robot(), _brakes(torque_lag_s=0.0, current_lag_s=0.0, hysteresis_nm=0.2))
+    ph = RobotPhysics(paper_robot(),
+                      _brakes(torque_lag_s=0.0, current_lag_s=0.0, hysteresis_nm=0.2))
     ph.speed_m_s = 0.5
     ph.step(0.0005, (0.0, 5.0), 40.0, 0.0, 0.0, -0.3, 0.0)
     assert ph.torque_magnitude_nm[0] == pytest.approx(0.04)          # residual at 0 A
@@ -172,7 +172,7 @@ def test_encoders_quantise_and_wrap():
         io.encoders.read(io.clock.now())
         seen.append(io.encoders.sample.wheel_counts[0])      # the backend's raw counts
     assert max(seen) < 4096 and min(seen) >= 0
-    assert any(b < a for a, b in zip(seen, seen[1:]))             # it wrapped
+    assert any(b < a for a, b in zip(seen, seen[1:], strict=False))             # it wrapped
     angle = world.physics.wheel_angle_rad[0]
     assert seen[-1] == math.floor(angle / (2 * math.pi) * 4096) % 4096
 

@@ -45,7 +45,8 @@ def _io(root, **extra):
     def stop_sensor():
         sensor.stop.set()
         sensor.join()
-    io.closers.insert(0, stop_sensor)          # after the backend's own closers (they pop last-first)
+    # after the backend's own closers (they pop last-first)
+    io.closers.insert(0, stop_sensor)
     return io, master, slave
 
 
@@ -64,7 +65,8 @@ def test_counts_and_duty(tmp_path):
         assert duty.startswith("40000")
         io.brakes.write([0.25, 0.0])
         assert (root / "pwm" / "pwmchip0" / "pwm0" / "duty_cycle").read_text().startswith("25000")
-        assert (root / "counter" / "counter0" / "count0" / "function").read_text() == "quadrature x4"
+        function = root / "counter" / "counter0" / "count0" / "function"
+        assert function.read_text() == "quadrature x4"
     finally:
         io.shutdown()
         os.close(master)

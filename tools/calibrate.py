@@ -35,8 +35,14 @@ from control.calibration_file import BrakeCalibration, format_calibration, parse
 from control.config import ConfigError, Table
 from firmware_py import calibration_store as store
 from firmware_py.calibration import CalibrationSession, SessionSettings, run_procedure
-from firmware_py.config import (SHIPPED_CONFIGS, apply_calibration, calibration_path,
-                                config_dir, parse_firmware, read_document)
+from firmware_py.config import (
+    SHIPPED_CONFIGS,
+    apply_calibration,
+    calibration_path,
+    config_dir,
+    parse_firmware,
+    read_document,
+)
 from hal.errors import HalError
 from hal.registry import DEFAULT_BACKEND, backend_spec
 from tools.run import open_robot
@@ -102,7 +108,8 @@ class TerminalOperator:
         if not self.bar:
             return
         filled = int(round(20 * fraction))
-        sys.stderr.write(f"\r    [{'#' * filled}{'.' * (20 - filled)}] {fraction:4.0%} {reading}"[:160]
+        bar = f"[{'#' * filled}{'.' * (20 - filled)}]"
+        sys.stderr.write(f"\r    {bar} {fraction:4.0%} {reading}"[:160]
                          + "\x1b[K")
         sys.stderr.flush()
         self._drawn = True
@@ -184,7 +191,7 @@ def _sim_options(document, step: str, args) -> None:
 
 
 def _now() -> str:
-    return datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat()
+    return datetime.datetime.now(datetime.UTC).replace(microsecond=0).isoformat()
 
 
 def _fmt(values, digits=3) -> str:

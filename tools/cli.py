@@ -19,8 +19,15 @@ import math
 import sys
 from importlib import metadata
 
-from control import (BrakeAllocator, MotionClassifier, flag_names, force_map, load_parameters,
-                     motion_type, paper_robot)
+from control import (
+    BrakeAllocator,
+    MotionClassifier,
+    flag_names,
+    force_map,
+    load_parameters,
+    motion_type,
+    paper_robot,
+)
 from control.config import ConfigError
 from hal.errors import HalError
 
@@ -117,7 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=_cmd_allocate)
 
-    p = sub.add_parser("sim", help="run the controller on the simulated robot (faster than real time)",
+    p = sub.add_parser("sim", help="run the firmware on the simulated robot (faster than "
+                                   "real time)",
                        description="Run a scenario on the simulated robot; writes metrics, "
                                    "telemetry and figures.")
     from . import sim as sim_tool

@@ -12,13 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
-from firmware_py.config import load_firmware_config
-from firmware_py.telemetry import read_log
 from control.config import ConfigError
-
+from firmware_py.config import load_firmware_config
 from firmware_py.controller import Mode
 from firmware_py.figures import write_figures
 from firmware_py.simulation import RunResult
+from firmware_py.telemetry import read_log
 
 
 def add_arguments(p) -> None:

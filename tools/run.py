@@ -18,10 +18,10 @@ import threading
 from pathlib import Path
 
 from control.config import ConfigError
+from firmware_py import realtime
 from firmware_py.config import load_firmware_config
 from firmware_py.firmware import EventLogger, Firmware, State
 from firmware_py.notify import Notifier, WatchdogPinger
-from firmware_py import realtime
 from hal.registry import available_backends, create_io
 
 

@@ -3,7 +3,8 @@ than real time.
 
 Writes into ``--out`` (default ``out/<scenario>``):
 
-* ``metrics.json`` — the run's figures (keys documented in :func:`firmware_py.simulation.compute_metrics`);
+* ``metrics.json`` — the run's figures (keys documented in
+  :func:`firmware_py.simulation.compute_metrics`);
 * ``telemetry.csv`` or ``telemetry.npz`` — every cycle: time, estimated and true pose,
   pivot angles, wheel rates, F_h, F_d, F_w, torques, currents, motion signs, flags, mode;
 * ``fig11_path.png`` (path scenarios, the layout of paper Fig. 11 (a)–(g)),
@@ -97,6 +98,7 @@ def apply_setting(document: dict, assignment: str) -> None:
     """``--set table.key=value``: the value is read as TOML (numbers, true/false, "strings",
     [lists]); a bare word is taken as a string."""
     import tomllib
+
     from control.config import ConfigError
     key, sep, raw = assignment.partition("=")
     if not sep or not key.strip():
@@ -146,7 +148,7 @@ def run_suite(args) -> int:
               f"{rms:>8s} {mx:>8s} {clear:>8s} {str(m['collided']):>7s} "
               f"{str(m['reached_goal']):>5s} {m['ended_by']:>9s} {m['constraint_violations']:4d}")
     print(f"\nfigures, metrics and telemetry under {root}/<scenario>/:")
-    for m, figures in rows:
+    for _, figures in rows:
         for f in figures:
             print(f"  {f}")
     return 0
@@ -178,7 +180,8 @@ def summary_line(m: dict) -> str:
     parts = [f"{m['scenario']}{'' if m['brakes_enabled'] else ' (brakes off)'}:",
              f"{m['duration_s']:.1f} s sim in {m['wall_s']:.2f} s ({m['realtime_factor']}x)"]
     if m.get("lateral_rms_m") is not None:
-        parts.append(f"lateral rms {m['lateral_rms_m'] * 100:.1f} cm, max {m['lateral_max_m'] * 100:.1f} cm")
+        parts.append(f"lateral rms {m['lateral_rms_m'] * 100:.1f} cm, "
+                     f"max {m['lateral_max_m'] * 100:.1f} cm")
     if m["min_clearance_m"] is not None:
         parts.append(f"min clearance {m['min_clearance_m']:.3f} m")
     parts.append(f"collided {m['collided']}, goal {m['reached_goal']}, ended by {m['ended_by']}")

@@ -12,15 +12,26 @@ from __future__ import annotations
 
 import math
 import random
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 from control import RobotParameters
 from control.config import ConfigError, Table
 
 from ..errors import DeviceTimeout
-from ..interfaces import (AmplifierLimits, AmplifierStatus, BrakeAmplifiers, Clock, EncoderBank,
-                          EncoderSample, ForceTorqueSensor, RobotIO, SimTruth, WrenchSample)
+from ..interfaces import (
+    AmplifierLimits,
+    AmplifierStatus,
+    BrakeAmplifiers,
+    Clock,
+    EncoderBank,
+    EncoderSample,
+    ForceTorqueSensor,
+    RobotIO,
+    SimTruth,
+    WrenchSample,
+)
 from .person import PersonModel
 from .physics import BrakeTruth, RobotPhysics, rectangle_clearance
 
@@ -154,7 +165,7 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
         seed=t.integer("seed", 0),
         realtime=t.boolean("realtime", False),
         physics_step_s=t.number("physics_step_s", d.physics_step_s, low=1e-5, high=0.01),
-        start_pose=t.vector("start_pose", 3, d.start_pose),
+        start_pose=_pose(t.vector("start_pose", 3, d.start_pose)),
         start_pivot_deg=start_pivot,
         brakes=brakes,
         wheel_counts_per_rev=wheel_cpr,
@@ -172,7 +183,7 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
         ft_max_age_s=ft_age,
         max_current_a=max_current,
         safe_current_a=safe_current,
-        handle_m=t.vector("handle_m", 2, d.handle_m),
+        handle_m=_pair(t.vector("handle_m", 2, d.handle_m)),
         footprint_m=t.rectangle("footprint_m", d.footprint_m),
         obstacles=t.obstacles("obstacles"),
         person=PersonModel.from_table(t.table("person", {})),
@@ -180,6 +191,14 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
     )
     t.done()
     return opts
+
+
+def _pose(v: tuple[float, ...]) -> tuple[float, float, float]:
+    return (v[0], v[1], v[2])
+
+
+def _pair(v: tuple[float, ...]) -> tuple[float, float]:
+    return (v[0], v[1])
 
 
 def _inside(windows: Sequence[tuple[float, float]], t: float) -> bool:
@@ -230,6 +249,9 @@ class SimWorld(SimTruth):
         self.ft_time_s = -math.inf
         self.ft_sequence = -1
         self._wrench_history: list[tuple[float, float, float, float]] = []
+        # the simulated wire devices and their host drivers, on can-sim (for tests)
+        self.can: tuple[Any, Any] | None = None
+        self.serial: tuple[Any, Any] | None = None
         self._sample_ft()
         self._sample_encoders()
 
@@ -436,7 +458,8 @@ class SimClock(Clock):
     deadline, and the world catches up with a late controller instead of waiting for it.
     """
 
-    def __init__(self, world: SimWorld, devices=(), realtime: bool = False) -> None:
+    def __init__(self, world: SimWorld, devices: Sequence[Any] = (), realtime: bool = False
+                 ) -> None:
         self.world = world
         self.devices = tuple(devices)
         self.real = None
@@ -576,8 +599,9 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
     ``virtual`` bus; the encoders and brakes go through the real CAN driver and protocol.
     ``[sim.can]``: ``watchdog_ms`` (node watchdog the host configures by NODE_CONFIG, 20;
     the node powers up with 100), ``faults`` (``silent``, ``corrupt``,
-    ``error_frames``, ``bus_off``, ``error_passive`` time windows). The F/T sensor is a simulated Bota device on a pty pair,
-    read through the real serial driver; ``[sim.serial.faults]``: ``garbage``, ``unplug``, ``mute``."""
+    ``error_frames``, ``bus_off``, ``error_passive`` time windows). The F/T sensor is a
+    simulated Bota device on a pty pair, read through the real serial driver;
+    ``[sim.serial.faults]``: ``garbage``, ``unplug``, ``mute``."""
     import uuid
 
     import can
@@ -621,7 +645,7 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
     world.can = (node, client)                           # for tests
     world.serial = (sensor, ft_sensor)
 
-    def close_master():
+    def close_master() -> None:
         if not sensor.unplugged:
             sensor.unplugged = True
             os.close(master)

@@ -8,12 +8,15 @@ from __future__ import annotations
 
 import os
 import time
+from typing import Any
 
 from drivers import bota_serial
 
 
 class SimBotaDevice:
-    def __init__(self, world, master_fd: int, faults: dict | None = None, host_port=None) -> None:
+    def __init__(self, world: Any, master_fd: int,
+                 faults: dict[str, tuple[tuple[float, float], ...]] | None = None,
+                 host_port: Any = None) -> None:
         self.world = world
         self.fd = master_fd
         os.set_blocking(master_fd, False)       # a host that stops reading must not stall us

@@ -17,22 +17,24 @@ error-passive frame at the start, "active again" at the end).
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import can
 
 from drivers import io_node_protocol as p
 
 
-
 class SimIoNode:
     FACTORY_WATCHDOG_MS = 100        # until the host's NODE_CONFIG
 
-    def __init__(self, world, bus: can.BusABC, watchdog_ms: int = FACTORY_WATCHDOG_MS,
-                 safe_current_a: float | None = None, faults: dict | None = None) -> None:
+    def __init__(self, world: Any, bus: can.BusABC, watchdog_ms: int = FACTORY_WATCHDOG_MS,
+                 safe_current_a: float | None = None,
+                 faults: dict[str, tuple[tuple[float, float], ...]] | None = None) -> None:
         self.world = world
         self.bus = bus
         self.watchdog_s = watchdog_ms / 1000.0
-        self.safe_current_a = world.opts.safe_current_a if safe_current_a is None else safe_current_a
+        self.safe_current_a = (world.opts.safe_current_a if safe_current_a is None
+                               else safe_current_a)
         self.faults = faults or {}
         self.last_setpoint_s = -math.inf
         self.state = p.NODE_BOOT
@@ -44,10 +46,12 @@ class SimIoNode:
         self._inside: dict[str, bool] = {}
         self._last_host_seq = -1
         self._next_heartbeat_s = 0.0
-        self._wheels = can.Message(arbitration_id=p.ENCODER_WHEELS_ID, is_extended_id=False, data=bytes(8))
-        self._pivots = can.Message(arbitration_id=p.ENCODER_PIVOTS_ID, is_extended_id=False, data=bytes(8))
-        self._status = can.Message(arbitration_id=p.BRAKE_STATUS_ID, is_extended_id=False, data=bytes(8))
-        self._heartbeat = can.Message(arbitration_id=p.NODE_HEARTBEAT_ID, is_extended_id=False, data=bytes(8))
+        def frame(frame_id: int) -> can.Message:
+            return can.Message(arbitration_id=frame_id, is_extended_id=False, data=bytes(8))
+        self._wheels = frame(p.ENCODER_WHEELS_ID)
+        self._pivots = frame(p.ENCODER_PIVOTS_ID)
+        self._status = frame(p.BRAKE_STATUS_ID)
+        self._heartbeat = frame(p.NODE_HEARTBEAT_ID)
 
     def _active(self, name: str, t: float) -> bool:
         for start, end in self.faults.get(name, ()):

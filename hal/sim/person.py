@@ -27,7 +27,6 @@ from dataclasses import dataclass, field
 
 from control.config import Table, from_table, spec
 
-
 PHASE_ACTIONS = ("off", "touch", "walk", "hold")
 
 
@@ -68,7 +67,7 @@ class PersonModel:
     touch_force_n: float = field(default=3.0, metadata=spec(low=0.0, unit="N"))
 
     @classmethod
-    def from_table(cls, t: Table) -> "PersonModel":
+    def from_table(cls, t: Table) -> PersonModel:
         """The person of ``[sim.person]``; errors name ``sim.person.<key>``."""
         person = from_table(cls, t, phases=tuple(from_table(PersonPhase, p)
                                                  for p in t.tables("phases")))
@@ -78,9 +77,10 @@ class PersonModel:
                               "must be later than the phase before")
         if person.behaviour == "script" and not person.phases:
             raise t.error("phases", [], "behaviour 'script' needs at least one phase")
+        assert isinstance(person, PersonModel)
         return person
 
-    def actor(self) -> "PersonModel | ScriptedPerson":
+    def actor(self) -> PersonModel | ScriptedPerson:
         """What the world asks for a wrench each step: the model itself, or for ``script``
         a fresh stateful person (integrators, where each walk started)."""
         return ScriptedPerson(self) if self.behaviour == "script" else self

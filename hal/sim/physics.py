@@ -26,6 +26,7 @@ Model
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from control import RobotParameters
@@ -48,7 +49,7 @@ class RobotPhysics:
     """State and integrator of the robot. World pose ``(x_m, y_m, heading_rad)`` is that of
     the frame origin (midway between the pivots); pivot angles relative to the body."""
 
-    def __init__(self, params: RobotParameters, brakes: "BrakeTruth | tuple[BrakeTruth, ...]",
+    def __init__(self, params: RobotParameters, brakes: BrakeTruth | tuple[BrakeTruth, ...],
                  pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
                  pivot_angles_rad: tuple[float, ...] | None = None) -> None:
         n = params.caster_count
@@ -102,7 +103,7 @@ class RobotPhysics:
         return (u + wz * self.wy, -wz * self.wx, wz)
 
     # ------------------------------------------------------------------- dynamics
-    def step(self, dt: float, current_command_a, handle_force_x_n: float,
+    def step(self, dt: float, current_command_a: Sequence[float], handle_force_x_n: float,
              handle_force_y_n: float, handle_moment_nm: float, handle_x_m: float,
              handle_y_m: float) -> None:
         """Advance by ``dt`` with the coil current commands and the person's wrench at the
@@ -224,7 +225,8 @@ class RobotPhysics:
         return (self.x_m + ca * bx - sa * by, self.y_m + sa * bx + ca * by)
 
     def kinetic_energy_j(self) -> float:
-        return 0.5 * self.mass * self.speed_m_s ** 2 + 0.5 * self.inertia * self.turn_rate_rad_s ** 2
+        return (0.5 * self.mass * self.speed_m_s ** 2
+                + 0.5 * self.inertia * self.turn_rate_rad_s ** 2)
 
 
 def rectangle_clearance(physics: RobotPhysics, footprint: tuple[float, float, float, float],
