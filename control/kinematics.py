@@ -72,7 +72,39 @@ def twist_from_caster_rates(
     r = params.wheel_radius_m
     s = params.caster_offset_m
     wx, wy = params.rigid_wheel_m
-    # Normal equations accumulated in plain floats (symmetric 3×3 / 2×2).
+    cos, sin = math.cos, math.sin
+    if rigid_wheel_constraint:
+        # The constraint: the rigid wheel's velocity v_o + α̇ ẑ×w has no y component,
+        # v_y = −α̇·w_x; substituted (column 1 folded into column 2 with factor −w_x), so
+        # only the (v_x, α̇) normal equations are accumulated (the 1 kHz path).
+        a00 = a02 = a22 = b0 = b2 = 0.0
+        for i, (cx, cy) in enumerate(params.caster_pivots_m):
+            c = cos(pivot_angles_rad[i])
+            sn = sin(pivot_angles_rad[i])
+            rolling = r * wheel_rates[i]
+            swivel = s * pivot_rates[i]
+            # row 1: (c, sn, cx·sn − cy·c) · q = r ω_w
+            m2 = (cx * sn - cy * c) - sn * wx
+            a00 += c * c
+            a02 += c * m2
+            a22 += m2 * m2
+            b0 += c * rolling
+            b2 += m2 * rolling
+            # row 2: (−sn, c, cx·c + cy·sn − s) · q = s ω_s
+            m0 = -sn
+            m2 = (cx * c + cy * sn - s) - c * wx
+            a00 += m0 * m0
+            a02 += m0 * m2
+            a22 += m2 * m2
+            b0 += m0 * swivel
+            b2 += m2 * swivel
+        det = a00 * a22 - a02 * a02
+        if not abs(det) > 1e-300:
+            return (math.nan, math.nan, math.nan)
+        vx = (b0 * a22 - a02 * b2) / det
+        wz = (a00 * b2 - a02 * b0) / det
+        return (vx, -wz * wx, wz)
+    # Normal equations accumulated in plain floats (symmetric 3×3).
     a00 = a01 = a02 = a11 = a12 = a22 = 0.0
     b0 = b1 = b2 = 0.0
     for i, (cx, cy) in enumerate(params.caster_pivots_m):
@@ -82,8 +114,6 @@ def twist_from_caster_rates(
         swivel = s * pivot_rates[i]
         # row 1: (c, sn, cx·sn − cy·c) · q = r ω_w
         m0, m1, m2 = c, sn, cx * sn - cy * c
-        if rigid_wheel_constraint:
-            m1, m2 = 0.0, m2 - m1 * wx
         a00 += m0 * m0
         a01 += m0 * m1
         a02 += m0 * m2
@@ -95,8 +125,6 @@ def twist_from_caster_rates(
         b2 += m2 * rolling
         # row 2: (−sn, c, cx·c + cy·sn − s) · q = s ω_s
         m0, m1, m2 = -sn, c, cx * c + cy * sn - s
-        if rigid_wheel_constraint:
-            m1, m2 = 0.0, m2 - m1 * wx
         a00 += m0 * m0
         a01 += m0 * m1
         a02 += m0 * m2
@@ -106,15 +134,6 @@ def twist_from_caster_rates(
         b0 += m0 * swivel
         b1 += m1 * swivel
         b2 += m2 * swivel
-    if rigid_wheel_constraint:
-        # The constraint: the rigid wheel's velocity v_o + α̇ ẑ×w has no y component,
-        # v_y = −α̇·w_x; substituted above (column 1 folded into column 2 with factor −w_x).
-        det = a00 * a22 - a02 * a02
-        if not abs(det) > 1e-300:
-            return (math.nan, math.nan, math.nan)
-        vx = (b0 * a22 - a02 * b2) / det
-        wz = (a00 * b2 - a02 * b0) / det
-        return (vx, -wz * wx, wz)
     # Symmetric 3×3 solve by cofactors.
     c00 = a11 * a22 - a12 * a12
     c01 = a02 * a12 - a01 * a22
@@ -312,8 +331,10 @@ class Odometry:
         if check - check != 0.0:
             # one bad sample must not poison the pose for good: skip the step
             return (self.x_m, self.y_m, self.heading_rad)
+        pi, two_pi = math.pi, 2.0 * math.pi
         for i in range(len(mid)):
-            dphi = wrap_angle(pivot_angles_end_rad[i] - pivot_angles_start_rad[i])
+            # wrap_angle, inline (the 1 kHz path)
+            dphi = (pivot_angles_end_rad[i] - pivot_angles_start_rad[i] + pi) % two_pi - pi
             mid[i] = pivot_angles_start_rad[i] + 0.5 * dphi
             wheel[i] = wheel_increments_rad[i] * inv_dt
             pivot[i] = dphi * inv_dt

@@ -172,76 +172,87 @@ class Estimator:
         n = self.n
         piv = j.pivot_angle_rad
         prev = self._prev_pivot
+        new = j.new
         if not self._started:
             for i in range(n):
                 prev[i] = piv[i]
             self._started = True
-            self._push(j.timestamp_s, j.wheel_angle_rad)
+            new = True                 # the reference sample opens the window
         dt = j.dt_s
         self.dt_s = dt
         odo = self.odometry
-        if j.new and dt > 0.0:
-            odo.update(j.wheel_increment_rad, prev, piv, dt)
-            vx, vy, wz = odo.twist
-            d = self._disp
-            d[0] += vx * dt
-            d[1] += vy * dt
-            d[2] += wz * dt
-            self._push(j.timestamp_s, j.wheel_angle_rad)
+        disp = self._disp
+        if new:
+            if dt > 0.0:
+                odo.update(j.wheel_increment_rad, prev, piv, dt)
+                vx, vy, wz = odo.twist
+                disp[0] += vx * dt
+                disp[1] += vy * dt
+                disp[2] += wz * dt
+            # push the sample into the rate window (a ring of times, wheel angles and the
+            # summed body displacement)
+            h = self._head
+            window = self._window
+            self._ring_time[h] = j.timestamp_s
+            ring = self._ring_wheel[h]
+            wheel = j.wheel_angle_rad
+            for i in range(n):
+                ring[i] = wheel[i]
+            rd = self._ring_disp[h]
+            rd[0] = disp[0]
+            rd[1] = disp[1]
+            rd[2] = disp[2]
+            h += 1
+            self._head = h = 0 if h == window else h
+            count = self._count
+            if count < window:
+                self._count = count = count + 1
+            # mean rates over the window: (newest − oldest) / the time between them
+            newest = h - 1 if h else window - 1
+            oldest = h - count
+            if oldest < 0:
+                oldest += window
+            span = self._ring_time[newest] - self._ring_time[oldest]
+            rates, tw = self.wheel_rate_rad_s, self.twist
+            if count < 2 or not span > 0.0:
+                for i in range(n):
+                    rates[i] = 0.0
+                tw[0] = tw[1] = tw[2] = 0.0
+            else:
+                inv = 1.0 / span
+                ra, rb = self._ring_wheel[newest], self._ring_wheel[oldest]
+                for i in range(n):
+                    rates[i] = (ra[i] - rb[i]) * inv
+                da, db = self._ring_disp[newest], self._ring_disp[oldest]
+                tw[0] = (da[0] - db[0]) * inv
+                tw[1] = (da[1] - db[1]) * inv
+                tw[2] = (da[2] - db[2]) * inv
         mine = self.pivot_angle_rad
         for i in range(n):
             prev[i] = mine[i] = piv[i]
         pose = self.pose
-        pose[0], pose[1], pose[2] = odo.x_m, odo.y_m, odo.heading_rad
-        self._window_rates()
+        alpha = odo.heading_rad
+        pose[0] = odo.x_m
+        pose[1] = odo.y_m
+        pose[2] = alpha
         # P and its world velocity (the body velocity of P, rotated)
         px, py = representative_point(pose, self._wheel, self._R)
-        self.point_p[0], self.point_p[1] = px, py
-        vx, vy, wz = self.twist
-        bvx = vx - wz * self._py
-        bvy = vy + wz * self._px
-        c, s = math.cos(pose[2]), math.sin(pose[2])
-        self.point_p_velocity[0] = c * bvx - s * bvy
-        self.point_p_velocity[1] = s * bvx + c * bvy
+        pp = self.point_p
+        pp[0] = px
+        pp[1] = py
+        tw = self.twist
+        wz = tw[2]
+        bvx = tw[0] - wz * self._py
+        bvy = tw[1] + wz * self._px
+        c = math.cos(alpha)
+        s = math.sin(alpha)
+        pv = self.point_p_velocity
+        pv[0] = c * bvx - s * bvy
+        pv[1] = s * bvx + c * bvy
         w = state.wrench
-        fx, fy, m = wrench_about_wheel(w.force_n, w.torque_nm, _NO_BIAS, 0.0, self._handle,
-                                       self._wheel)
-        self.human_force_n = fx
-        self.human_lateral_force_n = fy
-        self.human_moment_nm = m
-
-    def _push(self, t: float, wheel_angle: Sequence[float]) -> None:
-        h = self._head
-        self._ring_time[h] = t
-        ring = self._ring_wheel[h]
-        for i in range(self.n):
-            ring[i] = wheel_angle[i]
-        disp, d = self._ring_disp[h], self._disp
-        disp[0], disp[1], disp[2] = d[0], d[1], d[2]
-        self._head = (h + 1) % self._window
-        if self._count < self._window:
-            self._count += 1
-
-    def _window_rates(self) -> None:
-        """Mean rates over the window: (newest − oldest) / the time between them."""
-        count = self._count
-        newest = (self._head - 1) % self._window
-        oldest = (self._head - count) % self._window
-        span = self._ring_time[newest] - self._ring_time[oldest]
-        rates, tw = self.wheel_rate_rad_s, self.twist
-        if count < 2 or not span > 0.0:
-            for i in range(self.n):
-                rates[i] = 0.0
-            tw[0] = tw[1] = tw[2] = 0.0
-            return
-        inv = 1.0 / span
-        a, b = self._ring_wheel[newest], self._ring_wheel[oldest]
-        for i in range(self.n):
-            rates[i] = (a[i] - b[i]) * inv
-        da, db = self._ring_disp[newest], self._ring_disp[oldest]
-        tw[0] = (da[0] - db[0]) * inv
-        tw[1] = (da[1] - db[1]) * inv
-        tw[2] = (da[2] - db[2]) * inv
+        self.human_force_n, self.human_lateral_force_n, self.human_moment_nm = \
+            wrench_about_wheel(w.force_n, w.torque_nm, _NO_BIAS, 0.0, self._handle,
+                               self._wheel)
 
 
 # ---------------------------------------------------------------------------- the laws
