@@ -15,7 +15,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from array import array
 from collections.abc import Callable
 from typing import Any
 
@@ -37,7 +36,7 @@ from .telemetry import (
     SIM_TRUTH_COLUMNS,
     SIM_TRUTH_PRELUDE,
     Column,
-    compile_recorder,
+    compile_row,
     expand,
 )
 
@@ -75,34 +74,31 @@ def firmware_config(scenario: ScenarioConfig) -> FirmwareConfig:
 
 
 class SimRecorder:
-    """Every cycle's firmware columns and ground truth, into a preallocated flat buffer
-    (one compiled store function per row, see :func:`~firmware_py.telemetry.compile_recorder`).
-    """
+    """Every cycle's firmware columns and ground truth, one tuple per row (one compiled
+    function builds it, see :func:`~firmware_py.telemetry.compile_row`). The simulator keeps
+    the whole run in memory; the robot's own log is the firmware's preallocated ring."""
 
     def __init__(self, scenario: ScenarioConfig, truth: SimTruth, max_cycles: int) -> None:
         self.columns = sim_columns(scenario.params.caster_count)
         self.width = len(self.columns)
         self.max_cycles = max_cycles
-        self.buffer = array("d", bytes(8 * self.width * max_cycles))
-        self.rows = 0
+        self.rows: list[tuple[float, ...]] = []
         self.truth = truth
         path = scenario.controller.path
         lateral: Callable[[Any], float] = (
             (lambda pp: true_lateral_error_m(pp, path)) if scenario.controller.law == "path"
             else (lambda pp: 0.0))
-        self._store = compile_recorder(self.columns, SIM_TRUTH_PRELUDE,
-                                       {"lateral_error": lateral})
+        self._row = compile_row(self.columns, SIM_TRUTH_PRELUDE, {"lateral_error": lateral})
 
     def record(self, fw: Firmware, wake_s: float, late_us: float, compute_us: float) -> None:
-        if self.rows >= self.max_cycles:
-            return
-        self._store(self.buffer, self.rows * self.width, fw, fw.controller.report, wake_s,
-                    late_us, compute_us, self.truth)
-        self.rows += 1
+        if len(self.rows) < self.max_cycles:
+            self.rows.append(self._row(fw, fw.controller.report, wake_s, late_us, compute_us,
+                                       self.truth))
 
     def data(self) -> np.ndarray:
-        flat = np.frombuffer(self.buffer, dtype=np.float64, count=self.rows * self.width)
-        return flat.reshape(self.rows, self.width).copy()
+        if not self.rows:
+            return np.zeros((0, self.width))
+        return np.array(self.rows, dtype=np.float64)
 
 
 class _EndConditions:

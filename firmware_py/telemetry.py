@@ -15,6 +15,7 @@ little-endian float64). :func:`read_log` loads it for ``casterbrake plot``.
 from __future__ import annotations
 
 import json
+import struct
 import threading
 import time
 from array import array
@@ -117,17 +118,32 @@ RECORDER_ARGS = ("b", "k", "fw", "r", "wake", "late_us", "compute_us", "truth")
 
 def compile_recorder(columns: Sequence[Column], prelude: Sequence[str] = (),
                      env: dict[str, Any] | None = None) -> Callable[..., None]:
-    """One function that writes a row of ``columns`` into a flat float buffer at index
+    """One function that writes a row of ``columns`` into a flat float64 buffer at index
     ``k``: ``record(b, k, fw, r, wake, late_us, compute_us, truth)``. Compiled once from the
-    getters (as :func:`collections.namedtuple` does), so a row costs one call and plain
-    stores, not a call per column. ``prelude`` lines run first (e.g. ``tp =
-    truth.true_pose()``)."""
+    getters (as :func:`collections.namedtuple` does) into a single
+    ``struct.pack_into`` call, so a row costs one call and no objects, not a store per
+    column. ``prelude`` lines run first (e.g. ``tp = truth.true_pose()``)."""
     lines = [f"def record({', '.join(RECORDER_ARGS)}):"]
     lines += [f"    {p}" for p in prelude]
-    lines += [f"    b[k + {j}] = {c.getter}" for j, c in enumerate(columns)]
+    lines.append("    _pack(b, 8 * k, " + ", ".join(c.getter for c in columns) + ")")
     namespace: dict[str, Any] = dict(env or {})
+    namespace["_pack"] = struct.Struct(f"<{len(columns)}d").pack_into   # the log is <f8
     exec(compile("\n".join(lines), "<telemetry recorder>", "exec"), namespace)  # noqa: S102
     return namespace["record"]  # type: ignore[no-any-return]
+
+
+def compile_row(columns: Sequence[Column], prelude: Sequence[str] = (),
+                env: dict[str, Any] | None = None) -> Callable[..., tuple[float, ...]]:
+    """As :func:`compile_recorder`, but the function returns the row as one tuple
+    (``row(fw, r, wake, late_us, compute_us, truth)``): for the simulator's recorder, which
+    keeps every row in memory and is not the robot's allocation-free path."""
+    args = RECORDER_ARGS[2:]
+    lines = [f"def row({', '.join(args)}):"]
+    lines += [f"    {p}" for p in prelude]
+    lines.append("    return (" + ", ".join(c.getter for c in columns) + ",)")
+    namespace: dict[str, Any] = dict(env or {})
+    exec(compile("\n".join(lines), "<telemetry row>", "exec"), namespace)  # noqa: S102
+    return namespace["row"]  # type: ignore[no-any-return]
 
 
 class TelemetryRing:
