@@ -5,7 +5,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: help setup test lint bench run calibrate figures clean install-service
+.PHONY: help setup test lint bench sweep run calibrate figures clean install-service
 
 help:
 	@echo "make run    set up, run the paper's experiments on the simulated robot, print a table,"
@@ -13,8 +13,11 @@ help:
 	@echo "make calibrate  commission the simulated robot (random true parameters, seed 1):"
 	@echo "            every calibration step, then show and verify (out/calibration.toml)"
 	@echo "make test   set up and run the whole test suite"
+	@echo "make lint   ruff over the tree, mypy over the packages (strict for control and hal)"
 	@echo "make bench  benchmarks: allocation (ours vs lsq_linear, OSQP, naive numpy), simulation,"
-	@echo "            the real-time loop vs a bare loop"
+	@echo "            the firmware cycle split (read / update / write / overhead), the real-time"
+	@echo "            loop vs a bare loop"
+	@echo "make sweep  the tuning tables and the 20-seed commissioning acceptance (a few minutes)"
 	@echo "make figures  re-draw docs/figures from runs through the firmware on the simulated robot"
 	@echo "make install-service  install the firmware as a systemd service (PREFIX, DESTDIR)"
 
@@ -50,6 +53,12 @@ bench: $(STAMP)
 	-$(PY) benchmarks/bench_sim.py
 	-$(PY) benchmarks/bench_firmware.py
 	-$(PY) benchmarks/bench_loop.py
+
+# longer measurement runs through the firmware on the simulated robot: the tuning tables of
+# docs/tuning.md and the commissioning acceptance of docs/calibration.md (20 seeds)
+sweep: $(STAMP)
+	$(PY) benchmarks/tuning_tables.py
+	$(PY) benchmarks/calibration_acceptance.py --seeds 1-20
 
 CAL_FILE ?= out/calibration.toml
 calibrate: $(STAMP)

@@ -120,6 +120,21 @@ def representative_point(
     return (x + c * px - s * py, y + s * px + c * py)
 
 
+def representative_point_velocity(
+    twist: Sequence[float], heading_rad: float, rigid_wheel_m: Sequence[float],
+    representative_distance_m: float,
+) -> tuple[float, float]:
+    """World velocity of ``P = w + R·e_x`` for the body twist ``(v_x, v_y, α̇)`` of the frame
+    origin: the body velocity of P, ``v_o + α̇ ẑ × p``, rotated by the heading α."""
+    wz = twist[2]
+    px = rigid_wheel_m[0] + representative_distance_m
+    py = rigid_wheel_m[1]
+    bvx = twist[0] - wz * py
+    bvy = twist[1] + wz * px
+    c, s = math.cos(heading_rad), math.sin(heading_rad)
+    return (c * bvx - s * bvy, s * bvx + c * bvy)
+
+
 # ------------------------------------------------------------------------- stop rule
 
 

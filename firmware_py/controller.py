@@ -37,6 +37,7 @@ from control.laws import (
     path_reference,
     potential_force,
     representative_point,
+    representative_point_velocity,
     stopping_distance,
     virtual_force_to_wrench,
 )
@@ -125,7 +126,7 @@ class Estimator:
                  "pivot_angle_rad", "point_p", "point_p_velocity", "human_force_n",
                  "human_lateral_force_n", "human_moment_nm", "dt_s", "_prev_pivot", "_started",
                  "_window", "_ring_time", "_ring_wheel", "_ring_disp", "_head", "_count",
-                 "_disp", "_handle", "_wheel", "_px", "_py", "_R")
+                 "_disp", "_handle", "_wheel", "_R")
 
     def __init__(self, params: RobotParameters, config: ControllerConfig) -> None:
         n = params.caster_count
@@ -155,8 +156,6 @@ class Estimator:
         self._handle = config.handle_m
         self._wheel = params.rigid_wheel_m
         self._R = params.representative_distance_m
-        self._px = params.rigid_wheel_m[0] + params.representative_distance_m
-        self._py = params.rigid_wheel_m[1]
         self.reset(config.start_pose)
 
     def reset(self, pose: Sequence[float]) -> None:
@@ -240,15 +239,8 @@ class Estimator:
         pp = self.point_p
         pp[0] = px
         pp[1] = py
-        tw = self.twist
-        wz = tw[2]
-        bvx = tw[0] - wz * self._py
-        bvy = tw[1] + wz * self._px
-        c = math.cos(alpha)
-        s = math.sin(alpha)
         pv = self.point_p_velocity
-        pv[0] = c * bvx - s * bvy
-        pv[1] = s * bvx + c * bvy
+        pv[0], pv[1] = representative_point_velocity(self.twist, alpha, self._wheel, self._R)
         w = state.wrench
         self.human_force_n, self.human_lateral_force_n, self.human_moment_nm = \
             wrench_about_wheel(w.force_n, w.torque_nm, _NO_BIAS, 0.0, self._handle,

@@ -14,10 +14,12 @@ import errno
 import fcntl
 import os
 from pathlib import Path
+from typing import Any
 
 from control.config import ConfigError
 from hal.errors import HalError
-from hal.registry import HARDWARE_LOCK_FILE
+from hal.interfaces import RobotIO
+from hal.registry import HARDWARE_LOCK_FILE, create_io
 
 DEFAULT_HARDWARE_LOCK = HARDWARE_LOCK_FILE     # the hardware backends' (hal/registry.py)
 
@@ -75,3 +77,19 @@ class InstanceLock:
 
     def __exit__(self, *exc) -> None:
         self.release()
+
+
+def open_robot(config: Any, who: str) -> RobotIO:
+    """The config's backend, after taking the robot's lock (if it has one): the lock is
+    released when the backend shuts down. ``who`` names the holder in the refusal."""
+    sc = config.scenario
+    lock = InstanceLock(config.lock_file).acquire(who) if config.lock_file else None
+    try:
+        io = create_io(sc.backend, sc.params, sc.backend_options)
+    except BaseException:
+        if lock is not None:
+            lock.release()
+        raise
+    if lock is not None:
+        io.closers.append(lock.release)
+    return io

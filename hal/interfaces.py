@@ -35,6 +35,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 from control.config import ConfigError
 
@@ -659,6 +660,12 @@ class SimTruth(ABC):
     @property
     @abstractmethod
     def brake_work_j(self) -> float: ...
+
+    @abstractmethod
+    def true_parameters(self) -> dict[str, Any]:
+        """What calibration is meant to find, as the simulation set it: ``ft_bias`` (6),
+        ``pivot_zero_counts``, and per brake ``brakes`` (``gain_nm_per_a``,
+        ``residual_torque_nm``, ``hysteresis_nm``)."""
 
 
 @dataclass

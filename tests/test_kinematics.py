@@ -198,3 +198,22 @@ def test_integrate_twist_small_rotation_series_is_accurate():
         c, s = math.cos(0.3), math.sin(0.3)
         assert got == pytest.approx((0.5 + c * dx - s * dy, -0.2 + s * dx + c * dy, 0.3 + wz),
                                     abs=1e-12)
+
+
+def test_representative_point_velocity_is_the_derivative_of_its_position():
+    """P's world velocity (control.laws) equals the time derivative of P's position when the
+    frame origin moves with a constant twist (central difference of integrate_twist)."""
+    import math
+
+    from control import integrate_twist, paper_robot
+    from control.laws import representative_point, representative_point_velocity
+    p = paper_robot()
+    twist, pose, h = (0.7, -0.05, 0.4), (1.0, -2.0, 0.6), 1e-6
+    ahead = integrate_twist(pose, twist, h)
+    behind = integrate_twist(pose, (-twist[0], -twist[1], -twist[2]), h)
+    pa = representative_point(ahead, p.rigid_wheel_m, p.representative_distance_m)
+    pb = representative_point(behind, p.rigid_wheel_m, p.representative_distance_m)
+    vx, vy = representative_point_velocity(twist, pose[2], p.rigid_wheel_m,
+                                           p.representative_distance_m)
+    assert math.isclose(vx, (pa[0] - pb[0]) / (2 * h), abs_tol=1e-6)
+    assert math.isclose(vy, (pa[1] - pb[1]) / (2 * h), abs_tol=1e-6)

@@ -43,9 +43,10 @@ from firmware_py.config import (
     parse_firmware,
     read_document,
 )
+from firmware_py.instance_lock import open_robot
 from hal.errors import HalError
+from hal.interfaces import SimTruth
 from hal.registry import DEFAULT_BACKEND, backend_spec
-from tools.run import open_robot
 
 STEPS = ("ft-bias", "encoders", "pivot-zero", "brake-curve", "show", "verify")
 DEFAULT_FILE = "out/calibration.toml"
@@ -406,15 +407,15 @@ def run_step(args, operator=None) -> int:
     return 0
 
 
-def _print_truth(world, params) -> None:
-    o = world.opts
+def _print_truth(truth: SimTruth, params) -> None:
+    t = truth.true_parameters()
     nominal = (params.brake_max_torque_nm - params.brake_residual_torque_nm) / \
         params.brake_rated_current_a
-    print(f"simulated truth: ft bias {_fmt(o.ft_bias, 4)}; pivot zero "
-          f"{list(o.pivot_zero_counts)}; brakes "
-          + "; ".join(f"gain {b.gain_nm_per_a:.4f} (×{b.gain_nm_per_a / nominal:.3f}) residual "
-                      f"{b.residual_torque_nm:.4f} hysteresis {b.hysteresis_nm:.4f}"
-                      for b in o.brakes))
+    print(f"simulated truth: ft bias {_fmt(t['ft_bias'], 4)}; pivot zero "
+          f"{t['pivot_zero_counts']}; brakes "
+          + "; ".join(f"gain {b['gain_nm_per_a']:.4f} (×{b['gain_nm_per_a'] / nominal:.3f}) "
+                      f"residual {b['residual_torque_nm']:.4f} hysteresis "
+                      f"{b['hysteresis_nm']:.4f}" for b in t["brakes"]))
 
 
 def main(args) -> int:

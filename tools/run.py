@@ -21,8 +21,9 @@ from control.config import ConfigError
 from firmware_py import realtime
 from firmware_py.config import load_firmware_config
 from firmware_py.firmware import EventLogger, Firmware, State
+from firmware_py.instance_lock import open_robot
 from firmware_py.notify import Notifier, WatchdogPinger
-from hal.registry import available_backends, create_io
+from hal.registry import available_backends
 
 
 def add_arguments(p) -> None:
@@ -58,23 +59,6 @@ def build(args):
             config, telemetry=dataclasses.replace(config.telemetry, folder=args.telemetry))
     io = open_robot(config, "casterbrake run")
     return config, io
-
-
-def open_robot(config, who: str):
-    """The config's backend, after taking the robot's lock (if it has one): the lock is
-    released when the backend shuts down."""
-    from firmware_py.instance_lock import InstanceLock
-    sc = config.scenario
-    lock = InstanceLock(config.lock_file).acquire(who) if config.lock_file else None
-    try:
-        io = create_io(sc.backend, sc.params, sc.backend_options)
-    except BaseException:
-        if lock is not None:
-            lock.release()
-        raise
-    if lock is not None:
-        io.closers.append(lock.release)
-    return io
 
 
 def main(args) -> int:

@@ -447,6 +447,13 @@ class SimWorld(SimTruth):
     def brake_work_j(self) -> float:
         return self.physics.work_j
 
+    def true_parameters(self) -> dict[str, Any]:
+        o = self.opts
+        return {"ft_bias": list(o.ft_bias), "pivot_zero_counts": list(o.pivot_zero_counts),
+                "brakes": [{"gain_nm_per_a": b.gain_nm_per_a,
+                            "residual_torque_nm": b.residual_torque_nm,
+                            "hysteresis_nm": b.hysteresis_nm} for b in o.brakes]}
+
 
 class SimClock(Clock):
     """Simulated time: ``sleep_until`` advances the world to the deadline.
