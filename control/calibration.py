@@ -20,7 +20,7 @@ forward push, moments about the rigid wheel ``w``, counter-clockwise positive.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import MutableSequence, Sequence
 from dataclasses import dataclass
 from statistics import median
 
@@ -60,21 +60,44 @@ def _std(values: Sequence[float]) -> float:
 # --------------------------------------------------------------------------- F/T sensor
 
 
+def sensor_to_body(raw_force_n: Sequence[float], raw_torque_nm: Sequence[float],
+                   bias: Sequence[float], cos_yaw: float, sin_yaw: float,
+                   force_out: MutableSequence[float], torque_out: MutableSequence[float]
+                   ) -> None:
+    """One F/T sample in the robot's body frame, written in place: the ``bias`` (Fx Fy Fz
+    Tx Ty Tz, in the sensor frame) removed, then the sensor's mounting yaw (given by its
+    cosine and sine) undone. The HAL applies this once per sample; it allocates nothing."""
+    f0 = raw_force_n[0] - bias[0]
+    f1 = raw_force_n[1] - bias[1]
+    t0 = raw_torque_nm[0] - bias[3]
+    t1 = raw_torque_nm[1] - bias[4]
+    force_out[0] = cos_yaw * f0 - sin_yaw * f1
+    force_out[1] = sin_yaw * f0 + cos_yaw * f1
+    force_out[2] = raw_force_n[2] - bias[2]
+    torque_out[0] = cos_yaw * t0 - sin_yaw * t1
+    torque_out[1] = sin_yaw * t0 + cos_yaw * t1
+    torque_out[2] = raw_torque_nm[2] - bias[5]
+
+
+def moment_about(force_x_n: float, force_y_n: float, moment_z_nm: float,
+                 handle_m: Sequence[float], point_m: Sequence[float]) -> float:
+    """The planar moment about ``point_m`` of a body-frame wrench applied at ``handle_m``."""
+    return ((handle_m[0] - point_m[0]) * force_y_n - (handle_m[1] - point_m[1]) * force_x_n
+            + moment_z_nm)
+
+
 def wrench_about_wheel(force_n: Sequence[float], torque_nm: Sequence[float],
                        bias: Sequence[float], mount_yaw_rad: float,
                        handle_m: Sequence[float], wheel_m: Sequence[float]
                        ) -> tuple[float, float, float]:
-    """The person's planar wrench in the body frame from one sensor sample: bias removed,
-    the sensor's mounting yaw undone, the moment taken about the rigid wheel (the same
-    transform the controller applies each cycle)."""
-    fs0 = force_n[0] - bias[0]
-    fs1 = force_n[1] - bias[1]
-    mz = torque_nm[2] - bias[5]
-    c, s = math.cos(mount_yaw_rad), math.sin(mount_yaw_rad)
-    fx = c * fs0 - s * fs1
-    fy = s * fs0 + c * fs1
-    moment = (handle_m[0] - wheel_m[0]) * fy - (handle_m[1] - wheel_m[1]) * fx + mz
-    return fx, fy, moment
+    """The person's planar wrench in the body frame from one raw sensor sample: bias
+    removed, the sensor's mounting yaw undone (:func:`sensor_to_body`, as the HAL does), the
+    moment taken about the rigid wheel (:func:`moment_about`, as the controller does)."""
+    force = [0.0, 0.0, 0.0]
+    torque = [0.0, 0.0, 0.0]
+    sensor_to_body(force_n, torque_nm, bias, math.cos(mount_yaw_rad), math.sin(mount_yaw_rad),
+                   force, torque)
+    return force[0], force[1], moment_about(force[0], force[1], torque[2], handle_m, wheel_m)
 
 
 @dataclass(frozen=True)

@@ -38,15 +38,14 @@ from control.calibration import (
     ft_bias,
     heading_change_rad,
     line_fit,
+    moment_about,
     pivot_zero,
-    wrench_about_wheel,
 )
 from hal.interfaces import AmplifierLimits, RobotState
 
 from .controller import Command, Status
 
 TWO_PI = 2.0 * math.pi
-_NO_BIAS = (0.0,) * 6        # the HAL removed the bias in use and undid the mounting yaw
 
 Procedure = Generator[None, None, Any]
 
@@ -202,8 +201,11 @@ class CalibrationSession:
         w = state.wrench
         self.ft_raw[0:3] = w.raw_force_n
         self.ft_raw[3:6] = w.raw_torque_nm
-        fx, _, moment = wrench_about_wheel(w.force_n, w.torque_nm, _NO_BIAS, 0.0,
-                                           self.settings.handle_m, self.params.rigid_wheel_m)
+        # the HAL gave the wrench in the body frame: its moment about the rigid wheel, as
+        # the controller takes it
+        fx = w.force_n[0]
+        moment = moment_about(fx, w.force_n[1], w.torque_nm[2], self.settings.handle_m,
+                              self.params.rigid_wheel_m)
         self.force_n, self.moment_nm = fx, moment
 
     def travel_m(self) -> list[float]:

@@ -30,7 +30,7 @@ from collections.abc import Sequence
 
 from control import BrakeAllocator, BrakeCurve, MotionClassifier, Odometry, RobotParameters
 from control.allocation import CLIPPED
-from control.calibration import wrench_about_wheel
+from control.calibration import moment_about
 from control.laws import (
     footprint_clearance,
     path_force,
@@ -46,8 +46,6 @@ from hal.interfaces import RobotState
 
 from .config import ControllerConfig
 
-_NO_BIAS = (0.0,) * 6          # the HAL has removed the bias and the mounting yaw
-
 
 class Mode(enum.IntEnum):
     """What the controller did this cycle (telemetry code = the value)."""
@@ -55,7 +53,7 @@ class Mode(enum.IntEnum):
     STARTING = 0
     RUNNING = 1
     STOP_RULE = 2
-    FAULT = 3           # kept for the log format: the firmware's FAULT, not the controller's
+    FAULT = 3           # the firmware holds the brakes (Firmware.mode; never the controller)
     HANDS_OFF = 4
 
 
@@ -241,10 +239,11 @@ class Estimator:
         pp[1] = py
         pv = self.point_p_velocity
         pv[0], pv[1] = representative_point_velocity(self.twist, alpha, self._wheel, self._R)
-        w = state.wrench
-        self.human_force_n, self.human_lateral_force_n, self.human_moment_nm = \
-            wrench_about_wheel(w.force_n, w.torque_nm, _NO_BIAS, 0.0, self._handle,
-                               self._wheel)
+        # the HAL gave the wrench in the body frame; its moment about the rigid wheel
+        force, torque = state.wrench.force_n, state.wrench.torque_nm
+        fx = self.human_force_n = force[0]
+        fy = self.human_lateral_force_n = force[1]
+        self.human_moment_nm = moment_about(fx, fy, torque[2], self._handle, self._wheel)
 
 
 # ---------------------------------------------------------------------------- the laws
@@ -474,6 +473,17 @@ class Controller:
         self.hands_off.reset()
         self.command_stage.reset()
         self.report.mode = Mode.STARTING
+
+    def observe(self, state: RobotState, t: float) -> None:
+        """Only the estimator, on a state read while the firmware holds the brakes (FAULT,
+        the stop ramp): the pose keeps following the robot, nothing is commanded."""
+        est = self.estimator
+        est.update(state)
+        rep = self.report
+        rep.time_s = t
+        rep.dt_s = est.dt_s
+        rep.human_force_n = est.human_force_n
+        rep.human_moment_nm = est.human_moment_nm
 
     def update(self, state: RobotState, t: float) -> Command:
         """One control cycle on the state the firmware read at ``t``. Raises

@@ -45,7 +45,7 @@ from hal.errors import HalError
 from hal.interfaces import LifecycleState, RobotIO, RobotState
 
 from .config import FirmwareConfig, brake_curves
-from .controller import Command, Controller, Status
+from .controller import Command, Controller, Mode, Status
 from .stats import Histogram
 from .telemetry import TelemetryRing, TelemetryWriter, compile_recorder, firmware_columns
 
@@ -152,6 +152,7 @@ class Firmware:
         self._stop_requested = False
         self._reset_requested = False
         self._stopping = False
+        self._observing = False      # the controller has run: its estimator follows on
         # telemetry
         use = config.telemetry.enabled if telemetry is None else telemetry
         self.ring = TelemetryRing(firmware_columns(n), config.telemetry.capacity) if use else None
@@ -180,12 +181,21 @@ class Firmware:
         self.transitions.append(record)
         self.events.put(("transition",) + record)
 
+    @property
+    def mode(self) -> Mode:
+        """What steers the robot this cycle: the controller's mode, or FAULT (the hold)."""
+        return Mode.FAULT if self.state is State.FAULT else self.controller.report.mode
+
     def _enter_fault(self, reason: str, exc: BaseException | None = None) -> None:
         self.fault_reason = reason
         self.fault_error = exc
-        for device in self.io.devices:
-            if isinstance(exc, HalError) and exc.device == device.role:
-                device.last_error = exc
+        if isinstance(exc, HalError):
+            for device in self.io.devices:
+                if exc.device == device.role:
+                    device.last_error = exc
+            for transport in self.io.transports:
+                if exc.device == transport.role:
+                    transport.last_error = exc
         if exc is not None and not isinstance(exc, HalError):
             # not a device's report: a bug or an unexpected condition; keep the traceback
             self.events.put(("traceback", "".join(traceback.format_exception(exc))))
@@ -264,9 +274,28 @@ class Firmware:
             self.writer = TelemetryWriter(self.ring, self.config.telemetry.folder,
                                           self.config.loop.rate_hz)
             self.writer.start()
-        self._loop(duration_s, on_cycle)
+        try:
+            self._loop(duration_s, on_cycle)
+        except BaseException as exc:
+            # Something outside the cycle's own fault path (a hook, KeyboardInterrupt, a bug
+            # in the loop itself): the brakes hold outright before anything propagates.
+            self._emergency_hold(exc)
+            raise
         self._finish()
         return self.state
+
+    def _emergency_hold(self, exc: BaseException) -> None:
+        try:
+            self.io.brakes.hold()
+        except Exception:  # noqa: BLE001
+            pass
+        for i in range(self.n):
+            self.command_a[i] = self.safe_current_a
+        if self.state is not State.FAULT:
+            try:
+                self._enter_fault(f"loop ended by {describe(exc)}", exc)
+            except Exception:  # noqa: BLE001
+                pass
 
     def _loop(self, duration_s: float | None, on_cycle, until_selftest: bool = False) -> None:
         clock = self.clock
@@ -361,22 +390,39 @@ class Firmware:
         return self._ramp_to_hold() and self._stopping
 
     def _go_running(self, reason: str) -> None:
-        self.active.reset()
+        try:
+            self.active.reset()
+        except Exception as exc:  # noqa: BLE001 - every error ends in FAULT
+            self._enter_fault(f"controller reset: {describe(exc)}", exc)
+            return
+        self._observing = True
         self._transition(State.RUNNING, reason)
 
     def _drain_inputs(self, now: float) -> None:
+        """Outside RUNNING every device is still read (queues drained, fresh samples for a
+        reset), and while the encoders answer the controller's estimator keeps following
+        the robot (:meth:`Controller.observe`): the odometry counts what the robot rolls
+        while the brakes ramp and hold. Errors here are the fault already being handled."""
         io = self.io
         try:
             for t in io.transports:
                 t.poll(now)
         except Exception:  # noqa: BLE001
             pass
+        joints_ok = False
         for device in (io.encoders, io.ft_sensor, io.brakes):
             if device.state is LifecycleState.ACTIVE:
                 try:
                     device.read(now)
+                    if device is io.encoders:
+                        joints_ok = True
                 except Exception:  # noqa: BLE001
                     pass
+        if joints_ok and self._observing:
+            try:
+                self.controller.observe(io.state, now)
+            except Exception:  # noqa: BLE001
+                pass
 
     def _ramp_to_hold(self) -> bool:
         """One step of the ramp from the last command to the safe current; True when there.
@@ -419,14 +465,16 @@ class Firmware:
                 elif d.state is LifecycleState.ACTIVE and d is self.io.encoders:
                     d.deactivate()
                     d.activate()
-        except Exception as exc:  # noqa: BLE001
-            self._enter_fault(f"reset failed: {exc}", exc)
+            # the pose the estimator kept following through the FAULT (observe), so nothing
+            # jumps and the odometry does not lose what the robot rolled while held
+            self.active.reset(tuple(self.controller.report.pose))
+        except Exception as exc:  # noqa: BLE001 - every error ends in FAULT
+            self._enter_fault(f"reset failed: {describe(exc)}", exc)
             return
         self.fault_reason = None
         self.fault_error = None
         self.overrun_streak = 0
         self._transition(State.READY, "reset")
-        self.active.reset(tuple(self.controller.report.pose))
         self._transition(State.RUNNING, "start after reset")
 
     def _log(self, wake_s: float, lateness_us: float, compute_us: float) -> None:
@@ -456,7 +504,7 @@ class Firmware:
         r = self.controller.report
         lat = self.lateness
         comp = self.compute
-        text = (f"{self.state.name} v={r.twist[0]:+.2f}m/s mode={r.mode.name.lower()} "
+        text = (f"{self.state.name} v={r.twist[0]:+.2f}m/s mode={self.mode.name.lower()} "
                 f"late p99={lat.percentile(0.99):.0f}us max={lat.maximum:.0f}us "
                 f"compute p99={comp.percentile(0.99):.0f}us overruns={self.overruns}")
         if self.fault_reason:
@@ -477,7 +525,8 @@ class Firmware:
                 "lost_on_disk": self.writer.lost_on_disk if self.writer else 0,
                 "disk_errors": self.writer.errors if self.writer else 0},
             "transitions": [list(t) for t in self.transitions],
-            "devices": {d.role: d.diagnostics() for d in self.io.devices},
+            "devices": {**{d.role: d.diagnostics() for d in self.io.devices},
+                        **{t.role: t.diagnostics() for t in self.io.transports}},
         }
 
     def drain_events(self) -> None:

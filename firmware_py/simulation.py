@@ -105,8 +105,10 @@ class _EndConditions:
     """The on-cycle hook that ends a simulated run (see the module docstring)."""
 
     def __init__(self, scenario: ScenarioConfig, truth: SimTruth,
-                 progress: Callable[[float, float], None] | None) -> None:
+                 progress: Callable[[float, float], None] | None, period_s: float) -> None:
         self.scenario = scenario
+        self.period_s = period_s
+        self.end_s: float | None = None          # the scenario's duration, from RUNNING on
         self.truth = truth
         self.progress = progress
         self.ended_by = "duration"
@@ -119,6 +121,9 @@ class _EndConditions:
 
     def __call__(self, fw: Firmware) -> None:
         t = fw.clock.now()
+        if self.end_s is None:
+            # the first cycle the hook sees is the first RUNNING one (after the self-test)
+            self.end_s = t - self.period_s + self.scenario.duration_s
         truth = self.truth
         if self.progress is not None and t - self._last_report >= 0.5:
             self._last_report = t
@@ -128,7 +133,12 @@ class _EndConditions:
                 self.ended_at_s = t
             return
         slow = abs(truth.speed_m_s) < 0.01 and abs(truth.turn_rate_rad_s) < 0.02
+        if t >= self.end_s - 1e-9 and fw.state is not State.FAULT and self.fault_time_s is None:
+            fw.request_stop()                    # the duration (ended_by stays "duration")
+            self.ended_at_s = t
+            return
         if fw.state is State.FAULT:
+            # a FAULT goes on past the duration until the robot has stopped (at most 2 s)
             if self.fault_time_s is None:
                 self.fault_time_s = t
                 self.fault_distance_m = truth.distance_m
@@ -176,10 +186,10 @@ def run_scenario(scenario: ScenarioConfig,
     extra_s = config.safety.selftest_s + AFTER_FAULT_S + config.safety.safe_ramp_s + 0.5
     recorder = SimRecorder(scenario, truth, int((scenario.duration_s + extra_s) / period) + 10)
     fw.recorder = recorder
-    ends = _EndConditions(scenario, truth, progress)
+    ends = _EndConditions(scenario, truth, progress, period)
     wall_start = time.perf_counter()
     try:
-        fw.run(duration_s=scenario.duration_s, on_cycle=ends)
+        fw.run(on_cycle=ends)
     finally:
         io.shutdown()
     wall = time.perf_counter() - wall_start

@@ -44,7 +44,7 @@ class Column:
 FIRMWARE_COLUMNS = (
     Column("t_s", "s", "wake"),                  # the cycle's wake time (goes on in FAULT)
     Column("state", "", "fw.state"),             # firmware State code
-    Column("mode", "", "r.mode"),                # controller Mode code
+    Column("mode", "", "fw.mode"),               # Mode code (FAULT while the firmware holds)
     Column("x_m", "m", "r.pose[0]"),
     Column("y_m", "m", "r.pose[1]"),
     Column("heading_rad", "rad", "r.pose[2]"),

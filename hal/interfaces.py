@@ -37,6 +37,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from control.calibration import sensor_to_body
 from control.config import ConfigError
 
 from .errors import CorruptData, DeviceFault, HalError, LifecycleError, StaleSample
@@ -157,8 +158,9 @@ class CasterJointState:
     * ``wheel_increment_rad`` — its change since the previous *new* sample (0 when the
       sample is not new);
     * ``pivot_angle_rad`` — each pivot's angle from its calibrated zero, in (−π, π];
-    * ``pivot_uncorrected_rad`` — the same before the zero is applied (calibration uses it
-      to find the zero), unwrapped since activation;
+    * ``pivot_uncorrected_rad`` — the raw pivot counter (unwrapped since activation) times
+      radians per count, before the zero and the direction: calibration finds the zero, a
+      raw counter value, in it (it assumes direction +1, which the encoders step checks);
     * ``timestamp_s`` / ``dt_s`` — when the sample was latched, and the time since the
       previous new one (0 when not new); ``new`` — the source advanced its sequence;
     * ``sequence`` — the source's sample counter.
@@ -387,9 +389,9 @@ class EncoderBank(Device):
         out, raw_out = j.pivot_angle_rad, j.pivot_uncorrected_rad
         for i in range(n):
             # the zero was folded in at the reference sample; the total stays unwrapped
-            angle = sign[i] * total[i] * pivot_k
-            out[i] = math.remainder(angle, _TWO_PI)
-            raw_out[i] = angle + sign[i] * zero[i] * pivot_k
+            out[i] = math.remainder(sign[i] * total[i] * pivot_k, _TWO_PI)
+            # the raw counter, unwrapped, before zero and direction: what a zero is found in
+            raw_out[i] = (total[i] + zero[i]) * pivot_k
         j.timestamp_s = s.timestamp_s
         j.sequence = s.sequence
         return j
@@ -441,17 +443,7 @@ class ForceTorqueSensor(Device):
         total = f[0] + f[1] + f[2] + t[0] + t[1] + t[2]
         if total - total != 0.0:
             raise CorruptData(self.role, f"non-finite sample {f} {t}")
-        b = self._bias
-        c, sn = self._cos, self._sin
-        f0, f1 = f[0] - b[0], f[1] - b[1]
-        t0, t1 = t[0] - b[3], t[1] - b[4]
-        out_f, out_t = s.force_n, s.torque_nm
-        out_f[0] = c * f0 - sn * f1
-        out_f[1] = sn * f0 + c * f1
-        out_f[2] = f[2] - b[2]
-        out_t[0] = c * t0 - sn * t1
-        out_t[1] = sn * t0 + c * t1
-        out_t[2] = t[2] - b[5]
+        sensor_to_body(f, t, self._bias, self._cos, self._sin, s.force_n, s.torque_nm)
         return s
 
     @abstractmethod
@@ -569,6 +561,7 @@ class Transport(ABC):
     device reads, so no device depends on another having been read first."""
 
     role = "transport"
+    last_error: HalError | None = None
 
     @abstractmethod
     def poll(self, now_s: float) -> None:

@@ -60,10 +60,13 @@ def test_each_knob_ends_in_its_typed_fault_and_the_hold(knob):
     io = create_io(sc.backend, sc.params, sc.backend_options)
     fw = Firmware(config, io)
     seen = {}
+    applied = []             # what the amplifiers were told, each FAULT cycle before the stop
+    world = io.truth
 
     def watch(f):
-        if f.state is State.FAULT and "fault" not in seen:
-            seen["fault"] = f.clock.now()
+        if f.state is State.FAULT and not f.stopping:
+            seen.setdefault("fault", f.clock.now())
+            applied.append((f.clock.now(), list(world.amp_setpoint_a)))
     try:
         fw.run(duration_s=1.2, on_cycle=watch)
     finally:
@@ -76,8 +79,20 @@ def test_each_knob_ends_in_its_typed_fault_and_the_hold(knob):
     assert fw.fault_reason
     if within_s is not None:
         assert seen["fault"] - 0.5 <= within_s + 0.001
-    # the last command was the hold (the ramp got there)
-    assert fw.command_a == [fw.safe_current_a] * 2
+    # the brakes were on their ramp to the hold and held, in FAULT itself (not only after
+    # the end-of-run stop): never released below where they were at the fault, each step
+    # at most one ramp step, at the hold within safe_ramp_s and there from then on
+    hold = fw.safe_current_a
+    step = fw._ramp_step + 1e-9
+    first = applied[0][1]
+    for (_, a), (_, b) in zip(applied, applied[1:], strict=False):
+        for i in range(2):
+            assert b[i] >= min(a[i], hold) - 1e-9 and abs(b[i] - a[i]) <= step, (a, b)
+    assert all(v >= min(first[i], hold) - 1e-9 for _, c in applied for i, v in enumerate(c))
+    ramp_s = config.safety.safe_ramp_s
+    held = [t for t, c in applied if c == [hold, hold]]
+    assert held and held[0] - seen["fault"] <= ramp_s + 0.003
+    assert all(c == [hold, hold] for t, c in applied if t >= held[0])
 
 
 def _documented_knobs() -> set[str]:

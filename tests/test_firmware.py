@@ -223,3 +223,89 @@ def test_bad_firmware_config_names_the_field(document, field):
     with pytest.raises(ConfigError) as info:
         parse_firmware(document)
     assert info.value.field == field
+
+
+def test_a_bug_in_the_controller_is_a_fault_with_its_traceback(tmp_path, caplog):
+    """Not a HAL error: any exception in a cycle ends in FAULT, the ramp and the hold, with
+    the type named and the traceback in the log."""
+    fw, io = _firmware(tmp_path, safety={"safe_ramp_s": 0.05})
+    update = fw.controller.update
+
+    def buggy(state, t):
+        if t > 0.5:
+            raise ZeroDivisionError("division by zero")
+        return update(state, t)
+    fw.controller.update = buggy
+    held = []
+
+    def watch(f):
+        if f.state is State.FAULT and not f.stopping:
+            held.append(list(io.truth.amp_setpoint_a))
+    caplog.set_level(logging.INFO, logger="casterbrake.firmware")
+    assert fw.run(duration_s=1.0, on_cycle=watch) is State.STOPPED
+    fw.drain_events()
+    assert fw.fault_reason.startswith("ZeroDivisionError: division by zero")
+    assert isinstance(fw.fault_error, ZeroDivisionError)
+    assert held[-1] == [fw.safe_current_a] * 2 and len(held) > 300
+    assert any("Traceback" in r.message and "ZeroDivisionError" in r.message
+               for r in caplog.records)
+
+
+def test_an_error_in_the_controllers_reset_stays_in_fault(tmp_path):
+    """A reset that fails (here: the controller's own reset raises) is a FAULT again, the
+    brakes held; it never escapes the loop."""
+    fw, io = _firmware(tmp_path, sim={"faults": {"ft_dropout": [[0.5, 0.6]]}})
+    original = fw.controller.reset
+    calls = []
+
+    def reset(pose=None):
+        calls.append(pose)
+        if len(calls) > 1:
+            raise ValueError("reset blew up")
+        original(pose)
+    fw.controller.reset = reset
+
+    def hook(f):
+        if f.state is State.FAULT and f.clock.now() > 0.8 and len(calls) == 1:
+            f.request_reset()
+    assert fw.run(duration_s=1.5, on_cycle=hook) is State.STOPPED
+    assert "reset failed: ValueError: reset blew up" in fw.fault_reason
+    assert [t[2] for t in fw.transitions][-2:] == ["FAULT", "STOPPED"]
+    assert io.truth.amp_setpoint_a == [fw.safe_current_a] * 2
+
+
+def test_an_exception_outside_the_cycle_holds_the_brakes_before_it_propagates(tmp_path):
+    fw, io = _firmware(tmp_path)
+
+    def hook(f):
+        f.io.brakes.write([0.0, 0.0])          # released, as a stray command might leave them
+        if f.clock.now() > 0.5:
+            raise KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt):
+        fw.run(duration_s=1.0, on_cycle=hook)
+    assert io.truth.amp_setpoint_a == [fw.safe_current_a] * 2
+    assert fw.state is State.FAULT and "KeyboardInterrupt" in fw.fault_reason
+
+
+def test_odometry_follows_the_robot_through_a_fault_and_the_log_says_fault(tmp_path):
+    """In FAULT the estimator keeps reading the encoders (the robot rolls on while the brakes
+    ramp): the pose at the reset is where the robot is, and the log's mode column is FAULT."""
+    fw, io = _firmware(tmp_path, sim={"faults": {"ft_nan": [[1.0, 1.5]]}}, telemetry=True)
+    marks = {}
+
+    def hook(f):
+        if f.state is State.FAULT and "at_fault" not in marks:
+            marks["at_fault"] = f.clock.now()
+        if f.clock.now() > 1.6 and "reset" not in marks and f.state is State.FAULT:
+            ph = io.truth.physics
+            marks["reset"] = (list(f.controller.report.pose), (ph.x_m, ph.y_m))
+            f.request_reset()
+    fw.run(duration_s=2.0, on_cycle=hook)
+    pose, truth = marks["reset"]
+    assert math.dist(pose[:2], truth) < 0.01
+    columns, data, _ = read_log(tmp_path / "log")
+    state = data[:, columns.index("state")]
+    mode = data[:, columns.index("mode")]
+    faulted = state == int(State.FAULT)
+    assert faulted.any() and set(mode[faulted]) == {int(Mode.FAULT)}
+    assert int(Mode.FAULT) not in set(mode[state == int(State.RUNNING)])

@@ -132,3 +132,19 @@ def test_sim_refuses_a_hardware_backend():
         with pytest.raises(ConfigError) as info:
             run_scenario(sc)
         assert info.value.field == "scenario.backend" and "drives hardware" in str(info.value)
+
+
+def test_a_fault_near_the_end_runs_on_until_the_robot_has_stopped():
+    """The run does not end at the scenario's duration while in FAULT: it goes on until the
+    robot has stopped (at most 2 s), so the braking distance after the fault is measured."""
+    import types
+
+    from firmware_py.simulation import run_scenario
+    sc = prepare(types.SimpleNamespace(
+        scenario="path", config=None, seed=None, no_brakes=False,
+        set=["scenario.duration_s=5", "sim.faults.ft_nan=[[4.95, 30.0]]"]))
+    m = run_scenario(sc).metrics
+    assert m["ended_by"] == "fault" and m["fault_time_s"] == pytest.approx(4.95, abs=0.002)
+    assert m["stopped_after_fault_s"] is not None and m["stopped_after_fault_s"] < 2.0
+    assert m["ended_at_s"] > 5.05                       # past the duration
+    assert 0.0 < m["distance_after_fault_m"] < 0.3
