@@ -178,6 +178,9 @@ def main(argv: list[str] | None = None) -> int:
         r["overhead_median_at_reference_speed_us"] = so  # type: ignore[index]
         good_u, good_o = su <= 25.0, so <= 10.0
         ok &= good_u and good_o
+        raw_u, raw_o = u["median"] <= 25.0, o["median"] <= 10.0
+        print(f"  as measured: target update ≤ 25 µs: {'PASS' if raw_u else 'FAIL'}; "
+              f"overhead ≤ 10 µs: {'PASS' if raw_o else 'FAIL'}")
         print(f"  at reference speed: update {su:.1f} µs, overhead {so:.1f} µs; "
               f"target update ≤ 25 µs: {'PASS' if good_u else 'FAIL'}; "
               f"overhead ≤ 10 µs: {'PASS' if good_o else 'FAIL'}")

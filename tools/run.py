@@ -83,7 +83,8 @@ def main(args) -> int:
     events = EventLogger(firmware)
     events.start()
     if not firmware.selftest():
-        notifier.send(f"STATUS=selftest failed: {firmware.fault_reason}")
+        notifier.send("STATUS=" + (f"selftest failed: {firmware.fault_reason}"
+                                   if firmware.fault_reason else "stopped during the selftest"))
     else:
         notifier.send("READY=1", "STATUS=" + firmware.status())
     pinger = WatchdogPinger(
