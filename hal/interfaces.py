@@ -367,30 +367,43 @@ class EncoderBank(Device):
         else:
             dt = s.timestamp_s - j.timestamp_s
             limit = self.max_wheel_rate_rad_s * (dt if dt > 0.0 else 0.0) / wheel_k + 2.0
+            wheel_counts, pivot_counts = s.wheel_counts, s.pivot_counts
+            last_wheel, last_pivot = self._last_wheel, self._last_pivot
+            wheel_sign, pivot_sign = self._wheel_sign, self._pivot_sign
+            total, zero = self._pivot_total, self._zero_folded
+            inc_out, angle_out = j.wheel_increment_rad, j.wheel_angle_rad
+            out, raw_out = j.pivot_angle_rad, j.pivot_uncorrected_rad
             for i in range(n):
-                d = (s.wheel_counts[i] - self._last_wheel[i]) % modulus
+                c = wheel_counts[i]
+                d = (c - last_wheel[i]) % modulus
                 if d >= half:
                     d -= modulus
                 if d > limit or -d > limit:
                     raise CorruptData(self.role, f"wheel {i} jumped {d} counts in "
                                                  f"{dt * 1e3:.2f} ms (limit {limit:.0f})")
-                self._last_wheel[i] = s.wheel_counts[i]
-                inc = self._wheel_sign[i] * d * wheel_k
-                j.wheel_increment_rad[i] = inc
-                j.wheel_angle_rad[i] += inc
-                d = (s.pivot_counts[i] - self._last_pivot[i]) % modulus
+                last_wheel[i] = c
+                inc = wheel_sign[i] * d * wheel_k
+                inc_out[i] = inc
+                angle_out[i] += inc
+                c = pivot_counts[i]
+                d = (c - last_pivot[i]) % modulus
                 if d >= half:
                     d -= modulus
-                self._last_pivot[i] = s.pivot_counts[i]
-                self._pivot_total[i] += d
+                last_pivot[i] = c
+                t = total[i] + d
+                total[i] = t
+                out[i] = math.remainder(pivot_sign[i] * t * pivot_k, _TWO_PI)
+                # the raw counter, unwrapped, before zero and direction: where a zero is found
+                raw_out[i] = (t + zero[i]) * pivot_k
             j.new = True
             j.dt_s = dt
+            j.timestamp_s = s.timestamp_s
+            j.sequence = s.sequence
+            return j
         total, sign, zero = self._pivot_total, self._pivot_sign, self._zero_folded
         out, raw_out = j.pivot_angle_rad, j.pivot_uncorrected_rad
         for i in range(n):
-            # the zero was folded in at the reference sample; the total stays unwrapped
             out[i] = math.remainder(sign[i] * total[i] * pivot_k, _TWO_PI)
-            # the raw counter, unwrapped, before zero and direction: what a zero is found in
             raw_out[i] = (total[i] + zero[i]) * pivot_k
         j.timestamp_s = s.timestamp_s
         j.sequence = s.sequence

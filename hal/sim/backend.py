@@ -212,6 +212,10 @@ class SimWorld(SimTruth):
     """The simulated world: robot physics, person, obstacles, and the devices' raw state.
     It is also the run's ground truth (:class:`~hal.interfaces.SimTruth`)."""
 
+    # SimTruth.time_s as a plain attribute: the physics loop and the clock read and write it
+    # every step, where a property call would cost more than the arithmetic around it
+    time_s: float = 0.0
+
     def __init__(self, params: RobotParameters, opts: SimOptions) -> None:
         self.params = params
         self.opts = opts
@@ -370,14 +374,6 @@ class SimWorld(SimTruth):
         p = self.params
         return self.physics.point_world(p.rigid_wheel_m[0] + p.representative_distance_m,
                                         p.rigid_wheel_m[1])
-
-    @property
-    def time_s(self) -> float:
-        return self._time_s
-
-    @time_s.setter
-    def time_s(self, value: float) -> None:
-        self._time_s = value
 
     def true_pose(self) -> tuple[float, float, float]:
         ph = self.physics
