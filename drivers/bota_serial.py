@@ -158,11 +158,17 @@ NAME = "bota"
 
 def status_problem(status: int) -> str | None:
     """Why a frame with these status bits must not be used, or None. Over-range is refused
-    like invalid: a saturated reading under-reports the push (a person leaning hard)."""
+    like invalid: a saturated reading under-reports the push (a person leaning hard). A RAW
+    frame carries strain-gauge values, not newtons; "took too long" means the sensor's
+    application missed its sample period (the frame is late or incomplete)."""
     if status & STATUS_INVALID:
         return f"sensor reports invalid measurements (status 0x{status:04x})"
     if status & STATUS_OVERRANGE:
         return f"sensor over-range (status 0x{status:04x}): the push exceeds its range"
+    if status & STATUS_RAW:
+        return f"sensor sends raw gauge values, not forces (status 0x{status:04x})"
+    if status & STATUS_TOO_LONG:
+        return f"sensor took too long for its sample (status 0x{status:04x})"
     return None
 
 

@@ -188,7 +188,7 @@ class WrenchSample:
     (0 = all good)."""
 
     __slots__ = ("force_n", "torque_nm", "raw_force_n", "raw_torque_nm", "timestamp_s",
-                 "status", "sequence")
+                 "status", "sequence", "source_stamp", "new")
 
     def __init__(self) -> None:
         self.force_n = [0.0, 0.0, 0.0]
@@ -198,6 +198,9 @@ class WrenchSample:
         self.timestamp_s = -math.inf
         self.status = 0
         self.sequence = -1
+        # the sensor's own sample clock (a counter that must advance), -1 if it has none
+        self.source_stamp = -1
+        self.new = False
 
 
 class AmplifierStatus:
@@ -421,14 +424,26 @@ class ForceTorqueSensor(Device):
 
     role = "ft_sensor"
 
-    def __init__(self, max_age_s: float) -> None:
+    def __init__(self, max_age_s: float, max_force_n: float = 1000.0,
+                 max_torque_nm: float = 100.0) -> None:
         super().__init__()
         _check_age(self.role, max_age_s)
+        for name, value in (("max_force_n", max_force_n), ("max_torque_nm", max_torque_nm)):
+            if not (math.isfinite(value) and value > 0.0):
+                raise ConfigError(name, value, "must be > 0", source=self.role)
         self.max_age_s = max_age_s
+        # beyond the sensor's rated range a reading is not a measurement
+        self.max_force_n = max_force_n
+        self.max_torque_nm = max_torque_nm
         self.sample = WrenchSample()
         self._bias = [0.0] * 6
         self._cos = 1.0
         self._sin = 0.0
+        self._fresh_s = -math.inf           # arrival of the newest sample that was new
+        self._last_sequence = -1
+        self._last_stamp = -1
+        self._last_raw = [math.nan] * 6
+        self._same_since = math.inf         # first arrival of a run of bit-identical samples
 
     def set_calibration(self, bias: Sequence[float] | None = None,
                         mount_yaw_rad: float | None = None) -> None:
@@ -445,17 +460,50 @@ class ForceTorqueSensor(Device):
                                   source=self.role)
             self._cos, self._sin = math.cos(mount_yaw_rad), math.sin(mount_yaw_rad)
 
+    def _on_activate(self) -> None:
+        self._fresh_s = -math.inf
+        self._last_sequence = self._last_stamp = -1
+        self._same_since = math.inf
+
     def read(self, now_s: float) -> WrenchSample:
-        """Fill and return :attr:`sample`; ``StaleSample`` if older than ``max_age_s``,
-        ``CorruptData`` if any value is non-finite."""
+        """Fill and return :attr:`sample`. A sample is *new* only if the backend's sequence
+        advanced and, where the sensor stamps its samples, its own time stamp advanced too;
+        the age limit counts from the newest new sample (``StaleSample``), so a sensor that
+        repeats itself goes stale. ``StaleSample`` too for values bit-identical for longer
+        than ``max_age_s`` (a frozen sensor: real readings always carry noise);
+        ``CorruptData`` for a non-finite value or one beyond the rated range."""
         self._require(LifecycleState.ACTIVE)
         s = self.sample
         self._read(s)
-        _check_fresh(self.role, now_s, s.timestamp_s, self.max_age_s)
         f, t = s.raw_force_n, s.raw_torque_nm
+        stamp = s.source_stamp
+        new = s.sequence != self._last_sequence and (stamp < 0 or stamp != self._last_stamp)
+        s.new = new
+        if new:
+            self._last_sequence = s.sequence
+            self._last_stamp = stamp
+            self._fresh_s = s.timestamp_s
+            last = self._last_raw
+            if (f[0] == last[0] and f[1] == last[1] and f[2] == last[2]
+                    and t[0] == last[3] and t[1] == last[4] and t[2] == last[5]):
+                if self._same_since == math.inf:
+                    self._same_since = s.timestamp_s
+            else:
+                self._same_since = math.inf
+                last[0], last[1], last[2] = f[0], f[1], f[2]
+                last[3], last[4], last[5] = t[0], t[1], t[2]
+        _check_fresh(self.role, now_s, self._fresh_s, self.max_age_s)
+        if now_s - self._same_since > self.max_age_s:
+            raise StaleSample(self.role, f"frozen: bit-identical samples for "
+                                         f"{(now_s - self._same_since) * 1e3:.0f} ms")
         total = f[0] + f[1] + f[2] + t[0] + t[1] + t[2]
         if total - total != 0.0:
             raise CorruptData(self.role, f"non-finite sample {f} {t}")
+        fmax, tmax = self.max_force_n, self.max_torque_nm
+        if (abs(f[0]) > fmax or abs(f[1]) > fmax or abs(f[2]) > fmax
+                or abs(t[0]) > tmax or abs(t[1]) > tmax or abs(t[2]) > tmax):
+            raise CorruptData(self.role, f"beyond the rated range (±{fmax:g} N, "
+                                         f"±{tmax:g} N·m): {f} {t}")
         sensor_to_body(f, t, self._bias, self._cos, self._sin, s.force_n, s.torque_nm)
         return s
 

@@ -26,8 +26,9 @@ FT_PROTOCOLS = {bota_serial.NAME: bota_serial}
 
 class SerialForceTorqueSensor(ForceTorqueSensor):
     def __init__(self, port: Any, clock: Clock, max_age_s: float,
-                 setup_commands: Sequence[bytes] = (), protocol: Any = bota_serial) -> None:
-        super().__init__(max_age_s)
+                 setup_commands: Sequence[bytes] = (), protocol: Any = bota_serial,
+                 max_force_n: float = 1000.0, max_torque_nm: float = 100.0) -> None:
+        super().__init__(max_age_s, max_force_n, max_torque_nm)
         self.port = port
         self.clock = clock
         self.protocol = protocol
@@ -92,6 +93,7 @@ class SerialForceTorqueSensor(ForceTorqueSensor):
         sample.status = self.parser.status
         sample.timestamp_s = self._arrival
         sample.sequence = self._sequence
+        sample.source_stamp = self.parser.timestamp_us      # the sensor's own µs clock
 
     def _on_shutdown(self) -> None:
         try:
@@ -112,6 +114,8 @@ class DeviceOptions:
     pivot_counts_per_rev: int
     encoder_max_age_s: float
     ft_max_age_s: float
+    ft_max_force_n: float           # the sensor model's rated range (a bound on any push)
+    ft_max_torque_nm: float
     max_current_a: float
     safe_current_a: float
 
@@ -133,6 +137,8 @@ def read_device_options(t: Table, rated_current_a: float) -> DeviceOptions:
         pivot_counts_per_rev=t.integer("pivot_counts_per_rev", 10000, low=4),
         encoder_max_age_s=t.number("encoder_max_age_s", 0.02, positive=True),
         ft_max_age_s=t.number("ft_max_age_s", 0.02, positive=True),
+        ft_max_force_n=t.number("ft_max_force_n", 1000.0, positive=True),
+        ft_max_torque_nm=t.number("ft_max_torque_nm", 100.0, positive=True),
         max_current_a=max_current,
         safe_current_a=t.number("safe_current_a", max_current, low=0.0, high=max_current),
     )
@@ -151,4 +157,4 @@ def serial_ft_sensor(o: DeviceOptions, clock: Clock, port: Any = None
     protocol = FT_PROTOCOLS[o.ft_protocol]
     return SerialForceTorqueSensor(port, clock, o.ft_max_age_s,
                                    protocol.setup_commands(sinc=o.ft_sinc, baud=o.serial_baud),
-                                   protocol)
+                                   protocol, o.ft_max_force_n, o.ft_max_torque_nm)

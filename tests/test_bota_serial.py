@@ -101,10 +101,13 @@ def test_stream_over_a_pty_pair():
 
 @pytest.mark.parametrize("status, needle", [(b.STATUS_OVERRANGE, "over-range"),
                                             (b.STATUS_INVALID, "invalid measurements"),
-                                            (b.STATUS_TOO_LONG, None)])
+                                            (b.STATUS_RAW, "raw gauge values"),
+                                            (b.STATUS_TOO_LONG, "took too long"),
+                                            (0, None)])
 def test_status_bits_through_the_hal_device(status, needle):
     """The HAL device refuses frames whose status says the reading cannot be used
-    (over-range: a saturated push; invalid) and takes the others."""
+    (over-range: a saturated push; invalid; RAW gauge values, not newtons; the sensor's
+    application took too long for the sample) and takes a frame with status 0."""
     from hal.errors import CorruptData
     from hal.serial_devices import SerialForceTorqueSensor
 

@@ -123,8 +123,8 @@ def test_pivot_zero_offset_is_applied():
 
 def test_human_wrench_from_a_yawed_biased_sensor():
     bias = (1.0, -2.0, 0.0, 0.0, 0.0, 0.3)
-    io, ctl = _setup({"ft": {"mount_yaw_deg": 30.0, "bias": list(bias), "noise_force_n": 0.0,
-                             "noise_torque_nm": 0.0}, "handle_m": [-0.3, 0.1]},
+    io, ctl = _setup({"ft": {"mount_yaw_deg": 30.0, "bias": list(bias), "noise_force_n": 1e-6,
+                             "noise_torque_nm": 1e-7}, "handle_m": [-0.3, 0.1]},
                      ft_mount_yaw_rad=math.radians(30.0), ft_bias=bias, handle_m=(-0.3, 0.1))
     _run(io, ctl, 1.5)
     fx, fy, mz = io.truth.person_wrench

@@ -26,9 +26,8 @@ ON = [[0.5, 9.0]]
 # from the fault's start to FAULT in s)
 KNOBS = {
     "ft_dropout": ("sim", {"faults": {"ft_dropout": ON}}, StaleSample, 0.007),
-    # frozen values with an advancing sequence and time stamp pass today's checks (the
-    # sensor's own time stamp is not checked yet): ridden through
-    "ft_frozen": ("sim", {"faults": {"ft_frozen": ON}}, None, None),
+    # values bit-identical while the stamp advances: a frozen sensor, stale after its age
+    "ft_frozen": ("sim", {"faults": {"ft_frozen": ON}}, StaleSample, 0.007),
     "ft_noise_burst": ("sim", {"faults": {"ft_noise_burst": ON}}, None, None),
     "ft_noise_burst_factor": ("sim", {"faults": {"ft_noise_burst": ON,
                                                  "ft_noise_burst_factor": 5.0}}, None, None),
@@ -47,6 +46,12 @@ KNOBS = {
     "unplug": ("can-sim", {"serial": {"faults": {"unplug": ON}}}, BusError, 0.003),
     # the sensor answers no setup command: the self-test fails before anything moves
     "mute": ("can-sim", {"serial": {"faults": {"mute": [[0.0, 9.0]]}}}, DeviceTimeout, None),
+    # the same frame again and again (values and the sensor's own stamp): not new, so stale
+    "frozen": ("can-sim", {"serial": {"faults": {"frozen": ON}}}, StaleSample, 0.025),
+    # 1e6 × the push with status 0: beyond the rated range
+    "over_range": ("can-sim", {"serial": {"faults": {"over_range": ON}}}, CorruptData, 0.003),
+    "raw": ("can-sim", {"serial": {"faults": {"raw": ON}}}, CorruptData, 0.003),
+    "too_long": ("can-sim", {"serial": {"faults": {"too_long": ON}}}, CorruptData, 0.003),
 }
 
 

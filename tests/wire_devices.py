@@ -28,9 +28,12 @@ class SensorResponder(threading.Thread):
         while not self.stop.is_set():
             ready, _, _ = select.select([self.fd], [], [], min(period, 0.01))
             if self.stream_hz and time.monotonic() >= next_frame:
-                # a measurement frame (the sensor streams whatever it is told)
+                # a measurement frame, with a little noise as every real reading has (a
+                # sensor sending bit-identical values is a frozen one)
+                noise = 1e-3 * ((self.frames * 7919) % 13 - 6)
+                values = [v + noise for v in self.wrench]
                 try:
-                    os.write(self.fd, b.pack_frame(0, self.wrench, self.frames * 1000, 25.0))
+                    os.write(self.fd, b.pack_frame(0, values, self.frames * 1000, 25.0))
                 except OSError:
                     return
                 self.frames += 1

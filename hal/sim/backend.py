@@ -527,6 +527,7 @@ class SimForceTorqueSensor(ForceTorqueSensor):
         t[0], t[1], t[2] = v[3], v[4], v[5]
         sample.timestamp_s = w.ft_time_s
         sample.sequence = w.ft_sequence
+        sample.source_stamp = int(round(w.ft_time_s * 1e6)) if w.ft_sequence >= 0 else -1
         sample.status = 0
 
 
@@ -573,7 +574,7 @@ class CanSimOptions:
 
 # [sim.can.faults] and [sim.serial.faults] knobs (time windows each), documented in docs/hal.md
 CAN_FAULTS = ("silent", "corrupt", "error_frames", "bus_off", "error_passive")
-SERIAL_FAULTS = ("garbage", "unplug", "mute")
+SERIAL_FAULTS = ("garbage", "unplug", "mute", "frozen", "over_range", "raw", "too_long")
 
 
 def parse_can_sim_options(params: RobotParameters, options: Mapping[str, Any]) -> CanSimOptions:

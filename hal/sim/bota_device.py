@@ -25,6 +25,7 @@ class SimBotaDevice:
         # each frame, so a frame is never "late" in simulated time. None: do not wait.
         self.host_port = host_port
         self.faults = faults or {}
+        self._last_frame = b""
         self._sent_sequence = world.ft_sequence - 1   # the current sample goes out first
         self.unplugged = False
         self.written = 0
@@ -74,9 +75,19 @@ class SimBotaDevice:
         if w.ft_sequence == self._sent_sequence:
             return                                  # no new sample since the last frame
         self._sent_sequence = w.ft_sequence
-        v = w.ft_values
-        status = bota_serial.STATUS_INVALID if v[0] != v[0] else 0
-        frame = bota_serial.pack_frame(status, v, int(w.ft_time_s * 1e6), 30.0)
+        if self._active("frozen", now_s) and self._last_frame:
+            frame = self._last_frame                # the same bytes again: values and stamp
+        else:
+            v = list(w.ft_values)
+            status = bota_serial.STATUS_INVALID if v[0] != v[0] else 0
+            if self._active("over_range", now_s):
+                v = [x * 1e6 for x in v]            # far beyond any rated range, status 0
+            if self._active("raw", now_s):
+                status |= bota_serial.STATUS_RAW
+            if self._active("too_long", now_s):
+                status |= bota_serial.STATUS_TOO_LONG
+            frame = bota_serial.pack_frame(status, v, int(w.ft_time_s * 1e6), 30.0)
+            self._last_frame = frame
         if self._active("garbage", now_s):
             frame = bytes(w.rng.randrange(256) for _ in range(11)) + frame
         try:
