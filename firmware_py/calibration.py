@@ -56,6 +56,10 @@ class Operator(Protocol):
     def instruct(self, text: str) -> None:
         """A new instruction: what to do now."""
 
+    def confirmed(self) -> bool:
+        """Whether the person has said they are ready (never blocks: the firmware's cycle
+        goes on, the brakes as the procedure set them, while the person reads)."""
+
     def progress(self, fraction: float, reading: str) -> None:
         """Live feedback, about 10 times a second: a fraction done and a reading."""
 
@@ -63,6 +67,9 @@ class Operator(Protocol):
 class SilentOperator:
     def instruct(self, text: str) -> None:
         pass
+
+    def confirmed(self) -> bool:
+        return True
 
     def progress(self, fraction: float, reading: str) -> None:
         pass
@@ -174,6 +181,13 @@ class CalibrationSession:
         """Wait one firmware cycle (the estimates are then the new cycle's)."""
         yield
 
+    def instruct(self, text: str) -> Procedure:
+        """Tell the person what to do next, and wait — cycle by cycle, the loop running — for
+        them to say they are ready."""
+        self.operator.instruct(text)
+        while not self.operator.confirmed():
+            yield
+
     def _estimate(self, state: RobotState) -> None:
         j = state.joints
         for i in range(self.n):
@@ -263,7 +277,7 @@ class CalibrationSession:
         """Hands off: the F/T sensor's offsets (returns :class:`FtBias`)."""
         step = "ft-bias"
         self.currents[:] = [self.settings.limits.safe_current_a] * self.n   # robot held
-        self.operator.instruct("Take your hands off the handle and keep clear of the robot.")
+        yield from self.instruct("Take your hands off the handle and keep clear of the robot.")
         yield from self.wait_for(step, self.at_rest, 10.0, "the robot to be at rest", hold_s=0.5)
         samples = []
         start = self.now
@@ -306,7 +320,7 @@ class CalibrationSession:
         """A straight push: each pivot's raw count at φ = 0 (returns :class:`PivotZero`)."""
         step = "pivot-zero"
         self.currents[:] = [0.0] * self.n
-        self.operator.instruct("Push the robot straight ahead, handle first, for about a "
+        yield from self.instruct("Push the robot straight ahead, handle first, for about a "
                                "metre at a walking pace, then stop.")
         yield from self.wait_for(step, self.at_rest, 10.0, "the robot to be at rest", hold_s=0.3)
         base = self.travel_m()
@@ -331,7 +345,7 @@ class CalibrationSession:
         """Directions and counts per revolution (returns :class:`EncoderCheck`)."""
         step = "encoders"
         self.currents[:] = [0.0] * self.n
-        self.operator.instruct(f"With the casters trailing (push it forward a little first), "
+        yield from self.instruct(f"With the casters trailing (push it forward a little first), "
                                f"put the robot on a start mark, then push it straight ahead "
                                f"exactly {distance_m:.2f} m to a second mark and stop there.")
         yield from self.wait_for(step, self.at_rest, 10.0, "the robot to be at rest", hold_s=0.3)
@@ -345,7 +359,7 @@ class CalibrationSession:
                 pivot_ref[:] = self.pivot_counts
         yield from self._record_push(step, 60.0, 0.5 * distance_m, last_forward)
         wheel1 = list(self.wheel_counts)
-        self.operator.instruct("Now push on, turning to the left (about a quarter turn), "
+        yield from self.instruct("Now push on, turning to the left (about a quarter turn), "
                                "then stop.")
         sums = [0.0] * self.n
         count = [0]
@@ -418,12 +432,12 @@ class CalibrationSession:
         currents = [top * k / (levels - 1) for k in range(levels)]
         sweep = [(c, True) for c in currents] + [(c, False) for c in reversed(currents[:-1])]
         self.currents[:] = [0.0] * self.n
-        self.operator.instruct("Walk the robot straight ahead SLOWLY (about 0.3 m/s) and "
+        yield from self.instruct("Walk the robot straight ahead SLOWLY (about 0.3 m/s) and "
                                "keep going until told.")
         self._walking = False
         slow = yield from self._steady(step, 1.0, "a slow steady walk", max_wait_s=20.0)
         self._walking = True            # from here on the robot must keep moving
-        self.operator.instruct("Now walk BRISKLY (about 0.6 m/s), still straight.")
+        yield from self.instruct("Now walk BRISKLY (about 0.6 m/s), still straight.")
         brisk = yield from self._steady(step, 1.0, "a brisker steady walk",
                                         differ_from=slow.speed_m_s,
                              max_wait_s=20.0)
@@ -432,7 +446,7 @@ class CalibrationSession:
         damping, drag = fit_damping(
             [slow.speed_m_s, brisk.speed_m_s],
             [s.force_n - p.mass_kg * s.accel_m_s2 for s in (slow, brisk)])
-        self.operator.instruct("Walk at your normal pace, straight, and keep it steady: the "
+        yield from self.instruct("Walk at your normal pace, straight, and keep it steady: the "
                                "brakes will pull one after the other. Keep pushing until told.")
         nominal = (p.brake_max_torque_nm - p.brake_residual_torque_nm) / p.brake_rated_current_a
         points, fits = [], []

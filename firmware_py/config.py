@@ -233,6 +233,10 @@ class SafetyConfig:
     # SELFTEST: read every device for this long
     selftest_s: float = field(default=0.05, metadata=spec(positive=True, high=10.0, unit="s"))
     auto_reset: bool = False             # leave FAULT by itself (no: an explicit reset)
+    # a cycle that starts later than this after the previous one is a FAULT: for that long
+    # the brakes had no fresh command (the I/O node's own watchdog is 20 ms)
+    max_cycle_gap_s: float = field(default=0.05, metadata=spec(positive=True, high=0.1,
+                                                                 unit="s"))
 
 
 @dataclass(frozen=True)

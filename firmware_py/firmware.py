@@ -41,7 +41,7 @@ from collections.abc import Callable
 from typing import Any, Protocol
 
 from control import BrakeCurve, RobotParameters
-from hal.errors import HalError
+from hal.errors import DeadlineMissed, HalError
 from hal.interfaces import LifecycleState, RobotIO, RobotState
 
 from .config import FirmwareConfig, brake_curves
@@ -306,14 +306,21 @@ class Firmware:
         last_wake = start
         policy_skip = self.config.loop.overrun_policy == "skip"
         streak_limit = self.config.loop.overrun_fault_streak
+        max_gap = self.config.safety.max_cycle_gap_s
         ring = self._record is not None
         while True:
             clock.sleep_until(deadline)
             wake = clock.now()
             lateness_us = (wake - deadline) * 1e6
             self.lateness.add(lateness_us)
-            self.period.add((wake - last_wake) * 1e6)
+            gap = wake - last_wake
+            self.period.add(gap * 1e6)
             last_wake = wake
+            if gap > max_gap and self.state is State.RUNNING and not self._stopping:
+                # one long stall is a fault of its own (the overrun streak needs many)
+                error = DeadlineMissed("clock", f"cycle gap: {gap * 1e3:.1f} ms since the "
+                                                f"previous cycle (limit {max_gap * 1e3:.0f} ms)")
+                self._enter_fault(str(error), error)
             if not self._stopping and (self._stop_requested or wake >= end):
                 self._stopping = True
                 self.events.put(("stopping", wake))
@@ -348,7 +355,9 @@ class Firmware:
                     self.skipped += missed
                     deadline += missed * period
                 if self.overrun_streak >= streak_limit and self.state is State.RUNNING:
-                    self._enter_fault(f"overrun streak: {self.overrun_streak} cycles late in a row")
+                    error = DeadlineMissed("clock", f"overrun streak: {self.overrun_streak} "
+                                                    "cycles late in a row")
+                    self._enter_fault(str(error), error)
             else:
                 self.overrun_streak = 0
 

@@ -9,7 +9,8 @@ to a fault reason without parsing messages::
     ├── StaleSample            a sample arrived but is older than allowed or repeats
     ├── CorruptData            a frame or sample failed its checks (CRC, range, NaN)
     ├── BusError               the transport is down or degraded (bus-off, EIO, ENOBUFS)
-    └── DeviceFault            the device reports a fault of its own (amplifier fault bit)
+    ├── DeviceFault            the device reports a fault of its own (amplifier fault bit)
+    └── DeadlineMissed         the loop woke too late (one long stall) or overran too often
 
 Each error carries the ``device`` role name so a report says which device failed.
 
@@ -53,3 +54,8 @@ class BusError(HalError):
 
 class DeviceFault(HalError):
     """The device itself reports a fault."""
+
+
+class DeadlineMissed(HalError):
+    """The injected clock's promise was broken: a cycle started too long after the previous
+    one, or too many in a row ran late (``device`` is ``"clock"``)."""

@@ -15,7 +15,14 @@ import pytest
 
 from firmware_py.config import parse_firmware
 from firmware_py.firmware import Firmware, State
-from hal.errors import BusError, CorruptData, DeviceFault, DeviceTimeout, StaleSample
+from hal.errors import (
+    BusError,
+    CorruptData,
+    DeadlineMissed,
+    DeviceFault,
+    DeviceTimeout,
+    StaleSample,
+)
 from hal.registry import create_io
 from hal.sim.backend import SimFaults
 
@@ -37,6 +44,8 @@ KNOBS = {
                          CorruptData, 0.003),
     "amplifier_fault": ("sim", {"faults": {"amplifier_fault": ON}}, DeviceFault, 0.003),
     "latency_s": ("sim", {"faults": {"latency_s": 0.02}}, StaleSample, 0.03),
+    # one 80 ms stall of the loop: a FAULT at the late cycle itself
+    "stall": ("sim", {"faults": {"stall": [[0.5, 0.08]]}}, DeadlineMissed, 0.081),
     "silent": ("can-sim", {"can": {"faults": {"silent": ON}}}, StaleSample, 0.025),
     "corrupt": ("can-sim", {"can": {"faults": {"corrupt": ON}}}, CorruptData, 0.003),
     "error_frames": ("can-sim", {"can": {"faults": {"error_frames": ON}}}, None, None),

@@ -93,20 +93,37 @@ def random_truth(seed: int, caster_count: int) -> dict:
 class TerminalOperator:
     """Prompts on stdout, a live progress bar on stderr; waits for Enter unless ``auto``."""
 
-    def __init__(self, auto: bool, stream=None) -> None:
+    def __init__(self, auto: bool, stream=None, source=None) -> None:
         self.auto = auto
         self.out = stream or sys.stdout
+        self.source = source or sys.stdin
         self.bar = sys.stderr.isatty()
         self._drawn = False
+        self._waiting = False
 
     def instruct(self, text: str) -> None:
         self._clear()
         print(f"==> {text}", file=self.out, flush=True)
         if not self.auto:
-            input("    press Enter when ready ")
+            print("    press Enter when ready ", end="", file=self.out, flush=True)
+            self._waiting = True
+
+    def confirmed(self) -> bool:
+        """Enter pressed? Polled once a cycle, never blocking (the loop keeps running)."""
+        if not self._waiting:
+            return True
+        import select
+        ready, _, _ = select.select([self.source], [], [], 0.0)
+        if not ready:
+            return False
+        if not self.source.readline():
+            raise CalibrationError("prompt", "the terminal closed before Enter was pressed: "
+                                             "calibration aborted")
+        self._waiting = False
+        return True
 
     def progress(self, fraction: float, reading: str) -> None:
-        if not self.bar:
+        if not self.bar or self._waiting:
             return
         filled = int(round(20 * fraction))
         bar = f"[{'#' * filled}{'.' * (20 - filled)}]"

@@ -51,6 +51,7 @@ class SimFaults:
     encoder_dropout: tuple[tuple[float, float], ...] = ()  # encoder node silent
     amplifier_fault: tuple[tuple[float, float], ...] = ()  # fault bit set, output off
     latency_s: float = 0.0                                  # sensors report this late
+    stall: tuple[tuple[float, float], ...] = ()   # (t_s, duration_s): the loop wakes that late
 
 
 @dataclass(frozen=True)
@@ -148,6 +149,16 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
             raise fl.error(f"encoder_glitches[{k}]", g,
                            f"must be [t_s, caster index 0…{n - 1}, integer counts]")
         glitches.append((float(g[0]), g[1], g[2]))
+    stall_raw = fl.value("stall", [])
+    stalls = []
+    if not isinstance(stall_raw, list):
+        raise fl.error("stall", stall_raw, "must be a list of [t_s, duration_s]")
+    for k, g in enumerate(stall_raw):
+        if (not isinstance(g, list) or len(g) != 2
+                or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in g)
+                or not all(math.isfinite(v) for v in g) or not 0.0 < g[1] <= 10.0):
+            raise fl.error(f"stall[{k}]", g, "must be [t_s, duration_s] with 0 < duration ≤ 10 s")
+        stalls.append((float(g[0]), float(g[1])))
     faults = SimFaults(
         ft_dropout=fl.windows("ft_dropout"),
         ft_frozen=fl.windows("ft_frozen"),
@@ -158,6 +169,7 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
         encoder_dropout=fl.windows("encoder_dropout"),
         amplifier_fault=fl.windows("amplifier_fault"),
         latency_s=fl.number("latency_s", 0.0, low=0.0, high=1.0),
+        stall=tuple(sorted(stalls)),
     )
     fl.done()
     start_pivot = t.vector("start_pivot_deg", n, (0.0,) * n)
@@ -464,6 +476,7 @@ class SimClock(Clock):
     def __init__(self, world: SimWorld, devices: Sequence[Any] = (), realtime: bool = False
                  ) -> None:
         self.world = world
+        self._stall_next = 0
         self.devices = tuple(devices)
         self.real = None
         if realtime:
@@ -485,6 +498,12 @@ class SimClock(Clock):
             d.publish(world.time_s)
 
     def sleep_until(self, deadline_s: float) -> None:
+        stalls = self.world.opts.faults.stall
+        if self._stall_next < len(stalls) and stalls[self._stall_next][0] <= deadline_s:
+            # [sim.faults] stall: this wake-up comes that much late, as if the process had
+            # been descheduled (the world goes on meanwhile)
+            deadline_s += stalls[self._stall_next][1]
+            self._stall_next += 1
         if deadline_s > self.world.time_s:
             self._step_to(deadline_s)
         if self.real is not None:
