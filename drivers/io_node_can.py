@@ -57,6 +57,7 @@ class IoNodeClient:
         self._reported_state = can.BusState.ACTIVE
         self.encoder_status = 0
         self.pivot_status = 0
+        self.encoder_status_seen = 0
         self.pivot_time_s = float("-inf")
         self._setpoint_sequence = 0
         # one message reused for every setpoint: packed in place (python-can copies it
@@ -66,8 +67,11 @@ class IoNodeClient:
         self._out = self._message.data
 
     def poll(self, now_s: float) -> int:
-        """Drain the receive queue; returns the number of frames taken."""
+        """Drain the receive queue; returns the number of frames taken. The encoder status
+        bits are OR-ed over every frame of the poll (``encoder_status_seen``), so a frame
+        that reports lost counts is not hidden by a good one after it."""
         taken = 0
+        self.encoder_status_seen = 0
         counters = self.counters
         recv = self.bus.recv
         while True:
@@ -95,12 +99,14 @@ class IoNodeClient:
                 self.wheel_counts[0], self.wheel_counts[1] = c0, c1
                 self.encoder_sequence = seq
                 self.encoder_status = status
+                self.encoder_status_seen |= status
                 self.encoder_time_s = now_s
             elif frame_id == p.ENCODER_PIVOTS_ID:
                 c0, c1, seq, status = p.unpack_encoder(data)
                 self.pivot_counts[0], self.pivot_counts[1] = c0, c1
                 self.pivot_sequence = seq
                 self.pivot_status = status
+                self.encoder_status_seen |= status
                 self.pivot_time_s = now_s
             elif frame_id == p.BRAKE_STATUS_ID:
                 i0, i1, f0, f1, _, node_state = p.unpack_status(data)

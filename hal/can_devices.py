@@ -71,7 +71,7 @@ class CanEncoderBank(EncoderBank):
                                          f"({self._corrupt_seen} so far)")
         if client.encoder_sequence < 0 or client.pivot_sequence < 0:
             raise DeviceTimeout(self.role, "no encoder frames from the I/O node yet")
-        status = client.encoder_status | client.pivot_status
+        status = client.encoder_status | client.pivot_status | client.encoder_status_seen
         if status:
             raise DeviceFault(self.role, "the I/O node reports "
                               + ", ".join(name for bit, name in (
@@ -137,8 +137,11 @@ class CanBrakeAmplifiers(BrakeAmplifiers):
         c = self.client
         status.current_a[0], status.current_a[1] = c.currents_a
         status.fault_bits[0], status.fault_bits[1] = c.faults
-        if c.node_state == p.NODE_FAULT and not (c.faults[0] or c.faults[1]):
-            status.fault_bits[0] = status.fault_bits[1] = 0x80    # node-level fault
+        # a node-level fault, from the status frame or from the heartbeat (the node's own
+        # report of its state, every 100 ms)
+        if (c.node_state == p.NODE_FAULT or c.heartbeat[0] == p.NODE_FAULT) and not (
+                c.faults[0] or c.faults[1]):
+            status.fault_bits[0] = status.fault_bits[1] = 0x80
         status.timestamp_s = c.status_time_s
         # the node in its own safe hold while we send setpoints: they do not reach it (bad
         # CRC on the wire, its watchdog tripped): we are not steering, whatever we send

@@ -527,8 +527,13 @@ class BrakeAmplifiers(Device):
 
     role = "brakes"
 
+    # the readback may differ from the setpoint by this (A, plus 10 % of the setpoint) for
+    # at most ``response_time_s``: a current amplifier settles in a few ms
+    READBACK_TOLERANCE_A = 0.05
+
     def __init__(self, brake_count: int, limits: AmplifierLimits,
-                 status_max_age_s: float | None = None) -> None:
+                 status_max_age_s: float | None = None, response_time_s: float = 0.05,
+                 readback: bool = True) -> None:
         super().__init__()
         if status_max_age_s is not None:
             _check_age(self.role, status_max_age_s)
@@ -544,6 +549,10 @@ class BrakeAmplifiers(Device):
         self.limits = limits
         self.status = AmplifierStatus(brake_count)
         self.setpoint_a = [limits.safe_current_a] * brake_count
+        # whether the status's currents are measured (False: the backend echoes setpoints)
+        self.readback = readback
+        self.response_time_s = response_time_s
+        self._mismatch_since = [math.inf] * brake_count
 
     def write(self, currents_a: Sequence[float]) -> None:
         """Command a coil current per brake (A). Values are clamped to [0, max_current_a];
@@ -580,6 +589,22 @@ class BrakeAmplifiers(Device):
         for i in range(self.brake_count):
             if st.fault_bits[i]:
                 raise DeviceFault(self.role, f"amplifier {i} fault bits 0x{st.fault_bits[i]:x}")
+        if self.readback and self._state is LifecycleState.ACTIVE:
+            # the coil current must follow what we commanded: an amplifier that does not
+            # (a dead stage, another program's setpoints on the bus) is not braking as asked
+            since = self._mismatch_since
+            for i in range(self.brake_count):
+                want = self.setpoint_a[i]
+                if abs(st.current_a[i] - want) > self.READBACK_TOLERANCE_A + 0.1 * want:
+                    if since[i] == math.inf:
+                        since[i] = now_s
+                    elif now_s - since[i] > self.response_time_s:
+                        raise DeviceFault(self.role, f"amplifier {i} reads back "
+                                                     f"{st.current_a[i]:.3f} A for a setpoint "
+                                                     f"of {want:.3f} A for "
+                                                     f"{(now_s - since[i]) * 1e3:.0f} ms")
+                else:
+                    since[i] = math.inf
         return st
 
     def _hold(self) -> None:
@@ -589,6 +614,10 @@ class BrakeAmplifiers(Device):
 
     def _on_configure(self) -> None:
         self._hold()
+
+    def _on_activate(self) -> None:
+        for i in range(self.brake_count):
+            self._mismatch_since[i] = math.inf
 
     def _on_deactivate(self) -> None:
         self._hold()

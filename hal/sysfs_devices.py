@@ -79,7 +79,7 @@ class SysfsBrakeAmplifiers(BrakeAmplifiers):
     status repeats the setpoints and reports no faults."""
 
     def __init__(self, pwms: Sequence[SysfsPwm], limits: AmplifierLimits, clock: Clock) -> None:
-        super().__init__(len(pwms), limits)
+        super().__init__(len(pwms), limits, readback=False)   # no current sensing here
         self.pwms, self.clock = list(pwms), clock
         self._ready = False
 

@@ -61,13 +61,30 @@ KNOBS = {
     "over_range": ("can-sim", {"serial": {"faults": {"over_range": ON}}}, CorruptData, 0.003),
     "raw": ("can-sim", {"serial": {"faults": {"raw": ON}}}, CorruptData, 0.003),
     "too_long": ("can-sim", {"serial": {"faults": {"too_long": ON}}}, CorruptData, 0.003),
+    # the node's heartbeat (every 100 ms) reports NODE_FAULT
+    "node_fault": ("can-sim", {"can": {"faults": {"node_fault": ON}}}, DeviceFault, 0.102),
+    # one encoder frame with the counts-lost bit, a good one after it in the same poll
+    "counts_lost": ("can-sim", {"can": {"faults": {"counts_lost": ON}}}, DeviceFault, 0.003),
+    # while the stop rule brakes hard (0.5 A): the amplifier applies 0 A and says so, or
+    # another sender's valid 0 A setpoints follow ours; the readback exposes both within the
+    # amplifiers' response time (50 ms)
+    "amplifier_ignores": ("sim", {"faults": {"amplifier_ignores": [[7.0, 30.0]]}},
+                          DeviceFault, 0.053, {"scenario": "avoid_dead_ahead", "start": 7.0}),
+    # (while the forger goes on the node obeys it whatever we send: the hold is checked once
+    # it stops; docs/threat-model.md)
+    "forged_setpoints": ("can-sim", {"can": {"faults": {"forged_setpoints": [[7.0, 7.2]]}}},
+                         DeviceFault, 0.053, {"scenario": "avoid_dead_ahead", "start": 7.0,
+                                              "hold_after": 7.2, "ramped": False}),
 }
 
 
 @pytest.mark.parametrize("knob", sorted(KNOBS))
 def test_each_knob_ends_in_its_typed_fault_and_the_hold(knob):
-    backend, sim, error, within_s = KNOBS[knob]
-    config = parse_firmware({"firmware": {"scenario": "path"}, "scenario": {"backend": backend},
+    backend, sim, error, within_s, *more = KNOBS[knob]
+    extra = more[0] if more else {}
+    start = extra.get("start", 0.5)
+    config = parse_firmware({"firmware": {"scenario": extra.get("scenario", "path")},
+                             "scenario": {"backend": backend},
                              "sim": {"realtime": False, **sim},
                              "telemetry": {"enabled": False}}, "test")
     sc = config.scenario
@@ -77,12 +94,15 @@ def test_each_knob_ends_in_its_typed_fault_and_the_hold(knob):
     applied = []             # what the amplifiers were told, each FAULT cycle before the stop
     world = io.truth
 
+    hold_after = extra.get("hold_after", 0.0)
+
     def watch(f):
         if f.state is State.FAULT and not f.stopping:
             seen.setdefault("fault", f.clock.now())
-            applied.append((f.clock.now(), list(world.amp_setpoint_a)))
+            if f.clock.now() >= hold_after:
+                applied.append((f.clock.now(), list(world.amp_setpoint_a)))
     try:
-        fw.run(duration_s=1.2, on_cycle=watch)
+        fw.run(duration_s=start + 0.7, on_cycle=watch)
     finally:
         io.shutdown()
     assert fw.state is State.STOPPED
@@ -92,20 +112,22 @@ def test_each_knob_ends_in_its_typed_fault_and_the_hold(knob):
     assert isinstance(fw.fault_error, error), (fw.fault_reason, type(fw.fault_error))
     assert fw.fault_reason
     if within_s is not None:
-        assert seen["fault"] - 0.5 <= within_s + 0.001
+        assert seen["fault"] - start <= within_s + 0.001, seen["fault"]
     # the brakes were on their ramp to the hold and held, in FAULT itself (not only after
     # the end-of-run stop): never released below where they were at the fault, each step
     # at most one ramp step, at the hold within safe_ramp_s and there from then on
     hold = fw.safe_current_a
     step = fw._ramp_step + 1e-9
     first = applied[0][1]
+    ramped = extra.get("ramped", True)      # (a forger's 0 A ends in a step to the hold)
     for (_, a), (_, b) in zip(applied, applied[1:], strict=False):
         for i in range(2):
-            assert b[i] >= min(a[i], hold) - 1e-9 and abs(b[i] - a[i]) <= step, (a, b)
+            assert b[i] >= min(a[i], hold) - 1e-9, (a, b)
+            assert not ramped or abs(b[i] - a[i]) <= step, (a, b)
     assert all(v >= min(first[i], hold) - 1e-9 for _, c in applied for i, v in enumerate(c))
     ramp_s = config.safety.safe_ramp_s
     held = [t for t, c in applied if c == [hold, hold]]
-    assert held and held[0] - seen["fault"] <= ramp_s + 0.003
+    assert held and held[0] - max(seen["fault"], hold_after) <= ramp_s + 0.003
     assert all(c == [hold, hold] for t, c in applied if t >= held[0])
 
 

@@ -119,7 +119,7 @@ def main(args) -> int:
     if args.summary:
         Path(args.summary).write_text(text + "\n")
     lat, comp = summary["lateness_us"], summary["compute_us"]
-    print(f"{final.value}: {summary['cycles']} cycles, overruns {summary['overruns']}, "
+    print(f"{final.name}: {summary['cycles']} cycles, overruns {summary['overruns']}, "
           f"lateness p50/p99/max {lat['p50']:.0f}/{lat['p99']:.0f}/{lat['max']:.0f} us, "
           f"compute p50/p99/max {comp['p50']:.0f}/{comp['p99']:.0f}/{comp['max']:.0f} us"
           + (f", fault: {summary['fault']}" if summary["fault"] else ""))

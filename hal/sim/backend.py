@@ -50,6 +50,7 @@ class SimFaults:
     encoder_glitches: tuple[tuple[float, int, int], ...] = ()   # (t_s, caster, wheel counts)
     encoder_dropout: tuple[tuple[float, float], ...] = ()  # encoder node silent
     amplifier_fault: tuple[tuple[float, float], ...] = ()  # fault bit set, output off
+    amplifier_ignores: tuple[tuple[float, float], ...] = ()  # applies 0 A, reports that
     latency_s: float = 0.0                                  # sensors report this late
     stall: tuple[tuple[float, float], ...] = ()   # (t_s, duration_s): the loop wakes that late
 
@@ -168,6 +169,7 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
         encoder_glitches=tuple(sorted(glitches)),
         encoder_dropout=fl.windows("encoder_dropout"),
         amplifier_fault=fl.windows("amplifier_fault"),
+        amplifier_ignores=fl.windows("amplifier_ignores"),
         latency_s=fl.number("latency_s", 0.0, low=0.0, high=1.0),
         stall=tuple(sorted(stalls)),
     )
@@ -291,7 +293,8 @@ class SimWorld(SimTruth):
             self._person_wrench = (fx, fy, mz)
             if self._at_goal:
                 self._goal_reached = True
-            command = (0.0,) * self.n if self.amp_fault else self.amp_setpoint_a
+            ignored = _inside(o.faults.amplifier_ignores, t)
+            command = (0.0,) * self.n if self.amp_fault or ignored else self.amp_setpoint_a
             ph.step(self.dt, command, fx, fy, mz, hx, hy)
             self._distance_m += abs(ph.speed_m_s) * self.dt
             self.step_index += 1
@@ -592,7 +595,8 @@ class CanSimOptions:
 
 
 # [sim.can.faults] and [sim.serial.faults] knobs (time windows each), documented in docs/hal.md
-CAN_FAULTS = ("silent", "corrupt", "error_frames", "bus_off", "error_passive")
+CAN_FAULTS = ("silent", "corrupt", "error_frames", "bus_off", "error_passive",
+              "forged_setpoints", "node_fault", "counts_lost")
 SERIAL_FAULTS = ("garbage", "unplug", "mute", "frozen", "over_range", "raw", "too_long")
 
 

@@ -97,6 +97,9 @@ class SimIoNode:
                                   0 if ok else 1)
                 if not self._active("silent", now_s):
                     self.bus.send(ack)
+        if self._active("forged_setpoints", now_s) and self.state == p.NODE_ACTIVE:
+            # another sender's valid 0 A setpoints, after ours: the node obeys the last one
+            world.amp_setpoint_a[0] = world.amp_setpoint_a[1] = 0.0
         if now_s - self.last_setpoint_s > self.watchdog_s and self.state != p.NODE_SAFE:
             # no valid setpoint in time: the node makes the brakes safe by itself
             world.amp_setpoint_a[0] = world.amp_setpoint_a[1] = self.safe_current_a
@@ -142,6 +145,13 @@ class SimIoNode:
         coil = world.physics.coil_current_a
         p.pack_status(self._status.data, coil[0], coil[1], fault, fault, self.sequence,
                       p.NODE_FAULT if fault else self.state)
+        lost, entered = self._edge("counts_lost", now_s)
+        if lost and entered:
+            # one frame reporting lost counts, then the good one in the same millisecond
+            bad = can.Message(arbitration_id=p.ENCODER_WHEELS_ID, is_extended_id=False,
+                              data=bytearray(8))
+            p.pack_encoder(bad.data, w0, w1, self.sequence, p.ENCODER_STATUS_ILLEGAL_TRANSITION)
+            self.bus.send(bad)
         if self._active("corrupt", now_s):
             self.bus.send(can.Message(arbitration_id=p.ENCODER_WHEELS_ID, is_extended_id=False,
                                       data=bytes(self._wheels.data[:7])))
@@ -151,6 +161,7 @@ class SimIoNode:
         self.bus.send(self._status)
         if now_s >= self._next_heartbeat_s:
             self._next_heartbeat_s = now_s + 0.1
-            p.pack_heartbeat(self._heartbeat.data, self.state, fault, self.watchdog_trips,
+            state = p.NODE_FAULT if self._active("node_fault", now_s) else self.state
+            p.pack_heartbeat(self._heartbeat.data, state, fault, self.watchdog_trips,
                              self.sequence_gaps, int(now_s * 100))
             self.bus.send(self._heartbeat)
