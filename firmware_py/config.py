@@ -95,6 +95,10 @@ class ControllerConfig:
     # watchdog: a wheel count jump faster than this (rad/s) is a glitch, not motion
     max_wheel_rate_rad_s: float = field(default=100.0, metadata=spec(positive=True,
                                                                      unit="rad/s"))
+    # ... and a pivot angle changing faster than this (a caster swivels at a few rad/s;
+    # 50 leaves room for a flip at a walk) is a glitch or a corrupt frame
+    max_pivot_rate_rad_s: float = field(default=50.0, metadata=spec(positive=True,
+                                                                    unit="rad/s"))
     # hands off: |F_h| below this force (N) for hands_off_time_s brakes to a stop; 0 = off
     hands_off_force_n: float = field(default=0.0, metadata=spec(low=0.0, unit="N"))
     hands_off_time_s: float = field(default=0.5, metadata=spec(low=0.0, unit="s"))

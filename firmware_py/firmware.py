@@ -120,6 +120,7 @@ class Firmware:
         cc = sc.controller
         io.encoders.set_calibration(pivot_zero_counts=cc.pivot_zero_counts or None)
         io.encoders.set_max_wheel_rate(cc.max_wheel_rate_rad_s)
+        io.encoders.set_max_pivot_rate(cc.max_pivot_rate_rad_s)
         io.ft_sensor.set_calibration(bias=cc.ft_bias, mount_yaw_rad=cc.ft_mount_yaw_rad)
         self.period_s = 1.0 / config.loop.rate_hz
         self.state = State.BOOT

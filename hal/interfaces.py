@@ -290,6 +290,7 @@ class EncoderBank(Device):
         self.wheel_rad_per_count = 2.0 * math.pi / wheel_counts_per_rev
         self.pivot_rad_per_count = 2.0 * math.pi / pivot_counts_per_rev
         self.max_wheel_rate_rad_s = math.inf
+        self.max_pivot_rate_rad_s = math.inf
         self._pivot_zero = [0] * caster_count
         self._zero_folded = [0] * caster_count     # the zero in ±half the counter's range
         self._wheel_sign = [1] * caster_count
@@ -331,6 +332,13 @@ class EncoderBank(Device):
             raise ConfigError("max_wheel_rate_rad_s", rate_rad_s, "must be > 0", source=self.role)
         self.max_wheel_rate_rad_s = rate_rad_s
 
+    def set_max_pivot_rate(self, rate_rad_s: float) -> None:
+        """Plausibility limit of the pivot angles' change for :meth:`read` (rad/s)."""
+        if not rate_rad_s > 0.0:
+            raise ConfigError("max_pivot_rate_rad_s", rate_rad_s, "must be > 0",
+                              source=self.role)
+        self.max_pivot_rate_rad_s = rate_rad_s
+
     def _on_activate(self) -> None:
         # the first sample after activation is the reference: nothing jumps after a reset
         self._started = False
@@ -369,7 +377,9 @@ class EncoderBank(Device):
             return j
         else:
             dt = s.timestamp_s - j.timestamp_s
-            limit = self.max_wheel_rate_rad_s * (dt if dt > 0.0 else 0.0) / wheel_k + 2.0
+            span = dt if dt > 0.0 else 0.0
+            limit = self.max_wheel_rate_rad_s * span / wheel_k + 2.0
+            pivot_limit = self.max_pivot_rate_rad_s * span / pivot_k + 2.0
             wheel_counts, pivot_counts = s.wheel_counts, s.pivot_counts
             last_wheel, last_pivot = self._last_wheel, self._last_pivot
             wheel_sign, pivot_sign = self._wheel_sign, self._pivot_sign
@@ -392,6 +402,10 @@ class EncoderBank(Device):
                 d = (c - last_pivot[i]) % modulus
                 if d >= half:
                     d -= modulus
+                if d > pivot_limit or -d > pivot_limit:
+                    raise CorruptData(self.role, f"pivot {i} jumped {d} counts "
+                                                 f"({d * pivot_k * 57.29577951308232:.1f}°) in "
+                                                 f"{dt * 1e3:.2f} ms (limit {pivot_limit:.0f})")
                 last_pivot[i] = c
                 t = total[i] + d
                 total[i] = t

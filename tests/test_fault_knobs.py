@@ -42,6 +42,9 @@ KNOBS = {
     "encoder_dropout": ("sim", {"faults": {"encoder_dropout": ON}}, DeviceTimeout, 0.003),
     "encoder_glitches": ("sim", {"faults": {"encoder_glitches": [[0.5, 0, 3000]]}},
                          CorruptData, 0.003),
+    # one frame moves a pivot 180°: faster than any caster swivels
+    "pivot_glitches": ("sim", {"faults": {"pivot_glitches": [[0.5, 1, 180.0]]}},
+                       CorruptData, 0.003),
     "amplifier_fault": ("sim", {"faults": {"amplifier_fault": ON}}, DeviceFault, 0.003),
     "latency_s": ("sim", {"faults": {"latency_s": 0.02}}, StaleSample, 0.03),
     # one 80 ms stall of the loop: a FAULT at the late cycle itself

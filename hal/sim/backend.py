@@ -53,6 +53,7 @@ class SimFaults:
     amplifier_ignores: tuple[tuple[float, float], ...] = ()  # applies 0 A, reports that
     latency_s: float = 0.0                                  # sensors report this late
     stall: tuple[tuple[float, float], ...] = ()   # (t_s, duration_s): the loop wakes that late
+    pivot_glitches: tuple[tuple[float, int, float], ...] = ()  # (t_s, caster, degrees)
 
 
 @dataclass(frozen=True)
@@ -160,6 +161,18 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
                 or not all(math.isfinite(v) for v in g) or not 0.0 < g[1] <= 10.0):
             raise fl.error(f"stall[{k}]", g, "must be [t_s, duration_s] with 0 < duration ≤ 10 s")
         stalls.append((float(g[0]), float(g[1])))
+    pivot_raw = fl.value("pivot_glitches", [])
+    pivot_glitches = []
+    if not isinstance(pivot_raw, list):
+        raise fl.error("pivot_glitches", pivot_raw, "must be a list of [t_s, caster, degrees]")
+    for k, g in enumerate(pivot_raw):
+        if (not isinstance(g, list) or len(g) != 3
+                or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in g)
+                or not isinstance(g[1], int) or not 0 <= g[1] < n
+                or not all(math.isfinite(v) for v in g)):
+            raise fl.error(f"pivot_glitches[{k}]", g,
+                           f"must be [t_s, caster index 0…{n - 1}, degrees]")
+        pivot_glitches.append((float(g[0]), g[1], float(g[2])))
     faults = SimFaults(
         ft_dropout=fl.windows("ft_dropout"),
         ft_frozen=fl.windows("ft_frozen"),
@@ -172,6 +185,7 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
         amplifier_ignores=fl.windows("amplifier_ignores"),
         latency_s=fl.number("latency_s", 0.0, low=0.0, high=1.0),
         stall=tuple(sorted(stalls)),
+        pivot_glitches=tuple(sorted(pivot_glitches)),
     )
     fl.done()
     start_pivot = t.vector("start_pivot_deg", n, (0.0,) * n)
@@ -253,6 +267,8 @@ class SimWorld(SimTruth):
         self._distance_m = 0.0
         self._glitch_next = 0
         self.wheel_glitch_counts = [0] * n
+        self.pivot_glitch_counts = [0] * n
+        self._pivot_glitch_next = 0
         # sensor snapshots for latency: (time, wheel angles, pivot angles)
         self._history: list[tuple[float, list[float], list[float]]] = []
         self.encoder_sequence = 0
@@ -327,6 +343,13 @@ class SimWorld(SimTruth):
             _, caster, counts = faults.encoder_glitches[self._glitch_next]
             self.wheel_glitch_counts[caster] += counts
             self._glitch_next += 1
+        while (self._pivot_glitch_next < len(faults.pivot_glitches)
+               and faults.pivot_glitches[self._pivot_glitch_next][0] <= self.time_s):
+            # one well-formed frame from then on carries the pivot that many degrees off
+            _, caster, degrees = faults.pivot_glitches[self._pivot_glitch_next]
+            self.pivot_glitch_counts[caster] += round(degrees / 360.0
+                                                      * self.opts.pivot_counts_per_rev)
+            self._pivot_glitch_next += 1
         self.encoders_silent = _inside(faults.encoder_dropout, self.time_s)
         if self.encoders_silent:
             return
@@ -382,7 +405,8 @@ class SimWorld(SimTruth):
             self.encoder_wheel_rad[i] / TWO_PI * o.wheel_counts_per_rev)
         pivot = o.pivot_direction[i] * math.floor(
             self.encoder_pivot_rad[i] / TWO_PI * o.pivot_counts_per_rev)
-        return wheel + self.wheel_glitch_counts[i], pivot + o.pivot_zero_counts[i]
+        return (wheel + self.wheel_glitch_counts[i],
+                pivot + o.pivot_zero_counts[i] + self.pivot_glitch_counts[i])
 
     # ------------------------------------------------------------- truth
     def representative_point(self) -> tuple[float, float]:
