@@ -139,9 +139,23 @@ class FrameParser:
         return good
 
 
-def config_commands(sinc: int = 512, baud: int = 460800, temperature_compensation: bool = True,
+SINC_PERIOD_S = 19.53125e-6      # the sample period is the sinc filter length × this
+COMMAND_MAX_CHARS = 64            # the vendor's clients never send a longer command
+# sinc 51 streams at about 1 kHz (0.996 ms), the control loop's rate
+LOOP_SINC = 51
+
+
+def sample_period_s(sinc: int) -> float:
+    """Seconds between frames at a sinc filter length (512 → about 100 Hz, 51 → 1 kHz)."""
+    return sinc * SINC_PERIOD_S
+
+
+def config_commands(sinc: int = LOOP_SINC, baud: int = 460800,
+                    temperature_compensation: bool = False,
                     calibration: bool = True) -> list[bytes]:
-    """The ASCII commands that set a sensor up for binary streaming."""
+    """The ASCII commands that set a sensor up for binary streaming. Temperature
+    compensation is off by default: Bota's example calls "0: disabled" the recommended
+    setting."""
     if baud not in BAUD_CODES:
         raise ValueError(f"baud {baud} not one of {sorted(BAUD_CODES)}")
     setup = f"c,{int(temperature_compensation)},{int(calibration)},0,{BAUD_CODES[baud]}"
@@ -149,8 +163,14 @@ def config_commands(sinc: int = 512, baud: int = 460800, temperature_compensatio
 
 
 def offset_command(bias: Iterable[float]) -> bytes:
-    """``b,…``: the sensor subtracts these offsets (the negated bias) from now on."""
-    return ("b," + ",".join(f"{-v:.6f}" for v in bias)).encode()
+    """``b,…``: the sensor subtracts these offsets (the negated bias) from now on, three
+    decimals as the vendor's clients write them; a command longer than the 64 characters
+    they send at most is refused (``ValueError``)."""
+    command = ("b," + ",".join(f"{-v:.3f}" for v in bias)).encode()
+    if len(command) > COMMAND_MAX_CHARS:
+        raise ValueError(f"offset command of {len(command)} characters (at most "
+                         f"{COMMAND_MAX_CHARS}): {command.decode()}")
+    return command
 
 
 NAME = "bota"

@@ -4,7 +4,7 @@
 Options (the ``[hardware]``-style table the firmware config passes as backend options)::
 
     can_interface = "socketcan"   can_channel = "can0"   can_bitrate = 1000000
-    serial_port = "/dev/ttyUSB0"  serial_baud = 460800   ft_sinc = 512   ft_protocol = "bota"
+    serial_port = "/dev/ttyUSB0"  serial_baud = 460800   ft_sinc = 51   ft_protocol = "bota"
     wheel_counts_per_rev = 10000  pivot_counts_per_rev = 10000
     encoder_max_age_s = 0.02      ft_max_age_s = 0.02
     max_current_a = 0.5           safe_current_a = 0.5   node_watchdog_ms = 20

@@ -120,6 +120,18 @@ class DeviceOptions:
     safe_current_a: float
 
 
+def _sinc(t: Table, protocol: str) -> int:
+    """``ft_sinc``, and ``ft_max_age_s`` checked against the rate it gives: an age limit
+    under two sample periods would call every other frame stale."""
+    sinc = t.integer("ft_sinc", bota_serial.LOOP_SINC, low=32, high=4096)
+    period = FT_PROTOCOLS[protocol].sample_period_s(sinc)
+    age = t.number("ft_max_age_s", 0.02, positive=True)
+    if age < 2.0 * period:
+        raise t.error("ft_max_age_s", age, f"must be ≥ 2 sample periods of ft_sinc = {sinc} "
+                                           f"({2.0 * period * 1e3:.1f} ms)")
+    return sinc
+
+
 def read_device_options(t: Table, rated_current_a: float) -> DeviceOptions:
     """Read the shared options from a :class:`control.config.Table` (errors name the
     field)."""
@@ -132,7 +144,7 @@ def read_device_options(t: Table, rated_current_a: float) -> DeviceOptions:
     max_current = t.number("max_current_a", rated_current_a, positive=True)
     return DeviceOptions(
         serial_port=serial_port, serial_baud=baud, ft_protocol=protocol,
-        ft_sinc=t.integer("ft_sinc", 512, low=32, high=4096),
+        ft_sinc=_sinc(t, protocol),
         wheel_counts_per_rev=t.integer("wheel_counts_per_rev", 10000, low=4),
         pivot_counts_per_rev=t.integer("pivot_counts_per_rev", 10000, low=4),
         encoder_max_age_s=t.number("encoder_max_age_s", 0.02, positive=True),
@@ -144,6 +156,16 @@ def read_device_options(t: Table, rated_current_a: float) -> DeviceOptions:
     )
 
 
+def low_latency(port: Any) -> bool:
+    """Ask the driver for low latency (an FTDI adapter otherwise holds bytes up to its 16 ms
+    latency timer); True if it took. Drivers without the setting (a pty) keep theirs."""
+    try:
+        port.set_low_latency_mode(True)
+    except (AttributeError, OSError, ValueError):
+        return False
+    return True
+
+
 def serial_ft_sensor(o: DeviceOptions, clock: Clock, port: Any = None
                      ) -> SerialForceTorqueSensor:
     """The F/T sensor on ``o.serial_port`` (or an already open ``port``); a port that cannot
@@ -151,9 +173,13 @@ def serial_ft_sensor(o: DeviceOptions, clock: Clock, port: Any = None
     if port is None:
         import serial
         try:
-            port = serial.Serial(o.serial_port, baudrate=o.serial_baud, timeout=0)
+            # exclusive: no other process may talk to the sensor (one `C` stops its stream)
+            port = serial.Serial(o.serial_port, baudrate=o.serial_baud, timeout=0,
+                                 exclusive=True)
         except (serial.SerialException, OSError) as exc:
-            raise BusError("hardware", f"cannot open {o.serial_port}: {exc}") from None
+            raise BusError("hardware", f"cannot open {o.serial_port} (exclusively): "
+                                       f"{exc}") from None
+        low_latency(port)
     protocol = FT_PROTOCOLS[o.ft_protocol]
     return SerialForceTorqueSensor(port, clock, o.ft_max_age_s,
                                    protocol.setup_commands(sinc=o.ft_sinc, baud=o.serial_baud),

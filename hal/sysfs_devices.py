@@ -8,7 +8,7 @@ Options (``[hardware]``)::
     sysfs_root_counter = "/sys/bus/counter/devices"   sysfs_root_pwm = "/sys/class/pwm"
     wheel_counters = ["counter0", "counter1"]   pivot_counters = ["counter2", "counter3"]
     pwm_chip = 0   pwm_channels = [0, 1]   pwm_period_ns = 50000
-    serial_port = "/dev/ttyUSB0"   serial_baud = 460800   ft_sinc = 512
+    serial_port = "/dev/ttyUSB0"   serial_baud = 460800   ft_sinc = 51
     wheel_counts_per_rev, pivot_counts_per_rev, encoder_max_age_s, ft_max_age_s,
     max_current_a, safe_current_a
 

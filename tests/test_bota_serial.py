@@ -61,9 +61,17 @@ def test_byte_by_byte_delivery():
 
 def test_config_commands():
     cmds = b.config_commands(sinc=256, baud=460800)
-    assert cmds[0] == b"C" and cmds[1] == b"c,1,1,0,4"
+    # temperature compensation off, as Bota's example recommends
+    assert cmds[0] == b"C" and cmds[1] == b"c,0,1,0,4"
     assert cmds[2] == b"f,256,0,0,1" and cmds[-1] == b"R"
-    assert b.offset_command([1, -2, 0, 0, 0, 0.5]).startswith(b"b,-1.000000,2.000000")
+    assert b.config_commands()[2] == b"f,51,0,0,1"                # about 1 kHz
+    assert b.sample_period_s(51) == pytest.approx(0.000996, abs=1e-6)
+    assert b.sample_period_s(512) == pytest.approx(0.01, abs=1e-4)  # about 100 Hz
+    # three decimals, as the vendor's clients write them, and never over 64 characters
+    assert b.offset_command([1, -2, 0, 0, 0, 0.5]) == b"b,-1.000,2.000,0.000,0.000,0.000,-0.500"
+    assert len(b.offset_command([-999.999] * 6)) <= 64
+    with pytest.raises(ValueError, match="64"):
+        b.offset_command([123456.0] * 6)
     with pytest.raises(ValueError, match="baud"):
         b.config_commands(baud=12345)
 
@@ -131,5 +139,34 @@ def test_status_bits_through_the_hal_device(status, needle):
                 dev.read(1.0)
     finally:
         port.close()
+        os.close(master)
+        os.close(slave)
+
+
+def test_the_age_limit_must_cover_two_sample_periods_of_the_filter():
+    from control.config import ConfigError, Table
+    from hal.serial_devices import read_device_options
+    read_device_options(Table({"ft_sinc": 51, "ft_max_age_s": 0.02}, "hardware"), 0.5)
+    with pytest.raises(ConfigError) as info:          # sinc 512: 10 ms a frame
+        read_device_options(Table({"ft_sinc": 512, "ft_max_age_s": 0.015}, "hardware"), 0.5)
+    assert info.value.field == "hardware.ft_max_age_s" and "20.0 ms" in str(info.value)
+
+
+def test_the_port_is_opened_exclusively(tmp_path):
+    """A second program cannot open the sensor's port (one `C` from it stops our stream)."""
+    from hal.errors import BusError
+    from hal.serial_devices import DeviceOptions, serial_ft_sensor
+    master, slave = os.openpty()
+    try:
+        name = os.ttyname(slave)
+        o = DeviceOptions(serial_port=name, serial_baud=460800, ft_protocol="bota", ft_sinc=51,
+                          wheel_counts_per_rev=10000, pivot_counts_per_rev=10000,
+                          encoder_max_age_s=0.02, ft_max_age_s=0.02, ft_max_force_n=1000.0,
+                          ft_max_torque_nm=100.0, max_current_a=0.5, safe_current_a=0.5)
+        first = serial_ft_sensor(o, clock=None)
+        with pytest.raises(BusError, match="exclusively"):
+            serial_ft_sensor(o, clock=None)
+        first.port.close()
+    finally:
         os.close(master)
         os.close(slave)

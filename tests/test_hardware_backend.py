@@ -47,7 +47,7 @@ class NodeResponder(threading.Thread):
     (True, dict(), None),
     (False, dict(), "brakes: no NODE_CONFIG_ACK .* within 100 ms"),
     (True, dict(answer=False), "ft_sensor: no answer to 'C' within 0.5 s"),
-    (True, dict(refuse="f"), "ft_sensor: the sensor refused 'f,512,0,0,1' \\(status 1"),
+    (True, dict(refuse="f"), "ft_sensor: the sensor refused 'f,51,0,0,1' \\(status 1"),
 ])
 def test_configure_sends_node_config_and_sensor_setup(node_answers, sensor, needle):
     channel = f"hw-test-1-{node_answers}-{sorted(sensor.items())}"

@@ -692,7 +692,8 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
                                 status_max_age_s=opts.encoder_max_age_s)
     from drivers import bota_serial
     ft_sensor = SerialForceTorqueSensor(port, clock, opts.ft_max_age_s,
-                                        bota_serial.config_commands(sinc=512, baud=460800))
+                                        bota_serial.config_commands(
+                                            sinc=bota_serial.LOOP_SINC, baud=460800))
     world.can = (node, client)                           # for tests
     world.serial = (sensor, ft_sensor)
 

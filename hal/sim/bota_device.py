@@ -57,6 +57,13 @@ class SimBotaDevice:
                 self.streaming = False
             elif letter == "R":
                 self.streaming = True
+            elif letter == "f":
+                # the filter sets the rate: the simulated sensor samples at what it gives
+                try:
+                    sinc = int(line.split(b",")[1])
+                    self.world.ft_period_s = bota_serial.sample_period_s(sinc)
+                except (IndexError, ValueError):
+                    pass
             try:
                 os.write(self.fd, bota_serial.ack_line(letter))
             except OSError:
