@@ -239,7 +239,13 @@ def test_interactive_mode_prompts_and_draws_progress_on_a_terminal(tmp_path):
     import sys
     import time
     master, slave = os.openpty()
+    # the widest cycle-gap limit: this is about the prompts, on a machine busy with the suite
+    shipped = (Path(__file__).resolve().parents[1] / "firmware_py" / "configs" / "robot.toml")
+    config = tmp_path / "robot.toml"
+    config.write_text(shipped.read_text().replace("max_cycle_gap_s = 0.05",
+                                                  "max_cycle_gap_s = 0.1"))
     proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "calibrate", "ft-bias",
+                             "--config", str(config),
                              "--file", str(tmp_path / "c.toml"), "--sim-truth-seed", "1",
                              "--realtime"],
                             stdin=slave, stdout=slave, stderr=slave, close_fds=True,

@@ -49,8 +49,14 @@ def test_service_notifies_ready_watchdog_status_and_stopping(notify_socket, tmp_
     path, sock = notify_socket
     env = dict(os.environ, NOTIFY_SOCKET=str(path), WATCHDOG_USEC="200000")
     summary = tmp_path / "summary.json"
+    # the shipped config, with the widest cycle-gap limit: this is about the notifications,
+    # and a machine busy with the rest of the suite may stall the real-time loop
+    shipped = (ROOT / "firmware_py" / "configs" / "robot.toml").read_text()
+    config = tmp_path / "robot.toml"
+    config.write_text(shipped.replace("max_cycle_gap_s = 0.05", "max_cycle_gap_s = 0.1"))
     proc = subprocess.Popen(
         [sys.executable, "-m", "tools.cli", "run", "--no-realtime", "--quiet",
+         "--config", str(config),
          "--telemetry", str(tmp_path / "log"), "--summary", str(summary)],
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
