@@ -146,6 +146,40 @@ def measure(seconds: float, law: str = "path", backend: str = "sim",
     return out
 
 
+def checks_cost_us(cycles: int = 5000) -> dict[str, dict[str, float]]:
+    """What the HAL's shared reads cost on top of the backend's own ``_read``: the freshness,
+    plausibility and readback checks and the conversion to SI, per role (sim backend,
+    median µs): each role timed as ``read(now)`` and as ``_read(sample)`` alone."""
+    from control import paper_robot
+    io = create_io("sim", paper_robot(), {})
+    io.encoders.set_max_wheel_rate(100.0)
+    io.encoders.set_max_pivot_rate(50.0)
+    io.configure()
+    io.activate()
+    roles = {"encoders": (io.encoders, io.encoders.sample),
+             "ft_sensor": (io.ft_sensor, io.ft_sensor.sample),
+             "brakes": (io.brakes, io.brakes.status)}
+    full: dict[str, list[int]] = {k: [] for k in roles}
+    raw: dict[str, list[int]] = {k: [] for k in roles}
+    for k in range(cycles):
+        io.clock.sleep_until((k + 1) * 0.001)
+        now = io.clock.now()
+        for name, (device, sample) in roles.items():
+            t0 = clock_ns()
+            device._read(sample)
+            t1 = clock_ns()
+            device.read(now)
+            t2 = clock_ns()
+            raw[name].append(t1 - t0)
+            full[name].append(t2 - t1)
+    io.shutdown()
+    out = {}
+    for name in roles:
+        r, f = statistics.median(raw[name]) / 1000, statistics.median(full[name]) / 1000
+        out[name] = {"backend_read_us": r, "read_us": f, "checks_us": f - r}
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=20.0)
@@ -184,6 +218,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  at reference speed: update {su:.1f} µs, overhead {so:.1f} µs; "
               f"target update ≤ 25 µs: {'PASS' if good_u else 'FAIL'}; "
               f"overhead ≤ 10 µs: {'PASS' if good_o else 'FAIL'}")
+    gc.disable()
+    checks = checks_cost_us()
+    gc.enable()
+    report["checks_us"] = checks
+    print("the HAL's shared checks and SI conversion per cycle (sim backend, median µs): "
+          + ", ".join(f"{n} {c['checks_us']:.1f} (read {c['read_us']:.1f}, backend "
+                      f"{c['backend_read_us']:.1f})" for n, c in checks.items()))
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(report, indent=2))
     print(f"written {args.json}")
