@@ -124,7 +124,6 @@ class CalibrationSession:
         self._wheel_counts_per_rad = settings.wheel_counts_per_rev / TWO_PI
         self.command = Command(self.n)
         self.currents = self.command.current_a
-        self.report = None               # the firmware's log shows the robot's controller
         self._procedure: Procedure | None = None
         self.result: Any = None
         self.error: CalibrationError | None = None

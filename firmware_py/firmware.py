@@ -83,8 +83,6 @@ class ActiveController(Protocol):
     """What the firmware runs in RUNNING: the robot's :class:`Controller`, or a procedure
     (calibration, verify) built the same way, like ros2_control's controllers."""
 
-    report: Any
-
     def reset(self, pose: Any = None) -> None: ...
 
     def update(self, state: RobotState, t: float) -> Command: ...

@@ -116,18 +116,15 @@ SIM_TRUTH_CASTER_COLUMNS = (
 RECORDER_ARGS = ("b", "k", "fw", "r", "wake", "late_us", "compute_us", "truth")
 
 
-def compile_recorder(columns: Sequence[Column], prelude: Sequence[str] = (),
-                     env: dict[str, Any] | None = None) -> Callable[..., None]:
+def compile_recorder(columns: Sequence[Column]) -> Callable[..., None]:
     """One function that writes a row of ``columns`` into a flat float64 buffer at index
     ``k``: ``record(b, k, fw, r, wake, late_us, compute_us, truth)``. Compiled once from the
-    getters (as :func:`collections.namedtuple` does) into a single
-    ``struct.pack_into`` call, so a row costs one call and no objects, not a store per
-    column. ``prelude`` lines run first (e.g. ``tp = truth.true_pose()``)."""
-    lines = [f"def record({', '.join(RECORDER_ARGS)}):"]
-    lines += [f"    {p}" for p in prelude]
-    lines.append("    _pack(b, 8 * k, " + ", ".join(c.getter for c in columns) + ")")
-    namespace: dict[str, Any] = dict(env or {})
-    namespace["_pack"] = struct.Struct(f"<{len(columns)}d").pack_into   # the log is <f8
+    getters (as :func:`collections.namedtuple` does) into a single ``struct.pack_into``
+    call, so a row costs one call and no objects, not a store per column."""
+    lines = [f"def record({', '.join(RECORDER_ARGS)}):",
+             "    _pack(b, 8 * k, " + ", ".join(c.getter for c in columns) + ")"]
+    namespace: dict[str, Any] = {
+        "_pack": struct.Struct(f"<{len(columns)}d").pack_into}   # the log is <f8
     exec(compile("\n".join(lines), "<telemetry recorder>", "exec"), namespace)  # noqa: S102
     return namespace["record"]  # type: ignore[no-any-return]
 
@@ -135,8 +132,9 @@ def compile_recorder(columns: Sequence[Column], prelude: Sequence[str] = (),
 def compile_row(columns: Sequence[Column], prelude: Sequence[str] = (),
                 env: dict[str, Any] | None = None) -> Callable[..., tuple[float, ...]]:
     """As :func:`compile_recorder`, but the function returns the row as one tuple
-    (``row(fw, r, wake, late_us, compute_us, truth)``): for the simulator's recorder, which
-    keeps every row in memory and is not the robot's allocation-free path."""
+    (``row(fw, r, wake, late_us, compute_us, truth)``), after the ``prelude`` lines (e.g.
+    ``tp = truth.true_pose()``), with ``env`` as its globals: for the simulator's recorder,
+    which keeps every row in memory and is not the robot's allocation-free path."""
     args = RECORDER_ARGS[2:]
     lines = [f"def row({', '.join(args)}):"]
     lines += [f"    {p}" for p in prelude]

@@ -120,16 +120,16 @@ class DeviceOptions:
     safe_current_a: float
 
 
-def _sinc(t: Table, protocol: str) -> int:
-    """``ft_sinc``, and ``ft_max_age_s`` checked against the rate it gives: an age limit
-    under two sample periods would call every other frame stale."""
+def _sinc_and_age(t: Table, protocol: str) -> tuple[int, float]:
+    """``ft_sinc`` and ``ft_max_age_s``, the age checked against the rate the filter gives:
+    an age limit under two sample periods would call every other frame stale."""
     sinc = t.integer("ft_sinc", bota_serial.LOOP_SINC, low=32, high=4096)
     period = FT_PROTOCOLS[protocol].sample_period_s(sinc)
     age = t.number("ft_max_age_s", 0.02, positive=True)
     if age < 2.0 * period:
         raise t.error("ft_max_age_s", age, f"must be ≥ 2 sample periods of ft_sinc = {sinc} "
                                            f"({2.0 * period * 1e3:.1f} ms)")
-    return sinc
+    return sinc, age
 
 
 def read_device_options(t: Table, rated_current_a: float) -> DeviceOptions:
@@ -142,13 +142,14 @@ def read_device_options(t: Table, rated_current_a: float) -> DeviceOptions:
         raise t.error("serial_baud", baud,
                       f"must be one of {sorted(FT_PROTOCOLS[protocol].BAUD_CODES)}")
     max_current = t.number("max_current_a", rated_current_a, positive=True)
+    sinc, ft_age = _sinc_and_age(t, protocol)
     return DeviceOptions(
         serial_port=serial_port, serial_baud=baud, ft_protocol=protocol,
-        ft_sinc=_sinc(t, protocol),
+        ft_sinc=sinc,
         wheel_counts_per_rev=t.integer("wheel_counts_per_rev", 10000, low=4),
         pivot_counts_per_rev=t.integer("pivot_counts_per_rev", 10000, low=4),
         encoder_max_age_s=t.number("encoder_max_age_s", 0.02, positive=True),
-        ft_max_age_s=t.number("ft_max_age_s", 0.02, positive=True),
+        ft_max_age_s=ft_age,
         ft_max_force_n=t.number("ft_max_force_n", 1000.0, positive=True),
         ft_max_torque_nm=t.number("ft_max_torque_nm", 100.0, positive=True),
         max_current_a=max_current,
