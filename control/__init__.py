@@ -42,6 +42,7 @@ from .kinematics import (
     Odometry,
     caster_rates_from_twist,
     integrate_twist,
+    kinematic_residual,
     paper_forward_kinematics,
     twist_from_caster_rates,
     wrap_angle,
@@ -53,6 +54,7 @@ __all__ = [
     "NEAR_SINGULAR", "SATURATED", "AllocationResult", "BrakeAllocator", "BrakeCurve",
     "ConfigError", "MotionClassifier", "Odometry", "ParameterError", "RobotParameters",
     "brake_constraint_holds", "caster_rates_from_twist", "feasible_box", "flag_names",
-    "force_map", "integrate_twist", "load_parameters", "motion_type", "paper_forward_kinematics",
+    "force_map", "integrate_twist",
+    "kinematic_residual", "load_parameters", "motion_type", "paper_forward_kinematics",
     "paper_robot", "twist_from_caster_rates", "wrap_angle",
 ]

@@ -150,6 +150,32 @@ def twist_from_caster_rates(
     return (vx, vy, wz)
 
 
+def kinematic_residual(
+    params: RobotParameters,
+    twist: Sequence[float],
+    pivot_angles_rad: Sequence[float],
+    wheel_rates: Sequence[float],
+    pivot_rates: Sequence[float],
+    out: MutableSequence[float],
+    wheel_scratch: MutableSequence[float],
+    pivot_scratch: MutableSequence[float],
+) -> None:
+    """How far measured caster rates are from one rigid-body twist: for each caster the
+    rolling row ``r·(ω_w(q) − ω_w)`` into ``out[2i]`` and the swivel row ``s·(ω_s(q) − ω_s)``
+    into ``out[2i+1]`` (m/s), with ``ω(q)`` the exact inverse kinematics of ``twist``
+    (:func:`caster_rates_from_twist`). With ``twist`` the least-squares fit of the same
+    rates (with the rigid wheel's constraint) this is the fit's residual: zero on rates that
+    one planar motion without slip can produce, and not zero when a pivot angle is off (a
+    slipping coupling, a wrong zero), a wheel slips, or a frame lies. The scratch lists
+    (``caster_count`` each) avoid allocating."""
+    caster_rates_from_twist(params, twist, pivot_angles_rad, wheel_scratch, pivot_scratch)
+    r = params.wheel_radius_m
+    s = params.caster_offset_m
+    for i in range(len(wheel_scratch)):
+        out[2 * i] = r * (wheel_scratch[i] - wheel_rates[i])
+        out[2 * i + 1] = s * (pivot_scratch[i] - pivot_rates[i])
+
+
 # --------------------------------------------------------------------------------------
 # The paper's two-caster closed form, kept as an independent cross-check.
 
@@ -286,8 +312,8 @@ class Odometry:
     Preallocates its buffers; ``update`` allocates no arrays.
     """
 
-    __slots__ = ("params", "x_m", "y_m", "heading_rad", "twist", "_mid", "_wheel", "_pivot",
-                 "rigid_wheel_constraint")
+    __slots__ = ("params", "x_m", "y_m", "heading_rad", "twist", "residual_m_s", "_mid",
+                 "_wheel", "_pivot", "_pred_wheel", "_pred_pivot", "rigid_wheel_constraint")
 
     def __init__(
         self,
@@ -301,6 +327,10 @@ class Odometry:
         self._mid = [0.0] * n
         self._wheel = [0.0] * n
         self._pivot = [0.0] * n
+        self._pred_wheel = [0.0] * n
+        self._pred_pivot = [0.0] * n
+        # the fit's residual of the last step, two rows per caster (see kinematic_residual)
+        self.residual_m_s = [0.0] * (2 * n)
         self.twist: Twist = (0.0, 0.0, 0.0)
         self.reset(pose)
 
@@ -341,6 +371,8 @@ class Odometry:
         self.twist = twist_from_caster_rates(
             self.params, mid, wheel, pivot, self.rigid_wheel_constraint
         )
+        kinematic_residual(self.params, self.twist, mid, wheel, pivot, self.residual_m_s,
+                           self._pred_wheel, self._pred_pivot)
         self.x_m, self.y_m, self.heading_rad = integrate_twist(
             (self.x_m, self.y_m, self.heading_rad), self.twist, dt_s
         )

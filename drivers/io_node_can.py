@@ -17,15 +17,24 @@ maps kinds to its error tree):
   :attr:`bus_state` tells the state. Whatever it costs in frames the HAL's sample-age
   watchdog sees;
 * ``"config"`` — the node refused NODE_CONFIG or echoed other values in NODE_CONFIG_ACK;
-* ``"corrupt"`` — a frame with the wrong length (counted; the newest good values are kept);
-* sequence gaps, error frames and stale frames are counted in :attr:`IoNodeClient.counters`.
+* frames refused (wrong length, failed E2E CRC, tick going back, stamped in the future) are
+  counted and leave the newest good values in place; :attr:`IoNodeClient.rejected` tells
+  the HAL, which faults;
+* sequence gaps, repeated frames and error frames are counted in
+  :attr:`IoNodeClient.counters`.
 """
 
 from __future__ import annotations
 
+import math
+
 import can
 
 from . import io_node_protocol as p
+
+_NODE_FRAMES = frozenset((p.ENCODER_WHEELS_ID, p.ENCODER_PIVOTS_ID, p.BRAKE_STATUS_ID,
+                          p.NODE_HEARTBEAT_ID, p.NODE_CONFIG_ACK_ID))
+_HOST_FRAMES = frozenset((p.BRAKE_SETPOINT_ID, p.NODE_CONFIG_ID))
 
 
 class IoNodeError(Exception):
@@ -34,31 +43,62 @@ class IoNodeError(Exception):
         super().__init__(message)
 
 
+# streams of node frames, each with its own newest tick
+WHEELS, PIVOTS, STATUS, HEARTBEAT = 0, 1, 2, 3
+# the node's crystal against the host's: the time offset may grow this fast (200 ppm covers
+# two ±100 ppm oscillators); it falls at once to any frame that came with less delay
+CLOCK_SKEW = 2e-4
+# a frame stamped later than this after the host's now: the timestamps are not in the
+# host clock's base (they would make every sample look fresh): refused
+FUTURE_TOLERANCE_S = 0.002
+
+
 class IoNodeClient:
-    """Owns one python-can bus to the node; not thread-safe (the loop's thread uses it)."""
+    """Owns one python-can bus to the node; not thread-safe (the loop's thread uses it).
+
+    **Freshness and order come from the node.** Each frame's 16-bit tick (the node's 1 ms
+    clock) is unwrapped against the newest tick seen; per stream (wheels, pivots, status,
+    heartbeat) a frame is *new* only if its tick advanced. A repeated tick is counted
+    (``repeated``: CAN itself can deliver a frame twice when an error hits the last bit of
+    its end-of-frame) and ignored; a tick that goes back is counted (``out_of_order``) and
+    rejected. Rejections (wrong length, E2E CRC, out of order, timestamps from the future)
+    increase :attr:`rejected` and set :attr:`rejection`; the HAL faults on them.
+
+    **Time.** Node ticks map to host time through an offset, the least delay seen between
+    a frame's tick and its arrival (``msg.timestamp``: the kernel's receive time on
+    socketcan), allowed to grow by :data:`CLOCK_SKEW`. A sample's host time is its tick
+    plus the offset: as old as the node latched it, never younger than its arrival, and
+    spaced by node ticks, so a late poll or a jittery host cannot make counts look faster.
+    ``poll``'s ``bus_time_offset_s`` converts ``msg.timestamp`` into the host clock's base
+    (socketcan stamps CLOCK_REALTIME; the loop's clock is CLOCK_MONOTONIC).
+    """
 
     def __init__(self, bus: can.BusABC) -> None:
         self.bus = bus
         self.wheel_counts = [0, 0]
         self.pivot_counts = [0, 0]
-        self.encoder_sequence = -1
-        self.encoder_time_s = float("-inf")
-        self.pivot_sequence = -1
         self.currents_a = [0.0, 0.0]
         self.faults = [0, 0]
+        self.faults_seen = 0                  # OR of every BRAKE_STATUS fault bit in a poll
         self.node_state = p.NODE_BOOT
-        self.status_time_s = float("-inf")
+        self.node_fault_seen = False          # any frame of a poll said NODE_FAULT
         self.heartbeat = (p.NODE_BOOT, 0, 0, 0, 0)
-        self.heartbeat_time_s = float("-inf")
         self.config_ack: tuple[int, float, int] | None = None
-        self.counters = {"frames": 0, "sequence_gaps": 0, "corrupt": 0, "error_frames": 0,
+        self.counters = {"frames": 0, "sequence_gaps": 0, "corrupt": 0, "crc": 0,
+                         "repeated": 0, "out_of_order": 0, "foreign": 0, "error_frames": 0,
                          "unknown": 0, "send_errors": 0, "error_passive": 0}
+        self.rejected = 0
+        self.rejection = ""
         self.bus_state = can.BusState.ACTIVE
         self._reported_state = can.BusState.ACTIVE
         self.encoder_status = 0
         self.pivot_status = 0
         self.encoder_status_seen = 0
-        self.pivot_time_s = float("-inf")
+        # per stream: the unwrapped tick of its newest accepted frame (-1: none yet)
+        self.ticks = [-1, -1, -1, -1]
+        self.newest_tick = -1
+        self._offset_s = math.inf             # host time − node time, least delay seen
+        self._offset_tick = 0
         self._setpoint_sequence = 0
         # one message reused for every setpoint: packed in place (python-can copies it
         # for the receivers of a virtual bus, and socketcan serialises it at once)
@@ -66,14 +106,88 @@ class IoNodeClient:
                                     data=bytes(8), dlc=8)
         self._out = self._message.data
 
-    def poll(self, now_s: float) -> int:
-        """Drain the receive queue; returns the number of frames taken. The encoder status
-        bits are OR-ed over every frame of the poll (``encoder_status_seen``), so a frame
-        that reports lost counts is not hidden by a good one after it."""
+    # --------------------------------------------------------------------- time
+    def host_time(self, tick: int) -> float:
+        """Host-clock time of an unwrapped node tick (−inf before any frame)."""
+        if tick < 0:
+            return -math.inf
+        return tick * p.TICK_S + self._offset_s
+
+    @property
+    def encoder_tick(self) -> int:
+        """The tick of the newest complete encoder sample: both halves have reached it."""
+        w, q = self.ticks[WHEELS], self.ticks[PIVOTS]
+        return w if w < q else q
+
+    @property
+    def encoder_time_s(self) -> float:
+        return self.host_time(self.encoder_tick)
+
+    @property
+    def status_time_s(self) -> float:
+        return self.host_time(self.ticks[STATUS])
+
+    @property
+    def heartbeat_time_s(self) -> float:
+        return self.host_time(self.ticks[HEARTBEAT])
+
+    def _reject(self, counter: str, reason: str) -> None:
+        self.counters[counter] += 1
+        self.rejected += 1
+        self.rejection = reason
+
+    def _advance(self, stream: int, tick16: int, msg: can.Message, now_s: float,
+                 base_s: float) -> bool:
+        """Unwrap a frame's tick; True if it is new for its stream (see the class doc)."""
+        newest = self.newest_tick
+        tick = tick16 if newest < 0 else newest + p.tick_delta(tick16, newest & 0xFFFF)
+        last = self.ticks[stream]
+        if last >= 0:
+            if tick == last:
+                self.counters["repeated"] += 1
+                return False
+            if tick < last:
+                self._reject("out_of_order", f"frame 0x{msg.arbitration_id:03x} out of order: "
+                                             f"tick {tick16} after {last & 0xFFFF} (a replay, "
+                                             "or a second sender)")
+                return False
+            if stream == WHEELS and tick > last + 1:
+                self.counters["sequence_gaps"] += tick - last - 1
+        stamp = msg.timestamp
+        arrival = stamp + base_s if stamp else now_s
+        if arrival > now_s + FUTURE_TOLERANCE_S:
+            self._reject("corrupt", f"frame 0x{msg.arbitration_id:03x} stamped "
+                                    f"{(arrival - now_s) * 1e3:.1f} ms in the future: the bus "
+                                    "timestamps are not in the host clock's base")
+            return False
+        delay = arrival - tick * p.TICK_S
+        if self._offset_s == math.inf:
+            self._offset_s = delay
+            self._offset_tick = tick
+        else:
+            offset = self._offset_s
+            if tick > self._offset_tick:
+                offset += CLOCK_SKEW * (tick - self._offset_tick) * p.TICK_S
+                self._offset_tick = tick
+            self._offset_s = delay if delay < offset else offset
+        if tick > newest:
+            self.newest_tick = tick
+        self.ticks[stream] = tick
+        return True
+
+    # --------------------------------------------------------------------- receive
+    def poll(self, now_s: float, bus_time_offset_s: float = 0.0) -> int:
+        """Drain the receive queue; returns the number of frames taken. Status bits are
+        OR-ed over every frame of the poll (``encoder_status_seen``, ``faults_seen``,
+        ``node_fault_seen``), so a frame that reports a problem is not hidden by a good one
+        after it."""
         taken = 0
         self.encoder_status_seen = 0
+        self.faults_seen = 0
+        self.node_fault_seen = False
         counters = self.counters
         recv = self.bus.recv
+        e2e_ok = p.e2e_ok
         while True:
             try:
                 msg = recv(timeout=0.0)
@@ -89,38 +203,52 @@ class IoNodeClient:
                 continue
             frame_id = msg.arbitration_id
             data = msg.data
+            if frame_id not in _NODE_FRAMES:
+                if frame_id in _HOST_FRAMES:
+                    # we never receive our own frames (python-can's receive_own_messages is
+                    # off): a setpoint or a config here comes from another sender — another
+                    # program on this computer or another node on the wire
+                    self._reject("foreign", f"another sender of frame 0x{frame_id:03x} "
+                                            "(ours alone) on the bus")
+                else:
+                    counters["unknown"] += 1
+                continue
             if len(data) != 8:
-                counters["corrupt"] += 1
+                self._reject("corrupt", f"frame 0x{frame_id:03x} with {len(data)} bytes "
+                                        "(8 expected)")
+                continue
+            if not e2e_ok(frame_id, data):
+                self._reject("crc", f"frame 0x{frame_id:03x} fails its E2E CRC")
                 continue
             if frame_id == p.ENCODER_WHEELS_ID:
-                c0, c1, seq, status = p.unpack_encoder(data)
-                if self.encoder_sequence >= 0 and seq != (self.encoder_sequence + 1) & 0xFF:
-                    counters["sequence_gaps"] += 1
-                self.wheel_counts[0], self.wheel_counts[1] = c0, c1
-                self.encoder_sequence = seq
-                self.encoder_status = status
+                c0, c1, tick, status = p.unpack_encoder(data)
                 self.encoder_status_seen |= status
-                self.encoder_time_s = now_s
+                if self._advance(WHEELS, tick, msg, now_s, bus_time_offset_s):
+                    self.wheel_counts[0], self.wheel_counts[1] = c0, c1
+                    self.encoder_status = status
             elif frame_id == p.ENCODER_PIVOTS_ID:
-                c0, c1, seq, status = p.unpack_encoder(data)
-                self.pivot_counts[0], self.pivot_counts[1] = c0, c1
-                self.pivot_sequence = seq
-                self.pivot_status = status
+                c0, c1, tick, status = p.unpack_encoder(data)
                 self.encoder_status_seen |= status
-                self.pivot_time_s = now_s
+                if self._advance(PIVOTS, tick, msg, now_s, bus_time_offset_s):
+                    self.pivot_counts[0], self.pivot_counts[1] = c0, c1
+                    self.pivot_status = status
             elif frame_id == p.BRAKE_STATUS_ID:
-                i0, i1, f0, f1, _, node_state = p.unpack_status(data)
-                self.currents_a[0], self.currents_a[1] = i0, i1
-                self.faults[0], self.faults[1] = f0, f1
-                self.node_state = node_state
-                self.status_time_s = now_s
+                i0, i1, tick, f0, f1, node_state = p.unpack_status(data)
+                self.faults_seen |= f0 | f1
+                if node_state == p.NODE_FAULT:
+                    self.node_fault_seen = True
+                if self._advance(STATUS, tick, msg, now_s, bus_time_offset_s):
+                    self.currents_a[0], self.currents_a[1] = i0, i1
+                    self.faults[0], self.faults[1] = f0, f1
+                    self.node_state = node_state
             elif frame_id == p.NODE_HEARTBEAT_ID:
-                self.heartbeat = p.unpack_heartbeat(data)
-                self.heartbeat_time_s = now_s
-            elif frame_id == p.NODE_CONFIG_ACK_ID:
+                beat = p.unpack_heartbeat(data)
+                if beat[0] == p.NODE_FAULT:
+                    self.node_fault_seen = True
+                if self._advance(HEARTBEAT, beat[4], msg, now_s, bus_time_offset_s):
+                    self.heartbeat = beat
+            else:                                        # NODE_CONFIG_ACK
                 self.config_ack = p.unpack_config_ack(data)
-            else:
-                counters["unknown"] += 1
         # interfaces that track the controller state report it here (socketcan does not:
         # it reports the changes as error frames, handled above)
         state = getattr(self.bus, "state", can.BusState.ACTIVE)

@@ -1,30 +1,43 @@
 """Wire protocol of the CAN I/O node (the board that counts the four encoders and drives
-the two brake amplifiers). The single source of truth is ``io_node.dbc`` beside this file;
-this module packs and unpacks the same frames with precompiled ``struct`` layouts for the
-1 kHz path, and ``tests/test_io_node_protocol.py`` proves it agrees with cantools' decoding
-of the DBC, field by field.
+the two brake amplifiers), version 2. The single source of truth is ``io_node.dbc`` beside
+this file; this module packs and unpacks the same frames with precompiled ``struct`` layouts
+for the 1 kHz path, and ``tests/test_io_node_protocol.py`` proves it agrees with cantools'
+decoding of the DBC, field by field.
 
 ID scheme (standard 11-bit IDs; lower is more urgent on the bus):
 
 ====== ================ ========= ========= ===============================================
 ID     frame            sender    period    content
 ====== ================ ========= ========= ===============================================
-0x120  ENCODER_WHEELS   node      1 ms      2 × u24 wheel counts, u8 sequence, u8 status
-0x121  ENCODER_PIVOTS   node      1 ms      2 × u24 pivot counts, u8 sequence, u8 status
-0x122  BRAKE_STATUS     node      1 ms      2 × u16 coil current (0.1 mA), 2 × u8 fault,
-                                            u8 sequence, u8 node state
+0x120  ENCODER_WHEELS   node      1 ms      2 × u16 wheel counts, u16 tick, u8 status, CRC
+0x121  ENCODER_PIVOTS   node      1 ms      2 × u16 pivot counts, u16 tick, u8 status, CRC
+0x122  BRAKE_STATUS     node      1 ms      2 × u16 coil current (0.1 mA), u16 tick,
+                                            2 × u3 fault, u2 node state, CRC
 0x200  BRAKE_SETPOINT   host      1 ms      2 × u16 setpoint (0.1 mA), u8 sequence,
-                                            u8 enable, u8 reserved, u8 CRC-8
+                                            u8 enable, u8 reserved, CRC
 0x500  NODE_CONFIG      host      on demand u16 watchdog (ms), u16 safe current (0.1 mA),
-                                            u8 counter reset, u16 reserved, u8 CRC-8
-0x501  NODE_CONFIG_ACK  node      on demand echo of the applied values, u8 result
+                                            u8 counter reset, u16 reserved, CRC
+0x501  NODE_CONFIG_ACK  node      on demand echo of the applied values, u8 result, u16 tick, CRC
 0x700  NODE_HEARTBEAT   node      100 ms    u8 state, u8 fault bits, u16 watchdog trips,
-                                            u16 sequence gaps, u16 uptime (10 ms)
+                                            u8 sequence gaps, u16 tick, CRC
 ====== ================ ========= ========= ===============================================
 
-All little-endian (Intel). Counters wrap at 2^24. The node's watchdog: with no valid
-BRAKE_SETPOINT (right ID, length and CRC) for the configured timeout it applies the safe
-current by itself and reports node state ``safe``.
+All little-endian (Intel). Counts are unsigned 16-bit and wrap (the host unwraps them: at
+10 000 counts/rev a wheel turns about 80 counts per millisecond, far from half the range).
+
+**End-to-end protection** (AUTOSAR E2E profile 1 style): byte 7 of every frame is a
+CRC-8/SAE-J1850 over the *data ID* — the frame's CAN ID, two bytes little-endian — and
+bytes 0–6, so a frame cannot pass for another ID's, and a corrupted payload is refused above
+the CAN controller too. Every node frame carries the node's **tick**: its own 1 ms clock when
+the frame's values were latched, which advances by one each node cycle; it is the frame's
+E2E counter and its source time. A repeated tick is not a new sample, a tick that goes back
+is a frame out of order (a replay, or a second sender), and the host measures a sample's age
+and every rate from ticks, not from when the host happened to read the frame.
+
+The node's watchdog: with no valid BRAKE_SETPOINT (right ID, length and CRC) for the
+configured timeout it applies the safe current by itself and reports node state ``safe``.
+The CRC is not a secret: a program on the robot's computer can forge a valid frame. What
+catches that (current readback, ticks going back) is in docs/threat-model.md.
 """
 
 from __future__ import annotations
@@ -36,6 +49,7 @@ from pathlib import Path
 Data = bytes | bytearray
 
 DBC_PATH = Path(__file__).with_name("io_node.dbc")
+PROTOCOL_VERSION = 2
 
 ENCODER_WHEELS_ID = 0x120
 ENCODER_PIVOTS_ID = 0x121
@@ -53,23 +67,27 @@ CAN_ERR_CRTL_ACTIVE = 0x40
 # ENCODER_* status bits (the node's quadrature decoder)
 ENCODER_STATUS_ILLEGAL_TRANSITION = 0x01    # both channels changed at once: counts lost
 ENCODER_STATUS_SIGNAL_LOST = 0x02           # a channel stuck or disconnected
+# BRAKE_STATUS fault bits, per amplifier
+AMP_OVERCURRENT, AMP_OPEN_COIL, AMP_OVERTEMP = 0x1, 0x2, 0x4
 
 NODE_CONFIG_ID = 0x500
 NODE_CONFIG_ACK_ID = 0x501
 NODE_HEARTBEAT_ID = 0x700
 
-COUNTER_BITS = 24
+COUNTER_BITS = 16
 COUNTER_MASK = (1 << COUNTER_BITS) - 1
+TICK_S = 0.001                  # the node's clock: one tick per node cycle
+TICK_MODULUS = 1 << 16
 CURRENT_LSB_A = 0.0001          # 0.1 mA per bit, 6.5535 A full scale
 
 NODE_BOOT, NODE_SAFE, NODE_ACTIVE, NODE_FAULT = 0, 1, 2, 3
 
-_WORD = struct.Struct("<Q")            # the encoder frames: one 64-bit word of bit fields
-_STATUS = struct.Struct("<HHBBBB")     # BRAKE_STATUS
+_ENCODER = struct.Struct("<HHHBB")     # ENCODER_WHEELS / ENCODER_PIVOTS
+_STATUS = struct.Struct("<HHHBB")      # BRAKE_STATUS (byte 6: faults and node state)
 _SETPOINT = struct.Struct("<HHBBBB")   # BRAKE_SETPOINT
 _CONFIG = struct.Struct("<HHBHB")      # NODE_CONFIG
-_CONFIG_ACK = struct.Struct("<HHB3s")  # NODE_CONFIG_ACK
-_HEARTBEAT = struct.Struct("<BBHHH")   # NODE_HEARTBEAT
+_CONFIG_ACK = struct.Struct("<HHBHB")  # NODE_CONFIG_ACK
+_HEARTBEAT = struct.Struct("<BBHBHB")  # NODE_HEARTBEAT
 
 
 def _crc8_table() -> bytes:
@@ -85,13 +103,41 @@ def _crc8_table() -> bytes:
 _CRC8 = _crc8_table()
 
 
-def crc8(data: Data, length: int = 7) -> int:
-    """CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, xorout 0xFF) of the first ``length`` bytes."""
-    crc = 0xFF
+def crc8(data: Data, length: int = 7, init: int = 0xFF) -> int:
+    """CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, xorout 0xFF) of the first ``length`` bytes;
+    ``init`` continues a CRC (the register before the final xor)."""
+    crc = init
     table = _CRC8
     for k in range(length):
         crc = table[crc ^ data[k]]
     return crc ^ 0xFF
+
+
+def _id_register(frame_id: int) -> int:
+    """The CRC register after the data ID's two bytes (precomputed per frame ID)."""
+    table = _CRC8
+    return table[table[0xFF ^ (frame_id & 0xFF)] ^ (frame_id >> 8)]
+
+
+_ID_REGISTER = {frame_id: _id_register(frame_id) for frame_id in (
+    ENCODER_WHEELS_ID, ENCODER_PIVOTS_ID, BRAKE_STATUS_ID, BRAKE_SETPOINT_ID, NODE_CONFIG_ID,
+    NODE_CONFIG_ACK_ID, NODE_HEARTBEAT_ID)}
+
+
+def e2e_crc(frame_id: int, data: Data) -> int:
+    """The E2E CRC of a frame: CRC-8/SAE-J1850 over the data ID (little-endian) and bytes
+    0–6."""
+    crc = _ID_REGISTER.get(frame_id)
+    if crc is None:
+        crc = _id_register(frame_id)
+    table = _CRC8
+    for k in range(7):
+        crc = table[crc ^ data[k]]
+    return crc ^ 0xFF
+
+
+def e2e_ok(frame_id: int, data: Data) -> bool:
+    return data[7] == e2e_crc(frame_id, data)
 
 
 def current_to_raw(current_a: float) -> int:
@@ -99,52 +145,66 @@ def current_to_raw(current_a: float) -> int:
     return 0 if raw < 0 else (0xFFFF if raw > 0xFFFF else raw)
 
 
+def tick_delta(tick: int, last: int) -> int:
+    """Signed difference of two 16-bit ticks, in −32768…32767."""
+    return ((tick - last + 0x8000) & 0xFFFF) - 0x8000
+
+
 # ------------------------------------------------------------------------ node → host
 
 
 def unpack_encoder(data: Data) -> tuple[int, int, int, int]:
-    """ENCODER_WHEELS / ENCODER_PIVOTS → (count_0, count_1, sequence, status)."""
-    word: int = _WORD.unpack_from(data)[0]
-    return word & COUNTER_MASK, (word >> 24) & COUNTER_MASK, (word >> 48) & 0xFF, word >> 56
+    """ENCODER_WHEELS / ENCODER_PIVOTS → (count_0, count_1, tick, status); the CRC is
+    :func:`e2e_ok`'s."""
+    c0, c1, tick, status, _ = _ENCODER.unpack_from(data)
+    return c0, c1, tick, status
 
 
-def pack_encoder(out: bytearray, count_0: int, count_1: int, sequence: int, status: int) -> None:
-    _WORD.pack_into(out, 0, (count_0 & COUNTER_MASK) | ((count_1 & COUNTER_MASK) << 24)
-                    | ((sequence & 0xFF) << 48) | ((status & 0xFF) << 56))
+def pack_encoder(out: bytearray, frame_id: int, count_0: int, count_1: int, tick: int,
+                 status: int) -> None:
+    _ENCODER.pack_into(out, 0, count_0 & COUNTER_MASK, count_1 & COUNTER_MASK, tick & 0xFFFF,
+                       status & 0xFF, 0)
+    out[7] = e2e_crc(frame_id, out)
 
 
 def unpack_status(data: Data) -> tuple[float, float, int, int, int, int]:
-    """BRAKE_STATUS → (current_0 A, current_1 A, fault_0, fault_1, sequence, node_state)."""
-    i0, i1, f0, f1, seq, state = _STATUS.unpack_from(data)
-    return i0 * CURRENT_LSB_A, i1 * CURRENT_LSB_A, f0, f1, seq, state
+    """BRAKE_STATUS → (current_0 A, current_1 A, tick, fault_0, fault_1, node_state)."""
+    i0, i1, tick, bits, _ = _STATUS.unpack_from(data)
+    return i0 * CURRENT_LSB_A, i1 * CURRENT_LSB_A, tick, bits & 7, (bits >> 3) & 7, bits >> 6
 
 
-def pack_status(out: bytearray, current_0: float, current_1: float, fault_0: int, fault_1: int,
-                sequence: int, node_state: int) -> None:
+def pack_status(out: bytearray, current_0: float, current_1: float, tick: int, fault_0: int,
+                fault_1: int, node_state: int) -> None:
+    bits = (fault_0 & 7) | ((fault_1 & 7) << 3) | ((node_state & 3) << 6)
     _STATUS.pack_into(out, 0, current_to_raw(current_0), current_to_raw(current_1),
-                      fault_0 & 0xFF, fault_1 & 0xFF, sequence & 0xFF, node_state & 0xFF)
+                      tick & 0xFFFF, bits, 0)
+    out[7] = e2e_crc(BRAKE_STATUS_ID, out)
 
 
 def unpack_heartbeat(data: Data) -> tuple[int, int, int, int, int]:
-    """NODE_HEARTBEAT → (node_state, fault_bits, watchdog_trips, sequence_gaps, uptime_10ms)."""
-    return _HEARTBEAT.unpack_from(data)
+    """NODE_HEARTBEAT → (node_state, fault_bits, watchdog_trips, sequence_gaps, tick)."""
+    state, faults, trips, gaps, tick, _ = _HEARTBEAT.unpack_from(data)
+    return state, faults, trips, gaps, tick
 
 
 def pack_heartbeat(out: bytearray, node_state: int, fault_bits: int, watchdog_trips: int,
-                   sequence_gaps: int, uptime_10ms: int) -> None:
+                   sequence_gaps: int, tick: int) -> None:
     _HEARTBEAT.pack_into(out, 0, node_state & 0xFF, fault_bits & 0xFF, watchdog_trips & 0xFFFF,
-                         sequence_gaps & 0xFFFF, uptime_10ms & 0xFFFF)
+                         min(sequence_gaps, 0xFF), tick & 0xFFFF, 0)
+    out[7] = e2e_crc(NODE_HEARTBEAT_ID, out)
 
 
 def unpack_config_ack(data: Data) -> tuple[int, float, int]:
     """NODE_CONFIG_ACK → (watchdog_timeout_ms, safe_current A, result)."""
-    wd, safe, result, _ = _CONFIG_ACK.unpack_from(data)
+    wd, safe, result, _, _ = _CONFIG_ACK.unpack_from(data)
     return wd, safe * CURRENT_LSB_A, result
 
 
-def pack_config_ack(out: bytearray, watchdog_ms: int, safe_current_a: float, result: int) -> None:
+def pack_config_ack(out: bytearray, watchdog_ms: int, safe_current_a: float, result: int,
+                    tick: int = 0) -> None:
     _CONFIG_ACK.pack_into(out, 0, watchdog_ms & 0xFFFF, current_to_raw(safe_current_a),
-                          result & 0xFF, b"\0\0\0")
+                          result & 0xFF, tick & 0xFFFF, 0)
+    out[7] = e2e_crc(NODE_CONFIG_ACK_ID, out)
 
 
 # ------------------------------------------------------------------------ host → node
@@ -152,29 +212,30 @@ def pack_config_ack(out: bytearray, watchdog_ms: int, safe_current_a: float, res
 
 def pack_setpoint(out: bytearray, current_0: float, current_1: float, sequence: int,
                   enable: bool) -> None:
-    """BRAKE_SETPOINT into a preallocated 8-byte buffer, CRC-8 in byte 7."""
+    """BRAKE_SETPOINT into a preallocated 8-byte buffer, the E2E CRC in byte 7."""
     _SETPOINT.pack_into(out, 0, current_to_raw(current_0), current_to_raw(current_1),
                         sequence & 0xFF, 1 if enable else 0, 0, 0)
-    out[7] = crc8(out)
+    out[7] = e2e_crc(BRAKE_SETPOINT_ID, out)
 
 
 def unpack_setpoint(data: Data) -> tuple[float, float, int, int, bool]:
-    """BRAKE_SETPOINT → (setpoint_0 A, setpoint_1 A, sequence, enable, checksum_ok)."""
-    i0, i1, seq, enable, _, checksum = _SETPOINT.unpack_from(data)
-    return i0 * CURRENT_LSB_A, i1 * CURRENT_LSB_A, seq, enable, checksum == crc8(data)
+    """BRAKE_SETPOINT → (setpoint_0 A, setpoint_1 A, sequence, enable, crc_ok)."""
+    i0, i1, seq, enable, _, _ = _SETPOINT.unpack_from(data)
+    return (i0 * CURRENT_LSB_A, i1 * CURRENT_LSB_A, seq, enable,
+            e2e_ok(BRAKE_SETPOINT_ID, data))
 
 
 def pack_config(out: bytearray, watchdog_ms: int, safe_current_a: float,
                 counter_reset: bool = False) -> None:
     _CONFIG.pack_into(out, 0, watchdog_ms & 0xFFFF, current_to_raw(safe_current_a),
                       1 if counter_reset else 0, 0, 0)
-    out[7] = crc8(out)
+    out[7] = e2e_crc(NODE_CONFIG_ID, out)
 
 
 def unpack_config(data: Data) -> tuple[int, float, int, bool]:
-    """NODE_CONFIG → (watchdog_timeout_ms, safe_current A, counter_reset, checksum_ok)."""
-    wd, safe, reset, _, checksum = _CONFIG.unpack_from(data)
-    return wd, safe * CURRENT_LSB_A, reset, checksum == crc8(data)
+    """NODE_CONFIG → (watchdog_timeout_ms, safe_current A, counter_reset, crc_ok)."""
+    wd, safe, reset, _, _ = _CONFIG.unpack_from(data)
+    return wd, safe * CURRENT_LSB_A, reset, e2e_ok(NODE_CONFIG_ID, data)
 
 
 # ------------------------------------------------------------------------- bus load

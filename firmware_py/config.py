@@ -99,6 +99,16 @@ class ControllerConfig:
     # 50 leaves room for a flip at a walk) is a glitch or a corrupt frame
     max_pivot_rate_rad_s: float = field(default=50.0, metadata=spec(positive=True,
                                                                     unit="rad/s"))
+    # the kinematic cross-check: the residual of the caster rates' rigid-body fit (m/s,
+    # low-passed over kinematic_tau_s) beyond kinematic_band_m_s + kinematic_band_ratio ×
+    # the wheels' rim speed for longer than kinematic_hold_s is a FAULT (a pivot angle
+    # off, a wheel slipping, a frame that lies); false turns it off
+    kinematic_check: bool = True
+    kinematic_band_m_s: float = field(default=0.01, metadata=spec(positive=True, unit="m/s"))
+    kinematic_band_ratio: float = field(default=0.05, metadata=spec(low=0.0, high=1.0))
+    kinematic_tau_s: float = field(default=0.05, metadata=spec(positive=True, high=1.0,
+                                                                unit="s"))
+    kinematic_hold_s: float = field(default=0.2, metadata=spec(low=0.0, high=5.0, unit="s"))
     # hands off: |F_h| below this force (N) for hands_off_time_s brakes to a stop; 0 = off
     hands_off_force_n: float = field(default=0.0, metadata=spec(low=0.0, unit="N"))
     hands_off_time_s: float = field(default=0.5, metadata=spec(low=0.0, unit="s"))

@@ -111,6 +111,76 @@ class ControllerReport:
 # ----------------------------------------------------------------------------- estimator
 
 
+class KinematicCheck:
+    """Wheel and pivot rates must agree with one rigid-body twist.
+
+    Each odometry step leaves the residual of its least-squares fit
+    (:func:`control.kinematics.kinematic_residual`: two rows per caster, m/s; with the rigid
+    wheel's constraint two of the four rows' freedoms are left over). Each row is low-passed
+    over ``tau_s`` (a 1 ms count difference is quantised far above any real residual; the
+    filtered quantisation error is one count over ``tau_s``). The filtered residual's norm
+    beyond ``band_m_s + band_ratio × rim speed`` (the wheels' mean ``|r·ω_w|``, as slip and
+    tyre compliance grow with speed) for longer than ``hold_s`` raises ``CorruptData``: a
+    pivot angle that is off (a slipping coupling, a wrong zero, a frame that lies within the
+    rate limits), or a wheel that slides. Shipped band: 1 cm/s + 5 % of the rim speed; the
+    simulator's rolling is exact, so its residual is the quantisation's (docs/firmware.md).
+    """
+
+    __slots__ = ("enabled", "band_m_s", "band_ratio", "tau_s", "hold_s", "filtered",
+                 "value_m_s", "band_now_m_s", "_since", "_r")
+
+    def __init__(self, params: RobotParameters, config: ControllerConfig) -> None:
+        self.enabled = config.kinematic_check
+        self.band_m_s = config.kinematic_band_m_s
+        self.band_ratio = config.kinematic_band_ratio
+        self.tau_s = config.kinematic_tau_s
+        self.hold_s = config.kinematic_hold_s
+        self.filtered = [0.0] * (2 * params.caster_count)
+        self.value_m_s = 0.0
+        self.band_now_m_s = self.band_m_s
+        self._since = math.inf
+        self._r = params.wheel_radius_m
+
+    def reset(self) -> None:
+        f = self.filtered
+        for k in range(len(f)):
+            f[k] = 0.0
+        self.value_m_s = 0.0
+        self._since = math.inf
+
+    def update(self, residual: Sequence[float], dt_s: float, wheel_rates: Sequence[float],
+               t_s: float) -> None:
+        if not dt_s > 0.0:
+            return
+        a = dt_s / self.tau_s
+        if a > 1.0:
+            a = 1.0
+        f = self.filtered
+        total = 0.0
+        for k in range(len(f)):
+            v = f[k] + a * (residual[k] - f[k])
+            f[k] = v
+            total += v * v
+        value = math.sqrt(total)
+        rim = 0.0
+        for w in wheel_rates:
+            rim += w if w > 0.0 else -w
+        band = self.band_m_s + self.band_ratio * self._r * rim / len(wheel_rates)
+        self.value_m_s = value
+        self.band_now_m_s = band
+        if value > band and self.enabled:
+            if self._since == math.inf:
+                self._since = t_s
+            elif t_s - self._since > self.hold_s:
+                raise CorruptData("encoders", f"wheel and pivot rates fit no rigid-body motion: "
+                                              f"residual {value:.3f} m/s over the band "
+                                              f"{band:.3f} m/s for "
+                                              f"{(t_s - self._since) * 1e3:.0f} ms (a pivot "
+                                              "angle off, a wheel sliding, or a frame lying)")
+        elif value == value:
+            self._since = math.inf
+
+
 class Estimator:
     """Pose, twist, rates, P and the person's wrench from one cycle's :class:`RobotState`.
 
@@ -124,7 +194,7 @@ class Estimator:
                  "pivot_angle_rad", "point_p", "point_p_velocity", "human_force_n",
                  "human_lateral_force_n", "human_moment_nm", "dt_s", "_prev_pivot", "_started",
                  "_window", "_ring_time", "_ring_wheel", "_ring_disp", "_head", "_count",
-                 "_disp", "_handle", "_wheel", "_R")
+                 "_disp", "_handle", "_wheel", "_R", "check")
 
     def __init__(self, params: RobotParameters, config: ControllerConfig) -> None:
         n = params.caster_count
@@ -154,6 +224,7 @@ class Estimator:
         self._handle = config.handle_m
         self._wheel = params.rigid_wheel_m
         self._R = params.representative_distance_m
+        self.check = KinematicCheck(params, config)
         self.reset(config.start_pose)
 
     def reset(self, pose: Sequence[float]) -> None:
@@ -163,6 +234,7 @@ class Estimator:
         self._started = False
         self._count = 0
         self._disp[0] = self._disp[1] = self._disp[2] = 0.0
+        self.check.reset()
 
     def update(self, state: RobotState) -> None:
         j = state.joints
@@ -224,6 +296,8 @@ class Estimator:
                 tw[0] = (da[0] - db[0]) * inv
                 tw[1] = (da[1] - db[1]) * inv
                 tw[2] = (da[2] - db[2]) * inv
+            if dt > 0.0:
+                self.check.update(odo.residual_m_s, dt, rates, j.timestamp_s)
         mine = self.pivot_angle_rad
         for i in range(n):
             prev[i] = mine[i] = piv[i]

@@ -6,7 +6,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from drivers import io_node_protocol as p
-from drivers.io_node_can import IoNodeClient, IoNodeError
+from drivers.io_node_can import HEARTBEAT, STATUS, IoNodeClient, IoNodeError
 
 from .errors import BusError, CorruptData, DeviceFault, DeviceTimeout, HalError
 from .interfaces import (
@@ -32,29 +32,34 @@ def _hal_error(role: str, exc: IoNodeError) -> HalError:
 
 class IoNodeTransport(Transport):
     """The CAN I/O node's bus, polled once per cycle by :meth:`RobotIO.read` before the
-    encoder bank and the brake amplifiers read the frames it decoded."""
+    encoder bank and the brake amplifiers read the frames it decoded. The clock converts
+    the bus's receive timestamps into its own base (:meth:`Clock.bus_time_offset_s`)."""
 
     role = "io_node"
 
-    def __init__(self, client: IoNodeClient) -> None:
+    def __init__(self, client: IoNodeClient, clock: Clock) -> None:
         self.client = client
+        self.clock = clock
 
     def poll(self, now_s: float) -> None:
         try:
-            self.client.poll(now_s)
+            self.client.poll(now_s, self.clock.bus_time_offset_s())
         except IoNodeError as exc:
             raise _hal_error(self.role, exc) from None
 
 
 class CanEncoderBank(EncoderBank):
-    """Counts from ENCODER_WHEELS / ENCODER_PIVOTS (24-bit, wrapping)."""
+    """Counts from ENCODER_WHEELS / ENCODER_PIVOTS (16-bit, wrapping), latched at the node's
+    tick: the sample's time is the tick in host time and its spacing the ticks' (see
+    :class:`drivers.io_node_can.IoNodeClient`). Any frame the driver refused (length, E2E
+    CRC, out of order, another sender) is a ``CorruptData`` here, reported once."""
 
     def __init__(self, client: IoNodeClient, clock: Clock, wheel_counts_per_rev: int,
                  pivot_counts_per_rev: int, max_age_s: float) -> None:
         super().__init__(2, wheel_counts_per_rev, pivot_counts_per_rev, p.COUNTER_BITS, max_age_s)
         self.client = client
         self.clock = clock
-        self._corrupt_seen = 0
+        self._rejected_seen = 0
 
     def diagnostics(self) -> dict[str, object]:
         c = self.client
@@ -65,11 +70,12 @@ class CanEncoderBank(EncoderBank):
     def _read(self, sample: EncoderSample) -> None:
         # the frames were taken by IoNodeTransport.poll earlier in this cycle
         client = self.client
-        if client.counters["corrupt"] != self._corrupt_seen:
-            self._corrupt_seen = client.counters["corrupt"]
-            raise CorruptData(self.role, f"malformed frame from the I/O node "
-                                         f"({self._corrupt_seen} so far)")
-        if client.encoder_sequence < 0 or client.pivot_sequence < 0:
+        if client.rejected != self._rejected_seen:
+            self._rejected_seen = client.rejected
+            raise CorruptData(self.role, f"{client.rejection} ({client.rejected} frame(s) "
+                                         "refused so far)")
+        tick = client.encoder_tick
+        if tick < 0:
             raise DeviceTimeout(self.role, "no encoder frames from the I/O node yet")
         status = client.encoder_status | client.pivot_status | client.encoder_status_seen
         if status:
@@ -83,8 +89,9 @@ class CanEncoderBank(EncoderBank):
         sample.wheel_counts[0], sample.wheel_counts[1] = client.wheel_counts
         sample.pivot_counts[0], sample.pivot_counts[1] = client.pivot_counts
         # as old as its older half: pivot frames that stop coming age the sample too
-        sample.timestamp_s = min(client.encoder_time_s, client.pivot_time_s)
-        sample.sequence = client.encoder_sequence
+        sample.timestamp_s = client.host_time(tick)
+        sample.source_time_s = tick * p.TICK_S
+        sample.sequence = tick
 
 
 class CanBrakeAmplifiers(BrakeAmplifiers):
@@ -100,6 +107,8 @@ class CanBrakeAmplifiers(BrakeAmplifiers):
     # BRAKE_STATUS frames in a row that may say "safe" while we send setpoints (the node
     # answers a setpoint in its next 1 ms cycle) before it counts as not taking them
     SAFE_GRACE_READS = 10
+    # the heartbeat comes each 100 ticks: two and a half periods without one is a fault
+    HEARTBEAT_TIMEOUT_S = 0.25
 
     def __init__(self, client: IoNodeClient, limits: AmplifierLimits,
                  node_config: tuple[int, Clock] | None = None,
@@ -108,9 +117,11 @@ class CanBrakeAmplifiers(BrakeAmplifiers):
         self.client = client
         self.node_config = node_config
         self._safe_reads = 0
+        self._first_status_tick = -1
 
     def _on_configure(self) -> None:
         self._safe_reads = 0
+        self._first_status_tick = -1
         if self.node_config is not None:
             watchdog_ms, clock = self.node_config
             safe_a = self.limits.safe_current_a
@@ -137,12 +148,28 @@ class CanBrakeAmplifiers(BrakeAmplifiers):
         c = self.client
         status.current_a[0], status.current_a[1] = c.currents_a
         status.fault_bits[0], status.fault_bits[1] = c.faults
-        # a node-level fault, from the status frame or from the heartbeat (the node's own
-        # report of its state, every 100 ms)
-        if (c.node_state == p.NODE_FAULT or c.heartbeat[0] == p.NODE_FAULT) and not (
-                c.faults[0] or c.faults[1]):
-            status.fault_bits[0] = status.fault_bits[1] = 0x80
+        # every fault bit of every status frame this poll, not just the newest frame's
+        if c.faults_seen and not (c.faults[0] or c.faults[1]):
+            status.fault_bits[0] = status.fault_bits[1] = c.faults_seen
+        # a node-level fault, from any status frame or from the heartbeat (the node's own
+        # report of its state, every 100 ms), or fault bits in the heartbeat
+        if (c.node_fault_seen or c.node_state == p.NODE_FAULT or c.heartbeat[0] == p.NODE_FAULT
+                or c.heartbeat[1]) and not (status.fault_bits[0] or status.fault_bits[1]):
+            # (an amplifier's own fault bits are reported by the shared read, naming it)
+            raise DeviceFault(self.role, f"the I/O node reports a fault (state "
+                                         f"{c.heartbeat[0]}, fault bits 0x{c.heartbeat[1]:02x})")
         status.timestamp_s = c.status_time_s
+        # the heartbeat must keep coming: measured in node ticks against the status frames
+        status_tick = c.ticks[STATUS]
+        beat_tick = c.ticks[HEARTBEAT]
+        if status_tick >= 0:
+            if self._first_status_tick < 0:
+                self._first_status_tick = status_tick
+            since = status_tick - (beat_tick if beat_tick >= 0 else self._first_status_tick)
+            if since * p.TICK_S > self.HEARTBEAT_TIMEOUT_S:
+                raise DeviceTimeout(self.role, f"no heartbeat from the I/O node for "
+                                               f"{since * p.TICK_S * 1e3:.0f} ms of its ticks "
+                                               f"(limit {self.HEARTBEAT_TIMEOUT_S * 1e3:.0f})")
         # the node in its own safe hold while we send setpoints: they do not reach it (bad
         # CRC on the wire, its watchdog tripped): we are not steering, whatever we send
         self._safe_reads = self._safe_reads + 1 if c.node_state == p.NODE_SAFE else 0
@@ -150,4 +177,3 @@ class CanBrakeAmplifiers(BrakeAmplifiers):
             raise DeviceFault(self.role, f"the I/O node is in its own safe hold: our setpoints "
                                          f"do not reach it (node: {c.heartbeat[2]} watchdog "
                                          "trips so far)")
-

@@ -86,4 +86,4 @@ def create(params: RobotParameters, options: Mapping[str, Any], bus: Any = None,
         brakes=CanBrakeAmplifiers(client, AmplifierLimits(o.max_current_a, o.safe_current_a),
                                   node_config=(c.node_watchdog_ms, clock),
                                   status_max_age_s=o.encoder_max_age_s),
-        closers=closers, transports=[IoNodeTransport(client)])
+        closers=closers, transports=[IoNodeTransport(client, clock)])

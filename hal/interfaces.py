@@ -138,15 +138,19 @@ class EncoderSample:
     these; everything above the HAL reads :class:`CasterJointState`.
 
     Counts are unsigned and wrap at ``EncoderBank.counter_modulus``; ``sequence`` increases
-    by one per new sample from the device.
+    with every new sample from the device (a repeated one is not new). ``timestamp_s`` is
+    when the device latched the counts, in the host clock (for the age); ``source_time_s``
+    the same instant on the device's own clock, if it has one (NaN if not): rates and
+    plausibility limits are measured on it, so host jitter cannot fake a jump.
     """
 
-    __slots__ = ("wheel_counts", "pivot_counts", "timestamp_s", "sequence")
+    __slots__ = ("wheel_counts", "pivot_counts", "timestamp_s", "source_time_s", "sequence")
 
     def __init__(self, caster_count: int) -> None:
         self.wheel_counts = [0] * caster_count
         self.pivot_counts = [0] * caster_count
         self.timestamp_s = -math.inf
+        self.source_time_s = math.nan
         self.sequence = -1
 
 
@@ -243,6 +247,12 @@ class Clock(ABC):
     def sleep_until(self, deadline_s: float) -> None:
         """Return at (or just after) ``deadline_s``; returns at once if it has passed."""
 
+    def bus_time_offset_s(self) -> float:
+        """What to add to a bus message's receive timestamp to get this clock's time. Zero
+        where the bus stamps in this clock's base (the simulator's devices stamp simulated
+        time); the real clock converts the kernel's CLOCK_REALTIME stamps."""
+        return 0.0
+
     def wait_until(self, ready: Callable[[], bool], timeout_s: float, step_s: float = 0.001
                    ) -> bool:
         """Start-up handshakes, not the loop: call ``ready()`` each ``step_s`` until it
@@ -298,6 +308,7 @@ class EncoderBank(Device):
         self._last_wheel = [0] * caster_count
         self._last_pivot = [0] * caster_count
         self._pivot_total = [0] * caster_count      # unwrapped pivot counts since activation
+        self._last_source_s = math.nan
         self._started = False
 
     def set_calibration(self, pivot_zero_counts: Sequence[int] | None = None,
@@ -366,6 +377,7 @@ class EncoderBank(Device):
                 self._pivot_total[i] = d - modulus if d >= half else d
                 j.wheel_angle_rad[i] = 0.0
                 j.wheel_increment_rad[i] = 0.0
+            self._last_source_s = s.source_time_s
             self._started = True
             j.new = True
             j.dt_s = 0.0
@@ -376,7 +388,12 @@ class EncoderBank(Device):
                 j.wheel_increment_rad[i] = 0.0
             return j
         else:
-            dt = s.timestamp_s - j.timestamp_s
+            source = s.source_time_s
+            if source == source:                   # the device's clock: tick spacing
+                dt = source - self._last_source_s
+                self._last_source_s = source
+            else:
+                dt = s.timestamp_s - j.timestamp_s
             span = dt if dt > 0.0 else 0.0
             limit = self.max_wheel_rate_rad_s * span / wheel_k + 2.0
             pivot_limit = self.max_pivot_rate_rad_s * span / pivot_k + 2.0

@@ -44,7 +44,7 @@ def test_setpoints_reach_the_node_and_counts_come_back():
     node, client = io.truth.can
     assert node.state == p.NODE_ACTIVE and node.bad_checksums == 0
     s = io.encoders.read(io.clock.now())
-    assert s.sequence == client.encoder_sequence >= 1
+    assert s.sequence == client.encoder_tick >= 1
     io.shutdown()
 
 
@@ -109,8 +109,8 @@ def test_a_refused_or_altered_config_is_a_device_fault():
     # … or the node echoes another value than it was sent (a node clamping the timeout)
     real_pack = p.pack_config_ack
 
-    def clamp(out, watchdog_ms, safe_current_a, result):
-        real_pack(out, min(watchdog_ms, 10), safe_current_a, result)
+    def clamp(out, watchdog_ms, safe_current_a, result, tick=0):
+        real_pack(out, min(watchdog_ms, 10), safe_current_a, result, tick)
     p.pack_config_ack = clamp
     try:
         with pytest.raises(DeviceFault, match="applied watchdog 10 ms"):
@@ -150,7 +150,7 @@ def _firmware(faults=None, patch=None):
 
 @pytest.mark.parametrize("faults, error, needle", [
     ({"silent": [[0.5, 9.0]]}, StaleSample, "old"),
-    ({"corrupt": [[0.5, 9.0]]}, CorruptData, "malformed frame"),
+    ({"corrupt": [[0.5, 9.0]]}, CorruptData, "with 7 bytes (8 expected)"),
 ])
 def test_wire_faults_reach_fault_and_the_hold(faults, error, needle):
     fw, io = _firmware(faults)
@@ -277,7 +277,7 @@ def test_unplugged_sensor_is_a_bus_error_and_the_safe_hold():
 
 @pytest.mark.parametrize("sim, patch, needle", [
     ({"can": {"faults": {"silent": [[0.5, 9.0]]}}}, None, "old"),
-    ({"can": {"faults": {"corrupt": [[0.5, 9.0]]}}}, None, "malformed"),
+    ({"can": {"faults": {"corrupt": [[0.5, 9.0]]}}}, None, "7 bytes"),
     ({"can": {"faults": {"error_frames": [[0.5, 9.0]]}}}, None, None),
     ({}, _enobufs, "No buffer space"),
     ({"serial": {"faults": {"garbage": [[0.5, 0.8]]}}}, None, None),
@@ -350,13 +350,13 @@ def test_error_passive_is_counted_and_survived():
     io.shutdown()
 
 
-def test_24_bit_counter_wrap_through_the_can_driver():
-    """The node's wheel counters wrap at 2^24 within the first centimetres; odometry and the
+def test_16_bit_counter_wrap_through_the_can_driver():
+    """The node's wheel counters wrap at 2^16 within the first centimetres; odometry and the
     encoder-jump watchdog do not notice."""
     seen = []
 
     def patch(io):
-        io.truth.wheel_glitch_counts[:] = [(1 << 24) - 300, (1 << 24) - 300]
+        io.truth.wheel_glitch_counts[:] = [(1 << 16) - 300, (1 << 16) - 300]
     fw, io = _firmware(patch=patch)
     ph = io.truth.physics
     start = (ph.x_m, ph.y_m)
@@ -369,7 +369,7 @@ def test_24_bit_counter_wrap_through_the_can_driver():
             errors.append(math.dist(f.controller.report.pose[:2], (ph.x_m, ph.y_m)))
     fw.run(duration_s=2.0, on_cycle=hook)
     assert fw.fault_reason is None
-    assert max(seen) > (1 << 24) - 400 and min(seen) < 5000        # it did wrap
+    assert max(seen) > (1 << 16) - 400 and min(seen) < 5000        # it did wrap
     assert math.dist(start, (ph.x_m, ph.y_m)) > 0.3
     assert max(errors) < 0.002
     io.shutdown()
@@ -475,9 +475,9 @@ def test_encoder_status_bits_are_a_fault():
         node, _ = io.truth.can
         real = p.pack_encoder
 
-        def pack(out, c0, c1, seq, status):
-            real(out, c0, c1, seq, p.ENCODER_STATUS_SIGNAL_LOST if io.clock.now() >= 0.5
-                 else status)
+        def pack(out, frame_id, c0, c1, tick, status):
+            real(out, frame_id, c0, c1, tick, p.ENCODER_STATUS_SIGNAL_LOST
+                 if io.clock.now() >= 0.5 else status)
         node_module = __import__("hal.sim.io_node", fromlist=["p"])
         node_module.p = types.SimpleNamespace(**{**vars(p), "pack_encoder": pack})
         io.truth._restore = lambda: setattr(node_module, "p", p)

@@ -32,52 +32,72 @@ ON = [[0.5, 9.0]]
 # (backend, [sim] table, the typed error it must end in or None: ridden through, the bound
 # from the fault's start to FAULT in s)
 KNOBS = {
-    "ft_dropout": ("sim", {"faults": {"ft_dropout": ON}}, StaleSample, 0.007),
+    "sim.faults.ft_dropout": ("sim", {"faults": {"ft_dropout": ON}}, StaleSample, 0.007),
     # values bit-identical while the stamp advances: a frozen sensor, stale after its age
-    "ft_frozen": ("sim", {"faults": {"ft_frozen": ON}}, StaleSample, 0.007),
-    "ft_noise_burst": ("sim", {"faults": {"ft_noise_burst": ON}}, None, None),
-    "ft_noise_burst_factor": ("sim", {"faults": {"ft_noise_burst": ON,
+    "sim.faults.ft_frozen": ("sim", {"faults": {"ft_frozen": ON}}, StaleSample, 0.007),
+    "sim.faults.ft_noise_burst": ("sim", {"faults": {"ft_noise_burst": ON}}, None, None),
+    "sim.faults.ft_noise_burst_factor": ("sim", {"faults": {"ft_noise_burst": ON,
                                                  "ft_noise_burst_factor": 5.0}}, None, None),
-    "ft_nan": ("sim", {"faults": {"ft_nan": ON}}, CorruptData, 0.003),
-    "encoder_dropout": ("sim", {"faults": {"encoder_dropout": ON}}, DeviceTimeout, 0.003),
-    "encoder_glitches": ("sim", {"faults": {"encoder_glitches": [[0.5, 0, 3000]]}},
+    "sim.faults.ft_nan": ("sim", {"faults": {"ft_nan": ON}}, CorruptData, 0.003),
+    "sim.faults.encoder_dropout": ("sim", {"faults": {"encoder_dropout": ON}}, DeviceTimeout, 0.003),
+    "sim.faults.encoder_glitches": ("sim", {"faults": {"encoder_glitches": [[0.5, 0, 3000]]}},
                          CorruptData, 0.003),
     # one frame moves a pivot 180°: faster than any caster swivels
-    "pivot_glitches": ("sim", {"faults": {"pivot_glitches": [[0.5, 1, 180.0]]}},
+    "sim.faults.pivot_glitches": ("sim", {"faults": {"pivot_glitches": [[0.5, 1, 180.0]]}},
                        CorruptData, 0.003),
-    "amplifier_fault": ("sim", {"faults": {"amplifier_fault": ON}}, DeviceFault, 0.003),
-    "latency_s": ("sim", {"faults": {"latency_s": 0.02}}, StaleSample, 0.03),
+    "sim.faults.amplifier_fault": ("sim", {"faults": {"amplifier_fault": ON}}, DeviceFault, 0.003),
+    "sim.faults.latency_s": ("sim", {"faults": {"latency_s": 0.02}}, StaleSample, 0.03),
     # one 80 ms stall of the loop: a FAULT at the late cycle itself
-    "stall": ("sim", {"faults": {"stall": [[0.5, 0.08]]}}, DeadlineMissed, 0.081),
-    "silent": ("can-sim", {"can": {"faults": {"silent": ON}}}, StaleSample, 0.025),
-    "corrupt": ("can-sim", {"can": {"faults": {"corrupt": ON}}}, CorruptData, 0.003),
-    "error_frames": ("can-sim", {"can": {"faults": {"error_frames": ON}}}, None, None),
-    "bus_off": ("can-sim", {"can": {"faults": {"bus_off": ON}}}, BusError, 0.003),
-    "error_passive": ("can-sim", {"can": {"faults": {"error_passive": ON}}}, None, None),
-    "garbage": ("can-sim", {"serial": {"faults": {"garbage": [[0.5, 0.8]]}}}, None, None),
-    "unplug": ("can-sim", {"serial": {"faults": {"unplug": ON}}}, BusError, 0.003),
+    "sim.faults.stall": ("sim", {"faults": {"stall": [[0.5, 0.08]]}}, DeadlineMissed, 0.081),
+    "sim.can.faults.silent": ("can-sim", {"can": {"faults": {"silent": ON}}}, StaleSample, 0.025),
+    "sim.can.faults.corrupt": ("can-sim", {"can": {"faults": {"corrupt": ON}}}, CorruptData, 0.003),
+    "sim.can.faults.error_frames": ("can-sim", {"can": {"faults": {"error_frames": ON}}}, None, None),
+    "sim.can.faults.bus_off": ("can-sim", {"can": {"faults": {"bus_off": ON}}}, BusError, 0.003),
+    "sim.can.faults.error_passive": ("can-sim", {"can": {"faults": {"error_passive": ON}}}, None, None),
+    "sim.serial.faults.garbage": ("can-sim", {"serial": {"faults": {"garbage": [[0.5, 0.8]]}}}, None, None),
+    "sim.serial.faults.unplug": ("can-sim", {"serial": {"faults": {"unplug": ON}}}, BusError, 0.003),
     # the sensor answers no setup command: the self-test fails before anything moves
-    "mute": ("can-sim", {"serial": {"faults": {"mute": [[0.0, 9.0]]}}}, DeviceTimeout, None),
+    "sim.serial.faults.mute": ("can-sim", {"serial": {"faults": {"mute": [[0.0, 9.0]]}}}, DeviceTimeout, None),
     # the same frame again and again (values and the sensor's own stamp): not new, so stale
-    "frozen": ("can-sim", {"serial": {"faults": {"frozen": ON}}}, StaleSample, 0.025),
+    "sim.serial.faults.frozen": ("can-sim", {"serial": {"faults": {"frozen": ON}}}, StaleSample, 0.025),
     # 1e6 × the push with status 0: beyond the rated range
-    "over_range": ("can-sim", {"serial": {"faults": {"over_range": ON}}}, CorruptData, 0.003),
-    "raw": ("can-sim", {"serial": {"faults": {"raw": ON}}}, CorruptData, 0.003),
-    "too_long": ("can-sim", {"serial": {"faults": {"too_long": ON}}}, CorruptData, 0.003),
+    "sim.serial.faults.over_range": ("can-sim", {"serial": {"faults": {"over_range": ON}}}, CorruptData, 0.003),
+    "sim.serial.faults.raw": ("can-sim", {"serial": {"faults": {"raw": ON}}}, CorruptData, 0.003),
+    "sim.serial.faults.too_long": ("can-sim", {"serial": {"faults": {"too_long": ON}}}, CorruptData, 0.003),
     # the node's heartbeat (every 100 ms) reports NODE_FAULT
-    "node_fault": ("can-sim", {"can": {"faults": {"node_fault": ON}}}, DeviceFault, 0.102),
+    "sim.can.faults.node_fault": ("can-sim", {"can": {"faults": {"node_fault": ON}}}, DeviceFault, 0.102),
     # one encoder frame with the counts-lost bit, a good one after it in the same poll
-    "counts_lost": ("can-sim", {"can": {"faults": {"counts_lost": ON}}}, DeviceFault, 0.003),
+    "sim.can.faults.counts_lost": ("can-sim", {"can": {"faults": {"counts_lost": ON}}}, DeviceFault, 0.003),
     # while the stop rule brakes hard (0.5 A): the amplifier applies 0 A and says so, or
     # another sender's valid 0 A setpoints follow ours; the readback exposes both within the
     # amplifiers' response time (50 ms)
-    "amplifier_ignores": ("sim", {"faults": {"amplifier_ignores": [[7.0, 30.0]]}},
+    "sim.faults.amplifier_ignores": ("sim", {"faults": {"amplifier_ignores": [[7.0, 30.0]]}},
                           DeviceFault, 0.053, {"scenario": "avoid_dead_ahead", "start": 7.0}),
-    # (while the forger goes on the node obeys it whatever we send: the hold is checked once
-    # it stops; docs/threat-model.md)
-    "forged_setpoints": ("can-sim", {"can": {"faults": {"forged_setpoints": [[7.0, 7.2]]}}},
-                         DeviceFault, 0.053, {"scenario": "avoid_dead_ahead", "start": 7.0,
-                                              "hold_after": 7.2, "ramped": False}),
+    # another sender's setpoints are on the bus: the host sees them (it never receives its
+    # own) at once; while the forger goes on the node obeys it whatever we send: the hold is
+    # checked once it stops (docs/threat-model.md)
+    "sim.can.faults.forged_setpoints": ("can-sim", {"can": {"faults": {
+        "forged_setpoints": [[7.0, 7.2]]}}}, CorruptData, 0.003, {
+        "scenario": "avoid_dead_ahead", "start": 7.0, "hold_after": 7.2, "ramped": False}),
+    # the node repeats its last frames (same tick, same counts, same CRC): not new, so the
+    # sample ages past its limit (3 ms)
+    "sim.can.faults.frozen": ("can-sim", {"can": {"faults": {"frozen": ON}}}, StaleSample,
+                              0.005),
+    # the frames of 2 ms ago sent again after the current ones: their ticks go back
+    "sim.can.faults.replay": ("can-sim", {"can": {"faults": {"replay": ON}}}, CorruptData,
+                              0.003),
+    "sim.can.faults.replay_delay_s": ("can-sim", {"can": {"faults": {
+        "replay": ON, "replay_delay_s": 0.05}}}, CorruptData, 0.003),
+    "sim.can.faults.pivot_glitches": ("can-sim", {"can": {"faults": {
+        "pivot_glitches": [[0.5, 0, 180.0]]}}}, CorruptData, 0.003),
+    # a 10° pivot offset rising over 0.5 s (20°/s: within the pivot-rate limit): only the
+    # kinematic cross-check sees it (band 1 cm/s + 5 % rim speed, 0.2 s)
+    "sim.can.faults.pivot_offset": ("can-sim", {"can": {"faults": {
+        "pivot_offset": [[2.0, 30.0, 0, 10.0]]}}}, CorruptData, 0.75, {
+        "start": 2.0, "needle": "fit no rigid-body motion"}),
+    "sim.faults.pivot_offset": ("sim", {"faults": {"pivot_offset": [[2.0, 30.0, 1, -10.0]]}},
+                                CorruptData, 0.75, {"start": 2.0,
+                                                    "needle": "fit no rigid-body motion"}),
 }
 
 
@@ -113,7 +133,7 @@ def test_each_knob_ends_in_its_typed_fault_and_the_hold(knob):
         assert fw.fault_reason is None, fw.fault_reason
         return
     assert isinstance(fw.fault_error, error), (fw.fault_reason, type(fw.fault_error))
-    assert fw.fault_reason
+    assert fw.fault_reason and extra.get("needle", "") in fw.fault_reason
     if within_s is not None:
         assert seen["fault"] - start <= within_s + 0.001, seen["fault"]
     # the brakes were on their ramp to the hold and held, in FAULT itself (not only after
@@ -135,14 +155,22 @@ def test_each_knob_ends_in_its_typed_fault_and_the_hold(knob):
 
 
 def _documented_knobs() -> set[str]:
+    """``table.knob`` for every row of the knob tables under each ``[sim.…faults]`` heading
+    of docs/hal.md's fault-knob section."""
     text = (ROOT / "docs" / "hal.md").read_text()
     section = text[text.index("### Fault knobs"):]
     section = section[:section.index("What the firmware does under each wire fault")]
-    return set(re.findall(r"^\| `(\w+)` \|", section, flags=re.M))
+    names = set()
+    pieces = re.split(r"^`\[(sim\.(?:\w+\.)?faults)\]`", section, flags=re.M)
+    for table, body in zip(pieces[1::2], pieces[2::2], strict=True):
+        names |= {f"{table}.{k}" for k in re.findall(r"^\| `(\w+)` \|", body, flags=re.M)}
+    return names
 
 
 def test_the_documented_knobs_are_the_simulators_and_all_are_tested():
     from hal.sim.backend import CAN_FAULTS, SERIAL_FAULTS
-    code = set(SimFaults.__dataclass_fields__) | set(CAN_FAULTS) | set(SERIAL_FAULTS)
+    code = ({f"sim.faults.{k}" for k in SimFaults.__dataclass_fields__}
+            | {f"sim.can.faults.{k}" for k in CAN_FAULTS}
+            | {f"sim.serial.faults.{k}" for k in SERIAL_FAULTS})
     assert _documented_knobs() == code
     assert set(KNOBS) == code

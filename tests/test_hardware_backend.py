@@ -61,7 +61,7 @@ def test_configure_sends_node_config_and_sensor_setup(node_answers, sensor, need
     try:
         io = create(paper_robot(), {"node_watchdog_ms": 25, "safe_current_a": 0.3}, bus=bus,
                     port=port)
-        assert io.backend == "can" and io.encoders.counter_modulus == 1 << 24
+        assert io.backend == "can" and io.encoders.counter_modulus == 1 << 16
         if needle:         # a device that does not answer or refuses: the robot does not start
             t0 = time.monotonic()
             with pytest.raises(HalError, match=needle):

@@ -33,6 +33,7 @@ from ..interfaces import (
     WrenchSample,
 )
 from .person import PersonModel
+from .io_node import PIVOT_OFFSET_RAMP_S, pivot_offset_deg
 from .physics import BrakeTruth, RobotPhysics, rectangle_clearance
 
 TWO_PI = 2.0 * math.pi
@@ -54,6 +55,8 @@ class SimFaults:
     latency_s: float = 0.0                                  # sensors report this late
     stall: tuple[tuple[float, float], ...] = ()   # (t_s, duration_s): the loop wakes that late
     pivot_glitches: tuple[tuple[float, int, float], ...] = ()  # (t_s, caster, degrees)
+    # (start_s, end_s, caster, degrees): the pivot reads off by an offset that ramps in
+    pivot_offset: tuple[tuple[float, float, int, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -161,18 +164,8 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
                 or not all(math.isfinite(v) for v in g) or not 0.0 < g[1] <= 10.0):
             raise fl.error(f"stall[{k}]", g, "must be [t_s, duration_s] with 0 < duration ≤ 10 s")
         stalls.append((float(g[0]), float(g[1])))
-    pivot_raw = fl.value("pivot_glitches", [])
-    pivot_glitches = []
-    if not isinstance(pivot_raw, list):
-        raise fl.error("pivot_glitches", pivot_raw, "must be a list of [t_s, caster, degrees]")
-    for k, g in enumerate(pivot_raw):
-        if (not isinstance(g, list) or len(g) != 3
-                or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in g)
-                or not isinstance(g[1], int) or not 0 <= g[1] < n
-                or not all(math.isfinite(v) for v in g)):
-            raise fl.error(f"pivot_glitches[{k}]", g,
-                           f"must be [t_s, caster index 0…{n - 1}, degrees]")
-        pivot_glitches.append((float(g[0]), g[1], float(g[2])))
+    pivot_glitches = pivot_glitch_list(fl, n)
+    pivot_offsets = pivot_offset_list(fl, n)
     faults = SimFaults(
         ft_dropout=fl.windows("ft_dropout"),
         ft_frozen=fl.windows("ft_frozen"),
@@ -185,7 +178,8 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
         amplifier_ignores=fl.windows("amplifier_ignores"),
         latency_s=fl.number("latency_s", 0.0, low=0.0, high=1.0),
         stall=tuple(sorted(stalls)),
-        pivot_glitches=tuple(sorted(pivot_glitches)),
+        pivot_glitches=pivot_glitches,
+        pivot_offset=pivot_offsets,
     )
     fl.done()
     start_pivot = t.vector("start_pivot_deg", n, (0.0,) * n)
@@ -219,6 +213,41 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
     )
     t.done()
     return opts
+
+
+def _is_number(v: object) -> bool:
+    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+
+
+def pivot_glitch_list(t: Table, n: int) -> tuple[tuple[float, int, float], ...]:
+    """``pivot_glitches``: a list of ``[t_s, caster, degrees]``, sorted by time."""
+    raw = t.value("pivot_glitches", [])
+    if not isinstance(raw, list):
+        raise t.error("pivot_glitches", raw, "must be a list of [t_s, caster, degrees]")
+    out = []
+    for k, g in enumerate(raw):
+        if (not isinstance(g, list) or len(g) != 3 or not all(_is_number(v) for v in g)
+                or not isinstance(g[1], int) or not 0 <= g[1] < n):
+            raise t.error(f"pivot_glitches[{k}]", g,
+                          f"must be [t_s, caster index 0…{n - 1}, degrees]")
+        out.append((float(g[0]), g[1], float(g[2])))
+    return tuple(sorted(out))
+
+
+def pivot_offset_list(t: Table, n: int) -> tuple[tuple[float, float, int, float], ...]:
+    """``pivot_offset``: a list of ``[start_s, end_s, caster, degrees]``."""
+    raw = t.value("pivot_offset", [])
+    if not isinstance(raw, list):
+        raise t.error("pivot_offset", raw, "must be a list of [start_s, end_s, caster, degrees]")
+    out = []
+    for k, g in enumerate(raw):
+        if (not isinstance(g, list) or len(g) != 4 or not all(_is_number(v) for v in g)
+                or not isinstance(g[2], int) or not 0 <= g[2] < n or not g[0] < g[1]
+                or not abs(g[3]) <= 180.0):
+            raise t.error(f"pivot_offset[{k}]", g, f"must be [start_s < end_s, caster index "
+                                                  f"0…{n - 1}, degrees within ±180]")
+        out.append((float(g[0]), float(g[1]), g[2], float(g[3])))
+    return tuple(out)
 
 
 def _pose(v: tuple[float, ...]) -> tuple[float, float, float]:
@@ -405,6 +434,10 @@ class SimWorld(SimTruth):
             self.encoder_wheel_rad[i] / TWO_PI * o.wheel_counts_per_rev)
         pivot = o.pivot_direction[i] * math.floor(
             self.encoder_pivot_rad[i] / TWO_PI * o.pivot_counts_per_rev)
+        offsets = o.faults.pivot_offset
+        if offsets:
+            pivot += round(pivot_offset_deg(offsets, i, self.encoder_time_s,
+                                            PIVOT_OFFSET_RAMP_S) / 360.0 * o.pivot_counts_per_rev)
         return (wheel + self.wheel_glitch_counts[i],
                 pivot + o.pivot_zero_counts[i] + self.pivot_glitch_counts[i])
 
@@ -614,13 +647,15 @@ class CanSimOptions:
 
     sim: SimOptions
     watchdog_ms: int                                  # [sim.can] watchdog_ms
-    can_faults: dict[str, tuple[tuple[float, float], ...]]
+    can_faults: dict[str, Any]     # windows by knob; replay_delay_s, pivot_glitches, _offset
     serial_faults: dict[str, tuple[tuple[float, float], ...]]
 
 
 # [sim.can.faults] and [sim.serial.faults] knobs (time windows each), documented in docs/hal.md
 CAN_FAULTS = ("silent", "corrupt", "error_frames", "bus_off", "error_passive",
-              "forged_setpoints", "node_fault", "counts_lost")
+              "forged_setpoints", "node_fault", "counts_lost", "frozen", "replay",
+              "replay_delay_s", "pivot_glitches", "pivot_offset")
+_CAN_WINDOWS = CAN_FAULTS[:10]
 SERIAL_FAULTS = ("garbage", "unplug", "mute", "frozen", "over_range", "raw", "too_long")
 
 
@@ -634,7 +669,10 @@ def parse_can_sim_options(params: RobotParameters, options: Mapping[str, Any]) -
     can_table = Table(options.pop("can", {}), "sim.can", source="sim")
     watchdog_ms = can_table.integer("watchdog_ms", 20, low=1, high=1000)
     ft = can_table.table("faults", {})
-    faults = {name: ft.windows(name) for name in CAN_FAULTS}
+    faults: dict[str, Any] = {name: ft.windows(name) for name in _CAN_WINDOWS}
+    faults["replay_delay_s"] = ft.number("replay_delay_s", 0.002, low=0.001, high=0.1)
+    faults["pivot_glitches"] = pivot_glitch_list(ft, params.caster_count)
+    faults["pivot_offset"] = pivot_offset_list(ft, params.caster_count)
     ft.done()
     can_table.done()
     serial_table = Table(options.pop("serial", {}), "sim.serial", source="sim")
@@ -668,9 +706,14 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
     world = SimWorld(params, opts)
     channel = f"casterbrake-{uuid.uuid4().hex}"
     host_bus = can.Bus(interface="virtual", channel=channel)
-    node_bus = can.Bus(interface="virtual", channel=channel)
+    # the node stamps each frame with the simulated time it sent it (the kernel's receive
+    # stamp on socketcan), which its bus must keep
+    node_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    forger_bus = (can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+                  if faults["forged_setpoints"] else None)
     # the node powers up with its factory watchdog; the host configures the run's value
-    node = SimIoNode(world, node_bus, watchdog_ms=SimIoNode.FACTORY_WATCHDOG_MS, faults=faults)
+    node = SimIoNode(world, node_bus, watchdog_ms=SimIoNode.FACTORY_WATCHDOG_MS, faults=faults,
+                     forger_bus=forger_bus)
     client = IoNodeClient(host_bus)
     # the F/T sensor on a pty pair: the simulated Bota device writes the master side, the
     # host opens the slave side with pyserial like a real /dev/ttyUSB0
@@ -702,5 +745,6 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
             sensor.unplugged = True
             os.close(master)
     return RobotIO(backend="can-sim", clock=clock, encoders=encoders, ft_sensor=ft_sensor,
-                   brakes=brakes, truth=world, transports=[IoNodeTransport(client)],
-                   closers=[host_bus.shutdown, node_bus.shutdown, close_master])
+                   brakes=brakes, truth=world, transports=[IoNodeTransport(client, clock)],
+                   closers=[host_bus.shutdown, node_bus.shutdown, close_master]
+                   + ([forger_bus.shutdown] if forger_bus is not None else []))
