@@ -12,7 +12,17 @@ b1 over-range, b2 invalid measurements, b3 raw measurements.
 Configuration is ASCII, each command answered by a line ``r,<status>,<letter>,<code>``
 (status 0: done): ``C`` enters configuration mode and stops the stream (``r,0,C,0``);
 ``c,<tempcomp>,<calib>,<0 binary>,<baud code>``; ``f,<sinc>,<chop>,<fast>,<fir_off>``;
-``b,<fx>,…,<mz>`` sensor offsets (the negated bias); ``s`` save; ``R`` run.
+``b,<fx>,…,<mz>`` sensor offsets (the negated bias); ``s`` save; ``R`` run. Commands go out
+bare, with no terminator, as Bota's own clients send them (bota_driver's
+``RokubiminiSerialImpl::writeSerial``, the Python and MATLAB examples), at most 64
+characters; the sensor knows a command is complete from its form (:func:`complete_command`,
+what the simulated sensor uses), and the host sends the next only after the answer.
+
+Identity: after a software reset (``I``) the sensor boots again and prints ``App Init`` and
+the lines ``name: <product>``, ``S/N: <decimal>`` and ``FW version: <text>``, each ended by
+``\r`` — the lines bota_driver's ``parseCommunicationMsgs`` reads after its reset. The host
+reads them before configuring (:func:`parse_identity`) and the calibration file records the
+serial number and firmware its F/T bias was measured on.
 
 Only the protocol lives here. What the HAL's serial F/T device needs of a protocol module
 (``hal/serial_devices.py``, ``FT_PROTOCOLS``): ``NAME``, ``BAUD_CODES``, a ``FrameParser()``
@@ -197,6 +207,46 @@ def setup_commands(sinc: int, baud: int) -> list[bytes]:
 
 
 ACK_TIMEOUT_S = 0.5
+RESET_COMMAND = b"I"
+IDENTITY_TIMEOUT_S = 2.0
+_IDENTITY = (re.compile(rb"name:\s([^\r]*)\r"), re.compile(rb"S/N:\s(\d+)\r"),
+             re.compile(rb"FW version:\s(\S+)[^\r]*\r"))
+_COMMANDS = re.compile(rb"[CRsIlw#]|c(,\d){4}|f,\d{1,4}(,\d){3}|b(,-?\d+\.\d{3}){6}")
+
+
+def parse_identity(buffer: Data) -> tuple[str, str, str] | None:
+    """(product name, serial number, firmware version) from the sensor's boot text, or
+    None until all three lines have come."""
+    found = []
+    for pattern in _IDENTITY:
+        m = pattern.search(buffer)
+        if m is None:
+            return None
+        found.append(m.group(1).decode("ascii", "replace").strip())
+    return found[0], found[1], found[2]
+
+
+def identity_text(name: str, serial_number: int, firmware: str) -> bytes:
+    """What the sensor prints after a reset (for the simulated device)."""
+    return (f"App Init\r\nname: {name}\r\nS/N: {serial_number}\r\n"
+            f"FW version: {firmware}\r\n").encode()
+
+
+def complete_command(buffer: bytes) -> tuple[bytes, bytes] | None:
+    """The sensor's side: (command, rest) if ``buffer`` starts with a complete command, or
+    None while it is still arriving. A buffer that cannot become a command is dropped up to
+    its next letter (``(b"", rest)``). Numbers are the vendor clients' fixed forms: one digit
+    for flags and the baud code, three decimals for offsets."""
+    m = _COMMANDS.match(buffer)
+    if m is not None:
+        return buffer[:m.end()], buffer[m.end():]
+    if re.fullmatch(rb"(c(,\d?){0,4}|f(,\d{0,4})?(,\d?){0,3}|b(,-?\d*\.?\d{0,3}){0,6})",
+                    buffer):
+        return None                      # a prefix of a command: wait for the rest
+    for k in range(1, len(buffer)):
+        if chr(buffer[k]) in "CRsIlw#cfb":
+            return b"", buffer[k:]
+    return b"", b""
 _ACK = re.compile(rb"r,(\d+),([A-Za-z]),(\d+)")
 
 

@@ -458,6 +458,9 @@ class ForceTorqueSensor(Device):
     def __init__(self, max_age_s: float, max_force_n: float = 1000.0,
                  max_torque_nm: float = 100.0) -> None:
         super().__init__()
+        # (product, serial number, firmware version) as the sensor reported them at
+        # configure, or None for a sensor that does not say
+        self.identity: tuple[str, str, str] | None = None
         _check_age(self.role, max_age_s)
         for name, value in (("max_force_n", max_force_n), ("max_torque_nm", max_torque_nm)):
             if not (math.isfinite(value) and value > 0.0):

@@ -42,34 +42,49 @@ class SerialForceTorqueSensor(ForceTorqueSensor):
         return {"frames": p.frames, "crc_errors": p.crc_errors, "skipped_bytes": p.skipped}
 
     def _on_configure(self) -> None:
-        """Send each setup command and wait, through the injected clock, for the sensor's
-        answer to it: a sensor that is not there, or refuses a setting, stops the start."""
+        """Read the sensor's identity (where its protocol has one: the Bota boot text after
+        a software reset), then send each setup command and wait, through the injected
+        clock, for the sensor's answer to it: a sensor that is not there, or refuses a
+        setting, stops the start."""
+        proto = self.protocol
         try:
+            reset = getattr(proto, "RESET_COMMAND", None)
+            if reset is not None:
+                self.port.write(reset)
+                self.identity = self._wait_for(proto.parse_identity, proto.IDENTITY_TIMEOUT_S,
+                                               f"identity (name, S/N, FW version) after "
+                                               f"{reset.decode()!r}")
             for command in self.setup_commands:
                 self._command(command)
         except OSError as exc:
             raise BusError(self.role, f"cannot configure the sensor: {exc}") from None
 
-    def _command(self, command: bytes) -> None:
-        proto = self.protocol
-        self.port.write(command + b"\n")
-        letter = proto.ack_letter(command)
+    def _wait_for(self, parse: Any, timeout_s: float, what: str) -> Any:
+        """What ``parse(bytes received so far)`` finds, waiting through the clock; a
+        ``DeviceTimeout`` naming ``what`` if nothing within ``timeout_s``."""
         received = bytearray()
-        found: list[tuple[int, int]] = []
+        found: list[Any] = []
 
         def answered() -> bool:
             waiting = self.port.in_waiting
             if waiting:
                 received.extend(self.port.read(waiting))
-                ack = proto.find_ack(bytes(received), letter)
-                if ack is not None:
-                    found.append(ack)
+                result = parse(bytes(received))
+                if result is not None:
+                    found.append(result)
             return bool(found)
-        if not self.clock.wait_until(answered, proto.ACK_TIMEOUT_S):
-            raise DeviceTimeout(self.role, f"no answer to {command.decode()!r} within "
-                                           f"{proto.ACK_TIMEOUT_S:.1f} s: is the "
-                                           "sensor connected and powered?")
-        status, code = found[0]
+        if not self.clock.wait_until(answered, timeout_s):
+            raise DeviceTimeout(self.role, f"no {what} within {timeout_s:.1f} s: "
+                                           "is the sensor connected and powered?")
+        return found[0]
+
+    def _command(self, command: bytes) -> None:
+        proto = self.protocol
+        # bare, as the vendor's clients send it: no terminator
+        self.port.write(command)
+        letter = proto.ack_letter(command)
+        status, code = self._wait_for(lambda data: proto.find_ack(data, letter),
+                                      proto.ACK_TIMEOUT_S, f"answer to {command.decode()!r}")
         if status != 0:
             raise DeviceFault(self.role, f"the sensor refused {command.decode()!r} "
                                          f"(status {status}, code {code})")

@@ -119,24 +119,28 @@ def test_status_bits_through_the_hal_device(status, needle):
     from hal.errors import CorruptData
     from hal.serial_devices import SerialForceTorqueSensor
 
-    class Clock:
-        def now(self):
-            return 1.0
+    from hal.clock import MonotonicClock
+    from wire_devices import SensorResponder
     master, slave = os.openpty()
     port = serial.Serial(os.ttyname(slave), baudrate=460800, timeout=0)
+    responder = SensorResponder(master)           # answers the identity reset at configure
+    responder.start()
     try:
-        dev = SerialForceTorqueSensor(port, Clock(), 0.5)
+        dev = SerialForceTorqueSensor(port, MonotonicClock(), 0.5)
         dev.configure()
+        responder.stop.set()
+        responder.join()
         dev.activate()
         os.write(master, b.pack_frame(status, [1, 2, 3, 0, 0, 0], 7, 25.0))
         deadline = time.monotonic() + 2.0
         while port.in_waiting < b.FRAME and time.monotonic() < deadline:
             time.sleep(0.001)
+        now = MonotonicClock().now()
         if needle is None:
-            assert dev.read(1.0).force_n == [1.0, 2.0, 3.0]
+            assert dev.read(now).force_n == [1.0, 2.0, 3.0]
         else:
             with pytest.raises(CorruptData, match=needle):
-                dev.read(1.0)
+                dev.read(now)
     finally:
         port.close()
         os.close(master)

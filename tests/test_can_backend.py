@@ -545,7 +545,9 @@ def test_the_sensor_setup_is_answered_through_the_pty():
     fw, io = _serial_firmware({})
     fw.run(duration_s=0.2)
     sensor, _ = io.truth.serial
-    assert [c[:1] for c in sensor.commands] == [b"C", b"c", b"f", b"R"]
+    assert [c[:1] for c in sensor.commands] == [b"I", b"C", b"c", b"f", b"R"]
+    assert io.ft_sensor.identity == (sensor.NAME, str(sensor.SERIAL_NUMBER),
+                                     sensor.FIRMWARE_VERSION)
     assert fw.fault_reason is None and sensor.streaming
     io.shutdown()
 
@@ -553,6 +555,6 @@ def test_the_sensor_setup_is_answered_through_the_pty():
 def test_a_sensor_that_does_not_answer_fails_the_selftest():
     fw, io = _serial_firmware({"mute": [[0.0, 9.0]]})
     fw.run(duration_s=1.0)
-    assert "selftest" in fw.fault_reason and "no answer to 'C'" in fw.fault_reason
+    assert "selftest" in fw.fault_reason and "no identity" in fw.fault_reason
     assert fw.state is State.STOPPED
     io.shutdown()

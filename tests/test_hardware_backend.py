@@ -46,7 +46,7 @@ class NodeResponder(threading.Thread):
 @pytest.mark.parametrize("node_answers, sensor, needle", [
     (True, dict(), None),
     (False, dict(), "brakes: no NODE_CONFIG_ACK .* within 100 ms"),
-    (True, dict(answer=False), "ft_sensor: no answer to 'C' within 0.5 s"),
+    (True, dict(answer=False), "ft_sensor: no identity .* after 'I' within 2.0 s"),
     (True, dict(refuse="f"), "ft_sensor: the sensor refused 'f,51,0,0,1' \\(status 1"),
 ])
 def test_configure_sends_node_config_and_sensor_setup(node_answers, sensor, needle):
@@ -66,7 +66,7 @@ def test_configure_sends_node_config_and_sensor_setup(node_answers, sensor, need
             t0 = time.monotonic()
             with pytest.raises(HalError, match=needle):
                 io.configure()
-            assert time.monotonic() - t0 < 2.0
+            assert time.monotonic() - t0 < 3.0
             return
         io.configure()
         time.sleep(0.05)
@@ -75,8 +75,10 @@ def test_configure_sends_node_config_and_sensor_setup(node_answers, sensor, need
         assert config and p.unpack_config(config[0].data) == (25, pytest.approx(0.3), 0, True)
         setpoints = [m for m in msgs if m.arbitration_id == p.BRAKE_SETPOINT_ID]
         assert setpoints and p.unpack_setpoint(setpoints[-1].data)[:2] == (pytest.approx(0.3),) * 2
-        assert responder.lines[0] == b"C" and responder.lines[-1] == b"R"
-        assert len(responder.lines) == 4               # each sent once, after the last's answer
+        # the identity first (a software reset), then the setup, each bare, each once
+        assert responder.lines[:2] == [b"I", b"C"] and responder.lines[-1] == b"R"
+        assert len(responder.lines) == 5               # each sent once, after the last's answer
+        assert io.ft_sensor.identity == ("BFT-SENS-SER-M8", "1234", "1.1.0")
     finally:
         responder.stop.set()
         responder.join()

@@ -1,5 +1,6 @@
 """The I/O node's struct layouts agree with cantools' decoding of the DBC, field by field;
-the CRC is CRC-8/SAE-J1850; the bus load at 1 kHz, computed from the DBC, is ≤ 60 %."""
+the E2E CRC is CRC-8/SAE-J1850 over the data ID and the payload; the bus load at 1 kHz,
+computed from the DBC, is ≤ 60 %."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from hypothesis import strategies as st
 from drivers import io_node_protocol as p
 
 DB = cantools.database.load_file(str(p.DBC_PATH))
-u24 = st.integers(0, (1 << 24) - 1)
+u16 = st.integers(0, 0xFFFF)
 u8 = st.integers(0, 255)
 raw16 = st.integers(0, 0xFFFF)
 
@@ -32,28 +33,54 @@ def test_crc8_sae_j1850_check_value():
     assert p.crc8(b"123456789", 9) == 0x4B
 
 
-@given(u24, u24, u8, u8, st.sampled_from(["ENCODER_WHEELS", "ENCODER_PIVOTS"]))
-def test_encoder_frames(c0, c1, seq, status, name):
+def test_the_e2e_crc_covers_the_data_id_then_the_payload():
+    """Profile-1 style: the CRC of the frame ID's two bytes (little-endian) followed by
+    bytes 0-6, so the same payload under another ID fails."""
+    data = bytes(range(1, 9))
+    for frame_id in (p.ENCODER_WHEELS_ID, p.BRAKE_SETPOINT_ID, p.NODE_HEARTBEAT_ID, 0x7FF):
+        whole = bytes([frame_id & 0xFF, frame_id >> 8]) + data[:7]
+        assert p.e2e_crc(frame_id, data) == p.crc8(whole, 9)
     out = bytearray(8)
-    p.pack_encoder(out, c0, c1, seq, status)
+    p.pack_encoder(out, p.ENCODER_WHEELS_ID, 1, 2, 3, 0)
+    assert p.e2e_ok(p.ENCODER_WHEELS_ID, out) and not p.e2e_ok(p.ENCODER_PIVOTS_ID, out)
+
+
+@given(st.integers(0, 0xFFFF), st.integers(0, 0xFFFF))
+def test_tick_delta_is_the_signed_16_bit_difference(a, b):
+    d = p.tick_delta(a, b)
+    assert -0x8000 <= d < 0x8000 and (b + d) & 0xFFFF == a
+
+
+@given(u16, u16, u16, u8, st.sampled_from(["ENCODER_WHEELS", "ENCODER_PIVOTS"]))
+def test_encoder_frames(c0, c1, tick, status, name):
+    frame_id = DB.get_message_by_name(name).frame_id
+    out = bytearray(8)
+    p.pack_encoder(out, frame_id, c0, c1, tick, status)
     prefix = "wheel" if name == "ENCODER_WHEELS" else "pivot"
     decoded = DB.decode_message(name, bytes(out), decode_choices=False)
     assert decoded[f"{prefix}_count_0"] == c0 and decoded[f"{prefix}_count_1"] == c1
-    assert decoded["sequence"] == seq and decoded["status"] == status
-    encoded = DB.encode_message(name, {f"{prefix}_count_0": c0, f"{prefix}_count_1": c1,
-                                       "sequence": seq, "status": status})
-    assert p.unpack_encoder(encoded) == (c0, c1, seq, status)
+    assert decoded["tick"] == tick and decoded["status"] == status
+    assert decoded["e2e_crc"] == p.e2e_crc(frame_id, out)
+    encoded = bytearray(DB.encode_message(name, {f"{prefix}_count_0": c0,
+                                                 f"{prefix}_count_1": c1, "tick": tick,
+                                                 "status": status, "e2e_crc": out[7]}))
+    assert encoded == out and p.unpack_encoder(encoded) == (c0, c1, tick, status)
+    corrupt = bytearray(out)
+    corrupt[tick % 7] ^= 1 << (c0 % 8)                # any one bit flipped: the CRC sees it
+    assert not p.e2e_ok(frame_id, corrupt)
 
 
-@given(raw16, raw16, u8, u8, u8, st.integers(0, 3))
-def test_brake_status_frame(i0, i1, f0, f1, seq, state):
+@given(raw16, raw16, u16, st.integers(0, 7), st.integers(0, 7), st.integers(0, 3))
+def test_brake_status_frame(i0, i1, tick, f0, f1, state):
     out = bytearray(8)
-    p.pack_status(out, i0 * p.CURRENT_LSB_A, i1 * p.CURRENT_LSB_A, f0, f1, seq, state)
+    p.pack_status(out, i0 * p.CURRENT_LSB_A, i1 * p.CURRENT_LSB_A, tick, f0, f1, state)
     d = DB.decode_message("BRAKE_STATUS", bytes(out), decode_choices=False)
     ours = p.unpack_status(out)
     assert d["current_0"] == pytest.approx(ours[0], abs=1e-9) == pytest.approx(i0 * 1e-4, abs=1e-9)
     assert d["current_1"] == pytest.approx(ours[1], abs=1e-9)
-    assert (d["fault_0"], d["fault_1"], d["sequence"], d["node_state"]) == ours[2:]
+    assert (d["tick"], d["fault_0"], d["fault_1"], d["node_state"]) == ours[2:]
+    assert ours[2:] == (tick, f0, f1, state)
+    assert p.e2e_ok(p.BRAKE_STATUS_ID, out) and d["e2e_crc"] == out[7]
 
 
 @given(raw16, raw16, u8, st.booleans())
@@ -64,7 +91,7 @@ def test_brake_setpoint_frame_and_checksum(i0, i1, seq, enable):
     assert d["setpoint_0"] == pytest.approx(i0 * 1e-4, abs=1e-9)
     assert d["setpoint_1"] == pytest.approx(i1 * 1e-4, abs=1e-9)
     assert d["sequence"] == seq and d["enable"] == int(enable)
-    assert d["checksum"] == p.crc8(out)
+    assert d["e2e_crc"] == p.e2e_crc(p.BRAKE_SETPOINT_ID, out)
     s0, s1, s, e, ok = p.unpack_setpoint(out)
     assert ok and s == seq and e == int(enable)
     corrupt = bytearray(out)
@@ -72,8 +99,8 @@ def test_brake_setpoint_frame_and_checksum(i0, i1, seq, enable):
     assert p.unpack_setpoint(corrupt)[4] is False
 
 
-@given(st.integers(1, 1000), raw16, st.booleans())
-def test_config_frames(wd, safe, reset):
+@given(st.integers(1, 1000), raw16, st.booleans(), u16)
+def test_config_frames(wd, safe, reset, tick):
     out = bytearray(8)
     p.pack_config(out, wd, safe * p.CURRENT_LSB_A, reset)
     d = DB.decode_message("NODE_CONFIG", bytes(out))
@@ -81,18 +108,20 @@ def test_config_frames(wd, safe, reset):
     assert d["safe_current"] == pytest.approx(safe * 1e-4, abs=1e-9)
     assert p.unpack_config(out)[3]
     ack = bytearray(8)
-    p.pack_config_ack(ack, wd, safe * p.CURRENT_LSB_A, 0)
+    p.pack_config_ack(ack, wd, safe * p.CURRENT_LSB_A, 0, tick)
     da = DB.decode_message("NODE_CONFIG_ACK", bytes(ack))
-    assert (da["watchdog_timeout_ms"], da["result"]) == (wd, 0)
+    assert (da["watchdog_timeout_ms"], da["result"], da["tick"]) == (wd, 0, tick)
+    assert p.e2e_ok(p.NODE_CONFIG_ACK_ID, ack)
 
 
-@given(st.integers(0, 3), u8, raw16, raw16, raw16)
-def test_heartbeat_frame(state, faults, trips, gaps, uptime):
+@given(st.integers(0, 3), u8, raw16, st.integers(0, 400), u16)
+def test_heartbeat_frame(state, faults, trips, gaps, tick):
     out = bytearray(8)
-    p.pack_heartbeat(out, state, faults, trips, gaps, uptime)
+    p.pack_heartbeat(out, state, faults, trips, gaps, tick)
     d = DB.decode_message("NODE_HEARTBEAT", bytes(out), decode_choices=False)
     assert (d["node_state"], d["fault_bits"], d["watchdog_trips"], d["sequence_gaps"],
-            d["uptime_10ms"]) == p.unpack_heartbeat(out)
+            d["tick"]) == p.unpack_heartbeat(out) == (state, faults, trips, min(gaps, 255), tick)
+    assert p.e2e_ok(p.NODE_HEARTBEAT_ID, out)
 
 
 def test_setpoints_clamp_to_the_field():

@@ -11,11 +11,14 @@ from drivers import bota_serial as b
 
 
 class SensorResponder(threading.Thread):
-    """The sensor's side of the setup on the pty's master: answers each command line with
-    ``r,<status>,<letter>,0`` (``refuse``: that letter gets status 1), records them."""
+    """The sensor's side of the setup on the pty's master: answers each command (bare, as
+    the sensor takes them) with ``r,<status>,<letter>,0`` (``refuse``: that letter gets
+    status 1) and a reset ``I`` with its boot text and ``identity``; records them."""
 
-    def __init__(self, fd, answer=True, refuse=None, stream_hz=0.0, wrench=(0.0,) * 6):
+    def __init__(self, fd, answer=True, refuse=None, stream_hz=0.0, wrench=(0.0,) * 6,
+                 identity=("BFT-SENS-SER-M8", 1234, "1.1.0")):
         super().__init__(daemon=True)
+        self.identity = identity
         self.fd, self.answer, self.refuse, self.lines = fd, answer, refuse, []
         self.stream_hz, self.wrench, self.frames = stream_hz, wrench, 0
         self.stop = threading.Event()
@@ -44,9 +47,15 @@ class SensorResponder(threading.Thread):
                 pending += os.read(self.fd, 4096)
             except OSError:
                 return
-            while b"\n" in pending:
-                line, pending = pending.split(b"\n", 1)
+            while pending:
+                found = b.complete_command(pending)
+                if found is None:
+                    break
+                line, pending = found
+                if not line:
+                    continue
                 self.lines.append(line)
                 if self.answer:
                     letter = chr(line[0])
-                    os.write(self.fd, b.ack_line(letter, 1 if letter == self.refuse else 0))
+                    os.write(self.fd, b.identity_text(*self.identity) if letter == "I"
+                             else b.ack_line(letter, 1 if letter == self.refuse else 0))

@@ -14,6 +14,10 @@ from drivers import bota_serial
 
 
 class SimBotaDevice:
+    NAME = "BFT-SENS-SER-M8"              # what it says after a reset (sim values)
+    SERIAL_NUMBER = 4242
+    FIRMWARE_VERSION = "1.2.0-sim"
+
     def __init__(self, world: Any, master_fd: int,
                  faults: dict[str, tuple[tuple[float, float], ...]] | None = None,
                  host_port: Any = None) -> None:
@@ -37,8 +41,11 @@ class SimBotaDevice:
         return any(start <= t < end for start, end in self.faults.get(name, ()))
 
     def receive(self, now_s: float) -> None:
-        """Host → sensor: answer each command line as the sensor does (``r,0,<letter>,0``);
-        ``C`` stops the stream until ``R``. The settings themselves are the sim's."""
+        """Host → sensor: each complete command (bare, no terminator: the sensor knows a
+        command from its form, :func:`drivers.bota_serial.complete_command`) is answered as
+        the sensor does (``r,0,<letter>,0``); ``C`` stops the stream until ``R``; ``I`` (a
+        software reset) prints the boot text with the sensor's identity and streams again.
+        The settings themselves are the sim's."""
         if self.unplugged or self._active("mute", now_s):
             return
         try:
@@ -46,17 +53,24 @@ class SimBotaDevice:
         except (BlockingIOError, OSError):
             return
         self._command += data
-        while b"\n" in self._command:
-            line, self._command = self._command.split(b"\n", 1)
-            line = line.strip()
+        while self._command:
+            found = bota_serial.complete_command(self._command)
+            if found is None:
+                break                              # the rest of a command is still coming
+            line, self._command = found
             if not line:
-                continue
+                continue                           # noise dropped up to the next letter
             letter = chr(line[0])
             self.commands.append(line)
+            reply = bota_serial.ack_line(letter)
             if letter == "C":
                 self.streaming = False
             elif letter == "R":
                 self.streaming = True
+            elif letter == "I":
+                self.streaming = True
+                reply = bota_serial.identity_text(self.NAME, self.SERIAL_NUMBER,
+                                                  self.FIRMWARE_VERSION)
             elif letter == "f":
                 # the filter sets the rate: the simulated sensor samples at what it gives
                 try:
@@ -65,7 +79,7 @@ class SimBotaDevice:
                 except (IndexError, ValueError):
                     pass
             try:
-                os.write(self.fd, bota_serial.ack_line(letter))
+                os.write(self.fd, reply)
             except OSError:
                 pass
 
