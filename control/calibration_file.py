@@ -5,7 +5,9 @@ out, and back). Writing it to disk atomically is the caller's job
 Layout (version 2)::
 
     [calibration]   version, robot_id, caster_count, created, updated (ISO 8601 UTC)
-    [ft_bias]       date, values (fx fy fz N, tx ty tz N·m: subtracted from readings), std
+    [ft_bias]       date, values (fx fy fz N, tx ty tz N·m: subtracted from readings), std,
+                    sensor_serial, sensor_firmware (the sensor it was measured on, as the
+                    sensor reported them; absent for a sensor that does not say)
     [pivot_zero]    date, counts (pivot count at φ = 0, per caster), spread_deg
     [encoders]      date, passed, wheel_direction, wheel_counts_per_rev, pivot_direction
     [[brake]]       one per brake: date, residual_torque_nm, gain_nm_per_a, hysteresis_nm,
@@ -61,6 +63,8 @@ class Calibration:
     ft_bias: tuple[float, ...] | None = None
     ft_bias_std: tuple[float, ...] = ()
     ft_bias_date: str = ""
+    ft_sensor_serial: str = ""          # the sensor the bias was measured on ("" unknown)
+    ft_sensor_firmware: str = ""
     pivot_zero_counts: tuple[int, ...] | None = None
     pivot_zero_spread_deg: tuple[float, ...] = ()
     pivot_zero_date: str = ""
@@ -222,6 +226,7 @@ def from_document(doc: dict[str, Any]) -> Calibration:
     ft_bias: tuple[float, ...] | None = None
     ft_bias_std: tuple[float, ...] = ()
     ft_bias_date = ""
+    ft_serial = ft_firmware = ""
     pivot_zero_counts: tuple[int, ...] | None = None
     pivot_zero_spread_deg: tuple[float, ...] = ()
     pivot_zero_date = ""
@@ -239,6 +244,9 @@ def from_document(doc: dict[str, Any]) -> Calibration:
         if len(ft_bias_std) not in (0, 6):
             raise ParameterError("ft_bias.std", list(ft_bias_std), "must be 6 numbers (or none)")
         ft_bias_date = _date("ft_bias", s.get("date", ""))
+        if "sensor_serial" in s or "sensor_firmware" in s:
+            ft_serial = _string("ft_bias", "sensor_serial", s.get("sensor_serial"))
+            ft_firmware = _string("ft_bias", "sensor_firmware", s.get("sensor_firmware"))
     if "pivot_zero" in doc:
         s = _section(doc, "pivot_zero")
         pivot_zero_counts = _integers("pivot_zero", "counts", s.get("counts"), n)
@@ -289,6 +297,7 @@ def from_document(doc: dict[str, Any]) -> Calibration:
         brakes = tuple(found)
     return Calibration(robot_id=robot_id, caster_count=n, created=created, updated=updated,
                        ft_bias=ft_bias, ft_bias_std=ft_bias_std, ft_bias_date=ft_bias_date,
+                       ft_sensor_serial=ft_serial, ft_sensor_firmware=ft_firmware,
                        pivot_zero_counts=pivot_zero_counts,
                        pivot_zero_spread_deg=pivot_zero_spread_deg,
                        pivot_zero_date=pivot_zero_date, encoders=encoders, brakes=brakes,
@@ -353,8 +362,10 @@ def format_calibration(cal: Calibration) -> str:
                                       ("caster_count", cal.caster_count),
                                       ("created", cal.created), ("updated", cal.updated)]))
     if cal.ft_bias is not None:
+        sensor = ([("sensor_serial", cal.ft_sensor_serial),
+                   ("sensor_firmware", cal.ft_sensor_firmware)] if cal.ft_sensor_serial else [])
         out.append(_table("ft_bias", [("date", cal.ft_bias_date), ("values", list(cal.ft_bias)),
-                                      ("std", list(cal.ft_bias_std))]))
+                                      ("std", list(cal.ft_bias_std))] + sensor))
     if cal.pivot_zero_counts is not None:
         out.append(_table("pivot_zero", [("date", cal.pivot_zero_date),
                                          ("counts", list(cal.pivot_zero_counts)),

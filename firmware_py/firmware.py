@@ -103,9 +103,10 @@ class Firmware:
     """The loop, the state machine and the one fault path around an active controller."""
 
     def __init__(self, config: FirmwareConfig, io: RobotIO, controller: Controller | None = None,
-                 telemetry: bool | None = None) -> None:
+                 telemetry: bool | None = None, check_ft_identity: bool = True) -> None:
         sc = config.scenario
         self.config = config
+        self.check_ft_identity = check_ft_identity
         self.io = io
         self.clock = io.clock
         curves = brake_curves(config)
@@ -211,6 +212,7 @@ class Firmware:
             # start-up runs; on hardware and in simulated time this returns at once).
             self.clock.sleep_until(self.clock.now())
             io.configure()
+            self._check_ft_identity()
             io.activate()
             if not all(c.torque_nm for c in self.controller.curves):
                 raise HalError("brakes", "no brake calibration")
@@ -226,6 +228,32 @@ class Firmware:
         self._selftest_end = self.clock.now() + self.config.safety.selftest_s
         self._selftest_first = None
         return True
+
+    def _check_ft_identity(self) -> None:
+        """The F/T bias in use was measured on this sensor: the serial number and firmware
+        it reported at configure must be those the calibration file recorded (another
+        sensor, or new firmware with other gauge calibration, has another bias). Off for
+        the step that measures the bias anew (``calibrate ft-bias``)."""
+        cal = self.config.calibration
+        identity = self.io.ft_sensor.identity
+        if not self.check_ft_identity or cal is None or cal.ft_bias is None:
+            return
+        if not cal.ft_sensor_serial:
+            self.events.put(("warning", f"the calibration's F/T bias names no sensor "
+                                        f"(measured {cal.ft_bias_date or 'on an unknown date'}"
+                                        "): run `casterbrake calibrate ft-bias` to record it"))
+            return
+        if identity is None:
+            raise HalError("ft_sensor", f"the sensor does not report its serial number, the "
+                                        f"calibration's F/T bias was measured on S/N "
+                                        f"{cal.ft_sensor_serial}")
+        _, serial, firmware = identity
+        if (serial, firmware) != (cal.ft_sensor_serial, cal.ft_sensor_firmware):
+            raise HalError("ft_sensor", f"this sensor is S/N {serial}, firmware {firmware}; the "
+                                        f"calibration's F/T bias was measured on S/N "
+                                        f"{cal.ft_sensor_serial}, firmware "
+                                        f"{cal.ft_sensor_firmware}: run `casterbrake "
+                                        "calibrate ft-bias`")
 
     def _selftest_cycle(self, state: RobotState, now: float) -> None:
         """SELFTEST, one cycle: every device answered with a fresh sample (``read`` raised
@@ -557,6 +585,8 @@ class Firmware:
                 log.error("the fault's traceback:\n%s", event[1])
             elif kind == "stopping":
                 log.info("t=%.3f stopping: ramping the brakes to the safe hold", event[1])
+            elif kind == "warning":
+                log.warning("%s", event[1])
 
 
 class EventLogger:

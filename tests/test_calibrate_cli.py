@@ -397,3 +397,45 @@ def test_a_table_beyond_the_amplifiers_current_fails_the_selftest(tmp_path):
     io.shutdown()
     assert fw.state is State.STOPPED
     assert "calibration table goes to 0.500 A, the amplifiers stop at 0.400 A" in fw.fault_reason
+
+
+def test_ft_bias_records_the_sensor_and_the_firmware_checks_it(tmp_path, capsys):
+    """`calibrate ft-bias` stores the serial number and firmware the sensor reported; the
+    firmware refuses to start on another sensor's bias (self-test FAULT naming both), and
+    measuring the bias anew on the new sensor is what takes it into use."""
+    import dataclasses
+
+    from control.calibration_file import format_calibration, parse_calibration
+    from firmware_py.firmware import Firmware, State
+    from hal.registry import create_io
+    from hal.sim.backend import SimForceTorqueSensor
+    path = tmp_path / "cal.toml"
+    assert calibrate.run_step(_args("ft-bias", path)) == 0
+    _, serial, firmware = SimForceTorqueSensor.IDENTITY
+    assert f"S/N {serial} firmware {firmware}" in capsys.readouterr().out
+    cal = store.load(path)
+    assert (cal.ft_sensor_serial, cal.ft_sensor_firmware) == (serial, firmware)
+    assert parse_calibration(format_calibration(cal)) == cal
+
+    def start(file):
+        config = parse_firmware({**_firmware_doc(file), "sim": {"realtime": False}}, "test")
+        io = create_io(config.scenario.backend, config.scenario.params,
+                       config.scenario.backend_options)
+        fw = Firmware(config, io, telemetry=False)
+        try:
+            fw.run(duration_s=0.3)
+        finally:
+            io.shutdown()
+        return fw
+    fw = start(path)
+    assert fw.fault_reason is None
+    other = tmp_path / "other.toml"
+    other.write_text(format_calibration(dataclasses.replace(cal, ft_sensor_serial="777")))
+    fw = start(other)
+    assert fw.state is State.STOPPED and fw.transitions[1][2] == "FAULT"
+    assert "this sensor is S/N 0, firmware sim" in fw.fault_reason
+    assert "measured on S/N 777" in fw.fault_reason and "calibrate ft-bias" in fw.fault_reason
+    # ft-bias itself runs on the other file and records the sensor in use
+    assert calibrate.run_step(_args("ft-bias", other)) == 0
+    assert store.load(other).ft_sensor_serial == serial
+    assert start(other).fault_reason is None

@@ -222,7 +222,9 @@ def _show(path: str) -> int:
           f"updated {cal.updated}; checksum OK"
           + (f" (migrated from version {cal.migrated_from})" if cal.migrated_from else ""))
     if cal.ft_bias is not None:
-        print(f"  ft-bias ({cal.ft_bias_date}): {_fmt(cal.ft_bias, 4)} (N, N·m)")
+        print(f"  ft-bias ({cal.ft_bias_date}): {_fmt(cal.ft_bias, 4)} (N, N·m)" + (
+            f", sensor S/N {cal.ft_sensor_serial} firmware {cal.ft_sensor_firmware}"
+            if cal.ft_sensor_serial else ", sensor not recorded"))
     if cal.encoders is not None:
         e = cal.encoders
         print(f"  encoders ({e['date']}): {'passed' if e['passed'] else 'FAILED'}; wheel "
@@ -342,7 +344,9 @@ def run_step(args, operator=None) -> int:
     date = _now()
     try:
         from firmware_py.firmware import Firmware
-        firmware = Firmware(config, io, telemetry=False)
+        # (measuring the bias anew is how a new sensor is taken into use)
+        firmware = Firmware(config, io, telemetry=False,
+                            check_ft_identity=args.step != "ft-bias")
         enc = io.encoders
         settings = SessionSettings(
             handle_m=sc.controller.handle_m, limits=io.brakes.limits,
@@ -356,8 +360,12 @@ def run_step(args, operator=None) -> int:
         if args.step == "ft-bias":
             r = run(session.measure_ft_bias())
             sections = dict(ft_bias=r.bias, ft_bias_std=r.std, ft_bias_date=date)
+            identity = io.ft_sensor.identity
+            if identity is not None:
+                sections.update(ft_sensor_serial=identity[1], ft_sensor_firmware=identity[2])
             print(f"ft-bias: {_fmt(r.bias, 4)} (N, N·m) from {r.samples} samples, std "
-                  f"{_fmt(r.std, 4)}")
+                  f"{_fmt(r.std, 4)}" + (f", sensor {identity[0]} S/N {identity[1]} firmware "
+                                         f"{identity[2]}" if identity is not None else ""))
         elif args.step == "pivot-zero":
             r = run(session.measure_pivot_zero())
             sections = dict(pivot_zero_counts=r.zero_counts, pivot_zero_spread_deg=r.spread_deg,

@@ -594,9 +594,15 @@ class SimEncoderBank(EncoderBank):
 
 
 class SimForceTorqueSensor(ForceTorqueSensor):
+    # what the simulated sensor says it is (the serial backend's comes from the device)
+    IDENTITY = ("simulated F/T sensor", "0", "sim")
+
     def __init__(self, world: SimWorld) -> None:
         super().__init__(world.opts.ft_max_age_s)
         self.world = world
+
+    def _on_configure(self) -> None:
+        self.identity = self.IDENTITY
 
     def _read(self, sample: WrenchSample) -> None:
         w = self.world
