@@ -82,7 +82,7 @@ class ControllerReport:
                  "wheel_rate_rad_s", "human_force_n", "human_moment_nm", "desired_force_n",
                  "desired_moment_nm", "achieved_force_n", "achieved_moment_nm", "brake_torque_nm",
                  "current_a", "motion_signs", "flags", "mode", "clearance_m",
-                 "lateral_error_m", "steps")
+                 "lateral_error_m", "kinematic_residual_m_s", "steps")
 
     def __init__(self, n: int) -> None:
         self.time_s = 0.0
@@ -105,6 +105,7 @@ class ControllerReport:
         self.mode = Mode.STARTING
         self.clearance_m = math.inf
         self.lateral_error_m = 0.0
+        self.kinematic_residual_m_s = 0.0
         self.steps = 0
 
 
@@ -127,7 +128,7 @@ class KinematicCheck:
     """
 
     __slots__ = ("enabled", "band_m_s", "band_ratio", "tau_s", "hold_s", "filtered",
-                 "value_m_s", "band_now_m_s", "_since", "_r")
+                 "value_m_s", "band_now_m_s", "beyond_s", "_since", "_r")
 
     def __init__(self, params: RobotParameters, config: ControllerConfig) -> None:
         self.enabled = config.kinematic_check
@@ -138,6 +139,7 @@ class KinematicCheck:
         self.filtered = [0.0] * (2 * params.caster_count)
         self.value_m_s = 0.0
         self.band_now_m_s = self.band_m_s
+        self.beyond_s = 0.0                 # how long the residual has been beyond the band
         self._since = math.inf
         self._r = params.wheel_radius_m
 
@@ -146,6 +148,7 @@ class KinematicCheck:
         for k in range(len(f)):
             f[k] = 0.0
         self.value_m_s = 0.0
+        self.beyond_s = 0.0
         self._since = math.inf
 
     def update(self, residual: Sequence[float], dt_s: float, wheel_rates: Sequence[float],
@@ -171,14 +174,20 @@ class KinematicCheck:
         if value > band and self.enabled:
             if self._since == math.inf:
                 self._since = t_s
-            elif t_s - self._since > self.hold_s:
-                raise CorruptData("encoders", f"wheel and pivot rates fit no rigid-body motion: "
-                                              f"residual {value:.3f} m/s over the band "
-                                              f"{band:.3f} m/s for "
-                                              f"{(t_s - self._since) * 1e3:.0f} ms (a pivot "
-                                              "angle off, a wheel sliding, or a frame lying)")
+            self.beyond_s = t_s - self._since
         elif value == value:
             self._since = math.inf
+            self.beyond_s = 0.0
+
+    def check(self) -> None:
+        """Raise ``CorruptData`` if the residual has been beyond the band too long (the
+        controller's update asks; observing in FAULT does not)."""
+        if self.beyond_s > self.hold_s:
+            raise CorruptData("encoders", f"wheel and pivot rates fit no rigid-body motion: "
+                                          f"residual {self.value_m_s:.3f} m/s over the band "
+                                          f"{self.band_now_m_s:.3f} m/s for "
+                                          f"{self.beyond_s * 1e3:.0f} ms (a pivot angle off, "
+                                          "a wheel sliding, or a frame lying)")
 
 
 class Estimator:
@@ -567,6 +576,8 @@ class Controller:
         rep.time_s = t
         rep.steps += 1
         est.update(state)
+        est.check.check()
+        rep.kinematic_residual_m_s = est.check.value_m_s
         # ---- control law → F_d (eq. 27–30, corrected)
         fx_w, fy_w = self.law.force(est, rep)
         pose = est.pose

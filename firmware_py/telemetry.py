@@ -62,6 +62,8 @@ FIRMWARE_COLUMNS = (
     Column("flags", "", "r.flags"),
     Column("clearance_m", "m", "r.clearance_m"),
     Column("lateral_error_m", "m", "r.lateral_error_m"),
+    # the kinematic cross-check's filtered residual (firmware.md#the-kinematic-cross-check)
+    Column("kinematic_residual_m_s", "m/s", "r.kinematic_residual_m_s"),
     Column("lateness_us", "us", "late_us"),
     Column("compute_us", "us", "compute_us"),
 )

@@ -116,10 +116,9 @@ def test_status_bits_through_the_hal_device(status, needle):
     """The HAL device refuses frames whose status says the reading cannot be used
     (over-range: a saturated push; invalid; RAW gauge values, not newtons; the sensor's
     application took too long for the sample) and takes a frame with status 0."""
+    from hal.clock import MonotonicClock
     from hal.errors import CorruptData
     from hal.serial_devices import SerialForceTorqueSensor
-
-    from hal.clock import MonotonicClock
     from wire_devices import SensorResponder
     master, slave = os.openpty()
     port = serial.Serial(os.ttyname(slave), baudrate=460800, timeout=0)

@@ -31,78 +31,94 @@ ON = [[0.5, 9.0]]
 
 # (backend, [sim] table, the typed error it must end in or None: ridden through, the bound
 # from the fault's start to FAULT in s)
+def _sim(faults):
+    return ("sim", {"faults": faults})
+
+
+def _can(faults):
+    return ("can-sim", {"can": {"faults": faults}})
+
+
+def _serial(faults):
+    return ("can-sim", {"serial": {"faults": faults}})
+
+
 KNOBS = {
-    "sim.faults.ft_dropout": ("sim", {"faults": {"ft_dropout": ON}}, StaleSample, 0.007),
+    "sim.faults.ft_dropout": (*_sim({"ft_dropout": ON}), StaleSample, 0.007),
     # values bit-identical while the stamp advances: a frozen sensor, stale after its age
-    "sim.faults.ft_frozen": ("sim", {"faults": {"ft_frozen": ON}}, StaleSample, 0.007),
-    "sim.faults.ft_noise_burst": ("sim", {"faults": {"ft_noise_burst": ON}}, None, None),
-    "sim.faults.ft_noise_burst_factor": ("sim", {"faults": {"ft_noise_burst": ON,
-                                                 "ft_noise_burst_factor": 5.0}}, None, None),
-    "sim.faults.ft_nan": ("sim", {"faults": {"ft_nan": ON}}, CorruptData, 0.003),
-    "sim.faults.encoder_dropout": ("sim", {"faults": {"encoder_dropout": ON}}, DeviceTimeout, 0.003),
-    "sim.faults.encoder_glitches": ("sim", {"faults": {"encoder_glitches": [[0.5, 0, 3000]]}},
+    "sim.faults.ft_frozen": (*_sim({"ft_frozen": ON}), StaleSample, 0.007),
+    "sim.faults.ft_noise_burst": (*_sim({"ft_noise_burst": ON}), None, None),
+    "sim.faults.ft_noise_burst_factor": (*_sim({"ft_noise_burst": ON,
+                                                 "ft_noise_burst_factor": 5.0}), None, None),
+    "sim.faults.ft_nan": (*_sim({"ft_nan": ON}), CorruptData, 0.003),
+    "sim.faults.encoder_dropout": (*_sim({"encoder_dropout": ON}), DeviceTimeout, 0.003),
+    "sim.faults.encoder_glitches": (*_sim({"encoder_glitches": [[0.5, 0, 3000]]}),
                          CorruptData, 0.003),
     # one frame moves a pivot 180°: faster than any caster swivels
-    "sim.faults.pivot_glitches": ("sim", {"faults": {"pivot_glitches": [[0.5, 1, 180.0]]}},
+    "sim.faults.pivot_glitches": (*_sim({"pivot_glitches": [[0.5, 1, 180.0]]}),
                        CorruptData, 0.003),
-    "sim.faults.amplifier_fault": ("sim", {"faults": {"amplifier_fault": ON}}, DeviceFault, 0.003),
-    "sim.faults.latency_s": ("sim", {"faults": {"latency_s": 0.02}}, StaleSample, 0.03),
+    "sim.faults.amplifier_fault": (*_sim({"amplifier_fault": ON}), DeviceFault, 0.003),
+    # (a latency from the start: stale from the first samples on)
+    "sim.faults.latency_s": (*_sim({"latency_s": 0.02}), StaleSample, 0.03,
+                             {"start": 0.0}),
     # one 80 ms stall of the loop: a FAULT at the late cycle itself
-    "sim.faults.stall": ("sim", {"faults": {"stall": [[0.5, 0.08]]}}, DeadlineMissed, 0.081),
-    "sim.can.faults.silent": ("can-sim", {"can": {"faults": {"silent": ON}}}, StaleSample, 0.025),
-    "sim.can.faults.corrupt": ("can-sim", {"can": {"faults": {"corrupt": ON}}}, CorruptData, 0.003),
-    "sim.can.faults.error_frames": ("can-sim", {"can": {"faults": {"error_frames": ON}}}, None, None),
-    "sim.can.faults.bus_off": ("can-sim", {"can": {"faults": {"bus_off": ON}}}, BusError, 0.003),
-    "sim.can.faults.error_passive": ("can-sim", {"can": {"faults": {"error_passive": ON}}}, None, None),
-    "sim.serial.faults.garbage": ("can-sim", {"serial": {"faults": {"garbage": [[0.5, 0.8]]}}}, None, None),
-    "sim.serial.faults.unplug": ("can-sim", {"serial": {"faults": {"unplug": ON}}}, BusError, 0.003),
+    "sim.faults.stall": (*_sim({"stall": [[0.5, 0.08]]}), DeadlineMissed, 0.081),
+    "sim.can.faults.silent": (*_can({"silent": ON}), StaleSample, 0.025),
+    "sim.can.faults.corrupt": (*_can({"corrupt": ON}), CorruptData, 0.003),
+    "sim.can.faults.error_frames": (*_can({"error_frames": ON}), None, None),
+    "sim.can.faults.bus_off": (*_can({"bus_off": ON}), BusError, 0.003),
+    "sim.can.faults.error_passive": (*_can({"error_passive": ON}), None, None),
+    "sim.serial.faults.garbage": (*_serial({"garbage": [[0.5, 0.8]]}), None, None),
+    "sim.serial.faults.unplug": (*_serial({"unplug": ON}), BusError, 0.003),
     # the sensor answers no setup command: the self-test fails before anything moves
-    "sim.serial.faults.mute": ("can-sim", {"serial": {"faults": {"mute": [[0.0, 9.0]]}}}, DeviceTimeout, None),
+    "sim.serial.faults.mute": (*_serial({"mute": [[0.0, 9.0]]}), DeviceTimeout, None),
     # the same frame again and again (values and the sensor's own stamp): not new, so stale
-    "sim.serial.faults.frozen": ("can-sim", {"serial": {"faults": {"frozen": ON}}}, StaleSample, 0.025),
+    "sim.serial.faults.frozen": (*_serial({"frozen": ON}), StaleSample, 0.025),
     # 1e6 × the push with status 0: beyond the rated range
-    "sim.serial.faults.over_range": ("can-sim", {"serial": {"faults": {"over_range": ON}}}, CorruptData, 0.003),
-    "sim.serial.faults.raw": ("can-sim", {"serial": {"faults": {"raw": ON}}}, CorruptData, 0.003),
-    "sim.serial.faults.too_long": ("can-sim", {"serial": {"faults": {"too_long": ON}}}, CorruptData, 0.003),
+    "sim.serial.faults.over_range": (*_serial({"over_range": ON}), CorruptData, 0.003),
+    "sim.serial.faults.raw": (*_serial({"raw": ON}), CorruptData, 0.003),
+    "sim.serial.faults.too_long": (*_serial({"too_long": ON}), CorruptData, 0.003),
     # the node's heartbeat (every 100 ms) reports NODE_FAULT
-    "sim.can.faults.node_fault": ("can-sim", {"can": {"faults": {"node_fault": ON}}}, DeviceFault, 0.102),
+    "sim.can.faults.node_fault": (*_can({"node_fault": ON}), DeviceFault, 0.102),
     # one encoder frame with the counts-lost bit, a good one after it in the same poll
-    "sim.can.faults.counts_lost": ("can-sim", {"can": {"faults": {"counts_lost": ON}}}, DeviceFault, 0.003),
+    "sim.can.faults.counts_lost": (*_can({"counts_lost": ON}), DeviceFault, 0.003),
     # while the stop rule brakes hard (0.5 A): the amplifier applies 0 A and says so, or
     # another sender's valid 0 A setpoints follow ours; the readback exposes both within the
     # amplifiers' response time (50 ms)
-    "sim.faults.amplifier_ignores": ("sim", {"faults": {"amplifier_ignores": [[7.0, 30.0]]}},
+    "sim.faults.amplifier_ignores": (*_sim({"amplifier_ignores": [[7.0, 30.0]]}),
                           DeviceFault, 0.053, {"scenario": "avoid_dead_ahead", "start": 7.0}),
     # another sender's setpoints are on the bus: the host sees them (it never receives its
     # own) at once; while the forger goes on the node obeys it whatever we send: the hold is
     # checked once it stops (docs/threat-model.md)
-    "sim.can.faults.forged_setpoints": ("can-sim", {"can": {"faults": {
-        "forged_setpoints": [[7.0, 7.2]]}}}, CorruptData, 0.003, {
+    "sim.can.faults.forged_setpoints": (*_can({
+        "forged_setpoints": [[7.0, 7.2]]}), CorruptData, 0.003, {
         "scenario": "avoid_dead_ahead", "start": 7.0, "hold_after": 7.2, "ramped": False}),
     # the node repeats its last frames (same tick, same counts, same CRC): not new, so the
     # sample ages past its limit (3 ms)
-    "sim.can.faults.frozen": ("can-sim", {"can": {"faults": {"frozen": ON}}}, StaleSample,
+    "sim.can.faults.frozen": (*_can({"frozen": ON}), StaleSample,
                               0.005),
     # the frames of 2 ms ago sent again after the current ones: their ticks go back
-    "sim.can.faults.replay": ("can-sim", {"can": {"faults": {"replay": ON}}}, CorruptData,
+    "sim.can.faults.replay": (*_can({"replay": ON}), CorruptData,
                               0.003),
-    "sim.can.faults.replay_delay_s": ("can-sim", {"can": {"faults": {
-        "replay": ON, "replay_delay_s": 0.05}}}, CorruptData, 0.003),
-    "sim.can.faults.pivot_glitches": ("can-sim", {"can": {"faults": {
-        "pivot_glitches": [[0.5, 0, 180.0]]}}}, CorruptData, 0.003),
+    "sim.can.faults.replay_delay_s": (*_can({
+        "replay": ON, "replay_delay_s": 0.05}), CorruptData, 0.003),
+    "sim.can.faults.pivot_glitches": (*_can({
+        "pivot_glitches": [[0.5, 0, 180.0]]}), CorruptData, 0.003),
     # a 10° pivot offset rising over 0.5 s (20°/s: within the pivot-rate limit): only the
     # kinematic cross-check sees it (band 1 cm/s + 5 % rim speed, 0.2 s)
-    "sim.can.faults.pivot_offset": ("can-sim", {"can": {"faults": {
-        "pivot_offset": [[2.0, 30.0, 0, 10.0]]}}}, CorruptData, 0.75, {
+    "sim.can.faults.pivot_offset": (*_can({
+        "pivot_offset": [[2.0, 30.0, 0, 10.0]]}), CorruptData, 0.75, {
         "start": 2.0, "needle": "fit no rigid-body motion"}),
-    "sim.faults.pivot_offset": ("sim", {"faults": {"pivot_offset": [[2.0, 30.0, 1, -10.0]]}},
+    "sim.faults.pivot_offset": (*_sim({"pivot_offset": [[2.0, 30.0, 1, -10.0]]}),
                                 CorruptData, 0.75, {"start": 2.0,
                                                     "needle": "fit no rigid-body motion"}),
 }
 
 
-@pytest.mark.parametrize("knob", sorted(KNOBS))
-def test_each_knob_ends_in_its_typed_fault_and_the_hold(knob):
+def run_knob(knob: str):
+    """Run the knob's scenario through the firmware: (firmware, its config, the first FAULT
+    cycle's time or None, the amplifier setpoints of each FAULT cycle from ``hold_after``).
+    ``benchmarks/fault_detection.py`` measures the detection times with it."""
     backend, sim, error, within_s, *more = KNOBS[knob]
     extra = more[0] if more else {}
     start = extra.get("start", 0.5)
@@ -128,6 +144,17 @@ def test_each_knob_ends_in_its_typed_fault_and_the_hold(knob):
         fw.run(duration_s=start + 0.7, on_cycle=watch)
     finally:
         io.shutdown()
+    return fw, config, seen.get("fault"), applied
+
+
+@pytest.mark.parametrize("knob", sorted(KNOBS))
+def test_each_knob_ends_in_its_typed_fault_and_the_hold(knob):
+    backend, sim, error, within_s, *more = KNOBS[knob]
+    extra = more[0] if more else {}
+    start = extra.get("start", 0.5)
+    hold_after = extra.get("hold_after", 0.0)
+    fw, config, fault_t, applied = run_knob(knob)
+    seen = {} if fault_t is None else {"fault": fault_t}
     assert fw.state is State.STOPPED
     if error is None:
         assert fw.fault_reason is None, fw.fault_reason

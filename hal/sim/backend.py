@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import random
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -32,8 +32,8 @@ from ..interfaces import (
     SimTruth,
     WrenchSample,
 )
-from .person import PersonModel
 from .io_node import PIVOT_OFFSET_RAMP_S, pivot_offset_deg
+from .person import PersonModel
 from .physics import BrakeTruth, RobotPhysics, rectangle_clearance
 
 TWO_PI = 2.0 * math.pi
@@ -750,7 +750,9 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
         if not sensor.unplugged:
             sensor.unplugged = True
             os.close(master)
+    closers: list[Callable[[], object]] = [host_bus.shutdown, node_bus.shutdown, close_master]
+    if forger_bus is not None:
+        closers.append(forger_bus.shutdown)
     return RobotIO(backend="can-sim", clock=clock, encoders=encoders, ft_sensor=ft_sensor,
                    brakes=brakes, truth=world, transports=[IoNodeTransport(client, clock)],
-                   closers=[host_bus.shutdown, node_bus.shutdown, close_master]
-                   + ([forger_bus.shutdown] if forger_bus is not None else []))
+                   closers=closers)
