@@ -180,6 +180,70 @@ def checks_cost_us(cycles: int = 5000) -> dict[str, dict[str, float]]:
     return out
 
 
+def _median_ns(fn, calls: int = 20000) -> float:
+    times = []
+    for _ in range(calls):
+        t0 = clock_ns()
+        fn()
+        times.append(clock_ns() - t0)
+    return statistics.median(times)
+
+
+def wire_checks_us() -> dict[str, float]:
+    """The issue-#11 checks alone, median µs per cycle: the I/O node driver's per-frame E2E
+    CRC and tick check (three node frames a cycle), a whole driver poll of those three
+    frames from a list (no bus), and the kinematic cross-check (fit residual + filter)."""
+    import can
+
+    from control import paper_robot
+    from control.kinematics import kinematic_residual
+    from drivers import io_node_protocol as p
+    from drivers.io_node_can import IoNodeClient
+    from firmware_py.config import ControllerConfig
+    from firmware_py.controller import KinematicCheck
+
+    class ListBus:
+        def __init__(self) -> None:
+            self.queue: list[can.Message] = []
+            self.state = can.BusState.ACTIVE
+
+        def recv(self, timeout: float = 0.0) -> can.Message | None:
+            return self.queue.pop() if self.queue else None
+    bus = ListBus()
+    client = IoNodeClient(bus)                       # type: ignore[arg-type]
+    frames = []
+    for frame_id in (p.BRAKE_STATUS_ID, p.ENCODER_PIVOTS_ID, p.ENCODER_WHEELS_ID):
+        data = bytearray(8)
+        frames.append(can.Message(arbitration_id=frame_id, is_extended_id=False, data=data))
+    tick = [0]
+
+    def one_poll() -> None:
+        tick[0] += 1
+        t = tick[0] * 0.001
+        for m in frames:
+            if m.arbitration_id == p.BRAKE_STATUS_ID:
+                p.pack_status(m.data, 0.1, 0.1, tick[0], 0, 0, p.NODE_ACTIVE)
+            else:
+                p.pack_encoder(m.data, m.arbitration_id, tick[0], tick[0], tick[0], 0)
+            m.timestamp = t
+        bus.queue[:] = frames
+        client.poll(t)
+    pack = _median_ns(lambda: [p.pack_encoder(m.data, p.ENCODER_WHEELS_ID, 1, 2, 3, 0)
+                               for m in frames])
+    poll = _median_ns(one_poll) - pack
+    data = frames[0].data
+    crc = _median_ns(lambda: p.e2e_ok(p.ENCODER_WHEELS_ID, data))
+    params = paper_robot()
+    check = KinematicCheck(params, ControllerConfig())
+    out = [0.0] * 4
+    sw, sp = [0.0, 0.0], [0.0, 0.0]
+    twist, piv, wheel, piv_rate = (0.3, 0.0, 0.1), [0.1, -0.1], [6.0, 6.2], [0.05, 0.04]
+    kin = _median_ns(lambda: (kinematic_residual(params, twist, piv, wheel, piv_rate, out, sw,
+                                                 sp), check.update(out, 0.001, wheel, 1.0)))
+    return {"e2e_crc_per_frame_us": crc / 1000, "driver_poll_3_frames_us": poll / 1000,
+            "kinematic_check_us": kin / 1000}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=20.0)
@@ -225,6 +289,14 @@ def main(argv: list[str] | None = None) -> int:
     print("the HAL's shared checks and SI conversion per cycle (sim backend, median µs): "
           + ", ".join(f"{n} {c['checks_us']:.1f} (read {c['read_us']:.1f}, backend "
                       f"{c['backend_read_us']:.1f})" for n, c in checks.items()))
+    gc.disable()
+    wire = wire_checks_us()
+    gc.enable()
+    report["wire_checks_us"] = wire
+    print(f"issue-#11 checks (median µs): E2E CRC {wire['e2e_crc_per_frame_us']:.2f} a frame; "
+          f"a driver poll of a cycle's 3 node frames (CRC, tick, time) "
+          f"{wire['driver_poll_3_frames_us']:.1f}; the kinematic cross-check "
+          f"{wire['kinematic_check_us']:.2f}")
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(report, indent=2))
     print(f"written {args.json}")

@@ -732,7 +732,11 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
     master, slave = os.openpty()
     port = serial.Serial(os.ttyname(slave), baudrate=460800, timeout=0)
     os.close(slave)
-    sensor = SimBotaDevice(world, master, serial_faults, host_port=port)
+    # in simulated time the device waits for the kernel's pty hand-off of each frame (the
+    # world runs ahead of the kernel); in real time the clock itself gives the kernel its
+    # time, and a wait there would stall the loop it shares a thread with
+    sensor = SimBotaDevice(world, master, serial_faults,
+                           host_port=None if opts.realtime else port)
     clock = SimClock(world, (node, sensor), realtime=opts.realtime)
     encoders = CanEncoderBank(client, clock, opts.wheel_counts_per_rev, opts.pivot_counts_per_rev,
                               opts.encoder_max_age_s)
