@@ -53,12 +53,14 @@ bench: $(STAMP)
 	-$(PY) benchmarks/bench_sim.py
 	-$(PY) benchmarks/bench_firmware.py
 	-$(PY) benchmarks/bench_loop.py
+	-$(PY) benchmarks/fault_detection.py
 
 # longer measurement runs through the firmware on the simulated robot: the tuning tables of
 # docs/tuning.md and the commissioning acceptance of docs/calibration.md (20 seeds)
 sweep: $(STAMP)
 	$(PY) benchmarks/tuning_tables.py
 	$(PY) benchmarks/calibration_acceptance.py --seeds 1-20
+	$(PY) benchmarks/realtime_runs.py --runs 20 --duration 10
 
 CAL_FILE ?= out/calibration.toml
 calibrate: $(STAMP)

@@ -107,6 +107,7 @@ class FrameParser:
         self.crc_errors = 0
         self.skipped = 0
         self.status = 0
+        self.status_seen = 0          # OR of every good frame's status since the consumer cleared it
         self.wrench = [0.0] * 6
         self.timestamp_us = 0
         self.temperature_c = 0.0
@@ -136,6 +137,7 @@ class FrameParser:
                 continue
             values = _PAYLOAD.unpack_from(buf, start + 1)
             self.status = values[0]
+            self.status_seen |= values[0]
             w = self.wrench
             for k in range(6):
                 w[k] = values[1 + k]

@@ -31,6 +31,7 @@ import math
 import can
 
 from . import io_node_protocol as p
+from .source_time import LeastDelayClock
 
 _NODE_FRAMES = frozenset((p.ENCODER_WHEELS_ID, p.ENCODER_PIVOTS_ID, p.BRAKE_STATUS_ID,
                           p.NODE_HEARTBEAT_ID, p.NODE_CONFIG_ACK_ID))
@@ -45,9 +46,6 @@ class IoNodeError(Exception):
 
 # streams of node frames, each with its own newest tick
 WHEELS, PIVOTS, STATUS, HEARTBEAT = 0, 1, 2, 3
-# the node's crystal against the host's: the time offset may grow this fast (200 ppm covers
-# two ±100 ppm oscillators); it falls at once to any frame that came with less delay
-CLOCK_SKEW = 2e-4
 # a frame stamped later than this after the host's now: the timestamps are not in the
 # host clock's base (they would make every sample look fresh): refused
 FUTURE_TOLERANCE_S = 0.002
@@ -66,7 +64,8 @@ class IoNodeClient:
 
     **Time.** Node ticks map to host time through an offset, the least delay seen between
     a frame's tick and its arrival (``msg.timestamp``: the kernel's receive time on
-    socketcan), allowed to grow by :data:`CLOCK_SKEW`. A sample's host time is its tick
+    socketcan), allowed to grow by 200 ppm (:mod:`drivers.source_time`). A
+    sample's host time is its tick
     plus the offset: as old as the node latched it, never younger than its arrival, and
     spaced by node ticks, so a late poll or a jittery host cannot make counts look faster.
     ``poll``'s ``bus_time_offset_s`` converts ``msg.timestamp`` into the host clock's base
@@ -97,8 +96,7 @@ class IoNodeClient:
         # per stream: the unwrapped tick of its newest accepted frame (-1: none yet)
         self.ticks = [-1, -1, -1, -1]
         self.newest_tick = -1
-        self._offset_s = math.inf             # host time − node time, least delay seen
-        self._offset_tick = 0
+        self.clock = LeastDelayClock()        # node ticks → host time
         self._setpoint_sequence = 0
         # one message reused for every setpoint: packed in place (python-can copies it
         # for the receivers of a virtual bus, and socketcan serialises it at once)
@@ -111,7 +109,7 @@ class IoNodeClient:
         """Host-clock time of an unwrapped node tick (−inf before any frame)."""
         if tick < 0:
             return -math.inf
-        return tick * p.TICK_S + self._offset_s
+        return self.clock.host_time(tick * p.TICK_S)
 
     @property
     def encoder_tick(self) -> int:
@@ -160,16 +158,7 @@ class IoNodeClient:
                                     f"{(arrival - now_s) * 1e3:.1f} ms in the future: the bus "
                                     "timestamps are not in the host clock's base")
             return False
-        delay = arrival - tick * p.TICK_S
-        if self._offset_s == math.inf:
-            self._offset_s = delay
-            self._offset_tick = tick
-        else:
-            offset = self._offset_s
-            if tick > self._offset_tick:
-                offset += CLOCK_SKEW * (tick - self._offset_tick) * p.TICK_S
-                self._offset_tick = tick
-            self._offset_s = delay if delay < offset else offset
+        self.clock.observe(tick * p.TICK_S, arrival)
         if tick > newest:
             self.newest_tick = tick
         self.ticks[stream] = tick

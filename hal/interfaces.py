@@ -511,7 +511,11 @@ class ForceTorqueSensor(Device):
         self._read(s)
         f, t = s.raw_force_n, s.raw_torque_nm
         stamp = s.source_stamp
-        new = s.sequence != self._last_sequence and (stamp < 0 or stamp != self._last_stamp)
+        # the sensor's own stamp must move forward (32-bit, wrapping): a repeated or older
+        # stamp (a frozen or replaying sensor) is not a new sample
+        new = s.sequence != self._last_sequence and (
+            stamp < 0 or self._last_stamp < 0
+            or 0 < ((stamp - self._last_stamp) & 0xFFFFFFFF) < 0x80000000)
         s.new = new
         if new:
             self._last_sequence = s.sequence

@@ -1,7 +1,9 @@
 """The F/T sensor on a serial line (``drivers/bota_serial.py``) as a HAL device.
 
 Each read takes whatever bytes are waiting (never blocks), feeds the frame parser and
-publishes the newest good frame, stamped with the clock at arrival. An unplugged device
+publishes the newest good frame, as old as the sensor's own µs stamp says (mapped onto the
+host clock by the least delay seen, :mod:`drivers.source_time`); the status bits of every
+frame of the read count, not only the newest's. An unplugged device
 (EIO, the port gone) is a ``BusError``; a frame whose status says invalid measurements is
 ``CorruptData``; CRC failures and resynchronisations are counted by the parser and cost
 only frames (the sample then ages, and the age limit catches a line that stays bad).
@@ -15,6 +17,7 @@ from typing import Any
 
 from control.config import Table
 from drivers import bota_serial
+from drivers.source_time import LeastDelayClock
 
 from .errors import BusError, CorruptData, DeviceFault, DeviceTimeout
 from .interfaces import Clock, ForceTorqueSensor, WrenchSample
@@ -35,7 +38,9 @@ class SerialForceTorqueSensor(ForceTorqueSensor):
         self.parser = protocol.FrameParser()
         self.setup_commands = list(setup_commands)
         self._sequence = -1
-        self._arrival = float("-inf")
+        self._time = LeastDelayClock()          # the sensor's µs clock → host time
+        self._source_s = 0.0                    # the sensor's clock, unwrapped (s)
+        self._last_stamp_us = -1
 
     def diagnostics(self) -> dict[str, object]:
         p = self.parser
@@ -95,10 +100,20 @@ class SerialForceTorqueSensor(ForceTorqueSensor):
             data = self.port.read(waiting) if waiting else b""
         except OSError as exc:                 # EIO: unplugged; the port vanished
             raise BusError(self.role, f"serial port failed: {exc}") from None
-        if data and self.parser.feed(data):
+        parser = self.parser
+        if data and parser.feed(data):
             self._sequence += 1
-            self._arrival = self.clock.now()
-            problem = self.protocol.status_problem(self.parser.status)
+            # as old as the sensor's own µs stamp says (the least delay seen from it to our
+            # reading), not as our reading: a late read does not make a frame fresh
+            stamp = parser.timestamp_us
+            step = (stamp - self._last_stamp_us) & 0xFFFFFFFF if self._last_stamp_us >= 0 else 0
+            if step < 0x80000000:                   # forward (a stamp going back stays put)
+                self._source_s += step * 1e-6
+                self._last_stamp_us = stamp
+                self._time.observe(self._source_s, self.clock.now())
+            # every frame's status bits, not only the newest frame's of this read
+            problem = self.protocol.status_problem(parser.status_seen)
+            parser.status_seen = 0
             if problem is not None:
                 raise CorruptData(self.role, problem)
         w = self.parser.wrench
@@ -106,7 +121,7 @@ class SerialForceTorqueSensor(ForceTorqueSensor):
         f[0], f[1], f[2] = w[0], w[1], w[2]
         t[0], t[1], t[2] = w[3], w[4], w[5]
         sample.status = self.parser.status
-        sample.timestamp_s = self._arrival
+        sample.timestamp_s = self._time.host_time(self._source_s)
         sample.sequence = self._sequence
         sample.source_stamp = self.parser.timestamp_us      # the sensor's own µs clock
 

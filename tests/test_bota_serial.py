@@ -173,3 +173,85 @@ def test_the_port_is_opened_exclusively(tmp_path):
     finally:
         os.close(master)
         os.close(slave)
+
+
+def _step_clock():
+    """A clock the test sets (the HAL device reads time only through it); its sleeps take
+    real time too, so the responder thread answers the set-up within its timeouts."""
+    from hal.interfaces import Clock
+
+    class StepClock(Clock):
+        t = 0.0
+
+        def now(self) -> float:
+            return self.t
+
+        def sleep_until(self, deadline_s: float) -> None:
+            time.sleep(0.001)
+            self.t = max(self.t, deadline_s)
+    return StepClock()
+
+
+def _sensor_on_pty():
+    """A configured, active serial F/T device on a pty, its clock, the pty master."""
+    from hal.serial_devices import SerialForceTorqueSensor
+    from wire_devices import SensorResponder
+    master, slave = os.openpty()
+    port = serial.Serial(os.ttyname(slave), baudrate=460800, timeout=0)
+    os.close(slave)
+    responder = SensorResponder(master)
+    responder.start()
+    clock = _step_clock()
+    dev = SerialForceTorqueSensor(port, clock, 0.005)
+    dev.configure()
+    clock.t = 0.0
+    responder.stop.set()
+    responder.join()
+    dev.activate()
+    return dev, clock, master
+
+
+def _send(master, port, *frames):
+    os.write(master, b"".join(frames))
+    deadline = time.monotonic() + 2.0
+    while port.in_waiting < len(b"".join(frames)) and time.monotonic() < deadline:
+        time.sleep(0.001)
+
+
+def test_a_bad_frame_is_not_hidden_by_a_good_one_in_the_same_read():
+    from hal.errors import CorruptData
+    dev, clock, master = _sensor_on_pty()
+    try:
+        _send(master, dev.port, b.pack_frame(b.STATUS_INVALID, [1] * 6, 1000, 25.0),
+              b.pack_frame(0, [2] * 6, 2000, 25.0))
+        clock.t = 0.002
+        with pytest.raises(CorruptData, match="invalid measurements"):
+            dev.read(clock.t)
+    finally:
+        dev.port.close()
+        os.close(master)
+
+
+def test_a_frame_is_as_old_as_its_own_stamp_and_an_older_stamp_is_not_new():
+    """Frames read late keep their age (the least delay seen maps the sensor's µs clock onto
+    ours); a frame whose stamp goes back (a replay, a sensor restarted) is not new."""
+    from hal.errors import StaleSample
+    dev, clock, master = _sensor_on_pty()
+    try:
+        for k in range(3):                          # on time: 1 ms apart, read at once
+            clock.t = 0.001 * k
+            _send(master, dev.port, b.pack_frame(0, [k] * 6, 1000 * k, 25.0))
+            assert dev.read(clock.t).new
+        _send(master, dev.port, b.pack_frame(0, [7] * 6, 3000, 25.0))
+        clock.t = 0.0045                            # read 1.5 ms late: still 1.5 ms old
+        s = dev.read(clock.t)
+        assert s.new and s.timestamp_s == pytest.approx(0.003, abs=1e-6)
+        _send(master, dev.port, b.pack_frame(0, [8] * 6, 1500, 25.0))     # back in time
+        clock.t = 0.005
+        assert not dev.read(clock.t).new
+        clock.t = 0.0085                            # nothing newer: stale after 5 ms
+        with pytest.raises(StaleSample):
+            dev.read(clock.t)
+    finally:
+        dev.port.close()
+        os.close(master)

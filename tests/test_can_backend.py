@@ -558,3 +558,34 @@ def test_a_sensor_that_does_not_answer_fails_the_selftest():
     assert "selftest" in fw.fault_reason and "no identity" in fw.fault_reason
     assert fw.state is State.STOPPED
     io.shutdown()
+
+
+def test_a_host_frozen_after_its_wake_up_reads_fresh_frames_in_real_time():
+    """A real node goes on sending while the host is frozen (a VM steal, a page fault):
+    the frames waiting after a 30 ms freeze are fresh. The simulated node lives in the
+    host's thread, so the real-time sim clock lets it catch up when read late; without
+    that, a freeze between the wake-up and the read aged the sample past its 20 ms limit
+    (the one spurious FAULT in 20 real-time runs)."""
+    import time as _time
+    config = parse_firmware({"firmware": {"scenario": "path"}, "scenario": {"backend": "can-sim"},
+                             "sim": {"realtime": True, "encoders": {"max_age_s": 0.02},
+                                     "ft": {"max_age_s": 0.02}},
+                             "telemetry": {"enabled": False}}, "test")
+    sc = config.scenario
+    io = create_io(sc.backend, sc.params, sc.backend_options)
+    fw = Firmware(config, io)
+    sleep = io.clock.sleep_until
+    frozen = []
+
+    def sleep_then_freeze(deadline):
+        sleep(deadline)
+        if deadline > 0.8 and not frozen:
+            frozen.append(deadline)
+            _time.sleep(0.03)                  # frozen after the wake-up, before the read
+    io.clock.sleep_until = sleep_then_freeze
+    try:
+        fw.run(duration_s=1.2)
+    finally:
+        io.shutdown()
+    assert frozen and fw.lateness.summary()["max"] < 50_000
+    assert fw.fault_reason is None, fw.fault_reason

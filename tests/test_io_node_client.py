@@ -12,7 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers import io_node_protocol as p
-from drivers.io_node_can import CLOCK_SKEW, IoNodeClient
+from drivers.io_node_can import IoNodeClient
+from drivers.source_time import CLOCK_SKEW
 
 
 @pytest.fixture

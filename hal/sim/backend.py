@@ -530,12 +530,14 @@ class SimClock(Clock):
     ``receive(t)`` / ``publish(t)``: before the physics advances they take what the host
     sent, after it they publish the new state. With ``realtime`` (``casterbrake run`` on a
     simulated backend) the clock is the real one: after advancing the world it sleeps to the
-    deadline, and the world catches up with a late controller instead of waiting for it.
+    deadline, and the world catches up with a late controller instead of waiting for it
+    (also when the clock is read late: :attr:`CATCH_UP_S`).
     """
 
     def __init__(self, world: SimWorld, devices: Sequence[Any] = (), realtime: bool = False
                  ) -> None:
         self.world = world
+        self._stepping = False
         self._stall_next = 0
         self.devices = tuple(devices)
         self.real = None
@@ -546,16 +548,31 @@ class SimClock(Clock):
         for d in self.devices:
             d.publish(world.time_s)
 
+    # in real time, a clock read this far ahead of the world first lets the world (and its
+    # devices) catch up: a real I/O node goes on sending while the host is frozen (a VM
+    # steal, a page fault), so the frames waiting for a late host are fresh, not as old as
+    # the freeze; a simulated node in the host's thread can only publish when asked
+    CATCH_UP_S = 0.002
+
     def now(self) -> float:
-        return self.world.time_s if self.real is None else self.real.now() - self.origin
+        if self.real is None:
+            return self.world.time_s
+        now = self.real.now() - self.origin
+        if now > self.world.time_s + self.CATCH_UP_S and not self._stepping:
+            self._step_to(now)
+        return now
 
     def _step_to(self, t: float) -> None:
         world = self.world
-        for d in self.devices:
-            d.receive(world.time_s)
-        world.advance_to(t)
-        for d in self.devices:
-            d.publish(world.time_s)
+        self._stepping = True
+        try:
+            for d in self.devices:
+                d.receive(world.time_s)
+            world.advance_to(t)
+            for d in self.devices:
+                d.publish(world.time_s)
+        finally:
+            self._stepping = False
 
     def sleep_until(self, deadline_s: float) -> None:
         stalls = self.world.opts.faults.stall
