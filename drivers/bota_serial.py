@@ -107,7 +107,7 @@ class FrameParser:
         self.crc_errors = 0
         self.skipped = 0
         self.status = 0
-        self.status_seen = 0          # OR of every good frame's status since the consumer cleared it
+        self.status_seen = 0          # OR of every good frame's status until the reader clears it
         self.wrench = [0.0] * 6
         self.timestamp_us = 0
         self.temperature_c = 0.0
