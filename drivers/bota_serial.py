@@ -35,6 +35,7 @@ with ``feed(bytes) -> frames completed``, ``wrench`` (6 floats), ``status``, ``f
 
 from __future__ import annotations
 
+import math
 import re
 import struct
 from collections.abc import Iterable, Sequence
@@ -178,7 +179,10 @@ def offset_command(bias: Iterable[float]) -> bytes:
     """``b,…``: the sensor subtracts these offsets (the negated bias) from now on, three
     decimals as the vendor's clients write them; a command longer than the 64 characters
     they send at most is refused (``ValueError``)."""
-    command = ("b," + ",".join(f"{-v:.3f}" for v in bias)).encode()
+    values = list(bias)
+    if len(values) != 6 or not all(math.isfinite(v) for v in values):
+        raise ValueError(f"offsets must be 6 finite numbers, not {values}")
+    command = ("b," + ",".join(f"{-v:.3f}" for v in values)).encode()
     if len(command) > COMMAND_MAX_CHARS:
         raise ValueError(f"offset command of {len(command)} characters (at most "
                          f"{COMMAND_MAX_CHARS}): {command.decode()}")

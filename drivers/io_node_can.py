@@ -49,6 +49,13 @@ WHEELS, PIVOTS, STATUS, HEARTBEAT = 0, 1, 2, 3
 # a frame stamped later than this after the host's now: the timestamps are not in the
 # host clock's base (they would make every sample look fresh): refused
 FUTURE_TOLERANCE_S = 0.002
+# a frame's tick may run ahead of its arrival time since the stream's previous frame by at
+# most this (frames are stamped by the kernel as they come off the wire, in order)
+TICK_JUMP_TOLERANCE_S = 0.005
+# the bus stamps' base moving by more than this between polls is a clock step: the time
+# mapping is learned anew
+BASE_STEP_S = 0.001
+RELEARN_S = 0.02
 
 
 class IoNodeClient:
@@ -96,6 +103,12 @@ class IoNodeClient:
         # per stream: the unwrapped tick of its newest accepted frame (-1: none yet)
         self.ticks = [-1, -1, -1, -1]
         self.newest_tick = -1
+        self._last_data = [bytearray(8) for _ in range(4)]   # each stream's newest frame
+        self._last_arrival = [-math.inf] * 4
+        self._base_s = math.nan               # the last poll's bus_time_offset_s
+        self._relearn_until = -math.inf
+        self._follow = False
+        self._awaiting_config = False         # a NODE_CONFIG of ours waits for its ACK
         self.clock = LeastDelayClock()        # node ticks → host time
         self._setpoint_sequence = 0
         # one message reused for every setpoint: packed in place (python-can copies it
@@ -140,25 +153,47 @@ class IoNodeClient:
         newest = self.newest_tick
         tick = tick16 if newest < 0 else newest + p.tick_delta(tick16, newest & 0xFFFF)
         last = self.ticks[stream]
+        data = msg.data
+        stamp = msg.timestamp
+        arrival = stamp + base_s if stamp else now_s
         if last >= 0:
             if tick == last:
-                self.counters["repeated"] += 1
+                if data != self._last_data[stream]:
+                    # the same tick with other values: two senders of this frame (CAN's own
+                    # double reception repeats a frame bit for bit)
+                    self._reject("foreign", f"frame 0x{msg.arbitration_id:03x} twice for tick "
+                                            f"{tick16} with different data: a second sender")
+                else:
+                    self.counters["repeated"] += 1
                 return False
             if tick < last:
                 self._reject("out_of_order", f"frame 0x{msg.arbitration_id:03x} out of order: "
                                              f"tick {tick16} after {last & 0xFFFF} (a replay, "
                                              "or a second sender)")
                 return False
+            advance_s = (tick - last) * p.TICK_S
+            elapsed_s = arrival - self._last_arrival[stream]
+            if advance_s > elapsed_s + TICK_JUMP_TOLERANCE_S:
+                # the node's clock ran ahead of the time its frames took to come: a node
+                # that restarted (its tick began again), a replay from a tick wrap ago
+                # (65.5 s), or a second sender
+                self._reject("out_of_order", f"frame 0x{msg.arbitration_id:03x}: tick jumped "
+                                             f"{advance_s * 1e3:.0f} ms in "
+                                             f"{elapsed_s * 1e3:.0f} ms (the node restarted, "
+                                             "a replay, or a second sender)")
+                return False
             if stream == WHEELS and tick > last + 1:
                 self.counters["sequence_gaps"] += tick - last - 1
-        stamp = msg.timestamp
-        arrival = stamp + base_s if stamp else now_s
         if arrival > now_s + FUTURE_TOLERANCE_S:
             self._reject("corrupt", f"frame 0x{msg.arbitration_id:03x} stamped "
                                     f"{(arrival - now_s) * 1e3:.1f} ms in the future: the bus "
                                     "timestamps are not in the host clock's base")
             return False
-        self.clock.observe(tick * p.TICK_S, arrival)
+        self._last_data[stream][:] = data
+        self._last_arrival[stream] = arrival
+        if self._follow:
+            self._last_arrival[stream] = -math.inf
+        self.clock.observe(tick * p.TICK_S, arrival, self._follow)
         if tick > newest:
             self.newest_tick = tick
         self.ticks[stream] = tick
@@ -171,6 +206,18 @@ class IoNodeClient:
         ``node_fault_seen``), so a frame that reports a problem is not hidden by a good one
         after it."""
         taken = 0
+        base = self._base_s
+        if not abs(bus_time_offset_s - base) <= BASE_STEP_S:     # (also the first poll)
+            if base == base:
+                # the wall clock stepped: frames still queued were stamped in the old base.
+                # For RELEARN_S the mapping follows each frame's own delay (no least-delay
+                # minimum, no tick-jump check against arrivals from before the step)
+                self._relearn_until = now_s + RELEARN_S
+                last = self._last_arrival
+                for k in range(4):
+                    last[k] = -math.inf
+            self._base_s = bus_time_offset_s
+        self._follow = now_s < self._relearn_until
         self.encoder_status_seen = 0
         self.faults_seen = 0
         self.node_fault_seen = False
@@ -236,8 +283,13 @@ class IoNodeClient:
                     self.node_fault_seen = True
                 if self._advance(HEARTBEAT, beat[4], msg, now_s, bus_time_offset_s):
                     self.heartbeat = beat
-            else:                                        # NODE_CONFIG_ACK
+            elif self._awaiting_config:                  # NODE_CONFIG_ACK
                 self.config_ack = p.unpack_config_ack(data)
+            else:
+                # an answer to a NODE_CONFIG we did not send: someone reconfigured the node
+                # (its watchdog, its safe current)
+                self._reject("foreign", "NODE_CONFIG_ACK without a NODE_CONFIG of ours: "
+                                        "another sender reconfigured the I/O node")
         # interfaces that track the controller state report it here (socketcan does not:
         # it reports the changes as error frames, handled above)
         state = getattr(self.bus, "state", can.BusState.ACTIVE)
@@ -281,11 +333,14 @@ class IoNodeClient:
             raise IoNodeError("bus", f"send failed: {exc}") from None
 
     def send_config(self, watchdog_ms: int, safe_current_a: float) -> None:
-        """Send NODE_CONFIG; the node answers with NODE_CONFIG_ACK, which :meth:`poll` keeps
-        in :attr:`config_ack` (cleared here so a stale answer cannot pass for this one)."""
+        """Send NODE_CONFIG (and reset the node's watchdog-trip and sequence-gap counters,
+        which the HAL watches from then on); the node answers with NODE_CONFIG_ACK, which
+        :meth:`poll` keeps in :attr:`config_ack` (cleared here so a stale answer cannot pass
+        for this one)."""
         out = bytearray(8)
-        p.pack_config(out, watchdog_ms, safe_current_a)
+        p.pack_config(out, watchdog_ms, safe_current_a, counter_reset=True)
         self.config_ack = None
+        self._awaiting_config = True
         try:
             self.bus.send(can.Message(arbitration_id=p.NODE_CONFIG_ID, is_extended_id=False,
                                       data=out), timeout=0.1)
@@ -307,4 +362,5 @@ class IoNodeClient:
             raise IoNodeError("config", f"the I/O node applied watchdog {wd} ms, safe current "
                                         f"{safe:.4f} A; sent {watchdog_ms} ms, "
                                         f"{safe_current_a:.4f} A")
+        self._awaiting_config = False
         return True

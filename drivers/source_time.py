@@ -25,11 +25,18 @@ class LeastDelayClock:
         self.offset_s = math.inf           # host time − source time (inf: nothing seen)
         self._source_s = -math.inf         # the newest source time the offset was set at
 
-    def observe(self, source_s: float, arrival_s: float) -> None:
-        """A sample taken at ``source_s`` (device clock, s) arrived at ``arrival_s``."""
+    def reset(self) -> None:
+        """Forget the mapping (the host's clock stepped, or the device restarted)."""
+        self.offset_s = math.inf
+        self._source_s = -math.inf
+
+    def observe(self, source_s: float, arrival_s: float, follow: bool = False) -> None:
+        """A sample taken at ``source_s`` (device clock, s) arrived at ``arrival_s``.
+        ``follow``: take this sample's delay as it is (re-learning after a clock step,
+        when earlier arrivals were stamped in another base)."""
         delay = arrival_s - source_s
         offset = self.offset_s
-        if offset == math.inf:
+        if offset == math.inf or follow:
             self.offset_s = delay
             self._source_s = source_s
             return

@@ -171,11 +171,11 @@ class KinematicCheck:
         band = self.band_m_s + self.band_ratio * self._r * rim / len(wheel_rates)
         self.value_m_s = value
         self.band_now_m_s = band
-        if value > band and self.enabled:
+        if not value <= band and self.enabled:          # (a NaN residual is beyond too)
             if self._since == math.inf:
                 self._since = t_s
             self.beyond_s = t_s - self._since
-        elif value == value:
+        else:
             self._since = math.inf
             self.beyond_s = 0.0
 

@@ -239,9 +239,12 @@ class Firmware:
         if not self.check_ft_identity or cal is None or cal.ft_bias is None:
             return
         if not cal.ft_sensor_serial:
-            self.events.put(("warning", f"the calibration's F/T bias names no sensor "
-                                        f"(measured {cal.ft_bias_date or 'on an unknown date'}"
-                                        "): run `casterbrake calibrate ft-bias` to record it"))
+            text = (f"the calibration's F/T bias names no sensor (measured "
+                    f"{cal.ft_bias_date or 'on an unknown date'}): run `casterbrake calibrate "
+                    "ft-bias` to record it")
+            if self.io.truth is None:          # the robot: the bias may be another sensor's
+                raise HalError("ft_sensor", text)
+            self.events.put(("warning", text))
             return
         if identity is None:
             raise HalError("ft_sensor", f"the sensor does not report its serial number, the "
@@ -493,9 +496,20 @@ class Firmware:
     def _do_reset(self) -> None:
         """FAULT → READY → RUNNING with the controller's state reset (nothing jumps)."""
         try:
+            ft = self.io.ft_sensor
+            error = self.fault_error
+            if (isinstance(error, HalError) and error.device == ft.role
+                    and ft.state is LifecycleState.ACTIVE):
+                # the F/T sensor failed: set it up again, its identity read anew (it may
+                # have been swapped while the robot held; the I/O node's watchdog holds the
+                # brakes meanwhile)
+                ft.deactivate()
+                ft.configure()
             for d in self.io.devices:
                 if d.state is LifecycleState.ERROR:
                     d.configure()
+                if d is ft and d.state is LifecycleState.INACTIVE:
+                    self._check_ft_identity()
                 if d.state is LifecycleState.INACTIVE:
                     d.activate()
                 elif d.state is LifecycleState.ACTIVE and d is self.io.encoders:

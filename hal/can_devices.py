@@ -11,6 +11,7 @@ from drivers.io_node_can import HEARTBEAT, STATUS, IoNodeClient, IoNodeError
 from .errors import BusError, CorruptData, DeviceFault, DeviceTimeout, HalError
 from .interfaces import (
     AmplifierLimits,
+    LifecycleState,
     AmplifierStatus,
     BrakeAmplifiers,
     Clock,
@@ -118,10 +119,14 @@ class CanBrakeAmplifiers(BrakeAmplifiers):
         self.node_config = node_config
         self._safe_reads = 0
         self._first_status_tick = -1
+        self._node_up = False
+        self._gaps_base = -1
 
     def _on_configure(self) -> None:
         self._safe_reads = 0
         self._first_status_tick = -1
+        self._node_up = False
+        self._gaps_base = -1
         if self.node_config is not None:
             watchdog_ms, clock = self.node_config
             safe_a = self.limits.safe_current_a
@@ -158,6 +163,25 @@ class CanBrakeAmplifiers(BrakeAmplifiers):
             # (an amplifier's own fault bits are reported by the shared read, naming it)
             raise DeviceFault(self.role, f"the I/O node reports a fault (state "
                                          f"{c.heartbeat[0]}, fault bits 0x{c.heartbeat[1]:02x})")
+        # a node that is back in BOOT after it was up has restarted: its watchdog and safe
+        # current are the factory's again, its counters began anew
+        # (a restart also sends its ticks back to 0, which the driver refuses as out of
+        # order or as a jump; this catches the restart whose ticks happen to fit)
+        if c.node_state != p.NODE_BOOT:
+            self._node_up = True
+        elif self._node_up:
+            raise DeviceFault(self.role, "the I/O node restarted (it reports BOOT again)")
+        # setpoints out of sequence at the node (its heartbeat counts them since our
+        # NODE_CONFIG reset the count): someone else's setpoints reach it, even if their
+        # frames never reach us
+        gaps = c.heartbeat[3]
+        if c.ticks[HEARTBEAT] >= 0 and self._state is LifecycleState.ACTIVE:
+            if self._gaps_base < 0:
+                self._gaps_base = gaps
+            elif gaps > self._gaps_base:
+                raise DeviceFault(self.role, f"the I/O node saw {gaps - self._gaps_base} "
+                                             "setpoint(s) out of our sequence: another sender "
+                                             "on the bus")
         status.timestamp_s = c.status_time_s
         # the heartbeat must keep coming: measured in node ticks against the status frames
         status_tick = c.ticks[STATUS]

@@ -55,6 +55,9 @@ class SerialForceTorqueSensor(ForceTorqueSensor):
         try:
             reset = getattr(proto, "RESET_COMMAND", None)
             if reset is not None:
+                # (what came before — frames, an earlier boot text — must not pass for the
+                # answer; bota_driver's sendCommand clears the input the same way)
+                self.port.reset_input_buffer()
                 self.port.write(reset)
                 self.identity = self._wait_for(proto.parse_identity, proto.IDENTITY_TIMEOUT_S,
                                                f"identity (name, S/N, FW version) after "
@@ -197,6 +200,19 @@ def low_latency(port: Any) -> bool:
     return True
 
 
+def exclusive_tty(port: Any) -> bool:
+    """TIOCEXCL on the open tty: the kernel refuses every further open of it (EBUSY) but
+    root's. pyserial's ``exclusive=True`` is an advisory ``flock``, which ``echo C >
+    /dev/ttyUSB0`` ignores. True if it took."""
+    import fcntl
+    import termios
+    try:
+        fcntl.ioctl(port.fileno(), termios.TIOCEXCL)
+    except (AttributeError, OSError, ValueError):
+        return False
+    return True
+
+
 def serial_ft_sensor(o: DeviceOptions, clock: Clock, port: Any = None
                      ) -> SerialForceTorqueSensor:
     """The F/T sensor on ``o.serial_port`` (or an already open ``port``); a port that cannot
@@ -211,6 +227,7 @@ def serial_ft_sensor(o: DeviceOptions, clock: Clock, port: Any = None
             raise BusError("hardware", f"cannot open {o.serial_port} (exclusively): "
                                        f"{exc}") from None
         low_latency(port)
+        exclusive_tty(port)
     protocol = FT_PROTOCOLS[o.ft_protocol]
     return SerialForceTorqueSensor(port, clock, o.ft_max_age_s,
                                    protocol.setup_commands(sinc=o.ft_sinc, baud=o.serial_baud),

@@ -175,6 +175,50 @@ def test_the_port_is_opened_exclusively(tmp_path):
         os.close(slave)
 
 
+def _open_as_nobody(path: str) -> str:
+    """Try to open ``path`` as uid 65534 in a child process: "opened", "EBUSY" or the
+    error's name."""
+    import errno
+    pid = os.fork()
+    if pid == 0:                                     # the child
+        code = 3
+        try:
+            os.setgid(65534)
+            os.setuid(65534)
+            fd = os.open(path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+            os.close(fd)
+            code = 0
+        except OSError as exc:
+            code = 1 if exc.errno == errno.EBUSY else 2
+        os._exit(code)
+    _, status = os.waitpid(pid, 0)
+    return {0: "opened", 1: "EBUSY"}.get(os.waitstatus_to_exitcode(status), "other")
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="needs root to run a child as another user")
+def test_the_tty_is_exclusive_for_the_kernel_too():
+    """pyserial's exclusive=True is an advisory flock; TIOCEXCL makes the kernel refuse any
+    other open of the tty (root's excepted): `echo C > /dev/ttyUSB0` fails with EBUSY."""
+    from hal.serial_devices import exclusive_tty
+    master, slave = os.openpty()
+    try:
+        name = os.ttyname(slave)
+        os.chmod(name, 0o666)
+        port = serial.Serial(name, baudrate=460800, timeout=0, exclusive=True)
+        assert _open_as_nobody(name) == "opened"          # flock alone does not stop it
+        assert exclusive_tty(port)
+        assert _open_as_nobody(name) == "EBUSY"
+        port.close()
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def test_offsets_must_be_finite():
+    with pytest.raises(ValueError, match="6 finite numbers"):
+        b.offset_command([0.0, float("nan"), 0.0, 0.0, 0.0, 0.0])
+
+
 def _step_clock():
     """A clock the test sets (the HAL device reads time only through it); its sleeps take
     real time too, so the responder thread answers the set-up within its timeouts."""

@@ -439,3 +439,66 @@ def test_ft_bias_records_the_sensor_and_the_firmware_checks_it(tmp_path, capsys)
     assert calibrate.run_step(_args("ft-bias", other)) == 0
     assert store.load(other).ft_sensor_serial == serial
     assert start(other).fault_reason is None
+
+
+def test_a_bias_that_names_no_sensor_is_refused_on_the_robot(tmp_path):
+    """A calibration written before sensors were recorded: a warning on the simulated
+    robot, a self-test FAULT on hardware (there the bias may be another sensor's)."""
+    import dataclasses
+
+    from control.calibration_file import format_calibration
+    from firmware_py.firmware import Firmware
+    from hal.registry import create_io
+    path = tmp_path / "cal.toml"
+    assert calibrate.run_step(_args("ft-bias", path)) == 0
+    anonymous = dataclasses.replace(store.load(path), ft_sensor_serial="",
+                                    ft_sensor_firmware="")
+    path.write_text(format_calibration(anonymous))
+    for hardware in (False, True):
+        config = parse_firmware({**_firmware_doc(path), "sim": {"realtime": False}}, "test")
+        io = create_io(config.scenario.backend, config.scenario.params,
+                       config.scenario.backend_options)
+        if hardware:
+            io.truth = None                  # what a hardware backend's RobotIO says
+        fw = Firmware(config, io, telemetry=False)
+        try:
+            fw.run(duration_s=0.2)
+        finally:
+            io.shutdown()
+        if hardware:
+            assert fw.fault_reason and "names no sensor" in fw.fault_reason
+        else:
+            assert fw.fault_reason is None
+
+
+def test_a_sensor_swapped_while_held_is_refused_at_the_reset(tmp_path):
+    """The F/T sensor goes quiet (a FAULT), is swapped for another at its connector while
+    the robot holds, and the person resets: the reset configures the sensor again, reads the
+    new identity, and refuses the old sensor's bias (can-sim: the Bota identity on a pty)."""
+    from firmware_py.firmware import Firmware, State
+    from hal.registry import create_io
+    path = tmp_path / "cal.toml"
+    assert calibrate.run_step(_args("ft-bias", path, backend="can-sim")) == 0
+    config = parse_firmware({**_firmware_doc(path), "scenario": {"backend": "can-sim"},
+                             "sim": {"realtime": False,
+                                     "serial": {"faults": {"frozen": [[0.3, 0.4]]}}}}, "test")
+    io = create_io(config.scenario.backend, config.scenario.params,
+                   config.scenario.backend_options)
+    sensor, _ = io.truth.serial
+    fw = Firmware(config, io, telemetry=False)
+    marks = {}
+
+    def hook(f):
+        if f.state is State.FAULT and "swap" not in marks:
+            marks["swap"] = True
+            sensor.SERIAL_NUMBER = 9999          # another sensor on the same port
+        if f.clock.now() > 0.6 and "reset" not in marks:
+            marks["reset"] = True
+            f.request_reset()
+    try:
+        fw.run(duration_s=0.9, on_cycle=hook)
+    finally:
+        io.shutdown()
+    assert marks.get("reset") and fw.state is State.STOPPED
+    assert fw.fault_reason and "reset failed" in fw.fault_reason
+    assert "this sensor is S/N 9999" in fw.fault_reason

@@ -93,6 +93,12 @@ KNOBS = {
     "sim.can.faults.forged_setpoints": (*_can({
         "forged_setpoints": [[7.0, 7.2]]}), CorruptData, 0.003, {
         "scenario": "avoid_dead_ahead", "start": 7.0, "hold_after": 7.2, "ramped": False}),
+    # a forger whose frames only the node hears (its socket's loopback off): the node counts
+    # the setpoints out of our sequence in its heartbeat, and the readback no longer follows
+    # our setpoints (50 ms), whichever comes first
+    "sim.can.faults.forged_hidden": (*_can({"forged_hidden": [[7.0, 7.2]]}), DeviceFault, 0.053,
+                                     {"scenario": "avoid_dead_ahead", "start": 7.0,
+                                      "hold_after": 7.2, "ramped": False}),
     # the node repeats its last frames (same tick, same counts, same CRC): not new, so the
     # sample ages past its limit (3 ms)
     "sim.can.faults.frozen": (*_can({"frozen": ON}), StaleSample,
@@ -162,7 +168,8 @@ def test_each_knob_ends_in_its_typed_fault_and_the_hold(knob):
     assert isinstance(fw.fault_error, error), (fw.fault_reason, type(fw.fault_error))
     assert fw.fault_reason and extra.get("needle", "") in fw.fault_reason
     if within_s is not None:
-        assert seen["fault"] - start <= within_s + 0.001, seen["fault"]
+        # after the fault's start (not some earlier fault of the same type), and in time
+        assert 0.0 <= seen["fault"] - start <= within_s + 0.001, seen["fault"]
     # the brakes were on their ramp to the hold and held, in FAULT itself (not only after
     # the end-of-run stop): never released below where they were at the fault, each step
     # at most one ramp step, at the hold within safe_ramp_s and there from then on

@@ -72,7 +72,8 @@ def test_configure_sends_node_config_and_sensor_setup(node_answers, sensor, need
         time.sleep(0.05)
         msgs = list(node.frames)
         config = [m for m in msgs if m.arbitration_id == p.NODE_CONFIG_ID]
-        assert config and p.unpack_config(config[0].data) == (25, pytest.approx(0.3), 0, True)
+        # (and the node's counters reset: the HAL watches its sequence gaps from then on)
+        assert config and p.unpack_config(config[0].data) == (25, pytest.approx(0.3), 1, True)
         setpoints = [m for m in msgs if m.arbitration_id == p.BRAKE_SETPOINT_ID]
         assert setpoints and p.unpack_setpoint(setpoints[-1].data)[:2] == (pytest.approx(0.3),) * 2
         # the identity first (a software reset), then the setup, each bare, each once

@@ -56,15 +56,68 @@ def test_the_offset_may_grow_only_as_fast_as_two_crystals_drift(wire):
     assert client.encoder_time_s == pytest.approx(15.0 + 10.0 * CLOCK_SKEW, abs=1e-9)
 
 
-def test_a_repeated_tick_is_not_new_and_not_an_error(wire):
+def test_a_repeated_frame_is_not_new_and_not_an_error(wire):
+    """The same frame again (CAN's double reception, or a stuck node): counted, not new."""
     client, node = wire
     _encoders(node, 7, 1.007, wheel=(5, 5))
     client.poll(1.007)
-    _encoders(node, 7, 1.008, wheel=(9, 9))        # CAN's double reception, or a stuck node
+    _encoders(node, 7, 1.008, wheel=(5, 5))
     client.poll(1.008)
     assert client.wheel_counts == [5, 5] and client.encoder_tick == 7
     assert client.counters["repeated"] == 2 and client.rejected == 0
     assert client.encoder_time_s == pytest.approx(1.007)
+
+
+def test_the_same_tick_with_other_data_is_a_second_sender(wire):
+    """A sender that puts its own frames on the bus with the node's next tick, ahead of the
+    node's own: when the node's frame for that tick comes, the two disagree."""
+    client, node = wire
+    _encoders(node, 7, 1.007, wheel=(5, 5))
+    _encoders(node, 8, 1.0075, wheel=(0, 0))        # the forger's, a little ahead
+    _encoders(node, 8, 1.008, wheel=(85, 85))       # the node's own
+    client.poll(1.008)
+    assert client.rejected == 1 and "a second sender" in client.rejection
+
+
+def test_a_tick_that_runs_ahead_of_the_arrivals_is_refused(wire):
+    """A restarted node (its tick began again: half the time that looks like a jump
+    forward), or a replay from one tick wrap (65.5 s) ago, runs ahead of the time its frames
+    took to come."""
+    client, node = wire
+    _encoders(node, 40000, 40.0)
+    client.poll(40.0)
+    _encoders(node, 120, 40.05)          # the node restarted: tick 120, 50 ms later
+    client.poll(40.05)
+    assert client.rejected == 2 and "tick jumped" in client.rejection
+    assert client.encoder_tick == 40000
+
+
+def test_an_unsolicited_config_ack_is_refused(wire):
+    client, node = wire
+    data = bytearray(8)
+    p.pack_config_ack(data, 1000, 0.0, 0, 5)       # watchdog 1 s, safe current 0 A
+    node.send(can.Message(arbitration_id=p.NODE_CONFIG_ACK_ID, is_extended_id=False,
+                          data=data, timestamp=1.0))
+    client.poll(1.0)
+    assert client.rejected == 1 and "reconfigured the I/O node" in client.rejection
+    assert client.config_ack is None
+
+
+def test_a_step_of_the_wall_clock_relearns_the_time_mapping(wire):
+    """Frames stamped before a forward step of the wall clock, read after it, look 0.5 s
+    old; the mapping follows the frames' own delays for 20 ms after the stamps' base moved,
+    then takes the least delay again: the samples are fresh, nothing is refused."""
+    client, node = wire
+    for k in range(1, 4):                          # wall = monotonic + 100 s
+        _encoders(node, k, 100.0 + 0.001 * k)
+        client.poll(0.001 * k, bus_time_offset_s=-100.0)
+    _encoders(node, 4, 100.004)                    # stamped before a 0.5 s forward step …
+    client.poll(0.005, bus_time_offset_s=-100.5)   # … read after it
+    for k in range(5, 40):
+        _encoders(node, k, 100.5 + 0.001 * k)
+        client.poll(0.001 * k, bus_time_offset_s=-100.5)
+    assert client.rejected == 0
+    assert client.encoder_time_s == pytest.approx(0.039, abs=1e-6)
 
 
 def test_a_tick_that_goes_back_is_refused(wire):

@@ -27,20 +27,24 @@ class SensorResponder(threading.Thread):
         import time
         pending = b""
         period = 1.0 / self.stream_hz if self.stream_hz else 0.01
-        next_frame = time.monotonic()
+        next_frame = start = time.monotonic()
         while not self.stop.is_set():
             ready, _, _ = select.select([self.fd], [], [], min(period, 0.01))
-            if self.stream_hz and time.monotonic() >= next_frame:
+            now = time.monotonic()
+            if self.stream_hz and now >= next_frame:
                 # a measurement frame, with a little noise as every real reading has (a
-                # sensor sending bit-identical values is a frozen one)
+                # sensor sending bit-identical values is a frozen one), stamped with the
+                # time it is sent, as the sensor's own clock would: a thread that runs late
+                # skips samples rather than falling behind real time
                 noise = 1e-3 * ((self.frames * 7919) % 13 - 6)
                 values = [v + noise for v in self.wrench]
+                stamp_us = int((now - start) * 1e6)
                 try:
-                    os.write(self.fd, b.pack_frame(0, values, self.frames * 1000, 25.0))
+                    os.write(self.fd, b.pack_frame(0, values, stamp_us, 25.0))
                 except OSError:
                     return
                 self.frames += 1
-                next_frame += period
+                next_frame += period * max(1, int((now - next_frame) / period) + 1)
             if not ready:
                 continue
             try:

@@ -676,9 +676,9 @@ class CanSimOptions:
 
 # [sim.can.faults] and [sim.serial.faults] knobs (time windows each), documented in docs/hal.md
 CAN_FAULTS = ("silent", "corrupt", "error_frames", "bus_off", "error_passive",
-              "forged_setpoints", "node_fault", "counts_lost", "frozen", "replay",
-              "replay_delay_s", "pivot_glitches", "pivot_offset")
-_CAN_WINDOWS = CAN_FAULTS[:10]
+              "forged_setpoints", "forged_hidden", "node_fault", "counts_lost", "frozen",
+              "replay", "replay_delay_s", "pivot_glitches", "pivot_offset")
+_CAN_WINDOWS = CAN_FAULTS[:11]
 SERIAL_FAULTS = ("garbage", "unplug", "mute", "frozen", "over_range", "raw", "too_long")
 
 

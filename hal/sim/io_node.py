@@ -15,7 +15,8 @@ result 1) and changes nothing.
 
 Fault knobs (``[sim.can.faults]``, time windows unless said; docs/hal.md): ``silent``,
 ``corrupt`` (encoder frames 7 bytes long), ``error_frames``, ``bus_off``, ``error_passive``,
-``forged_setpoints`` (another sender's valid 0 A setpoints after ours), ``node_fault``,
+``forged_setpoints`` (another sender's valid 0 A setpoints after ours), ``forged_hidden``
+(the same, heard by the node only), ``node_fault``,
 ``counts_lost``, ``frozen`` (the last frames again, unchanged), ``replay`` (the frames of
 ``replay_delay_s`` ago sent again after the current ones), ``pivot_glitches`` and
 ``pivot_offset`` (in the pivot counts the node sends).
@@ -78,6 +79,7 @@ class SimIoNode:
         self._forger_seq = 0
         self._pivot_glitch_next = 0
         self._pivot_glitch_counts = [0, 0]
+        self._lost_pending: tuple[int, int, int] | None = None
         delay = float(self.faults.get("replay_delay_s", 0.002))
         self._replay_ticks = max(1, round(delay / p.TICK_S))
         self._history: deque[tuple[int, list[bytes]]] = deque(maxlen=self._replay_ticks + 1)
@@ -96,7 +98,8 @@ class SimIoNode:
         return False
 
     def _send(self, msg: can.Message, now_s: float) -> None:
-        msg.timestamp = now_s
+        # (python-can's 0.0 means "no stamp": the host would take its own now instead)
+        msg.timestamp = now_s if now_s > 0.0 else 1e-9
         self.bus.send(msg)
 
     # ----------------------------------------------------------------- host → node
@@ -122,34 +125,48 @@ class SimIoNode:
                 if not ok:
                     self.bad_checksums += 1
                     continue
-                if self._last_host_seq >= 0 and seq != (self._last_host_seq + 1) & 0xFF:
-                    self.sequence_gaps += 1
-                self._last_host_seq = seq
-                self.last_setpoint_s = now_s
-                if enable:
-                    world.amp_setpoint_a[0], world.amp_setpoint_a[1] = s0, s1
-                    self.state = p.NODE_ACTIVE
-                else:
-                    world.amp_setpoint_a[0] = world.amp_setpoint_a[1] = self.safe_current_a
-                    self.state = p.NODE_SAFE
+                self._apply(s0, s1, seq, bool(enable), now_s)
             elif msg.arbitration_id == p.NODE_CONFIG_ID:
-                wd, safe, _, ok = p.unpack_config(msg.data)
+                wd, safe, reset, ok = p.unpack_config(msg.data)
                 ok = ok and wd > 0
                 if ok:
                     self.watchdog_s = wd / 1000.0
                     self.safe_current_a = safe
                     self.configured += 1
+                    if reset:
+                        self.watchdog_trips = self.sequence_gaps = 0
                 ack = can.Message(arbitration_id=p.NODE_CONFIG_ACK_ID, is_extended_id=False,
                                   data=bytes(8))
                 p.pack_config_ack(ack.data, round(self.watchdog_s * 1000), self.safe_current_a,
                                   0 if ok else 1, max(self.tick, 0))
                 if not self._active("silent", now_s):
                     self._send(ack, now_s)
+        if self._active("forged_hidden", now_s) and self.state == p.NODE_ACTIVE:
+            # a forger whose frames only the node hears (its socket's loopback off): valid
+            # 0 A setpoints after ours, with its own sequence numbers
+            self._forger_seq = (self._forger_seq + 37) & 0xFF
+            self._apply(0.0, 0.0, self._forger_seq, True, now_s)
+            self.forged += 1
         if now_s - self.last_setpoint_s > self.watchdog_s and self.state != p.NODE_SAFE:
             # no valid setpoint in time: the node makes the brakes safe by itself
             world.amp_setpoint_a[0] = world.amp_setpoint_a[1] = self.safe_current_a
             if self.state == p.NODE_ACTIVE:
                 self.watchdog_trips += 1
+            self.state = p.NODE_SAFE
+
+    def _apply(self, s0: float, s1: float, seq: int, enable: bool, now_s: float) -> None:
+        """One valid BRAKE_SETPOINT, whoever sent it: the node obeys the last one and counts
+        the sequence numbers that do not follow on."""
+        if self._last_host_seq >= 0 and seq != (self._last_host_seq + 1) & 0xFF:
+            self.sequence_gaps += 1
+        self._last_host_seq = seq
+        self.last_setpoint_s = now_s
+        world = self.world
+        if enable:
+            world.amp_setpoint_a[0], world.amp_setpoint_a[1] = s0, s1
+            self.state = p.NODE_ACTIVE
+        else:
+            world.amp_setpoint_a[0] = world.amp_setpoint_a[1] = self.safe_current_a
             self.state = p.NODE_SAFE
 
     # ----------------------------------------------------------------- node → host
@@ -220,13 +237,20 @@ class SimIoNode:
                       p.NODE_FAULT if fault else self.state)
         lost, entered = self._edge("counts_lost", now_s)
         if lost and entered:
-            # one frame reporting lost counts, then the good one in the same millisecond
+            # this tick's wheel frame reports lost counts, and goes out with the next tick's
+            # good frame after it: one poll sees both (a host a millisecond late)
+            self._lost_pending = (w0, w1, tick)
+        elif self._lost_pending is not None:
             bad = can.Message(arbitration_id=p.ENCODER_WHEELS_ID, is_extended_id=False,
                               data=bytearray(8))
-            p.pack_encoder(bad.data, p.ENCODER_WHEELS_ID, w0, w1, tick,
+            c0, c1, old_tick = self._lost_pending
+            p.pack_encoder(bad.data, p.ENCODER_WHEELS_ID, c0, c1, old_tick,
                            p.ENCODER_STATUS_ILLEGAL_TRANSITION)
             self._send(bad, now_s)
-        if self._active("corrupt", now_s):
+            self._lost_pending = None
+        if self._lost_pending is not None:
+            pass                                           # (sent with the next tick)
+        elif self._active("corrupt", now_s):
             self._send(can.Message(arbitration_id=p.ENCODER_WHEELS_ID, is_extended_id=False,
                                    data=bytes(self._wheels.data[:7])), now_s)
         else:
