@@ -11,12 +11,12 @@ from drivers.io_node_can import HEARTBEAT, STATUS, IoNodeClient, IoNodeError
 from .errors import BusError, CorruptData, DeviceFault, DeviceTimeout, HalError
 from .interfaces import (
     AmplifierLimits,
-    LifecycleState,
     AmplifierStatus,
     BrakeAmplifiers,
     Clock,
     EncoderBank,
     EncoderSample,
+    LifecycleState,
     Transport,
 )
 
