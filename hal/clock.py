@@ -50,11 +50,8 @@ class MonotonicClock(Clock):
     def bus_time_offset_s(self) -> float:
         # socketcan stamps received frames with CLOCK_REALTIME (SO_TIMESTAMPNS), python-can's
         # virtual bus with time.time(): both in the wall clock's base, read afresh each
-        # cycle. A wall-clock step while running makes frames stamped before it look older
-        # (forward step) or younger (backward): the I/O node's least-delay filter ignores
-        # the younger ones and keeps the older, so a forward step ends in a stale-sample
-        # FAULT, never in a stale sample passing for fresh. Slew the clock (chrony's
-        # default after boot) rather than step it on a running robot.
+        # cycle. A wall-clock step moves it; the I/O node's driver then re-learns its time
+        # mapping (drivers/io_node_can.py, BASE_STEP_S / RELEARN_S).
         return time.monotonic() - time.time()
 
     def sleep_until(self, deadline_s: float) -> None:
