@@ -93,6 +93,9 @@ KNOBS = {
     "sim.can.faults.forged_setpoints": (*_can({
         "forged_setpoints": [[7.0, 7.2]]}), CorruptData, 0.003, {
         "scenario": "avoid_dead_ahead", "start": 7.0, "hold_after": 7.2, "ramped": False}),
+    "sim.can.faults.amplifier_ignores": (*_can({"amplifier_ignores": [[7.0, 30.0]]}),
+                                         DeviceFault, 0.053,
+                                         {"scenario": "avoid_dead_ahead", "start": 7.0}),
     # a forger whose frames only the node hears (its socket's loopback off): the node counts
     # the setpoints out of our sequence in its heartbeat, and the readback no longer follows
     # our setpoints (50 ms), whichever comes first
@@ -208,3 +211,48 @@ def test_the_documented_knobs_are_the_simulators_and_all_are_tested():
             | {f"sim.serial.faults.{k}" for k in SERIAL_FAULTS})
     assert _documented_knobs() == code
     assert set(KNOBS) == code
+
+
+# the wire knobs again in real time (casterbrake run's clock), on the path from 0.5 s: each
+# still ends in its typed FAULT with the brakes at the hold (the simulated-time test above
+# holds the detection bounds; a busy machine may make a real-time run late by some cycles)
+REALTIME = {
+    "sim.can.faults.frozen": _can({"frozen": ON}),
+    "sim.can.faults.replay": _can({"replay": ON}),
+    "sim.can.faults.forged_setpoints": _can({"forged_setpoints": [[0.5, 0.6]]}),
+    "sim.can.faults.forged_hidden": _can({"forged_hidden": [[0.5, 0.6]]}),
+    "sim.can.faults.counts_lost": _can({"counts_lost": ON}),
+    "sim.can.faults.pivot_glitches": _can({"pivot_glitches": [[0.5, 0, 180.0]]}),
+    "sim.serial.faults.frozen": _serial({"frozen": ON}),
+    "sim.serial.faults.over_range": _serial({"over_range": ON}),
+    "sim.faults.stall": ("can-sim", {"faults": {"stall": [[0.5, 0.15]]}}),
+}
+
+
+@pytest.mark.parametrize("knob", sorted(REALTIME))
+def test_the_wire_knobs_in_real_time(knob):
+    backend, sim = REALTIME[knob]
+    error = KNOBS[knob][2]
+    config = parse_firmware({"firmware": {"scenario": "path"},
+                             "scenario": {"backend": backend},
+                             # the age limits of the shipped real-time config
+                             "sim": {"realtime": True, "encoders": {"max_age_s": 0.02},
+                                     "ft": {"max_age_s": 0.02}, **sim},
+                             "safety": {"max_cycle_gap_s": 0.1},
+                             "telemetry": {"enabled": False}}, "test")
+    sc = config.scenario
+    io = create_io(sc.backend, sc.params, sc.backend_options)
+    fw = Firmware(config, io)
+    seen = {}
+
+    def watch(f):
+        if f.state is State.FAULT:
+            seen.setdefault("fault", f.clock.now())
+    try:
+        fw.run(duration_s=0.9, on_cycle=watch)
+        held = list(io.truth.amp_setpoint_a)
+    finally:
+        io.shutdown()
+    assert isinstance(fw.fault_error, error), (fw.fault_reason, type(fw.fault_error))
+    assert seen["fault"] >= 0.5 - 0.002
+    assert held == [pytest.approx(fw.safe_current_a, abs=1e-4)] * 2

@@ -286,6 +286,7 @@ class SimWorld(SimTruth):
         self.time_s = 0.0
         self.amp_setpoint_a = [opts.safe_current_a] * n
         self.amp_fault = False
+        self.amp_ignoring = False            # (the I/O node's amplifier_ignores knob)
         self._person_wrench = (0.0, 0.0, 0.0)
         self.person = opts.person.actor()
         self._at_goal = False
@@ -338,7 +339,7 @@ class SimWorld(SimTruth):
             self._person_wrench = (fx, fy, mz)
             if self._at_goal:
                 self._goal_reached = True
-            ignored = _inside(o.faults.amplifier_ignores, t)
+            ignored = self.amp_ignoring or _inside(o.faults.amplifier_ignores, t)
             command = (0.0,) * self.n if self.amp_fault or ignored else self.amp_setpoint_a
             ph.step(self.dt, command, fx, fy, mz, hx, hy)
             self._distance_m += abs(ph.speed_m_s) * self.dt
@@ -676,9 +677,10 @@ class CanSimOptions:
 
 # [sim.can.faults] and [sim.serial.faults] knobs (time windows each), documented in docs/hal.md
 CAN_FAULTS = ("silent", "corrupt", "error_frames", "bus_off", "error_passive",
-              "forged_setpoints", "forged_hidden", "node_fault", "counts_lost", "frozen",
-              "replay", "replay_delay_s", "pivot_glitches", "pivot_offset")
-_CAN_WINDOWS = CAN_FAULTS[:11]
+              "forged_setpoints", "forged_hidden", "amplifier_ignores", "node_fault",
+              "counts_lost", "frozen", "replay", "replay_delay_s", "pivot_glitches",
+              "pivot_offset")
+_CAN_WINDOWS = CAN_FAULTS[:12]
 SERIAL_FAULTS = ("garbage", "unplug", "mute", "frozen", "over_range", "raw", "too_long")
 
 

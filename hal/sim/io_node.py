@@ -16,7 +16,8 @@ result 1) and changes nothing.
 Fault knobs (``[sim.can.faults]``, time windows unless said; docs/hal.md): ``silent``,
 ``corrupt`` (encoder frames 7 bytes long), ``error_frames``, ``bus_off``, ``error_passive``,
 ``forged_setpoints`` (another sender's valid 0 A setpoints after ours), ``forged_hidden``
-(the same, heard by the node only), ``node_fault``,
+(the same, heard by the node only), ``amplifier_ignores`` (its amplifiers apply 0 A),
+``node_fault``,
 ``counts_lost``, ``frozen`` (the last frames again, unchanged), ``replay`` (the frames of
 ``replay_delay_s`` ago sent again after the current ones), ``pivot_glitches`` and
 ``pivot_offset`` (in the pivot counts the node sends).
@@ -141,6 +142,9 @@ class SimIoNode:
                                   0 if ok else 1, max(self.tick, 0))
                 if not self._active("silent", now_s):
                     self._send(ack, now_s)
+        # the node's amplifier stages apply 0 A whatever they are told; the readback (the
+        # coil current) says so
+        world.amp_ignoring = self._active("amplifier_ignores", now_s)
         if self._active("forged_hidden", now_s) and self.state == p.NODE_ACTIVE:
             # a forger whose frames only the node hears (its socket's loopback off): valid
             # 0 A setpoints after ours, with its own sequence numbers
