@@ -589,3 +589,19 @@ def test_a_host_frozen_after_its_wake_up_reads_fresh_frames_in_real_time():
         io.shutdown()
     assert frozen and fw.lateness.summary()["max"] < 50_000
     assert fw.fault_reason is None, fw.fault_reason
+
+
+def test_a_hidden_forger_is_seen_in_the_nodes_sequence_gaps():
+    """A forger whose setpoints reach only the node, for 50 ms while the path needs little
+    brake (the readback may not tell): the node's heartbeat counts setpoints out of our
+    sequence, and the next heartbeat ends in FAULT."""
+    fw, io = _firmware({"forged_hidden": [[0.55, 0.6]]})
+    seen = {}
+    try:
+        fw.run(duration_s=1.0, on_cycle=lambda f: seen.setdefault("t", f.clock.now())
+               if f.state is State.FAULT else None)
+    finally:
+        io.shutdown()
+    assert isinstance(fw.fault_error, DeviceFault)
+    assert "out of our sequence" in fw.fault_reason
+    assert 0.55 <= seen["t"] <= 0.55 + 0.1 + 0.002          # within one heartbeat
