@@ -274,6 +274,7 @@ class FirmwareConfig:
     calibration: Any = None           # control.calibration_file.Calibration, or None
     calibration_file: str | None = None
     lock_file: str | None = None      # see firmware_py/instance_lock.py
+    state_file: str | None = None     # the restart interlock, firmware_py/fault_store.py
 
 
 FIRMWARE_TABLES = ("firmware", "loop", "realtime", "safety", "telemetry", "calibration")
@@ -353,6 +354,11 @@ def parse_firmware(document: dict[str, Any], source: str = "<table>") -> Firmwar
     fw = root.table("firmware", {})
     base_name = fw.string("scenario", "path")
     lock_file = fw.string("lock_file", "") or None
+    # the restart interlock's file (firmware_py/fault_store.py); relative to the config's
+    # folder; none by default (the unit passes --state-file)
+    state_file = fw.string("state_file", "") or None
+    if state_file is not None:
+        state_file = str(config_dir(source) / state_file)
     fw.done()
     base = _scenario_text(base_name)
     merged = _merge(base, {k: v for k, v in document.items() if k not in FIRMWARE_TABLES})
@@ -370,7 +376,8 @@ def parse_firmware(document: dict[str, Any], source: str = "<table>") -> Firmwar
     return FirmwareConfig(scenario=scenario, loop=loop, realtime=realtime, safety=safety,
                           telemetry=telemetry, source=source, calibration=calibration,
                           calibration_file=calibration_file,
-                          lock_file=lock_file or backend_spec(scenario.backend).default_lock_file)
+                          lock_file=lock_file or backend_spec(scenario.backend).default_lock_file,
+                          state_file=state_file)
 
 
 def load_firmware_config(name_or_path: str | None) -> FirmwareConfig:

@@ -46,6 +46,7 @@ from hal.interfaces import LifecycleState, RobotIO, RobotState
 
 from .config import FirmwareConfig, brake_curves
 from .controller import Command, Controller, Mode, Status
+from .fault_store import FaultStore
 from .stats import Histogram
 from .telemetry import TelemetryRing, TelemetryWriter, compile_recorder, firmware_columns
 
@@ -151,6 +152,10 @@ class Firmware:
         # stop requests (signal handlers set it; the loop reads it)
         self._stop_requested = False
         self._reset_requested = False
+        self._resetting = False      # a reset's self-test is running
+        # the restart interlock: a FAULT persisted by an earlier process
+        self.fault_store = FaultStore(config.state_file) if config.state_file else None
+        self.persisted_fault = self.fault_store.load() if self.fault_store else None
         self._stopping = False
         self._observing = False      # the controller has run: its estimator follows on
         # telemetry
@@ -170,9 +175,18 @@ class Firmware:
         """A stop was requested or the duration is over: the brakes ramp to the hold."""
         return self._stopping or self._stop_requested
 
-    def request_reset(self) -> None:
-        """Ask the loop to leave FAULT at the next cycle (explicit reset)."""
-        self._reset_requested = True
+    def request_reset(self) -> bool:
+        """A person's explicit reset (SIGHUP, ``casterbrake reset``, ``systemctl reload``).
+        Taken only while in FAULT: the next cycle sets the devices up again and runs the
+        self-test, and only its passing leaves FAULT. At any other time it is logged and
+        ignored (returns False): a reset cannot be stored up for a FAULT to come. Safe from
+        a signal handler."""
+        if self.state is State.FAULT and not self._stopping and not self._stop_requested:
+            self._reset_requested = True
+            return True
+        self.events.put(("warning", f"reset ignored: the firmware is {self.state.name}, "
+                                    "not in FAULT"))
+        return False
 
     def _transition(self, new: State, reason: str) -> None:
         old = self.state
@@ -186,9 +200,21 @@ class Firmware:
         """What steers the robot this cycle: the controller's mode, or FAULT (the hold)."""
         return Mode.FAULT if self.state is State.FAULT else self.controller.report.mode
 
-    def _enter_fault(self, reason: str, exc: BaseException | None = None) -> None:
+    def _enter_fault(self, reason: str, exc: BaseException | None = None,
+                     persist: bool = True) -> None:
         self.fault_reason = reason
         self.fault_error = exc
+        self._reset_requested = False        # only a reset made in this FAULT counts
+        self._resetting = False
+        if persist and self.fault_store is not None:
+            # before anything else of this cycle: a process that dies from here on must
+            # come up in FAULT again (a slow disk delays the ramp, and the I/O node's own
+            # watchdog then holds the brakes: safe either way)
+            try:
+                self.fault_store.save_fault(reason)
+            except Exception as store_exc:  # noqa: BLE001 - the fault path must not throw
+                self.events.put(("warning", f"cannot persist the FAULT to "
+                                            f"{self.fault_store.path}: {store_exc}"))
         if isinstance(exc, HalError):
             for device in self.io.devices:
                 if exc.device == device.role:
@@ -214,6 +240,13 @@ class Firmware:
             io.configure()
             self._check_ft_identity()
             io.activate()
+            if self.persisted_fault is not None:
+                # the interlock: the FAULT an earlier process was in (or an unreadable
+                # state file) holds until a person resets it
+                reason, when = self.persisted_fault
+                self._enter_fault(f"FAULT from before the restart ({when}): {reason}",
+                                  persist=False)
+                return False
             if not all(c.torque_nm for c in self.controller.curves):
                 raise HalError("brakes", "no brake calibration")
             top = io.brakes.limits.max_current_a
@@ -278,6 +311,16 @@ class Firmware:
         self._transition(State.READY, "selftest passed (calibration: " + (
             f"{self.config.calibration_file}, updated {cal.updated}" if cal is not None
             else "none, nominal linear brake curve") + ")")
+        if self._resetting:
+            # a reset's self-test passed: the FAULT is over, on disk too
+            self._resetting = False
+            self.fault_reason = None
+            self.fault_error = None
+            self.persisted_fault = None
+            if self.fault_store is not None:
+                self.fault_store.clear()
+            # from the pose the estimator followed through the FAULT: nothing jumps
+            self._go_running("start after reset", tuple(self.controller.report.pose))
 
     def selftest(self) -> bool:
         """BOOT → SELFTEST → READY (True), or FAULT with the reason (False). The self-test's
@@ -428,9 +471,12 @@ class Firmware:
         self._drain_inputs(wake)
         return self._ramp_to_hold() and self._stopping
 
-    def _go_running(self, reason: str) -> None:
+    def _go_running(self, reason: str, pose: tuple[float, ...] | None = None) -> None:
         try:
-            self.active.reset()
+            if pose is None:
+                self.active.reset()
+            else:
+                self.active.reset(pose)
         except Exception as exc:  # noqa: BLE001 - every error ends in FAULT
             self._enter_fault(f"controller reset: {describe(exc)}", exc)
             return
@@ -494,7 +540,8 @@ class Firmware:
         return done
 
     def _do_reset(self) -> None:
-        """FAULT → READY → RUNNING with the controller's state reset (nothing jumps)."""
+        """FAULT → SELFTEST (devices set up again) → READY → RUNNING, the controller
+        reset to the pose its estimator followed through the FAULT (nothing jumps)."""
         try:
             ft = self.io.ft_sensor
             error = self.fault_error
@@ -515,17 +562,16 @@ class Firmware:
                 elif d.state is LifecycleState.ACTIVE and d is self.io.encoders:
                     d.deactivate()
                     d.activate()
-            # the pose the estimator kept following through the FAULT (observe), so nothing
-            # jumps and the odometry does not lose what the robot rolled while held
-            self.active.reset(tuple(self.controller.report.pose))
         except Exception as exc:  # noqa: BLE001 - every error ends in FAULT
             self._enter_fault(f"reset failed: {describe(exc)}", exc)
             return
-        self.fault_reason = None
-        self.fault_error = None
         self.overrun_streak = 0
-        self._transition(State.READY, "reset")
-        self._transition(State.RUNNING, "start after reset")
+        # FAULT → SELFTEST: the reset's self-test cycles run in the loop; only their passing
+        # leaves FAULT (_selftest_cycle), a failure is a FAULT again
+        self._selftest_end = self.clock.now() + self.config.safety.selftest_s
+        self._selftest_first = None
+        self._resetting = True
+        self._transition(State.SELFTEST, "reset (by a person)")
 
     def _log(self, wake_s: float, lateness_us: float, compute_us: float) -> None:
         # t_s is the cycle's wake time, not the controller's sample time: in FAULT the

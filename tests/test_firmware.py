@@ -105,7 +105,9 @@ def test_reset_leaves_fault_without_a_jump(tmp_path):
             f.request_reset()
     fw.run(duration_s=1.5, on_cycle=hook)
     states = [t[2] for t in fw.transitions]
-    assert states[:6] == ["SELFTEST", "READY", "RUNNING", "FAULT", "READY", "RUNNING"]
+    # the reset goes through the self-test again
+    assert states[:7] == ["SELFTEST", "READY", "RUNNING", "FAULT", "SELFTEST", "READY",
+                          "RUNNING"]
     assert fw.fault_reason is None
     after = fw.controller.report.pose
     assert math.dist(after[:2], marks["pose"][:2]) < 0.5      # continues from where it was
@@ -269,7 +271,8 @@ def test_an_error_in_the_controllers_reset_stays_in_fault(tmp_path):
         if f.state is State.FAULT and f.clock.now() > 0.8 and len(calls) == 1:
             f.request_reset()
     assert fw.run(duration_s=1.5, on_cycle=hook) is State.STOPPED
-    assert "reset failed: ValueError: reset blew up" in fw.fault_reason
+    # (the controller is reset when the reset's self-test has passed)
+    assert "controller reset: ValueError: reset blew up" in fw.fault_reason
     assert [t[2] for t in fw.transitions][-2:] == ["FAULT", "STOPPED"]
     assert io.truth.amp_setpoint_a == [fw.safe_current_a] * 2
 
@@ -309,3 +312,110 @@ def test_odometry_follows_the_robot_through_a_fault_and_the_log_says_fault(tmp_p
     faulted = state == int(State.FAULT)
     assert faulted.any() and set(mode[faulted]) == {int(Mode.FAULT)}
     assert int(Mode.FAULT) not in set(mode[state == int(State.RUNNING)])
+
+
+# ------------------------------------------------------------------- the FAULT latch
+
+
+def _persistent(tmp_path, **kw):
+    config = parse_firmware({"firmware": {"scenario": "path", "state_file": str(tmp_path / "s.json")},
+                             "sim": {"realtime": False, **kw.get("sim", {})},
+                             "telemetry": {"enabled": False}}, "test")
+    io = create_io(config.scenario.backend, config.scenario.params,
+                   config.scenario.backend_options)
+    return Firmware(config, io), io
+
+
+def test_a_reset_made_before_the_fault_does_not_clear_it(tmp_path):
+    """The issue's case: a SIGHUP while RUNNING (0.5 s), a FAULT at 1.5 s: the reset is
+    ignored (logged), the FAULT stays to the end."""
+    fw, io = _firmware(tmp_path, sim={"faults": {"encoder_glitches": [[1.5, 0, 100000]]}})
+    taken = []
+
+    def hook(f):
+        if abs(f.clock.now() - 0.5) < 1e-9:
+            taken.append(f.request_reset())
+    fw.run(duration_s=2.0, on_cycle=hook)
+    io.shutdown()
+    assert taken == [False]
+    assert [t[2] for t in fw.transitions] == ["SELFTEST", "READY", "RUNNING", "FAULT",
+                                              "STOPPED"]
+    warnings = []
+    while not fw.events.empty():
+        event = fw.events.get()
+        if event[0] == "warning":
+            warnings.append(event[1])
+    assert any("reset ignored: the firmware is RUNNING" in w for w in warnings)
+
+
+def test_a_restarted_process_comes_up_in_the_fault_until_a_reset(tmp_path):
+    """The restart interlock: a FAULT is written to the state file; the next process (a
+    crash, a watchdog kill, a power loss) comes up in FAULT with the old reason and the
+    brakes held, never RUNNING, until a reset's self-test passes; then the file is clear
+    and the process after it starts normally."""
+    from firmware_py.fault_store import FaultStore
+    fw, io = _persistent(tmp_path, sim={"faults": {"ft_nan": [[0.5, 9.0]]}})
+    fw.run(duration_s=0.8)
+    io.shutdown()
+    assert fw.fault_reason and "non-finite" in fw.fault_reason
+    reason, _ = FaultStore(tmp_path / "s.json").load()
+    assert reason == fw.fault_reason
+    # the next process: no fault knob any more, but the FAULT holds
+    fw, io = _persistent(tmp_path)
+    fw.run(duration_s=0.5)
+    assert [t[2] for t in fw.transitions] == ["SELFTEST", "FAULT", "STOPPED"]
+    assert "FAULT from before the restart" in fw.fault_reason and "non-finite" in fw.fault_reason
+    assert io.truth.amp_setpoint_a == [fw.safe_current_a] * 2
+    io.shutdown()
+    # … until a person resets it
+    fw, io = _persistent(tmp_path)
+    fw.run(duration_s=0.6, on_cycle=lambda f: f.request_reset()
+           if f.state is State.FAULT and f.clock.now() > 0.2 else None)
+    io.shutdown()
+    assert [t[2] for t in fw.transitions][:5] == ["SELFTEST", "FAULT", "SELFTEST", "READY",
+                                                  "RUNNING"]
+    assert FaultStore(tmp_path / "s.json").load() is None
+    fw, io = _persistent(tmp_path)
+    fw.run(duration_s=0.2)
+    io.shutdown()
+    assert fw.fault_reason is None and "RUNNING" in [t[2] for t in fw.transitions]
+
+
+@pytest.mark.parametrize("content", [b"{not json", b'{"state": "maybe"}', b"\xff\xfe",
+                                     b'{"state": "FAULT"}'])
+def test_a_damaged_state_file_is_a_fault(tmp_path, content):
+    (tmp_path / "s.json").write_bytes(content)
+    fw, io = _persistent(tmp_path)
+    fw.run(duration_s=0.2)
+    io.shutdown()
+    assert fw.fault_reason and "FAULT from before the restart" in fw.fault_reason
+    assert "damaged" in fw.fault_reason
+
+
+def test_the_state_file_is_never_followed_through_a_link(tmp_path):
+    """A link planted where the state file goes: reading refuses it (a FAULT: the last
+    state is unknown), writing replaces the link, never its target."""
+    from firmware_py.fault_store import FaultStore
+    target = tmp_path / "victim"
+    target.write_text("precious\n")
+    (tmp_path / "s.json").symlink_to(target)
+    store = FaultStore(tmp_path / "s.json")
+    assert "cannot be read" in store.load()[0]
+    store.save_fault("x")
+    assert target.read_text() == "precious\n" and not (tmp_path / "s.json").is_symlink()
+    assert [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")] == []
+
+
+def test_a_reset_whose_selftest_fails_is_a_fault_again(tmp_path):
+    """The reset's self-test checks the devices again: with the F/T sensor still silent it
+    fails, and the FAULT (persisted anew) holds."""
+    from firmware_py.fault_store import FaultStore
+    fw, io = _persistent(tmp_path, sim={"faults": {"ft_dropout": [[0.5, 9.0]]}})
+    fw.run(duration_s=1.0, on_cycle=lambda f: f.request_reset()
+           if f.state is State.FAULT and abs(f.clock.now() - 0.8) < 1e-9 else None)
+    io.shutdown()
+    states = [t[2] for t in fw.transitions]
+    assert states[:6] == ["SELFTEST", "READY", "RUNNING", "FAULT", "SELFTEST", "FAULT"]
+    assert "RUNNING" not in states[4:]
+    assert "selftest" in fw.fault_reason
+    assert FaultStore(tmp_path / "s.json").load()[0] == fw.fault_reason

@@ -1,0 +1,92 @@
+"""The FAULT that outlives the process: the restart interlock.
+
+When the firmware enters FAULT it writes the reason and the time to its state file
+(``[firmware] state_file``, or ``casterbrake run --state-file``; the unit's is
+``/var/lib/casterbrake/state.json``) before the cycle goes on; when a reset's self-test
+passes it clears it. A process that starts while the file holds a FAULT — after a crash, a
+watchdog kill, a power loss — comes up in FAULT with the brakes held and the old reason,
+until a person resets it. A file that cannot be read or parsed counts as a FAULT too: the
+interlock fails to brake, never open.
+
+Writes are atomic (a ``mkstemp`` file in the same folder, fsync'd, then ``os.replace``; the
+temp file is removed on every error path); reads refuse a symlink (``O_NOFOLLOW``) or
+anything but a regular file of at most 64 KiB.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import stat
+import tempfile
+import time
+from pathlib import Path
+
+MAX_BYTES = 65536
+
+
+class FaultStore:
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+
+    def load(self) -> tuple[str, str] | None:
+        """(reason, UTC time) of the FAULT the file holds, or None if it holds none (no
+        file, or a cleared one). An unreadable or damaged file is a FAULT of its own."""
+        try:
+            fd = os.open(self.path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC | os.O_NONBLOCK)
+        except FileNotFoundError:
+            return None
+        except OSError as exc:
+            return (f"the state file {self.path} cannot be read ({exc.strerror}): the last "
+                    "state is unknown", _now())
+        try:
+            info = os.fstat(fd)
+            if not stat.S_ISREG(info.st_mode) or info.st_size > MAX_BYTES:
+                return (f"the state file {self.path} is not a regular file of at most "
+                        f"{MAX_BYTES} bytes: the last state is unknown", _now())
+            data = os.read(fd, MAX_BYTES + 1)
+        finally:
+            os.close(fd)
+        try:
+            doc = json.loads(data.decode("utf-8"))
+            state = doc["state"]
+            if state == "ok":
+                return None
+            if state != "FAULT":
+                raise ValueError(f"state {state!r}")
+            return (str(doc["reason"]), str(doc["time_utc"]))
+        except (ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
+            return (f"the state file {self.path} is damaged ({exc}): the last state is "
+                    "unknown", _now())
+
+    def save_fault(self, reason: str) -> None:
+        self._write({"state": "FAULT", "reason": reason, "time_utc": _now()})
+
+    def clear(self) -> None:
+        self._write({"state": "ok", "time_utc": _now()})
+
+    def _write(self, doc: dict[str, str]) -> None:
+        folder = self.path.parent
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=folder)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(json.dumps(doc).encode() + b"\n")
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, self.path)      # (replaces a link itself, never its target)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            raise
+        with contextlib.suppress(OSError):
+            dfd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+            try:
+                os.fsync(dfd)
+            finally:
+                os.close(dfd)
+
+
+def _now() -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
