@@ -318,7 +318,8 @@ def test_odometry_follows_the_robot_through_a_fault_and_the_log_says_fault(tmp_p
 
 
 def _persistent(tmp_path, **kw):
-    config = parse_firmware({"firmware": {"scenario": "path", "state_file": str(tmp_path / "s.json")},
+    state = str(tmp_path / "s.json")
+    config = parse_firmware({"firmware": {"scenario": "path", "state_file": state},
                              "sim": {"realtime": False, **kw.get("sim", {})},
                              "telemetry": {"enabled": False}}, "test")
     io = create_io(config.scenario.backend, config.scenario.params,
