@@ -292,7 +292,7 @@ def test_calibrate_runs_on_a_hardware_config_without_a_calibration_yet(tmp_path,
     config = tmp_path / "robot.toml"
     config.write_text('[firmware]\nscenario = "path"\nlock_file = "%s"\n[scenario]\n'
                       'backend = "can"\n[calibration]\nfile = "cal.toml"\n' % (tmp_path / "l"))
-    assert cli_main(["calibrate", "ft-bias", "--yes", "--config", str(config)]) == 2
+    assert cli_main(["calibrate", "ft-bias", "--yes", "--config", str(config)]) == 3  # no device: 3
     err = capsys.readouterr().err
     assert "cannot open CAN" in err and "calibration.file" not in err
 

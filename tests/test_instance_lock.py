@@ -60,12 +60,13 @@ def test_defaults_and_the_tools_take_it(tmp_path, capsys):
     config = tmp_path / "robot.toml"
     config.write_text(f'[firmware]\nscenario = "path"\nlock_file = "{lock}"\n')
     with InstanceLock(lock).acquire("casterbrake run"):
+        # (exit 3: the robot could not be had, as a failed self-test; 2 is bad input)
         assert cli_main(["calibrate", "ft-bias", "--yes", "--config", str(config),
-                         "--file", str(tmp_path / "c.toml")]) == 2
+                         "--file", str(tmp_path / "c.toml")]) == 3
         assert "another program drives this robot (casterbrake run" in capsys.readouterr().err
         assert not (tmp_path / "c.toml").exists()
         assert cli_main(["run", "--config", str(config), "--duration", "0.1",
-                         "--no-realtime", "--quiet"]) == 2
+                         "--no-realtime", "--quiet"]) == 3
     # free: the calibration runs, and releases the lock when done
     assert cli_main(["calibrate", "ft-bias", "--yes", "--config", str(config),
                      "--file", str(tmp_path / "c.toml")]) == 0

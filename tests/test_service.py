@@ -170,3 +170,89 @@ def test_run_rejects_bad_arguments(capsys):
     assert "--duration = -1.0: must be > 0" in capsys.readouterr().err
     assert main(["run", "--backend", "vcan", "--duration", "1", "--no-realtime"]) == 2
     assert "unknown backend; known: can, can-sim, sim, sysfs" in capsys.readouterr().err
+
+
+def _wait_for(sock, pred, seconds):
+    """Notify messages until one satisfies ``pred`` (returned with all seen), or timeout."""
+    seen = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        try:
+            data = sock.recv(4096).decode()
+        except TimeoutError:
+            continue
+        seen.append((time.monotonic(), data))
+        if pred(data):
+            return True, seen
+    return False, seen
+
+
+def test_the_service_latches_a_fault_pings_through_it_and_a_person_resets_it(
+        notify_socket, tmp_path):
+    """The process end to end: a SIGHUP while starting neither kills it nor is stored up;
+    a FAULT holds (STATUS says so, the watchdog pings go on); `casterbrake reset` clears it
+    through the self-test; SIGTERM ends it with exit 0. The state file is clear again."""
+    from firmware_py.fault_store import FaultStore
+    path, sock = notify_socket
+    env = dict(os.environ, NOTIFY_SOCKET=str(path), WATCHDOG_USEC="400000")
+    lock, state, summary = tmp_path / "robot.lock", tmp_path / "state.json", tmp_path / "s.json"
+    config = tmp_path / "robot.toml"
+    config.write_text(f'[firmware]\nscenario = "path"\nlock_file = "{lock}"\n'
+                      f'[sim]\nrealtime = true\n[sim.encoders]\nmax_age_s = 0.02\n'
+                      f'[sim.ft]\nmax_age_s = 0.02\n[sim.faults]\nft_nan = [[1.0, 1.2]]\n'
+                      f'[safety]\nmax_cycle_gap_s = 0.1\n[telemetry]\nenabled = false\n')
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tools.cli", "run", "--no-realtime", "--quiet",
+         "--config", str(config), "--state-file", str(state), "--summary", str(summary)],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        # while it starts (after the interpreter's own ~80 ms, before which no Python code
+        # runs; systemd sends a reload only after READY=1): no FAULT to clear
+        time.sleep(0.15)
+        proc.send_signal(signal.SIGHUP)
+        ok, seen = _wait_for(sock, lambda m: "STATUS=FAULT" in m, 20.0)
+        assert ok, (seen, proc.poll())
+        assert FaultStore(state).load() is not None
+        _, during = _wait_for(sock, lambda m: False, 1.2)      # the FAULT holds, pinged
+        assert sum("WATCHDOG=1" in m for _, m in during) >= 3
+        assert all("STATUS=RUNNING" not in m for _, m in during)
+        reset = subprocess.run([sys.executable, "-m", "tools.cli", "reset", "--lock",
+                                str(lock)], cwd=ROOT, capture_output=True, text=True,
+                               timeout=20)
+        assert reset.returncode == 0, reset.stderr
+        ok, seen = _wait_for(sock, lambda m: "STATUS=RUNNING" in m, 5.0)
+        assert ok, seen
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    states = [t[2] for t in json.loads(summary.read_text())["transitions"]]
+    assert states == ["SELFTEST", "READY", "RUNNING", "FAULT", "SELFTEST", "READY", "RUNNING",
+                      "STOPPED"]
+    assert FaultStore(state).load() is None
+    assert "reset(s) while starting ignored" in err or "reset ignored" in err
+
+
+def test_a_run_that_ends_in_fault_exits_3(tmp_path):
+    from tools.cli import main
+    config = tmp_path / "robot.toml"
+    config.write_text('[firmware]\nscenario = "path"\n[sim]\nrealtime = false\n'
+                      '[sim.faults]\nft_nan = [[0.2, 9.0]]\n[telemetry]\nenabled = false\n')
+    assert main(["run", "--config", str(config), "--duration", "0.5", "--no-realtime",
+                 "--quiet"]) == 3
+    config.write_text('[firmware]\nscenario = "path"\n[sim]\nrealtime = false\n'
+                      '[telemetry]\nenabled = false\n')
+    assert main(["run", "--config", str(config), "--duration", "0.3", "--no-realtime",
+                 "--quiet"]) == 0
+
+
+def test_reset_refuses_what_is_not_the_firmware(tmp_path, capsys):
+    from tools.cli import main
+    assert main(["reset", "--lock", str(tmp_path / "none.lock")]) == 2
+    assert "cannot read it" in capsys.readouterr().err
+    (tmp_path / "other.lock").write_text("casterbrake calibrate pid 1\n")
+    assert main(["reset", "--lock", str(tmp_path / "other.lock")]) == 2
+    assert main(["reset", "--pid", str(os.getpid())]) == 2      # pytest, not the firmware
+    assert "is not a running `casterbrake run`" in capsys.readouterr().err

@@ -446,9 +446,12 @@ def _print_truth(truth: SimTruth, params) -> None:
 def main(args) -> int:
     try:
         return run_step(args)
-    except (ConfigError, HalError) as exc:
+    except ConfigError as exc:
         print(f"casterbrake calibrate: error: {exc}", file=sys.stderr)
         return 2
+    except HalError as exc:                   # a device (or the robot's lock) before the run
+        print(f"casterbrake calibrate: error: {exc}", file=sys.stderr)
+        return 3
     except (KeyboardInterrupt, EOFError):
         print("\ncalibration aborted; the calibration file was not changed.", file=sys.stderr)
         return 130

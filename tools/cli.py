@@ -8,10 +8,15 @@ Subcommands:
   wrench: the torques, the achieved wrench, the person's share, the feasible set's corners;
 * ``casterbrake sim`` — run a scenario on the simulated robot (:mod:`tools.sim`);
 * ``casterbrake run`` — the firmware in real time, the systemd service (:mod:`tools.run`);
+* ``casterbrake reset`` — a person clears the running firmware's FAULT (:mod:`tools.reset`);
 * ``casterbrake plot LOG`` — the sim's figures from a firmware telemetry log.
 """
 
 from __future__ import annotations
+
+if __name__ == "__main__":             # python -m tools.cli: the signal handlers first
+    from tools import entry as _entry
+    _entry.install()
 
 import argparse
 import json
@@ -147,6 +152,15 @@ def build_parser() -> argparse.ArgumentParser:
     calibrate_tool.add_arguments(p)
     p.set_defaults(func=calibrate_tool.main)
 
+    from . import reset as reset_tool
+    p = sub.add_parser("reset", help="clear a FAULT of the running firmware (a person's "
+                                     "reset: taken only in FAULT, through the self-test)",
+                       description=reset_tool.__doc__.split("\n\n")[0],
+                       epilog="\n\n".join(reset_tool.__doc__.split("\n\n")[1:]),
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    reset_tool.add_arguments(p)
+    p.set_defaults(func=reset_tool.main)
+
     p = sub.add_parser("plot", help="draw the sim figures from a firmware telemetry log")
     from . import plot as plot_tool
     plot_tool.add_arguments(p)
@@ -159,10 +173,15 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, HalError) as exc:
-        # bad input (a config error) and a device that failed both end here: exit status 2
+    except ConfigError as exc:
+        # bad input: the config, a calibration file, an argument (the field named)
         print(f"casterbrake: error: {exc}", file=sys.stderr)
         return 2
+    except HalError as exc:
+        # a device that could not be opened or set up before the loop ran: like a failed
+        # self-test, exit 3 (another program holding the robot included)
+        print(f"casterbrake: error: {exc}", file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":

@@ -4,7 +4,10 @@ With no ``--config`` it uses the shipped paper-robot config on the simulated bac
 path scenario's world and person, stepped in real time), so it shows the real loop working
 on any machine. A live status line (state, speed, timing) goes to a terminal; under systemd
 the same text goes out as ``STATUS=``. SIGTERM (or SIGINT, or ``--duration``) stops it
-cleanly: ``STOPPING=1``, the brakes ramp to the safe hold, devices deactivate, exit 0.
+cleanly: ``STOPPING=1``, the brakes ramp to the safe hold, devices deactivate. SIGHUP is
+a person's reset (``casterbrake reset``, ``systemctl reload casterbrake``): taken only in
+FAULT. Exit 0 after a clean stop, 2 on bad input, 3 when the run ended in FAULT or the
+self-test failed.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from pathlib import Path
 from control.config import ConfigError
 from firmware_py import realtime
 from firmware_py.config import load_firmware_config
-from firmware_py.firmware import EventLogger, Firmware, State
+from firmware_py.firmware import EventLogger, Firmware
 from firmware_py.instance_lock import open_robot
 from firmware_py.notify import Notifier, WatchdogPinger
 from hal.registry import available_backends
@@ -39,6 +42,9 @@ def add_arguments(p) -> None:
                    help="skip SCHED_FIFO, mlockall and the other real-time steps")
     p.add_argument("--summary", default=None, help="write the run's summary JSON here")
     p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.add_argument("--state-file", default=None,
+                   help="the restart interlock's file (overrides [firmware] state_file): a "
+                        "FAULT persisted there holds after a restart until a reset")
 
 
 def build(args):
@@ -57,39 +63,89 @@ def build(args):
     if args.telemetry:
         config = dataclasses.replace(
             config, telemetry=dataclasses.replace(config.telemetry, folder=args.telemetry))
+    if args.state_file:
+        config = dataclasses.replace(config, state_file=args.state_file)
     io = open_robot(config, "casterbrake run")
     return config, io
 
 
+# exit codes (docs/firmware.md): what the service manager and a person read from them
+EXIT_STOPPED = 0        # a stop request (SIGTERM, SIGINT, --duration) ended a clean run
+EXIT_BAD_INPUT = 2      # a bad config, calibration file or argument (tools.cli)
+EXIT_FAULT = 3          # the run ended in FAULT, or the self-test failed
+
+
+class Signals:
+    """The process's signal handlers, installed before anything else (a SIGHUP's default
+    action would kill the process while it starts). Before the firmware exists a stop is
+    remembered and a reset ignored (there is no FAULT to clear); after, they go to it."""
+
+    def __init__(self) -> None:
+        self.firmware: Firmware | None = None
+        self.stop = False
+        self.notifier: Notifier | None = None
+        self.ignored_resets = 0
+
+    def install(self) -> None:
+        from . import entry                # what came before (tools/entry.py)
+        self.stop = self.stop or entry.STOP[0]
+        self.ignored_resets += entry.HANGUPS[0]
+        signal.signal(signal.SIGTERM, self._on_stop)
+        signal.signal(signal.SIGINT, self._on_stop)
+        signal.signal(signal.SIGHUP, self._on_reset)
+
+    def attach(self, firmware: Firmware, notifier: Notifier) -> None:
+        self.notifier = notifier
+        self.firmware = firmware
+        if self.stop:
+            firmware.request_stop()
+
+    def _on_stop(self, signum, frame) -> None:
+        self.stop = True
+        if self.firmware is not None:
+            self.firmware.request_stop()
+        if self.notifier is not None:
+            self.notifier.send("STOPPING=1")
+
+    def _on_reset(self, signum, frame) -> None:
+        if self.firmware is not None:
+            self.firmware.request_reset()       # taken in FAULT only; logged otherwise
+        else:
+            self.ignored_resets += 1
+
+
 def main(args) -> int:
+    signals = Signals()
+    signals.install()                  # first: before the config, the devices, the loop
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     config, io = build(args)
     firmware = Firmware(config, io)
     notifier = Notifier()
     log = logging.getLogger("casterbrake.run")
-
-    def on_signal(signum, frame):
-        firmware.request_stop()
-        notifier.send("STOPPING=1")
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGHUP, lambda s, f: firmware.request_reset())
+    signals.attach(firmware, notifier)
+    if signals.ignored_resets:
+        log.warning("%d reset(s) while starting ignored: there was no FAULT to clear",
+                    signals.ignored_resets)
 
     if not args.no_realtime:
         for step, ok, detail in realtime.apply(config.realtime):
             (log.info if ok else log.warning)("realtime %s: %s", step, detail)
     events = EventLogger(firmware)
     events.start()
+    # READY=1 either way: the service is up, and in FAULT it holds the brakes and waits for
+    # a person's reset (a start that never became ready would be killed and restarted)
     if not firmware.selftest():
-        notifier.send("STATUS=" + (f"selftest failed: {firmware.fault_reason}"
-                                   if firmware.fault_reason else "stopped during the selftest"))
+        notifier.send("READY=1", "STATUS=" + (f"FAULT (selftest): {firmware.fault_reason}"
+                                              if firmware.fault_reason
+                                              else "stopped during the selftest"))
     else:
         notifier.send("READY=1", "STATUS=" + firmware.status())
+    # the watchdog is pinged in every state while the loop advances: a FAULT holds the
+    # brakes in a live loop (a dead loop is what systemd must restart, and the restart comes
+    # up in FAULT again: the interlock)
     pinger = WatchdogPinger(
-        notifier, heartbeat=lambda: firmware.cycles,
-        healthy=lambda: firmware.state in (State.RUNNING, State.READY),
+        notifier, heartbeat=lambda: firmware.cycles, healthy=lambda: True,
         status=firmware.status)
     pinger.start()
     status_stop = threading.Event()
@@ -130,4 +186,6 @@ def main(args) -> int:
     for role, counters in summary["devices"].items():
         if counters:
             print(f"{role}: " + ", ".join(f"{k}={v}" for k, v in counters.items()))
-    return 0
+    # FAULT at the end (the stop ramped from a FAULT, or the self-test failed): exit 3
+    ended_in_fault = firmware.fault_reason is not None
+    return EXIT_FAULT if ended_in_fault else EXIT_STOPPED
