@@ -357,8 +357,9 @@ def parse_firmware(document: dict[str, Any], source: str = "<table>") -> Firmwar
     # the restart interlock's file (firmware_py/fault_store.py); relative to the config's
     # folder; none by default (the unit passes --state-file)
     state_file = fw.string("state_file", "") or None
-    if state_file is not None:
-        state_file = str(config_dir(source) / state_file)
+    folder = config_dir(source)
+    if state_file is not None and folder is not None:
+        state_file = str(folder / state_file)
     fw.done()
     base = _scenario_text(base_name)
     merged = _merge(base, {k: v for k, v in document.items() if k not in FIRMWARE_TABLES})
