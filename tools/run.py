@@ -87,7 +87,7 @@ class Signals:
         self.ignored_resets = 0
 
     def install(self) -> None:
-        from . import entry                # what came before (tools/entry.py)
+        from . import entry  # what came before (tools/entry.py)
         self.stop = self.stop or entry.STOP[0]
         self.ignored_resets += entry.HANGUPS[0]
         signal.signal(signal.SIGTERM, self._on_stop)
