@@ -105,8 +105,12 @@ install-service:
 	$(PYTHON) -m venv $(DESTDIR)$(PREFIX)/.venv
 	$(DESTDIR)$(PREFIX)/.venv/bin/pip install --quiet $(DESTDIR)$(PREFIX)
 	install -D -m 0644 systemd/casterbrake.service $(DESTDIR)/etc/systemd/system/casterbrake.service
+	install -D -m 0644 systemd/99-casterbrake.rules $(DESTDIR)/etc/udev/rules.d/99-casterbrake.rules
+	# the robot's config: the hardware template (never the simulator's), kept if present
 	test -e $(DESTDIR)/etc/casterbrake/robot.toml || \
-		install -D -m 0644 firmware_py/configs/robot.toml $(DESTDIR)/etc/casterbrake/robot.toml
+		install -D -m 0644 systemd/robot.toml $(DESTDIR)/etc/casterbrake/robot.toml
+	@if [ -z "$(DESTDIR)" ] && ! getent group casterbrake >/dev/null; then groupadd --system casterbrake; fi
+	@if [ -z "$(DESTDIR)" ] && command -v udevadm >/dev/null; then udevadm control --reload 2>/dev/null || true; fi
 	@if [ -z "$(DESTDIR)" ] && command -v systemctl >/dev/null && systemctl daemon-reload 2>/dev/null; then \
 		echo "installed; start with: systemctl enable --now casterbrake"; \
 	else echo "installed under $(DESTDIR)$(PREFIX) (systemd not reloaded)"; fi

@@ -155,13 +155,13 @@ def test_unit_file_keeps_what_the_firmware_needs():
 
 
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="no systemd-analyze")
-def test_unit_file_security_exposure_at_most_3():
+def test_unit_file_security_exposure_at_most_1_8():
     out = subprocess.run(["systemd-analyze", "security", "--offline=yes", str(UNIT)],
                          capture_output=True, text=True, timeout=60)
     lines = [line for line in out.stdout.splitlines() if "Overall exposure level" in line]
     assert lines, out.stdout + out.stderr
     score = float(lines[-1].split("level for")[1].split(":")[1].split()[0])
-    assert score <= 3.0, lines[-1]
+    assert score <= 1.8, lines[-1]
 
 
 def test_run_rejects_bad_arguments(capsys):
@@ -256,3 +256,32 @@ def test_reset_refuses_what_is_not_the_firmware(tmp_path, capsys):
     assert main(["reset", "--lock", str(tmp_path / "other.lock")]) == 2
     assert main(["reset", "--pid", str(os.getpid())]) == 2      # pytest, not the firmware
     assert "is not a running `casterbrake run`" in capsys.readouterr().err
+
+
+def test_the_unit_runs_without_capabilities_and_with_the_interlock():
+    text = UNIT.read_text()
+    assert "CapabilityBoundingSet=\n" in text and "AmbientCapabilities=\n" in text
+    assert "LimitRTPRIO=90" in text and "LimitMEMLOCK=infinity" in text
+    assert "AF_NETLINK" not in text and "RestrictAddressFamilies=AF_UNIX AF_CAN\n" in text
+    assert "--state-file /var/lib/casterbrake/state.json" in text
+    assert "ExecReload=/bin/kill -HUP $MAINPID" in text
+    assert "StartLimitBurst=" in text and "RestartPreventExitStatus=2" in text
+
+
+def test_install_service_installs_the_hardware_template_and_the_udev_rule(tmp_path):
+    """`make install-service` puts the hardware config template (backend can, calibration
+    required) in /etc/casterbrake, never the simulator's, and the udev rule; the template
+    parses up to the calibration it requires."""
+    from control.config import ConfigError
+    out = subprocess.run(["make", "-n", "install-service", f"DESTDIR={tmp_path}"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=60).stdout
+    assert "systemd/robot.toml" in out and "firmware_py/configs/robot.toml" not in out
+    assert "99-casterbrake.rules" in out
+    template = tmp_path / "robot.toml"
+    template.write_text((ROOT / "systemd" / "robot.toml").read_text())
+    with pytest.raises(ConfigError) as info:
+        from firmware_py.config import load_firmware_config
+        load_firmware_config(str(template))
+    assert "calibration" in str(info.value) and "no such file" in str(info.value)
+    rules = (ROOT / "systemd" / "99-casterbrake.rules").read_text()
+    assert 'SUBSYSTEM=="counter"' in rules and 'SUBSYSTEM=="pwm"' in rules
