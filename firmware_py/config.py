@@ -93,11 +93,12 @@ class ControllerConfig:
     footprint_m: tuple[float, float, float, float] = field(
         default=(-0.35, 0.65, -0.3, 0.3), metadata=spec(elsewhere="world.footprint_m"))
     # watchdog: a wheel count jump faster than this (rad/s) is a glitch, not motion
-    max_wheel_rate_rad_s: float = field(default=100.0, metadata=spec(positive=True,
+    # (at most 200 rad/s: 10 m/s at r = 0.05 m, twice a sprint)
+    max_wheel_rate_rad_s: float = field(default=100.0, metadata=spec(positive=True, high=200.0,
                                                                      unit="rad/s"))
     # ... and a pivot angle changing faster than this (a caster swivels at a few rad/s;
     # 50 leaves room for a flip at a walk) is a glitch or a corrupt frame
-    max_pivot_rate_rad_s: float = field(default=50.0, metadata=spec(positive=True,
+    max_pivot_rate_rad_s: float = field(default=50.0, metadata=spec(positive=True, high=100.0,
                                                                     unit="rad/s"))
     # the kinematic cross-check: the residual of the caster rates' rigid-body fit (m/s,
     # low-passed over kinematic_tau_s) beyond kinematic_band_m_s + kinematic_band_ratio ×
@@ -231,7 +232,8 @@ class LoopConfig:
     # skip missed cycles | "catch_up": run them at once
     overrun_policy: str = field(default="skip", metadata=spec(choices=("skip", "catch_up")))
     # this many overruns in a row is a fault
-    overrun_fault_streak: int = field(default=50, metadata=spec(low=1, unit="cycles"))
+    overrun_fault_streak: int = field(default=50, metadata=spec(low=1, high=1000,
+                                                                unit="cycles"))
     # overrun warnings at most this often
     warn_interval_s: float = field(default=1.0, metadata=spec(positive=True, unit="s"))
 
@@ -240,13 +242,13 @@ class LoopConfig:
 class SafetyConfig:
     """``[safety]``."""
 
-    # default (None): the amplifiers' safe current
-    safe_current_a: float | None = field(default=None, metadata=spec(low=0.0, unit="A"))
-    # FAULT/STOPPING: ramp to the hold over this time
-    safe_ramp_s: float = field(default=0.1, metadata=spec(low=0.0, high=10.0, unit="s"))
+    # default (None): the amplifiers' safe current; at least half the brakes' rated current
+    # (checked in parse_firmware, which knows the robot): the hold must hold the robot
+    safe_current_a: float | None = field(default=None, metadata=spec(positive=True, unit="A"))
+    # FAULT/STOPPING: ramp to the hold over this time (at most a second: a FAULT brakes now)
+    safe_ramp_s: float = field(default=0.1, metadata=spec(low=0.0, high=1.0, unit="s"))
     # SELFTEST: read every device for this long
     selftest_s: float = field(default=0.05, metadata=spec(positive=True, high=10.0, unit="s"))
-    auto_reset: bool = False             # leave FAULT by itself (no: an explicit reset)
     # a cycle that starts later than this after the previous one is a FAULT: for that long
     # the brakes had no fresh command (the I/O node's own watchdog is 20 ms)
     max_cycle_gap_s: float = field(default=0.05, metadata=spec(positive=True, high=0.1,
@@ -330,6 +332,15 @@ def _calibration(root: Table, scenario: ScenarioConfig, base_dir: Path | None):
     path = calibration_path(file, base_dir)
     cal = load(path)
     check_robot(cal, scenario.params.name, scenario.params.caster_count, path)
+    # the robot file bounds what a calibration may say: a brake table beyond the brake's
+    # top torque (plus a margin for a strong unit) is another brake's, or a bad fit
+    top = 1.25 * scenario.params.brake_max_torque_nm
+    for k, b in enumerate(cal.brakes or ()):
+        worst = max(max(b.torque_nm), b.residual_torque_nm)
+        if not worst <= top:
+            raise ConfigError(f"brake[{k}].torque_nm", worst,
+                              f"in {path}: beyond 1.25 × the robot's brake_max_torque_nm "
+                              f"({top:g} N·m): not this robot's brake", source="calibration")
     if cal.encoders is not None and not cal.encoders["passed"]:
         raise ConfigError("encoders.passed", False,
                           f"the last encoder check in {path} failed: fix the wiring "
@@ -370,6 +381,12 @@ def parse_firmware(document: dict[str, Any], source: str = "<table>") -> Firmwar
                       defaults={"rate_hz": scenario.controller.rate_hz})
     realtime = from_table(RealtimeConfig, root.table("realtime", {}))
     safety = from_table(SafetyConfig, root.table("safety", {}))
+    rated = scenario.params.brake_rated_current_a
+    if safety.safe_current_a is not None and not (
+            0.5 * rated <= safety.safe_current_a <= rated):
+        raise ConfigError("safety.safe_current_a", safety.safe_current_a,
+                          f"must be {0.5 * rated:g}…{rated:g} A (half to all of the brakes' "
+                          "rated current): the hold must hold the robot", source=source)
     telemetry = from_table(TelemetryConfig, root.table("telemetry", {}))
     calibration, calibration_file = _calibration(root, scenario, config_dir(source))
     if calibration is not None:

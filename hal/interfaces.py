@@ -330,6 +330,11 @@ class EncoderBank(Device):
                                   source=self.role)
         if pivot_zero_counts is not None:
             m = self.counter_modulus
+            for v in pivot_zero_counts:
+                if not -m < v < m:          # (a raw counter value, or its signed reading)
+                    raise ConfigError("pivot_zero_counts", list(pivot_zero_counts),
+                                      f"each must be within the counter, |counts| < {m}",
+                                      source=self.role)
             self._pivot_zero[:] = [z % m for z in pivot_zero_counts]
             self._zero_folded[:] = [z - m if z >= m >> 1 else z for z in self._pivot_zero]
         if wheel_direction is not None:
@@ -486,6 +491,13 @@ class ForceTorqueSensor(Device):
         if bias is not None:
             if len(bias) != 6 or not all(math.isfinite(b) for b in bias):
                 raise ConfigError("ft_bias", list(bias), "must be 6 finite numbers",
+                                  source=self.role)
+            # a bias beyond the sensor's rated range is not this sensor's zero
+            if (max(abs(b) for b in bias[:3]) > self.max_force_n
+                    or max(abs(b) for b in bias[3:]) > self.max_torque_nm):
+                raise ConfigError("ft_bias", list(bias), f"must be within the sensor's rated "
+                                                         f"range (±{self.max_force_n:g} N, "
+                                                         f"±{self.max_torque_nm:g} N·m)",
                                   source=self.role)
             self._bias[:] = [float(b) for b in bias]
         if mount_yaw_rad is not None:
@@ -678,9 +690,16 @@ def _check_fresh(role: str, now_s: float, timestamp_s: float, max_age_s: float) 
                                 f"(limit {max_age_s} s)")
 
 
+# no sample may be older than this when used, whatever a config says: a limit of seconds
+# would let a silent device steer the robot for seconds
+MAX_SAMPLE_AGE_S = 0.1
+
+
 def _check_age(role: str, max_age_s: float) -> None:
-    if not (isinstance(max_age_s, (int, float)) and math.isfinite(max_age_s) and max_age_s > 0):
-        raise ConfigError("max_age_s", max_age_s, "must be a positive number", source=role)
+    if not (isinstance(max_age_s, (int, float)) and math.isfinite(max_age_s)
+            and 0 < max_age_s <= MAX_SAMPLE_AGE_S):
+        raise ConfigError("max_age_s", max_age_s, f"must be > 0 and ≤ {MAX_SAMPLE_AGE_S} s",
+                          source=role)
 
 
 class Transport(ABC):

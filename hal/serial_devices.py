@@ -158,7 +158,7 @@ def _sinc_and_age(t: Table, protocol: str) -> tuple[int, float]:
     an age limit under two sample periods would call every other frame stale."""
     sinc = t.integer("ft_sinc", bota_serial.LOOP_SINC, low=32, high=4096)
     period = FT_PROTOCOLS[protocol].sample_period_s(sinc)
-    age = t.number("ft_max_age_s", 0.02, positive=True)
+    age = t.number("ft_max_age_s", 0.02, positive=True, high=0.1)
     if age < 2.0 * period:
         raise t.error("ft_max_age_s", age, f"must be ≥ 2 sample periods of ft_sinc = {sinc} "
                                            f"({2.0 * period * 1e3:.1f} ms)")
@@ -181,12 +181,14 @@ def read_device_options(t: Table, rated_current_a: float) -> DeviceOptions:
         ft_sinc=sinc,
         wheel_counts_per_rev=t.integer("wheel_counts_per_rev", 10000, low=4),
         pivot_counts_per_rev=t.integer("pivot_counts_per_rev", 10000, low=4),
-        encoder_max_age_s=t.number("encoder_max_age_s", 0.02, positive=True),
+        encoder_max_age_s=t.number("encoder_max_age_s", 0.02, positive=True, high=0.1),
         ft_max_age_s=ft_age,
         ft_max_force_n=t.number("ft_max_force_n", 1000.0, positive=True),
         ft_max_torque_nm=t.number("ft_max_torque_nm", 100.0, positive=True),
         max_current_a=max_current,
-        safe_current_a=t.number("safe_current_a", max_current, low=0.0, high=max_current),
+        # the hold must hold the robot: at least half the amplifiers' top current
+        safe_current_a=t.number("safe_current_a", max_current, low=0.5 * max_current,
+                                high=max_current),
     )
 
 

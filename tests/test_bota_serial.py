@@ -125,7 +125,7 @@ def test_status_bits_through_the_hal_device(status, needle):
     responder = SensorResponder(master)           # answers the identity reset at configure
     responder.start()
     try:
-        dev = SerialForceTorqueSensor(port, MonotonicClock(), 0.5)
+        dev = SerialForceTorqueSensor(port, MonotonicClock(), 0.1)
         dev.configure()
         responder.stop.set()
         responder.join()

@@ -365,3 +365,74 @@ def test_numbers_keep_their_fraction_and_integers_stay_integers():
     t = Table({"age": 0.02, "whole": 3, "count": 7}, "x")
     assert t.number("age") == 0.02 and isinstance(t.number("whole"), float)
     assert t.integer("count") == 7 and type(t.integer("count")) is int
+
+
+# ------------------------------------------------------- bounded safety limits (#12)
+
+
+@pytest.mark.parametrize("tables, name", [
+    ({"safety": {"safe_current_a": 0.0}}, "safety.safe_current_a"),
+    ({"safety": {"safe_current_a": 0.1}}, "safety.safe_current_a"),      # under half rated
+    ({"safety": {"safe_ramp_s": 30.0}}, "safety.safe_ramp_s"),
+    ({"safety": {"auto_reset": True}}, "safety.auto_reset"),             # removed: unknown
+    ({"safety": {"max_cycle_gap_s": 1e308}}, "safety.max_cycle_gap_s"),
+    ({"sim": {"amplifiers": {"safe_current_a": 0.0}}}, "sim.amplifiers.safe_current_a"),
+    ({"sim": {"encoders": {"max_age_s": 1e308}}}, "sim.encoders.max_age_s"),
+    ({"sim": {"ft": {"max_age_s": 0.5}}}, "sim.ft.max_age_s"),
+    ({"controller": {"max_wheel_rate_rad_s": 1e308}}, "controller.max_wheel_rate_rad_s"),
+    ({"controller": {"max_pivot_rate_rad_s": 1e308}}, "controller.max_pivot_rate_rad_s"),
+    ({"loop": {"overrun_fault_streak": 10 ** 9}}, "loop.overrun_fault_streak"),
+])
+def test_safety_limits_out_of_their_range_are_refused(tables, name):
+    """Limits that would let the robot run unsafely (a hold of 0 A, a silent node never
+    stale, any wheel jump plausible) are refused, the field named."""
+    with pytest.raises(ConfigError) as info:
+        parse_firmware({"firmware": {"scenario": "path"}, **tables}, "test")
+    assert info.value.field == name, str(info.value)
+
+
+def test_hardware_limits_are_bounded_too():
+    from hal.serial_devices import read_device_options
+    for key, value in (("encoder_max_age_s", 1e308), ("ft_max_age_s", 1.0),
+                       ("safe_current_a", 0.0)):
+        with pytest.raises(ConfigError) as info:
+            read_device_options(Table({key: value}, "hardware"), 0.5)
+        assert info.value.field == f"hardware.{key}"
+
+
+def test_calibration_values_are_bounded_by_the_robot(tmp_path):
+    """A brake table of 20 N·m for a 2 N·m brake, an F/T bias beyond the sensor's range, a
+    pivot zero outside the counter: refused, the field named."""
+    from control.calibration_file import format_calibration
+    from firmware_py import calibration_store as store
+    from firmware_py.firmware import Firmware
+    from hal.registry import create_io
+    from tools import calibrate
+    args = dict(config=None, backend=None, yes=True, replace=False, distance=1.0, levels=6,
+                average=0.5, duration=6.0, max_rms=0.05, sim_truth_seed=None, realtime=False)
+    import argparse
+    path = tmp_path / "cal.toml"
+    for step in ("ft-bias", "pivot-zero", "brake-curve"):
+        assert calibrate.run_step(argparse.Namespace(step=step, file=str(path), **args)) == 0
+    good = store.load(path)
+    doc = {"firmware": {"scenario": "path"}, "sim": {"realtime": False},
+           "telemetry": {"enabled": False}, "calibration": {"file": str(path)}}
+    brake = dataclasses.replace(good.brakes[0], torque_nm=tuple(t * 10 for t in
+                                                                good.brakes[0].torque_nm))
+    path.write_text(format_calibration(dataclasses.replace(good, brakes=(brake,
+                                                                         good.brakes[1]))))
+    with pytest.raises(ConfigError) as info:
+        parse_firmware(doc, "test")
+    assert info.value.field == "brake[0].torque_nm"
+    for changed, field_name in (({"ft_bias": (5000.0, 0, 0, 0, 0, 0)}, "ft_bias"),
+                                ({"pivot_zero_counts": (2 ** 40, 0)}, "pivot_zero_counts")):
+        path.write_text(format_calibration(dataclasses.replace(good, **changed)))
+        config = parse_firmware(doc, "test")
+        io = create_io(config.scenario.backend, config.scenario.params,
+                       config.scenario.backend_options)
+        try:
+            with pytest.raises(ConfigError) as info:
+                Firmware(config, io)
+            assert info.value.field == field_name
+        finally:
+            io.shutdown()
