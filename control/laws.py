@@ -14,6 +14,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+from .parameters import RobotParameters
+
 
 def virtual_force_to_wrench(
     force_world_n: Sequence[float], heading_rad: float, representative_distance_m: float
@@ -167,6 +169,40 @@ def footprint_clearance(
         if d < best:
             best = d
     return best
+
+
+def braking_capacity_n(
+    params: RobotParameters,
+    pivot_angles_rad: Sequence[float],
+    twist: Sequence[float],
+    min_speed_m_s: float = 0.05,
+) -> float:
+    """The force all brakes at τ_max exert against the travel, from the casters' true
+    geometry (N).
+
+    Brake i resists its wheel's rolling with ``F = τ_max/r`` along its heading
+    ``h_i = (cos φ_i, sin φ_i)``; the power it takes is ``F·|h_i·v_ci|`` with ``v_ci`` its
+    pivot's velocity (the body twist at the pivot: the turn's ``α̇ ẑ×c_i`` included, so the
+    moment of the brakes about the turn counts). Divided by the travel speed ``|v_o|`` that
+    is the force that slows the travel: ``Σ F·|h_i·u|`` when not turning (``u`` the travel
+    direction), 80 N → 69 N with both casters at 30° on the paper robot. Below
+    ``min_speed_m_s`` the direction is not known: the casters' projections on the body's
+    x axis. Trailing casters swing towards the travel as the robot rolls, so the capacity
+    of the current angles is the worst of the braking time while the travel keeps its
+    direction."""
+    f = params.brake_max_torque_nm / params.wheel_radius_m
+    vx, vy, wz = twist[0], twist[1], twist[2]
+    speed = math.hypot(vx, vy)
+    total = 0.0
+    if speed < min_speed_m_s:
+        for phi in pivot_angles_rad:
+            total += f * abs(math.cos(phi))
+        return total
+    for i, (cx, cy) in enumerate(params.caster_pivots_m):
+        phi = pivot_angles_rad[i]
+        rolling = math.cos(phi) * (vx - wz * cy) + math.sin(phi) * (vy + wz * cx)
+        total += f * abs(rolling)
+    return total / speed
 
 
 def stopping_distance(

@@ -32,6 +32,7 @@ from control import BrakeAllocator, BrakeCurve, MotionClassifier, Odometry, Robo
 from control.allocation import CLIPPED
 from control.calibration import moment_about
 from control.laws import (
+    braking_capacity_n,
     footprint_clearance,
     path_force,
     path_reference,
@@ -389,20 +390,26 @@ def make_law(config: ControllerConfig) -> NoLaw | PathLaw | AvoidLaw:
 class StopRule:
     """Brake to a stop (latched until reset) when the footprint's clearance to an obstacle
     falls below ``stop_clearance_m`` plus the stopping distance at the closing speed (how
-    fast the clearance shrinks, over the rate window). Independent of the potential, whose
-    force vanishes at contact (derivations.md, "Weakness")."""
+    fast the clearance shrinks, over the rate window), with the braking capacity of the
+    casters' true angles and the turn (:func:`control.laws.braking_capacity_n`).
+    Independent of the potential, whose force vanishes at contact (derivations.md,
+    "Weakness")."""
 
     __slots__ = ("enabled", "obstacles", "footprint", "clearance_m", "max_brake_force_n",
-                 "mass_kg", "brake_lag_s", "latched", "_ring", "_times", "_head")
+                 "capacity_n", "params", "mass_kg", "brake_lag_s", "latched", "_ring",
+                 "_times", "_head")
 
     def __init__(self, params: RobotParameters, config: ControllerConfig) -> None:
         self.enabled = config.avoid.stop_rule and bool(config.obstacles)
         self.obstacles = config.obstacles
         self.footprint = config.footprint_m
         self.clearance_m = config.avoid.stop_clearance_m
-        # all brakes at τ_max, casters aligned with the motion
+        # all brakes at τ_max with the casters aligned with the motion: the most there is;
+        # each cycle uses the capacity of the casters' true angles (braking_capacity_n)
+        self.params = params
         self.max_brake_force_n = (params.caster_count * params.brake_max_torque_nm
                                   / params.wheel_radius_m)
+        self.capacity_n = self.max_brake_force_n
         self.mass_kg = params.mass_kg
         self.brake_lag_s = config.avoid.brake_lag_s
         k = config.rate_window + 1
@@ -430,9 +437,12 @@ class StopRule:
         closing = (older - clearance) / (now - older_t) if now > older_t else 0.0
         if not closing > 0.0:
             closing = 0.0
+        # what the brakes can do against the travel with the casters where they are (at 30°
+        # the paper robot's 80 N are 69 N), not the aligned maximum
+        capacity = braking_capacity_n(self.params, est.pivot_angle_rad, est.twist)
+        self.capacity_n = capacity
         if self.enabled and clearance < self.clearance_m + stopping_distance(
-                closing, est.human_force_n, self.max_brake_force_n, self.mass_kg,
-                self.brake_lag_s):
+                closing, est.human_force_n, capacity, self.mass_kg, self.brake_lag_s):
             self.latched = True
         return self.latched
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
 
 import pytest
 
@@ -209,3 +210,69 @@ def test_scenario_validation_names_fields():
         with pytest.raises(ConfigError) as info:
             parse_scenario(document)
         assert info.value.field == field, document
+
+
+# ------------------------------------------------- the stop rule's true geometry (#12)
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-math.pi, math.pi), st.floats(-math.pi, math.pi), st.floats(0.1, 2.0),
+       st.floats(-math.pi, math.pi), st.floats(-1.0, 1.0))
+def test_braking_capacity_is_the_brakes_power_over_the_speed(phi0, phi1, speed, direction, wz):
+    """Independently: each brake at τ_max takes power τ_max·|ω_w| (its wheel's rate from the
+    exact inverse kinematics); divided by the travel speed that is the force against it."""
+    from control import caster_rates_from_twist, paper_robot
+    from control.laws import braking_capacity_n
+    p = paper_robot()
+    twist = (speed * math.cos(direction), speed * math.sin(direction), wz)
+    wheel, pivot = [0.0, 0.0], [0.0, 0.0]
+    caster_rates_from_twist(p, twist, [phi0, phi1], wheel, pivot)
+    power = sum(p.brake_max_torque_nm * abs(w) for w in wheel)
+    assert braking_capacity_n(p, [phi0, phi1], twist) == pytest.approx(power / speed,
+                                                                       rel=1e-9)
+
+
+def test_braking_capacity_at_the_issue_angles():
+    from control import paper_robot
+    from control.laws import braking_capacity_n, stopping_distance
+    p = paper_robot()
+    aligned = 2 * p.brake_max_torque_nm / p.wheel_radius_m
+    got = {deg: braking_capacity_n(p, [math.radians(deg)] * 2, (0.5, 0.0, 0.0))
+           for deg in (0, 30, 60)}
+    assert got[0] == pytest.approx(aligned) == pytest.approx(80.0)
+    assert got[30] == pytest.approx(80.0 * math.cos(math.radians(30)))      # 69.3 N
+    assert got[60] == pytest.approx(40.0)
+    d = {deg: stopping_distance(0.5, 60.0, c, p.mass_kg, 0.15) for deg, c in got.items()}
+    assert d[0] < d[30] < d[60]
+    assert d[0] == pytest.approx(0.263, abs=1e-3) and d[30] == pytest.approx(0.479, abs=1e-3)
+
+
+@pytest.mark.parametrize("deg", [0.0, 30.0, 60.0])
+def test_the_stop_rule_brakes_earlier_with_the_casters_at_an_angle(deg):
+    """Approaching at 0.5 m/s against a 60 N push: with the casters at 30° or 60° the
+    brakes hold less against the travel, so the rule fires farther out."""
+    from control import paper_robot
+    from control.laws import braking_capacity_n, stopping_distance
+    from firmware_py.config import AvoidLawConfig, ControllerConfig
+    from firmware_py.controller import ControllerReport, StopRule
+    p = paper_robot()
+    cfg = ControllerConfig(obstacles=((3.0, 0.0, 0.3),), footprint_m=(-0.1, 0.6, -0.3, 0.3),
+                           avoid=AvoidLawConfig(stop_rule=True, stop_clearance_m=0.05))
+    rule = StopRule(p, cfg)
+    est = types.SimpleNamespace(pose=[0.0, 0.0, 0.0], pivot_angle_rad=[math.radians(deg)] * 2,
+                                twist=[0.5, 0.0, 0.0], human_force_n=60.0)
+    report = ControllerReport(2)
+    fired_at = None
+    for k in range(4000):
+        t = k * 0.001
+        est.pose[0] = 0.5 * t
+        if rule.update(est, t, report):
+            fired_at = report.clearance_m
+            break
+    capacity = braking_capacity_n(p, est.pivot_angle_rad, est.twist)
+    expected = 0.05 + stopping_distance(0.5, 60.0, capacity, p.mass_kg, cfg.avoid.brake_lag_s)
+    assert fired_at == pytest.approx(expected, abs=0.002)

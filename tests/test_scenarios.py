@@ -148,3 +148,19 @@ def test_a_fault_near_the_end_runs_on_until_the_robot_has_stopped():
     assert m["stopped_after_fault_s"] is not None and m["stopped_after_fault_s"] < 2.0
     assert m["ended_at_s"] > 5.05                       # past the duration
     assert 0.0 < m["distance_after_fault_m"] < 0.3
+
+
+@pytest.mark.parametrize("deg", [0.0, 30.0, 60.0])
+def test_the_stop_rule_stops_short_when_approached_while_turning(deg):
+    """The obstacle dead ahead, approached from 1.6 m off at a 26° heading while the person
+    turns in towards the goal, with the casters starting at 0°, 30° and 60°: stopped short,
+    never touching (the stop rule with the casters' true geometry)."""
+    from firmware_py.config import parse_firmware
+    from firmware_py.simulation import run_scenario
+    cfg = parse_firmware({"firmware": {"scenario": "avoid_dead_ahead"},
+                          "controller": {"start_pose": [1.4, -0.4, 0.45]},
+                          "sim": {"realtime": False, "start_pivot_deg": [deg, deg]},
+                          "telemetry": {"enabled": False}}, "test")
+    m = run_scenario(cfg.scenario, config=cfg).metrics
+    assert not m["collided"] and m["ended_by"] == "stopped"
+    assert m["min_clearance_m"] > 0.03
