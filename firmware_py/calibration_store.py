@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import tempfile
 from pathlib import Path
 
 from control.calibration_file import Calibration, format_calibration, parse_calibration
@@ -67,12 +68,16 @@ def save(path: str | Path, cal: Calibration) -> None:
     path = Path(path)
     text = format_calibration(cal)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    # a new file of our own (mkstemp: O_EXCL, a random name, never through a link) in the
+    # target's folder, removed on every exit path, then renamed over the target
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    tmp = Path(tmp_name)
     try:
-        with open(tmp, "w", encoding="utf-8") as f:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         try:

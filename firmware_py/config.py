@@ -261,8 +261,12 @@ class TelemetryConfig:
 
     enabled: bool = True
     folder: str = "out/run"
-    # records in the ring (16 s at 1 kHz)
-    capacity: int = field(default=16384, metadata=spec(low=16, unit="records"))
+    # records in the ring (16 s at 1 kHz); at most 262 144 (4.4 min, tens of MB)
+    capacity: int = field(default=16384, metadata=spec(low=16, high=262144, unit="records"))
+    # a run's records go in segments of at most this size; the runs under the folder are
+    # kept to the retention (the oldest go first)
+    segment_mb: float = field(default=64.0, metadata=spec(low=1.0, high=4096.0, unit="MiB"))
+    retention_mb: float = field(default=2048.0, metadata=spec(low=1.0, high=1e6, unit="MiB"))
 
 
 @dataclass(frozen=True)

@@ -344,9 +344,16 @@ class Firmware:
         if self.state is State.READY:
             self._go_running("start")
         if self.ring is not None and self.writer is None:
-            self.writer = TelemetryWriter(self.ring, self.config.telemetry.folder,
-                                          self.config.loop.rate_hz)
+            tc = self.config.telemetry
+            self.writer = TelemetryWriter(self.ring, tc.folder, self.config.loop.rate_hz,
+                                          segment_bytes=int(tc.segment_mb * (1 << 20)),
+                                          retention_bytes=int(tc.retention_mb * (1 << 20)))
             self.writer.start()
+            if self.writer.errors:
+                # a log that cannot be written never stops the robot: said, counted, on
+                self.events.put(("warning", f"telemetry: cannot write {tc.folder} "
+                                            f"({self.writer.last_error}); running without "
+                                            "a log"))
         try:
             self._loop(duration_s, on_cycle)
         except BaseException as exc:

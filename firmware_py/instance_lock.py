@@ -13,6 +13,7 @@ from __future__ import annotations
 import errno
 import fcntl
 import os
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,9 @@ from hal.interfaces import RobotIO
 from hal.registry import HARDWARE_LOCK_FILE, create_io
 
 DEFAULT_HARDWARE_LOCK = HARDWARE_LOCK_FILE     # the hardware backends' (hal/registry.py)
+
+
+RECORD = 80          # bytes of the holder record at the start of the lock file
 
 
 class RobotBusy(HalError):
@@ -38,11 +42,12 @@ class InstanceLock:
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             try:
-                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | os.O_NOFOLLOW,
+                             0o644)
             except PermissionError:
                 # made by another user (root's calibrate, the service's dynamic user):
                 # flock needs only a read descriptor
-                fd = os.open(self.path, os.O_RDONLY | os.O_CLOEXEC)
+                fd = os.open(self.path, os.O_RDONLY | os.O_CLOEXEC | os.O_NOFOLLOW)
                 writable = False
         except OSError as exc:
             raise ConfigError("firmware.lock_file", str(self.path),
@@ -61,9 +66,12 @@ class InstanceLock:
                                          f"{' (' + holder + ')' if holder else ''}: stop it "
                                          "first (systemctl stop casterbrake)") from None
             raise
-        if writable:                   # who holds it, for the next one's error message
-            os.ftruncate(fd, 0)
-            os.pwrite(fd, f"{who} pid {os.getpid()}\n".encode(), 0)
+        if writable and stat.S_ISREG(os.fstat(fd).st_mode):
+            # who holds it, for the next one's error message and `casterbrake reset`: one
+            # fixed-width record written in place, never truncating (a file planted there
+            # keeps its length; only a regular file is written at all)
+            os.pwrite(fd, f"{who} pid {os.getpid()}".encode()[:RECORD - 1].ljust(RECORD - 1)
+                      + b"\n", 0)
         self._fd = fd
         return self
 

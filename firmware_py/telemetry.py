@@ -15,6 +15,7 @@ little-endian float64). :func:`read_log` loads it for ``casterbrake plot``.
 from __future__ import annotations
 
 import json
+import os
 import struct
 import threading
 import time
@@ -201,36 +202,85 @@ class TelemetryRing:
         return chunk
 
 
+def _exclusive(path: Path) -> Any:
+    """A new file, opened for writing: never an existing one, never through a link."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC,
+                 0o644)
+    return os.fdopen(fd, "wb")
+
+
+SEGMENT = "telemetry-{:04d}.f64"
+
+
 class TelemetryWriter:
-    """Drains a :class:`TelemetryRing` into a log folder from its own thread."""
+    """Drains a :class:`TelemetryRing` into a log folder from its own thread.
+
+    Each run writes a folder of its own under ``folder`` (``<UTC time>-<pid>``, made
+    anew: a run never appends to another's): ``columns.json`` (the columns, units, rate)
+    and the records in segments ``telemetry-0000.f64``, ``-0001`` … of at most
+    ``segment_bytes`` each. When the runs under ``folder`` hold more than
+    ``retention_bytes``, the oldest go (whole runs first, then the current run's oldest
+    segments; never the segment being written). Every file is created with
+    ``O_CREAT | O_EXCL | O_NOFOLLOW``: nothing is written through a link or over a file.
+
+    A disk that fails — a folder that cannot be made, a full disk, a drive gone — is
+    counted (``errors``, ``lost_on_disk``) and its last error kept; the robot runs on."""
 
     def __init__(self, ring: TelemetryRing, folder: str | Path, rate_hz: float,
-                 period_s: float = 0.05, opener=None) -> None:
+                 period_s: float = 0.05, opener=None, segment_bytes: int = 64 << 20,
+                 retention_bytes: int = 1 << 30) -> None:
         self.ring = ring
-        self.folder = Path(folder)
+        self.root = Path(folder)
+        self.folder = self.root           # the run's own folder, once start() made it
         self.period_s = period_s
         self.rate_hz = rate_hz
+        self.segment_bytes = segment_bytes
+        self.retention_bytes = retention_bytes
         self.written = 0            # records on disk
         self.lost_on_disk = 0       # records taken from the ring but not written (I/O error)
         self.errors = 0
         self.last_error: str | None = None
-        self._opener = opener or (lambda path: open(path, "ab"))
+        self.segments = 0
+        self._opener = opener or _exclusive
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="telemetry-writer", daemon=True)
         self._file: Any = None
+        self._file_bytes = 0
+        self._ready = False
 
     def start(self) -> None:
-        self.folder.mkdir(parents=True, exist_ok=True)
-        (self.folder / "columns.json").write_text(json.dumps(
-            {"columns": [c.name for c in self.ring.columns],
-             "units": [c.unit for c in self.ring.columns],
-             "rate_hz": self.rate_hz, "started": time.time()}))
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+            for k in range(100):
+                run = self.root / (f"{stamp}-{os.getpid()}" + (f"-{k}" if k else ""))
+                try:
+                    run.mkdir()
+                    break
+                except FileExistsError:
+                    continue
+            else:
+                raise FileExistsError(f"no new run folder under {self.root}")
+            self.folder = run
+            with _exclusive(run / "columns.json") as f:
+                f.write(json.dumps(
+                    {"columns": [c.name for c in self.ring.columns],
+                     "units": [c.unit for c in self.ring.columns],
+                     "rate_hz": self.rate_hz, "started": time.time(),
+                     "segment": SEGMENT}).encode())
+            self._ready = True
+        except OSError as exc:
+            self._failed(exc)
         self._thread.start()
 
     def stop(self, timeout_s: float = 5.0) -> None:
         """Drain what is left and close (call after the loop has stopped)."""
         self._stop.set()
         self._thread.join(timeout_s)
+
+    def _failed(self, exc: OSError) -> None:
+        self.errors += 1
+        self.last_error = f"{type(exc).__name__}: {exc}"
 
     def _run(self) -> None:
         from firmware_py.realtime import demote_current_thread
@@ -239,11 +289,47 @@ class TelemetryWriter:
             self._drain()
             self._stop.wait(self.period_s)
         self._drain()
+        self._close()
+
+    def _close(self) -> None:
         if self._file is not None:
             try:
                 self._file.close()
             except OSError:
                 pass
+            self._file = None
+
+    def _open_segment(self) -> None:
+        self._close()
+        self._file = self._opener(self.folder / SEGMENT.format(self.segments))
+        self.segments += 1
+        self._file_bytes = 0
+        self._retain()
+
+    def _retain(self) -> None:
+        """Delete the oldest runs, then the oldest segments of this one, beyond the limit."""
+        try:
+            runs = sorted(p for p in self.root.iterdir() if p.is_dir() and not p.is_symlink()
+                          and (p / "columns.json").exists())
+            sizes = {p: sum(f.stat().st_size for f in p.glob("telemetry-*.f64")) for p in runs}
+            total = sum(sizes.values())
+            for run in runs:
+                if total <= self.retention_bytes:
+                    return
+                if run == self.folder:
+                    break
+                for f in run.iterdir():
+                    f.unlink()
+                run.rmdir()
+                total -= sizes[run]
+            current = SEGMENT.format(self.segments - 1)
+            for f in sorted(self.folder.glob("telemetry-*.f64")):
+                if total <= self.retention_bytes or f.name == current:
+                    return
+                total -= f.stat().st_size
+                f.unlink()
+        except OSError as exc:
+            self._failed(exc)
 
     def _drain(self) -> None:
         ring = self.ring
@@ -253,33 +339,46 @@ class TelemetryWriter:
             if view is None or not records:
                 return
             try:
-                if self._file is None:
-                    self._file = self._opener(self.folder / "telemetry.f64")
+                if not self._ready:
+                    raise OSError(f"no log folder ({self.last_error})")
+                if self._file is None or self._file_bytes >= self.segment_bytes:
+                    self._open_segment()
                 self._file.write(view)
                 self._file.flush()
+                self._file_bytes += view.nbytes
                 self.written += records
                 view.release()
                 ring.release(records)
             except OSError as exc:          # disk full, drive gone: count, carry on
                 view.release()
                 ring.release(records)
-                self.errors += 1
                 self.lost_on_disk += records
-                self.last_error = f"{type(exc).__name__}: {exc}"
-                try:
-                    if self._file is not None:
-                        self._file.close()
-                except OSError:
-                    pass
-                self._file = None
+                if self._ready:
+                    self._failed(exc)
+                self._close()
+
+
+def run_folder(folder: str | Path) -> Path:
+    """A run's own folder: ``folder`` itself if it is one, else its newest run."""
+    folder = Path(folder)
+    if (folder / "columns.json").exists():
+        return folder
+    runs = sorted(p for p in folder.iterdir() if p.is_dir() and (p / "columns.json").exists())
+    if not runs:
+        raise FileNotFoundError(f"no telemetry run in {folder}")
+    return runs[-1]
 
 
 def read_log(folder: str | Path):
-    """(columns, data as a float64 array of shape (records, columns), meta) of a log folder."""
+    """(columns, data as a float64 array of shape (records, columns), meta) of a run's log
+    (``folder`` a run folder, or the telemetry folder: its newest run), every segment in
+    order."""
     import numpy as np
-    folder = Path(folder)
+    folder = run_folder(folder)
     meta = json.loads((folder / "columns.json").read_text())
     columns = meta["columns"]
-    raw = np.fromfile(folder / "telemetry.f64", dtype="<f8")
+    parts = [np.fromfile(f, dtype="<f8") for f in sorted(folder.glob("telemetry-*.f64"))]
+    raw = np.concatenate(parts) if parts else np.zeros(0)
     rows = raw.size // len(columns)
+    meta["folder"] = str(folder)
     return columns, raw[: rows * len(columns)].reshape(rows, len(columns)), meta

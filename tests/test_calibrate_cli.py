@@ -502,3 +502,38 @@ def test_a_sensor_swapped_while_held_is_refused_at_the_reset(tmp_path):
     assert marks.get("reset") and fw.state is State.STOPPED
     assert fw.fault_reason and "reset failed" in fw.fault_reason
     assert "this sensor is S/N 9999" in fw.fault_reason
+
+
+def test_the_temp_file_goes_on_every_exit_path(tmp_path, monkeypatch):
+    """The calibration is written to a mkstemp file in the target's folder, then renamed;
+    an error (here the fsync) or an interrupt while writing leaves no temp file behind and
+    the old file as it was; a SIGTERM to `calibrate` does not either."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    path = tmp_path / "cal.toml"
+    assert calibrate.run_step(_args("ft-bias", path)) == 0
+    before = path.read_bytes()
+    cal = store.load(path)
+    for error in (OSError(28, "No space left on device"), KeyboardInterrupt()):
+        def fail(fd, error=error):
+            raise error
+        monkeypatch.setattr(os, "fsync", fail)
+        with pytest.raises(type(error)):
+            store.save(path, cal)
+        monkeypatch.undo()
+        assert path.read_bytes() == before
+        assert [p.name for p in tmp_path.iterdir()] == ["cal.toml"]
+    root = Path(__file__).resolve().parents[1]
+    for delay in (0.5, 1.0, 1.5):
+        proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "calibrate", "ft-bias",
+                                 "--yes", "--file", str(path)], cwd=root,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        time.sleep(delay)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+        assert b"Traceback" not in err, err
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["cal.toml"]
+        store.load(path)                                  # intact, old or new

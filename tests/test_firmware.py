@@ -420,3 +420,72 @@ def test_a_reset_whose_selftest_fails_is_a_fault_again(tmp_path):
     assert "RUNNING" not in states[4:]
     assert "selftest" in fw.fault_reason
     assert FaultStore(tmp_path / "s.json").load()[0] == fw.fault_reason
+
+
+# ------------------------------------------------------- telemetry that cannot stop it
+
+
+def _logged_run(tmp_path, folder, seconds=0.3, **telemetry):
+    config = parse_firmware({"firmware": {"scenario": "path"}, "sim": {"realtime": False},
+                             "telemetry": {"enabled": True, "folder": str(folder),
+                                           **telemetry}}, "test")
+    io = create_io(config.scenario.backend, config.scenario.params,
+                   config.scenario.backend_options)
+    fw = Firmware(config, io)
+    try:
+        fw.run(duration_s=seconds)
+    finally:
+        io.shutdown()
+    return fw
+
+
+def test_each_run_writes_its_own_folder_and_a_second_run_never_appends(tmp_path):
+    first = _logged_run(tmp_path, tmp_path / "log")
+    second = _logged_run(tmp_path, tmp_path / "log")
+    assert first.writer.folder != second.writer.folder
+    for fw in (first, second):
+        columns, data, meta = read_log(fw.writer.folder)
+        assert data.shape[0] == fw.writer.written == fw.cycles
+        t = data[:, columns.index("t_s")]
+        assert (t[1:] > t[:-1]).all()                      # time never runs backwards
+    assert read_log(tmp_path / "log")[2]["folder"] == str(second.writer.folder)
+
+
+def test_an_unwritable_log_folder_does_not_stop_the_robot(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    fw = _logged_run(tmp_path, blocker / "log")
+    assert fw.fault_reason is None and "RUNNING" in [t[2] for t in fw.transitions]
+    assert fw.writer.errors >= 1 and fw.writer.written == 0
+    assert fw.writer.lost_on_disk == fw.cycles
+
+
+def test_segments_rotate_and_the_retention_deletes_the_oldest(tmp_path):
+    """Segments of 1 MiB and 2 MiB kept (checked as each segment opens, so at most one
+    segment more): a run of 12 s (about 4 MiB of records) rotates, the earlier runs go
+    first, then its own oldest segments, and what is left reads back in order."""
+    for _ in range(2):
+        _logged_run(tmp_path, tmp_path / "log", seconds=2.0, segment_mb=1.0, retention_mb=2.0)
+    fw = _logged_run(tmp_path, tmp_path / "log", seconds=12.0, segment_mb=1.0,
+                     retention_mb=2.0)
+    runs = [p for p in (tmp_path / "log").iterdir()]
+    assert runs == [fw.writer.folder]                       # the older runs deleted
+    segments = sorted(fw.writer.folder.glob("telemetry-*.f64"))
+    assert fw.writer.segments >= 3 and len(segments) < fw.writer.segments
+    assert sum(f.stat().st_size for f in segments) <= 2 * (1 << 20) + (1 << 20)
+    columns, data, _ = read_log(fw.writer.folder)
+    t = data[:, columns.index("t_s")]
+    assert (t[1:] > t[:-1]).all()
+
+
+def test_telemetry_files_are_never_written_through_a_link(tmp_path):
+    """A link planted where a log file would go is never followed: the writer makes a new
+    run folder, and creates each file with O_EXCL | O_NOFOLLOW."""
+    from firmware_py.telemetry import _exclusive
+    target = tmp_path / "victim"
+    target.write_text("precious\n")
+    link = tmp_path / "telemetry-0000.f64"
+    link.symlink_to(target)
+    with pytest.raises(OSError):
+        _exclusive(link)
+    assert target.read_text() == "precious\n"

@@ -71,3 +71,23 @@ def test_defaults_and_the_tools_take_it(tmp_path, capsys):
     assert cli_main(["calibrate", "ft-bias", "--yes", "--config", str(config),
                      "--file", str(tmp_path / "c.toml")]) == 0
     InstanceLock(lock).acquire("after").release()
+
+
+def test_the_lock_is_never_followed_through_a_link_nor_truncated(tmp_path):
+    """A link planted where the lock goes is refused (O_NOFOLLOW), its target untouched; a
+    lock file is written in place with a fixed-width record, never truncated."""
+    import os
+
+    from control.config import ConfigError
+    target = tmp_path / "victim"
+    target.write_text("precious data that must stay\n" * 10)
+    link = tmp_path / "robot.lock"
+    link.symlink_to(target)
+    with pytest.raises(ConfigError, match="cannot open it"):
+        InstanceLock(link).acquire("casterbrake run")
+    assert target.read_text() == "precious data that must stay\n" * 10
+    lock = tmp_path / "real.lock"
+    lock.write_bytes(b"x" * 300)
+    with InstanceLock(lock).acquire("casterbrake run"):
+        data = lock.read_bytes()
+    assert len(data) == 300 and data.startswith(f"casterbrake run pid {os.getpid()}".encode())

@@ -14,9 +14,11 @@ HANGUPS = [0]
 
 
 def _stop(signum: int, frame: object) -> None:
+    # a tool that is not `run` (calibrate, sim, …) ends: its own clean-up runs (the brakes
+    # to the hold in the firmware's emergency path, temp files removed); `run` replaces
+    # this handler with its own stop request
     STOP[0] = True
-    if signum == signal.SIGINT:
-        raise KeyboardInterrupt        # (a person's Ctrl-C still ends a tool that is not run)
+    raise SystemExit(128 + signum)
 
 
 def _hangup(signum: int, frame: object) -> None:

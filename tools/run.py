@@ -181,7 +181,8 @@ def main(args) -> int:
           + (f", fault: {summary['fault']}" if summary["fault"] else ""))
     if summary["telemetry"]:
         t = summary["telemetry"]
-        print(f"telemetry: {t['written']} records in {config.telemetry.folder} "
+        folder = firmware.writer.folder if firmware.writer else config.telemetry.folder
+        print(f"telemetry: {t['written']} records in {folder} "
               f"(dropped {t['dropped_in_loop']} in the loop, {t['lost_on_disk']} on disk errors)")
     for role, counters in summary["devices"].items():
         if counters:
