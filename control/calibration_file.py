@@ -24,12 +24,12 @@ from __future__ import annotations
 import hashlib
 import math
 import re
-import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 from .brakes import BrakeCurve
+from .config import parse_toml
 from .errors import ParameterError
 
 VERSION = 2
@@ -308,10 +308,7 @@ def parse_calibration(text: str) -> Calibration:
     """Check the checksum, parse, migrate and validate. Errors (:class:`ParameterError`)
     name the field: ``calibration.checksum`` for an edited or damaged file."""
     body, tail = _split(text)
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError("calibration", None, f"not valid TOML: {exc}") from None
+    doc = parse_toml(text, "calibration", "the calibration file", source="calibration")
     stored = doc.get("integrity", {}).get("checksum")
     if stored != checksum(body):
         raise ParameterError("calibration.checksum", stored,

@@ -29,6 +29,7 @@ import types
 import typing
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 
@@ -435,3 +436,89 @@ def describe(cls: type, prefix: str = "") -> list[str]:
         lines.append(f"{name} = {shown}" + (f" {s.unit}" if s.unit else "")
                      + (f" ({', '.join(bounds)})" if bounds else ""))
     return lines
+
+
+# ----------------------------------------------------------------------- reading files
+
+MAX_FILE_BYTES = 1 << 20     # a config, robot or calibration file is a few kB
+
+
+def read_text_file(path: str | Path, field: str, source: str = "config",
+                   max_bytes: int = MAX_FILE_BYTES) -> str:
+    """The UTF-8 text of a regular file of at most ``max_bytes``, or a :class:`ConfigError`
+    naming ``field`` and the path: a directory, a FIFO (opened without blocking), a device
+    such as ``/dev/zero``, a symlink loop, an unreadable, oversized or non-UTF-8 file is
+    refused at once, never read without end."""
+    import os
+    import stat
+    name = str(path)
+    try:
+        fd = os.open(name, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError as exc:
+        raise ConfigError(field, name, f"cannot open it ({exc.strerror or exc})",
+                          source=source) from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise ConfigError(field, name, "is not a regular file", source=source)
+        if info.st_size > max_bytes:
+            raise ConfigError(field, name, f"is {info.st_size} bytes: more than the "
+                                           f"{max_bytes} a file of this kind may have",
+                              source=source)
+        chunks = []
+        total = 0
+        while True:
+            chunk = os.read(fd, 65536)
+            if not chunk:
+                break
+            total += len(chunk)
+            if total > max_bytes:
+                raise ConfigError(field, name, f"grew beyond {max_bytes} bytes while read",
+                                  source=source)
+            chunks.append(chunk)
+    except OSError as exc:
+        raise ConfigError(field, name, f"cannot read it ({exc.strerror or exc})",
+                          source=source) from None
+    finally:
+        os.close(fd)
+    try:
+        return b"".join(chunks).decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(field, name, f"is not UTF-8 text (byte {exc.start})",
+                          source=source) from None
+
+
+MAX_TOML_DEPTH = 32
+
+
+def parse_toml(text: str, field: str, name: str, source: str = "config") -> dict[str, Any]:
+    """``tomllib.loads`` with every failure a :class:`ConfigError`: bad syntax, and arrays or
+    tables nested deeper than :data:`MAX_TOML_DEPTH` (which would exhaust the parser's
+    recursion) — checked on the text before it is parsed."""
+    import tomllib
+    depth = deepest = 0
+    in_string: str | None = None
+    for ch in text:
+        if in_string is not None:
+            if ch == in_string:
+                in_string = None
+            continue
+        if ch in "\"'":
+            in_string = ch
+        elif ch in "[{":
+            depth += 1
+            if depth > deepest:
+                deepest = depth
+                if deepest > MAX_TOML_DEPTH:
+                    raise ConfigError(field, name, f"nests arrays or tables deeper than "
+                                                   f"{MAX_TOML_DEPTH}", source=source)
+        elif ch in "]}":
+            depth = max(0, depth - 1)
+        elif ch == "\n":
+            in_string = None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(field, name, f"not valid TOML: {exc}", source=source) from None
+    except RecursionError:
+        raise ConfigError(field, name, "nested too deeply", source=source) from None

@@ -200,14 +200,10 @@ def load_parameters(path: str | Path) -> RobotParameters:
     A missing file, a TOML syntax error or a missing ``[robot]`` table raises
     :class:`ParameterError` naming the file.
     """
+    from .config import parse_toml, read_text_file
     path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            document = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ParameterError(str(path), None, "file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(str(path), None, f"not valid TOML: {exc}") from None
+    text = read_text_file(path, str(path), source="robot file")
+    document = parse_toml(text, str(path), str(path), source="robot file")
     if _TABLE not in document:
         raise ParameterError(f"{path}:[{_TABLE}]", None, "missing table")
     return RobotParameters.from_table(document[_TABLE])

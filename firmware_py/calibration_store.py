@@ -14,22 +14,18 @@ import tempfile
 from pathlib import Path
 
 from control.calibration_file import Calibration, format_calibration, parse_calibration
-from control.config import ConfigError
+from control.config import ConfigError, read_text_file
 
 
 def load(path: str | Path) -> Calibration:
     """Read and check a calibration file; errors name the file and the field."""
     path = Path(path)
-    try:
-        text = path.read_text("utf-8")
-    except FileNotFoundError:
+    if not os.path.lexists(path):
         raise ConfigError("calibration.file", str(path),
                           "no such file: calibrate the robot first "
                           "(`casterbrake calibrate ft-bias|pivot-zero|brake-curve`)",
-                          source="calibration") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError("calibration.file", str(path),
-                          f"cannot read it: {exc}", source="calibration") from None
+                          source="calibration")
+    text = read_text_file(path, "calibration.file", source="calibration")
     try:
         return parse_calibration(text)
     except ConfigError as exc:

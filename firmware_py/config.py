@@ -19,7 +19,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
@@ -27,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from control import RobotParameters, paper_robot
-from control.config import ConfigError, Table, from_table, spec
+from control.config import ConfigError, Table, from_table, parse_toml, read_text_file, spec
 from hal.registry import DEFAULT_BACKEND, backend_spec, options_tables
 
 LAWS = ("none", "path", "avoid")
@@ -210,15 +209,12 @@ def read_document(name: str, shipped: tuple[str, ...], folder: str,
         source = f"shipped:{name}"
     else:
         try:
-            text = Path(name).read_text("utf-8")
-        except OSError as exc:
-            raise ConfigError(field, name, f"cannot read {name} ({exc.strerror}); shipped: "
-                                           f"{', '.join(shipped)}", source="config") from None
+            text = read_text_file(name, field)
+        except ConfigError as exc:
+            raise ConfigError(field, name, f"{exc.reason} (shipped: {', '.join(shipped)})",
+                              source="config") from None
         source = name
-    try:
-        return tomllib.loads(text), source
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(field, name, f"not valid TOML: {exc}", source="config") from None
+    return parse_toml(text, field, name), source
 
 
 # ------------------------------------------------------------------ firmware configuration

@@ -89,7 +89,7 @@ def test_missing_key_is_named():
 
 
 def test_file_errors_name_the_file(tmp_path):
-    with pytest.raises(ParameterError, match="file not found"):
+    with pytest.raises(ParameterError, match="No such file"):
         load_parameters(tmp_path / "nope.toml")
     bad = tmp_path / "bad.toml"
     bad.write_text("[robot\nmass_kg = 3")
