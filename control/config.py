@@ -517,8 +517,79 @@ def parse_toml(text: str, field: str, name: str, source: str = "config") -> dict
         elif ch == "\n":
             in_string = None
     try:
-        return tomllib.loads(text)
+        doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(field, name, f"not valid TOML: {exc}", source=source) from None
     except RecursionError:
         raise ConfigError(field, name, "nested too deeply", source=source) from None
+    # dotted keys nest tables too (a.b.c…): the whole document's depth, without recursion
+    stack: list[tuple[object, int]] = [(doc, 1)]
+    while stack:
+        node, level = stack.pop()
+        if level > MAX_TOML_DEPTH:
+            raise ConfigError(field, name, f"nests tables or arrays deeper than "
+                                           f"{MAX_TOML_DEPTH}", source=source)
+        children = node.values() if isinstance(node, dict) else (
+            node if isinstance(node, list) else ())
+        stack.extend((child, level + 1) for child in children
+                     if isinstance(child, (dict, list)))
+    return doc
+
+
+_NOT_FOR_OUTPUT = ("/proc", "/sys", "/dev")
+
+
+def _special(path: Path) -> bool:
+    text = str(path.resolve() if path.exists() or path.is_symlink() else path.absolute())
+    return any(text == p or text.startswith(p + "/") for p in _NOT_FOR_OUTPUT)
+
+
+def check_output_file(path: str | Path, field: str, source: str = "output") -> Path:
+    """A file a command will write: an existing regular file it may write, or a new one in
+    a folder it may write; never a directory, FIFO, device or a file under /proc, /sys or
+    /dev. Checked before the work, so nothing is done for an output that cannot be had."""
+    import os
+    import stat
+    p = Path(path)
+    if _special(p):
+        raise ConfigError(field, str(p), "is under /proc, /sys or /dev: not a place for output",
+                          source=source)
+    if os.path.lexists(p):
+        try:
+            info = os.stat(p)
+        except OSError as exc:
+            raise ConfigError(field, str(p), f"cannot use it ({exc.strerror})",
+                              source=source) from None
+        if not stat.S_ISREG(info.st_mode):
+            raise ConfigError(field, str(p), "exists and is not a regular file",
+                              source=source)
+        if not os.access(p, os.W_OK):
+            raise ConfigError(field, str(p), "is not writable", source=source)
+        return p
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise ConfigError(field, str(p), f"its folder {parent} does not exist", source=source)
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ConfigError(field, str(p), f"its folder {parent} is not writable", source=source)
+    return p
+
+
+def check_output_folder(path: str | Path, field: str, source: str = "output") -> Path:
+    """A folder a command will write into (made if missing): an existing writable folder,
+    or one whose nearest existing ancestor is a writable folder; not under /proc, /sys,
+    /dev."""
+    import os
+    p = Path(path)
+    if _special(p):
+        raise ConfigError(field, str(p), "is under /proc, /sys or /dev: not a place for output",
+                          source=source)
+    probe = p
+    while not os.path.lexists(probe):
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if not probe.is_dir():
+        raise ConfigError(field, str(p), f"{probe} is not a folder", source=source)
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ConfigError(field, str(p), f"{probe} is not writable", source=source)
+    return p

@@ -14,7 +14,7 @@ import tempfile
 from pathlib import Path
 
 from control.calibration_file import Calibration, format_calibration, parse_calibration
-from control.config import ConfigError, read_text_file
+from control.config import ConfigError, check_output_file, read_text_file
 
 
 def load(path: str | Path) -> Calibration:
@@ -49,6 +49,7 @@ def check_robot(cal: Calibration, robot_id: str, caster_count: int, path: str | 
 def check_writable(path: str | Path) -> None:
     """Before a step makes the person work: can the file be written where it is asked?"""
     path = Path(path)
+    check_output_file(path, "file", source="calibration") if path.parent.is_dir() else None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

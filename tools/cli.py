@@ -14,12 +14,13 @@ Subcommands:
 
 from __future__ import annotations
 
+from tools import jsonsafe
+
 if __name__ == "__main__":             # python -m tools.cli: the signal handlers first
     from tools import entry as _entry
     _entry.install()
 
 import argparse
-import json
 import math
 import sys
 from importlib import metadata
@@ -45,7 +46,7 @@ def _cmd_params(args: argparse.Namespace) -> int:
     params = _load(args.config)
     table = params.to_table()
     if args.json:
-        print(json.dumps(table, indent=2))
+        print(jsonsafe.dumps(table))
         return 0
     print(f"robot {params.name!r}: {params.caster_count} braked casters"
           f" ({'*' if params.assumed else 'no'} = assumption, not from the paper or a measurement)")
@@ -65,6 +66,15 @@ def _cmd_allocate(args: argparse.Namespace) -> int:
         if len(values) != n:
             raise ConfigError(f"--{name.replace('_', '-')}", values,
                               f"needs {n} values, one per caster")
+        if not all(math.isfinite(v) and abs(v) <= 1e6 for v in values):
+            raise ConfigError(f"--{name.replace('_', '-')}", values,
+                              "must be finite numbers (|value| ≤ 1e6)")
+    for name in ("force", "moment", "regularisation"):
+        value = getattr(args, name)
+        if not (math.isfinite(value) and abs(value) <= 1e6) or (
+                name == "regularisation" and value < 0):
+            raise ConfigError(f"--{name}", value, "must be a finite number, |value| ≤ 1e6"
+                              + (", ≥ 0" if name == "regularisation" else ""))
     allocator = BrakeAllocator(params, regularisation=args.regularisation)
     classifier = MotionClassifier(n)
     signs = classifier.update(args.rate)
@@ -83,7 +93,7 @@ def _cmd_allocate(args: argparse.Namespace) -> int:
         "force_map": [[round(v, 6) for v in row] for row in a],
     }
     if args.json:
-        print(json.dumps(report, indent=2))
+        print(jsonsafe.dumps(report))
         return 0
     print(f"pivot angles {args.pivot_deg} deg, wheel rates {args.rate} rad/s "
           f"-> motion signs {list(signs)}"

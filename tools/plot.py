@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from control.config import ConfigError
+from control.config import ConfigError, check_output_folder
 from firmware_py.config import load_firmware_config
 from firmware_py.controller import Mode
 from firmware_py.figures import write_figures
@@ -42,7 +42,7 @@ def main(args) -> int:
     metrics = {"min_clearance_m": round(float(finite.min()), 4) if finite.size else None,
                "collided": "n/a (log)", "reached_goal": "n/a (log)", "ended_by": "log"}
     result = RunResult(config.scenario, columns, data, metrics)
-    out = Path(args.out) if args.out else folder
+    out = check_output_folder(args.out, "--out", source="plot") if args.out else folder
     out.mkdir(parents=True, exist_ok=True)
     figures = write_figures(result, out)
     running = int(np.count_nonzero(data[:, col["mode"]] == Mode.RUNNING)) if "mode" in col else 0

@@ -13,20 +13,20 @@ self-test failed.
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import signal
 import sys
 import threading
 from pathlib import Path
 
-from control.config import ConfigError
+from control.config import ConfigError, check_output_file, check_output_folder
 from firmware_py import realtime
 from firmware_py.config import load_firmware_config
 from firmware_py.firmware import EventLogger, Firmware
 from firmware_py.instance_lock import open_robot
 from firmware_py.notify import Notifier, WatchdogPinger
 from hal.registry import available_backends
+from tools import jsonsafe
 
 
 def add_arguments(p) -> None:
@@ -47,9 +47,18 @@ def add_arguments(p) -> None:
                         "FAULT persisted there holds after a restart until a reset")
 
 
+MAX_DURATION_S = 366 * 86400.0          # a year
+
+
 def build(args):
-    if args.duration is not None and not args.duration > 0:
-        raise ConfigError("--duration", args.duration, "must be > 0 seconds", source="run")
+    if args.duration is not None and not 0 < args.duration <= MAX_DURATION_S:
+        raise ConfigError("--duration", args.duration, f"must be > 0 and ≤ {MAX_DURATION_S:g} "
+                                                       "seconds (leave it out to run until "
+                                                       "stopped)", source="run")
+    if args.summary:
+        check_output_file(args.summary, "--summary", source="run")
+    if args.telemetry:
+        check_output_folder(args.telemetry, "--telemetry", source="run")
     if args.backend:
         # re-read the document with the backend set, so its options come from the table
         # the backend's spec names ([sim] or [hardware])
@@ -171,7 +180,7 @@ def main(args) -> int:
         realtime.undo_gc()
         io.shutdown()
     summary = firmware.summary()
-    text = json.dumps(summary, indent=2)
+    text = jsonsafe.dumps(summary)
     if args.summary:
         Path(args.summary).write_text(text + "\n")
     lat, comp = summary["lateness_us"], summary["compute_us"]

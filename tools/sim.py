@@ -14,15 +14,16 @@ Writes into ``--out`` (default ``out/<scenario>``):
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from control.config import check_output_folder
 from firmware_py.config import ScenarioConfig, parse_scenario
 from firmware_py.figures import write_figures
 from firmware_py.simulation import RunResult, run_scenario
+from tools import jsonsafe
 
 # --------------------------------------------------------------------------- output
 
@@ -121,7 +122,7 @@ SUITE = (("path", False), ("path", True), ("avoid", False), ("avoid", True),
 
 
 def run_suite(args) -> int:
-    root = Path(args.out or "out")
+    root = check_output_folder(args.out or "out", "--out", source="sim")
     rows = []
     for name, no_brakes in SUITE:
         sub = type(args)(**{**vars(args), "scenario": name, "no_brakes": no_brakes,
@@ -130,7 +131,7 @@ def run_suite(args) -> int:
         out = root / (name + ("_nobrakes" if no_brakes else ""))
         out.mkdir(parents=True, exist_ok=True)
         result = run_scenario(scenario)
-        (out / "metrics.json").write_text(json.dumps(result.metrics, indent=2) + "\n")
+        (out / "metrics.json").write_text(jsonsafe.dumps(result.metrics) + "\n")
         write_telemetry(result, out, args.format)
         figures = [] if args.no_figures else write_figures(result, out)
         rows.append((result.metrics, figures))
@@ -158,17 +159,18 @@ def main(args) -> int:
     if getattr(args, "suite", False):
         return run_suite(args)
     scenario = prepare(args)
-    out = Path(args.out or Path("out") / (scenario.name + ("_nobrakes" if args.no_brakes else "")))
+    out = check_output_folder(args.out or Path("out") / (
+        scenario.name + ("_nobrakes" if args.no_brakes else "")), "--out", source="sim")
     out.mkdir(parents=True, exist_ok=True)
     progress = _progress_printer(sys.stderr)
     result = run_scenario(scenario, progress)
     if progress:
         sys.stderr.write("\n")
-    (out / "metrics.json").write_text(json.dumps(result.metrics, indent=2) + "\n")
+    (out / "metrics.json").write_text(jsonsafe.dumps(result.metrics) + "\n")
     telemetry = write_telemetry(result, out, args.format)
     figures = [] if args.no_figures else write_figures(result, out)
     if args.json:
-        print(json.dumps(result.metrics, indent=2))
+        print(jsonsafe.dumps(result.metrics))
     else:
         print(summary_line(result.metrics))
         print(f"  wrote {out / 'metrics.json'}, {telemetry}" +

@@ -52,7 +52,7 @@ class PersonModel:
                                                                       "script")))
     walking_speed_m_s: float = field(default=0.6, metadata=spec(low=0.0, unit="m/s"))
     speed_gain_n_per_m_s: float = field(default=80.0, metadata=spec(low=0.0, unit="N·s/m"))
-    max_force_n: float = field(default=40.0, metadata=spec(low=0.0, unit="N"))
+    max_force_n: float = field(default=40.0, metadata=spec(low=0.0, high=2000.0, unit="N"))
     start_delay_s: float = field(default=0.2, metadata=spec(low=0.0, unit="s"))
     ramp_s: float = field(default=0.8, metadata=spec(low=0.0, unit="s"))
     goal_m: tuple[float, float] = (6.0, 0.0)
