@@ -8,8 +8,6 @@ log has no ground truth, so the figures show the controller's estimates.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from control.config import ConfigError, check_output_folder
@@ -17,7 +15,7 @@ from firmware_py.config import load_firmware_config
 from firmware_py.controller import Mode
 from firmware_py.figures import write_figures
 from firmware_py.simulation import RunResult
-from firmware_py.telemetry import read_log
+from firmware_py.telemetry import read_log, run_folder
 
 
 def add_arguments(p) -> None:
@@ -27,12 +25,14 @@ def add_arguments(p) -> None:
 
 
 def main(args) -> int:
-    folder = Path(args.log)
-    if not (folder / "columns.json").is_file() or not (folder / "telemetry.f64").is_file():
-        raise ConfigError(str(folder), None,
-                          "not a telemetry log (needs columns.json and telemetry.f64)",
-                          source="plot")
-    columns, data, meta = read_log(folder)
+    try:
+        folder = run_folder(args.log)           # a run's folder, or the newest run in it
+        columns, data, meta = read_log(folder)
+    except (OSError, ValueError, KeyError) as exc:
+        raise ConfigError(str(args.log), None, f"not a telemetry log: a run folder (with "
+                                              f"columns.json and telemetry-*.f64) or a "
+                                              f"folder of runs is needed ({exc})",
+                          source="plot") from None
     if data.shape[0] == 0:
         raise ConfigError(str(folder), None, "the log holds no records", source="plot")
     config = load_firmware_config(args.config)
