@@ -247,6 +247,10 @@ class SafetyConfig:
     selftest_s: float = field(default=0.05, metadata=spec(positive=True, high=10.0, unit="s"))
     # a cycle that starts later than this after the previous one is a FAULT: for that long
     # the brakes had no fresh command (the I/O node's own watchdog is 20 ms)
+    # a reset counts only once the FAULT has held this long (one landing as the FAULT
+    # begins was not made in answer to it)
+    reset_min_fault_s: float = field(default=0.1, metadata=spec(low=0.05, high=10.0,
+                                                                unit="s"))
     max_cycle_gap_s: float = field(default=0.05, metadata=spec(positive=True, high=0.1,
                                                                  unit="s"))
 
@@ -353,6 +357,8 @@ def _calibration(root: Table, scenario: ScenarioConfig, base_dir: Path | None):
 
 
 SHIPPED_CONFIGS = ("robot",)
+# the restart interlock on the robot, by default (the unit's StateDirectory)
+HARDWARE_STATE_FILE = "/var/lib/casterbrake/state.json"
 
 
 def parse_firmware(document: dict[str, Any], source: str = "<table>") -> FirmwareConfig:
@@ -395,7 +401,8 @@ def parse_firmware(document: dict[str, Any], source: str = "<table>") -> Firmwar
                           telemetry=telemetry, source=source, calibration=calibration,
                           calibration_file=calibration_file,
                           lock_file=lock_file or backend_spec(scenario.backend).default_lock_file,
-                          state_file=state_file)
+                          state_file=state_file or (HARDWARE_STATE_FILE if backend_spec(
+                              scenario.backend).drives_hardware else None))
 
 
 def load_firmware_config(name_or_path: str | None) -> FirmwareConfig:

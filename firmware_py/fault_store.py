@@ -1,11 +1,13 @@
 """The FAULT that outlives the process: the restart interlock.
 
-When the firmware enters FAULT it writes the reason and the time to its state file
+Before the robot runs the firmware *arms* its state file (``armed``); a clean stop clears
+it (``ok``). When the firmware enters FAULT it writes the reason and the time to the file
 (``[firmware] state_file``, or ``casterbrake run --state-file``; the unit's is
 ``/var/lib/casterbrake/state.json``) before the cycle goes on; when a reset's self-test
-passes it clears it. A process that starts while the file holds a FAULT — after a crash, a
-watchdog kill, a power loss — comes up in FAULT with the brakes held and the old reason,
-until a person resets it. A file that cannot be read or parsed counts as a FAULT too: the
+passes it arms it again. A process that starts while the file holds a FAULT, or is still
+armed — after a crash, a watchdog kill, a power loss, or a FAULT whose write failed (a full
+disk) — comes up in FAULT with the brakes held and the reason, until a person resets it; a
+robot whose file cannot be armed does not run. A file that cannot be read or parsed counts as a FAULT too: the
 interlock fails to brake, never open.
 
 Writes are atomic (a ``mkstemp`` file in the same folder, fsync'd, then ``os.replace``; the
@@ -46,6 +48,9 @@ class FaultStore:
                 return (f"the state file {self.path} is not a regular file of at most "
                         f"{MAX_BYTES} bytes: the last state is unknown", _now())
             data = os.read(fd, MAX_BYTES + 1)
+        except OSError as exc:
+            return (f"the state file {self.path} cannot be read ({exc.strerror}): the last "
+                    "state is unknown", _now())
         finally:
             os.close(fd)
         try:
@@ -53,15 +58,24 @@ class FaultStore:
             state = doc["state"]
             if state == "ok":
                 return None
+            if state == "armed":
+                return ("the previous run ended without a clean stop (a crash, a kill, a "
+                        "power loss, or its FAULT could not be written)",
+                        str(doc.get("time_utc", "?")))
             if state != "FAULT":
                 raise ValueError(f"state {state!r}")
             return (str(doc["reason"]), str(doc["time_utc"]))
-        except (ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
-            return (f"the state file {self.path} is damaged ({exc}): the last state is "
-                    "unknown", _now())
+        except Exception as exc:  # noqa: BLE001 - whatever is wrong with it is a FAULT
+            return (f"the state file {self.path} is damaged ({type(exc).__name__}): the "
+                    "last state is unknown", _now())
 
     def save_fault(self, reason: str) -> None:
         self._write({"state": "FAULT", "reason": reason, "time_utc": _now()})
+
+    def arm(self) -> None:
+        """The robot is about to run: until a clean stop clears it, the file says a run is
+        under way, so a process that dies without one leaves the next start in FAULT."""
+        self._write({"state": "armed", "time_utc": _now()})
 
     def clear(self) -> None:
         self._write({"state": "ok", "time_utc": _now()})

@@ -153,6 +153,7 @@ class Firmware:
         self._stop_requested = False
         self._reset_requested = False
         self._resetting = False      # a reset's self-test is running
+        self._fault_since = -math.inf
         # the restart interlock: a FAULT persisted by an earlier process
         self.fault_store = FaultStore(config.state_file) if config.state_file else None
         self.persisted_fault = self.fault_store.load() if self.fault_store else None
@@ -182,6 +183,13 @@ class Firmware:
         ignored (returns False): a reset cannot be stored up for a FAULT to come. Safe from
         a signal handler."""
         if self.state is State.FAULT and not self._stopping and not self._stop_requested:
+            held = self.clock.now() - self._fault_since
+            if held < self.config.safety.reset_min_fault_s:
+                # a reset that lands as the FAULT begins was not made in answer to it
+                self.events.put(("warning", f"reset ignored: the FAULT is {held * 1e3:.0f} ms "
+                                            f"old (a reset counts after "
+                                            f"{self.config.safety.reset_min_fault_s:g} s)"))
+                return False
             self._reset_requested = True
             return True
         self.events.put(("warning", f"reset ignored: the firmware is {self.state.name}, "
@@ -206,6 +214,7 @@ class Firmware:
         self.fault_error = exc
         self._reset_requested = False        # only a reset made in this FAULT counts
         self._resetting = False
+        self._fault_since = self.clock.now()
         if persist and self.fault_store is not None:
             # before anything else of this cycle: a process that dies from here on must
             # come up in FAULT again (a slow disk delays the ramp, and the I/O node's own
@@ -247,20 +256,36 @@ class Firmware:
                 self._enter_fault(f"FAULT from before the restart ({when}): {reason}",
                                   persist=False)
                 return False
-            if not all(c.torque_nm for c in self.controller.curves):
-                raise HalError("brakes", "no brake calibration")
-            top = io.brakes.limits.max_current_a
-            for i, c in enumerate(self.controller.curves):
-                if c.max_current_a > top * 1.001:
-                    raise HalError("brakes", f"brake {i}'s calibration table goes to "
-                                             f"{c.max_current_a:.3f} A, the amplifiers stop at "
-                                             f"{top:.3f} A: calibrate with this configuration")
+            self._static_checks()
+            if self.fault_store is not None:
+                # armed: from here on a process that ends without a clean stop (a crash, a
+                # kill, a power loss) leaves the file saying so, and the next one comes up
+                # in FAULT; a robot whose interlock cannot be written does not run
+                self.fault_store.arm()
         except Exception as exc:  # noqa: BLE001 - every error ends in FAULT
             self._enter_fault(f"selftest: {exc}", exc)
             return False
         self._selftest_end = self.clock.now() + self.config.safety.selftest_s
         self._selftest_first = None
         return True
+
+    def _static_checks(self) -> None:
+        """What every self-test checks besides fresh samples, at boot and at each reset:
+        the brake calibration is there and within the amplifiers' current limit; the hold
+        current holds (at least half the brakes' rated current)."""
+        if not all(c.torque_nm for c in self.controller.curves):
+            raise HalError("brakes", "no brake calibration")
+        top = self.io.brakes.limits.max_current_a
+        for i, c in enumerate(self.controller.curves):
+            if c.max_current_a > top * 1.001:
+                raise HalError("brakes", f"brake {i}'s calibration table goes to "
+                                         f"{c.max_current_a:.3f} A, the amplifiers stop at "
+                                         f"{top:.3f} A: calibrate with this configuration")
+        rated = self.config.scenario.params.brake_rated_current_a
+        if self.safe_current_a < 0.5 * rated - 1e-9:
+            raise HalError("brakes", f"the hold is {self.safe_current_a:.4f} A (the amplifiers' "
+                                     f"limit {top:.4f} A): under half the brakes' rated "
+                                     f"{rated:.3f} A, it would not hold the robot")
 
     def _check_ft_identity(self) -> None:
         """The F/T bias in use was measured on this sensor: the serial number and firmware
@@ -318,7 +343,7 @@ class Firmware:
             self.fault_error = None
             self.persisted_fault = None
             if self.fault_store is not None:
-                self.fault_store.clear()
+                self.fault_store.arm()        # (running again: armed, not "ok")
             # from the pose the estimator followed through the FAULT: nothing jumps
             self._go_running("start after reset", tuple(self.controller.report.pose))
 
@@ -569,6 +594,9 @@ class Firmware:
                 elif d.state is LifecycleState.ACTIVE and d is self.io.encoders:
                     d.deactivate()
                     d.activate()
+            # the boot self-test's checks too: a reset cannot clear a FAULT whose cause
+            # (a calibration beyond the amplifiers, a hold that does not hold) is still there
+            self._static_checks()
         except Exception as exc:  # noqa: BLE001 - every error ends in FAULT
             self._enter_fault(f"reset failed: {describe(exc)}", exc)
             return
@@ -594,6 +622,13 @@ class Firmware:
 
     def _finish(self) -> None:
         self._transition(State.STOPPED, "stop requested" if self._stop_requested else "duration")
+        if self.fault_store is not None and self.fault_reason is None:
+            # a clean stop: the next start need not come up in FAULT (after a FAULT the
+            # file keeps it)
+            try:
+                self.fault_store.clear()
+            except Exception as exc:  # noqa: BLE001 - the next start comes up in FAULT
+                self.events.put(("warning", f"cannot clear {self.fault_store.path}: {exc}"))
         try:
             self.io.deactivate()
         except Exception:  # noqa: BLE001

@@ -489,3 +489,77 @@ def test_telemetry_files_are_never_written_through_a_link(tmp_path):
     with pytest.raises(OSError):
         _exclusive(link)
     assert target.read_text() == "precious\n"
+
+
+def test_a_run_that_ends_without_a_clean_stop_leaves_the_next_start_in_fault(tmp_path):
+    """Armed before it runs, cleared by a clean stop: a process that dies while RUNNING (a
+    crash, a kill, a power loss) — or whose FAULT could not be written — leaves the file
+    armed, and the next start comes up in FAULT."""
+    from firmware_py.fault_store import FaultStore
+    store = FaultStore(tmp_path / "s.json")
+    fw, io = _persistent(tmp_path)
+    fw.run(duration_s=0.2)                       # a clean stop
+    io.shutdown()
+    assert store.load() is None
+    fw, io = _persistent(tmp_path)
+    fw.selftest()
+    fw._go_running("start")
+    io.shutdown()                                # … and the process dies here: still armed
+    assert "without a clean stop" in store.load()[0]
+    fw, io = _persistent(tmp_path)
+    fw.run(duration_s=0.2)
+    io.shutdown()
+    assert [t[2] for t in fw.transitions] == ["SELFTEST", "FAULT", "STOPPED"]
+    assert "without a clean stop" in fw.fault_reason
+
+
+def test_a_fault_that_cannot_be_written_still_holds_after_a_restart(tmp_path, monkeypatch):
+    """A full disk when the FAULT is written: the file stays armed, so the restart comes up
+    in FAULT all the same."""
+    from firmware_py.fault_store import FaultStore
+    fw, io = _persistent(tmp_path, sim={"faults": {"ft_nan": [[0.3, 9.0]]}})
+
+    def full(self, reason):
+        raise OSError(28, "No space left on device")
+    monkeypatch.setattr(FaultStore, "save_fault", full)
+    fw.run(duration_s=0.5)
+    io.shutdown()
+    monkeypatch.undo()
+    assert fw.fault_reason and "non-finite" in fw.fault_reason
+    fw, io = _persistent(tmp_path)
+    fw.run(duration_s=0.2)
+    io.shutdown()
+    assert [t[2] for t in fw.transitions] == ["SELFTEST", "FAULT", "STOPPED"]
+
+
+def test_a_reset_runs_the_boot_self_tests_checks_again(tmp_path):
+    """A FAULT at boot because the amplifiers' limit is far below the brakes' (the
+    calibration table goes beyond it, and the hold would not hold): a reset finds the same
+    and stays in FAULT."""
+    fw, io = _persistent(tmp_path, sim={"amplifiers": {"max_current_a": 1e-6}})
+    fw.run(duration_s=0.6, on_cycle=lambda f: f.request_reset()
+           if f.state is State.FAULT and f.clock.now() > 0.3 else None)
+    io.shutdown()
+    states = [t[2] for t in fw.transitions]
+    assert "RUNNING" not in states and states.count("FAULT") >= 2     # the reset refused
+    assert fw.fault_reason.startswith("reset failed") and "amplifiers stop at" in fw.fault_reason
+
+
+def test_a_reset_landing_as_the_fault_begins_is_ignored(tmp_path):
+    fw, io = _firmware(tmp_path, sim={"faults": {"ft_nan": [[0.5, 0.6]]}})
+    taken = []
+
+    def hook(f):
+        if f.state is State.FAULT and not taken:
+            taken.append(f.request_reset())      # the same millisecond
+    fw.run(duration_s=1.0, on_cycle=hook)
+    io.shutdown()
+    assert taken == [False] and "RUNNING" not in [t[2] for t in fw.transitions][3:]
+
+
+def test_a_state_file_that_breaks_the_parser_is_a_fault_not_a_crash(tmp_path):
+    (tmp_path / "s.json").write_text("[" * 30000 + "]" * 30000)   # RecursionError in json
+    fw, io = _persistent(tmp_path)
+    fw.run(duration_s=0.2)
+    io.shutdown()
+    assert "damaged" in fw.fault_reason
