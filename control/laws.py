@@ -180,17 +180,19 @@ def braking_capacity_n(
     """The force all brakes at τ_max exert against the travel, from the casters' true
     geometry (N).
 
-    Brake i resists its wheel's rolling with ``F = τ_max/r`` along its heading
-    ``h_i = (cos φ_i, sin φ_i)``; the power it takes is ``F·|h_i·v_ci|`` with ``v_ci`` its
-    pivot's velocity (the body twist at the pivot: the turn's ``α̇ ẑ×c_i`` included, so the
-    moment of the brakes about the turn counts). Divided by the travel speed ``|v_o|`` that
-    is the force that slows the travel: ``Σ F·|h_i·u|`` when not turning (``u`` the travel
-    direction), 80 N → 69 N with both casters at 30° on the paper robot. Below
-    ``min_speed_m_s`` the direction is not known: the casters' projections on the body's
-    x axis. Trailing casters swing towards the travel as the robot rolls, so the capacity
-    of the current angles is the worst of the braking time while the travel keeps its
-    direction."""
+    Brake i resists its wheel's rolling: a force ``F = τ_max/r`` along its heading
+    ``h_i = (cos φ_i, sin φ_i)``, against the sign of its rolling speed ``h_i·v_ci`` (``v_ci``
+    the body twist at its pivot, the turn included). The capacity is the net of these
+    forces against the travel direction ``u`` of the body origin,
+    ``Σ F·sign(h_i·v_ci)·(h_i·u)``, clipped to ``[0, n·F]``: a brake whose wheel turns the
+    other way (a spin) pushes along the travel and counts against it, and energy taken out
+    of a turn never counts as stopping the travel. Not turning, that is ``Σ F·|h_i·u|``:
+    80 N → 69 N with both casters at 30° on the paper robot. Below ``min_speed_m_s`` the
+    direction is not known: the casters' projections on the body's x axis. Trailing
+    casters swing towards the travel as the robot rolls, so the capacity of the current
+    angles is the worst of the braking time while the travel keeps its direction."""
     f = params.brake_max_torque_nm / params.wheel_radius_m
+    top = f * params.caster_count
     vx, vy, wz = twist[0], twist[1], twist[2]
     speed = math.hypot(vx, vy)
     total = 0.0
@@ -198,11 +200,16 @@ def braking_capacity_n(
         for phi in pivot_angles_rad:
             total += f * abs(math.cos(phi))
         return total
+    ux, uy = vx / speed, vy / speed
     for i, (cx, cy) in enumerate(params.caster_pivots_m):
-        phi = pivot_angles_rad[i]
-        rolling = math.cos(phi) * (vx - wz * cy) + math.sin(phi) * (vy + wz * cx)
-        total += f * abs(rolling)
-    return total / speed
+        c, s = math.cos(pivot_angles_rad[i]), math.sin(pivot_angles_rad[i])
+        rolling = c * (vx - wz * cy) + s * (vy + wz * cx)
+        along = c * ux + s * uy
+        if rolling > 0.0:
+            total += f * along
+        elif rolling < 0.0:
+            total -= f * along
+    return 0.0 if total < 0.0 else (top if total > top else total)
 
 
 def stopping_distance(

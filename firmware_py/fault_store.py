@@ -7,8 +7,8 @@ it (``ok``). When the firmware enters FAULT it writes the reason and the time to
 passes it arms it again. A process that starts while the file holds a FAULT, or is still
 armed — after a crash, a watchdog kill, a power loss, or a FAULT whose write failed (a full
 disk) — comes up in FAULT with the brakes held and the reason, until a person resets it; a
-robot whose file cannot be armed does not run. A file that cannot be read or parsed counts as a FAULT too: the
-interlock fails to brake, never open.
+robot whose file cannot be armed does not run. A file that cannot be read or parsed counts
+as a FAULT too: the interlock fails to brake, never open.
 
 Writes are atomic (a ``mkstemp`` file in the same folder, fsync'd, then ``os.replace``; the
 temp file is removed on every error path); reads refuse a symlink (``O_NOFOLLOW``) or

@@ -95,7 +95,10 @@ class WatchdogPinger:
             last = beat
             since_status += self.interval_s
             if since_status >= 1.0:
-                fields.append("STATUS=" + self.status())
+                try:
+                    fields.append("STATUS=" + self.status())
+                except Exception as exc:  # noqa: BLE001 - a status bug must not stop pings
+                    fields.append(f"STATUS=status unavailable ({type(exc).__name__})")
                 since_status = 0.0
             if fields:
                 self.notifier.send(*fields)

@@ -307,20 +307,30 @@ class TelemetryWriter:
         self._retain()
 
     def _retain(self) -> None:
-        """Delete the oldest runs, then the oldest segments of this one, beyond the limit."""
+        """Delete the oldest runs, then the oldest segments of this one, beyond the limit.
+        Only run folders (not links) of finished runs — their writer's process gone — and
+        only their regular files; anything else is left and counted."""
         try:
-            runs = sorted(p for p in self.root.iterdir() if p.is_dir() and not p.is_symlink()
-                          and (p / "columns.json").exists())
-            sizes = {p: sum(f.stat().st_size for f in p.glob("telemetry-*.f64")) for p in runs}
+            runs = sorted((p for p in self.root.iterdir() if p.is_dir() and not p.is_symlink()
+                           and (p / "columns.json").exists()),
+                          key=lambda p: p.stat().st_mtime)
+            sizes = {p: sum(f.stat().st_size for f in p.glob("telemetry-*.f64")
+                            if f.is_file() and not f.is_symlink()) for p in runs}
             total = sum(sizes.values())
             for run in runs:
                 if total <= self.retention_bytes:
                     return
-                if run == self.folder:
-                    break
+                if run == self.folder or _live(run):
+                    continue
                 for f in run.iterdir():
-                    f.unlink()
-                run.rmdir()
+                    if f.is_file() and not f.is_symlink():
+                        f.unlink()
+                    else:
+                        self.errors += 1       # not ours to delete: left, counted
+                try:
+                    run.rmdir()
+                except OSError:
+                    pass
                 total -= sizes[run]
             current = SEGMENT.format(self.segments - 1)
             for f in sorted(self.folder.glob("telemetry-*.f64")):
@@ -358,6 +368,23 @@ class TelemetryWriter:
                 self._close()
 
 
+def _live(run: Path) -> bool:
+    """Is the run's writer still running? (Its folder ends with its pid.)"""
+    try:
+        pid = int(run.name.split("-")[2])
+    except (IndexError, ValueError):
+        return False
+    if pid == os.getpid():
+        return False          # an earlier run of this process (the caller skips its own)
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True
+    return True
+
+
 def run_folder(folder: str | Path) -> Path:
     """A run's own folder: ``folder`` itself if it is one, else its newest run."""
     folder = Path(folder)
@@ -374,10 +401,22 @@ def read_log(folder: str | Path):
     (``folder`` a run folder, or the telemetry folder: its newest run), every segment in
     order."""
     import numpy as np
+
+    from control.config import read_text_file
     folder = run_folder(folder)
-    meta = json.loads((folder / "columns.json").read_text())
-    columns = meta["columns"]
-    parts = [np.fromfile(f, dtype="<f8") for f in sorted(folder.glob("telemetry-*.f64"))]
+    try:
+        meta = json.loads(read_text_file(folder / "columns.json", "columns.json"))
+    except RecursionError:
+        raise ValueError(f"{folder / 'columns.json'}: nested too deeply") from None
+    columns = meta.get("columns") if isinstance(meta, dict) else None
+    if (not isinstance(columns, list) or not columns
+            or not all(isinstance(c, str) for c in columns)):
+        raise ValueError(f"{folder / 'columns.json'}: no list of column names")
+    segments = sorted(folder.glob("telemetry-*.f64"))
+    for f in segments:
+        if f.is_symlink() or not f.is_file():
+            raise ValueError(f"{f}: not a regular file")
+    parts = [np.fromfile(f, dtype="<f8") for f in segments]
     raw = np.concatenate(parts) if parts else np.zeros(0)
     rows = raw.size // len(columns)
     meta["folder"] = str(folder)

@@ -219,21 +219,40 @@ from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=300, deadline=None)
 @given(st.floats(-math.pi, math.pi), st.floats(-math.pi, math.pi), st.floats(0.1, 2.0),
-       st.floats(-math.pi, math.pi), st.floats(-1.0, 1.0))
-def test_braking_capacity_is_the_brakes_power_over_the_speed(phi0, phi1, speed, direction, wz):
-    """Independently: each brake at τ_max takes power τ_max·|ω_w| (its wheel's rate from the
-    exact inverse kinematics); divided by the travel speed that is the force against it."""
+       st.floats(-math.pi, math.pi), st.floats(-3.0, 3.0))
+def test_braking_capacity_is_the_brakes_net_force_against_the_travel(phi0, phi1, speed,
+                                                                       direction, wz):
+    """Independently: each brake at τ_max pushes against its wheel's rolling (the wheel's
+    rate from the exact inverse kinematics) along its heading; the net of those forces
+    against the travel, never negative and never more than all brakes aligned."""
     from control import caster_rates_from_twist, paper_robot
     from control.laws import braking_capacity_n
     p = paper_robot()
     twist = (speed * math.cos(direction), speed * math.sin(direction), wz)
     wheel, pivot = [0.0, 0.0], [0.0, 0.0]
     caster_rates_from_twist(p, twist, [phi0, phi1], wheel, pivot)
-    power = sum(p.brake_max_torque_nm * abs(w) for w in wheel)
-    assert braking_capacity_n(p, [phi0, phi1], twist) == pytest.approx(power / speed,
-                                                                       rel=1e-9)
+    f = p.brake_max_torque_nm / p.wheel_radius_m
+    fx = fy = 0.0
+    for phi, w in zip((phi0, phi1), wheel, strict=True):
+        sign = (w > 0) - (w < 0)
+        fx -= sign * f * math.cos(phi)
+        fy -= sign * f * math.sin(phi)
+    against = -(fx * twist[0] + fy * twist[1]) / speed
+    got = braking_capacity_n(p, [phi0, phi1], twist)
+    assert 0.0 <= got <= 2 * f + 1e-9
+    assert got == pytest.approx(min(max(against, 0.0), 2 * f), abs=1e-9)
+
+
+def test_a_spin_adds_no_stopping_force():
+    """Spinning on the spot while creeping forward (the review's case): the brakes' forces
+    make a moment, not a force against the travel; the old power-over-speed form claimed
+    266.7 N of the 80 N there are."""
+    from control import paper_robot
+    from control.laws import braking_capacity_n
+    got = braking_capacity_n(paper_robot(), [0.0, 0.0], (0.06, 0.0, 1.0))
+    assert got <= 80.0 + 1e-9
 
 
 def test_braking_capacity_at_the_issue_angles():

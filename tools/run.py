@@ -168,7 +168,12 @@ def main(args) -> int:
         status_thread = threading.Thread(target=show, name="status", daemon=True)
         status_thread.start()
     try:
-        final = firmware.run(args.duration)
+        try:
+            final = firmware.run(args.duration)
+        except Exception as exc:  # noqa: BLE001 - the brakes are held (Firmware.run): exit 3
+            log.error("the loop ended by %s: %s (the brakes were told to hold)",
+                      type(exc).__name__, exc)
+            final = firmware.state
     finally:
         status_stop.set()
         if status_thread:
@@ -182,7 +187,10 @@ def main(args) -> int:
     summary = firmware.summary()
     text = jsonsafe.dumps(summary)
     if args.summary:
-        Path(args.summary).write_text(text + "\n")
+        try:
+            Path(args.summary).write_text(text + "\n")
+        except OSError as exc:           # the run is over: say so, keep its exit code
+            log.error("cannot write the summary to %s: %s", args.summary, exc)
     lat, comp = summary["lateness_us"], summary["compute_us"]
     print(f"{final.name}: {summary['cycles']} cycles, overruns {summary['overruns']}, "
           f"lateness p50/p99/max {lat['p50']:.0f}/{lat['p99']:.0f}/{lat['max']:.0f} us, "
