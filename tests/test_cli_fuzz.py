@@ -61,6 +61,19 @@ def _bad_files(tmp: Path) -> dict[str, str]:
         p = tmp / f"{name}.toml"
         p.write_bytes(data)
         files[name] = str(p)
+    # planted telemetry run folders for `plot`
+    for name, columns in {"cols_list": b"[1, 2]", "cols_empty": b'{"columns": []}',
+                          "cols_int": b'{"columns": 5}', "cols_deep": b"[" * 20000 + b"]" * 20000,
+                          "cols_bin": b"\xff\xfe"}.items():
+        run = tmp / name
+        run.mkdir()
+        (run / "columns.json").write_bytes(columns)
+        files[name] = str(run)
+    run = tmp / "fifo_segment"
+    run.mkdir()
+    (run / "columns.json").write_text('{"columns": ["t_s"]}')
+    os.mkfifo(run / "telemetry-0000.f64")
+    files["fifo_segment"] = str(run)
     unreadable = tmp / "unreadable.toml"
     unreadable.write_text("[robot]\n")
     unreadable.chmod(0)
@@ -166,7 +179,9 @@ def test_every_subcommand_refuses_bad_input_without_a_traceback_or_a_hang(
     failures = []
     for argv in cases:
         code, out, err = _run(argv)
-        if not isinstance(code, int) or "Traceback" in err:
+        # 0 (a valid edge case), 2 (bad input) or 3 (a device could not be had); an exit 1
+        # would be an error swallowed somewhere
+        if code not in (0, 2, 3) or "Traceback" in err:
             failures.append((argv, code, err[-300:]))
             continue
         if "--json" in argv and code == 0:
