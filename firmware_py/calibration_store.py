@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import signal
 import tempfile
 from pathlib import Path
 
@@ -67,6 +68,17 @@ def save(path: str | Path, cal: Calibration) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     # a new file of our own (mkstemp: O_EXCL, a random name, never through a link) in the
     # target's folder, removed on every exit path, then renamed over the target
+    # (the stop signals wait until the file is in place or gone: a SIGTERM between the
+    # temp file's making and the try would leave it behind)
+    blocked = {signal.SIGTERM, signal.SIGINT, signal.SIGHUP}
+    old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, blocked)
+    try:
+        _write_replacing(path, text)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+
+
+def _write_replacing(path: Path, text: str) -> None:
     fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     tmp = Path(tmp_name)
     try:

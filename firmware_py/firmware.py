@@ -366,8 +366,8 @@ class Firmware:
             self.active = controller
         if self.state is State.BOOT:
             self.selftest()
-        if self.state is State.READY:
-            self._go_running("start")
+        # (the log's folder and first files are made before the robot runs, not in the
+        # first RUNNING cycles)
         if self.ring is not None and self.writer is None:
             tc = self.config.telemetry
             self.writer = TelemetryWriter(self.ring, tc.folder, self.config.loop.rate_hz,
@@ -379,6 +379,8 @@ class Firmware:
                 self.events.put(("warning", f"telemetry: cannot write {tc.folder} "
                                             f"({self.writer.last_error}); running without "
                                             "a log"))
+        if self.state is State.READY:
+            self._go_running("start")
         try:
             self._loop(duration_s, on_cycle)
         except BaseException as exc:

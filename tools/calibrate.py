@@ -306,8 +306,10 @@ def run_step(args, operator=None) -> int:
     average = getattr(args, "average", 0.5)
     if args.step == "brake-curve" and not (0.05 <= average <= 10.0):
         raise ConfigError("--average", average, "must be 0.05–10 s", source="calibrate")
-    if args.step == "encoders" and not (args.distance > 0 and math.isfinite(args.distance)):
-        raise ConfigError("--distance", args.distance, "must be > 0 m", source="calibrate")
+    if args.step == "encoders" and not (0.1 <= args.distance <= 100.0):
+        raise ConfigError("--distance", args.distance, "must be 0.1–100 m (the marks the "
+                                                       "robot is pushed between)",
+                          source="calibrate")
     config = parse_firmware(document, source)
     sc = config.scenario
     params = sc.params
