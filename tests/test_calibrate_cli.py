@@ -350,7 +350,7 @@ def test_a_relative_calibration_file_is_next_to_the_config(tmp_path, monkeypatch
 
 @pytest.mark.parametrize("argv, needle", [
     (["verify", "--duration", "nan"], "--duration = nan: must be > 0 s"),
-    (["encoders", "--distance", "-1"], "--distance = -1.0: must be > 0 m"),
+    (["encoders", "--distance", "-1"], "--distance = -1.0: must be 0.1–100 m"),
     (["ft-bias", "--file", "/proc/no/cal.toml"], "cannot create its folder"),
 ])
 def test_bad_arguments_name_the_field(argv, needle, capsys):
