@@ -34,15 +34,8 @@ def notify_socket(tmp_path):
 
 
 def _messages(sock, seconds):
-    out = []
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        try:
-            data = sock.recv(4096).decode()
-        except TimeoutError:
-            continue
-        out.append((time.monotonic(), data))
-    return out
+    """Every notify message for ``seconds``: (arrival time, text)."""
+    return _wait_for(sock, lambda m: False, seconds)[1]
 
 
 def test_service_notifies_ready_watchdog_status_and_stopping(notify_socket, tmp_path):

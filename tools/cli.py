@@ -154,22 +154,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=run_tool.main)
 
     from . import calibrate as calibrate_tool
-    p = sub.add_parser("calibrate", help="commission the robot: F/T bias, encoders, pivot "
-                                         "zeros, brake curves; show, verify",
-                       description=calibrate_tool.__doc__.split("\n\n")[0],
-                       epilog="\n\n".join(calibrate_tool.__doc__.split("\n\n")[1:]),
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
-    calibrate_tool.add_arguments(p)
-    p.set_defaults(func=calibrate_tool.main)
-
     from . import reset as reset_tool
-    p = sub.add_parser("reset", help="clear a FAULT of the running firmware (a person's "
-                                     "reset: taken only in FAULT, through the self-test)",
-                       description=reset_tool.__doc__.split("\n\n")[0],
-                       epilog="\n\n".join(reset_tool.__doc__.split("\n\n")[1:]),
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
-    reset_tool.add_arguments(p)
-    p.set_defaults(func=reset_tool.main)
+    for name, tool, text in (
+            ("calibrate", calibrate_tool, "commission the robot: F/T bias, encoders, pivot "
+                                          "zeros, brake curves; show, verify"),
+            ("reset", reset_tool, "clear a FAULT of the running firmware (a person's reset: "
+                                  "taken only in FAULT, through the self-test)")):
+        # the module's docstring: its first paragraph the description, the rest the epilog
+        doc = tool.__doc__ or ""
+        p = sub.add_parser(name, help=text, description=doc.split("\n\n")[0],
+                           epilog="\n\n".join(doc.split("\n\n")[1:]),
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        tool.add_arguments(p)
+        p.set_defaults(func=tool.main)
 
     p = sub.add_parser("plot", help="draw the sim figures from a firmware telemetry log")
     from . import plot as plot_tool
