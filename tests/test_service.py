@@ -165,6 +165,17 @@ def test_run_rejects_bad_arguments(capsys):
     assert "unknown backend; known: can, can-sim, sim, sysfs" in capsys.readouterr().err
 
 
+def _catches_sighup(pid: int) -> bool:
+    """The process has a handler for SIGHUP (bit 0 of SigCgt in /proc/PID/status)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("SigCgt:"):
+                return bool(int(line.split()[1], 16) & 1)
+    except OSError:
+        pass
+    return False
+
+
 def _wait_for(sock, pred, seconds):
     """Notify messages until one satisfies ``pred`` (returned with all seen), or timeout."""
     seen = []
@@ -199,9 +210,12 @@ def test_the_service_latches_a_fault_pings_through_it_and_a_person_resets_it(
          "--config", str(config), "--state-file", str(state), "--summary", str(summary)],
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        # while it starts (after the interpreter's own ~80 ms, before which no Python code
-        # runs; systemd sends a reload only after READY=1): no FAULT to clear
-        time.sleep(0.15)
+        # while it starts: as soon as it catches SIGHUP (its first code, before the config
+        # and the devices; the interpreter's own ~80 ms come before, and systemd sends a
+        # reload only after READY=1): no FAULT to clear
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and not _catches_sighup(proc.pid):
+            time.sleep(0.002)
         proc.send_signal(signal.SIGHUP)
         ok, seen = _wait_for(sock, lambda m: "STATUS=FAULT" in m, 20.0)
         assert ok, (seen, proc.poll())
@@ -278,3 +292,20 @@ def test_install_service_installs_the_hardware_template_and_the_udev_rule(tmp_pa
     assert "calibration" in str(info.value) and "no such file" in str(info.value)
     rules = (ROOT / "systemd" / "99-casterbrake.rules").read_text()
     assert 'SUBSYSTEM=="counter"' in rules and 'SUBSYSTEM=="pwm"' in rules
+
+
+def test_the_summary_is_never_written_through_a_link(tmp_path):
+    from tools.cli import main
+    victim = tmp_path / "victim"
+    victim.write_text("precious\n")
+    summary = tmp_path / "summary.json"
+    summary.symlink_to(victim)
+    config = tmp_path / "robot.toml"
+    config.write_text('[firmware]\nscenario = "path"\n[sim]\nrealtime = false\n'
+                      '[telemetry]\nenabled = false\n')
+    assert main(["run", "--config", str(config), "--duration", "0.2", "--no-realtime",
+                 "--quiet", "--summary", str(summary)]) == 0
+    assert victim.read_text() == "precious\n"
+    assert not summary.is_symlink() and json.loads(summary.read_text())["state"] == "STOPPED"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["robot.toml", "summary.json",
+                                                          "victim"]

@@ -50,6 +50,24 @@ def add_arguments(p) -> None:
 MAX_DURATION_S = 366 * 86400.0          # a year
 
 
+def _write_new(path: Path, text: str) -> None:
+    """Write ``path`` as a new file renamed into place: never through a link planted there
+    (the rename replaces the link itself), never half-written."""
+    import contextlib
+    import os
+    import tempfile
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
 def build(args):
     if args.duration is not None and not 0 < args.duration <= MAX_DURATION_S:
         raise ConfigError("--duration", args.duration, f"must be > 0 and ≤ {MAX_DURATION_S:g} "
@@ -188,7 +206,7 @@ def main(args) -> int:
     text = jsonsafe.dumps(summary)
     if args.summary:
         try:
-            Path(args.summary).write_text(text + "\n")
+            _write_new(Path(args.summary), text + "\n")
         except OSError as exc:           # the run is over: say so, keep its exit code
             log.error("cannot write the summary to %s: %s", args.summary, exc)
     lat, comp = summary["lateness_us"], summary["compute_us"]
