@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import signal
-import tempfile
 from pathlib import Path
 
 from control.calibration_file import Calibration, format_calibration, parse_calibration
 from control.config import ConfigError, check_output_file, read_text_file
+
+from .atomic_file import replace_file
 
 
 def load(path: str | Path) -> Calibration:
@@ -66,42 +66,7 @@ def save(path: str | Path, cal: Calibration) -> None:
     path = Path(path)
     text = format_calibration(cal)
     path.parent.mkdir(parents=True, exist_ok=True)
-    # a new file of our own (mkstemp: O_EXCL, a random name, never through a link) in the
-    # target's folder, removed on every exit path, then renamed over the target
-    # (the stop signals wait until the file is in place or gone: a SIGTERM between the
-    # temp file's making and the try would leave it behind)
-    blocked = {signal.SIGTERM, signal.SIGINT, signal.SIGHUP}
-    old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, blocked)
-    try:
-        _write_replacing(path, text)
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
-
-
-def _write_replacing(path: Path, text: str) -> None:
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    tmp = Path(tmp_name)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            tmp.unlink()
-        except OSError:
-            pass
-        raise
-    try:
-        fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-    except OSError:
-        pass
+    replace_file(path, text.encode("utf-8"))      # whole or not at all, never via a link
 
 
 def existing(path: str | Path, robot_id: str, caster_count: int,

@@ -17,13 +17,13 @@ anything but a regular file of at most 64 KiB.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import stat
-import tempfile
 import time
 from pathlib import Path
+
+from .atomic_file import replace_file
 
 MAX_BYTES = 65536
 
@@ -81,25 +81,8 @@ class FaultStore:
         self._write({"state": "ok", "time_utc": _now()})
 
     def _write(self, doc: dict[str, str]) -> None:
-        folder = self.path.parent
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=folder)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(json.dumps(doc).encode() + b"\n")
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self.path)      # (replaces a link itself, never its target)
-        except BaseException:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
-            raise
-        with contextlib.suppress(OSError):
-            dfd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
-            try:
-                os.fsync(dfd)
-            finally:
-                os.close(dfd)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        replace_file(self.path, json.dumps(doc).encode() + b"\n")
 
 
 def _now() -> str:

@@ -17,10 +17,10 @@ import logging
 import signal
 import sys
 import threading
-from pathlib import Path
 
 from control.config import ConfigError, check_output_file, check_output_folder
 from firmware_py import realtime
+from firmware_py.atomic_file import replace_file
 from firmware_py.config import load_firmware_config
 from firmware_py.firmware import EventLogger, Firmware
 from firmware_py.instance_lock import open_robot
@@ -48,24 +48,6 @@ def add_arguments(p) -> None:
 
 
 MAX_DURATION_S = 366 * 86400.0          # a year
-
-
-def _write_new(path: Path, text: str) -> None:
-    """Write ``path`` as a new file renamed into place: never through a link planted there
-    (the rename replaces the link itself), never half-written."""
-    import contextlib
-    import os
-    import tempfile
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
 
 
 def build(args):
@@ -206,7 +188,7 @@ def main(args) -> int:
     text = jsonsafe.dumps(summary)
     if args.summary:
         try:
-            _write_new(Path(args.summary), text + "\n")
+            replace_file(args.summary, (text + "\n").encode(), durable=False)
         except OSError as exc:           # the run is over: say so, keep its exit code
             log.error("cannot write the summary to %s: %s", args.summary, exc)
     lat, comp = summary["lateness_us"], summary["compute_us"]

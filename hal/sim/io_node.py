@@ -80,7 +80,7 @@ class SimIoNode:
         self._forger_seq = 0
         self._pivot_glitch_next = 0
         self._pivot_glitch_counts = [0, 0]
-        self._lost_pending: tuple[int, int, int] | None = None
+        self._lost_pending: can.Message | None = None   # counts_lost: sent with the next tick
         delay = float(self.faults.get("replay_delay_s", 0.002))
         self._replay_ticks = max(1, round(delay / p.TICK_S))
         self._history: deque[tuple[int, list[bytes]]] = deque(maxlen=self._replay_ticks + 1)
@@ -240,24 +240,22 @@ class SimIoNode:
         p.pack_status(self._status.data, coil[0], coil[1], tick, fault, fault,
                       p.NODE_FAULT if fault else self.state)
         lost, entered = self._edge("counts_lost", now_s)
-        if lost and entered:
+        held_back = lost and entered
+        if held_back:
             # this tick's wheel frame reports lost counts, and goes out with the next tick's
             # good frame after it: one poll sees both (a host a millisecond late)
-            self._lost_pending = (w0, w1, tick)
-        elif self._lost_pending is not None:
             bad = can.Message(arbitration_id=p.ENCODER_WHEELS_ID, is_extended_id=False,
                               data=bytearray(8))
-            c0, c1, old_tick = self._lost_pending
-            p.pack_encoder(bad.data, p.ENCODER_WHEELS_ID, c0, c1, old_tick,
+            p.pack_encoder(bad.data, p.ENCODER_WHEELS_ID, w0, w1, tick,
                            p.ENCODER_STATUS_ILLEGAL_TRANSITION)
-            self._send(bad, now_s)
+            self._lost_pending = bad
+        elif self._lost_pending is not None:
+            self._send(self._lost_pending, now_s)
             self._lost_pending = None
-        if self._lost_pending is not None:
-            pass                                           # (sent with the next tick)
-        elif self._active("corrupt", now_s):
+        if self._active("corrupt", now_s):
             self._send(can.Message(arbitration_id=p.ENCODER_WHEELS_ID, is_extended_id=False,
                                    data=bytes(self._wheels.data[:7])), now_s)
-        else:
+        elif not held_back:
             self._send(self._wheels, now_s)
         self._send(self._pivots, now_s)
         self._send(self._status, now_s)
