@@ -40,8 +40,9 @@ class PathLawConfig:
 
     period_m: float = field(default=4.0, metadata=spec(positive=True, unit="m"))
     amplitude_m: float = field(default=0.25, metadata=spec(low=0.0, unit="m"))
-    kp_n_per_m: float = field(default=300.0, metadata=spec(low=0.0, unit="N/m"))
-    kd_n_s_per_m: float = field(default=60.0, metadata=spec(low=0.0, unit="N·s/m"))
+    # the tuned gains (docs/tuning.md): a scenario that omits them gets these
+    kp_n_per_m: float = field(default=3000.0, metadata=spec(low=0.0, unit="N/m"))
+    kd_n_s_per_m: float = field(default=800.0, metadata=spec(low=0.0, unit="N·s/m"))
 
 
 @dataclass(frozen=True)
@@ -109,9 +110,11 @@ class ControllerConfig:
     kinematic_tau_s: float = field(default=0.05, metadata=spec(positive=True, high=1.0,
                                                                 unit="s"))
     kinematic_hold_s: float = field(default=0.2, metadata=spec(low=0.0, high=5.0, unit="s"))
-    # hands off: |F_h| below this force (N) for hands_off_time_s brakes to a stop; 0 = off
-    hands_off_force_n: float = field(default=0.0, metadata=spec(low=0.0, unit="N"))
-    hands_off_time_s: float = field(default=0.5, metadata=spec(low=0.0, unit="s"))
+    # hands off: |F_h| (all three axes: resting hands weigh on the handle) below this force
+    # (N) for hands_off_time_s brakes to a stop and holds; 0 = off. The time is what a
+    # walking-speed robot rolls before it brakes: 0.15 s is 15 cm at 1 m/s (docs/tuning.md)
+    hands_off_force_n: float = field(default=2.5, metadata=spec(low=0.0, unit="N"))
+    hands_off_time_s: float = field(default=0.15, metadata=spec(low=0.0, high=5.0, unit="s"))
 
 
 @dataclass(frozen=True)
@@ -125,6 +128,38 @@ class ScenarioConfig:
     backend_options: dict[str, Any]
     end_at_goal: bool
     source: str
+    # [sweep]: where a generated scenario came from (family, seed, the values drawn); kept
+    # as recorded, for the run's metrics JSON (firmware_py/sweep.py)
+    sweep: dict[str, Any] = field(default_factory=dict)
+
+
+def _sweep_record(root: Table) -> dict[str, Any]:
+    """``[sweep]``: ``family`` (a string), ``seed`` (an integer) and ``parameters`` (a table
+    of numbers, strings, booleans and lists of them: the values drawn)."""
+    sw = root.table("sweep", {})
+    if not sw.has("family"):
+        sw.done()
+        return {}
+    record: dict[str, Any] = {"family": sw.string("family"), "seed": sw.integer("seed")}
+    drawn = sw.table("parameters", {})
+    values = {}
+    for key in list(drawn.data):
+        value = drawn.value(key)
+        if not _plain(value):
+            raise drawn.error(key, value, "must be a number, string, boolean or a list of them")
+        values[key] = value
+    drawn.done()
+    record["parameters"] = values
+    sw.done()
+    return record
+
+
+def _plain(value: Any) -> bool:
+    if isinstance(value, list):
+        return all(_plain(v) for v in value)
+    if isinstance(value, float):
+        return math.isfinite(value)
+    return isinstance(value, (str, bool, int))
 
 
 def parse_scenario(document: dict[str, Any], source: str = "<table>") -> ScenarioConfig:
@@ -183,12 +218,14 @@ def parse_scenario(document: dict[str, Any], source: str = "<table>") -> Scenari
         encoders = options.setdefault("encoders", {})
         if isinstance(encoders, dict):
             encoders.setdefault("pivot_zero_counts", list(ctrl.pivot_zero_counts))
+    sweep = _sweep_record(root)
     root.done()
     # validate the backend table now, so a bad file fails before anything runs
     backend.validate(params, options)
     return ScenarioConfig(name=name, description=description, duration_s=duration,
                           params=params, controller=ctrl, backend=backend.name,
-                          backend_options=options, end_at_goal=end_at_goal, source=source)
+                          backend_options=options, end_at_goal=end_at_goal, source=source,
+                          sweep=sweep)
 
 
 def load_scenario(name_or_path: str) -> ScenarioConfig:

@@ -202,7 +202,7 @@ class Estimator:
 
     __slots__ = ("params", "n", "odometry", "pose", "twist", "wheel_rate_rad_s",
                  "pivot_angle_rad", "point_p", "point_p_velocity", "human_force_n",
-                 "human_lateral_force_n", "human_moment_nm", "dt_s", "_prev_pivot", "_started",
+                 "human_lateral_force_n", "human_vertical_force_n", "human_moment_nm", "dt_s", "_prev_pivot", "_started",
                  "_window", "_ring_time", "_ring_wheel", "_ring_disp", "_head", "_count",
                  "_disp", "_handle", "_wheel", "_R", "check")
 
@@ -219,6 +219,7 @@ class Estimator:
         self.point_p_velocity = [0.0, 0.0]       # world frame
         self.human_force_n = 0.0                 # F_h along body x
         self.human_lateral_force_n = 0.0
+        self.human_vertical_force_n = 0.0        # the hands' weight shows here (−z)
         self.human_moment_nm = 0.0               # about the rigid wheel
         self.dt_s = 0.0
         self._prev_pivot = [0.0] * n
@@ -293,7 +294,9 @@ class Estimator:
                 oldest += window
             span = self._ring_time[newest] - self._ring_time[oldest]
             rates, tw = self.wheel_rate_rad_s, self.twist
-            if count < 2 or not span > 0.0:
+            # a part-filled window's short span turns one count of jitter into a large
+            # rate (one count over 1 ms is 0.6 rad/s): rates start once it is full
+            if count < window or not span > 0.0:
                 for i in range(n):
                     rates[i] = 0.0
                 tw[0] = tw[1] = tw[2] = 0.0
@@ -327,6 +330,7 @@ class Estimator:
         force, torque = state.wrench.force_n, state.wrench.torque_nm
         fx = self.human_force_n = force[0]
         fy = self.human_lateral_force_n = force[1]
+        self.human_vertical_force_n = force[2]
         self.human_moment_nm = moment_about(fx, fy, torque[2], self._handle, self._wheel)
 
 
@@ -448,8 +452,11 @@ class StopRule:
 
 
 class HandsOff:
-    """The person let go: |F_h| below ``hands_off_force_n`` for ``hands_off_time_s``.
-    Releases as soon as the person holds the handle again. Off when the force is 0."""
+    """The person let go: the handle force's magnitude, all three axes, below
+    ``hands_off_force_n`` for ``hands_off_time_s``. The vertical axis counts because a
+    person walking with the robot at a steady speed may push with almost nothing along x
+    (downhill, say) while their hands still rest on the handle. Releases as soon as the
+    person holds the handle again. Off when the force is 0."""
 
     __slots__ = ("force_n", "time_s", "_last_on")
 
@@ -464,7 +471,8 @@ class HandsOff:
     def update(self, est: Estimator, now: float) -> bool:
         if not self.force_n > 0.0:
             return False
-        if math.hypot(est.human_force_n, est.human_lateral_force_n) >= self.force_n:
+        fx, fy, fz = est.human_force_n, est.human_lateral_force_n, est.human_vertical_force_n
+        if fx * fx + fy * fy + fz * fz >= self.force_n * self.force_n:
             self._last_on = now
             return False
         return now - self._last_on >= self.time_s

@@ -199,6 +199,43 @@ def run_scenario(scenario: ScenarioConfig,
     return RunResult(scenario, columns, telemetry, metrics, [c.unit for c in recorder.columns])
 
 
+LET_GO_STOPPED_M_S = 0.005    # the robot has stopped after the person let go: slower than this
+LET_GO_CREEP_S = 10.0         # the creep after that stop is measured over this long
+
+
+def let_go_metrics(telemetry: np.ndarray, col: dict[str, int], let_go_s: float | None
+                   ) -> dict[str, Any]:
+    """What happened after the person let go of the handle (``[sim.person] let_go_s``):
+    ``let_go_speed_m_s`` (the true speed then), ``let_go_stop_distance_m`` (true travel until
+    the speed first fell below 5 mm/s; null if it never did), ``let_go_stop_s`` (how long
+    that took) and ``let_go_creep_m`` (the true travel over the 10 s after that stop; null
+    if the run ended sooner). All null without a let-go, or when the run ended before it."""
+    none: dict[str, Any] = {"let_go_s": let_go_s, "let_go_speed_m_s": None,
+                            "let_go_stop_distance_m": None, "let_go_stop_s": None,
+                            "let_go_creep_m": None}
+    if let_go_s is None or not len(telemetry):
+        return none
+    t = telemetry[:, col["t_s"]]             # simulated time, as the person's let_go_s
+    after = np.nonzero(t >= let_go_s)[0]
+    if not after.size:
+        return none
+    k0 = int(after[0])
+    speed = np.abs(telemetry[:, col["true_speed_m_s"]])
+    distance = telemetry[:, col["true_distance_m"]]
+    out = dict(none)
+    out["let_go_speed_m_s"] = round(float(speed[k0]), 5)
+    slow = np.nonzero(speed[k0:] < LET_GO_STOPPED_M_S)[0]
+    if not slow.size:
+        return out
+    k1 = k0 + int(slow[0])
+    out["let_go_stop_distance_m"] = round(float(distance[k1] - distance[k0]), 5)
+    out["let_go_stop_s"] = round(float(t[k1] - t[k0]), 4)
+    later = np.nonzero(t >= t[k1] + LET_GO_CREEP_S)[0]
+    if later.size:
+        out["let_go_creep_m"] = round(float(distance[int(later[0])] - distance[k1]), 6)
+    return out
+
+
 def compute_metrics(scenario: ScenarioConfig, columns: list[str], telemetry: np.ndarray,
                     truth: SimTruth, wall_s: float, ends: _EndConditions, fw: Firmware
                     ) -> dict[str, Any]:
@@ -208,8 +245,10 @@ def compute_metrics(scenario: ScenarioConfig, columns: list[str], telemetry: np.
       over the cycles in RUNNING after P has gone 0.5 m along x;
     * ``min_clearance_m``: smallest true distance of the footprint to an obstacle surface;
     * ``constraint_violations``: RUNNING cycles in which a commanded torque broke eq. (7)
-      against the *true* wheel rate (τ·ω > 0 on a wheel the controller classified as moving
-      and that truly turns faster than the simulated brake's rest band) or exceeded τ_max;
+      against the *true* wheel rate (τ·ω > 0 on a wheel the controller classified as moving,
+      that truly turns faster than the simulated brake's rest band, and whose brake it asked
+      for current: a zero-current command leaves only the residual drag, which opposes the
+      wheel whatever sign was written) or exceeded τ_max;
     * ``ended_by`` / ``ended_at_s``: what ended the run and when (before the ramp to the hold);
     * ``infeasible_fraction``: fraction of controlled cycles whose F_d was clipped;
     * ``mean_operator_force_n``: mean magnitude of the person's true force;
@@ -231,8 +270,11 @@ def compute_metrics(scenario: ScenarioConfig, columns: list[str], telemetry: np.
     # A wheel slower than the simulated brake's rest band is stuck: its brake torque is a
     # static holding torque of either sign, so only truly turning wheels are judged.
     turning = np.abs(omega) > truth.rest_band_rad_s
+    # A command of no current asks the brake for nothing (its residual drag opposes the
+    # wheel whatever the sign the controller wrote), so only a torque asked for counts.
+    asked = np.stack([telemetry[:, col[f"current_a_{i}"]] for i in range(n)], axis=1) > 0.0
     bad = (np.abs(tau) > params.brake_max_torque_nm * (1 + 1e-12)) | (
-        (tau * omega > 0) & (sign != 0) & turning)
+        (tau * omega > 0) & (sign != 0) & turning & asked)
     violations = int(np.count_nonzero(np.any(bad, axis=1) & running))
     mode = telemetry[:, col["mode"]]
     controlled = (mode == Mode.RUNNING) & running
@@ -276,6 +318,11 @@ def compute_metrics(scenario: ScenarioConfig, columns: list[str], telemetry: np.
         "distance_after_fault_m": (None if not faulted
                                    else round(end_distance - ends.fault_distance_m, 5)),
     }
+    if scenario.sweep:
+        metrics["sweep"] = scenario.sweep
+    person = scenario.backend_options.get("person", {})
+    let_go = person.get("let_go_s") if isinstance(person, dict) else None
+    metrics.update(let_go_metrics(telemetry, col, let_go))
     if law == "path":
         px = telemetry[:, col["true_p_x_m"]]
         after = (px >= px[0] + 0.5) & running

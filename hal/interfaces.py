@@ -603,6 +603,14 @@ class BrakeAmplifiers(Device):
         self.readback = readback
         self.response_time_s = response_time_s
         self._mismatch_since = [math.inf] * brake_count
+        # the setpoints' range over the last half to whole response time, per brake, in two
+        # buckets of half a response time each: the readback of a coil that settles within
+        # that lies inside it even while the setpoint switches every cycle
+        self._bucket_start_s = -math.inf
+        self._now_lo = [limits.safe_current_a] * brake_count
+        self._now_hi = [limits.safe_current_a] * brake_count
+        self._old_lo = [limits.safe_current_a] * brake_count
+        self._old_hi = [limits.safe_current_a] * brake_count
 
     def write(self, currents_a: Sequence[float]) -> None:
         """Command a coil current per brake (A). Values are clamped to [0, max_current_a];
@@ -641,17 +649,36 @@ class BrakeAmplifiers(Device):
                 raise DeviceFault(self.role, f"amplifier {i} fault bits 0x{st.fault_bits[i]:x}")
         if self.readback and self._state is LifecycleState.ACTIVE:
             # the coil current must follow what we commanded: an amplifier that does not
-            # (a dead stage, another program's setpoints on the bus) is not braking as asked
+            # (a dead stage, another program's setpoints on the bus) is not braking as asked.
+            # "Follow" is: within the range of the setpoints of the last response time
+            # (tolerance 0.05 A + 10 %), so a setpoint that switches faster than the coil
+            # settles is not taken for a mismatch
             since = self._mismatch_since
+            sp = self.setpoint_a
+            now_lo, now_hi, old_lo, old_hi = self._now_lo, self._now_hi, self._old_lo, \
+                self._old_hi
+            if now_s - self._bucket_start_s >= 0.5 * self.response_time_s:
+                self._bucket_start_s = now_s
+                for i in range(self.brake_count):
+                    old_lo[i], old_hi[i] = now_lo[i], now_hi[i]
+                    now_lo[i] = now_hi[i] = sp[i]
             for i in range(self.brake_count):
-                want = self.setpoint_a[i]
-                if abs(st.current_a[i] - want) > self.READBACK_TOLERANCE_A + 0.1 * want:
+                want = sp[i]
+                if want < now_lo[i]:
+                    now_lo[i] = want
+                elif want > now_hi[i]:
+                    now_hi[i] = want
+                lo = now_lo[i] if now_lo[i] < old_lo[i] else old_lo[i]
+                hi = now_hi[i] if now_hi[i] > old_hi[i] else old_hi[i]
+                margin = self.READBACK_TOLERANCE_A + 0.1 * hi
+                reading = st.current_a[i]
+                if reading < lo - margin or reading > hi + margin:
                     if since[i] == math.inf:
                         since[i] = now_s
                     elif now_s - since[i] > self.response_time_s:
                         raise DeviceFault(self.role, f"amplifier {i} reads back "
-                                                     f"{st.current_a[i]:.3f} A for a setpoint "
-                                                     f"of {want:.3f} A for "
+                                                     f"{reading:.3f} A for setpoints of "
+                                                     f"{lo:.3f}…{hi:.3f} A for "
                                                      f"{(now_s - since[i]) * 1e3:.0f} ms")
                 else:
                     since[i] = math.inf

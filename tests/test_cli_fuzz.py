@@ -194,6 +194,6 @@ def test_every_subcommand_refuses_bad_input_without_a_traceback_or_a_hang(
 
 
 def test_json_output_has_no_nan():
-    from tools import jsonsafe
+    from firmware_py import jsonsafe
     text = jsonsafe.dumps({"a": math.nan, "b": [math.inf, 1.0], "c": {"d": -math.inf}})
     assert json.loads(text) == {"a": None, "b": [None, 1.0], "c": {"d": None}}

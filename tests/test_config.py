@@ -163,7 +163,7 @@ def test_describe_lists_units_and_ranges():
     assert "ex.inner.gain = 2.0 N/m (≥ 0.0)" in lines
     assert "ex.limit_a = None A (> 0)" in lines
     assert not any(line.startswith("ex.law") for line in lines)
-    assert any(line.startswith("controller.path.kp_n_per_m = 300.0 N/m")
+    assert any(line.startswith("controller.path.kp_n_per_m = 3000.0 N/m")
                for line in describe(ControllerConfig, "controller"))
 
 

@@ -150,12 +150,11 @@ def test_hands_off_brakes_to_a_stop_and_holds(tmp_path):
     # the person pushes for 1.5 s, then lets go
     fw, io = _firmware(tmp_path, controller={"hands_off_force_n": 2.0, "hands_off_time_s": 0.5})
     modes = []
-    person = io.truth.opts.person
+    # the person lets go at 1.5 s: no force, and no hands' weight on the handle either
+    io.truth.person = dataclasses.replace(io.truth.opts.person, let_go_s=1.5).actor()
 
     def hook(f):
         t = f.clock.now()
-        if t > 1.5:
-            io.truth.person = dataclasses.replace(person, max_force_n=0.0)
         modes.append((t, f.controller.report.mode, io.truth.physics.speed_m_s))
     fw.run(duration_s=4.0, on_cycle=hook)
     running = [m for t, m, v in modes if 1.0 < t < 1.5]

@@ -14,7 +14,7 @@ Subcommands:
 
 from __future__ import annotations
 
-from tools import jsonsafe
+from firmware_py import jsonsafe
 
 if __name__ == "__main__":             # python -m tools.cli: the signal handlers first
     from tools import entry as _entry

@@ -26,7 +26,7 @@ from firmware_py.firmware import EventLogger, Firmware
 from firmware_py.instance_lock import open_robot
 from firmware_py.notify import Notifier, WatchdogPinger
 from hal.registry import available_backends
-from tools import jsonsafe
+from firmware_py import jsonsafe
 
 
 def add_arguments(p) -> None:

@@ -23,7 +23,8 @@ from control.config import check_output_folder
 from firmware_py.config import ScenarioConfig, parse_scenario
 from firmware_py.figures import write_figures
 from firmware_py.simulation import RunResult, run_scenario
-from tools import jsonsafe
+from firmware_py.sweep import FAMILIES
+from firmware_py import jsonsafe
 
 # --------------------------------------------------------------------------- output
 
@@ -71,6 +72,15 @@ def add_arguments(p) -> None:
     p.add_argument("--suite", action="store_true",
                    help="run every shipped scenario, with and without brakes, and print a "
                         "summary table (what `make run` does); outputs under --out or out/")
+    p.add_argument("--sweep", type=_run_count, metavar="N", default=None,
+                   help="a Monte Carlo sweep: N randomized scenarios of --family (seeds "
+                        "--seed … --seed+N−1, default from 1) in --jobs processes; writes "
+                        "run-<seed>.toml each (replay one with --scenario), runs.json, "
+                        "summary.json and figures into --out (default out/sweep-<family>)")
+    p.add_argument("--family", choices=FAMILIES, default=None,
+                   help="the sweep's scenario family (path, avoid, slope)")
+    p.add_argument("--jobs", type=_job_count, default=None, metavar="J",
+                   help="worker processes for --sweep (default: the CPUs this process may use)")
 
 
 def prepare(args) -> ScenarioConfig:
@@ -155,7 +165,79 @@ def run_suite(args) -> int:
     return 0
 
 
+def _run_count(text: str) -> int:
+    return _bounded_int(text, "--sweep", 1, 100000)
+
+
+def _job_count(text: str) -> int:
+    return _bounded_int(text, "--jobs", 1, 256)
+
+
+def _bounded_int(text: str, name: str, low: int, high: int) -> int:
+    import argparse
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{name} {text!r}: must be an integer") from None
+    if not low <= value <= high:
+        raise argparse.ArgumentTypeError(f"{name} {value}: must be {low}…{high}")
+    return value
+
+
+def run_sweep_command(args) -> int:
+    from control.config import ConfigError
+    from firmware_py.sweep import default_jobs, progress_bar, run_sweep
+    if args.family is None:
+        raise ConfigError("--family", None, f"--sweep needs one of {', '.join(FAMILIES)}",
+                          source="sim")
+    for flag, given in (("--scenario", args.scenario != "path"), ("--config", args.config),
+                        ("--set", args.set), ("--no-brakes", args.no_brakes),
+                        ("--suite", args.suite)):
+        if given:
+            raise ConfigError(flag, None, "does not go with --sweep (the family makes each "
+                                          "scenario)", source="sim")
+    out = check_output_folder(args.out or Path("out") / f"sweep-{args.family}", "--out",
+                              source="sim")
+    jobs = args.jobs or default_jobs()
+    seed = 1 if args.seed is None else args.seed
+    summary = run_sweep(args.family, args.sweep, out, jobs=jobs, seed=seed,
+                        progress=progress_bar(sys.stderr), figures=not args.no_figures)
+    if args.json:
+        print(jsonsafe.dumps(summary))
+    else:
+        print(sweep_table(summary))
+        print(f"  wrote {out}/summary.json, runs.json, run-<seed>.toml"
+              + ("".join(f", {Path(f).name}" for f in summary.get("figures", []))))
+    return 0
+
+
+def sweep_table(s: dict) -> str:
+    lo, hi = s["success_ci95"]
+    lines = [f"sweep {s['family']}: {s['succeeded']}/{s['runs']} succeeded "
+             f"({100 * s['success_rate']:.1f} %, 95 % CI {100 * lo:.1f}–{100 * hi:.1f} %) — "
+             f"{s['criteria']}",
+             f"  collisions {s['collisions']}, constraint violations "
+             f"{s['constraint_violations']}, faults {s['faults']}, stopped by the stop rule "
+             f"{s['stopped_by_stop_rule']}",
+             f"  {s['runs']} runs, {s['simulated_s']:.0f} s simulated in {s['wall_s']:.1f} s "
+             f"with {s['jobs']} jobs: {s['twenty_second_runs_per_minute']} twenty-second "
+             "runs per minute"]
+    for name, p in s["percentiles"].items():
+        if p["p50"] is not None:
+            lines.append(f"  {name:24s} p50 {p['p50']:<10.4g} p95 {p['p95']:<10.4g} "
+                         f"max {p['max']:.4g}")
+    if s["influence"]:
+        lines.append("  most influential: " + ", ".join(f"{n} ({c:.2f})"
+                                                      for n, c in s["influence"][:4]))
+    failing = [w for w in s["worst"] if not w["success"]][:5]
+    if failing:
+        lines.append("  failed seeds: " + ", ".join(str(w["seed"]) for w in failing))
+    return "\n".join(lines)
+
+
 def main(args) -> int:
+    if getattr(args, "sweep", None) is not None:
+        return run_sweep_command(args)
     if getattr(args, "suite", False):
         return run_suite(args)
     scenario = prepare(args)

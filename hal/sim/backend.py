@@ -10,6 +10,7 @@ bias and noise — and every fault knob is deterministic for a given seed.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 from collections.abc import Callable, Mapping, Sequence
@@ -34,7 +35,7 @@ from ..interfaces import (
 )
 from .io_node import PIVOT_OFFSET_RAMP_S, pivot_offset_deg
 from .person import PersonModel
-from .physics import BrakeTruth, RobotPhysics, rectangle_clearance
+from .physics import BrakeTruth, Floor, RobotPhysics, rectangle_clearance
 
 TWO_PI = 2.0 * math.pi
 
@@ -87,6 +88,26 @@ class SimOptions:
     obstacles: tuple[tuple[float, float, float], ...] = ()
     person: PersonModel = field(default_factory=PersonModel)
     faults: SimFaults = field(default_factory=SimFaults)
+    # the robot as it really is today (a carried load; the floor's drag) and the floor
+    load_mass_kg: float = 0.0
+    load_inertia_kgm2: float = 0.0
+    damping_n_s_per_m: float | None = None        # None: the robot file's
+    damping_n_m_s_per_rad: float | None = None
+    floor: Floor = field(default_factory=Floor)
+    encoder_noise_counts: float = 0.0            # σ of the edge jitter, before quantising
+    ft_bias_drift_per_s: tuple[float, ...] = (0.0,) * 6
+
+    def true_parameters(self, params: RobotParameters) -> RobotParameters:
+        """The robot the physics moves: the robot file's, with the load and the floor's
+        drag (the controller keeps believing the file)."""
+        return dataclasses.replace(
+            params, mass_kg=params.mass_kg + self.load_mass_kg,
+            inertia_kgm2=params.inertia_kgm2 + self.load_inertia_kgm2,
+            damping_n_s_per_m=(params.damping_n_s_per_m if self.damping_n_s_per_m is None
+                               else self.damping_n_s_per_m),
+            damping_n_m_s_per_rad=(params.damping_n_m_s_per_rad
+                                   if self.damping_n_m_s_per_rad is None
+                                   else self.damping_n_m_s_per_rad))
 
 
 def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOptions:
@@ -129,6 +150,8 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
     wheel_direction = e.int_list("wheel_direction", n, (1,) * n, choices=(1, -1))
     pivot_direction = e.int_list("pivot_direction", n, (1,) * n, choices=(1, -1))
     enc_age = e.number("max_age_s", d.encoder_max_age_s, positive=True, high=0.1)
+    # σ of the encoders' edge jitter (counts), added to the angle before it is quantised
+    enc_noise = e.number("noise_counts", 0.0, low=0.0, high=100.0)
     e.done()
     f = t.table("ft", {})
     # (a real F/T sensor streams at most a few kHz: Bota's sinc 32 is 1.6 kHz)
@@ -138,7 +161,26 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
     bias = f.vector("bias", 6, d.ft_bias)
     yaw = math.radians(f.number("mount_yaw_deg", 0.0, low=-360.0, high=360.0))
     ft_age = f.number("max_age_s", d.ft_max_age_s, positive=True, high=0.1)
+    # the bias wanders (thermal drift): this much per second on each of the six axes
+    drift = f.vector("bias_drift_per_s", 6, (0.0,) * 6)
     f.done()
+    lt = t.table("load", {})
+    load_mass = lt.number("mass_kg", 0.0, low=0.0, high=500.0)
+    load_inertia = lt.number("inertia_kgm2", 0.0, low=0.0, high=100.0)
+    lt.done()
+    fl_ = t.table("floor", {})
+    slope = fl_.number("slope_deg", 0.0, low=0.0, high=15.0)
+    downhill = fl_.number("downhill_deg", 0.0, low=-360.0, high=360.0)
+    # absent: tyres that never slip
+    friction = fl_.number("friction", positive=True) if fl_.has("friction") else math.inf
+    slip = fl_.number("slip_at_limit", 0.0, low=0.0, high=0.5)
+    damping = fl_.number("damping_n_s_per_m", None, low=0.0) if fl_.has(
+        "damping_n_s_per_m") else None
+    damping_rot = fl_.number("damping_n_m_s_per_rad", None, low=0.0) if fl_.has(
+        "damping_n_m_s_per_rad") else None
+    fl_.done()
+    floor = Floor(slope_rad=math.radians(slope), downhill_rad=math.radians(downhill),
+                  friction=friction, slip_at_limit=slip)
     a = t.table("amplifiers", {})
     max_current = a.number("max_current_a", params.brake_rated_current_a, positive=True)
     # the hold must hold the robot: at least half the amplifiers' top current
@@ -213,6 +255,13 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
         obstacles=t.obstacles("obstacles"),
         person=PersonModel.from_table(t.table("person", {})),
         faults=faults,
+        load_mass_kg=load_mass,
+        load_inertia_kgm2=load_inertia,
+        damping_n_s_per_m=damping,
+        damping_n_m_s_per_rad=damping_rot,
+        floor=floor,
+        encoder_noise_counts=enc_noise,
+        ft_bias_drift_per_s=drift,
     )
     t.done()
     return opts
@@ -280,18 +329,26 @@ class SimWorld(SimTruth):
         self.params = params
         self.opts = opts
         self.rng = random.Random(opts.seed)
+        # the encoders' jitter has its own stream: turning it on changes nothing else
+        self.encoder_rng = random.Random(f"encoders-{opts.seed}")
+        self.encoder_jitter = [0.0] * (2 * params.caster_count)
         pivots = tuple(math.radians(p) for p in opts.start_pivot_deg) or None
-        self.physics = RobotPhysics(params, opts.brakes, opts.start_pose, pivots)
+        self.physics = RobotPhysics(opts.true_parameters(params), opts.brakes, opts.start_pose,
+                                    pivots, opts.floor)
         n = params.caster_count
         self.n = n
         self.dt = opts.physics_step_s
         self.step_index = 0
         self.time_s = 0.0
         self.amp_setpoint_a = [opts.safe_current_a] * n
+        # the robot was held before the run: coils and torques settled at the hold (a
+        # powder brake without current does not hold, and a robot on a slope would roll)
+        self.physics.settle(self.amp_setpoint_a)
         self.amp_fault = False
         self.amp_ignoring = False            # (the I/O node's amplifier_ignores knob)
         self._person_wrench = (0.0, 0.0, 0.0)
-        self.person = opts.person.actor()
+        self._person_down_n = 0.0            # the hands' weight on the handle
+        self.person = opts.person.actor(opts.seed)
         self._at_goal = False
         self._goal_reached = False          # latched: the person reached the goal once
         self._collided = False
@@ -340,6 +397,7 @@ class SimWorld(SimTruth):
             fx, fy, mz, self._at_goal = self.person.wrench(
                 t, ph.speed_m_s, ph.turn_rate_rad_s, (wx, wy), ph.heading_rad)
             self._person_wrench = (fx, fy, mz)
+            self._person_down_n = self.person.vertical_force_n
             if self._at_goal:
                 self._goal_reached = True
             ignored = self.amp_ignoring or _inside(o.faults.amplifier_ignores, t)
@@ -397,6 +455,13 @@ class SimWorld(SimTruth):
             self.encoder_time_s = self.time_s
             self.encoder_wheel_rad = ph.wheel_angle_rad
             self.encoder_pivot_rad = ph.pivot_angle_rad
+        sigma = self.opts.encoder_noise_counts
+        if sigma:
+            # each latched sample's edge jitter, drawn once (a sample read twice is the same)
+            jitter = self.encoder_jitter
+            gauss = self.encoder_rng.gauss
+            for k in range(len(jitter)):
+                jitter[k] = gauss(0.0, sigma)
         self.encoder_sequence += 1
 
     def _sample_ft(self) -> None:
@@ -420,24 +485,30 @@ class SimWorld(SimTruth):
             self.ft_time_s = t
         if _inside(faults.ft_frozen, t) and self.ft_sequence > 0:
             return               # values stay as they were; timestamp and sequence advance
-        # the sensor measures the handle wrench in its own (yawed) frame
+        # the sensor measures the handle wrench in its own (yawed) frame; the hands' weight
+        # presses down (−z)
         c, s = math.cos(o.ft_mount_yaw_rad), math.sin(o.ft_mount_yaw_rad)
-        clean = (c * fx + s * fy, -s * fx + c * fy, 0.0, 0.0, 0.0, mz)
+        clean = (c * fx + s * fy, -s * fx + c * fy, -self._person_down_n, 0.0, 0.0, mz)
         scale = faults.ft_noise_burst_factor if _inside(faults.ft_noise_burst, t) else 1.0
         gauss = self.rng.gauss
+        drift = o.ft_bias_drift_per_s
         for k in range(6):
             sigma = (o.ft_noise_force_n if k < 3 else o.ft_noise_torque_nm) * scale
-            self.ft_values[k] = clean[k] + o.ft_bias[k] + (gauss(0.0, sigma) if sigma else 0.0)
+            self.ft_values[k] = (clean[k] + o.ft_bias[k] + drift[k] * t
+                                 + (gauss(0.0, sigma) if sigma else 0.0))
         if _inside(faults.ft_nan, t):
             self.ft_values[0] = math.nan
 
     def encoder_counts(self, i: int) -> tuple[int, int]:
         """Unwrapped (wheel, pivot) counts of caster i as its encoders latched them."""
         o = self.opts
-        wheel = o.wheel_direction[i] * math.floor(
-            self.encoder_wheel_rad[i] / TWO_PI * o.wheel_counts_per_rev)
-        pivot = o.pivot_direction[i] * math.floor(
-            self.encoder_pivot_rad[i] / TWO_PI * o.pivot_counts_per_rev)
+        wheel_f = self.encoder_wheel_rad[i] / TWO_PI * o.wheel_counts_per_rev
+        pivot_f = self.encoder_pivot_rad[i] / TWO_PI * o.pivot_counts_per_rev
+        if o.encoder_noise_counts:
+            wheel_f += self.encoder_jitter[2 * i]
+            pivot_f += self.encoder_jitter[2 * i + 1]
+        wheel = o.wheel_direction[i] * math.floor(wheel_f)
+        pivot = o.pivot_direction[i] * math.floor(pivot_f)
         offsets = o.faults.pivot_offset
         if offsets:
             pivot += round(pivot_offset_deg(offsets, i, self.encoder_time_s,

@@ -1,11 +1,14 @@
 """A person pushing or pulling the robot by its handle. Blind to obstacles.
 
-Two behaviours:
+Three behaviours:
 
-* ``follower`` — pushes (or pulls) along the robot's own x axis towards a walking speed,
-  force-limited, and applies no moment: the paper's path experiment, where the brakes alone
-  steer.
-* ``goal`` — the same along x, slowing down near a goal point, and also turns the robot
+* ``follower`` — walks where the robot goes and pushes (or pulls) it towards a walking
+  speed: the paper's path experiment, where the brakes alone steer. The force points along
+  the person's own walking direction, which follows the robot's heading as the person saw
+  it ``reaction_delay_s`` ago, plus steering noise: pulling from a handle ahead of the
+  rigid wheel its lateral part turns the robot towards the person (a trailer), pushing
+  from behind it turns the robot away (a shopping cart), so the two are different runs.
+* ``goal`` — walks towards a goal point, slowing down near it, and also turns the robot
   towards the goal with a limited, compliant moment (a spring-damper on the heading error,
   saturated), like a person's arms. It stops pushing once within the goal tolerance.
 
@@ -16,13 +19,21 @@ Two behaviours:
   after ``distance_m`` if given, as at a tape mark) and ``hold`` (stop the robot and keep it
   still). Used by the calibration procedures.
 
-The first two start after ``start_delay_s`` and ramp their effort in over ``ramp_s`` (nobody applies
-40 N in a millisecond). The force is the person's on the handle, in the robot frame.
+The first two (:class:`WalkingPerson`) start after ``start_delay_s`` and ramp their effort
+in over ``ramp_s`` (nobody applies 40 N in a millisecond). Their speed is a person's PI
+(``speed_gain_n_per_m_s``, ``speed_integral_gain_n_per_m``: without the integral a person
+settles short of the speed asked, by the drag over the gain) on the speed they saw
+``reaction_delay_s`` ago, force-limited. They may push off the handle's centre
+(``hand_offset_m``: a moment about the handle), hesitate (``pauses``: windows in which they
+stop the robot and stand), and let go for good at ``let_go_s``. Their hands rest on the
+handle with ``grip_force_n`` downwards (what a hands-on test sees) until they let go.
+The force is the person's on the handle, in the robot frame.
 """
 
 from __future__ import annotations
 
 import math
+import random
 from dataclasses import dataclass, field
 
 from control.config import Table, from_table, spec
@@ -65,12 +76,33 @@ class PersonModel:
     phases: tuple[PersonPhase, ...] = field(default=(), metadata=spec(
         elsewhere="sim.person.phases, an array of tables"))
     touch_force_n: float = field(default=3.0, metadata=spec(low=0.0, unit="N"))
+    # follower / goal: the person's PI on speed (the integral makes them reach the speed)
+    speed_integral_gain_n_per_m: float = field(default=150.0, metadata=spec(low=0.0,
+                                                                            unit="N/m"))
+    # what the person acts on is what they saw this long ago
+    reaction_delay_s: float = field(default=0.0, metadata=spec(low=0.0, high=1.0, unit="s"))
+    # standard deviation of the walking direction's wander (a first-order random process
+    # with correlation time steering_noise_time_s)
+    steering_noise_deg: float = field(default=0.0, metadata=spec(low=0.0, high=45.0,
+                                                                 unit="deg"))
+    steering_noise_time_s: float = field(default=1.0, metadata=spec(positive=True, high=60.0,
+                                                                    unit="s"))
+    # the push acts this far left (+) of the handle's centre: a moment −offset·F_x about it
+    hand_offset_m: float = field(default=0.0, metadata=spec(low=-0.5, high=0.5, unit="m"))
+    # the hands' weight on the handle (downwards), while they hold it
+    grip_force_n: float = field(default=5.0, metadata=spec(low=0.0, high=200.0, unit="N"))
+    # [start_s, end_s] windows in which the person hesitates: stops the robot and stands
+    pauses: tuple[tuple[float, float], ...] = field(default=(), metadata=spec(
+        elsewhere="sim.person.pauses, a list of [start_s, end_s]"))
+    # the person lets go of the handle for good at this time (absent: never)
+    let_go_s: float | None = field(default=None, metadata=spec(low=0.0, unit="s"))
 
     @classmethod
     def from_table(cls, t: Table) -> PersonModel:
         """The person of ``[sim.person]``; errors name ``sim.person.<key>``."""
         person = from_table(cls, t, phases=tuple(from_table(PersonPhase, p)
-                                                 for p in t.tables("phases")))
+                                                 for p in t.tables("phases")),
+                            pauses=t.windows("pauses"))
         for k in range(1, len(person.phases)):
             if not person.phases[k].until_s > person.phases[k - 1].until_s:
                 raise t.error(f"phases[{k}].until_s", person.phases[k].until_s,
@@ -80,10 +112,47 @@ class PersonModel:
         assert isinstance(person, PersonModel)
         return person
 
-    def actor(self) -> PersonModel | ScriptedPerson:
-        """What the world asks for a wrench each step: the model itself, or for ``script``
-        a fresh stateful person (integrators, where each walk started)."""
-        return ScriptedPerson(self) if self.behaviour == "script" else self
+    def actor(self, seed: int = 0) -> WalkingPerson | ScriptedPerson:
+        """A fresh stateful person for one run (integrators, the delay line, the steering
+        noise, drawn from ``seed``)."""
+        return ScriptedPerson(self) if self.behaviour == "script" else WalkingPerson(self, seed)
+
+
+class WalkingPerson:
+    """The ``follower`` and ``goal`` behaviours' state (see the module docstring)."""
+
+    # the delay line holds what the person saw at each physics step, at most this long ago
+    MAX_DELAY_S = 1.0
+
+    def __init__(self, model: PersonModel, seed: int = 0) -> None:
+        self.model = model
+        # its own stream, so the sensors' noise draws do not change the person
+        self.rng = random.Random(f"person-{seed}")
+        self.vertical_force_n = 0.0
+        self.speed_integral = 0.0
+        self.noise_rad = (self.rng.gauss(0.0, math.radians(model.steering_noise_deg))
+                          if model.steering_noise_deg > 0.0 else 0.0)
+        self._last_t: float | None = None
+        # the delay line: (t, speed, turn rate, x, y, heading) samples, oldest first
+        self._seen: list[tuple[float, float, float, float, float, float]] = []
+        self._seen_head = 0
+
+    def _perceived(self, t_s: float, sample: tuple[float, float, float, float, float, float]
+                   ) -> tuple[float, float, float, float, float, float]:
+        delay = self.model.reaction_delay_s
+        if delay <= 0.0:
+            return sample
+        seen = self._seen
+        seen.append(sample)
+        # drop what is older than the delay (keep the newest sample at least that old)
+        head = self._seen_head
+        while head + 1 < len(seen) and seen[head + 1][0] <= t_s - delay:
+            head += 1
+        if head > 4096:
+            del seen[:head]
+            head = 0
+        self._seen_head = head
+        return seen[head]
 
     def wrench(self, t_s: float, speed_m_s: float, turn_rate_rad_s: float,
                robot_point_world: tuple[float, float], heading_rad: float
@@ -92,29 +161,62 @@ class PersonModel:
 
         ``robot_point_world`` is where the person judges the robot to be (the rigid wheel).
         """
-        if t_s < self.start_delay_s:
+        m = self.model
+        dt = 0.0 if self._last_t is None else max(t_s - self._last_t, 0.0)
+        self._last_t = t_s
+        if m.let_go_s is not None and t_s >= m.let_go_s:
+            self.vertical_force_n = 0.0                       # hands off, for good
             return (0.0, 0.0, 0.0, False)
-        effort = 1.0 if self.ramp_s <= 0.0 else min(1.0, (t_s - self.start_delay_s) / self.ramp_s)
-        target = self.walking_speed_m_s
+        self.vertical_force_n = m.grip_force_n
+        if m.steering_noise_deg > 0.0 and dt > 0.0:
+            # first-order (Ornstein-Uhlenbeck) wander of the walking direction
+            tau = m.steering_noise_time_s
+            sigma = math.radians(m.steering_noise_deg)
+            self.noise_rad += (-self.noise_rad * dt / tau
+                               + sigma * math.sqrt(2.0 * dt / tau) * self.rng.gauss(0.0, 1.0))
+        seen_t, seen_speed, seen_turn, seen_x, seen_y, seen_heading = self._perceived(
+            t_s, (t_s, speed_m_s, turn_rate_rad_s, robot_point_world[0], robot_point_world[1],
+                  heading_rad))
+        if t_s < m.start_delay_s:
+            return (0.0, 0.0, 0.0, False)
+        effort = 1.0 if m.ramp_s <= 0.0 else min(1.0, (t_s - m.start_delay_s) / m.ramp_s)
+        target = m.walking_speed_m_s
+        for start, end in m.pauses:
+            if start <= t_s < end:
+                target = 0.0                                  # hesitating: stop and stand
         moment = 0.0
         at_goal = False
-        if self.behaviour == "goal":
-            dx = self.goal_m[0] - robot_point_world[0]
-            dy = self.goal_m[1] - robot_point_world[1]
+        direction = seen_heading
+        if m.behaviour == "goal":
+            dx = m.goal_m[0] - robot_point_world[0]
+            dy = m.goal_m[1] - robot_point_world[1]
             distance = math.hypot(dx, dy)
-            if distance < self.goal_tolerance_m:
+            if distance < m.goal_tolerance_m:
                 at_goal = True
                 target = 0.0
             else:
-                target *= min(1.0, distance / self.slow_down_radius_m)
-                error = math.atan2(dy, dx) - heading_rad
+                target *= min(1.0, distance / m.slow_down_radius_m)
+                # the person walks towards the goal as they saw it
+                direction = math.atan2(m.goal_m[1] - seen_y, m.goal_m[0] - seen_x)
+                error = direction - seen_heading
                 error = math.atan2(math.sin(error), math.cos(error))
-                moment = (self.heading_gain_nm_per_rad * error
-                          - self.heading_damping_nm_s_per_rad * turn_rate_rad_s)
-                moment = max(-self.max_moment_nm, min(self.max_moment_nm, moment))
-        force = self.speed_gain_n_per_m_s * (target - speed_m_s)
-        force = max(-self.max_force_n, min(self.max_force_n, force))
-        return (effort * force, 0.0, effort * moment, at_goal)
+                moment = (m.heading_gain_nm_per_rad * error
+                          - m.heading_damping_nm_s_per_rad * seen_turn)
+                moment = max(-m.max_moment_nm, min(m.max_moment_nm, moment))
+        # the person's PI on the speed they saw, force-limited, the integral clamped there
+        error_v = target - seen_speed
+        force = m.speed_gain_n_per_m_s * error_v + m.speed_integral_gain_n_per_m * \
+            self.speed_integral
+        if -m.max_force_n < force < m.max_force_n or force * error_v < 0.0:
+            self.speed_integral += error_v * dt
+        force = max(-m.max_force_n, min(m.max_force_n, force)) * effort
+        # along the walking direction, in the robot frame now
+        relative = direction + self.noise_rad - heading_rad
+        fx = force * math.cos(relative)
+        fy = force * math.sin(relative)
+        # pushed off the handle's centre: the moment of that force about the centre
+        moment = effort * moment - m.hand_offset_m * fx
+        return (fx, fy, moment, at_goal)
 
 
 class ScriptedPerson:
@@ -128,6 +230,8 @@ class ScriptedPerson:
     HEADING_KI = 100.0          # N·m/(rad·s)
     DECEL_M_S2 = 0.5            # how hard the person slows towards a stop mark
     RAMP_S = 0.3                # effort ramp at the start of a phase
+
+    vertical_force_n = 0.0      # a commissioning person's hands carry no weight here
 
     def __init__(self, model: PersonModel) -> None:
         self.model = model

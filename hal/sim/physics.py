@@ -21,6 +21,12 @@ Model
   linearly-implicitly (its Jacobian is in the step), so the 1 kHz step stays stable.
 * The person's force acts at the handle; its component along x and its moment about ``w``
   drive the robot, the lateral component is taken by the rigid wheel.
+* The floor may slope (:class:`Floor`): gravity's pull along the floor, ``m·g·sin θ``
+  downhill, acts at the lumped mass (at ``w``), so only its part along x drives the robot.
+  Each caster carries a third of the weight, and its tyre transmits at most ``μ·N``: a
+  brake torque beyond ``μ·N·r`` locks the wheel (the floor's friction, not the brake, sets
+  the force, and the encoder stops turning while the robot slides on); below that the tyre
+  creeps, the wheel turning slower than it rolls by ``slip_at_limit`` × (force / μN).
 """
 
 from __future__ import annotations
@@ -30,6 +36,19 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from control import RobotParameters
+
+
+GRAVITY_M_S2 = 9.80665
+
+
+@dataclass(frozen=True)
+class Floor:
+    """The floor under the simulated robot (defaults: level, tyres that never slip)."""
+
+    slope_rad: float = 0.0
+    downhill_rad: float = 0.0        # world direction the floor falls away towards
+    friction: float = math.inf       # tyre-floor μ of the casters
+    slip_at_limit: float = 0.0       # creep ratio of a caster tyre at the friction limit
 
 
 @dataclass(frozen=True)
@@ -51,9 +70,19 @@ class RobotPhysics:
 
     def __init__(self, params: RobotParameters, brakes: BrakeTruth | tuple[BrakeTruth, ...],
                  pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                 pivot_angles_rad: tuple[float, ...] | None = None) -> None:
+                 pivot_angles_rad: tuple[float, ...] | None = None,
+                 floor: Floor | None = None) -> None:
         n = params.caster_count
         self.params = params
+        floor = floor or Floor()
+        self.floor = floor
+        # gravity along the floor, and the most torque a caster's tyre passes to the floor
+        self.downhill_force_n = params.mass_kg * GRAVITY_M_S2 * math.sin(floor.slope_rad)
+        self.downhill_rad = floor.downhill_rad
+        normal = params.mass_kg * GRAVITY_M_S2 * math.cos(floor.slope_rad) / 3.0
+        self.grip_torque_nm = floor.friction * normal * params.wheel_radius_m
+        self.slip_at_limit = floor.slip_at_limit
+        self.skidding = [False] * n
         # one truth for every brake, or one each (brakes of one model still differ)
         self.brakes = tuple(brakes) if isinstance(brakes, (tuple, list)) else (brakes,) * n
         if len(self.brakes) != n:
@@ -83,6 +112,14 @@ class RobotPhysics:
         self.brake_moment_nm = 0.0
         self.work_j = 0.0                     # energy the brakes took out (≥ 0)
         self._update_wheel_rates()
+
+    def settle(self, current_a: Sequence[float]) -> None:
+        """Coil currents and torque magnitudes as if ``current_a`` had been applied for long."""
+        for i, b in enumerate(self.brakes):
+            current = max(current_a[i], 0.0)
+            self.coil_current_a[i] = current
+            torque = min(b.residual_torque_nm + b.gain_nm_per_a * current, b.max_torque_nm)
+            self.torque_magnitude_nm[i] = self._hyst_nm[i] = torque
 
     # ------------------------------------------------------------------ kinematics
     def pivot_velocity(self, i: int, u: float, wz: float) -> tuple[float, float]:
@@ -135,6 +172,8 @@ class RobotPhysics:
         person_n = ((handle_x_m - self.wx) * handle_force_y_n
                     - (handle_y_m - self.wy) * handle_force_x_n + handle_moment_nm)
         force = person_f - self.damping * u
+        if self.downhill_force_n:
+            force += self.downhill_force_n * math.cos(self.downhill_rad - self.heading_rad)
         moment = person_n - self.damping_rot * wz
         k00 = -self.damping
         k11 = -self.damping_rot
@@ -147,6 +186,11 @@ class RobotPhysics:
             vx, vy = self.pivot_velocity(i, u, wz)
             omega = (c * vx + s * vy) / self.r
             mag = self.torque_magnitude_nm[i]
+            # the tyre passes at most μ·N·r; a moving wheel braked beyond that locks
+            grip = self.grip_torque_nm
+            self.skidding[i] = mag > grip and abs(omega) > eps
+            if mag > grip:
+                mag = grip
             ratio = omega / eps
             if ratio > 1.0:
                 tau, slope = -mag, 0.0
@@ -195,7 +239,14 @@ class RobotPhysics:
             self.pivot_angle_rad[i] = phi
             # the wheel rate of the new state (new velocities, new pivot angle)
             omega = (math.cos(phi) * vx + math.sin(phi) * vy) / self.r
-            self.wheel_angle_rad[i] += 0.5 * (omega + self.wheel_rate_rad_s[i]) * dt
+            rolled = 0.5 * (omega + self.wheel_rate_rad_s[i]) * dt
+            if self.skidding[i]:
+                rolled = 0.0                   # locked: the encoder stands, the robot slides
+            elif self.slip_at_limit:
+                # braking creep: the tyre turns slower than it rolls, in proportion to load
+                use = abs(self.brake_torque_nm[i]) / self.grip_torque_nm
+                rolled *= 1.0 - self.slip_at_limit * (use if use < 1.0 else 1.0)
+            self.wheel_angle_rad[i] += rolled
             self.work_j -= self.brake_torque_nm[i] * 0.5 * (omega + self.wheel_rate_rad_s[i]) * dt
             self.wheel_rate_rad_s[i] = omega
 

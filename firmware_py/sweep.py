@@ -1,0 +1,580 @@
+"""Randomized scenarios and Monte Carlo sweeps through the firmware on the simulated robot.
+
+A *family* turns a seed into one whole scenario document: the person (walking speed,
+force limit, reaction delay, steering noise, pushing from behind or pulling from ahead, off
+the handle's centre, hesitations, letting go), the robot and floor (carried load, drag,
+each brake's gain, residual torque and lag, encoder jitter, F/T bias drift, tyre friction
+and slip, a slope with gravity) and the family's geometry (:data:`RANGES` documents every
+range; docs/simulation.md lists them). The document is written as ``run-<seed>.toml``, so
+``casterbrake sim --scenario DIR/run-<seed>.toml`` replays the run exactly, and carries
+what was drawn in its ``[sweep]`` table (the run's metrics JSON repeats it).
+
+:func:`run_sweep` runs N of them in parallel processes, each through the same
+:class:`~firmware_py.firmware.Firmware` as the robot (self-test, state machine, safe
+ramp), judges each against its family's criteria (:data:`CRITERIA`) and writes the summary
+JSON, a ``runs.json`` with every run's metrics, and the figures
+(:mod:`firmware_py.sweep_figures`).
+
+Families
+--------
+* ``path`` — the follower on the cosine path (period 3–6 m, amplitude 0.1–0.3 m) for 20 s;
+  success: lateral RMS ≤ 3 cm and max ≤ 8 cm, no constraint violation, no FAULT.
+* ``avoid`` — the goal-directed person past 2–6 obstacles (radius 0.15–0.35 m) placed
+  between start and goal, every gap between two of them passable (surface to surface ≥
+  the footprint's width + 0.3 m); success: the goal reached without a collision (the stop
+  rule may end a run stopped: that is no collision, but no goal either).
+* ``slope`` — the person walks the robot across a slope (0–5°, any heading) and lets go at
+  a random time; success: stopped within 0.3 m of letting go, then creeping < 1 cm in the
+  next 10 s.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FAMILIES = ("path", "avoid", "slope")
+GRAVITY_M_S2 = 9.80665
+
+
+@dataclass(frozen=True)
+class Range:
+    """A parameter's documented range (uniform between ``low`` and ``high``)."""
+
+    low: float
+    high: float
+    unit: str
+    what: str
+
+
+#: Every randomized parameter's range, per family where they differ (docs/simulation.md).
+RANGES: dict[str, Range] = {
+    # the person
+    "walking_speed_m_s": Range(0.3, 1.0, "m/s", "the speed the person walks at"),
+    "force_headroom_n": Range(30.0, 80.0, "N", "the person's force limit above what the "
+                                                "walk needs against the slope and the drag"),
+    "reaction_delay_s": Range(0.1, 0.4, "s", "what the person acts on is this old"),
+    "steering_noise_deg": Range(0.0, 8.0, "deg", "σ of the walking direction's wander"),
+    "hand_offset_m": Range(-0.15, 0.15, "m", "push off the handle's centre (left +)"),
+    "grip_force_n": Range(3.0, 15.0, "N", "the hands' weight on the handle"),
+    "pause_count": Range(0, 2, "", "hesitations: stop, stand, go on"),
+    "pause_s": Range(0.5, 2.0, "s", "each hesitation's length"),
+    # the robot and the floor
+    "load_kg": Range(0.0, 40.0, "kg", "carried load (30 kg robot)"),
+    "load_radius_m": Range(0.2, 0.5, "m", "the load's radius of gyration about the rigid "
+                                          "wheel: inertia + load × radius²"),
+    "damping_n_s_per_m": Range(2.0, 15.0, "N·s/m", "rolling drag along x"),
+    "damping_n_m_s_per_rad": Range(0.5, 3.0, "N·m·s/rad", "drag about the rigid wheel"),
+    "brake_gain_scale": Range(0.85, 1.15, "", "each brake's torque per ampere vs nominal"),
+    "brake_residual_nm": Range(0.02, 0.08, "N·m", "each brake's drag at zero current"),
+    "brake_lag_s": Range(0.03, 0.3, "s", "each brake's torque lag behind its coil current "
+                                         "(up to the 0.1–0.3 s of a voltage-driven coil)"),
+    "coil_lag_s": Range(0.002, 0.008, "s", "the constant-current amplifiers' settling "
+                                           "(their readback is checked against it)"),
+    "encoder_noise_counts": Range(0.0, 0.5, "counts", "σ of the encoders' edge jitter "
+                                                      "(shaft vibration, eccentricity)"),
+    "ft_drift_n_per_s": Range(0.0, 0.02, "N/s", "F/T force bias drift, each axis, either sign"),
+    "friction": Range(0.4, 0.9, "", "tyre-floor μ of the casters"),
+    "slip_at_limit": Range(0.0, 0.05, "", "tyre creep ratio at the friction limit"),
+    "slope_deg": Range(0.0, 5.0, "deg", "floor slope (5° ≈ a 1:12 ramp)"),
+    "downhill_deg": Range(-180.0, 180.0, "deg", "the direction the floor falls away to"),
+    # path
+    "period_m": Range(3.0, 6.0, "m", "path period a"),
+    "amplitude_m": Range(0.1, 0.3, "m", "path amplitude b"),
+    # avoid
+    "obstacle_count": Range(2, 6, "", "obstacles between start and goal"),
+    "obstacle_radius_m": Range(0.15, 0.35, "m", "each obstacle's radius"),
+    "goal_distance_m": Range(5.0, 8.0, "m", "start to goal"),
+    "goal_lateral_m": Range(-1.0, 1.0, "m", "the goal's offset across the start heading"),
+    # slope
+    "let_go_s": Range(3.0, 10.0, "s", "when the person lets go (slope family)"),
+}
+
+#: probability that the person lets go of the handle during a path or avoid run
+LET_GO_PROBABILITY = 0.2
+PATH_DURATION_S = 20.0
+SLOPE_HOLD_S = 10.0            # the slope family watches the creep this long after the stop
+SLOPE_STOP_SPEED_M_S = 0.005   # the robot has stopped below this speed
+FOOTPRINT_M = (-0.1, 0.6, -0.3, 0.3)
+PUSH_HANDLE_M = (-0.3, 0.0)    # behind the casters: the person pushes
+PULL_HANDLE_M = (0.9, 0.0)     # ahead of the rigid wheel: the person pulls
+START_POSE = (-0.8, 0.0, 0.0)  # P at the origin
+
+#: what each family's run must achieve (the figures of the issue)
+CRITERIA = {
+    "path": "lateral RMS ≤ 0.03 m and max ≤ 0.08 m, 0 constraint violations, no FAULT",
+    "avoid": "the goal reached, no collision, no FAULT",
+    "slope": "stopped within 0.3 m of letting go, then < 0.01 m creep in 10 s, no FAULT",
+}
+
+
+# --------------------------------------------------------------------------- generation
+
+
+class _Draw:
+    """Draws from :data:`RANGES` with one seeded stream, recording each value."""
+
+    def __init__(self, seed: int, family: str) -> None:
+        self.rng = random.Random(f"{family}-{seed}")
+        self.values: dict[str, Any] = {}
+
+    def uniform(self, name: str, record: bool = True) -> float:
+        r = RANGES[name]
+        value = self.rng.uniform(r.low, r.high)
+        if record:
+            self.values[name] = round(value, 6)
+        return value
+
+    def integer(self, name: str) -> int:
+        r = RANGES[name]
+        value = self.rng.randint(int(r.low), int(r.high))
+        self.values[name] = value
+        return value
+
+    def choice(self, name: str, options: Sequence[str]) -> str:
+        value = self.rng.choice(list(options))
+        self.values[name] = value
+        return value
+
+
+def generate(family: str, seed: int) -> dict[str, Any]:
+    """The scenario document (TOML tables as dicts) of ``family`` for ``seed``."""
+    if family not in FAMILIES:
+        raise ValueError(f"unknown family {family!r} (one of {', '.join(FAMILIES)})")
+    d = _Draw(seed, family)
+    grip = d.choice("grip", ("push", "pull"))
+    handle = PUSH_HANDLE_M if grip == "push" else PULL_HANDLE_M
+    speed = d.uniform("walking_speed_m_s")
+    load = d.uniform("load_kg")
+    radius = d.uniform("load_radius_m")
+    damping = d.uniform("damping_n_s_per_m")
+    slope = d.uniform("slope_deg")
+    downhill = d.uniform("downhill_deg")
+    mass = 30.0 + load
+    # the force a walk at this speed needs on this floor (uphill at the worst heading)
+    need = mass * GRAVITY_M_S2 * math.sin(math.radians(slope)) + damping * speed
+    max_force = need + d.uniform("force_headroom_n")
+    d.values["max_force_n"] = round(max_force, 3)
+    lag = d.uniform("brake_lag_s")
+    person: dict[str, Any] = {
+        "walking_speed_m_s": round(speed, 6),
+        "max_force_n": round(max_force, 6),
+        "reaction_delay_s": round(d.uniform("reaction_delay_s"), 6),
+        "steering_noise_deg": round(d.uniform("steering_noise_deg"), 6),
+        "hand_offset_m": round(d.uniform("hand_offset_m"), 6),
+        "grip_force_n": round(d.uniform("grip_force_n"), 6),
+    }
+    sim: dict[str, Any] = {
+        "seed": seed,
+        "load": {"mass_kg": round(load, 6), "inertia_kgm2": round(load * radius ** 2, 6)},
+        "floor": {
+            "slope_deg": round(slope, 6), "downhill_deg": round(downhill, 6),
+            "friction": round(d.uniform("friction"), 6),
+            "slip_at_limit": round(d.uniform("slip_at_limit"), 6),
+            "damping_n_s_per_m": round(damping, 6),
+            "damping_n_m_s_per_rad": round(d.uniform("damping_n_m_s_per_rad"), 6),
+        },
+        "brakes": {
+            "gain_scale": [round(d.uniform("brake_gain_scale", False), 6) for _ in range(2)],
+            "residual_torque_nm": [round(d.uniform("brake_residual_nm", False), 6)
+                                   for _ in range(2)],
+            "current_lag_s": round(d.uniform("coil_lag_s"), 6),
+            "torque_lag_s": round(lag, 6),
+        },
+        "encoders": {"noise_counts": round(d.uniform("encoder_noise_counts"), 6)},
+        "ft": {"bias_drift_per_s": [round(d.rng.choice((-1, 1)) * d.uniform(
+            "ft_drift_n_per_s", False), 6) for _ in range(3)] + [0.0, 0.0, 0.0]},
+        "person": person,
+    }
+    d.values["brake_gain_scale"] = sim["brakes"]["gain_scale"]
+    d.values["brake_residual_nm"] = sim["brakes"]["residual_torque_nm"]
+    d.values["ft_drift_n_per_s"] = sim["ft"]["bias_drift_per_s"][:3]
+    controller: dict[str, Any] = {"handle_m": list(handle), "start_pose": list(START_POSE)}
+    doc: dict[str, Any] = {"controller": controller, "world": {}, "sim": sim}
+    if family == "path":
+        duration = PATH_DURATION_S
+        controller["path"] = {"period_m": round(d.uniform("period_m"), 6),
+                              "amplitude_m": round(d.uniform("amplitude_m"), 6)}
+        person["behaviour"] = "follower"
+        law, description = "path", "randomized path tracking"
+    elif family == "avoid":
+        distance = d.uniform("goal_distance_m")
+        lateral = d.uniform("goal_lateral_m")
+        goal = (START_POSE[0] + 0.8 + distance, lateral)
+        obstacles = _place_obstacles(d, goal)
+        doc["world"] = {"obstacles": [[round(v, 6) for v in o] for o in obstacles],
+                        "footprint_m": list(FOOTPRINT_M)}
+        person.update({"behaviour": "goal", "goal_m": [round(goal[0], 6), round(goal[1], 6)]})
+        # long enough to walk there at the speed, hesitations and detours included
+        duration = min(120.0, round(2.0 * distance / speed + 10.0, 3))
+        law, description = "avoid", "randomized obstacle field"
+        controller["avoid"] = {"gain": 20.0, "inflation_m": 0.3}
+    else:
+        person["behaviour"] = "follower"
+        let_go = d.uniform("let_go_s")
+        person["let_go_s"] = round(let_go, 6)
+        duration = round(let_go + SLOPE_HOLD_S + 4.0, 3)
+        law, description = "none", "hands off on a slope"
+    if family != "slope":
+        if d.rng.random() < LET_GO_PROBABILITY:
+            person["let_go_s"] = round(d.rng.uniform(0.5, 1.0) * duration, 6)
+        else:
+            d.rng.random()                      # the same draws follow either way
+    if "let_go_s" in person:
+        d.values["let_go_s"] = person["let_go_s"]
+    # hesitations, somewhere after the start and before the end
+    pauses: list[list[float]] = []
+    for _ in range(d.integer("pause_count")):
+        start = d.rng.uniform(2.0, max(2.5, 0.8 * duration))
+        pauses.append([round(start, 6), round(start + d.uniform("pause_s", False), 6)])
+    pauses.sort()
+    for k in range(len(pauses) - 1, 0, -1):         # overlapping hesitations are one
+        if pauses[k][0] <= pauses[k - 1][1]:
+            pauses[k - 1][1] = max(pauses[k - 1][1], pauses[k][1])
+            del pauses[k]
+    if pauses:
+        person["pauses"] = pauses
+    d.values["pauses"] = pauses
+    doc["scenario"] = {"name": f"{family}-{seed}", "description": description,
+                       "duration_s": duration, "law": law}
+    doc["sweep"] = {"family": family, "seed": seed, "parameters": d.values}
+    return doc
+
+
+def _place_obstacles(d: _Draw, goal: tuple[float, float]) -> list[tuple[float, float, float]]:
+    """2–6 circles between start and goal; each pair's surface gap either ≥ the footprint's
+    width + 0.3 m (passable) or none at all is allowed, so the field never has a slot the
+    robot cannot pass. The first is placed across the straight line so the field must be
+    steered round; the others anywhere in a corridor ±1.2 m about it."""
+    count = d.integer("obstacle_count")
+    width = FOOTPRINT_M[3] - FOOTPRINT_M[2]
+    gap = width + 0.3
+    start = (START_POSE[0] + 0.8, START_POSE[1])          # P's start
+    sx, sy = start
+    gx, gy = goal
+    length = math.hypot(gx - sx, gy - sy)
+    ux, uy = (gx - sx) / length, (gy - sy) / length
+    placed: list[tuple[float, float, float]] = []
+    radii = [d.uniform("obstacle_radius_m", False) for _ in range(count)]
+    d.values["obstacle_radius_m"] = [round(r, 6) for r in radii]
+    for k, radius in enumerate(radii):
+        for _attempt in range(200):
+            along = d.rng.uniform(1.5, length - 1.5)
+            across = (d.rng.uniform(-0.3, 0.3) if k == 0 else d.rng.uniform(-1.2, 1.2))
+            ox, oy = sx + ux * along - uy * across, sy + uy * along + ux * across
+            if all(math.hypot(ox - px, oy - py) - radius - pr >= gap for px, py, pr in placed):
+                placed.append((ox, oy, radius))
+                break
+    d.values["obstacle_count"] = len(placed)
+    return placed
+
+
+# ------------------------------------------------------------------------------- TOML out
+
+
+def toml_text(document: dict[str, Any], header: str = "") -> str:
+    """A scenario document as TOML: tables of numbers, strings, booleans and lists of them
+    (what :func:`generate` makes), read back by :func:`tomllib.loads` to the same values."""
+    lines = [f"# {line}" for line in header.splitlines()]
+
+    def value(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, int):
+            return str(v)
+        if isinstance(v, float):
+            if not math.isfinite(v):
+                raise ValueError(f"cannot write {v} to TOML")
+            return repr(v)
+        if isinstance(v, str):
+            return json.dumps(v, ensure_ascii=False)
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+    def table(name: str, t: dict[str, Any]) -> None:
+        scalars = {k: v for k, v in t.items() if not isinstance(v, dict) and v is not None}
+        subs = {k: v for k, v in t.items() if isinstance(v, dict)}
+        if scalars or not subs:
+            lines.append("")
+            lines.append(f"[{name}]")
+            for k, v in scalars.items():
+                lines.append(f"{k} = {value(v)}")
+        for k, v in subs.items():
+            table(f"{name}.{k}", v)
+
+    for name in ("scenario", "world", "controller", "sim", "sweep"):
+        if name in document:
+            table(name, document[name])
+    for name, t in document.items():
+        if name not in ("scenario", "world", "controller", "sim", "sweep"):
+            table(name, t)
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
+# -------------------------------------------------------------------------------- judging
+
+
+def run_measures(family: str, metrics: dict[str, Any]) -> dict[str, Any]:
+    """The figures a run is judged on, and whether it succeeded (:data:`CRITERIA`)."""
+    fault = metrics.get("fault_reason") is not None
+    violations = int(metrics["constraint_violations"])
+    if family == "path":
+        rms, peak = metrics.get("lateral_rms_m"), metrics.get("lateral_max_m")
+        ok = (rms is not None and peak is not None and rms <= 0.03 and peak <= 0.08
+              and violations == 0 and not fault)
+        return {"success": bool(ok), "lateral_rms_m": rms, "lateral_max_m": peak}
+    if family == "avoid":
+        ok = bool(metrics["reached_goal"]) and not metrics["collided"] and not fault
+        return {"success": ok, "min_clearance_m": metrics["min_clearance_m"],
+                "reached_goal": bool(metrics["reached_goal"]),
+                "stopped_by_stop_rule": bool(metrics["stopped_by_stop_rule"])}
+    stop, creep = metrics.get("let_go_stop_distance_m"), metrics.get("let_go_creep_m")
+    ok = (stop is not None and creep is not None and stop <= 0.3 and creep < 0.01
+          and not fault and violations == 0)
+    return {"success": bool(ok), "let_go_stop_distance_m": stop, "let_go_creep_m": creep}
+
+
+#: per family, the measures whose percentiles the summary reports (and the one that ranks
+#: the worst runs first)
+FAMILY_METRICS = {
+    "path": ("lateral_rms_m", "lateral_max_m", "infeasible_fraction", "mean_operator_force_n"),
+    "avoid": ("min_clearance_m", "ended_at_s", "mean_operator_force_n"),
+    "slope": ("let_go_stop_distance_m", "let_go_creep_m", "let_go_speed_m_s"),
+}
+WORST_BY = {"path": ("lateral_max_m", True), "avoid": ("min_clearance_m", False),
+            "slope": ("let_go_stop_distance_m", True)}
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """The Wilson score interval of a success rate (95 % by default)."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def percentiles(values: Sequence[float]) -> dict[str, float | None]:
+    v = np.array([x for x in values if x is not None and math.isfinite(x)], dtype=float)
+    if v.size == 0:
+        return {"p50": None, "p95": None, "max": None}
+    return {"p50": round(float(np.percentile(v, 50)), 6),
+            "p95": round(float(np.percentile(v, 95)), 6), "max": round(float(v.max()), 6)}
+
+
+def numeric_parameters(run: dict[str, Any]) -> dict[str, float]:
+    """A run's drawn scalars (lists and strings left out; the grip as 0 push / 1 pull)."""
+    out = {}
+    for k, v in run["parameters"].items():
+        if isinstance(v, bool) or v is None:
+            continue
+        if isinstance(v, (int, float)):
+            out[k] = float(v)
+        elif k == "grip":
+            out[k] = 1.0 if v == "pull" else 0.0
+        elif isinstance(v, list) and v and all(isinstance(x, (int, float)) for x in v) \
+                and k in ("brake_gain_scale", "brake_residual_nm"):
+            out[k] = float(np.mean(v))
+    return out
+
+
+def influence(runs: Sequence[dict[str, Any]], family: str) -> list[tuple[str, float]]:
+    """Each parameter's influence on the outcome, most influential first: the absolute
+    rank correlation with success (or, when every run succeeded or every one failed, with
+    the family's ranking measure)."""
+    if not runs:
+        return []
+    successes = [1.0 if r["success"] else 0.0 for r in runs]
+    key, _ = WORST_BY[family]
+    if 0.0 < sum(successes) < len(successes):
+        outcome = successes
+    else:
+        outcome = [float(r["measures"].get(key) or 0.0) for r in runs]
+    names = sorted({k for r in runs for k in numeric_parameters(r)})
+    ranked_outcome = _ranks(outcome)
+    scores = []
+    for name in names:
+        values = [numeric_parameters(r).get(name, math.nan) for r in runs]
+        if any(math.isnan(v) for v in values) or len(set(values)) < 2:
+            continue
+        c = np.corrcoef(_ranks(values), ranked_outcome)[0, 1]
+        scores.append((name, 0.0 if not math.isfinite(c) else round(abs(float(c)), 4)))
+    return sorted(scores, key=lambda s: -s[1])
+
+
+def _ranks(values: Sequence[float]) -> np.ndarray:
+    a = np.asarray(values, dtype=float)
+    order = a.argsort(kind="stable")
+    ranks = np.empty(len(a))
+    ranks[order] = np.arange(len(a))
+    # ties share their mean rank
+    for v in np.unique(a):
+        same = a == v
+        if same.sum() > 1:
+            ranks[same] = ranks[same].mean()
+    return ranks
+
+
+def summarize(family: str, runs: Sequence[dict[str, Any]], wall_s: float, jobs: int,
+              base_seed: int) -> dict[str, Any]:
+    """The sweep's summary JSON (see docs/simulation.md for each key)."""
+    n = len(runs)
+    ok = sum(1 for r in runs if r["success"])
+    lo, hi = wilson_interval(ok, n)
+    metric_names = FAMILY_METRICS[family]
+    key, larger_is_worse = WORST_BY[family]
+
+    def rank(r: dict[str, Any]) -> tuple[int, float]:
+        v = r["measures"].get(key, r["metrics"].get(key))
+        v = math.inf if v is None else (v if larger_is_worse else -v)
+        return (0 if not r["success"] else 1, -v)
+
+    worst = sorted(runs, key=rank)[:10]
+    simulated = sum(r["metrics"]["duration_s"] for r in runs)
+    return {
+        "family": family,
+        "criteria": CRITERIA[family],
+        "runs": n,
+        "succeeded": ok,
+        "success_rate": round(ok / n, 6) if n else None,
+        "success_ci95": [round(lo, 6), round(hi, 6)],
+        "collisions": sum(1 for r in runs if r["metrics"]["collided"]),
+        "constraint_violations": sum(int(r["metrics"]["constraint_violations"]) for r in runs),
+        "runs_with_violations": sum(1 for r in runs if r["metrics"]["constraint_violations"]),
+        "faults": sum(1 for r in runs if r["metrics"]["fault_reason"] is not None),
+        "stopped_by_stop_rule": sum(1 for r in runs if r["metrics"]["stopped_by_stop_rule"]),
+        "percentiles": {m: percentiles([r["measures"].get(m, r["metrics"].get(m))
+                                        for r in runs]) for m in metric_names},
+        "worst": [{"seed": r["seed"], "success": r["success"],
+                   key: r["measures"].get(key, r["metrics"].get(key)),
+                   "ended_by": r["metrics"]["ended_by"], "fault": r["metrics"]["fault_reason"],
+                   "scenario": r["scenario_file"]} for r in worst],
+        "influence": influence(runs, family)[:8],
+        "seeds": [base_seed, base_seed + n - 1] if n else [],
+        "jobs": jobs,
+        "wall_s": round(wall_s, 3),
+        "simulated_s": round(simulated, 3),
+        "runs_per_minute": round(60.0 * n / wall_s, 2) if wall_s > 0 else None,
+        "twenty_second_runs_per_minute": (round(60.0 * simulated / 20.0 / wall_s, 2)
+                                          if wall_s > 0 else None),
+    }
+
+
+# -------------------------------------------------------------------------------- running
+
+
+def run_one(family: str, seed: int, out: str | None) -> dict[str, Any]:
+    """Generate, write and run one scenario of the sweep (in a worker process). Any error
+    is the run's result, not the sweep's end."""
+    from .config import parse_scenario
+    from .simulation import run_scenario
+    document = generate(family, seed)
+    text = toml_text(document, f"casterbrake sweep: family {family}, seed {seed}\n"
+                               "replay: casterbrake sim --scenario <this file>")
+    path = None
+    if out is not None:
+        path = Path(out) / f"run-{seed}.toml"
+        path.write_text(text, encoding="utf-8")
+    import tomllib
+    started = time.perf_counter()
+    try:
+        scenario = parse_scenario(tomllib.loads(text), str(path) if path else "<sweep>")
+        result = run_scenario(scenario)
+    except Exception as exc:  # noqa: BLE001 — recorded as the run's failure
+        return {"seed": seed, "family": family, "success": False, "error": repr(exc),
+                "parameters": document["sweep"]["parameters"], "measures": {},
+                "metrics": {"duration_s": 0.0, "collided": False, "constraint_violations": 0,
+                            "fault_reason": f"run error: {exc!r}", "stopped_by_stop_rule":
+                            False, "ended_by": "error"},
+                "scenario_file": str(path) if path else None,
+                "wall_s": time.perf_counter() - started}
+    metrics = result.metrics
+    return {"seed": seed, "family": family, "parameters": document["sweep"]["parameters"],
+            "measures": run_measures(family, metrics), "metrics": metrics,
+            "success": run_measures(family, metrics)["success"],
+            "scenario_file": str(path) if path else None,
+            "wall_s": round(time.perf_counter() - started, 4)}
+
+
+def _run_star(args: tuple[str, int, str | None]) -> dict[str, Any]:
+    return run_one(*args)
+
+
+def run_sweep(family: str, count: int, out: Path, jobs: int = 1, seed: int = 1,
+              progress: Callable[[int, int, int, float], None] | None = None,
+              figures: bool = True) -> dict[str, Any]:
+    """Run ``count`` scenarios of ``family`` (seeds ``seed`` … ``seed + count − 1``) in
+    ``jobs`` processes; write ``run-<seed>.toml`` each, ``runs.json``, ``summary.json`` and
+    the figures into ``out``. Returns the summary."""
+    if family not in FAMILIES:
+        raise ValueError(f"unknown family {family!r}")
+    out.mkdir(parents=True, exist_ok=True)
+    tasks = [(family, s, str(out)) for s in range(seed, seed + count)]
+    runs: list[dict[str, Any]] = []
+    started = time.perf_counter()
+    failed = 0
+    if jobs <= 1:
+        for task in tasks:
+            runs.append(_run_star(task))
+            failed += 0 if runs[-1]["success"] else 1
+            if progress:
+                progress(len(runs), count, failed, time.perf_counter() - started)
+    else:
+        import multiprocessing
+        # fork: the workers start with the modules already imported (a second per worker
+        # saved); the parent holds no device, no thread and no lock at this point
+        method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+        with multiprocessing.get_context(method).Pool(jobs) as pool:
+            for run in pool.imap_unordered(_run_star, tasks, chunksize=1):
+                runs.append(run)
+                failed += 0 if run["success"] else 1
+                if progress:
+                    progress(len(runs), count, failed, time.perf_counter() - started)
+    wall = time.perf_counter() - started
+    runs.sort(key=lambda r: r["seed"])
+    summary = summarize(family, runs, wall, jobs, seed)
+    from . import jsonsafe
+    (out / "runs.json").write_text(jsonsafe.dumps(runs) + "\n")
+    if figures and runs:
+        from .sweep_figures import write_sweep_figures
+        summary["figures"] = [str(p) for p in write_sweep_figures(family, runs, summary, out)]
+    (out / "summary.json").write_text(jsonsafe.dumps(summary) + "\n")
+    return summary
+
+
+def progress_bar(stream: Any = sys.stderr) -> Callable[[int, int, int, float], None]:
+    """A progress bar on a terminal; a line every 10 % otherwise."""
+    tty = stream.isatty()
+    last = [-1]
+
+    def show(done: int, total: int, failed: int, elapsed: float) -> None:
+        frac = done / total if total else 1.0
+        rate = 60.0 * done / elapsed if elapsed > 0 else 0.0
+        text = (f"[{'#' * int(30 * frac):<30s}] {done}/{total} runs, {failed} failed, "
+                f"{elapsed:.0f} s ({rate:.0f} runs/min)")
+        if tty:
+            stream.write("\r  " + text + ("\n" if done == total else ""))
+            stream.flush()
+        elif int(10 * frac) != last[0]:
+            last[0] = int(10 * frac)
+            stream.write("  " + text + "\n")
+            stream.flush()
+    return show
+
+
+def default_jobs() -> int:
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+               else (os.cpu_count() or 1))
