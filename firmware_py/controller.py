@@ -523,6 +523,14 @@ class CommandStage:
         report.achieved_moment_nm = res.moment_nm
         curves = self.curves
         for i in range(n):
+            if signs[i] == 0:
+                # a wheel at rest can only give the wrench it was allocated by holding, and a
+                # held wheel keeps the robot from moving at all (the person pushes, the
+                # brakes hold, nothing changes: a deadlock), so it gets no current; steering
+                # starts once it rolls. Holding is the stop rule's and hands-off's job.
+                torque[i] = 0.0
+                out_current_a[i] = 0.0
+                continue
             torque[i] = res.brake_torque_nm[i]
             out_current_a[i] = (curves[i].current_from_torque(res.command_torque_nm[i])
                                 if enabled else 0.0)

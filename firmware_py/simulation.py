@@ -208,8 +208,8 @@ def let_go_metrics(telemetry: np.ndarray, col: dict[str, int], let_go_s: float |
     """What happened after the person let go of the handle (``[sim.person] let_go_s``):
     ``let_go_speed_m_s`` (the true speed then), ``let_go_stop_distance_m`` (true travel until
     the speed first fell below 5 mm/s; null if it never did), ``let_go_stop_s`` (how long
-    that took) and ``let_go_creep_m`` (the true travel over the 10 s after that stop; null
-    if the run ended sooner). All null without a let-go, or when the run ended before it."""
+    that took) and ``let_go_creep_m`` (how far the robot truly moved over the 10 s after
+    that stop; null if the run ended sooner). All null without a let-go, or when the run ended before it."""
     none: dict[str, Any] = {"let_go_s": let_go_s, "let_go_speed_m_s": None,
                             "let_go_stop_distance_m": None, "let_go_stop_s": None,
                             "let_go_creep_m": None}
@@ -232,7 +232,12 @@ def let_go_metrics(telemetry: np.ndarray, col: dict[str, int], let_go_s: float |
     out["let_go_stop_s"] = round(float(t[k1] - t[k0]), 4)
     later = np.nonzero(t >= t[k1] + LET_GO_CREEP_S)[0]
     if later.size:
-        out["let_go_creep_m"] = round(float(distance[int(later[0])] - distance[k1]), 6)
+        # how far the robot moved (its frame origin), not the path length: a held wheel's
+        # micro-motion back and forth in the simulated brake's rest band is no creep
+        k2 = int(later[0])
+        out["let_go_creep_m"] = round(float(math.hypot(
+            telemetry[k2, col["true_x_m"]] - telemetry[k1, col["true_x_m"]],
+            telemetry[k2, col["true_y_m"]] - telemetry[k1, col["true_y_m"]])), 6)
     return out
 
 

@@ -63,9 +63,12 @@ RANGES: dict[str, Range] = {
     "walking_speed_m_s": Range(0.3, 1.0, "m/s", "the speed the person walks at"),
     "force_headroom_n": Range(30.0, 80.0, "N", "the person's force limit above what the "
                                                 "walk needs against the slope and the drag"),
+    "avoid_headroom_n": Range(10.0, 30.0, "N", "the person's force limit above the need in "
+                                               "the avoid family (the brakes hold 80 N)"),
     "reaction_delay_s": Range(0.1, 0.4, "s", "what the person acts on is this old"),
     "steering_noise_deg": Range(0.0, 8.0, "deg", "σ of the walking direction's wander"),
-    "hand_offset_m": Range(-0.15, 0.15, "m", "push off the handle's centre (left +)"),
+    "hand_offset_m": Range(-0.08, 0.08, "m", "push off the handle's centre (left +): two "
+                                           "hands ±30 % unequal on a 0.5 m handle"),
     "grip_force_n": Range(3.0, 15.0, "N", "the hands' weight on the handle"),
     "pause_count": Range(0, 2, "", "hesitations: stop, stand, go on"),
     "pause_s": Range(0.5, 2.0, "s", "each hesitation's length"),
@@ -97,7 +100,9 @@ RANGES: dict[str, Range] = {
     "goal_distance_m": Range(5.0, 8.0, "m", "start to goal"),
     "goal_lateral_m": Range(-1.0, 1.0, "m", "the goal's offset across the start heading"),
     # slope
-    "let_go_s": Range(3.0, 10.0, "s", "when the person lets go (slope family)"),
+    "slope_let_go_s": Range(3.0, 10.0, "s", "when the person lets go (slope family; in "
+                                            "the others, with probability 0.2, at 50–100 % "
+                                            "of the run)"),
 }
 
 #: probability that the person lets go of the handle during a path or avoid run
@@ -163,10 +168,16 @@ def generate(family: str, seed: int) -> dict[str, Any]:
     mass = 30.0 + load
     # the force a walk at this speed needs on this floor (uphill at the worst heading)
     need = mass * GRAVITY_M_S2 * math.sin(math.radians(slope)) + damping * speed
-    max_force = need + d.uniform("force_headroom_n")
+    headroom = d.uniform("force_headroom_n")
+    max_force = need + headroom
+    if family == "avoid":
+        # a person who out-pulls the brakes drags any passive robot into the obstacle (the
+        # stop rule can only brake): here the force limit is only a little above the need
+        max_force = need + d.uniform("avoid_headroom_n")
     d.values["max_force_n"] = round(max_force, 3)
     lag = d.uniform("brake_lag_s")
     person: dict[str, Any] = {
+        "grip": grip,
         "walking_speed_m_s": round(speed, 6),
         "max_force_n": round(max_force, 6),
         "reaction_delay_s": round(d.uniform("reaction_delay_s"), 6),
@@ -220,11 +231,15 @@ def generate(family: str, seed: int) -> dict[str, Any]:
         law, description = "avoid", "randomized obstacle field"
         controller["avoid"] = {"gain": 20.0, "inflation_m": 0.3}
     else:
+        # walking a straight line (the path law with no amplitude keeps the heading: a
+        # follower pushing from behind with nothing steering spins the robot round, like
+        # a cart pushed by its swivelling end)
         person["behaviour"] = "follower"
-        let_go = d.uniform("let_go_s")
+        let_go = d.uniform("slope_let_go_s")
         person["let_go_s"] = round(let_go, 6)
         duration = round(let_go + SLOPE_HOLD_S + 4.0, 3)
-        law, description = "none", "hands off on a slope"
+        controller["path"] = {"period_m": 4.0, "amplitude_m": 0.0}
+        law, description = "path", "hands off on a slope"
     if family != "slope":
         if d.rng.random() < LET_GO_PROBABILITY:
             person["let_go_s"] = round(d.rng.uniform(0.5, 1.0) * duration, 6)

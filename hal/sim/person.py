@@ -3,11 +3,13 @@
 Three behaviours:
 
 * ``follower`` — walks where the robot goes and pushes (or pulls) it towards a walking
-  speed: the paper's path experiment, where the brakes alone steer. The force points along
-  the person's own walking direction, which follows the robot's heading as the person saw
-  it ``reaction_delay_s`` ago, plus steering noise: pulling from a handle ahead of the
-  rigid wheel its lateral part turns the robot towards the person (a trailer), pushing
-  from behind it turns the robot away (a shopping cart), so the two are different runs.
+  speed: the paper's path experiment, where the brakes alone steer. ``grip = "pull"``
+  (from a handle ahead): the force points from the handle towards the person, along their
+  walking direction, which follows the robot's heading as the person saw it
+  ``reaction_delay_s`` ago, plus steering noise, so its lateral part turns the robot
+  towards the person like a trailer. ``grip = "push"`` (from behind): the arms are braced
+  on the handle and push along the robot's axis, which they turn with, off by the steering
+  noise.
 * ``goal`` — walks towards a goal point, slowing down near it, and also turns the robot
   towards the goal with a limited, compliant moment (a spring-damper on the heading error,
   saturated), like a person's arms. It stops pushing once within the goal tolerance.
@@ -76,6 +78,10 @@ class PersonModel:
     phases: tuple[PersonPhase, ...] = field(default=(), metadata=spec(
         elsewhere="sim.person.phases, an array of tables"))
     touch_force_n: float = field(default=3.0, metadata=spec(low=0.0, unit="N"))
+    # follower / goal: "push" from behind (arms braced on the handle, the force along the
+    # robot's x axis, which the arms turn with) or "pull" from ahead (the force points from
+    # the handle towards the person, along their walking direction)
+    grip: str = field(default="push", metadata=spec(choices=("push", "pull")))
     # follower / goal: the person's PI on speed (the integral makes them reach the speed)
     speed_integral_gain_n_per_m: float = field(default=150.0, metadata=spec(low=0.0,
                                                                             unit="N/m"))
@@ -210,8 +216,9 @@ class WalkingPerson:
         if -m.max_force_n < force < m.max_force_n or force * error_v < 0.0:
             self.speed_integral += error_v * dt
         force = max(-m.max_force_n, min(m.max_force_n, force)) * effort
-        # along the walking direction, in the robot frame now
-        relative = direction + self.noise_rad - heading_rad
+        # pulling: from the handle towards the person, along their walking direction;
+        # pushing: along the robot's axis (plus the wander), steered by the moment alone
+        relative = self.noise_rad + (direction - heading_rad if m.grip == "pull" else 0.0)
         fx = force * math.cos(relative)
         fy = force * math.sin(relative)
         # pushed off the handle's centre: the moment of that force about the centre

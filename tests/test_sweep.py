@@ -1,0 +1,194 @@
+"""Randomized scenarios (firmware_py/sweep.py): generation, the scenario files' exact
+replay, the summary's statistics, and the person, robot and floor that vary (through the
+simulator's physics on its own)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+
+import pytest
+
+from control import paper_robot
+from firmware_py import sweep
+from firmware_py.config import parse_scenario
+from firmware_py.simulation import run_scenario
+from hal.sim.person import PersonModel
+from hal.sim.physics import GRAVITY_M_S2, BrakeTruth, Floor, RobotPhysics
+
+
+def _brake(**kw):
+    base = dict(residual_torque_nm=0.04, gain_nm_per_a=3.92, max_torque_nm=2.0,
+                current_lag_s=0.0, torque_lag_s=0.0, hysteresis_nm=0.0, rest_band_rad_s=0.005)
+    base.update(kw)
+    return BrakeTruth(**base)
+
+
+@pytest.mark.parametrize("family", sweep.FAMILIES)
+def test_a_seed_makes_one_scenario_and_seeds_differ(family):
+    a, b, c = sweep.generate(family, 7), sweep.generate(family, 7), sweep.generate(family, 8)
+    assert a == b
+    assert a["sweep"]["parameters"] != c["sweep"]["parameters"]
+    scenario = parse_scenario(tomllib.loads(sweep.toml_text(a)))
+    assert scenario.sweep["family"] == family and scenario.sweep["seed"] == 7
+
+
+@pytest.mark.parametrize("family", sweep.FAMILIES)
+def test_drawn_values_lie_in_their_documented_ranges(family):
+    for seed in range(1, 41):
+        p = sweep.generate(family, seed)["sweep"]["parameters"]
+        for name, value in p.items():
+            r = sweep.RANGES.get(name)
+            if r is None:
+                continue
+            for v in value if isinstance(value, list) else [value]:
+                if isinstance(v, (int, float)):
+                    assert (abs(v) if name == "ft_drift_n_per_s" else v) <= r.high + 1e-9, \
+                        (name, v)
+                    assert (abs(v) if name == "ft_drift_n_per_s" else v) >= r.low - 1e-9, \
+                        (name, v)
+
+
+def test_obstacles_leave_every_gap_passable():
+    width = sweep.FOOTPRINT_M[3] - sweep.FOOTPRINT_M[2]
+    for seed in range(1, 60):
+        obstacles = sweep.generate("avoid", seed)["world"]["obstacles"]
+        assert 2 <= len(obstacles) <= 6
+        for i, (x1, y1, r1) in enumerate(obstacles):
+            assert 0.15 <= r1 <= 0.35
+            for x2, y2, r2 in obstacles[i + 1:]:
+                assert math.hypot(x1 - x2, y1 - y2) - r1 - r2 >= width + 0.3 - 1e-9
+
+
+def test_scenario_file_replays_the_run_exactly(tmp_path):
+    run = sweep.run_one("slope", 3, str(tmp_path))
+    path = tmp_path / "run-3.toml"
+    scenario = parse_scenario(tomllib.loads(path.read_text()), str(path))
+    again = run_scenario(scenario).metrics
+    for key in ("cycles", "final_true_pose", "let_go_stop_distance_m", "let_go_creep_m",
+                "constraint_violations", "brake_energy_j", "transitions"):
+        assert again[key] == run["metrics"][key], key
+    assert again["sweep"]["parameters"] == run["parameters"]
+
+
+def test_wilson_interval_matches_known_values():
+    lo, hi = sweep.wilson_interval(495, 500)
+    assert lo == pytest.approx(0.97683, abs=1e-4) and hi == pytest.approx(0.99572, abs=1e-4)
+    assert sweep.wilson_interval(0, 10)[0] == 0.0
+    assert sweep.wilson_interval(10, 10)[1] == pytest.approx(1.0)
+
+
+def test_a_short_sweep_writes_its_summary(tmp_path):
+    summary = sweep.run_sweep("path", 2, tmp_path, jobs=2, seed=11)
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    assert saved["runs"] == 2 and saved["seeds"] == [11, 12]
+    for key in ("succeeded", "success_rate", "success_ci95", "collisions",
+                "constraint_violations", "faults", "percentiles", "worst"):
+        assert key in saved
+    assert summary["succeeded"] == sum(r["success"] for r in json.loads(
+        (tmp_path / "runs.json").read_text()))
+    assert (tmp_path / "run-11.toml").exists() and (tmp_path / "histograms.png").exists()
+
+
+# ---------------------------------------------------------------- the physics on its own
+
+
+def test_gravity_accelerates_a_free_robot_down_the_slope():
+    params = paper_robot()
+    slope = math.radians(5.0)
+    ph = RobotPhysics(params, _brake(residual_torque_nm=0.0, gain_nm_per_a=0.0),
+                      floor=Floor(slope_rad=slope, downhill_rad=0.0))
+    ph.damping = 0.0
+    for _ in range(1000):
+        ph.step(0.001, (0.0, 0.0), 0.0, 0.0, 0.0, -0.3, 0.0)
+    assert ph.speed_m_s == pytest.approx(GRAVITY_M_S2 * math.sin(slope) * 1.0, rel=0.02)
+
+
+def test_brakes_at_full_current_hold_the_loaded_robot_on_a_5_degree_slope():
+    params = dataclasses.replace(paper_robot(), mass_kg=70.0)
+    ph = RobotPhysics(params, _brake(), floor=Floor(slope_rad=math.radians(5.0)))
+    ph.settle((0.5, 0.5))
+    x0 = ph.x_m
+    for _ in range(10000):                                  # 10 s
+        ph.step(0.001, (0.5, 0.5), 0.0, 0.0, 0.0, -0.3, 0.0)
+    assert abs(ph.x_m - x0) < 0.01
+
+
+def test_a_brake_beyond_the_tyres_grip_locks_the_wheel_and_slides():
+    params = paper_robot()
+    ph = RobotPhysics(params, _brake(), floor=Floor(friction=0.3))
+    ph.speed_m_s = 1.0
+    ph._update_wheel_rates()
+    before = list(ph.wheel_angle_rad)
+    ph.step(0.001, (0.5, 0.5), 0.0, 0.0, 0.0, -0.3, 0.0)
+    assert all(ph.skidding)
+    assert ph.wheel_angle_rad == before                      # the encoders stand still
+    # the floor, not the brake, sets the force: μ·N per caster
+    grip = 0.3 * params.mass_kg * GRAVITY_M_S2 / 3.0
+    assert -ph.brake_force_n == pytest.approx(2 * grip, rel=1e-6)
+
+
+# -------------------------------------------------------------------------- the person
+
+
+def _walk(model, seconds=8.0, speed=0.0):
+    """The person against a 30 kg mass with 5 N·s/m drag (no robot): their speed."""
+    person = model.actor(1)
+    v, heading, t, dt = speed, 0.0, 0.0, 0.001
+    out = []
+    while t < seconds:
+        fx, fy, mz, _ = person.wrench(t, v, 0.0, (0.0, 0.0), heading)
+        v += dt * (fx - 5.0 * v) / 30.0
+        out.append((t, fx, fy, mz, person.vertical_force_n, v))
+        t += dt
+    return out
+
+
+def test_the_person_reaches_the_speed_asked():
+    trace = _walk(PersonModel(walking_speed_m_s=0.8, reaction_delay_s=0.2))
+    assert trace[-1][5] == pytest.approx(0.8, abs=0.01)
+
+
+def test_letting_go_and_hesitating():
+    trace = _walk(PersonModel(walking_speed_m_s=0.8, pauses=((3.0, 5.0),), let_go_s=6.0))
+    during = [v for t, *_, v in trace if 4.5 < t < 5.0]
+    assert max(abs(v) for v in during) < 0.1                      # stopped in the pause
+    after = [(f, down) for t, f, _, _, down, _ in trace if t >= 6.0]
+    assert all(f == 0.0 and down == 0.0 for f, down in after)    # hands off: no force at all
+
+
+def test_pushing_off_centre_is_a_moment_and_pull_follows_the_walking_direction():
+    push = PersonModel(hand_offset_m=0.1, ramp_s=0.0, start_delay_s=0.0).actor()
+    fx, fy, mz, _ = push.wrench(0.1, 0.0, 0.0, (0.0, 0.0), 0.0)
+    assert fy == 0.0 and mz == pytest.approx(-0.1 * fx)
+    # a goal person pulling towards a goal 45° off the robot's heading pulls that way
+    pull = PersonModel(behaviour="goal", grip="pull", goal_m=(10.0, 10.0), ramp_s=0.0,
+                       start_delay_s=0.0).actor()
+    fx, fy, _, _ = pull.wrench(0.1, 0.0, 0.0, (0.0, 0.0), 0.0)
+    assert math.degrees(math.atan2(fy, fx)) == pytest.approx(45.0, abs=1e-6)
+    pushed = PersonModel(behaviour="goal", grip="push", goal_m=(10.0, 10.0), ramp_s=0.0,
+                         start_delay_s=0.0).actor()
+    fx, fy, mz, _ = pushed.wrench(0.1, 0.0, 0.0, (0.0, 0.0), 0.0)
+    assert fy == 0.0 and mz > 0.0                       # along the axis, steering by moment
+
+
+def test_hands_off_holds_a_loaded_robot_on_a_5_degree_ramp():
+    """Through the firmware: walked down a 1:12 ramp with 20 kg aboard, let go at 6 s: the
+    hands-off rule stops it within 0.3 m and the hold keeps it within 1 cm for 10 s. (Let
+    go going uphill, it stops, then rolls back while the casters swing round: their brakes
+    stop the wheels, not the swivel; docs/simulation.md.)"""
+    doc = sweep.generate("slope", 1)
+    sim = doc["sim"]
+    sim["floor"].update(slope_deg=5.0, downhill_deg=0.0)          # downhill ahead
+    # (with 40 kg the brakes' 80 N beat gravity's 60 N by so little that it rolls 0.5 m)
+    sim["load"] = {"mass_kg": 20.0, "inertia_kgm2": 2.0}
+    sim["person"].update(walking_speed_m_s=0.45, let_go_s=6.0, max_force_n=120.0)
+    sim["person"].pop("pauses", None)
+    doc["scenario"]["duration_s"] = 20.0
+    m = run_scenario(parse_scenario(doc)).metrics
+    assert m["fault_reason"] is None
+    assert m["let_go_speed_m_s"] > 0.3                 # it was moving when let go
+    assert m["let_go_stop_distance_m"] <= 0.3
+    assert m["let_go_creep_m"] < 0.01
