@@ -5,7 +5,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: help setup test lint bench sweep run calibrate figures clean install-service
+.PHONY: help setup test lint bench sweep sweep-full sweep-ci run calibrate figures clean install-service
 
 help:
 	@echo "make run    set up, run the paper's experiments on the simulated robot, print a table,"
@@ -17,7 +17,9 @@ help:
 	@echo "make bench  benchmarks: allocation (ours vs lsq_linear, OSQP, naive numpy), simulation,"
 	@echo "            the firmware cycle split (read / update / write / overhead), the real-time"
 	@echo "            loop vs a bare loop"
-	@echo "make sweep  the tuning tables and the 20-seed commissioning acceptance (a few minutes)"
+	@echo "make sweep  Monte Carlo sweeps, 50 randomized runs of each family (path, avoid, slope;"
+	@echo "            out/sweeps/<family>), the tuning tables, the 20-seed commissioning acceptance"
+	@echo "make sweep-full  the README's figures: 500 runs of each family (about 35 min on 2 cores)"
 	@echo "make figures  re-draw docs/figures from runs through the firmware on the simulated robot"
 	@echo "make install-service  install the firmware as a systemd service (PREFIX, DESTDIR)"
 
@@ -55,12 +57,31 @@ bench: $(STAMP)
 	-$(PY) benchmarks/bench_loop.py
 	-$(PY) benchmarks/fault_detection.py
 
-# longer measurement runs through the firmware on the simulated robot: the tuning tables of
-# docs/tuning.md and the commissioning acceptance of docs/calibration.md (20 seeds)
+# longer measurement runs through the firmware on the simulated robot: the Monte Carlo
+# sweeps (docs/simulation.md), the tuning tables of docs/tuning.md and the commissioning
+# acceptance of docs/calibration.md (20 seeds)
+SWEEP_RUNS ?= 50
+SWEEP_JOBS ?= 2
+SWEEP_OUT  ?= out/sweeps
 sweep: $(STAMP)
+	for family in path avoid slope; do \
+		$(VENV)/bin/casterbrake sim --sweep $(SWEEP_RUNS) --family $$family --jobs $(SWEEP_JOBS) \
+			--out $(SWEEP_OUT)/$$family || exit 1; \
+	done
 	$(PY) benchmarks/tuning_tables.py
 	$(PY) benchmarks/calibration_acceptance.py --seeds 1-20
 	$(PY) benchmarks/realtime_runs.py --runs 20 --duration 10
+
+sweep-full: $(STAMP)
+	$(MAKE) --no-print-directory sweep SWEEP_RUNS=500
+
+# what CI runs after the tests: a 10-run sweep of each family, no figures (it must run
+# clean through the firmware; the success figures are the full sweeps')
+sweep-ci: $(STAMP)
+	for family in path avoid slope; do \
+		$(VENV)/bin/casterbrake sim --sweep 10 --family $$family --jobs 2 --no-figures \
+			--out out/sweep-ci/$$family || exit 1; \
+	done
 
 CAL_FILE ?= out/calibration.toml
 calibrate: $(STAMP)

@@ -110,7 +110,7 @@ class ControllerConfig:
     kinematic_tau_s: float = field(default=0.05, metadata=spec(positive=True, high=1.0,
                                                                 unit="s"))
     kinematic_hold_s: float = field(default=0.2, metadata=spec(low=0.0, high=5.0, unit="s"))
-    # hands off: |F_h| (all three axes: resting hands weigh on the handle) below this force
+    # hands off: the horizontal |F_h| (not z: a bag on the handle weighs too) below this force
     # (N) for hands_off_time_s brakes to a stop and holds; 0 = off. The time is what a
     # walking-speed robot rolls before it brakes: 0.15 s is 15 cm at 1 m/s (docs/tuning.md)
     hands_off_force_n: float = field(default=2.5, metadata=spec(low=0.0, unit="N"))

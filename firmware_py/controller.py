@@ -202,7 +202,8 @@ class Estimator:
 
     __slots__ = ("params", "n", "odometry", "pose", "twist", "wheel_rate_rad_s",
                  "pivot_angle_rad", "point_p", "point_p_velocity", "human_force_n",
-                 "human_lateral_force_n", "human_vertical_force_n", "human_moment_nm", "dt_s", "_prev_pivot", "_started",
+                 "human_lateral_force_n", "human_vertical_force_n", "human_moment_nm", "dt_s",
+                 "_prev_pivot", "_started",
                  "_window", "_ring_time", "_ring_wheel", "_ring_disp", "_head", "_count",
                  "_disp", "_handle", "_wheel", "_R", "check")
 
@@ -452,11 +453,11 @@ class StopRule:
 
 
 class HandsOff:
-    """The person let go: the handle force's magnitude, all three axes, below
-    ``hands_off_force_n`` for ``hands_off_time_s``. The vertical axis counts because a
-    person walking with the robot at a steady speed may push with almost nothing along x
-    (downhill, say) while their hands still rest on the handle. Releases as soon as the
-    person holds the handle again. Off when the force is 0."""
+    """The person let go: the handle's horizontal force below ``hands_off_force_n`` for
+    ``hands_off_time_s``. Not the vertical axis: a bag hung on the handle weighs on it as
+    resting hands do, and would keep the rule from ever braking (so a person walking
+    downhill who pushes with almost nothing is braked, the safe side). Releases as soon as
+    the person holds the handle again. Off when the force is 0."""
 
     __slots__ = ("force_n", "time_s", "_last_on")
 
@@ -471,8 +472,10 @@ class HandsOff:
     def update(self, est: Estimator, now: float) -> bool:
         if not self.force_n > 0.0:
             return False
-        fx, fy, fz = est.human_force_n, est.human_lateral_force_n, est.human_vertical_force_n
-        if fx * fx + fy * fy + fz * fz >= self.force_n * self.force_n:
+        # the horizontal force only: a bag hung on the handle weighs on it too, and must not
+        # count as a hand holding the robot
+        fx, fy = est.human_force_n, est.human_lateral_force_n
+        if fx * fx + fy * fy >= self.force_n * self.force_n:
             self._last_on = now
             return False
         return now - self._last_on >= self.time_s

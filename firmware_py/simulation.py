@@ -209,7 +209,8 @@ def let_go_metrics(telemetry: np.ndarray, col: dict[str, int], let_go_s: float |
     ``let_go_speed_m_s`` (the true speed then), ``let_go_stop_distance_m`` (true travel until
     the speed first fell below 5 mm/s; null if it never did), ``let_go_stop_s`` (how long
     that took) and ``let_go_creep_m`` (how far the robot truly moved over the 10 s after
-    that stop; null if the run ended sooner). All null without a let-go, or when the run ended before it."""
+    that stop; null if the run ended sooner). All null without a let-go, or when the run
+    ended before it."""
     none: dict[str, Any] = {"let_go_s": let_go_s, "let_go_speed_m_s": None,
                             "let_go_stop_distance_m": None, "let_go_stop_s": None,
                             "let_go_creep_m": None}

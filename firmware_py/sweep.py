@@ -417,7 +417,12 @@ def influence(runs: Sequence[dict[str, Any]], family: str) -> list[tuple[str, fl
     if 0.0 < sum(successes) < len(successes):
         outcome = successes
     else:
-        outcome = [float(r["measures"].get(key) or 0.0) for r in runs]
+        # a run without the measure (never stopped, an error) ranks as the worst
+        _, larger_is_worse = WORST_BY[family]
+        worst = math.inf if larger_is_worse else -math.inf
+        outcome = [float(r["measures"].get(key) if r["measures"].get(key) is not None
+                         else worst) for r in runs]
+        outcome = [v if math.isfinite(v) else (1e9 if v > 0 else -1e9) for v in outcome]
     names = sorted({k for r in runs for k in numeric_parameters(r)})
     ranked_outcome = _ranks(outcome)
     scores = []
@@ -494,18 +499,20 @@ def summarize(family: str, runs: Sequence[dict[str, Any]], wall_s: float, jobs: 
 def run_one(family: str, seed: int, out: str | None) -> dict[str, Any]:
     """Generate, write and run one scenario of the sweep (in a worker process). Any error
     is the run's result, not the sweep's end."""
+    import tomllib
+
     from .config import parse_scenario
     from .simulation import run_scenario
-    document = generate(family, seed)
-    text = toml_text(document, f"casterbrake sweep: family {family}, seed {seed}\n"
-                               "replay: casterbrake sim --scenario <this file>")
-    path = None
-    if out is not None:
-        path = Path(out) / f"run-{seed}.toml"
-        path.write_text(text, encoding="utf-8")
-    import tomllib
     started = time.perf_counter()
+    document: dict[str, Any] = {"sweep": {"parameters": {}}}
+    path = None
     try:
+        document = generate(family, seed)
+        text = toml_text(document, f"casterbrake sweep: family {family}, seed {seed}\n"
+                                   "replay: casterbrake sim --scenario <this file>")
+        if out is not None:
+            path = Path(out) / f"run-{seed}.toml"
+            path.write_text(text, encoding="utf-8")
         scenario = parse_scenario(tomllib.loads(text), str(path) if path else "<sweep>")
         result = run_scenario(scenario)
     except Exception as exc:  # noqa: BLE001 — recorded as the run's failure

@@ -19,14 +19,13 @@ import sys
 import threading
 
 from control.config import ConfigError, check_output_file, check_output_folder
-from firmware_py import realtime
+from firmware_py import jsonsafe, realtime
 from firmware_py.atomic_file import replace_file
 from firmware_py.config import load_firmware_config
 from firmware_py.firmware import EventLogger, Firmware
 from firmware_py.instance_lock import open_robot
 from firmware_py.notify import Notifier, WatchdogPinger
 from hal.registry import available_backends
-from firmware_py import jsonsafe
 
 
 def add_arguments(p) -> None:

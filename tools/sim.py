@@ -20,11 +20,11 @@ from pathlib import Path
 import numpy as np
 
 from control.config import check_output_folder
+from firmware_py import jsonsafe
 from firmware_py.config import ScenarioConfig, parse_scenario
 from firmware_py.figures import write_figures
 from firmware_py.simulation import RunResult, run_scenario
 from firmware_py.sweep import FAMILIES
-from firmware_py import jsonsafe
 
 # --------------------------------------------------------------------------- output
 

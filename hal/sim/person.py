@@ -127,9 +127,6 @@ class PersonModel:
 class WalkingPerson:
     """The ``follower`` and ``goal`` behaviours' state (see the module docstring)."""
 
-    # the delay line holds what the person saw at each physics step, at most this long ago
-    MAX_DELAY_S = 1.0
-
     def __init__(self, model: PersonModel, seed: int = 0) -> None:
         self.model = model
         # its own stream, so the sensors' noise draws do not change the person
@@ -200,6 +197,7 @@ class WalkingPerson:
             if distance < m.goal_tolerance_m:
                 at_goal = True
                 target = 0.0
+                self.speed_integral = 0.0          # there: no effort held any more
             else:
                 target *= min(1.0, distance / m.slow_down_radius_m)
                 # the person walks towards the goal as they saw it

@@ -37,7 +37,6 @@ from dataclasses import dataclass
 
 from control import RobotParameters
 
-
 GRAVITY_M_S2 = 9.80665
 
 
