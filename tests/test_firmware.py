@@ -84,8 +84,10 @@ def test_each_fault_reaches_the_safe_hold_in_bounded_time(tmp_path, caplog, faul
 
 
 def test_fault_ramp_is_gradual(tmp_path):
+    # hands-off off: its brake-to-a-stop is a step by design, not the fault path's ramp
     fw, io = _firmware(tmp_path, sim={"faults": {"ft_dropout": [[0.5, 9.0]]}},
-                       safety={"safe_ramp_s": 0.1, "safe_current_a": 0.5})
+                       safety={"safe_ramp_s": 0.1, "safe_current_a": 0.5},
+                       controller={"hands_off_force_n": 0.0})
     currents = []
     fw.run(duration_s=0.8, on_cycle=lambda f: currents.append(list(io.truth.amp_setpoint_a)))
     steps = [abs(b[0] - a[0]) for a, b in zip(currents, currents[1:], strict=False)]

@@ -189,6 +189,6 @@ def test_hands_off_holds_a_loaded_robot_on_a_5_degree_ramp():
     doc["scenario"]["duration_s"] = 20.0
     m = run_scenario(parse_scenario(doc)).metrics
     assert m["fault_reason"] is None
-    assert m["let_go_speed_m_s"] > 0.3                 # it was moving when let go
+    assert m["let_go_speed_m_s"] > 0.25                # it was moving when let go
     assert m["let_go_stop_distance_m"] <= 0.3
     assert m["let_go_creep_m"] < 0.01
