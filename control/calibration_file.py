@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .brakes import BrakeCurve
-from .config import parse_toml
+from .config import parse_toml, toml_value
 from .errors import ParameterError
 
 VERSION = 2
@@ -321,34 +321,9 @@ def parse_calibration(text: str) -> Calibration:
 # --------------------------------------------------------------------------- format
 
 
-def _fmt(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        return repr(v)
-    if isinstance(v, str):
-        # a TOML basic string: backslash, quote and every control character escaped
-        out = []
-        for ch in v:
-            if ch in ('"', "\\"):
-                out.append("\\" + ch)
-            elif ord(ch) < 0x20 or ord(ch) == 0x7F:
-                out.append(f"\\u{ord(ch):04x}")
-            else:
-                out.append(ch)
-        return '"' + "".join(out) + '"'
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_fmt(x) for x in v) + "]"
-    raise TypeError(f"cannot write {v!r}")
-
-
 def _table(name: str, items: list[tuple[str, Any]], array: bool = False) -> str:
     head = f"[[{name}]]" if array else f"[{name}]"
-    return head + "\n" + "".join(f"{k} = {_fmt(v)}\n" for k, v in items) + "\n"
+    return head + "\n" + "".join(f"{k} = {toml_value(v)}\n" for k, v in items) + "\n"
 
 
 def format_calibration(cal: Calibration) -> str:

@@ -593,3 +593,30 @@ def check_output_folder(path: str | Path, field: str, source: str = "output") ->
     if not os.access(probe, os.W_OK | os.X_OK):
         raise ConfigError(field, str(p), f"{probe} is not writable", source=source)
     return p
+
+
+def toml_value(v: Any) -> str:
+    """A TOML value: booleans, integers, floats (NaN as ``nan``), basic strings and lists of
+    them. The one writer of TOML values (the calibration file, generated scenarios)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        return repr(v)
+    if isinstance(v, str):
+        # a TOML basic string: backslash, quote and every control character escaped
+        out = []
+        for ch in v:
+            if ch in ('"', "\\"):
+                out.append("\\" + ch)
+            elif ord(ch) < 0x20 or ord(ch) == 0x7F:
+                out.append(f"\\u{ord(ch):04x}")
+            else:
+                out.append(ch)
+        return '"' + "".join(out) + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r}")

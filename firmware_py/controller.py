@@ -202,8 +202,8 @@ class Estimator:
 
     __slots__ = ("params", "n", "odometry", "pose", "twist", "wheel_rate_rad_s",
                  "pivot_angle_rad", "point_p", "point_p_velocity", "human_force_n",
-                 "human_lateral_force_n", "human_vertical_force_n", "human_moment_nm", "dt_s",
-                 "_prev_pivot", "_started",
+                 "human_lateral_force_n", "human_moment_nm", "dt_s", "_prev_pivot",
+                 "_started",
                  "_window", "_ring_time", "_ring_wheel", "_ring_disp", "_head", "_count",
                  "_disp", "_handle", "_wheel", "_R", "check")
 
@@ -220,7 +220,6 @@ class Estimator:
         self.point_p_velocity = [0.0, 0.0]       # world frame
         self.human_force_n = 0.0                 # F_h along body x
         self.human_lateral_force_n = 0.0
-        self.human_vertical_force_n = 0.0        # the hands' weight shows here (−z)
         self.human_moment_nm = 0.0               # about the rigid wheel
         self.dt_s = 0.0
         self._prev_pivot = [0.0] * n
@@ -331,7 +330,6 @@ class Estimator:
         force, torque = state.wrench.force_n, state.wrench.torque_nm
         fx = self.human_force_n = force[0]
         fy = self.human_lateral_force_n = force[1]
-        self.human_vertical_force_n = force[2]
         self.human_moment_nm = moment_about(fx, fy, torque[2], self._handle, self._wheel)
 
 

@@ -30,7 +30,6 @@ Families
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import random
@@ -42,6 +41,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from control.config import toml_value
 
 FAMILIES = ("path", "avoid", "slope")
 GRAVITY_M_S2 = 9.80665
@@ -302,21 +303,6 @@ def toml_text(document: dict[str, Any], header: str = "") -> str:
     (what :func:`generate` makes), read back by :func:`tomllib.loads` to the same values."""
     lines = [f"# {line}" for line in header.splitlines()]
 
-    def value(v: Any) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, int):
-            return str(v)
-        if isinstance(v, float):
-            if not math.isfinite(v):
-                raise ValueError(f"cannot write {v} to TOML")
-            return repr(v)
-        if isinstance(v, str):
-            return json.dumps(v, ensure_ascii=False)
-        if isinstance(v, (list, tuple)):
-            return "[" + ", ".join(value(x) for x in v) + "]"
-        raise TypeError(f"cannot write {type(v).__name__} to TOML")
-
     def table(name: str, t: dict[str, Any]) -> None:
         scalars = {k: v for k, v in t.items() if not isinstance(v, dict) and v is not None}
         subs = {k: v for k, v in t.items() if isinstance(v, dict)}
@@ -324,7 +310,7 @@ def toml_text(document: dict[str, Any], header: str = "") -> str:
             lines.append("")
             lines.append(f"[{name}]")
             for k, v in scalars.items():
-                lines.append(f"{k} = {value(v)}")
+                lines.append(f"{k} = {toml_value(v)}")
         for k, v in subs.items():
             table(f"{name}.{k}", v)
 
