@@ -192,3 +192,32 @@ def test_hands_off_holds_a_loaded_robot_on_a_5_degree_ramp():
     assert m["let_go_speed_m_s"] > 0.25                # it was moving when let go
     assert m["let_go_stop_distance_m"] <= 0.3
     assert m["let_go_creep_m"] < 0.01
+
+
+@pytest.mark.parametrize("table, value, field", [
+    ("floor", {"friction": 1e9}, "sim.floor.friction"),
+    ("floor", {"damping_n_s_per_m": 1e12}, "sim.floor.damping_n_s_per_m"),
+    ("floor", {"slope_deg": 40.0}, "sim.floor.slope_deg"),
+    ("load", {"mass_kg": -1.0}, "sim.load.mass_kg"),
+    ("ft", {"bias_drift_per_s": [1e6, 0, 0, 0, 0, 0]}, "sim.ft.bias_drift_per_s"),
+    ("encoders", {"noise_counts": 1000.0}, "sim.encoders.noise_counts"),
+    ("person", {"grip": "shove"}, "sim.person.grip"),
+    ("person", {"pauses": [[3.0, 2.0]]}, "sim.person.pauses[0]"),
+])
+def test_bad_sim_values_name_the_field(table, value, field):
+    from control.config import ConfigError
+    doc = sweep.generate("path", 1)
+    doc["sim"].setdefault(table, {}).update(value)
+    with pytest.raises(ConfigError) as err:
+        parse_scenario(doc)
+    assert err.value.field == field
+
+
+def test_sweep_flags_without_a_sweep_and_bad_counts_are_refused(capsys):
+    from tools.cli import main
+    assert main(["sim", "--family", "path", "--no-figures"]) == 2
+    assert "--family" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["sim", "--sweep", "0", "--family", "path"])
+    assert exc.value.code == 2
+    assert main(["sim", "--sweep", "2", "--no-figures"]) == 2          # no family

@@ -238,6 +238,11 @@ def sweep_table(s: dict) -> str:
 def main(args) -> int:
     if getattr(args, "sweep", None) is not None:
         return run_sweep_command(args)
+    for flag, given in (("--family", getattr(args, "family", None)),
+                        ("--jobs", getattr(args, "jobs", None))):
+        if given is not None:
+            from control.config import ConfigError
+            raise ConfigError(flag, given, "goes only with --sweep N", source="sim")
     if getattr(args, "suite", False):
         return run_suite(args)
     scenario = prepare(args)

@@ -163,6 +163,8 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
     ft_age = f.number("max_age_s", d.ft_max_age_s, positive=True, high=0.1)
     # the bias wanders (thermal drift): this much per second on each of the six axes
     drift = f.vector("bias_drift_per_s", 6, (0.0,) * 6)
+    if not all(abs(v) <= 10.0 for v in drift):
+        raise f.error("bias_drift_per_s", list(drift), "each axis within ±10 per second")
     f.done()
     lt = t.table("load", {})
     load_mass = lt.number("mass_kg", 0.0, low=0.0, high=500.0)
@@ -172,11 +174,12 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
     slope = fl_.number("slope_deg", 0.0, low=0.0, high=15.0)
     downhill = fl_.number("downhill_deg", 0.0, low=-360.0, high=360.0)
     # absent: tyres that never slip
-    friction = fl_.number("friction", positive=True) if fl_.has("friction") else math.inf
+    friction = (fl_.number("friction", positive=True, high=5.0) if fl_.has("friction")
+                else math.inf)
     slip = fl_.number("slip_at_limit", 0.0, low=0.0, high=0.5)
-    damping = fl_.number("damping_n_s_per_m", None, low=0.0) if fl_.has(
+    damping = fl_.number("damping_n_s_per_m", None, low=0.0, high=1000.0) if fl_.has(
         "damping_n_s_per_m") else None
-    damping_rot = fl_.number("damping_n_m_s_per_rad", None, low=0.0) if fl_.has(
+    damping_rot = fl_.number("damping_n_m_s_per_rad", None, low=0.0, high=100.0) if fl_.has(
         "damping_n_m_s_per_rad") else None
     fl_.done()
     floor = Floor(slope_rad=math.radians(slope), downhill_rad=math.radians(downhill),

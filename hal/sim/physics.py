@@ -23,7 +23,7 @@ Model
   drive the robot, the lateral component is taken by the rigid wheel.
 * The floor may slope (:class:`Floor`): gravity's pull along the floor, ``m·g·sin θ``
   downhill, acts at the lumped mass (at ``w``), so only its part along x drives the robot.
-  Each caster carries a third of the weight, and its tyre transmits at most ``μ·N``: a
+  The casters and the rigid wheel share the weight evenly, and its tyre transmits at most ``μ·N``: a
   brake torque beyond ``μ·N·r`` locks the wheel (the floor's friction, not the brake, sets
   the force, and the encoder stops turning while the robot slides on); below that the tyre
   creeps, the wheel turning slower than it rolls by ``slip_at_limit`` × (force / μN).
@@ -78,7 +78,8 @@ class RobotPhysics:
         # gravity along the floor, and the most torque a caster's tyre passes to the floor
         self.downhill_force_n = params.mass_kg * GRAVITY_M_S2 * math.sin(floor.slope_rad)
         self.downhill_rad = floor.downhill_rad
-        normal = params.mass_kg * GRAVITY_M_S2 * math.cos(floor.slope_rad) / 3.0
+        # the weight shared by the casters and the rigid wheel
+        normal = params.mass_kg * GRAVITY_M_S2 * math.cos(floor.slope_rad) / (n + 1)
         self.grip_torque_nm = floor.friction * normal * params.wheel_radius_m
         self.slip_at_limit = floor.slip_at_limit
         self.skidding = [False] * n
@@ -246,7 +247,9 @@ class RobotPhysics:
                 use = abs(self.brake_torque_nm[i]) / self.grip_torque_nm
                 rolled *= 1.0 - self.slip_at_limit * (use if use < 1.0 else 1.0)
             self.wheel_angle_rad[i] += rolled
-            self.work_j -= self.brake_torque_nm[i] * 0.5 * (omega + self.wheel_rate_rad_s[i]) * dt
+            if not self.skidding[i]:       # a locked wheel's brake does no work: the tyre does
+                self.work_j -= (self.brake_torque_nm[i] * 0.5
+                                * (omega + self.wheel_rate_rad_s[i]) * dt)
             self.wheel_rate_rad_s[i] = omega
 
     def _integrate_pose(self, u: float, wz: float, dt: float) -> None:
