@@ -399,21 +399,20 @@ def influence(runs: Sequence[dict[str, Any]], family: str) -> list[tuple[str, fl
     if not runs:
         return []
     successes = [1.0 if r["success"] else 0.0 for r in runs]
-    key, _ = WORST_BY[family]
+    key, larger_is_worse = WORST_BY[family]
     if 0.0 < sum(successes) < len(successes):
         outcome = successes
     else:
         # a run without the measure (never stopped, an error) ranks as the worst
-        _, larger_is_worse = WORST_BY[family]
-        worst = math.inf if larger_is_worse else -math.inf
-        outcome = [float(r["measures"].get(key) if r["measures"].get(key) is not None
-                         else worst) for r in runs]
-        outcome = [v if math.isfinite(v) else (1e9 if v > 0 else -1e9) for v in outcome]
-    names = sorted({k for r in runs for k in numeric_parameters(r)})
+        worst = 1e9 if larger_is_worse else -1e9
+        outcome = [worst if r["measures"].get(key) is None else float(r["measures"][key])
+                   for r in runs]
+    drawn = [numeric_parameters(r) for r in runs]
+    names = sorted({k for d in drawn for k in d})
     ranked_outcome = _ranks(outcome)
     scores = []
     for name in names:
-        values = [numeric_parameters(r).get(name, math.nan) for r in runs]
+        values = [d.get(name, math.nan) for d in drawn]
         if any(math.isnan(v) for v in values) or len(set(values)) < 2:
             continue
         c = np.corrcoef(_ranks(values), ranked_outcome)[0, 1]
