@@ -96,8 +96,34 @@ def potential_force(
     ``inflation_m`` grows every obstacle by that much (a configuration-space margin for the
     robot's body, which trails P; 0 = the paper's ρ).
     """
+    fx, fy, _ = potential_force_steering(point_m, obstacles, influence_m, gain,
+                                         inflation_m, 0.0, 0.0)
+    return (fx, fy)
+
+
+def potential_force_steering(
+    point_m: Sequence[float],
+    obstacles: Sequence[Sequence[float]],
+    influence_m: float,
+    gain: float,
+    inflation_m: float,
+    heading_rad: float,
+    circulation: float,
+) -> tuple[float, float, float]:
+    """:func:`potential_force` plus a sideways part that steers round each obstacle (ours,
+    not the paper's; derivations.md has the potential's weakness): ``circulation`` × the
+    obstacle's repulsion, across the heading, towards the side of the obstacle P is already
+    on, in proportion to how far P is off the line through the obstacle's centre along the
+    heading (``σ = clamp(3·n·l, −1, 1)``, ``n`` the unit vector from the centre to P, ``l``
+    the heading's left). An obstacle dead ahead repels only along the travel, which a
+    passive robot can only answer by braking: the person pushes, the brakes hold, and it
+    stalls in front of it. With the sideways part the brakes turn it aside instead; the
+    equilibrium dead ahead is unstable, so the smallest offset grows. Returns
+    ``(F_x, F_y, σ-weighted sideways magnitude)`` in the world frame."""
     px, py = point_m[0], point_m[1]
     fx = fy = 0.0
+    side_total = 0.0
+    lx, ly = -math.sin(heading_rad), math.cos(heading_rad)
     scale = gain * math.pi / influence_m
     for ox, oy, radius in obstacles:
         dx, dy = px - ox, py - oy
@@ -106,9 +132,17 @@ def potential_force(
         if rho > influence_m or centre_distance == 0.0:
             continue
         magnitude = scale * math.sin(math.pi * max(rho, 0.0) / influence_m)
-        fx += magnitude * dx / centre_distance
-        fy += magnitude * dy / centre_distance
-    return (fx, fy)
+        nx, ny = dx / centre_distance, dy / centre_distance
+        fx += magnitude * nx
+        fy += magnitude * ny
+        if circulation:
+            sigma = 3.0 * (nx * lx + ny * ly)
+            sigma = -1.0 if sigma < -1.0 else (1.0 if sigma > 1.0 else sigma)
+            side = circulation * magnitude * sigma
+            fx += side * lx
+            fy += side * ly
+            side_total += side
+    return (fx, fy, side_total)
 
 
 def representative_point(
@@ -227,8 +261,22 @@ def stopping_distance(
     ``a`` is floored at ``min_deceleration_m_s2``, so the rule acts as early as it can. Only
     the closing speed (how fast the clearance shrinks) counts: passing is not approaching.
     """
+    return braking_distance(closing_speed_m_s, (max_brake_force_n - abs(push_n)) / mass_kg,
+                            brake_lag_s, min_deceleration_m_s2)
+
+
+def braking_distance(
+    closing_speed_m_s: float,
+    deceleration_m_s2: float,
+    brake_lag_s: float,
+    min_deceleration_m_s2: float = 0.2,
+) -> float:
+    """``v·t_lag + v²/(2a)``: the distance closed at ``closing_speed_m_s`` while the brakes
+    build up over their lag and then decelerate the robot at ``deceleration_m_s2`` (floored
+    at ``min_deceleration_m_s2``: a push the brakes cannot beat makes the rule act as early
+    as it can). A first-order lag of time constant τ loses exactly ``v·τ`` of travel."""
     v = closing_speed_m_s if closing_speed_m_s > 0.0 else 0.0
-    decel = (max_brake_force_n - abs(push_n)) / mass_kg
-    if decel < min_deceleration_m_s2:
+    decel = deceleration_m_s2
+    if not decel >= min_deceleration_m_s2:          # (a NaN is the floor too)
         decel = min_deceleration_m_s2
     return v * brake_lag_s + v * v / (2.0 * decel)

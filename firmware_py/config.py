@@ -54,10 +54,13 @@ class AvoidLawConfig:
     gain: float = field(default=8.0, metadata=spec(low=0.0))
     # obstacles grown by this for P's potential (0 = paper)
     inflation_m: float = field(default=0.0, metadata=spec(low=0.0, unit="m"))
+    # the sideways part that steers round an obstacle, × its repulsion (0 = the paper's
+    # potential alone; control.laws.potential_force_steering)
+    circulation: float = field(default=0.0, metadata=spec(low=0.0, high=10.0))
     stop_rule: bool = True
     stop_clearance_m: float = field(default=0.05, metadata=spec(low=0.0, unit="m"))
     # command → full torque, for the stop rule's stopping distance
-    brake_lag_s: float = field(default=0.15, metadata=spec(low=0.0, high=1.0, unit="s"))
+    brake_lag_s: float = field(default=0.3, metadata=spec(low=0.0, high=1.0, unit="s"))
 
 
 @dataclass(frozen=True)
@@ -70,6 +73,9 @@ class ControllerConfig:
     law: str = field(default="none", metadata=spec(elsewhere="scenario.law"))
     brakes_enabled: bool = True
     rate_window: int = field(default=10, metadata=spec(low=1, high=1000, unit="cycles"))
+    # the load the robot is rated to carry: until the load estimate has seen the robot
+    # start off (control.estimation), the stop rule assumes this much on board
+    max_load_kg: float = field(default=40.0, metadata=spec(low=0.0, high=1000.0, unit="kg"))
     # the motion classifier's rest band; stop ≤ start is checked in parse_scenario
     start_threshold_rad_s: float = field(default=0.2, metadata=spec(positive=True, unit="rad/s"))
     stop_threshold_rad_s: float = field(default=0.1, metadata=spec(positive=True, unit="rad/s"))

@@ -31,15 +31,16 @@ from collections.abc import Sequence
 from control import BrakeAllocator, BrakeCurve, MotionClassifier, Odometry, RobotParameters
 from control.allocation import CLIPPED
 from control.calibration import moment_about
+from control.estimation import LoadEstimator
 from control.laws import (
     braking_capacity_n,
+    braking_distance,
     footprint_clearance,
     path_force,
     path_reference,
-    potential_force,
+    potential_force_steering,
     representative_point,
     representative_point_velocity,
-    stopping_distance,
     virtual_force_to_wrench,
 )
 from hal.errors import CorruptData
@@ -83,7 +84,8 @@ class ControllerReport:
                  "wheel_rate_rad_s", "human_force_n", "human_moment_nm", "desired_force_n",
                  "desired_moment_nm", "achieved_force_n", "achieved_moment_nm", "brake_torque_nm",
                  "current_a", "motion_signs", "flags", "mode", "clearance_m",
-                 "lateral_error_m", "kinematic_residual_m_s", "steps")
+                 "lateral_error_m", "kinematic_residual_m_s", "mass_kg", "disturbance_n",
+                 "steps")
 
     def __init__(self, n: int) -> None:
         self.time_s = 0.0
@@ -107,6 +109,8 @@ class ControllerReport:
         self.clearance_m = math.inf
         self.lateral_error_m = 0.0
         self.kinematic_residual_m_s = 0.0
+        self.mass_kg = 0.0                  # the load estimate's robot + load
+        self.disturbance_n = 0.0            # … and its force along x (gravity, drag)
         self.steps = 0
 
 
@@ -201,7 +205,7 @@ class Estimator:
     """
 
     __slots__ = ("params", "n", "odometry", "pose", "twist", "wheel_rate_rad_s",
-                 "pivot_angle_rad", "point_p", "point_p_velocity", "human_force_n",
+                 "wheel_rate_sure_rad_s", "_ring_rate", "_ring_mid", "pivot_angle_rad", "point_p", "point_p_velocity", "human_force_n",
                  "human_lateral_force_n", "human_moment_nm", "dt_s", "_prev_pivot",
                  "_started",
                  "_window", "_ring_time", "_ring_wheel", "_ring_disp", "_head", "_count",
@@ -215,6 +219,13 @@ class Estimator:
         self.pose = [0.0, 0.0, 0.0]
         self.twist = [0.0, 0.0, 0.0]
         self.wheel_rate_rad_s = [0.0] * n
+        # the rate the brakes are classified by: of the window's mean rate and that rate
+        # carried forward to the next command (by its change over the last window), the one
+        # nearer zero, and 0 if they differ in sign. The window's rate is the mean over its
+        # span, half a window old: a wheel braked to a stop at 40 rad/s² reads 0.2 rad/s
+        # when it has already stopped, and its brake would be asked for a torque it can no
+        # longer give (eq. 7) for the last few cycles.
+        self.wheel_rate_sure_rad_s = [0.0] * n
         self.pivot_angle_rad = [0.0] * n
         self.point_p = [0.0, 0.0]
         self.point_p_velocity = [0.0, 0.0]       # world frame
@@ -229,6 +240,8 @@ class Estimator:
         self._ring_time = [0.0] * k
         self._ring_wheel = [[0.0] * n for _ in range(k)]
         self._ring_disp = [[0.0, 0.0, 0.0] for _ in range(k)]
+        self._ring_rate = [[0.0] * n for _ in range(k)]     # each slot's window rate …
+        self._ring_mid = [math.nan] * k                      # … and its span's mid-time
         self._head = 0
         self._count = 0
         self._disp = [0.0, 0.0, 0.0]             # body displacement summed since reset
@@ -296,15 +309,34 @@ class Estimator:
             rates, tw = self.wheel_rate_rad_s, self.twist
             # a part-filled window's short span turns one count of jitter into a large
             # rate (one count over 1 ms is 0.6 rad/s): rates start once it is full
+            sure = self.wheel_rate_sure_rad_s
             if count < window or not span > 0.0:
                 for i in range(n):
-                    rates[i] = 0.0
+                    rates[i] = sure[i] = 0.0
+                self._ring_mid[newest] = math.nan
                 tw[0] = tw[1] = tw[2] = 0.0
             else:
                 inv = 1.0 / span
                 ra, rb = self._ring_wheel[newest], self._ring_wheel[oldest]
+                t_new = self._ring_time[newest]
+                mid = t_new - 0.5 * span
+                old_mid = self._ring_mid[oldest]        # the rate a window ago (NaN: none)
+                lever = 0.0
+                if mid > old_mid:
+                    # extrapolate from the span's middle to the next command, a cycle on
+                    lever = (t_new - mid + dt) / (mid - old_mid)
+                old_rates = self._ring_rate[oldest]
+                kept = self._ring_rate[newest]
+                self._ring_mid[newest] = mid
                 for i in range(n):
-                    rates[i] = (ra[i] - rb[i]) * inv
+                    w = (ra[i] - rb[i]) * inv
+                    rates[i] = w
+                    ahead = w + (w - old_rates[i]) * lever
+                    kept[i] = w
+                    if w * ahead <= 0.0:
+                        sure[i] = 0.0
+                    else:
+                        sure[i] = w if abs(w) <= abs(ahead) else ahead
                 da, db = self._ring_disp[newest], self._ring_disp[oldest]
                 tw[0] = (da[0] - db[0]) * inv
                 tw[1] = (da[1] - db[1]) * inv
@@ -366,16 +398,19 @@ class PathLaw:
 class AvoidLaw:
     """Eq. (24)–(26): the repulsive potential of the known obstacles, acting at P."""
 
-    __slots__ = ("obstacles", "influence_m", "gain", "inflation_m")
+    __slots__ = ("obstacles", "influence_m", "gain", "inflation_m", "circulation")
 
     def __init__(self, config: ControllerConfig) -> None:
         a = config.avoid
         self.obstacles = config.obstacles
         self.influence_m, self.gain, self.inflation_m = a.influence_m, a.gain, a.inflation_m
+        self.circulation = a.circulation
 
     def force(self, est: Estimator, report: ControllerReport) -> tuple[float, float]:
-        return potential_force(est.point_p, self.obstacles, self.influence_m, self.gain,
-                               self.inflation_m)
+        fx, fy, _ = potential_force_steering(est.point_p, self.obstacles, self.influence_m,
+                                             self.gain, self.inflation_m, est.pose[2],
+                                             self.circulation)
+        return (fx, fy)
 
 
 def make_law(config: ControllerConfig) -> NoLaw | PathLaw | AvoidLaw:
@@ -399,7 +434,7 @@ class StopRule:
     "Weakness")."""
 
     __slots__ = ("enabled", "obstacles", "footprint", "clearance_m", "max_brake_force_n",
-                 "capacity_n", "params", "mass_kg", "brake_lag_s", "latched", "_ring",
+                 "capacity_n", "deceleration_m_s2", "params", "brake_lag_s", "latched", "_ring",
                  "_times", "_head")
 
     def __init__(self, params: RobotParameters, config: ControllerConfig) -> None:
@@ -413,8 +448,8 @@ class StopRule:
         self.max_brake_force_n = (params.caster_count * params.brake_max_torque_nm
                                   / params.wheel_radius_m)
         self.capacity_n = self.max_brake_force_n
-        self.mass_kg = params.mass_kg
         self.brake_lag_s = config.avoid.brake_lag_s
+        self.deceleration_m_s2 = 0.0
         k = config.rate_window + 1
         self._ring = [math.inf] * k
         self._times = [-math.inf] * k
@@ -427,7 +462,8 @@ class StopRule:
             self._ring[k] = math.inf
             self._times[k] = -math.inf
 
-    def update(self, est: Estimator, now: float, report: ControllerReport) -> bool:
+    def update(self, est: Estimator, load: LoadEstimator, now: float,
+               report: ControllerReport) -> bool:
         if not self.obstacles:
             return False
         clearance = footprint_clearance(est.pose, self.footprint, self.obstacles)
@@ -444,8 +480,23 @@ class StopRule:
         # the paper robot's 80 N are 69 N), not the aligned maximum
         capacity = braking_capacity_n(self.params, est.pivot_angle_rad, est.twist)
         self.capacity_n = capacity
-        if self.enabled and clearance < self.clearance_m + stopping_distance(
-                closing, est.human_force_n, capacity, self.mass_kg, self.brake_lag_s):
+        # the deceleration the brakes give (control.estimation): their force over the
+        # heaviest mass the load estimate allows, less the acceleration the person's push
+        # gives (either sign: pulling back is no promise) and the disturbance the estimate
+        # found along the travel if it pushes (a slope downhill). The push's acceleration
+        # takes the estimate itself: push and disturbance are told apart only by a change
+        # of push, but their sum's acceleration is known as soon as the robot has rolled
+        # free (and an estimate that took too little mass took a disturbance too small to
+        # make up for it, which counts only when it pushes). Before anything is learnt:
+        # the rated load on a level floor, (F_brakes − F_push)/m_max.
+        accel = abs(est.human_force_n) * load.inverse_mass
+        along = load.accel_bias_m_s2 if est.twist[0] >= 0.0 else -load.accel_bias_m_s2
+        if along > 0.0:
+            accel += along
+        decel = capacity * load.inverse_mass_low - accel
+        self.deceleration_m_s2 = decel
+        if self.enabled and clearance < self.clearance_m + braking_distance(
+                closing, decel, self.brake_lag_s):
             self.latched = True
         return self.latched
 
@@ -505,7 +556,7 @@ class CommandStage:
     def allocate(self, est: Estimator, fd: float, md: float, stop: bool,
                  report: ControllerReport, out_current_a: list[float]) -> None:
         n = self.n
-        signs = self.classifier.update(est.wheel_rate_rad_s)
+        signs = self.classifier.update(est.wheel_rate_sure_rad_s)
         torque = report.brake_torque_nm
         enabled = self.enabled
         for i in range(n):
@@ -561,6 +612,11 @@ class Controller:
         self.estimator = Estimator(params, config)
         self.law = make_law(config)
         self.stop_rule = StopRule(params, config)
+        # the carried mass and the force along x that no sensor sees (control.estimation);
+        # free rolling counts once the brakes' torque has decayed (three of their lags)
+        self.load = LoadEstimator(params.mass_kg, config.max_load_kg,
+                                  settle_s=3.0 * config.avoid.brake_lag_s)
+        self._rigid_wheel_y = params.rigid_wheel_m[1]
         self.hands_off = HandsOff(config)
         self.command_stage = CommandStage(params, config, curves)
         self.report = ControllerReport(n)
@@ -580,6 +636,7 @@ class Controller:
         reference, so nothing jumps. ``pose`` resets the odometry (default: the start pose)."""
         self.estimator.reset(pose if pose is not None else self.config.start_pose)
         self.stop_rule.reset()
+        self.load.reset()
         self.hands_off.reset()
         self.command_stage.reset()
         self.report.mode = Mode.STARTING
@@ -589,6 +646,7 @@ class Controller:
         the stop ramp): the pose keeps following the robot, nothing is commanded."""
         est = self.estimator
         est.update(state)
+        self.load.update(t, 0.0, 0.0, True)       # the brakes are held: nothing to learn
         rep = self.report
         rep.time_s = t
         rep.dt_s = est.dt_s
@@ -609,15 +667,24 @@ class Controller:
         fx_w, fy_w = self.law.force(est, rep)
         pose = est.pose
         fd, md = virtual_force_to_wrench((fx_w, fy_w), pose[2], est._R)
+        # ---- the load: free rolling if no brake was asked for current last cycle
+        command = self.command
+        braking = False
+        for current in command.current_a:
+            if current > 0.0:
+                braking = True
+        tw = est.twist
+        load = self.load
+        load.update(t, tw[0] - tw[2] * self._rigid_wheel_y, est.human_force_n, braking)
+        rep.mass_kg = load.mass_kg
+        rep.disturbance_n = load.disturbance_n
         # ---- safety rules
-        stop = self.stop_rule.update(est, t, rep)
+        stop = self.stop_rule.update(est, load, t, rep)
         hands_off = self.hands_off.update(est, t)
         # ---- command
-        command = self.command
         self.command_stage.allocate(est, fd, md, stop or hands_off, rep, command.current_a)
         rep.mode = (Mode.STOP_RULE if stop else Mode.HANDS_OFF) if (stop or hands_off) \
             else Mode.RUNNING
-        tw = est.twist
         check = (pose[0] + pose[1] + pose[2] + tw[0] + tw[1] + tw[2] + fd + md
                  + est.human_force_n + est.human_moment_nm)
         for i in range(self.n):

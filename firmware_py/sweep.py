@@ -115,6 +115,11 @@ FOOTPRINT_M = (-0.1, 0.6, -0.3, 0.3)
 PUSH_HANDLE_M = (-0.3, 0.0)    # behind the casters: the person pushes
 PULL_HANDLE_M = (0.9, 0.0)     # ahead of the rigid wheel: the person pulls
 START_POSE = (-0.8, 0.0, 0.0)  # P at the origin
+#: the physics step of a sweep's runs: the loop's period (the default 0.5 ms costs 15 % more
+#: time; a 50-run sweep of each family at either step gives success rates within each
+#: other's Wilson interval, docs/simulation.md — single runs differ, as the braking of a
+#: swinging caster amplifies any difference)
+SWEEP_PHYSICS_STEP_S = 0.001
 
 #: what each family's run must achieve (the figures of the issue)
 CRITERIA = {
@@ -188,6 +193,7 @@ def generate(family: str, seed: int) -> dict[str, Any]:
     }
     sim: dict[str, Any] = {
         "seed": seed,
+        "physics_step_s": SWEEP_PHYSICS_STEP_S,
         "load": {"mass_kg": round(load, 6), "inertia_kgm2": round(load * radius ** 2, 6)},
         "floor": {
             "slope_deg": round(slope, 6), "downhill_deg": round(downhill, 6),

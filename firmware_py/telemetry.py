@@ -65,6 +65,9 @@ FIRMWARE_COLUMNS = (
     Column("lateral_error_m", "m", "r.lateral_error_m"),
     # the kinematic cross-check's filtered residual (firmware.md#the-kinematic-cross-check)
     Column("kinematic_residual_m_s", "m/s", "r.kinematic_residual_m_s"),
+    # the load estimate (control.estimation): robot + load, and the force along x
+    Column("mass_estimate_kg", "kg", "r.mass_kg"),
+    Column("disturbance_n", "N", "r.disturbance_n"),
     Column("lateness_us", "us", "late_us"),
     Column("compute_us", "us", "compute_us"),
 )

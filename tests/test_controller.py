@@ -277,6 +277,7 @@ def test_the_stop_rule_brakes_earlier_with_the_casters_at_an_angle(deg):
     from control import paper_robot
     from control.laws import braking_capacity_n, stopping_distance
     from firmware_py.config import AvoidLawConfig, ControllerConfig
+    from control.estimation import LoadEstimator
     from firmware_py.controller import ControllerReport, StopRule
     p = paper_robot()
     cfg = ControllerConfig(obstacles=((3.0, 0.0, 0.3),), footprint_m=(-0.1, 0.6, -0.3, 0.3),
@@ -285,11 +286,13 @@ def test_the_stop_rule_brakes_earlier_with_the_casters_at_an_angle(deg):
     est = types.SimpleNamespace(pose=[0.0, 0.0, 0.0], pivot_angle_rad=[math.radians(deg)] * 2,
                                 twist=[0.5, 0.0, 0.0], human_force_n=60.0)
     report = ControllerReport(2)
+    # a robot known to carry nothing (no load allowed: the estimate is the robot's mass)
+    load = LoadEstimator(p.mass_kg, 0.0)
     fired_at = None
     for k in range(4000):
         t = k * 0.001
         est.pose[0] = 0.5 * t
-        if rule.update(est, t, report):
+        if rule.update(est, load, t, report):
             fired_at = report.clearance_m
             break
     capacity = braking_capacity_n(p, est.pivot_angle_rad, est.twist)

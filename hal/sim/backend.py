@@ -34,6 +34,7 @@ from ..interfaces import (
     WrenchSample,
 )
 from .io_node import PIVOT_OFFSET_RAMP_S, pivot_offset_deg
+from .noise import NormalStream
 from .person import PersonModel
 from .physics import BrakeTruth, Floor, RobotPhysics, rectangle_clearance
 
@@ -332,8 +333,10 @@ class SimWorld(SimTruth):
         self.params = params
         self.opts = opts
         self.rng = random.Random(opts.seed)
-        # the encoders' jitter has its own stream: turning it on changes nothing else
-        self.encoder_rng = random.Random(f"encoders-{opts.seed}")
+        # the F/T noise and the encoders' jitter each have their own stream: turning one on
+        # changes nothing else
+        self.ft_noise = NormalStream(f"ft-{opts.seed}")
+        self.encoder_noise = NormalStream(f"encoders-{opts.seed}")
         self.encoder_jitter = [0.0] * (2 * params.caster_count)
         pivots = tuple(math.radians(p) for p in opts.start_pivot_deg) or None
         self.physics = RobotPhysics(opts.true_parameters(params), opts.brakes, opts.start_pose,
@@ -462,9 +465,9 @@ class SimWorld(SimTruth):
         if sigma:
             # each latched sample's edge jitter, drawn once (a sample read twice is the same)
             jitter = self.encoder_jitter
-            gauss = self.encoder_rng.gauss
+            draw = self.encoder_noise.draw
             for k in range(len(jitter)):
-                jitter[k] = gauss(0.0, sigma)
+                jitter[k] = sigma * draw()
         self.encoder_sequence += 1
 
     def _sample_ft(self) -> None:
@@ -493,12 +496,12 @@ class SimWorld(SimTruth):
         c, s = math.cos(o.ft_mount_yaw_rad), math.sin(o.ft_mount_yaw_rad)
         clean = (c * fx + s * fy, -s * fx + c * fy, -self._person_down_n, 0.0, 0.0, mz)
         scale = faults.ft_noise_burst_factor if _inside(faults.ft_noise_burst, t) else 1.0
-        gauss = self.rng.gauss
+        draw = self.ft_noise.draw
         drift = o.ft_bias_drift_per_s
         for k in range(6):
             sigma = (o.ft_noise_force_n if k < 3 else o.ft_noise_torque_nm) * scale
             self.ft_values[k] = (clean[k] + o.ft_bias[k] + drift[k] * t
-                                 + (gauss(0.0, sigma) if sigma else 0.0))
+                                 + (sigma * draw() if sigma else 0.0))
         if _inside(faults.ft_nan, t):
             self.ft_values[0] = math.nan
 
