@@ -59,6 +59,17 @@ def path_reference(
     )
 
 
+def path_turn_rate(x_m: float, x_rate_m_s: float, period_m: float = 4.0,
+                   amplitude_m: float = 0.25) -> float:
+    """The turn rate of a point that follows the cosine path at ``ẋ``: the heading
+    ``θ = atan(y')`` changes at ``θ̇ = y''·ẋ/(1 + y'²)`` with ``y' = −b·k·sin(kx)``,
+    ``y'' = −b·k²·cos(kx)``, ``k = 2π/a``."""
+    k = 2.0 * math.pi / period_m
+    slope = -amplitude_m * k * math.sin(k * x_m)
+    bend = -amplitude_m * k * k * math.cos(k * x_m)
+    return bend * x_rate_m_s / (1.0 + slope * slope)
+
+
 def path_force(
     y_m: float, y_rate_m_s: float, y_des_m: float, y_rate_des_m_s: float,
     kp_n_per_m: float, kd_n_s_per_m: float,
@@ -96,34 +107,8 @@ def potential_force(
     ``inflation_m`` grows every obstacle by that much (a configuration-space margin for the
     robot's body, which trails P; 0 = the paper's ρ).
     """
-    fx, fy, _ = potential_force_steering(point_m, obstacles, influence_m, gain,
-                                         inflation_m, 0.0, 0.0)
-    return (fx, fy)
-
-
-def potential_force_steering(
-    point_m: Sequence[float],
-    obstacles: Sequence[Sequence[float]],
-    influence_m: float,
-    gain: float,
-    inflation_m: float,
-    heading_rad: float,
-    circulation: float,
-) -> tuple[float, float, float]:
-    """:func:`potential_force` plus a sideways part that steers round each obstacle (ours,
-    not the paper's; derivations.md has the potential's weakness): ``circulation`` × the
-    obstacle's repulsion, across the heading, towards the side of the obstacle P is already
-    on, in proportion to how far P is off the line through the obstacle's centre along the
-    heading (``σ = clamp(3·n·l, −1, 1)``, ``n`` the unit vector from the centre to P, ``l``
-    the heading's left). An obstacle dead ahead repels only along the travel, which a
-    passive robot can only answer by braking: the person pushes, the brakes hold, and it
-    stalls in front of it. With the sideways part the brakes turn it aside instead; the
-    equilibrium dead ahead is unstable, so the smallest offset grows. Returns
-    ``(F_x, F_y, σ-weighted sideways magnitude)`` in the world frame."""
     px, py = point_m[0], point_m[1]
     fx = fy = 0.0
-    side_total = 0.0
-    lx, ly = -math.sin(heading_rad), math.cos(heading_rad)
     scale = gain * math.pi / influence_m
     for ox, oy, radius in obstacles:
         dx, dy = px - ox, py - oy
@@ -132,17 +117,9 @@ def potential_force_steering(
         if rho > influence_m or centre_distance == 0.0:
             continue
         magnitude = scale * math.sin(math.pi * max(rho, 0.0) / influence_m)
-        nx, ny = dx / centre_distance, dy / centre_distance
-        fx += magnitude * nx
-        fy += magnitude * ny
-        if circulation:
-            sigma = 3.0 * (nx * lx + ny * ly)
-            sigma = -1.0 if sigma < -1.0 else (1.0 if sigma > 1.0 else sigma)
-            side = circulation * magnitude * sigma
-            fx += side * lx
-            fy += side * ly
-            side_total += side
-    return (fx, fy, side_total)
+        fx += magnitude * dx / centre_distance
+        fy += magnitude * dy / centre_distance
+    return (fx, fy)
 
 
 def representative_point(

@@ -42,7 +42,10 @@ class PathLawConfig:
     amplitude_m: float = field(default=0.25, metadata=spec(low=0.0, unit="m"))
     # the tuned gains (docs/tuning.md): a scenario that omits them gets these
     kp_n_per_m: float = field(default=3000.0, metadata=spec(low=0.0, unit="N/m"))
-    kd_n_s_per_m: float = field(default=800.0, metadata=spec(low=0.0, unit="N·s/m"))
+    kd_n_s_per_m: float = field(default=2000.0, metadata=spec(low=0.0, unit="N·s/m"))
+    # a moment against the turn rate's departure from the path's (0 = the paper's law)
+    turn_damping_nm_s_per_rad: float = field(default=60.0, metadata=spec(
+        low=0.0, high=10000.0, unit="N·m·s/rad"))
 
 
 @dataclass(frozen=True)
@@ -54,11 +57,11 @@ class AvoidLawConfig:
     gain: float = field(default=8.0, metadata=spec(low=0.0))
     # obstacles grown by this for P's potential (0 = paper)
     inflation_m: float = field(default=0.0, metadata=spec(low=0.0, unit="m"))
-    # the sideways part that steers round an obstacle, × its repulsion (0 = the paper's
-    # potential alone; control.laws.potential_force_steering)
-    circulation: float = field(default=0.0, metadata=spec(low=0.0, high=10.0))
     stop_rule: bool = True
     stop_clearance_m: float = field(default=0.05, metadata=spec(low=0.0, unit="m"))
+    # the share of the brakes' nominal force the stop rule counts on: the brakes' gain
+    # spreads (±15 % unless calibrated), and a person braked keeps pushing, harder
+    capacity_factor: float = field(default=0.8, metadata=spec(positive=True, high=1.0))
     # command → full torque, for the stop rule's stopping distance
     brake_lag_s: float = field(default=0.3, metadata=spec(low=0.0, high=1.0, unit="s"))
 
@@ -73,6 +76,14 @@ class ControllerConfig:
     law: str = field(default="none", metadata=spec(elsewhere="scenario.law"))
     brakes_enabled: bool = True
     rate_window: int = field(default=10, metadata=spec(low=1, high=1000, unit="cycles"))
+    # brake assist: while the person holds the robot back (their force against the
+    # travel, above 0.05 m/s) the brakes add this many times their force (0 = off); and
+    # above max_speed_m_s (a runaway downhill) they brake overspeed_gain × the excess
+    brake_assist: float = field(default=1.0, metadata=spec(low=0.0, high=10.0))
+    max_speed_m_s: float = field(default=1.2, metadata=spec(positive=True, high=5.0,
+                                                            unit="m/s"))
+    overspeed_gain_n_s_per_m: float = field(default=200.0, metadata=spec(
+        low=0.0, high=10000.0, unit="N·s/m"))
     # the load the robot is rated to carry: until the load estimate has seen the robot
     # start off (control.estimation), the stop rule assumes this much on board
     max_load_kg: float = field(default=40.0, metadata=spec(low=0.0, high=1000.0, unit="kg"))
@@ -118,9 +129,10 @@ class ControllerConfig:
     kinematic_hold_s: float = field(default=0.2, metadata=spec(low=0.0, high=5.0, unit="s"))
     # hands off: the horizontal |F_h| (not z: a bag on the handle weighs too) below this force
     # (N) for hands_off_time_s brakes to a stop and holds; 0 = off. The time is what a
-    # walking-speed robot rolls before it brakes: 0.15 s is 15 cm at 1 m/s (docs/tuning.md)
+    # walking-speed robot rolls before it brakes: 0.05 s is 5 cm at 1 m/s (0.15 s let 27 of
+    # 40 slope runs stop within 0.3 m, 0.05 s 32; docs/tuning.md)
     hands_off_force_n: float = field(default=2.5, metadata=spec(low=0.0, unit="N"))
-    hands_off_time_s: float = field(default=0.15, metadata=spec(low=0.0, high=5.0, unit="s"))
+    hands_off_time_s: float = field(default=0.05, metadata=spec(low=0.0, high=5.0, unit="s"))
 
 
 @dataclass(frozen=True)

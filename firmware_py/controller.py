@@ -38,7 +38,8 @@ from control.laws import (
     footprint_clearance,
     path_force,
     path_reference,
-    potential_force_steering,
+    path_turn_rate,
+    potential_force,
     representative_point,
     representative_point_velocity,
     virtual_force_to_wrench,
@@ -205,9 +206,9 @@ class Estimator:
     """
 
     __slots__ = ("params", "n", "odometry", "pose", "twist", "wheel_rate_rad_s",
-                 "wheel_rate_sure_rad_s", "_ring_rate", "_ring_mid", "pivot_angle_rad", "point_p", "point_p_velocity", "human_force_n",
-                 "human_lateral_force_n", "human_moment_nm", "dt_s", "_prev_pivot",
-                 "_started",
+                 "wheel_rate_sure_rad_s", "_ring_rate", "_ring_mid", "pivot_angle_rad",
+                 "point_p", "point_p_velocity", "human_force_n", "human_lateral_force_n",
+                 "human_moment_nm", "dt_s", "_prev_pivot", "_started",
                  "_window", "_ring_time", "_ring_wheel", "_ring_disp", "_head", "_count",
                  "_disp", "_handle", "_wheel", "_R", "check")
 
@@ -372,6 +373,7 @@ class NoLaw:
     """No steering: F_d = 0 (the brakes only keep their residual)."""
 
     __slots__ = ()
+    moment_nm = 0.0               # a law's own moment about w, added to F_d's
 
     def force(self, est: Estimator, report: ControllerReport) -> tuple[float, float]:
         return (0.0, 0.0)
@@ -380,37 +382,42 @@ class NoLaw:
 class PathLaw:
     """Eq. (19)–(21): follow ``y = b·cos(2πx/a)`` with a PD force on P's lateral error."""
 
-    __slots__ = ("period_m", "amplitude_m", "kp", "kd")
+    __slots__ = ("period_m", "amplitude_m", "kp", "kd", "turn_damping", "moment_nm")
 
     def __init__(self, config: ControllerConfig) -> None:
         p = config.path
         self.period_m, self.amplitude_m = p.period_m, p.amplitude_m
         self.kp, self.kd = p.kp_n_per_m, p.kd_n_s_per_m
+        self.turn_damping = p.turn_damping_nm_s_per_rad
+        self.moment_nm = 0.0
 
     def force(self, est: Estimator, report: ControllerReport) -> tuple[float, float]:
         px, py = est.point_p
         pvx, pvy = est.point_p_velocity
         y_des, y_rate_des = path_reference(px, pvx, self.period_m, self.amplitude_m)
         report.lateral_error_m = py - y_des
+        if self.turn_damping:
+            # damping of the turn rate about the path's own (ours): the PD on P alone
+            # damps the turn through R²·K_d only, too little against the brakes' lag
+            self.moment_nm = -self.turn_damping * (
+                est.twist[2] - path_turn_rate(px, pvx, self.period_m, self.amplitude_m))
         return path_force(py, pvy, y_des, y_rate_des, self.kp, self.kd)
 
 
 class AvoidLaw:
     """Eq. (24)–(26): the repulsive potential of the known obstacles, acting at P."""
 
-    __slots__ = ("obstacles", "influence_m", "gain", "inflation_m", "circulation")
+    __slots__ = ("obstacles", "influence_m", "gain", "inflation_m")
+    moment_nm = 0.0
 
     def __init__(self, config: ControllerConfig) -> None:
         a = config.avoid
         self.obstacles = config.obstacles
         self.influence_m, self.gain, self.inflation_m = a.influence_m, a.gain, a.inflation_m
-        self.circulation = a.circulation
 
     def force(self, est: Estimator, report: ControllerReport) -> tuple[float, float]:
-        fx, fy, _ = potential_force_steering(est.point_p, self.obstacles, self.influence_m,
-                                             self.gain, self.inflation_m, est.pose[2],
-                                             self.circulation)
-        return (fx, fy)
+        return potential_force(est.point_p, self.obstacles, self.influence_m, self.gain,
+                               self.inflation_m)
 
 
 def make_law(config: ControllerConfig) -> NoLaw | PathLaw | AvoidLaw:
@@ -434,7 +441,8 @@ class StopRule:
     "Weakness")."""
 
     __slots__ = ("enabled", "obstacles", "footprint", "clearance_m", "max_brake_force_n",
-                 "capacity_n", "deceleration_m_s2", "params", "brake_lag_s", "latched", "_ring",
+                 "capacity_n", "capacity_factor", "deceleration_m_s2", "params",
+                 "brake_lag_s", "latched", "_ring",
                  "_times", "_head")
 
     def __init__(self, params: RobotParameters, config: ControllerConfig) -> None:
@@ -449,6 +457,7 @@ class StopRule:
                                   / params.wheel_radius_m)
         self.capacity_n = self.max_brake_force_n
         self.brake_lag_s = config.avoid.brake_lag_s
+        self.capacity_factor = config.avoid.capacity_factor
         self.deceleration_m_s2 = 0.0
         k = config.rate_window + 1
         self._ring = [math.inf] * k
@@ -493,7 +502,7 @@ class StopRule:
         along = load.accel_bias_m_s2 if est.twist[0] >= 0.0 else -load.accel_bias_m_s2
         if along > 0.0:
             accel += along
-        decel = capacity * load.inverse_mass_low - accel
+        decel = capacity * self.capacity_factor * load.inverse_mass_low - accel
         self.deceleration_m_s2 = decel
         if self.enabled and clearance < self.clearance_m + braking_distance(
                 closing, decel, self.brake_lag_s):
@@ -617,6 +626,9 @@ class Controller:
         self.load = LoadEstimator(params.mass_kg, config.max_load_kg,
                                   settle_s=3.0 * config.avoid.brake_lag_s)
         self._rigid_wheel_y = params.rigid_wheel_m[1]
+        self._assist = config.brake_assist
+        self._max_speed = config.max_speed_m_s
+        self._overspeed_gain = config.overspeed_gain_n_s_per_m
         self.hands_off = HandsOff(config)
         self.command_stage = CommandStage(params, config, curves)
         self.report = ControllerReport(n)
@@ -666,16 +678,28 @@ class Controller:
         # ---- control law → F_d (eq. 27–30, corrected)
         fx_w, fy_w = self.law.force(est, rep)
         pose = est.pose
+        tw = est.twist
         fd, md = virtual_force_to_wrench((fx_w, fy_w), pose[2], est._R)
+        md += self.law.moment_nm
+        # ---- brake assist and overspeed (ours): the person holding the robot back is
+        # helped (on a slope a person may not hold a loaded robot alone), and a robot
+        # rolling faster than anyone walks is braked whatever the law asks
+        u = tw[0] - tw[2] * self._rigid_wheel_y
+        push = est.human_force_n
+        if push * u < 0.0 and (u > 0.05 or u < -0.05):
+            fd += self._assist * push
+        if u > self._max_speed:
+            fd -= self._overspeed_gain * (u - self._max_speed)
+        elif u < -self._max_speed:
+            fd -= self._overspeed_gain * (u + self._max_speed)
         # ---- the load: free rolling if no brake was asked for current last cycle
         command = self.command
         braking = False
         for current in command.current_a:
             if current > 0.0:
                 braking = True
-        tw = est.twist
         load = self.load
-        load.update(t, tw[0] - tw[2] * self._rigid_wheel_y, est.human_force_n, braking)
+        load.update(t, u, push, braking)
         rep.mass_kg = load.mass_kg
         rep.disturbance_n = load.disturbance_n
         # ---- safety rules

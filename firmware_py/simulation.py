@@ -242,6 +242,28 @@ def let_go_metrics(telemetry: np.ndarray, col: dict[str, int], let_go_s: float |
     return out
 
 
+#: how long before a contact the push is compared with what the brakes could hold
+OVERPOWER_WINDOW_S = 2.0
+
+
+def overpowered_before_contact(telemetry: np.ndarray, col: dict[str, int], period_s: float,
+                               collided: bool) -> float | None:
+    """For a run that ended in a collision, how long in the last :data:`OVERPOWER_WINDOW_S`
+    before the contact the person and the slope together pushed the robot along its travel
+    harder than all its brakes at full torque could hold (the true forces; the rolling
+    drag, which would help the brakes, left out): a contact no passive robot could have
+    braked away from at that point. ``None`` without a collision."""
+    if not collided or not len(telemetry):
+        return None
+    t = telemetry[:, col["t_s"]]
+    last = t >= t[-1] - OVERPOWER_WINDOW_S
+    speed = telemetry[last, col["true_speed_m_s"]]
+    push = (telemetry[last, col["true_person_force_n"]]
+            + telemetry[last, col["true_gravity_force_n"]]) * np.sign(speed)
+    beaten = (np.abs(speed) > 0.01) & (push > telemetry[last, col["true_full_brake_force_n"]])
+    return round(float(np.count_nonzero(beaten)) * period_s, 4)
+
+
 def compute_metrics(scenario: ScenarioConfig, columns: list[str], telemetry: np.ndarray,
                     truth: SimTruth, wall_s: float, ends: _EndConditions, fw: Firmware
                     ) -> dict[str, Any]:
@@ -250,6 +272,7 @@ def compute_metrics(scenario: ScenarioConfig, columns: list[str], telemetry: np.
     * ``lateral_rms_m`` / ``lateral_max_m`` (path law): true P's distance in y from the path,
       over the cycles in RUNNING after P has gone 0.5 m along x;
     * ``min_clearance_m``: smallest true distance of the footprint to an obstacle surface;
+    * ``overpowered_s`` (a collision only): :func:`overpowered_before_contact`;
     * ``constraint_violations``: RUNNING cycles in which a commanded torque broke eq. (7)
       against the *true* wheel rate (τ·ω > 0 on a wheel the controller classified as moving,
       that truly turns faster than the simulated brake's rest band, and whose brake it asked
@@ -302,6 +325,8 @@ def compute_metrics(scenario: ScenarioConfig, columns: list[str], telemetry: np.
         "ended_by": ends.ended_by,
         "ended_at_s": None if ends.ended_at_s is None else round(ends.ended_at_s, 6),
         "collided": bool(truth.collided),
+        "overpowered_s": overpowered_before_contact(telemetry, col, period,
+                                                    bool(truth.collided)),
         "reached_goal": bool(truth.goal_reached),
         "stopped_by_stop_rule": bool(np.any((mode == Mode.STOP_RULE) & running)),
         "min_clearance_m": (None if not math.isfinite(truth.min_clearance_m)

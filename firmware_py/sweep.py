@@ -344,6 +344,7 @@ def run_measures(family: str, metrics: dict[str, Any]) -> dict[str, Any]:
     if family == "avoid":
         ok = bool(metrics["reached_goal"]) and not metrics["collided"] and not fault
         return {"success": ok, "min_clearance_m": metrics["min_clearance_m"],
+                "overpowered_s": metrics.get("overpowered_s"),
                 "reached_goal": bool(metrics["reached_goal"]),
                 "stopped_by_stop_rule": bool(metrics["stopped_by_stop_rule"])}
     stop, creep = metrics.get("let_go_stop_distance_m"), metrics.get("let_go_creep_m")
@@ -463,6 +464,10 @@ def summarize(family: str, runs: Sequence[dict[str, Any]], wall_s: float, jobs: 
         "success_rate": round(ok / n, 6) if n else None,
         "success_ci95": [round(lo, 6), round(hi, 6)],
         "collisions": sum(1 for r in runs if r["metrics"]["collided"]),
+        # … of which the person and the slope out-pushed the brakes at full torque before
+        # the contact (simulation.overpowered_before_contact): no passive robot holds that
+        "collisions_overpowered": sum(1 for r in runs if r["metrics"]["collided"]
+                                      and (r["metrics"].get("overpowered_s") or 0.0) > 0.0),
         "constraint_violations": sum(int(r["metrics"]["constraint_violations"]) for r in runs),
         "runs_with_violations": sum(1 for r in runs if r["metrics"]["constraint_violations"]),
         "faults": sum(1 for r in runs if r["metrics"]["fault_reason"] is not None),
@@ -535,6 +540,10 @@ def run_sweep(family: str, count: int, out: Path, jobs: int = 1, seed: int = 1,
     if family not in FAMILIES:
         raise ValueError(f"unknown family {family!r}")
     out.mkdir(parents=True, exist_ok=True)
+    # an earlier sweep's scenarios in a reused folder would pass for this one's
+    for stale in out.glob("run-*.toml"):
+        if stale.stem[4:].isdigit() and stale.is_file() and not stale.is_symlink():
+            stale.unlink()
     tasks = [(family, s, str(out)) for s in range(seed, seed + count)]
     runs: list[dict[str, Any]] = []
     started = time.perf_counter()

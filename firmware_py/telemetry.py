@@ -110,6 +110,8 @@ SIM_TRUTH_COLUMNS = (
     Column("true_person_moment_nm", "N·m", "pw[2]"),
     Column("true_brake_force_n", "N", "truth.brake_force_n"),
     Column("true_brake_moment_nm", "N·m", "truth.brake_moment_nm"),
+    Column("true_gravity_force_n", "N", "truth.gravity_force_n"),
+    Column("true_full_brake_force_n", "N", "truth.full_brake_force_n"),
     Column("true_clearance_m", "m", "truth.clearance_now_m"),
     Column("true_lateral_error_m", "m", "lateral_error(pp)"),
 )

@@ -795,6 +795,16 @@ class SimTruth(ABC):
 
     @property
     @abstractmethod
+    def gravity_force_n(self) -> float:
+        """The floor's slope's force on the robot along its x axis (N)."""
+
+    @property
+    @abstractmethod
+    def full_brake_force_n(self) -> float:
+        """All brakes at full torque, along x, with the casters' true angles (N)."""
+
+    @property
+    @abstractmethod
     def person_wrench(self) -> tuple[float, float, float]:
         """The person's true (fx, fy, mz) on the handle, body frame."""
 

@@ -174,6 +174,11 @@ def _run(argv: list[str]) -> tuple[int | str, str, str]:
 def test_every_subcommand_refuses_bad_input_without_a_traceback_or_a_hang(
         tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)                  # (anything a command writes stays here)
+    # the 2 s limit is for hangs, not for matplotlib's first import inside `plot` (over 2 s
+    # on a loaded machine once): import it before the clock runs
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot  # noqa: F401
     cases = _cases(tmp_path)
     assert len(cases) >= 300
     failures = []

@@ -275,13 +275,14 @@ def test_the_stop_rule_brakes_earlier_with_the_casters_at_an_angle(deg):
     """Approaching at 0.5 m/s against a 60 N push: with the casters at 30° or 60° the
     brakes hold less against the travel, so the rule fires farther out."""
     from control import paper_robot
+    from control.estimation import LoadEstimator
     from control.laws import braking_capacity_n, stopping_distance
     from firmware_py.config import AvoidLawConfig, ControllerConfig
-    from control.estimation import LoadEstimator
     from firmware_py.controller import ControllerReport, StopRule
     p = paper_robot()
     cfg = ControllerConfig(obstacles=((3.0, 0.0, 0.3),), footprint_m=(-0.1, 0.6, -0.3, 0.3),
-                           avoid=AvoidLawConfig(stop_rule=True, stop_clearance_m=0.05))
+                           avoid=AvoidLawConfig(stop_rule=True, stop_clearance_m=0.05,
+                                                capacity_factor=1.0))
     rule = StopRule(p, cfg)
     est = types.SimpleNamespace(pose=[0.0, 0.0, 0.0], pivot_angle_rad=[math.radians(deg)] * 2,
                                 twist=[0.5, 0.0, 0.0], human_force_n=60.0)
@@ -298,3 +299,130 @@ def test_the_stop_rule_brakes_earlier_with_the_casters_at_an_angle(deg):
     capacity = braking_capacity_n(p, est.pivot_angle_rad, est.twist)
     expected = 0.05 + stopping_distance(0.5, 60.0, capacity, p.mass_kg, cfg.avoid.brake_lag_s)
     assert fired_at == pytest.approx(expected, abs=0.002)
+
+
+def _fire_distance(load, capacity_factor=0.8, push=40.0, speed=0.5):
+    """Where the stop rule fires approaching an obstacle dead ahead at ``speed``."""
+    from control import paper_robot
+    from firmware_py.config import AvoidLawConfig, ControllerConfig
+    from firmware_py.controller import ControllerReport, StopRule
+    p = paper_robot()
+    cfg = ControllerConfig(obstacles=((3.0, 0.0, 0.3),), footprint_m=(-0.1, 0.6, -0.3, 0.3),
+                           avoid=AvoidLawConfig(stop_clearance_m=0.05,
+                                                capacity_factor=capacity_factor))
+    rule = StopRule(p, cfg)
+    est = types.SimpleNamespace(pose=[0.0, 0.0, 0.0], pivot_angle_rad=[0.0, 0.0],
+                                twist=[speed, 0.0, 0.0], human_force_n=push)
+    report = ControllerReport(2)
+    for k in range(6000):
+        t = k * 0.001
+        est.pose[0] = speed * t
+        if rule.update(est, load, t, report):
+            return report.clearance_m, rule, p, cfg
+    raise AssertionError("the stop rule never fired")
+
+
+def test_the_stop_rule_assumes_the_rated_load_until_the_estimate_has_seen_otherwise():
+    """Prior: (F_brakes·0.8 − F_push)/m_max with m_max = robot + 40 kg; a robot known to be
+    bare fires closer; a disturbance pushing along the travel (downhill) fires farther."""
+    from control.estimation import LoadEstimator
+    from control.laws import braking_capacity_n, braking_distance
+    prior, rule, p, cfg = _fire_distance(LoadEstimator(30.0, 40.0))
+    capacity = braking_capacity_n(p, [0.0, 0.0], [0.5, 0.0, 0.0])
+    expected = 0.05 + braking_distance(0.5, (0.8 * capacity - 40.0) / 70.0,
+                                       cfg.avoid.brake_lag_s)
+    assert prior == pytest.approx(expected, abs=0.002)
+    assert rule.deceleration_m_s2 == pytest.approx((0.8 * capacity - 40.0) / 70.0)
+    bare, *_ = _fire_distance(LoadEstimator(30.0, 0.0))
+    assert bare < prior - 0.05
+    downhill = LoadEstimator(30.0, 0.0)
+    downhill.theta[1] = 0.5                       # 15 N along +x on the bare robot
+    downhill._publish()
+    slope, *_ = _fire_distance(downhill)
+    assert slope > bare + 0.05
+    # a disturbance against the travel (uphill, drag) is not counted on
+    uphill = LoadEstimator(30.0, 0.0)
+    uphill.theta[1] = -0.5
+    uphill._publish()
+    assert _fire_distance(uphill)[0] == pytest.approx(bare, abs=0.002)
+
+
+def test_the_stop_rule_counts_on_only_its_share_of_the_brakes():
+    from control.estimation import LoadEstimator
+    full, *_ = _fire_distance(LoadEstimator(30.0, 0.0), capacity_factor=1.0)
+    share, *_ = _fire_distance(LoadEstimator(30.0, 0.0), capacity_factor=0.8)
+    assert share > full + 0.02
+
+
+def _moving_controller(speed_m_s, force_n, **config):
+    """A controller with no law fed a robot rolling straight at ``speed_m_s`` (casters
+    aligned) with the person's force ``force_n`` along x; returns its report."""
+    params = paper_robot()
+    ctl = Controller(params, dataclasses.replace(ControllerConfig(), law="none", **config))
+    state = _state()
+    joints, wrench = state.joints, state.wrench
+    step = speed_m_s * 0.001 / params.wheel_radius_m
+    for k in range(100):
+        joints.timestamp_s = k * 0.001
+        joints.dt_s = 0.001 if k else 0.0
+        joints.new = True
+        joints.sequence = k
+        for i in range(2):
+            joints.wheel_increment_rad[i] = step if k else 0.0
+            joints.wheel_angle_rad[i] += joints.wheel_increment_rad[i]
+        wrench.force_n[0] = force_n
+        ctl.update(state, k * 0.001)
+    return ctl.report
+
+
+def test_the_brakes_help_a_person_holding_the_robot_back():
+    assert _moving_controller(0.5, -30.0).desired_force_n == pytest.approx(-30.0, rel=1e-6)
+    assert _moving_controller(0.5, -30.0, brake_assist=2.0).desired_force_n == \
+        pytest.approx(-60.0, rel=1e-6)
+    assert _moving_controller(0.5, -30.0, brake_assist=0.0).desired_force_n == 0.0
+    # pushing along the travel asks for nothing, nor does a robot too slow to tell
+    assert _moving_controller(0.5, 30.0).desired_force_n == 0.0
+    assert _moving_controller(0.03, -30.0).desired_force_n == 0.0
+    # rolling backwards, a push forwards is holding it back
+    assert _moving_controller(-0.5, 30.0).desired_force_n == pytest.approx(30.0, rel=1e-6)
+
+
+def test_a_runaway_is_braked_beyond_the_speed_limit():
+    rep = _moving_controller(1.5, 0.0)
+    assert rep.desired_force_n == pytest.approx(-200.0 * (1.5 - 1.2), rel=1e-3)
+    assert _moving_controller(-1.5, 0.0).desired_force_n == pytest.approx(60.0, rel=1e-3)
+    assert _moving_controller(1.1, 0.0).desired_force_n == 0.0
+    assert all(c > 0.0 for c in rep.current_a)
+
+
+def test_a_wheel_braked_to_a_stop_is_at_rest_when_it_stops_not_half_a_window_later():
+    """40 rad/s² from 2 rad/s: the window's mean rate still reads ~0.2 rad/s when the wheel
+    has stopped; the rate the brakes are classified by has reached the rest band by then."""
+    from firmware_py.controller import Estimator
+    params = paper_robot()
+    est = Estimator(params, ControllerConfig())
+    state = _state()
+    joints = state.joints
+    rate, angle = 2.0, 0.0
+    stop_k = None
+    for k in range(200):
+        joints.timestamp_s = k * 0.001
+        joints.dt_s = 0.001 if k else 0.0
+        joints.new = True
+        joints.sequence = k
+        new_rate = max(rate - 40.0 * 0.001, 0.0) if k else rate
+        step = 0.5 * (rate + new_rate) * 0.001 if k else 0.0
+        rate = new_rate
+        angle += step
+        for i in range(2):
+            joints.wheel_increment_rad[i] = step
+            joints.wheel_angle_rad[i] = angle
+        est.update(state)
+        if rate == 0.0 and stop_k is None:
+            stop_k = k
+            assert est.wheel_rate_rad_s[0] > 0.15           # the window lags …
+            assert est.wheel_rate_sure_rad_s[0] < 0.1       # … the classifying rate does not
+        # never of the other sign than the window's rate, never farther from zero
+        w, sure = est.wheel_rate_rad_s[0], est.wheel_rate_sure_rad_s[0]
+        assert sure * w >= 0.0 and abs(sure) <= abs(w)
+    assert stop_k is not None

@@ -209,3 +209,45 @@ def test_same_seed_same_run_different_seed_different_noise():
         return out
     assert run(3) == run(3)
     assert run(3) != run(4)
+
+
+def test_the_noise_stream_is_seeded_standard_normal_and_makes_no_arrays():
+    import tracemalloc
+
+    import numpy as np
+
+    from hal.sim.noise import NormalStream
+    a, b, c = NormalStream("ft-1", block=64), NormalStream("ft-1", block=64), \
+        NormalStream("ft-2", block=64)
+    first = [a.draw() for _ in range(1000)]            # across 15 refills
+    assert first == [b.draw() for _ in range(1000)]
+    assert first != [c.draw() for _ in range(1000)]
+    assert all(isinstance(v, float) for v in first)
+    many = np.array([a.draw() for _ in range(20000)])
+    assert abs(many.mean()) < 0.03 and abs(many.std() - 1.0) < 0.03
+    tracemalloc.start()
+    try:
+        before = tracemalloc.take_snapshot()
+        for _ in range(5000):
+            a.draw()
+        after = tracemalloc.take_snapshot()
+    finally:
+        tracemalloc.stop()
+    domain = tracemalloc.DomainFilter(True, np.lib.tracemalloc_domain)
+    diff = after.filter_traces([domain]).compare_to(before.filter_traces([domain]), "filename")
+    assert sum(d.count_diff for d in diff) == 0
+
+
+def test_the_slope_and_the_full_brakes_as_the_truth_reports_them():
+    from hal.sim.physics import Floor
+    p = paper_robot()
+    brake = BrakeTruth(0.05, 2.0 / p.brake_rated_current_a * 0.85, 2.0, 0.0, 0.0, 0.0, 0.005)
+    ph = RobotPhysics(p, brake, (0.0, 0.0, 0.0), (0.0, math.radians(60.0)),
+                      Floor(slope_rad=math.radians(5.0), downhill_rad=0.0, friction=5.0))
+    g = p.mass_kg * 9.80665 * math.sin(math.radians(5.0))
+    assert ph.gravity_force_n() == pytest.approx(g)
+    ph.heading_rad = math.radians(90.0)
+    assert ph.gravity_force_n() == pytest.approx(0.0, abs=1e-9)
+    # each brake at its rated current with 85 % of the nominal gain, the second at 60°
+    torque = 0.05 + 0.85 * 2.0
+    assert ph.full_brake_force_n() == pytest.approx(torque / p.wheel_radius_m * 1.5)

@@ -81,11 +81,16 @@ def test_wilson_interval_matches_known_values():
 
 
 def test_a_short_sweep_writes_its_summary(tmp_path):
+    # an earlier sweep's scenario in the reused folder goes; other files stay
+    (tmp_path / "run-99.toml").write_text("# stale\n")
+    (tmp_path / "run-notes.toml").write_text("# mine\n")
     summary = sweep.run_sweep("path", 2, tmp_path, jobs=2, seed=11)
+    assert not (tmp_path / "run-99.toml").exists() and (tmp_path / "run-notes.toml").exists()
     saved = json.loads((tmp_path / "summary.json").read_text())
     assert saved["runs"] == 2 and saved["seeds"] == [11, 12]
     for key in ("succeeded", "success_rate", "success_ci95", "collisions",
-                "constraint_violations", "faults", "percentiles", "worst"):
+                "collisions_overpowered", "constraint_violations", "faults", "percentiles",
+                "worst"):
         assert key in saved
     assert summary["succeeded"] == sum(r["success"] for r in json.loads(
         (tmp_path / "runs.json").read_text()))
@@ -221,3 +226,25 @@ def test_sweep_flags_without_a_sweep_and_bad_counts_are_refused(capsys):
         main(["sim", "--sweep", "0", "--family", "path"])
     assert exc.value.code == 2
     assert main(["sim", "--sweep", "2", "--no-figures"]) == 2          # no family
+
+
+def test_a_collision_the_push_and_the_slope_forced_is_told_from_one_the_brakes_could_hold():
+    import numpy as np
+
+    from firmware_py.simulation import overpowered_before_contact
+    names = ["t_s", "true_speed_m_s", "true_person_force_n", "true_gravity_force_n",
+             "true_full_brake_force_n"]
+    col = {c: k for k, c in enumerate(names)}
+    t = np.arange(0.0, 3.0, 0.001)
+    rows = np.zeros((len(t), len(names)))
+    rows[:, 0] = t
+    rows[:, 1] = 0.3
+    rows[:, 2] = 50.0
+    rows[:, 3] = 20.0
+    rows[:, 4] = 80.0
+    assert overpowered_before_contact(rows, col, 0.001, True) == 0.0     # 70 N < 80 N
+    rows[t > 2.5, 3] = 40.0                                              # 90 N, 0.5 s
+    assert overpowered_before_contact(rows, col, 0.001, True) == pytest.approx(0.5, abs=0.002)
+    rows[t > 2.5, 1] = -0.3          # rolling back: that push is against the travel
+    assert overpowered_before_contact(rows, col, 0.001, True) == 0.0
+    assert overpowered_before_contact(rows, col, 0.001, False) is None

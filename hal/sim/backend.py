@@ -565,6 +565,14 @@ class SimWorld(SimTruth):
         return self.physics.brake_moment_nm
 
     @property
+    def gravity_force_n(self) -> float:
+        return self.physics.gravity_force_n()
+
+    @property
+    def full_brake_force_n(self) -> float:
+        return self.physics.full_brake_force_n()
+
+    @property
     def person_wrench(self) -> tuple[float, float, float]:
         return self._person_wrench
 

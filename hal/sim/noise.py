@@ -26,7 +26,7 @@ class NormalStream:
         seed = int.from_bytes(hashlib.sha256(seed_text.encode()).digest()[:8], "little")
         self._gen = np.random.Generator(np.random.PCG64(seed))
         self._block = np.empty(block, dtype=np.float64)
-        self._view = memoryview(self._block)
+        self._view = memoryview(self._block.data)    # the block's buffer: plain floats
         self._next = block                     # empty: the first draw fills the block
 
     def draw(self) -> float:

@@ -277,6 +277,25 @@ class RobotPhysics:
         ca, sa = math.cos(self.heading_rad), math.sin(self.heading_rad)
         return (self.x_m + ca * bx - sa * by, self.y_m + sa * bx + ca * by)
 
+    def gravity_force_n(self) -> float:
+        """The slope's force on the robot along its x axis (N)."""
+        if not self.downhill_force_n:
+            return 0.0
+        return self.downhill_force_n * math.cos(self.downhill_rad - self.heading_rad)
+
+    def full_brake_force_n(self) -> float:
+        """What all brakes at their rated current would hold along x with the casters
+        where they are, the tyres' grip permitting: Σ min(τ_i(I_rated), μ·N·r)/r·|cos φ_i|
+        (N; τ_i with each brake's true gain and residual, at most its τ_max)."""
+        total = 0.0
+        rated = self.params.brake_rated_current_a
+        for i in range(self.n):
+            b = self.brakes[i]
+            torque = min(b.residual_torque_nm + b.gain_nm_per_a * rated, b.max_torque_nm,
+                         self.grip_torque_nm)
+            total += torque / self.r * abs(math.cos(self.pivot_angle_rad[i]))
+        return total
+
     def kinetic_energy_j(self) -> float:
         return (0.5 * self.mass * self.speed_m_s ** 2
                 + 0.5 * self.inertia * self.turn_rate_rad_s ** 2)
