@@ -220,9 +220,9 @@ class Estimator:
         self.pose = [0.0, 0.0, 0.0]
         self.twist = [0.0, 0.0, 0.0]
         self.wheel_rate_rad_s = [0.0] * n
-        # the rate the brakes are classified by: of the window's mean rate and that rate
-        # carried forward to the next command (by its change over the last window), the one
-        # nearer zero, and 0 if they differ in sign. The window's rate is the mean over its
+        # the rate the brakes are classified by: of the window's mean rate, that rate
+        # carried forward to the next command (by its change over the last window) and the
+        # mean over the window's newer half, the one nearest zero, 0 if their signs differ. The window's rate is the mean over its
         # span, half a window old: a wheel braked to a stop at 40 rad/s² reads 0.2 rad/s
         # when it has already stopped, and its brake would be asked for a torque it can no
         # longer give (eq. 7) for the last few cycles.
@@ -329,15 +329,25 @@ class Estimator:
                 old_rates = self._ring_rate[oldest]
                 kept = self._ring_rate[newest]
                 self._ring_mid[newest] = mid
+                # the window's newer half: half as old, twice as coarse (a deceleration
+                # that began inside the window shows in it before the extrapolation sees it)
+                half = newest - (window - 1) // 2
+                if half < 0:
+                    half += window
+                rh = self._ring_wheel[half]
+                half_span = t_new - self._ring_time[half]
+                inv_half = 1.0 / half_span if half_span > 0.0 else 0.0
                 for i in range(n):
                     w = (ra[i] - rb[i]) * inv
                     rates[i] = w
-                    ahead = w + (w - old_rates[i]) * lever
                     kept[i] = w
-                    if w * ahead <= 0.0:
+                    ahead = w + (w - old_rates[i]) * lever
+                    recent = (ra[i] - rh[i]) * inv_half if inv_half else w
+                    if w * ahead <= 0.0 or w * recent <= 0.0:
                         sure[i] = 0.0
                     else:
-                        sure[i] = w if abs(w) <= abs(ahead) else ahead
+                        v = w if abs(w) <= abs(ahead) else ahead
+                        sure[i] = v if abs(v) <= abs(recent) else recent
                 da, db = self._ring_disp[newest], self._ring_disp[oldest]
                 tw[0] = (da[0] - db[0]) * inv
                 tw[1] = (da[1] - db[1]) * inv

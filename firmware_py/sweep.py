@@ -267,10 +267,35 @@ def generate(family: str, seed: int) -> dict[str, Any]:
     if pauses:
         person["pauses"] = pauses
     d.values["pauses"] = pauses
+    # what the physics asks of the brakes, from the draws (derived, not drawn: the success
+    # maps show the boundary along them; docs/simulation.md)
+    if family == "path":
+        k = 2.0 * math.pi / controller["path"]["period_m"]
+        d.values["path_lateral_accel_m_s2"] = round(
+            speed * speed * controller["path"]["amplitude_m"] * k * k, 6)
+    if family == "slope":
+        d.values["ideal_stop_m"] = round(ideal_stop_m(
+            speed, lag, mass, slope, downhill, sum(sim["brakes"]["gain_scale"])), 6)
     doc["scenario"] = {"name": f"{family}-{seed}", "description": description,
                        "duration_s": duration, "law": law}
     doc["sweep"] = {"family": family, "seed": seed, "parameters": d.values}
     return doc
+
+
+def ideal_stop_m(speed_m_s: float, lag_s: float, mass_kg: float, slope_deg: float,
+                 downhill_deg: float, gain_sum: float,
+                 brake_force_per_gain_n: float = 40.0) -> float:
+    """The least distance the robot walked straight along world x (the slope family's
+    line) at ``speed_m_s`` can stop in once let go, brakes applied the instant the hands
+    leave: ``v·τ + v²/(2a)`` with ``a = (F_brakes − G_x)/m`` (``F_brakes`` each brake's
+    nominal 40 N scaled by its gain; ``G_x`` gravity along the travel); infinite if the
+    brakes cannot beat the slope. No controller stops shorter."""
+    gravity = mass_kg * GRAVITY_M_S2 * math.sin(math.radians(slope_deg)) \
+        * math.cos(math.radians(downhill_deg))
+    decel = (brake_force_per_gain_n * gain_sum - gravity) / mass_kg
+    if decel <= 0.0:
+        return math.inf
+    return speed_m_s * lag_s + speed_m_s * speed_m_s / (2.0 * decel)
 
 
 def _place_obstacles(d: _Draw, goal: tuple[float, float]) -> list[tuple[float, float, float]]:
