@@ -222,8 +222,8 @@ class Estimator:
         self.wheel_rate_rad_s = [0.0] * n
         # the rate the brakes are classified by: of the window's mean rate, that rate
         # carried forward to the next command (by its change over the last window) and the
-        # mean over the window's newer half, the one nearest zero, 0 if their signs differ. The window's rate is the mean over its
-        # span, half a window old: a wheel braked to a stop at 40 rad/s² reads 0.2 rad/s
+        # mean over the window's newer half, the one nearest zero, 0 if their signs differ.
+        # The window's rate is the mean over its span, half a window old: a wheel braked to a stop at 40 rad/s² reads 0.2 rad/s
         # when it has already stopped, and its brake would be asked for a torque it can no
         # longer give (eq. 7) for the last few cycles.
         self.wheel_rate_sure_rad_s = [0.0] * n
