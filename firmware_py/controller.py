@@ -223,9 +223,9 @@ class Estimator:
         # the rate the brakes are classified by: of the window's mean rate, that rate
         # carried forward to the next command (by its change over the last window) and the
         # mean over the window's newer half, the one nearest zero, 0 if their signs differ.
-        # The window's rate is the mean over its span, half a window old: a wheel braked to a stop at 40 rad/s² reads 0.2 rad/s
-        # when it has already stopped, and its brake would be asked for a torque it can no
-        # longer give (eq. 7) for the last few cycles.
+        # The window's rate is the mean over its span, half a window old: a wheel braked to
+        # a stop at 40 rad/s² reads 0.2 rad/s when it has already stopped, and its brake
+        # would be asked for a torque it can no longer give (eq. 7) for the last few cycles.
         self.wheel_rate_sure_rad_s = [0.0] * n
         self.pivot_angle_rad = [0.0] * n
         self.point_p = [0.0, 0.0]
