@@ -24,10 +24,11 @@ def run(name: str, *sets: str) -> dict:
 
 
 def main() -> int:
-    print("| K_p / K_d | lateral RMS |\n|---|---|")
-    for kp, kd in ((1000, 400), (2000, 600), (3000, 800), (4000, 1000)):
+    print("| K_p / K_d | lateral RMS / max |\n|---|---|")
+    for kp, kd in ((1000, 400), (2000, 600), (3000, 800), (4000, 1000), (3000, 2000)):
         m = run("path", f"controller.path.kp_n_per_m={kp}", f"controller.path.kd_n_s_per_m={kd}")
-        print(f"| {kp} / {kd} | {m['lateral_rms_m'] * 100:.1f} cm |")
+        print(f"| {kp} / {kd} | {m['lateral_rms_m'] * 100:.1f} / "
+              f"{m['lateral_max_m'] * 100:.1f} cm |")
     print("\n| k | inflation 0 (the paper's ρ) | inflation 0.3 m |\n|---|---|---|")
     for k in (8, 12, 14, 16, 20, 24):
         cells = []

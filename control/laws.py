@@ -59,17 +59,6 @@ def path_reference(
     )
 
 
-def path_turn_rate(x_m: float, x_rate_m_s: float, period_m: float = 4.0,
-                   amplitude_m: float = 0.25) -> float:
-    """The turn rate of a point that follows the cosine path at ``ẋ``: the heading
-    ``θ = atan(y')`` changes at ``θ̇ = y''·ẋ/(1 + y'²)`` with ``y' = −b·k·sin(kx)``,
-    ``y'' = −b·k²·cos(kx)``, ``k = 2π/a``."""
-    k = 2.0 * math.pi / period_m
-    slope = -amplitude_m * k * math.sin(k * x_m)
-    bend = -amplitude_m * k * k * math.cos(k * x_m)
-    return bend * x_rate_m_s / (1.0 + slope * slope)
-
-
 def path_force(
     y_m: float, y_rate_m_s: float, y_des_m: float, y_rate_des_m_s: float,
     kp_n_per_m: float, kd_n_s_per_m: float,

@@ -43,9 +43,6 @@ class PathLawConfig:
     # the tuned gains (docs/tuning.md): a scenario that omits them gets these
     kp_n_per_m: float = field(default=3000.0, metadata=spec(low=0.0, unit="N/m"))
     kd_n_s_per_m: float = field(default=2000.0, metadata=spec(low=0.0, unit="N·s/m"))
-    # a moment against the turn rate's departure from the path's (0 = the paper's law)
-    turn_damping_nm_s_per_rad: float = field(default=60.0, metadata=spec(
-        low=0.0, high=10000.0, unit="N·m·s/rad"))
 
 
 @dataclass(frozen=True)

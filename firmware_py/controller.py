@@ -38,7 +38,6 @@ from control.laws import (
     footprint_clearance,
     path_force,
     path_reference,
-    path_turn_rate,
     potential_force,
     representative_point,
     representative_point_velocity,
@@ -383,7 +382,6 @@ class NoLaw:
     """No steering: F_d = 0 (the brakes only keep their residual)."""
 
     __slots__ = ()
-    moment_nm = 0.0               # a law's own moment about w, added to F_d's
 
     def force(self, est: Estimator, report: ControllerReport) -> tuple[float, float]:
         return (0.0, 0.0)
@@ -392,25 +390,18 @@ class NoLaw:
 class PathLaw:
     """Eq. (19)–(21): follow ``y = b·cos(2πx/a)`` with a PD force on P's lateral error."""
 
-    __slots__ = ("period_m", "amplitude_m", "kp", "kd", "turn_damping", "moment_nm")
+    __slots__ = ("period_m", "amplitude_m", "kp", "kd")
 
     def __init__(self, config: ControllerConfig) -> None:
         p = config.path
         self.period_m, self.amplitude_m = p.period_m, p.amplitude_m
         self.kp, self.kd = p.kp_n_per_m, p.kd_n_s_per_m
-        self.turn_damping = p.turn_damping_nm_s_per_rad
-        self.moment_nm = 0.0
 
     def force(self, est: Estimator, report: ControllerReport) -> tuple[float, float]:
         px, py = est.point_p
         pvx, pvy = est.point_p_velocity
         y_des, y_rate_des = path_reference(px, pvx, self.period_m, self.amplitude_m)
         report.lateral_error_m = py - y_des
-        if self.turn_damping:
-            # damping of the turn rate about the path's own (ours): the PD on P alone
-            # damps the turn through R²·K_d only, too little against the brakes' lag
-            self.moment_nm = -self.turn_damping * (
-                est.twist[2] - path_turn_rate(px, pvx, self.period_m, self.amplitude_m))
         return path_force(py, pvy, y_des, y_rate_des, self.kp, self.kd)
 
 
@@ -418,7 +409,6 @@ class AvoidLaw:
     """Eq. (24)–(26): the repulsive potential of the known obstacles, acting at P."""
 
     __slots__ = ("obstacles", "influence_m", "gain", "inflation_m")
-    moment_nm = 0.0
 
     def __init__(self, config: ControllerConfig) -> None:
         a = config.avoid
@@ -690,7 +680,6 @@ class Controller:
         pose = est.pose
         tw = est.twist
         fd, md = virtual_force_to_wrench((fx_w, fy_w), pose[2], est._R)
-        md += self.law.moment_nm
         # ---- brake assist and overspeed (ours): the person holding the robot back is
         # helped (on a slope a person may not hold a loaded robot alone), and a robot
         # rolling faster than anyone walks is braked whatever the law asks
