@@ -55,6 +55,18 @@ def _state(n=2):
     return RobotState(joints, WrenchSample(), AmplifierStatus(n))
 
 
+def _roll(state, k, increment_rad, period_s=0.001):
+    """Cycle ``k``'s joint sample: every wheel turned ``increment_rad`` since the last."""
+    joints = state.joints
+    joints.timestamp_s = k * period_s
+    joints.dt_s = period_s if k else 0.0
+    joints.new = True
+    joints.sequence = k
+    for i in range(len(joints.wheel_increment_rad)):
+        joints.wheel_increment_rad[i] = increment_rad if k else 0.0
+        joints.wheel_angle_rad[i] += joints.wheel_increment_rad[i]
+
+
 def test_update_is_pure_it_needs_no_devices():
     """The controller runs on a hand-made state: no HAL, no clock, the same answer twice."""
     params = paper_robot()
@@ -62,16 +74,10 @@ def test_update_is_pure_it_needs_no_devices():
     def once():
         ctl = Controller(params, dataclasses.replace(ControllerConfig(), law="path"))
         state = _state()
-        joints, wrench = state.joints, state.wrench
+        wrench = state.wrench
         out = []
         for k in range(200):
-            joints.timestamp_s = k * 0.001
-            joints.dt_s = 0.001 if k else 0.0
-            joints.new = True
-            joints.sequence = k
-            for i in range(2):
-                joints.wheel_increment_rad[i] = 0.01 if k else 0.0
-                joints.wheel_angle_rad[i] += joints.wheel_increment_rad[i]
+            _roll(state, k, 0.01)
             wrench.force_n[0] = 20.0
             command = ctl.update(state, k * 0.001)
             out.append(tuple(command.current_a))
@@ -360,17 +366,10 @@ def _moving_controller(speed_m_s, force_n, **config):
     params = paper_robot()
     ctl = Controller(params, dataclasses.replace(ControllerConfig(), law="none", **config))
     state = _state()
-    joints, wrench = state.joints, state.wrench
     step = speed_m_s * 0.001 / params.wheel_radius_m
     for k in range(100):
-        joints.timestamp_s = k * 0.001
-        joints.dt_s = 0.001 if k else 0.0
-        joints.new = True
-        joints.sequence = k
-        for i in range(2):
-            joints.wheel_increment_rad[i] = step if k else 0.0
-            joints.wheel_angle_rad[i] += joints.wheel_increment_rad[i]
-        wrench.force_n[0] = force_n
+        _roll(state, k, step)
+        state.wrench.force_n[0] = force_n
         ctl.update(state, k * 0.001)
     return ctl.report
 
