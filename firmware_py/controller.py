@@ -436,7 +436,9 @@ class StopRule:
     """Brake to a stop (latched until reset) when the footprint's clearance to an obstacle
     falls below ``stop_clearance_m`` plus the stopping distance at the closing speed (how
     fast the clearance shrinks, over the rate window), with the braking capacity of the
-    casters' true angles and the turn (:func:`control.laws.braking_capacity_n`).
+    casters' true angles and the turn (:func:`control.laws.braking_capacity_n`), of which
+    it counts on ``capacity_factor``, against the heaviest mass the load estimate allows,
+    the person's push and the slope along the travel (docs/control.md#the-stop-rule).
     Independent of the potential, whose force vanishes at contact (derivations.md,
     "Weakness")."""
 
@@ -491,13 +493,13 @@ class StopRule:
         self.capacity_n = capacity
         # the deceleration the brakes give (control.estimation): their force over the
         # heaviest mass the load estimate allows, less the acceleration the person's push
-        # gives (either sign: pulling back is no promise) and the disturbance the estimate
-        # found along the travel if it pushes (a slope downhill). The push's acceleration
-        # takes the estimate itself: push and disturbance are told apart only by a change
-        # of push, but their sum's acceleration is known as soon as the robot has rolled
-        # free (and an estimate that took too little mass took a disturbance too small to
-        # make up for it, which counts only when it pushes). Before anything is learnt:
-        # the rated load on a level floor, (F_brakes − F_push)/m_max.
+        # gives (either sign: pulling back is no promise) and the slope's along the travel
+        # if it pushes (downhill). The push's acceleration takes the point estimate of the
+        # mass: push and slope are told apart only by a change of push, but their sum's
+        # acceleration is known as soon as the robot has rolled free (and an estimate that
+        # took too little mass took a slope too small to make up for it, which counts only
+        # when it pushes). Before anything is learnt: the rated load on a level floor,
+        # (0.8·F_brakes − F_push)/m_max.
         accel = abs(est.human_force_n) * load.inverse_mass
         along = load.accel_bias_m_s2 if est.twist[0] >= 0.0 else -load.accel_bias_m_s2
         if along > 0.0:
@@ -621,10 +623,10 @@ class Controller:
         self.estimator = Estimator(params, config)
         self.law = make_law(config)
         self.stop_rule = StopRule(params, config)
-        # the carried mass and the force along x that no sensor sees (control.estimation);
-        # free rolling counts once the brakes' torque has decayed (three of their lags)
-        self.load = LoadEstimator(params.mass_kg, config.max_load_kg,
-                                  settle_s=3.0 * config.avoid.brake_lag_s)
+        # the carried mass and the slope, which no sensor sees (control.estimation); free
+        # rolling counts once the brakes' torque has decayed (0.9 s: three of the slowest
+        # lag a powder brake of this size has, whatever the stop rule plans with)
+        self.load = LoadEstimator(params.mass_kg, config.max_load_kg)
         self._rigid_wheel_y = params.rigid_wheel_m[1]
         self._assist = config.brake_assist
         self._max_speed = config.max_speed_m_s
@@ -658,7 +660,7 @@ class Controller:
         the stop ramp): the pose keeps following the robot, nothing is commanded."""
         est = self.estimator
         est.update(state)
-        self.load.update(t, 0.0, 0.0, True)       # the brakes are held: nothing to learn
+        self.load.update(t, 0.0, 0.0, est.pose[2], True)   # held: nothing to learn
         rep = self.report
         rep.time_s = t
         rep.dt_s = est.dt_s
@@ -698,7 +700,7 @@ class Controller:
             if current > 0.0:
                 braking = True
         load = self.load
-        load.update(t, u, push, braking)
+        load.update(t, u, push, pose[2], braking)
         rep.mass_kg = load.mass_kg
         rep.disturbance_n = load.disturbance_n
         # ---- safety rules

@@ -251,8 +251,10 @@ def overpowered_before_contact(telemetry: np.ndarray, col: dict[str, int], perio
     """For a run that ended in a collision, how long in the last :data:`OVERPOWER_WINDOW_S`
     before the contact the person and the slope together pushed the robot along its travel
     harder than all its brakes at full torque could hold (the true forces; the rolling
-    drag, which would help the brakes, left out): a contact no passive robot could have
-    braked away from at that point. ``None`` without a collision."""
+    drag, which would help the brakes, left out). The sweep counts a collision as forced
+    when this is at least ``firmware_py.sweep.OVERPOWERED_MIN_S`` (a moment of it, a caster
+    swinging through 90°, is not the robot being pushed in). ``None`` without a
+    collision."""
     if not collided or not len(telemetry):
         return None
     t = telemetry[:, col["t_s"]]

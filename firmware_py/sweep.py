@@ -121,6 +121,10 @@ START_POSE = (-0.8, 0.0, 0.0)  # P at the origin
 #: swinging caster amplifies any difference)
 SWEEP_PHYSICS_STEP_S = 0.001
 
+#: a collision counts as forced when the push beat the full brakes this long of the 2 s
+#: before it (a caster swinging through 90° halves the brakes for a moment only)
+OVERPOWERED_MIN_S = 0.5
+
 #: what each family's run must achieve (the figures of the issue)
 CRITERIA = {
     "path": "lateral RMS ≤ 0.03 m and max ≤ 0.08 m, 0 constraint violations, no FAULT",
@@ -275,7 +279,7 @@ def generate(family: str, seed: int) -> dict[str, Any]:
             speed * speed * controller["path"]["amplitude_m"] * k * k, 6)
     if family == "slope":
         d.values["ideal_stop_m"] = round(ideal_stop_m(
-            speed, lag, mass, slope, downhill, sum(sim["brakes"]["gain_scale"])), 6)
+            speed, lag, mass, slope, downhill, sim["brakes"]["gain_scale"]), 6)
     doc["scenario"] = {"name": f"{family}-{seed}", "description": description,
                        "duration_s": duration, "law": law}
     doc["sweep"] = {"family": family, "seed": seed, "parameters": d.values}
@@ -283,16 +287,20 @@ def generate(family: str, seed: int) -> dict[str, Any]:
 
 
 def ideal_stop_m(speed_m_s: float, lag_s: float, mass_kg: float, slope_deg: float,
-                 downhill_deg: float, gain_sum: float,
-                 brake_force_per_gain_n: float = 40.0) -> float:
-    """The least distance the robot walked straight along world x (the slope family's
-    line) at ``speed_m_s`` can stop in once let go, brakes applied the instant the hands
-    leave: ``v·τ + v²/(2a)`` with ``a = (F_brakes − G_x)/m`` (``F_brakes`` each brake's
-    nominal 40 N scaled by its gain; ``G_x`` gravity along the travel); infinite if the
-    brakes cannot beat the slope. No controller stops shorter."""
+                 downhill_deg: float, gain_scales: Sequence[float],
+                 brake_force_n: float = 40.0) -> float:
+    """About the least distance the robot walked straight along world x (the slope
+    family's line) at ``speed_m_s`` stops in once let go, its brakes asked for full torque
+    the instant the hands leave: ``v·τ + v²/(2a)``, ``a = (F_brakes − G_x)/m``, with
+    ``F_brakes`` each brake's ``brake_force_n`` (τ_max/r of the shipped robot) scaled by
+    its gain, at most τ_max (the simulated brake's cap), and ``G_x`` gravity along the
+    travel; infinite if the brakes cannot beat the slope. ``v·τ`` is what a first-order lag
+    costs at a constant speed (slowing down during the lag it costs a little less), so this
+    is a close estimate of the physics' bound, not a strict one."""
     gravity = mass_kg * GRAVITY_M_S2 * math.sin(math.radians(slope_deg)) \
         * math.cos(math.radians(downhill_deg))
-    decel = (brake_force_per_gain_n * gain_sum - gravity) / mass_kg
+    brakes = sum(brake_force_n * min(scale, 1.0) for scale in gain_scales)
+    decel = (brakes - gravity) / mass_kg
     if decel <= 0.0:
         return math.inf
     return speed_m_s * lag_s + speed_m_s * speed_m_s / (2.0 * decel)
@@ -489,10 +497,12 @@ def summarize(family: str, runs: Sequence[dict[str, Any]], wall_s: float, jobs: 
         "success_rate": round(ok / n, 6) if n else None,
         "success_ci95": [round(lo, 6), round(hi, 6)],
         "collisions": sum(1 for r in runs if r["metrics"]["collided"]),
-        # … of which the person and the slope out-pushed the brakes at full torque before
-        # the contact (simulation.overpowered_before_contact): no passive robot holds that
+        # … of which the person and the slope out-pushed the brakes at full torque for at
+        # least OVERPOWERED_MIN_S of the 2 s before the contact
+        # (simulation.overpowered_before_contact): no passive robot holds that
         "collisions_overpowered": sum(1 for r in runs if r["metrics"]["collided"]
-                                      and (r["metrics"].get("overpowered_s") or 0.0) > 0.0),
+                                      and (r["metrics"].get("overpowered_s") or 0.0)
+                                      >= OVERPOWERED_MIN_S),
         "constraint_violations": sum(int(r["metrics"]["constraint_violations"]) for r in runs),
         "runs_with_violations": sum(1 for r in runs if r["metrics"]["constraint_violations"]),
         "faults": sum(1 for r in runs if r["metrics"]["fault_reason"] is not None),

@@ -364,6 +364,9 @@ def _moving_controller(speed_m_s, force_n, **config):
     """A controller with no law fed a robot rolling straight at ``speed_m_s`` (casters
     aligned) with the person's force ``force_n`` along x; returns its report."""
     params = paper_robot()
+    # hands-off off: a person's force of 0 N would brake through it, not through the rule
+    # under test
+    config = {"hands_off_force_n": 0.0} | config
     ctl = Controller(params, dataclasses.replace(ControllerConfig(), law="none", **config))
     state = _state()
     step = speed_m_s * 0.001 / params.wheel_radius_m
@@ -375,7 +378,13 @@ def _moving_controller(speed_m_s, force_n, **config):
 
 
 def test_the_brakes_help_a_person_holding_the_robot_back():
-    assert _moving_controller(0.5, -30.0).desired_force_n == pytest.approx(-30.0, rel=1e-6)
+    rep = _moving_controller(0.5, -30.0)
+    assert rep.desired_force_n == pytest.approx(-30.0, rel=1e-6)
+    assert rep.mode is Mode.RUNNING and rep.motion_signs == [1, 1]
+    # 30 N across two aligned brakes: 15 N each, 0.75 N·m opposing the rolling
+    assert rep.brake_torque_nm == pytest.approx([-0.75, -0.75], abs=0.05)
+    assert all(c > 0.0 for c in rep.current_a)
+    assert all(c == 0.0 for c in _moving_controller(0.5, 30.0).current_a)
     assert _moving_controller(0.5, -30.0, brake_assist=2.0).desired_force_n == \
         pytest.approx(-60.0, rel=1e-6)
     assert _moving_controller(0.5, -30.0, brake_assist=0.0).desired_force_n == 0.0
@@ -388,6 +397,7 @@ def test_the_brakes_help_a_person_holding_the_robot_back():
 
 def test_a_runaway_is_braked_beyond_the_speed_limit():
     rep = _moving_controller(1.5, 0.0)
+    assert rep.mode is Mode.RUNNING
     assert rep.desired_force_n == pytest.approx(-200.0 * (1.5 - 1.2), rel=1e-3)
     assert _moving_controller(-1.5, 0.0).desired_force_n == pytest.approx(60.0, rel=1e-3)
     assert _moving_controller(1.1, 0.0).desired_force_n == 0.0
@@ -424,4 +434,24 @@ def test_a_wheel_braked_to_a_stop_is_at_rest_when_it_stops_not_half_a_window_lat
         # never of the other sign than the window's rate, never farther from zero
         w, sure = est.wheel_rate_rad_s[0], est.wheel_rate_sure_rad_s[0]
         assert sure * w >= 0.0 and abs(sure) <= abs(w)
+        if 20 <= k < 40:
+            # still 1.2–2 rad/s: the classifying rate follows the wheel, not zero
+            assert sure == pytest.approx(rate, abs=0.15)
     assert stop_k is not None
+
+
+@pytest.mark.parametrize("window", [1, 4, 7, 10])
+def test_at_a_steady_rate_the_classifying_rate_is_the_rate(window):
+    from firmware_py.controller import Estimator
+    params = paper_robot()
+    est = Estimator(params, ControllerConfig(rate_window=window))
+    state = _state()
+    for k in range(60):
+        _roll(state, k, 0.0015)                      # 1.5 rad/s
+        est.update(state)
+    assert est.wheel_rate_rad_s[0] == pytest.approx(1.5, rel=1e-6)
+    assert est.wheel_rate_sure_rad_s[0] == pytest.approx(1.5, rel=1e-6)
+    # a sample that did not come (not new) changes nothing
+    state.joints.new = False
+    est.update(state)
+    assert est.wheel_rate_sure_rad_s[0] == pytest.approx(1.5, rel=1e-6)

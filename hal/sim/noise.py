@@ -17,8 +17,10 @@ BLOCK = 4096
 
 
 class NormalStream:
-    """Standard normal draws from their own seeded stream (the same seed text, the same
-    draws, on every machine: PCG64 with a seed hashed from the text)."""
+    """Standard normal draws from their own seeded stream: PCG64 with a seed hashed from
+    the text, so the same seed text gives the same draws, whatever the block size, with
+    the same NumPy (NumPy keeps PCG64 stable but does not promise ``standard_normal``'s
+    stream across versions)."""
 
     __slots__ = ("_gen", "_block", "_view", "_next")
 
