@@ -116,9 +116,9 @@ PUSH_HANDLE_M = (-0.3, 0.0)    # behind the casters: the person pushes
 PULL_HANDLE_M = (0.9, 0.0)     # ahead of the rigid wheel: the person pulls
 START_POSE = (-0.8, 0.0, 0.0)  # P at the origin
 #: the physics step of a sweep's runs: the loop's period (the default 0.5 ms costs 15 % more
-#: time; a 50-run sweep of each family at either step gives success rates within each
-#: other's Wilson interval, docs/simulation.md — single runs differ, as the braking of a
-#: swinging caster amplifies any difference)
+#: time; 50 runs of each family at 0.5 / 1 ms succeeded 11 / 12 path, 39 / 40 slope, 2 / 3
+#: avoid — single runs differ, as the braking of a swinging caster amplifies any
+#: difference)
 SWEEP_PHYSICS_STEP_S = 0.001
 
 #: a collision counts as forced when the push beat the full brakes this long of the 2 s
