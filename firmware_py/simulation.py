@@ -279,7 +279,8 @@ def compute_metrics(scenario: ScenarioConfig, columns: list[str], telemetry: np.
       against the *true* wheel rate (τ·ω > 0 on a wheel the controller classified as moving,
       that truly turns faster than the simulated brake's rest band, and whose brake it asked
       for current: a zero-current command leaves only the residual drag, which opposes the
-      wheel whatever sign was written) or exceeded τ_max;
+      wheel whatever sign was written) or exceeded τ_max; counted until the run's end is
+      requested (the firmware's own ramp to the hold drives the brakes after that);
     * ``ended_by`` / ``ended_at_s``: what ended the run and when (before the ramp to the hold);
     * ``infeasible_fraction``: fraction of controlled cycles whose F_d was clipped;
     * ``mean_operator_force_n``: mean magnitude of the person's true force;
@@ -306,7 +307,13 @@ def compute_metrics(scenario: ScenarioConfig, columns: list[str], telemetry: np.
     asked = np.stack([telemetry[:, col[f"current_a_{i}"]] for i in range(n)], axis=1) > 0.0
     bad = (np.abs(tau) > params.brake_max_torque_nm * (1 + 1e-12)) | (
         (tau * omega > 0) & (sign != 0) & turning & asked)
-    violations = int(np.count_nonzero(np.any(bad, axis=1) & running))
+    # … while the controller commands: after the run's end is requested the firmware's own
+    # ramp to the hold drives the brakes (as in FAULT) and the report's torques and signs
+    # are the last cycle's, not what is written
+    commanding = running
+    if ends.ended_at_s is not None:
+        commanding = running & (t < ends.ended_at_s - 1e-9)
+    violations = int(np.count_nonzero(np.any(bad, axis=1) & commanding))
     mode = telemetry[:, col["mode"]]
     controlled = (mode == Mode.RUNNING) & running
     clipped = (telemetry[:, col["flags"]].astype(int) & 2) != 0
