@@ -251,3 +251,20 @@ def test_the_slope_and_the_full_brakes_as_the_truth_reports_them():
     # each brake at its rated current with 85 % of the nominal gain, the second at 60°
     torque = 0.05 + 0.85 * 2.0
     assert ph.full_brake_force_n() == pytest.approx(torque / p.wheel_radius_m * 1.5)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-3, 3), st.floats(-3, 3), st.floats(-math.pi, math.pi),
+       st.lists(st.tuples(st.floats(-4, 4), st.floats(-4, 4), st.floats(0.05, 0.5)),
+                max_size=6))
+def test_the_simulators_clearance_agrees_with_the_controllers(x, y, heading, obstacles):
+    """Two implementations, one in the simulator and one in the control core: the same
+    distance from the footprint to the nearest obstacle (negative inside)."""
+    from control.laws import footprint_clearance
+    from hal.sim.physics import nearest_clearance
+    ph = RobotPhysics(paper_robot(), BrakeTruth(0.05, 3.9, 2.0, 0.0, 0.0, 0.0, 0.005),
+                      (x, y, heading))
+    footprint = (-0.1, 0.6, -0.3, 0.3)
+    sim = nearest_clearance(ph, footprint, obstacles)
+    ctl = footprint_clearance((ph.x_m, ph.y_m, ph.heading_rad), footprint, obstacles)
+    assert sim == pytest.approx(ctl, abs=1e-9) or (sim == ctl == math.inf)

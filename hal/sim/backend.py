@@ -36,7 +36,7 @@ from ..interfaces import (
 from .io_node import PIVOT_OFFSET_RAMP_S, pivot_offset_deg
 from .noise import NormalStream
 from .person import PersonModel
-from .physics import BrakeTruth, Floor, RobotPhysics, rectangle_clearance
+from .physics import BrakeTruth, Floor, RobotPhysics, nearest_clearance
 
 TWO_PI = 2.0 * math.pi
 
@@ -396,9 +396,10 @@ class SimWorld(SimTruth):
         ph = self.physics
         o = self.opts
         hx, hy = o.handle_m
+        amp_fault, amp_ignores = o.faults.amplifier_fault, o.faults.amplifier_ignores
         while self.step_index * self.dt < t_s - 1e-12:
             t = self.step_index * self.dt
-            self.amp_fault = _inside(o.faults.amplifier_fault, t)
+            self.amp_fault = bool(amp_fault) and _inside(amp_fault, t)
             wx, wy = ph.point_world(*self.params.rigid_wheel_m)
             fx, fy, mz, self._at_goal = self.person.wrench(
                 t, ph.speed_m_s, ph.turn_rate_rad_s, (wx, wy), ph.heading_rad)
@@ -406,7 +407,7 @@ class SimWorld(SimTruth):
             self._person_down_n = self.person.vertical_force_n
             if self._at_goal:
                 self._goal_reached = True
-            ignored = self.amp_ignoring or _inside(o.faults.amplifier_ignores, t)
+            ignored = self.amp_ignoring or (bool(amp_ignores) and _inside(amp_ignores, t))
             command = (0.0,) * self.n if self.amp_fault or ignored else self.amp_setpoint_a
             ph.step(self.dt, command, fx, fy, mz, hx, hy)
             self._distance_m += abs(ph.speed_m_s) * self.dt
@@ -419,16 +420,17 @@ class SimWorld(SimTruth):
 
     def _check_collision(self) -> None:
         now = math.inf
-        for obstacle in self.opts.obstacles:
-            c = rectangle_clearance(self.physics, self.opts.footprint_m, obstacle)
-            if c < now:
-                now = c
-            if c < self._min_clearance_m:
-                self._min_clearance_m = c
-            if c <= 0.0:
-                self._collided = True
-                self.physics.speed_m_s = 0.0
-                self.physics.turn_rate_rad_s = 0.0
+        obstacles = self.opts.obstacles
+        if not obstacles:
+            self.min_clearance_now_m = now
+            return
+        now = nearest_clearance(self.physics, self.opts.footprint_m, obstacles)
+        if now < self._min_clearance_m:
+            self._min_clearance_m = now
+        if now <= 0.0:
+            self._collided = True
+            self.physics.speed_m_s = 0.0
+            self.physics.turn_rate_rad_s = 0.0
         self.min_clearance_now_m = now
 
     # ------------------------------------------------------------- sensors

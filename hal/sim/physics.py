@@ -301,17 +301,26 @@ class RobotPhysics:
                 + 0.5 * self.inertia * self.turn_rate_rad_s ** 2)
 
 
-def rectangle_clearance(physics: RobotPhysics, footprint: tuple[float, float, float, float],
-                        obstacle: tuple[float, float, float]) -> float:
-    """Distance from the body-frame rectangle ``(x_min, x_max, y_min, y_max)`` to the
-    surface of a circular obstacle ``(x, y, radius)``; negative when they overlap."""
-    ox, oy, radius = obstacle
+def nearest_clearance(physics: RobotPhysics, footprint: tuple[float, float, float, float],
+                      obstacles: Sequence[tuple[float, float, float]]) -> float:
+    """The smallest distance from the robot's body-frame rectangle ``footprint``
+    ``(x_min, x_max, y_min, y_max)`` to the surface of any circular obstacle ``(x, y,
+    radius)``; negative when they overlap, ``inf`` with none. The simulator's own (the
+    controller's is :func:`control.laws.footprint_clearance`, which a test holds it to),
+    the heading's sine and cosine taken once for all obstacles: it is asked every cycle."""
     ca, sa = math.cos(physics.heading_rad), math.sin(physics.heading_rad)
-    dx, dy = ox - physics.x_m, oy - physics.y_m
-    bx, by = ca * dx + sa * dy, -sa * dx + ca * dy        # obstacle centre in the body frame
+    x, y = physics.x_m, physics.y_m
     x0, x1, y0, y1 = footprint
-    ex = max(x0 - bx, 0.0, bx - x1)
-    ey = max(y0 - by, 0.0, by - y1)
-    if ex == 0.0 and ey == 0.0:        # centre inside the rectangle
-        return -min(bx - x0, x1 - bx, by - y0, y1 - by) - radius
-    return math.hypot(ex, ey) - radius
+    best = math.inf
+    for ox, oy, radius in obstacles:
+        dx, dy = ox - x, oy - y
+        bx, by = ca * dx + sa * dy, -sa * dx + ca * dy
+        ex = x0 - bx if bx < x0 else (bx - x1 if bx > x1 else 0.0)
+        ey = y0 - by if by < y0 else (by - y1 if by > y1 else 0.0)
+        if ex == 0.0 and ey == 0.0:
+            c = -min(bx - x0, x1 - bx, by - y0, y1 - by) - radius
+        else:
+            c = math.hypot(ex, ey) - radius
+        if c < best:
+            best = c
+    return best
