@@ -73,13 +73,29 @@ def firmware_config(scenario: ScenarioConfig) -> FirmwareConfig:
                           telemetry=TelemetryConfig(enabled=False), source=scenario.source)
 
 
+#: the columns :func:`compute_metrics` reads ({i}: each caster's); a sweep records only these
+METRIC_COLUMNS = frozenset((
+    "t_s", "state", "mode", "flags", "x_m", "y_m", "true_x_m", "true_y_m", "true_p_x_m",
+    "true_speed_m_s", "true_distance_m", "true_person_force_n", "true_gravity_force_n",
+    "true_full_brake_force_n", "true_lateral_error_m", "brake_torque_nm_{i}",
+    "true_wheel_rate_rad_s_{i}", "motion_sign_{i}", "current_a_{i}"))
+
+
 class SimRecorder:
     """Every cycle's firmware columns and ground truth, one tuple per row (one compiled
     function builds it, see :func:`~firmware_py.telemetry.compile_row`). The simulator keeps
-    the whole run in memory; the robot's own log is the firmware's preallocated ring."""
+    the whole run in memory; the robot's own log is the firmware's preallocated ring.
+    ``lean`` keeps only :data:`METRIC_COLUMNS` (a sweep's runs draw no figures: a row of 22
+    columns instead of 57)."""
 
-    def __init__(self, scenario: ScenarioConfig, truth: SimTruth, max_cycles: int) -> None:
-        self.columns = sim_columns(scenario.params.caster_count)
+    def __init__(self, scenario: ScenarioConfig, truth: SimTruth, max_cycles: int,
+                 lean: bool = False) -> None:
+        n = scenario.params.caster_count
+        columns = sim_columns(n)
+        if lean:
+            wanted = {name.format(i=i) for name in METRIC_COLUMNS for i in range(n)}
+            columns = [c for c in columns if c.name in wanted]
+        self.columns = columns
         self.width = len(self.columns)
         self.max_cycles = max_cycles
         self.rows: list[tuple[float, ...]] = []
@@ -167,8 +183,9 @@ class _EndConditions:
 
 def run_scenario(scenario: ScenarioConfig,
                  progress: Callable[[float, float], None] | None = None,
-                 config: FirmwareConfig | None = None) -> RunResult:
-    """Run one scenario through the firmware on its (simulated) backend."""
+                 config: FirmwareConfig | None = None, lean: bool = False) -> RunResult:
+    """Run one scenario through the firmware on its (simulated) backend; ``lean`` records
+    only what the metrics need (:data:`METRIC_COLUMNS`)."""
     if backend_spec(scenario.backend, "scenario.backend").drives_hardware:
         # never open the robot's bus from the simulator (no lock, no calibration)
         raise ConfigError("scenario.backend", scenario.backend,
@@ -184,7 +201,8 @@ def run_scenario(scenario: ScenarioConfig,
     fw = Firmware(config, io, telemetry=False)
     period = 1.0 / config.loop.rate_hz
     extra_s = config.safety.selftest_s + AFTER_FAULT_S + config.safety.safe_ramp_s + 0.5
-    recorder = SimRecorder(scenario, truth, int((scenario.duration_s + extra_s) / period) + 10)
+    recorder = SimRecorder(scenario, truth, int((scenario.duration_s + extra_s) / period) + 10,
+                           lean=lean)
     fw.recorder = recorder
     ends = _EndConditions(scenario, truth, progress, period)
     wall_start = time.perf_counter()

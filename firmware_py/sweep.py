@@ -545,7 +545,7 @@ def run_one(family: str, seed: int, out: str | None) -> dict[str, Any]:
             path = Path(out) / f"run-{seed}.toml"
             path.write_text(text, encoding="utf-8")
         scenario = parse_scenario(tomllib.loads(text), str(path) if path else "<sweep>")
-        result = run_scenario(scenario)
+        result = run_scenario(scenario, lean=True)        # no figures: the metrics' columns
     except Exception as exc:  # noqa: BLE001 — recorded as the run's failure
         return {"seed": seed, "family": family, "success": False, "error": repr(exc),
                 "parameters": document["sweep"]["parameters"], "measures": {},
