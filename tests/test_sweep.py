@@ -66,10 +66,11 @@ def test_scenario_file_replays_the_run_exactly(tmp_path):
     run = sweep.run_one("slope", 3, str(tmp_path))
     path = tmp_path / "run-3.toml"
     scenario = parse_scenario(tomllib.loads(path.read_text()), str(path))
-    again = run_scenario(scenario).metrics
-    for key in ("cycles", "final_true_pose", "let_go_stop_distance_m", "let_go_creep_m",
-                "constraint_violations", "brake_energy_j", "transitions"):
-        assert again[key] == run["metrics"][key], key
+    again = run_scenario(scenario).metrics           # every column, as a user's replay
+    # the sweep recorded only the metrics' columns: every metric the same but the timing
+    for key in set(again) | set(run["metrics"]):
+        if key not in ("wall_s", "realtime_factor"):
+            assert again[key] == run["metrics"][key], key
     assert again["sweep"]["parameters"] == run["parameters"]
 
 
