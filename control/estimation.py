@@ -146,9 +146,10 @@ class LoadEstimator:
                 and math.isfinite(heading_rad)):
             self._start_t = math.nan              # a bad sample breaks the window
             return
+        c, s = math.cos(heading_rad), math.sin(heading_rad)
         if heading_rad != self._heading:
             self._heading = heading_rad
-            self._along()
+            self._along(c, s)
         # standing still long enough to be loaded or unloaded: the mass is open again
         if abs(speed_m_s) > 0.01 or self._moving_t != self._moving_t:
             self._moving_t = t_s
@@ -163,7 +164,6 @@ class LoadEstimator:
             self._free_since = t_s
         if t_s - self._free_since < self.settle_s:
             return                                # the brakes' torque is still decaying
-        c, s = math.cos(heading_rad), math.sin(heading_rad)
         if self._start_t != self._start_t:        # NaN: open a window here
             self._start_t = self._last_t = t_s
             self._start_u = self._last_u = speed_m_s
@@ -271,11 +271,10 @@ class LoadEstimator:
         c = th[3] * mass
         top = self.max_drag_n_s_per_m
         self.drag_n_s_per_m = 0.0 if not c > 0.0 else (top if c > top else c)
-        self._along()
+        self._along(math.cos(self._heading), math.sin(self._heading))
 
-    def _along(self) -> None:
+    def _along(self, cos_heading: float, sin_heading: float) -> None:
         """The slope along the robot's axis at the last heading, and its force."""
-        bias = (self.slope_x_m_s2 * math.cos(self._heading)
-                + self.slope_y_m_s2 * math.sin(self._heading))
+        bias = self.slope_x_m_s2 * cos_heading + self.slope_y_m_s2 * sin_heading
         self.accel_bias_m_s2 = bias
         self.disturbance_n = bias * self.mass_kg

@@ -442,10 +442,9 @@ class StopRule:
     Independent of the potential, whose force vanishes at contact (derivations.md,
     "Weakness")."""
 
-    __slots__ = ("enabled", "obstacles", "footprint", "clearance_m", "max_brake_force_n",
-                 "capacity_n", "capacity_factor", "deceleration_m_s2", "params",
-                 "brake_lag_s", "latched", "_ring",
-                 "_times", "_head")
+    __slots__ = ("enabled", "obstacles", "footprint", "clearance_m", "capacity_n",
+                 "capacity_factor", "deceleration_m_s2", "params", "brake_lag_s", "latched",
+                 "_ring", "_times", "_head")
 
     def __init__(self, params: RobotParameters, config: ControllerConfig) -> None:
         self.enabled = config.avoid.stop_rule and bool(config.obstacles)
@@ -455,9 +454,8 @@ class StopRule:
         # all brakes at τ_max with the casters aligned with the motion: the most there is;
         # each cycle uses the capacity of the casters' true angles (braking_capacity_n)
         self.params = params
-        self.max_brake_force_n = (params.caster_count * params.brake_max_torque_nm
-                                  / params.wheel_radius_m)
-        self.capacity_n = self.max_brake_force_n
+        self.capacity_n = (params.caster_count * params.brake_max_torque_nm
+                           / params.wheel_radius_m)
         self.brake_lag_s = config.avoid.brake_lag_s
         self.capacity_factor = config.avoid.capacity_factor
         self.deceleration_m_s2 = 0.0

@@ -18,6 +18,14 @@ from control.laws import path_reference
 from .controller import Mode
 
 
+def save_figure(plt: Any, fig: Any, target: Path, dpi: int = 90) -> Path:
+    """Lay out, write and close one matplotlib figure; returns where it went."""
+    fig.tight_layout()
+    fig.savefig(target, dpi=dpi)
+    plt.close(fig)
+    return target
+
+
 def write_figures(result: Any, path: Path, instants: int = 4) -> list[Path]:
     """Draw the paper's figure layouts from the telemetry (matplotlib, Agg)."""
     import matplotlib
@@ -111,11 +119,7 @@ def write_figures(result: Any, path: Path, instants: int = 4) -> list[Path]:
             a.set_xlabel("t [s]")
             a.grid(True, lw=0.3)
         fig.suptitle(title, fontsize=10)
-        fig.tight_layout()
-        target = path / "fig11_path.png"
-        fig.savefig(target, dpi=90)
-        plt.close(fig)
-        out.append(target)
+        out.append(save_figure(plt, fig, path / "fig11_path.png"))
 
     if sc.controller.obstacles:
         fig, ax = plt.subplots(figsize=(11, 5))
@@ -144,11 +148,7 @@ def write_figures(result: Any, path: Path, instants: int = 4) -> list[Path]:
                      f"collided {m['collided']}, goal {m['reached_goal']}, "
                      f"ended by {m['ended_by']}",
                      fontsize=9)
-        fig.tight_layout()
-        target = path / "fig14_avoid.png"
-        fig.savefig(target, dpi=90)
-        plt.close(fig)
-        out.append(target)
+        out.append(save_figure(plt, fig, path / "fig14_avoid.png"))
 
     # Fig. 7–9: the feasible (f, n) set at a few instants, with F_d and F_w
     running = np.nonzero(d[:, col["mode"]] == Mode.RUNNING)[0]
@@ -178,11 +178,7 @@ def write_figures(result: Any, path: Path, instants: int = 4) -> list[Path]:
             ax.legend(fontsize=7)
         fig.suptitle(f"{sc.name}: feasible braking force/moment and the allocation (Fig. 7–9)",
                      fontsize=10)
-        fig.tight_layout()
-        target = path / "feasible_set.png"
-        fig.savefig(target, dpi=90)
-        plt.close(fig)
-        out.append(target)
+        out.append(save_figure(plt, fig, path / "feasible_set.png"))
     return out
 
 

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from .figures import save_figure
 from .sweep import RANGES, numeric_parameters
 
 #: the limit drawn on each measure's histogram
@@ -47,11 +48,7 @@ def write_sweep_figures(family: str, runs: Sequence[dict[str, Any]], summary: di
     fig.suptitle(f"{family}: {summary['succeeded']}/{summary['runs']} succeeded "
                  f"({100 * (rate or 0):.1f} %, 95 % CI {100 * lo:.1f}–{100 * hi:.1f} %)",
                  fontsize=10)
-    fig.tight_layout()
-    path = out / "histograms.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    written.append(path)
+    written.append(save_figure(plt, fig, out / "histograms.png", dpi=110))
 
     top = [name for name, _ in summary.get("influence", [])][:2]
     if len(top) == 2:
@@ -84,11 +81,7 @@ def _success_map(plt: Any, family: str, runs: Sequence[dict[str, Any]], axes_nam
     ax.set_ylabel(_label(yname))
     ax.set_title(f"{family}: success over the two most influential ranges", fontsize=10)
     ax.legend(loc="upper right", fontsize=8)
-    fig.tight_layout()
-    path = out / "success_map.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(plt, fig, out / "success_map.png", dpi=110)
 
 
 def _range(name: str, values: np.ndarray) -> tuple[float, float]:
