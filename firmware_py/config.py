@@ -17,6 +17,7 @@ checks across fields are written out here.
 from __future__ import annotations
 
 import copy
+import re
 import dataclasses
 import math
 from collections.abc import Mapping
@@ -319,6 +320,14 @@ class TelemetryConfig:
     # kept to the retention (the oldest go first)
     segment_mb: float = field(default=64.0, metadata=spec(low=1.0, high=4096.0, unit="MiB"))
     retention_mb: float = field(default=2048.0, metadata=spec(low=1.0, high=1e6, unit="MiB"))
+    # the robot's name in the log, on the live stream and on the fleet network (Zenoh key
+    # casterbrake/<robot_id>/...): letters, digits, - and _ ("" = this computer's hostname)
+    robot_id: str = ""
+    # the live stream's AF_UNIX socket, which `casterbrake bridge` reads ("" = no stream)
+    live_socket: str = ""
+    # the pose (/tf, /pose) and the state (/state) channels' rates; every cycle is on /cycle
+    pose_rate_hz: float = field(default=50.0, metadata=spec(low=1.0, high=1000.0, unit="Hz"))
+    state_rate_hz: float = field(default=10.0, metadata=spec(low=0.1, high=100.0, unit="Hz"))
 
 
 @dataclass(frozen=True)
@@ -408,6 +417,26 @@ def _calibration(root: Table, scenario: ScenarioConfig, base_dir: Path | None):
     return cal, str(path)
 
 
+ROBOT_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+def check_robot_id(robot_id: str, name: str, source: str | None = None) -> None:
+    """A robot id is one Zenoh key chunk and one file-name part: 1–64 of A–Z a–z 0–9 - _
+    ("" is allowed: the hostname, cleaned, see :func:`robot_id`)."""
+    if robot_id and not ROBOT_ID.match(robot_id):
+        raise ConfigError(name, robot_id, "must be 1–64 letters, digits, '-' or '_' (it "
+                          "is a Zenoh key chunk: no '/', '*', '$', '?', '#')", source=source)
+
+
+def robot_id(configured: str) -> str:
+    """The configured id, or this computer's hostname made a valid one."""
+    if configured:
+        return configured
+    import socket
+    name = re.sub(r"[^A-Za-z0-9_-]", "-", socket.gethostname().split(".")[0])[:64]
+    return name or "robot"
+
+
 SHIPPED_CONFIGS = ("robot",)
 # the restart interlock on the robot, by default (the unit's StateDirectory)
 HARDWARE_STATE_FILE = "/var/lib/casterbrake/state.json"
@@ -446,6 +475,10 @@ def parse_firmware(document: dict[str, Any], source: str = "<table>") -> Firmwar
                           f"must be {0.5 * rated:g}…{rated:g} A (half to all of the brakes' "
                           "rated current): the hold must hold the robot", source=source)
     telemetry = from_table(TelemetryConfig, root.table("telemetry", {}))
+    check_robot_id(telemetry.robot_id, "telemetry.robot_id", source)
+    if telemetry.live_socket and len(telemetry.live_socket.encode()) > 100:
+        raise ConfigError("telemetry.live_socket", telemetry.live_socket,
+                          "an AF_UNIX path must be under 100 bytes", source=source)
     calibration, calibration_file = _calibration(root, scenario, config_dir(source))
     if calibration is not None:
         scenario = apply_calibration(scenario, calibration)

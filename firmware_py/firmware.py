@@ -127,6 +127,8 @@ class Firmware:
         self.fault_reason: str | None = None
         self.fault_error: BaseException | None = None
         self.transitions: list[tuple[float, str, str, str]] = []
+        self._started_at = self.clock.now()
+        self.robot_id = ""
         self.events: queue.SimpleQueue[tuple] = queue.SimpleQueue()
         # timing statistics
         self.lateness = Histogram()
@@ -369,14 +371,12 @@ class Firmware:
         # (the log's folder and first files are made before the robot runs, not in the
         # first RUNNING cycles)
         if self.ring is not None and self.writer is None:
-            tc = self.config.telemetry
-            self.writer = TelemetryWriter(self.ring, tc.folder, self.config.loop.rate_hz,
-                                          segment_bytes=int(tc.segment_mb * (1 << 20)),
-                                          retention_bytes=int(tc.retention_mb * (1 << 20)))
+            self.writer = self._make_writer()
             self.writer.start()
             if self.writer.errors:
                 # a log that cannot be written never stops the robot: said, counted, on
-                self.events.put(("warning", f"telemetry: cannot write {tc.folder} "
+                self.events.put(("warning", f"telemetry: cannot write "
+                                            f"{self.config.telemetry.folder} "
                                             f"({self.writer.last_error}); running without "
                                             "a log"))
         if self.state is State.READY:
@@ -390,6 +390,57 @@ class Firmware:
             raise
         self._finish()
         return self.state
+
+    def _make_writer(self) -> TelemetryWriter:
+        """The run's MCAP log and, if configured, its live stream (both off the loop's
+        thread; see firmware_py/telemetry.py and firmware_py/live.py)."""
+        import time as wall
+
+        from .config import robot_id
+        from .run_log import RunLog
+        tc = self.config.telemetry
+        self.robot_id = robot_id(tc.robot_id)
+        ring = self.ring
+        assert ring is not None
+        columns = [c.name for c in ring.columns]
+        units = [c.unit for c in ring.columns]
+        # the wall clock at the injected clock's zero (once, before the loop runs)
+        epoch_offset_ns = wall.time_ns() - int(round(self.clock.now() * 1e9))
+        run_log = RunLog(columns, units, robot_id=self.robot_id,
+                         epoch_offset_ns=epoch_offset_ns,
+                         state_names={int(s): s.name for s in State},
+                         mode_names={int(m): m.name for m in Mode},
+                         pose_rate_hz=tc.pose_rate_hz, state_rate_hz=tc.state_rate_hz,
+                         metadata={"config": self.config.source,
+                                   "backend": self.config.scenario.backend,
+                                   "rate_hz": str(self.config.loop.rate_hz)})
+        live = None
+        if tc.live_socket:
+            from .live import LiveServer
+            live = LiveServer(tc.live_socket, robot_id=self.robot_id, columns=columns,
+                              units=units, epoch_offset_ns=epoch_offset_ns,
+                              rate_hz=self.config.loop.rate_hz)
+        return TelemetryWriter(ring, tc.folder, run_log,
+                               segment_bytes=int(tc.segment_mb * (1 << 20)),
+                               retention_bytes=int(tc.retention_mb * (1 << 20)),
+                               transitions=self.transitions, live=live,
+                               status=self.live_status)
+
+    def live_status(self) -> dict[str, Any]:
+        """The status the live stream and the fleet table show (non-real-time side: reads
+        the loop's statistics as they stand)."""
+        r = self.controller.report
+        now = self.clock.now()
+        last = self.transitions[-1] if self.transitions else None
+        return {"robot_id": getattr(self, "robot_id", ""), "state": self.state.name,
+                "mode": self.mode.name, "fault": self.fault_reason,
+                "speed_m_s": round(float(r.twist[0]), 4),
+                "uptime_s": round(now - self._started_at, 3),
+                "loop_p99_us": round(self.lateness.percentile(0.99), 1),
+                "compute_p99_us": round(self.compute.percentile(0.99), 1),
+                "overruns": self.overruns, "cycles": self.cycles,
+                "last_event": None if last is None else f"{last[1]} -> {last[2]}: {last[3]}",
+                "telemetry_dropped": self.ring.dropped if self.ring is not None else 0}
 
     def _emergency_hold(self, exc: BaseException) -> None:
         try:
@@ -636,7 +687,11 @@ class Firmware:
         except Exception:  # noqa: BLE001
             pass
         if self.writer is not None:
-            self.writer.stop()
+            self.writer.stop(summary={"state": self.state.name, "cycles": self.cycles,
+                                      "overruns": self.overruns,
+                                      "fault": self.fault_reason or "",
+                                      "lateness_p99_us": self.lateness.percentile(0.99),
+                                      "compute_p99_us": self.compute.percentile(0.99)})
 
     # ----------------------------------------------------------------- reporting
     def status(self) -> str:
@@ -677,20 +732,31 @@ class Firmware:
             except queue.Empty:
                 return
             kind = event[0]
+            writer = self.writer
             if kind == "transition":
                 _, t, old, new, reason = event
                 level = logging.WARNING if new == "FAULT" else logging.INFO
                 log.log(level, "t=%.3f %s -> %s: %s", t, old, new, reason)
+                # (the log's writer reads transitions from self.transitions itself)
             elif kind == "overrun":
                 _, t, total, suppressed = event
                 log.warning("t=%.3f loop overrun (total %d, %d more since last warning)",
                             t, total, suppressed)
+                if writer is not None:
+                    writer.note(t, 3, f"loop overrun (total {total}, {suppressed} more "
+                                      "since the last warning)")
             elif kind == "traceback":
                 log.error("the fault's traceback:\n%s", event[1])
+                if writer is not None:
+                    writer.note(self.clock.now(), 4, "the fault's traceback:\n" + event[1])
             elif kind == "stopping":
                 log.info("t=%.3f stopping: ramping the brakes to the safe hold", event[1])
+                if writer is not None:
+                    writer.note(event[1], 2, "stopping: ramping the brakes to the safe hold")
             elif kind == "warning":
                 log.warning("%s", event[1])
+                if writer is not None:
+                    writer.note(self.clock.now(), 3, event[1])
 
 
 class EventLogger:

@@ -8,14 +8,16 @@ that only their owner advances (an int store is atomic under the GIL). When the 
 errors (a full disk, a removed drive) are caught in the writer, the records lost are
 counted, and writing resumes when it can.
 
-A log is a folder: ``columns.json`` (names, rate, start time) and ``telemetry.f64`` (rows of
-little-endian float64). :func:`read_log` loads it for ``casterbrake plot``.
+A run's log is a folder of MCAP segments (:class:`TelemetryWriter`, channels in
+:mod:`firmware_py.log_channels`); :func:`read_log` loads its cycle records for
+``casterbrake plot``.
 """
 
 from __future__ import annotations
 
-import json
+import math
 import os
+import queue
 import struct
 import threading
 import time
@@ -24,6 +26,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from .run_log import RunLog
 
 # ------------------------------------------------------------------------------ schema
 
@@ -214,44 +218,70 @@ def _exclusive(path: Path) -> Any:
     return os.fdopen(fd, "wb")
 
 
-SEGMENT = "telemetry-{:04d}.f64"
+SEGMENT = "casterbrake-{:04d}.mcap"
+SEGMENT_GLOB = "casterbrake-*.mcap"
+RETRY_OPEN_S = 5.0        # after a disk error, a new segment is tried this often
 
 
 class TelemetryWriter:
-    """Drains a :class:`TelemetryRing` into a log folder from its own thread.
+    """Drains a :class:`TelemetryRing` into a run's MCAP log from its own thread.
 
     Each run writes a folder of its own under ``folder`` (``<UTC time>-<pid>``, made
-    anew: a run never appends to another's): ``columns.json`` (the columns, units, rate)
-    and the records in segments ``telemetry-0000.f64``, ``-0001`` … of at most
-    ``segment_bytes`` each. When the runs under ``folder`` hold more than
-    ``retention_bytes``, the oldest go (whole runs first, then the current run's oldest
-    segments; never the segment being written). Every file is created with
-    ``O_CREAT | O_EXCL | O_NOFOLLOW``: nothing is written through a link or over a file.
+    anew: a run never appends to another's) holding MCAP segments ``casterbrake-0000.mcap``,
+    ``-0001`` … of about ``segment_bytes`` each; every segment is a whole MCAP file (its
+    own schemas, channels, summary) that opens alone in Foxglove. The messages are
+    :class:`~firmware_py.run_log.RunLog`'s: every row on ``/cycle``, the pose, the state,
+    and as events the firmware's transitions (read from its list) and the warnings passed
+    to :meth:`note`. A chunk goes to disk every ``flush_s``: a run cut short (power, kill
+    -9) loses at most that much, and its segment still reads record by record.
+
+    When the runs under ``folder`` hold more than ``retention_bytes``, the oldest go (whole
+    runs first, then the current run's oldest segments; never the segment being written).
+    Every file is created with ``O_CREAT | O_EXCL | O_NOFOLLOW``: nothing is written
+    through a link or over a file.
 
     A disk that fails — a folder that cannot be made, a full disk, a drive gone — is
-    counted (``errors``, ``lost_on_disk``) and its last error kept; the robot runs on."""
+    counted (``errors``, ``lost_on_disk``) and its last error kept; the robot runs on.
 
-    def __init__(self, ring: TelemetryRing, folder: str | Path, rate_hz: float,
+    ``live`` (a :class:`firmware_py.live.LiveServer`, or None) gets the same rows, events
+    and a status once a second; it never blocks (a slow or dead reader loses messages, the
+    log none)."""
+
+    def __init__(self, ring: TelemetryRing, folder: str | Path, run_log: RunLog,
                  period_s: float = 0.05, opener=None, segment_bytes: int = 64 << 20,
-                 retention_bytes: int = 1 << 30) -> None:
+                 retention_bytes: int = 1 << 30, transitions: list | None = None,
+                 live=None, flush_s: float = 1.0, status=None) -> None:
         self.ring = ring
         self.root = Path(folder)
         self.folder = self.root           # the run's own folder, once start() made it
         self.period_s = period_s
-        self.rate_hz = rate_hz
+        self.log = run_log
         self.segment_bytes = segment_bytes
         self.retention_bytes = retention_bytes
-        self.written = 0            # records on disk
+        self.flush_s = flush_s
+        self.written = 0            # records on disk (in a chunk handed to the file)
         self.lost_on_disk = 0       # records taken from the ring but not written (I/O error)
         self.errors = 0
         self.last_error: str | None = None
         self.segments = 0
+        self.live = live
+        self.status = status        # () -> dict for the live stream's status, or None
         self._opener = opener or _exclusive
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="telemetry-writer", daemon=True)
         self._file: Any = None
-        self._file_bytes = 0
         self._ready = False
+        self._transitions = transitions if transitions is not None else []
+        self._seen_transitions = 0
+        self._notes: queue.SimpleQueue[tuple[float, int, str]] = queue.SimpleQueue()
+        self._last_flush = time.monotonic()
+        self._last_status = -math.inf
+        self._unflushed = 0          # records in the open chunk
+        self._last_open = -math.inf
+
+    def note(self, t_s: float, level: int, text: str) -> None:
+        """An event for the log (any thread): a warning, an overrun, a traceback."""
+        self._notes.put((t_s, level, text))
 
     def start(self) -> None:
         try:
@@ -267,19 +297,22 @@ class TelemetryWriter:
             else:
                 raise FileExistsError(f"no new run folder under {self.root}")
             self.folder = run
-            with _exclusive(run / "columns.json") as f:
-                f.write(json.dumps(
-                    {"columns": [c.name for c in self.ring.columns],
-                     "units": [c.unit for c in self.ring.columns],
-                     "rate_hz": self.rate_hz, "started": time.time(),
-                     "segment": SEGMENT}).encode())
             self._ready = True
         except OSError as exc:
             self._failed(exc)
+        if self._ready:
+            try:
+                self._open_segment()
+            except OSError as exc:
+                self._failed(exc)
+        if self.live is not None:
+            self.live.start()
         self._thread.start()
 
-    def stop(self, timeout_s: float = 5.0) -> None:
-        """Drain what is left and close (call after the loop has stopped)."""
+    def stop(self, timeout_s: float = 5.0, summary: dict | None = None) -> None:
+        """Drain what is left, close the segment (its summary and footer) and stop (call
+        after the loop has stopped)."""
+        self._summary = summary
         self._stop.set()
         self._thread.join(timeout_s)
 
@@ -294,21 +327,42 @@ class TelemetryWriter:
             self._drain()
             self._stop.wait(self.period_s)
         self._drain()
-        self._close()
+        self._close(finish=True)
+        if self.live is not None:
+            self.live.close()
 
-    def _close(self) -> None:
-        if self._file is not None:
-            try:
-                self._file.close()
-            except OSError:
-                pass
-            self._file = None
+    def _close(self, finish: bool) -> None:
+        if self._file is None:
+            return
+        try:
+            if finish:
+                summary = getattr(self, "_summary", None)
+                self.log.close({k: str(v) for k, v in summary.items()} if summary else None)
+                self.written += self._unflushed
+                self._unflushed = 0
+            self._file.close()
+        except OSError as exc:
+            self._failed(exc)
+            self.lost_on_disk += self._unflushed
+            self._unflushed = 0
+        self.log.mcap = None
+        self._file = None
 
     def _open_segment(self) -> None:
-        self._close()
-        self._file = self._opener(self.folder / SEGMENT.format(self.segments))
+        self._close(finish=True)
+        self._last_open = time.monotonic()
+        f = self._opener(self.folder / SEGMENT.format(self.segments))
         self.segments += 1
-        self._file_bytes = 0
+        try:
+            self.log.open(f)
+        except BaseException:
+            self.log.mcap = None
+            try:
+                f.close()
+            except OSError:
+                pass
+            raise
+        self._file = f
         self._retain()
 
     def _retain(self) -> None:
@@ -317,9 +371,9 @@ class TelemetryWriter:
         only their regular files; anything else is left and counted."""
         try:
             runs = sorted((p for p in self.root.iterdir() if p.is_dir() and not p.is_symlink()
-                           and (p / "columns.json").exists()),
+                           and any(p.glob(SEGMENT_GLOB))),
                           key=lambda p: p.stat().st_mtime)
-            sizes = {p: sum(f.stat().st_size for f in p.glob("telemetry-*.f64")
+            sizes = {p: sum(f.stat().st_size for f in p.glob(SEGMENT_GLOB)
                             if f.is_file() and not f.is_symlink()) for p in runs}
             total = sum(sizes.values())
             for run in runs:
@@ -338,7 +392,7 @@ class TelemetryWriter:
                     pass
                 total -= sizes[run]
             current = SEGMENT.format(self.segments - 1)
-            for f in sorted(self.folder.glob("telemetry-*.f64")):
+            for f in sorted(self.folder.glob(SEGMENT_GLOB)):
                 if total <= self.retention_bytes or f.name == current:
                     return
                 total -= f.stat().st_size
@@ -346,31 +400,87 @@ class TelemetryWriter:
         except OSError as exc:
             self._failed(exc)
 
+    def _events(self) -> None:
+        log = self.log
+        transitions = self._transitions
+        while self._seen_transitions < len(transitions):
+            t, old, new, reason = transitions[self._seen_transitions]
+            self._seen_transitions += 1
+            log.add_transition(t, old, new, reason)
+            if self.live is not None:
+                self.live.event(t, 4 if new == "FAULT" else 2, f"{old} -> {new}: {reason}",
+                                transition=(old, new, reason))
+        while True:
+            try:
+                t, level, text = self._notes.get_nowait()
+            except queue.Empty:
+                return
+            log.add_event(t, level, text)
+            if self.live is not None:
+                self.live.event(t, level, text)
+
     def _drain(self) -> None:
+        try:
+            self._drain_once()
+        except Exception as exc:  # noqa: BLE001 - the writer thread never dies of its log
+            self.errors += 1
+            self.last_error = f"{type(exc).__name__}: {exc}"
+            self._close(finish=False)
+
+    def _drain_once(self) -> None:
         ring = self.ring
+        try:
+            if (self._ready and self._file is None
+                    and time.monotonic() - self._last_open >= RETRY_OPEN_S):
+                self._open_segment()             # after a disk error: try again, now and then
+            self._events()
+        except OSError as exc:
+            self._failed(exc)
+            self._close(finish=False)
         while True:
             # straight from the ring's memory, no copy (the slots stay taken until release)
             view, records = ring.pending(256)
             if view is None or not records:
-                return
+                break
+            if self.live is not None:
+                self.live.rows(view, records)
+            added = False
             try:
-                if not self._ready:
-                    raise OSError(f"no log folder ({self.last_error})")
-                if self._file is None or self._file_bytes >= self.segment_bytes:
+                mcap = self.log.mcap
+                if self._file is None or mcap is None:
+                    self.lost_on_disk += records
+                    continue
+                self.log.add_rows(view, records)
+                self._unflushed += records
+                added = True
+                if mcap.position >= self.segment_bytes:
                     self._open_segment()
-                self._file.write(view)
-                self._file.flush()
-                self._file_bytes += view.nbytes
-                self.written += records
-                view.release()
-                ring.release(records)
             except OSError as exc:          # disk full, drive gone: count, carry on
+                self.lost_on_disk += self._unflushed + (0 if added else records)
+                self._unflushed = 0
+                self._failed(exc)
+                self._close(finish=False)
+            finally:
                 view.release()
                 ring.release(records)
-                self.lost_on_disk += records
-                if self._ready:
-                    self._failed(exc)
-                self._close()
+        now = time.monotonic()
+        if self.log.mcap is not None and now - self._last_flush >= self.flush_s:
+            self._last_flush = now
+            try:
+                self.log.mcap.flush_chunk()
+                self._file.flush()
+                self.written += self._unflushed
+                self._unflushed = 0
+            except OSError as exc:
+                self._failed(exc)
+                self.lost_on_disk += self._unflushed
+                self._unflushed = 0
+                self._close(finish=False)
+        if self.live is not None:
+            if now - self._last_status >= 1.0 and self.status is not None:
+                self._last_status = now
+                self.live.status(self.status())
+            self.live.poll()
 
 
 def _live(run: Path) -> bool:
@@ -391,38 +501,45 @@ def _live(run: Path) -> bool:
 
 
 def run_folder(folder: str | Path) -> Path:
-    """A run's own folder: ``folder`` itself if it is one, else its newest run."""
+    """A run's own folder: ``folder`` itself if it holds segments, else its newest run."""
     folder = Path(folder)
-    if (folder / "columns.json").exists():
+    if any(folder.glob(SEGMENT_GLOB)):
         return folder
-    runs = sorted(p for p in folder.iterdir() if p.is_dir() and (p / "columns.json").exists())
+    runs = sorted(p for p in folder.iterdir() if p.is_dir() and any(p.glob(SEGMENT_GLOB)))
     if not runs:
         raise FileNotFoundError(f"no telemetry run in {folder}")
     return runs[-1]
 
 
 def read_log(folder: str | Path):
-    """(columns, data as a float64 array of shape (records, columns), meta) of a run's log
-    (``folder`` a run folder, or the telemetry folder: its newest run), every segment in
-    order."""
+    """(columns, data as a float64 array of shape (records, columns), meta) of a run's log:
+    ``folder`` an MCAP file, a run folder (every segment in order) or the telemetry folder
+    (its newest run). Reads with the ``mcap`` library (the ``tools`` extra)."""
     import numpy as np
 
-    from control.config import read_text_file
-    folder = run_folder(folder)
-    try:
-        meta = json.loads(read_text_file(folder / "columns.json", "columns.json"))
-    except RecursionError:
-        raise ValueError(f"{folder / 'columns.json'}: nested too deeply") from None
-    columns = meta.get("columns") if isinstance(meta, dict) else None
-    if (not isinstance(columns, list) or not columns
-            or not all(isinstance(c, str) for c in columns)):
-        raise ValueError(f"{folder / 'columns.json'}: no list of column names")
-    segments = sorted(folder.glob("telemetry-*.f64"))
+    from .run_log import read_cycles
+    path = Path(folder)
+    if path.is_file():
+        segments = [path]
+        folder = path.parent
+    else:
+        folder = run_folder(path)
+        segments = sorted(folder.glob(SEGMENT_GLOB))
+    columns: list[str] | None = None
+    parts = []
+    meta: dict[str, Any] = {}
     for f in segments:
         if f.is_symlink() or not f.is_file():
             raise ValueError(f"{f}: not a regular file")
-    parts = [np.fromfile(f, dtype="<f8") for f in segments]
-    raw = np.concatenate(parts) if parts else np.zeros(0)
-    rows = raw.size // len(columns)
+        names, units, data, run_meta = read_cycles(str(f))
+        if columns is not None and names != columns:
+            raise ValueError(f"{f}: other columns than the run's first segment")
+        columns = names
+        meta.setdefault("units", units)
+        meta.update(run_meta)
+        parts.append(data)
+    if columns is None:
+        raise FileNotFoundError(f"no telemetry segment in {folder}")
     meta["folder"] = str(folder)
-    return columns, raw[: rows * len(columns)].reshape(rows, len(columns)), meta
+    meta["segments"] = [str(f) for f in segments]
+    return columns, np.concatenate(parts), meta

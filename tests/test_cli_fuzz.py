@@ -61,18 +61,36 @@ def _bad_files(tmp: Path) -> dict[str, str]:
         p = tmp / f"{name}.toml"
         p.write_bytes(data)
         files[name] = str(p)
-    # planted telemetry run folders for `plot`
-    for name, columns in {"cols_list": b"[1, 2]", "cols_empty": b'{"columns": []}',
-                          "cols_int": b'{"columns": 5}', "cols_deep": b"[" * 20000 + b"]" * 20000,
-                          "cols_bin": b"\xff\xfe"}.items():
-        run = tmp / name
-        run.mkdir()
-        (run / "columns.json").write_bytes(columns)
-        files[name] = str(run)
+    # planted MCAP logs for `plot`: not MCAP, cut short, a /cycle channel without columns
+    # or with the wrong row size, a segment that is a FIFO
+    from firmware_py.mcap_writer import MAGIC, McapWriter
+
+    def mcap(metadata: dict, rows: list[bytes]) -> bytes:
+        buf = io.BytesIO()
+        w = McapWriter(buf)
+        w.start()
+        schema = w.register_schema("casterbrake/msg/Cycle", "ros2msg", b"float64 t_s\n")
+        channel = w.register_channel("/cycle", "cdr", schema, metadata)
+        for k, row in enumerate(rows):
+            w.add_message(channel, k, row)
+        w.finish()
+        return buf.getvalue()
+    good_row = b"\x00\x01\x00\x00" + b"\x00" * 8
+    for name, data in {
+            "mcap_junk": b"hello" * 100, "mcap_magic_only": MAGIC,
+            "mcap_magic_junk": MAGIC + b"\x01" + b"\xff" * 8 + b"x" * 64,
+            "mcap_no_columns": mcap({}, [good_row]),
+            "mcap_columns_int": mcap({"columns": "5"}, [good_row]),
+            "mcap_columns_deep": mcap({"columns": "[" * 20000 + "]" * 20000}, [good_row]),
+            "mcap_wrong_size": mcap({"columns": '["t_s"]'}, [good_row + b"\x00"]),
+            "mcap_empty": mcap({"columns": '["t_s"]'}, []),
+            "mcap_cut": mcap({"columns": '["t_s"]'}, [good_row] * 50)[:300]}.items():
+        p = tmp / f"{name}.mcap"
+        p.write_bytes(data)
+        files[name] = str(p)
     run = tmp / "fifo_segment"
     run.mkdir()
-    (run / "columns.json").write_text('{"columns": ["t_s"]}')
-    os.mkfifo(run / "telemetry-0000.f64")
+    os.mkfifo(run / "casterbrake-0000.mcap")
     files["fifo_segment"] = str(run)
     unreadable = tmp / "unreadable.toml"
     unreadable.write_text("[robot]\n")
@@ -140,7 +158,7 @@ def _cases(tmp: Path) -> list[list[str]]:
                           "--moment", "0", "--json"])
     cases.append(["params", "--json"])
     cases += [[], ["nope"], ["--version", "x"], ["params", "--json", "--json", "x", "y"],
-              ["sim", "--format", "xml"], ["calibrate"], ["calibrate", "nope"],
+              ["calibrate"], ["calibrate", "nope"],
               ["run", "--backend", "vcan", "--duration", "0.1"], ["reset", "--pid", "1"],
               ["reset", "--pid", "-5"], ["reset", "--pid", str(2 ** 70)]]
     return cases

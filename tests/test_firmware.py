@@ -14,7 +14,8 @@ from control.config import ConfigError
 from firmware_py.config import load_firmware_config, parse_firmware
 from firmware_py.controller import Mode
 from firmware_py.firmware import Firmware, State
-from firmware_py.telemetry import TelemetryRing, TelemetryWriter, read_log
+from firmware_py.run_log import RunLog
+from firmware_py.telemetry import TelemetryRing, TelemetryWriter, firmware_columns, read_log
 from hal.registry import create_io
 
 
@@ -198,8 +199,11 @@ def test_disk_errors_are_counted_not_raised(tmp_path):
 
         def close(self):
             pass
-    ring = TelemetryRing(["a"], capacity=64)
-    writer = TelemetryWriter(ring, tmp_path / "full", 1000.0, period_s=0.001,
+    columns = firmware_columns(2)
+    ring = TelemetryRing(columns, capacity=64)
+    run_log = RunLog([c.name for c in columns], [c.unit for c in columns], robot_id="t",
+                     epoch_offset_ns=0, state_names={}, mode_names={})
+    writer = TelemetryWriter(ring, tmp_path / "full", run_log, period_s=0.001,
                              opener=lambda path: FullDisk())
     writer.start()
     for _ in range(50):
@@ -471,7 +475,7 @@ def test_segments_rotate_and_the_retention_deletes_the_oldest(tmp_path):
                      retention_mb=2.0)
     runs = [p for p in (tmp_path / "log").iterdir()]
     assert runs == [fw.writer.folder]                       # the older runs deleted
-    segments = sorted(fw.writer.folder.glob("telemetry-*.f64"))
+    segments = sorted(fw.writer.folder.glob("casterbrake-*.mcap"))
     assert fw.writer.segments >= 3 and len(segments) < fw.writer.segments
     assert sum(f.stat().st_size for f in segments) <= 2 * (1 << 20) + (1 << 20)
     columns, data, _ = read_log(fw.writer.folder)
@@ -485,7 +489,7 @@ def test_telemetry_files_are_never_written_through_a_link(tmp_path):
     from firmware_py.telemetry import _exclusive
     target = tmp_path / "victim"
     target.write_text("precious\n")
-    link = tmp_path / "telemetry-0000.f64"
+    link = tmp_path / "casterbrake-0000.mcap"
     link.symlink_to(target)
     with pytest.raises(OSError):
         _exclusive(link)

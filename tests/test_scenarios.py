@@ -91,7 +91,9 @@ def test_cli_writes_metrics_telemetry_and_figures(tmp_path, capsys):
     metrics = json.loads(capsys.readouterr().out)
     assert REQUIRED_KEYS <= set(metrics)
     assert json.loads((out / "metrics.json").read_text()) == metrics
-    header = (out / "telemetry.csv").read_text().splitlines()[0].split(",")
+    from firmware_py.run_log import read_cycles
+    header, units, data, _ = read_cycles(str(out / "telemetry.mcap"))
+    assert data.shape[0] > 0 and units[header.index("x_m")] == "m"
     for column in ("t_s", "x_m", "pivot_rad_0", "wheel_rate_rad_s_1", "human_force_n",
                    "desired_force_n", "achieved_moment_nm", "brake_torque_nm_0", "current_a_1",
                    "motion_sign_0", "flags", "mode"):
@@ -101,13 +103,14 @@ def test_cli_writes_metrics_telemetry_and_figures(tmp_path, capsys):
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
 
 
-def test_cli_npz_and_bad_input(tmp_path, capsys):
-    out = tmp_path / "npz"
-    assert cli_main(["sim", "--scenario", "avoid", "--out", str(out), "--format", "npz",
-                     "--no-figures", "--set", "scenario.duration_s=1.0"]) == 0
-    import numpy as np
-    with np.load(out / "telemetry.npz") as z:
-        assert z["data"].shape[1] == len(z["columns"])
+def test_cli_mcap_replaces_its_own_output_and_bad_input(tmp_path, capsys):
+    out = tmp_path / "again"
+    for _ in range(2):                      # a second run over the same --out replaces it
+        assert cli_main(["sim", "--scenario", "avoid", "--out", str(out),
+                         "--no-figures", "--set", "scenario.duration_s=1.0"]) == 0
+    from firmware_py.run_log import read_cycles
+    columns, _, data, _ = read_cycles(str(out / "telemetry.mcap"))
+    assert data.shape[1] == len(columns) and "true_x_m" in columns
     capsys.readouterr()
     bad = tmp_path / "bad.toml"
     bad.write_text('[scenario]\nname = "b"\nduration_s = 5\nlaw = "path"\n'

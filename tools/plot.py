@@ -1,12 +1,16 @@
 """``casterbrake plot LOG``: the figures of ``casterbrake sim`` from a firmware telemetry log.
 
-A log folder (``columns.json`` + ``telemetry.f64``) as ``casterbrake run`` writes it. The
+A run's MCAP log: one segment file, a run's folder of segments, or a telemetry folder (its
+newest run) as ``casterbrake run`` writes it; or the ``telemetry.mcap`` of ``casterbrake
+sim``. The
 robot, the control law and the world (for the path and obstacles in the figures) come from
 the firmware config the log was recorded with (``--config``, default the shipped one). The
 log has no ground truth, so the figures show the controller's estimates.
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 
@@ -15,23 +19,24 @@ from firmware_py.config import load_firmware_config
 from firmware_py.controller import Mode
 from firmware_py.figures import write_figures
 from firmware_py.simulation import RunResult
-from firmware_py.telemetry import read_log, run_folder
+from firmware_py.telemetry import read_log
 
 
 def add_arguments(p) -> None:
-    p.add_argument("log", help="telemetry log folder written by `casterbrake run`")
+    p.add_argument("log", help="MCAP log: a file, a run folder, or the telemetry folder "
+                               "(its newest run)")
     p.add_argument("--config", default=None, help="firmware config the log was recorded with")
     p.add_argument("--out", default=None, help="where to write the PNGs (default: the log folder)")
 
 
 def main(args) -> int:
     try:
-        folder = run_folder(args.log)           # a run's folder, or the newest run in it
-        columns, data, meta = read_log(folder)
+        columns, data, meta = read_log(args.log)
+        folder = Path(meta["folder"])
     except (OSError, ValueError, KeyError) as exc:
-        raise ConfigError(str(args.log), None, f"not a telemetry log: a run folder (with "
-                                              f"columns.json and telemetry-*.f64) or a "
-                                              f"folder of runs is needed ({exc})",
+        raise ConfigError(str(args.log), None, f"not a telemetry log: an MCAP file, a run "
+                                              f"folder (casterbrake-*.mcap) or a folder of "
+                                              f"runs is needed ({exc})",
                           source="plot") from None
     if data.shape[0] == 0:
         raise ConfigError(str(folder), None, "the log holds no records", source="plot")
@@ -46,7 +51,9 @@ def main(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     figures = write_figures(result, out)
     running = int(np.count_nonzero(data[:, col["mode"]] == Mode.RUNNING)) if "mode" in col else 0
-    print(f"{folder}: {data.shape[0]} records ({running} running) at {meta.get('rate_hz')} Hz")
+    print(f"{args.log}: {data.shape[0]} records ({running} running) at "
+          f"{meta.get('rate_hz', '?')} Hz" + (f"; cut short ({meta['truncated']})"
+                                               if meta.get("truncated") else ""))
     for f in figures:
         print(f"  wrote {f}")
     return 0

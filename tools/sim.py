@@ -5,8 +5,10 @@ Writes into ``--out`` (default ``out/<scenario>``):
 
 * ``metrics.json`` — the run's figures (keys documented in
   :func:`firmware_py.simulation.compute_metrics`);
-* ``telemetry.csv`` or ``telemetry.npz`` — every cycle: time, estimated and true pose,
-  pivot angles, wheel rates, F_h, F_d, F_w, torques, currents, motion signs, flags, mode;
+* ``telemetry.mcap`` — every cycle (``/cycle``: time, estimated and true pose, pivot
+  angles, wheel rates, F_h, F_d, F_w, torques, currents, motion signs, flags, mode), the
+  pose, the state and the transitions, as the firmware's own log (opens in Foxglove;
+  ``casterbrake plot`` reads it);
 * ``fig11_path.png`` (path scenarios, the layout of paper Fig. 11 (a)–(g)),
   ``fig14_avoid.png`` (scenarios with obstacles, Fig. 14 (a)) and ``feasible_set.png`` (the
   feasible (f, n) set with F_d and F_w at four instants, Fig. 7–9).
@@ -16,8 +18,6 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-
-import numpy as np
 
 from control.config import check_output_folder
 from firmware_py import jsonsafe
@@ -29,14 +29,27 @@ from firmware_py.sweep import FAMILIES
 # --------------------------------------------------------------------------- output
 
 
-def write_telemetry(result: RunResult, path: Path, fmt: str) -> Path:
-    if fmt == "npz":
-        target = path / "telemetry.npz"
-        np.savez_compressed(target, columns=np.array(result.columns), data=result.telemetry)
-    else:
-        target = path / "telemetry.csv"
-        np.savetxt(target, result.telemetry, delimiter=",", header=",".join(result.columns),
-                   comments="", fmt="%.9g")
+def write_telemetry(result: RunResult, path: Path) -> Path:
+    """The run as MCAP (``telemetry.mcap``): the same channels as the firmware's own log
+    (firmware_py/log_channels.py), the cycle record with the ground truth's columns after
+    the firmware's; the transitions on ``/events``; the metrics as metadata."""
+    import time
+
+    from firmware_py.controller import Mode
+    from firmware_py.firmware import State
+    from firmware_py.run_log import RunLog, write_mcap
+
+    target = path / "telemetry.mcap"
+    target.unlink(missing_ok=True)           # a re-run replaces its own output
+    log = RunLog(result.columns, result.units or [""] * len(result.columns),
+                 robot_id="sim", epoch_offset_ns=time.time_ns(),
+                 state_names={int(s): s.name for s in State},
+                 mode_names={int(m): m.name for m in Mode},
+                 metadata={"scenario": result.scenario.name, "source": "casterbrake sim",
+                           "seed": str(result.metrics.get("seed", ""))})
+    write_mcap(str(target), log, result.telemetry, result.metrics.get("transitions", []),
+               summary={k: jsonsafe.dumps(v) for k, v in result.metrics.items()
+                        if k != "transitions"})
     return target
 
 
@@ -64,7 +77,6 @@ def add_arguments(p) -> None:
     p.add_argument("--set", action="append", metavar="TABLE.KEY=VALUE",
                    help="override one scenario value, e.g. controller.avoid.gain=8 (repeatable)")
     p.add_argument("--out", default=None, help="output folder (default out/<scenario>)")
-    p.add_argument("--format", choices=("csv", "npz"), default="csv", help="telemetry format")
     p.add_argument("--no-brakes", action="store_true",
                    help="command zero current (the same run with the brakes disabled)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
@@ -142,7 +154,7 @@ def run_suite(args) -> int:
         out.mkdir(parents=True, exist_ok=True)
         result = run_scenario(scenario)
         (out / "metrics.json").write_text(jsonsafe.dumps(result.metrics) + "\n")
-        write_telemetry(result, out, args.format)
+        write_telemetry(result, out)
         figures = [] if args.no_figures else write_figures(result, out)
         rows.append((result.metrics, figures))
     header = (f"{'scenario':18s} {'brakes':6s} {'sim s':>6s} {'wall s':>6s} {'x RT':>5s} "
@@ -254,7 +266,7 @@ def main(args) -> int:
     if progress:
         sys.stderr.write("\n")
     (out / "metrics.json").write_text(jsonsafe.dumps(result.metrics) + "\n")
-    telemetry = write_telemetry(result, out, args.format)
+    telemetry = write_telemetry(result, out)
     figures = [] if args.no_figures else write_figures(result, out)
     if args.json:
         print(jsonsafe.dumps(result.metrics))
