@@ -65,15 +65,17 @@ def _record(opcode: int, content: bytes) -> bytes:
 class McapWriter:
     """Writes one MCAP file to ``stream`` (a binary file opened for writing).
 
-    ``chunk_bytes``: a chunk is closed once its records reach this size (and on
-    :meth:`flush_chunk`, which the telemetry writer calls about once a second so that a
-    file cut short loses at most that much)."""
+    ``chunk_bytes``, ``chunk_span_ns``: a chunk is closed once its records reach this size
+    or its messages span this much log time (and on :meth:`flush_chunk`, which the
+    telemetry writer also calls once a second of wall time), so a file cut short loses at
+    most about a second."""
 
     def __init__(self, stream: BinaryIO, library: str = "casterbrake",
-                 chunk_bytes: int = 1 << 20) -> None:
+                 chunk_bytes: int = 1 << 20, chunk_span_ns: int = 1_000_000_000) -> None:
         self.stream = stream
         self.library = library
         self.chunk_bytes = chunk_bytes
+        self.chunk_span_ns = chunk_span_ns
         self.position = 0                           # bytes written to stream
         self._schemas: list[bytes] = []             # their records, for the summary
         self._channels: list[bytes] = []
@@ -135,6 +137,9 @@ class McapWriter:
         """One message; its data is ``prefix`` + ``data`` (a CDR header before a row taken
         straight from the telemetry ring, without joining them first)."""
         chunk = self._chunk
+        if chunk and log_time_ns - self._chunk_start >= self.chunk_span_ns:
+            self.flush_chunk()                  # a chunk spans at most a second of log
+            chunk = self._chunk
         if not chunk:
             self._chunk_start = log_time_ns
             self._chunk_end = log_time_ns

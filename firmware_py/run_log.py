@@ -190,6 +190,7 @@ def read_cycles(path: str):
     except ImportError as exc:
         raise ImportError("reading MCAP logs needs the mcap package: pip install "
                           "'casterbrake[tools]'") from exc
+    from mcap.exceptions import EndOfFile
     from mcap.records import Channel, Message, Metadata
 
     columns: list[str] | None = None
@@ -223,8 +224,8 @@ def read_cycles(path: str):
                     meta = dict(record.metadata)
         except ValueError as exc:
             raise ValueError(f"{path}: {exc}") from None
-        except (EOFError, RecursionError) as exc:
-            truncated = f"{type(exc).__name__}: {exc}"
+        except (EOFError, RecursionError, EndOfFile) as exc:
+            truncated = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
         except Exception as exc:  # noqa: BLE001 - the mcap library's errors, struct's
             if not parts:
                 raise ValueError(f"{path}: not a readable MCAP log ({type(exc).__name__}: "
