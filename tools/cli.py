@@ -172,6 +172,22 @@ def build_parser() -> argparse.ArgumentParser:
     from . import plot as plot_tool
     plot_tool.add_arguments(p)
     p.set_defaults(func=plot_tool.main)
+
+    from . import bridge as bridge_tool
+    from . import decode as decode_tool
+    from . import fleet as fleet_tool
+    for name, tool, text in (
+            ("bridge", bridge_tool, "serve the firmware's live stream to Foxglove "
+                                    "(WebSocket) and to the fleet (Zenoh)"),
+            ("fleet", fleet_tool, "a table of every robot on the Zenoh network"),
+            ("decode", decode_tool, "a CAN bus recording (candump log, BLF, ASC) to MCAP "
+                                    "through the I/O node's DBC")):
+        doc = tool.__doc__ or ""
+        p = sub.add_parser(name, help=text, description=doc.split("\n\n")[0],
+                           epilog="\n\n".join(doc.split("\n\n")[1:]),
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        tool.add_arguments(p)
+        p.set_defaults(func=tool.main)
     return parser
 
 

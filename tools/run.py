@@ -37,6 +37,12 @@ def add_arguments(p) -> None:
     p.add_argument("--duration", type=float, default=None,
                    help="stop cleanly after this many seconds (default: run until SIGTERM)")
     p.add_argument("--telemetry", default=None, help="telemetry log folder (overrides config)")
+    p.add_argument("--robot-id", default=None,
+                   help="the robot's id in the log and on the fleet network (overrides "
+                        "[telemetry] robot_id)")
+    p.add_argument("--live-socket", default=None,
+                   help="serve the live stream for `casterbrake bridge` on this AF_UNIX "
+                        "socket (overrides [telemetry] live_socket; '' turns it off)")
     p.add_argument("--no-realtime", action="store_true",
                    help="skip SCHED_FIFO, mlockall and the other real-time steps")
     p.add_argument("--summary", default=None, help="write the run's summary JSON here")
@@ -71,6 +77,18 @@ def build(args):
     if args.telemetry:
         config = dataclasses.replace(
             config, telemetry=dataclasses.replace(config.telemetry, folder=args.telemetry))
+    if args.robot_id is not None or args.live_socket is not None:
+        from firmware_py.config import check_robot_id
+        tc = config.telemetry
+        if args.robot_id is not None:
+            check_robot_id(args.robot_id, "--robot-id", "run")
+            tc = dataclasses.replace(tc, robot_id=args.robot_id)
+        if args.live_socket is not None:
+            if len(args.live_socket.encode()) > 100:
+                raise ConfigError("--live-socket", args.live_socket, "an AF_UNIX path must "
+                                  "be under 100 bytes", source="run")
+            tc = dataclasses.replace(tc, live_socket=args.live_socket)
+        config = dataclasses.replace(config, telemetry=tc)
     if args.state_file:
         config = dataclasses.replace(config, state_file=args.state_file)
     io = open_robot(config, "casterbrake run")

@@ -1,0 +1,3 @@
+"""placeholder"""
+def add_arguments(p): pass
+def main(args): return 0
