@@ -128,18 +128,19 @@ class LiveServer:
         self.last_error = f"{type(exc).__name__}: {exc}"
 
     # ---------------------------------------------------------------- readers
-    def poll(self) -> None:
-        """Take the readers that connected since the last call (non-blocking)."""
+    def poll(self) -> int:
+        """Take the readers that connected since the last call (non-blocking); how many."""
+        joined = 0
         if self.listener is None:
-            return
+            return 0
         while True:
             try:
                 sock, _ = self.listener.accept()
             except (BlockingIOError, InterruptedError):
-                return
+                return joined
             except OSError as exc:
                 self._error(exc)
-                return
+                return joined
             if len(self.readers) >= MAX_READERS:
                 self.refused += 1
                 sock.close()
@@ -152,6 +153,7 @@ class LiveServer:
             reader = Reader(sock)
             self.readers.append(reader)
             self.accepted += 1
+            joined += 1
             self._send(reader, self._hello)
 
     def _send(self, reader: Reader, packet: bytes | bytearray) -> None:

@@ -477,10 +477,12 @@ class TelemetryWriter:
                 self._unflushed = 0
                 self._close(finish=False)
         if self.live is not None:
-            if now - self._last_status >= 1.0 and self.status is not None:
+            joined = self.live.poll()
+            if self.status is not None and self.live.readers and (
+                    joined or now - self._last_status >= 1.0):
+                # once a second, and at once for a reader that just came
                 self._last_status = now
                 self.live.status(self.status())
-            self.live.poll()
 
 
 def _live(run: Path) -> bool:

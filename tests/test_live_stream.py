@@ -1,0 +1,184 @@
+"""The firmware's live stream (firmware_py/live.py) through the simulated robot: what a
+reader gets, and that a reader's absence, slowness or death changes nothing for the loop or
+the MCAP log."""
+
+from __future__ import annotations
+
+import os
+import socket
+import threading
+
+import numpy as np
+import pytest
+
+from firmware_py import live
+from firmware_py.config import parse_firmware
+from firmware_py.firmware import Firmware
+from firmware_py.telemetry import read_log
+from hal.registry import create_io
+
+
+def _firmware(tmp_path, sock_path):
+    config = parse_firmware({"firmware": {"scenario": "path"}, "sim": {"realtime": False},
+                             "telemetry": {"enabled": True, "folder": str(tmp_path / "log"),
+                                           "robot_id": "r7", "live_socket": str(sock_path)}},
+                            "test")
+    io_ = create_io(config.scenario.backend, config.scenario.params,
+                    config.scenario.backend_options)
+    return Firmware(config, io_), io_
+
+
+class Reader(threading.Thread):
+    """A bridge's side in a thread: every packet, parsed, until the firmware closes."""
+
+    def __init__(self, path, read=True):
+        super().__init__(daemon=True)
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        self.sock.connect(str(path))
+        self.read = read
+        self.packets = []
+        self.width = 0
+
+    def run(self):
+        while True:
+            try:
+                packet = self.sock.recv(1 << 20)
+            except OSError:
+                return
+            if not packet:
+                return
+            kind, content = live.parse_packet(packet, self.width)
+            if kind == live.HELLO:
+                self.width = len(content["columns"])
+            self.packets.append((kind, content))
+
+    def rows(self):
+        parts = [np.frombuffer(c[1], dtype="<f8").reshape(c[0], self.width)
+                 for k, c in self.packets if k == live.ROWS]
+        return np.concatenate(parts) if parts else np.zeros((0, self.width))
+
+
+def _run(fw, io_, seconds, hook=None):
+    """``hook(k)`` with k the run's cycle count, from 1 (the self-test ran before)."""
+    count = [0]
+
+    def on_cycle(f):
+        count[0] += 1
+        hook(count[0])
+    try:
+        fw.run(duration_s=seconds, on_cycle=on_cycle if hook else None)
+    finally:
+        io_.shutdown()
+
+
+def test_a_reader_gets_the_hello_every_row_the_events_and_the_status(tmp_path):
+    path = tmp_path / "live.sock"
+    fw, io_ = _firmware(tmp_path, path)
+    readers = []
+
+    def hook(k):
+        if k == 1:
+            readers.append(Reader(path))
+            readers[0].start()
+    _run(fw, io_, 2.0, hook)
+    reader = readers[0]
+    reader.join(5.0)
+    assert not reader.is_alive()                         # the firmware closed the stream
+    kind, hello = reader.packets[0]
+    assert kind == live.HELLO and hello["robot_id"] == "r7" and hello["protocol"] == 1
+    columns, data, _ = read_log(tmp_path / "log")
+    assert hello["columns"] == columns
+    rows = reader.rows()
+    assert fw.writer.live.dropped == 0
+    # every row the log has, from the first the reader was there for, bit for bit
+    first = int(np.searchsorted(data[:, 0], rows[0, 0]))
+    assert len(rows) == len(data) - first and (rows == data[first:]).all()
+    events = [c for k, c in reader.packets if k == live.EVENT]
+    assert events[-1]["transition"] == ["RUNNING", "STOPPED", "duration"]
+    statuses = [c for k, c in reader.packets if k == live.STATUS]
+    assert statuses and statuses[0]["robot_id"] == "r7" and statuses[-1]["state"] == "RUNNING"
+
+
+def test_a_stalled_reader_loses_messages_not_the_log(tmp_path):
+    """A reader that connects and never reads: its buffer fills, the stream drops for it
+    (counted), and the log still has every cycle."""
+    path = tmp_path / "live.sock"
+    fw, io_ = _firmware(tmp_path, path)
+    stalled = []
+
+    def hook(k):
+        if k == 1:
+            stalled.append(Reader(path))                 # never started: never reads
+    _run(fw, io_, 12.0, hook)              # 3.4 MB of rows: more than its socket buffer
+    assert fw.writer.live.dropped > 0
+    assert fw.writer.written == fw.cycles and fw.writer.lost_on_disk == 0
+    assert fw.fault_reason is None
+    assert read_log(tmp_path / "log")[1].shape[0] == fw.cycles
+    stalled[0].sock.close()
+
+
+def test_a_reader_killed_mid_run_is_dropped_and_a_new_one_picks_the_stream_up(tmp_path):
+    path = tmp_path / "live.sock"
+    fw, io_ = _firmware(tmp_path, path)
+    readers = []
+
+    def hook(k):
+        if k == 1:
+            readers.append(Reader(path))
+            readers[-1].start()
+        elif k == 800:
+            # kill -9 of the bridge: its socket closes with unread data in it
+            readers[0].sock.shutdown(socket.SHUT_RDWR)
+            readers[0].sock.close()
+        elif k == 1600:
+            readers.append(Reader(path))
+            readers[-1].start()
+    _run(fw, io_, 3.0, hook)
+    second = readers[1]
+    second.join(5.0)
+    assert second.packets[0][0] == live.HELLO
+    rows = second.rows()
+    columns, data, _ = read_log(tmp_path / "log")
+    assert len(rows) > 500 and rows[-1, 0] == data[-1, 0]
+    assert fw.writer.live.accepted == 2 and fw.writer.written == fw.cycles
+    assert fw.fault_reason is None
+
+
+def test_a_stale_socket_is_replaced_and_a_file_that_is_no_socket_is_never_touched(tmp_path):
+    path = tmp_path / "live.sock"
+    stale = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    stale.bind(str(path))
+    stale.close()                                        # left behind by a dead process
+    server = live.LiveServer(str(path), robot_id="x", columns=["t_s"], units=["s"],
+                             epoch_offset_ns=0, rate_hz=1000.0)
+    server.start()
+    assert server.listener is not None and oct(os.stat(path).st_mode & 0o777) == "0o660"
+    other = live.LiveServer(str(path), robot_id="y", columns=["t_s"], units=["s"],
+                            epoch_offset_ns=0, rate_hz=1000.0)
+    other.start()                                        # a second firmware: refused
+    assert other.listener is None and "another process" in other.last_error
+    server.close()
+    assert not path.exists()
+    precious = tmp_path / "precious"
+    precious.write_text("keep")
+    third = live.LiveServer(str(precious), robot_id="z", columns=["t_s"], units=["s"],
+                            epoch_offset_ns=0, rate_hz=1000.0)
+    third.start()
+    assert third.listener is None and precious.read_text() == "keep"
+
+
+def test_a_firmware_whose_live_socket_cannot_be_made_runs_on(tmp_path):
+    fw, io_ = _firmware(tmp_path, tmp_path / "no" / "such" / "folder" / "live.sock")
+    _run(fw, io_, 0.5)
+    assert fw.fault_reason is None and fw.writer.written == fw.cycles
+    assert fw.writer.live.listener is None and fw.writer.live.errors == 1
+
+
+@pytest.mark.parametrize("packet, width, match", [
+    (b"", 1, "empty"), (b"R\x01", 1, "rows packet"), (b"R\x02\x00\x00\x00" + b"\x00" * 8, 1,
+                                                      "for 2 rows"),
+    (b"H{not json", 1, "not JSON"), (b"Zabc", 1, "unknown packet kind"),
+    (b"S" + b"[" * 100000, 1, "not JSON")])
+def test_malformed_packets_are_named(packet, width, match):
+    with pytest.raises(ValueError, match=match):
+        live.parse_packet(packet, width)
