@@ -149,7 +149,10 @@ class Bridge:
 
     def _on_query(self, query: Any) -> None:
         try:
-            query.reply(query.key_expr, json.dumps(self.fleet_status()).encode())
+            # the robot's own key, not the query's (a wildcard): replies under one key are
+            # consolidated into one
+            query.reply(zenoh_net.key(self.robot_id or "unknown", "status"),
+                        json.dumps(self.fleet_status()).encode())
         except Exception:  # noqa: BLE001 - a query must never kill the bridge
             log.exception("status query")
 
