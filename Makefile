@@ -124,8 +124,9 @@ install-service:
 	mkdir -p $(DESTDIR)$(PREFIX)
 	cp -r README.md docs pyproject.toml control hal drivers firmware_py tools $(DESTDIR)$(PREFIX)/
 	$(PYTHON) -m venv $(DESTDIR)$(PREFIX)/.venv
-	$(DESTDIR)$(PREFIX)/.venv/bin/pip install --quiet $(DESTDIR)$(PREFIX)
+	$(DESTDIR)$(PREFIX)/.venv/bin/pip install --quiet '$(DESTDIR)$(PREFIX)$(if $(NO_BRIDGE),,[tools])'
 	install -D -m 0644 systemd/casterbrake.service $(DESTDIR)/etc/systemd/system/casterbrake.service
+	install -D -m 0644 systemd/casterbrake-bridge.service $(DESTDIR)/etc/systemd/system/casterbrake-bridge.service
 	install -D -m 0644 systemd/99-casterbrake.rules $(DESTDIR)/etc/udev/rules.d/99-casterbrake.rules
 	# the robot's config: the hardware template (never the simulator's), kept if present
 	test -e $(DESTDIR)/etc/casterbrake/robot.toml || \

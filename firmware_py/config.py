@@ -490,6 +490,18 @@ def parse_firmware(document: dict[str, Any], source: str = "<table>") -> Firmwar
                               scenario.backend).drives_hardware else None))
 
 
+def load_telemetry_config(name_or_path: str | None) -> TelemetryConfig:
+    """Only the ``[telemetry]`` table of a firmware config, checked as the firmware checks
+    it: what ``casterbrake bridge`` needs (it must not need the calibration file or the
+    devices the firmware's other tables name, which its unit cannot read)."""
+    document, source = read_document(name_or_path or "robot", SHIPPED_CONFIGS, "configs",
+                                     "--config")
+    root = Table(document, "", source=None if source.startswith("<") else source)
+    telemetry = from_table(TelemetryConfig, root.table("telemetry", {}))
+    check_robot_id(telemetry.robot_id, "telemetry.robot_id", source)
+    return telemetry
+
+
 def load_firmware_config(name_or_path: str | None) -> FirmwareConfig:
     """The shipped ``robot`` config (paper robot, sim backend, path scenario) or a file."""
     document, source = read_document(name_or_path or "robot", SHIPPED_CONFIGS, "configs",

@@ -718,7 +718,11 @@ class Firmware:
                 "recorded": self.ring.head, "dropped_in_loop": self.ring.dropped,
                 "written": self.writer.written if self.writer else 0,
                 "lost_on_disk": self.writer.lost_on_disk if self.writer else 0,
-                "disk_errors": self.writer.errors if self.writer else 0},
+                "disk_errors": self.writer.errors if self.writer else 0,
+                "segments": self.writer.segments if self.writer else 0,
+                "folder": str(self.writer.folder) if self.writer else None,
+                "live": (self.writer.live.diagnostics()
+                         if self.writer and self.writer.live else None)},
             "transitions": [list(t) for t in self.transitions],
             "devices": {**{d.role: d.diagnostics() for d in self.io.devices},
                         **{t.role: t.diagnostics() for t in self.io.transports}},

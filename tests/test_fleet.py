@@ -139,3 +139,61 @@ def test_three_robots_on_the_fleet_table_and_a_foxglove_client_live(fleet, tmp_p
         assert times == sorted(times) and abs(times[-1] / 1e9 - time.time()) < 30
     finally:
         client.close()
+
+
+def test_kill_9_of_the_bridge_mid_run_leaves_the_loop_and_its_log_whole(tmp_path):
+    """The bridge killed outright while the firmware runs in real time: the firmware's log
+    has every cycle (nothing dropped in the loop or on disk), no FAULT, and a bridge
+    started again picks the stream up."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    sock = tmp_path / "r.sock"
+    summary = tmp_path / "summary.json"
+    robot = subprocess.Popen(
+        CLI + ["run", "--backend", "sim", "--duration", "6", "--robot-id", "r",
+               "--live-socket", str(sock), "--telemetry", str(tmp_path / "log"), "--quiet",
+               "--no-realtime", "--summary", str(summary)],
+        cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    port = _free_ports(1)[0]
+
+    def bridge(name):
+        return subprocess.Popen(
+            CLI + ["bridge", "--socket", str(sock), "--robot-id", "r", "--port", "0",
+                   "--no-multicast", "--zenoh-listen", f"tcp/127.0.0.1:{port}",
+                   "--ready-file", str(tmp_path / name)],
+            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    first = bridge("1.ready")
+    second = None
+    try:
+        _wait_for(tmp_path / "1.ready")
+        time.sleep(1.5)
+        first.kill()                                      # SIGKILL: no goodbye
+        first.wait(10)
+        time.sleep(0.5)
+        second = bridge("2.ready")
+        _wait_for(tmp_path / "2.ready")
+        deadline = time.monotonic() + 20
+        status: dict = {}
+        while time.monotonic() < deadline:
+            done = subprocess.run(CLI + ["fleet", "--once", "--json", "--no-multicast",
+                                         "--expect", "1", "--timeout", "2",
+                                         "--zenoh-connect", f"tcp/127.0.0.1:{port}"],
+                                  cwd=tmp_path, env=env, capture_output=True, text=True,
+                                  timeout=60)
+            found = json.loads(done.stdout or "[]")
+            if found and found[0]["state"] == "RUNNING" and found[0]["bridge"]["rows"] > 0:
+                status = found[0]
+                break
+            time.sleep(0.3)
+        assert status, "the restarted bridge never served the stream"
+        stdout, stderr = robot.communicate(timeout=30)      # its --duration ends it
+        assert robot.returncode == 0, stdout + stderr
+    finally:
+        _stop([p for p in (first, second, robot) if p is not None])
+    result = json.loads(summary.read_text())
+    t = result["telemetry"]
+    assert result["fault"] is None
+    assert t["written"] == t["recorded"] == result["cycles"]
+    assert t["dropped_in_loop"] == 0 and t["lost_on_disk"] == 0
+    assert t["live"]["accepted"] == 2
+    from firmware_py.telemetry import read_log
+    assert read_log(tmp_path / "log")[1].shape[0] == result["cycles"]

@@ -157,6 +157,32 @@ def test_unit_file_security_exposure_at_most_1_8():
     assert score <= 1.8, lines[-1]
 
 
+BRIDGE_UNIT = ROOT / "systemd" / "casterbrake-bridge.service"
+
+
+def test_the_firmware_unit_keeps_no_network_and_the_bridge_has_its_own():
+    """The live view is the bridge's: the real-time unit stays AF_UNIX + AF_CAN with every
+    IP address denied; the bridge never runs real-time, never binds to the firmware."""
+    firmware = UNIT.read_text().splitlines()
+    assert "RestrictAddressFamilies=AF_UNIX AF_CAN" in firmware
+    assert "IPAddressDeny=any" in firmware and "RuntimeDirectoryMode=0750" in firmware
+    bridge = BRIDGE_UNIT.read_text()
+    assert "casterbrake bridge --config /etc/casterbrake/robot.toml" in bridge
+    assert "SupplementaryGroups=casterbrake" in bridge and "RestrictRealtime=yes" in bridge
+    for forbidden in ("CPUSchedulingPolicy=fifo", "BindsTo=", "Requires=", "PartOf="):
+        assert forbidden not in bridge
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="no systemd-analyze")
+def test_bridge_unit_security_exposure_at_most_1_8():
+    out = subprocess.run(["systemd-analyze", "security", "--offline=yes", str(BRIDGE_UNIT)],
+                         capture_output=True, text=True, timeout=60)
+    lines = [line for line in out.stdout.splitlines() if "Overall exposure level" in line]
+    assert lines, out.stdout + out.stderr
+    score = float(lines[-1].split("level for")[1].split(":")[1].split()[0])
+    assert score <= 1.8, lines[-1]
+
+
 def test_run_rejects_bad_arguments(capsys):
     from tools.cli import main
     assert main(["run", "--duration", "-1"]) == 2

@@ -297,7 +297,7 @@ class Bridge:
 
 
 def main(args) -> int:
-    from firmware_py.config import load_firmware_config, robot_id
+    from firmware_py.config import load_telemetry_config, robot_id
     if args.port is not None and not 0 <= args.port <= 65535:
         raise ConfigError("--port", args.port, "must be 0…65535", source="bridge")
     if not 0.01 <= args.retry <= 60:
@@ -307,7 +307,7 @@ def main(args) -> int:
     path = args.socket
     rid = args.robot_id
     if path is None or rid is None:
-        tc = load_firmware_config(args.config).telemetry
+        tc = load_telemetry_config(args.config)
         path = path or tc.live_socket
         rid = rid or (robot_id(tc.robot_id) if args.config else None)
     if not path:
