@@ -127,24 +127,30 @@ def _dumps(message: dict) -> bytes:
 
 
 def _finite(value: float) -> float:
-    return value if math.isfinite(value) else 0.0
+    return float(value) if math.isfinite(value) else 0.0
+
+
+# The pose messages go out 50 times a second from the writer thread, which shares the
+# interpreter with the loop: formatted from a template (repr of a finite float is JSON),
+# a few µs each instead of json.dumps's tens; test_mcap_log checks them against json.
+_FRAME_TRANSFORM = ('{"timestamp":{"sec":%d,"nsec":%d},"parent_frame_id":"' + WORLD_FRAME
+                    + '","child_frame_id":"' + ROBOT_FRAME + '","translation":{"x":%r,"y":%r,'
+                    '"z":0.0},"rotation":{"x":0.0,"y":0.0,"z":%r,"w":%r}}')
+_POSE_IN_FRAME = ('{"timestamp":{"sec":%d,"nsec":%d},"frame_id":"' + WORLD_FRAME
+                  + '","pose":{"position":{"x":%r,"y":%r,"z":0.0},"orientation":{"x":0.0,'
+                  '"y":0.0,"z":%r,"w":%r}}}')
 
 
 def frame_transform(t_ns: int, x: float, y: float, heading: float) -> bytes:
     h = _finite(heading)
-    return _dumps({"timestamp": _time(t_ns), "parent_frame_id": WORLD_FRAME,
-                   "child_frame_id": ROBOT_FRAME,
-                   "translation": {"x": _finite(x), "y": _finite(y), "z": 0.0},
-                   "rotation": {"x": 0.0, "y": 0.0, "z": math.sin(h / 2),
-                                "w": math.cos(h / 2)}})
+    return (_FRAME_TRANSFORM % (t_ns // 1_000_000_000, t_ns % 1_000_000_000, _finite(x),
+                                _finite(y), math.sin(h / 2), math.cos(h / 2))).encode()
 
 
 def pose_in_frame(t_ns: int, x: float, y: float, heading: float) -> bytes:
     h = _finite(heading)
-    return _dumps({"timestamp": _time(t_ns), "frame_id": WORLD_FRAME,
-                   "pose": {"position": {"x": _finite(x), "y": _finite(y), "z": 0.0},
-                            "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(h / 2),
-                                            "w": math.cos(h / 2)}}})
+    return (_POSE_IN_FRAME % (t_ns // 1_000_000_000, t_ns % 1_000_000_000, _finite(x),
+                              _finite(y), math.sin(h / 2), math.cos(h / 2))).encode()
 
 
 def log(t_ns: int, level: int, message: str, name: str = "casterbrake") -> bytes:

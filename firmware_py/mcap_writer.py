@@ -23,7 +23,7 @@ from __future__ import annotations
 import struct
 import zlib
 from collections.abc import Mapping
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 MAGIC = b"\x89MCAP0\r\n"
 PROFILE = ""                 # no ROS profile: the channels are Foxglove's and ours
@@ -85,6 +85,8 @@ class McapWriter:
         self._chunk_start = 0                       # message time range of the open chunk
         self._chunk_end = 0
         self._index: dict[int, list[tuple[int, int]]] = {}   # channel -> (time, offset)
+        self._batches: dict[int, list[Any]] = {}    # channel -> (times, offsets) arrays
+        self._layouts: dict[tuple[int, int], Any] = {}
         self._chunk_indexes: list[bytes] = []
         self._metadata_indexes: list[bytes] = []
         self._message_count = 0
@@ -162,6 +164,77 @@ class McapWriter:
         if len(chunk) >= self.chunk_bytes:
             self.flush_chunk()
 
+    def add_batch(self, channel_id: int, log_times_ns: Any, rows: bytes | memoryview,
+                  row_bytes: int, prefix: bytes = b"") -> None:
+        """Many messages of one size at once — a batch of cycle records, each ``prefix`` +
+        one ``row_bytes`` row of ``rows`` — built as one numpy record array: the writer
+        thread's cost per record is a few array element stores, not a Python call (it
+        shares the interpreter with the real-time loop). ``log_times_ns``: an int64 array,
+        one per row."""
+        import numpy as np
+
+        n = len(log_times_ns)
+        if n == 0:
+            return
+        times = np.asarray(log_times_ns, dtype=np.int64)
+        if self._chunk and int(times[-1]) - self._chunk_start >= self.chunk_span_ns:
+            self.flush_chunk()
+        layout = self._layouts.get((len(prefix), row_bytes))
+        if layout is None:
+            layout = np.dtype([("op", "u1"), ("length", "<u8"), ("channel", "<u2"),
+                               ("sequence", "<u4"), ("log_time", "<u8"),
+                               ("publish_time", "<u8"), ("prefix", f"V{len(prefix)}"),
+                               ("row", f"V{row_bytes}")])
+            self._layouts[(len(prefix), row_bytes)] = layout
+        records = np.empty(n, dtype=layout)
+        records["op"] = OP_MESSAGE
+        records["length"] = _MESSAGE_FIXED + len(prefix) + row_bytes
+        records["channel"] = channel_id
+        sequence = self._per_channel[channel_id]
+        records["sequence"] = np.arange(sequence, sequence + n, dtype=np.uint64) & 0xFFFFFFFF
+        records["log_time"] = times
+        records["publish_time"] = times
+        if prefix:
+            records["prefix"] = np.void(prefix)
+        records["row"] = np.frombuffer(rows, dtype=f"V{row_bytes}", count=n)
+        chunk = self._chunk
+        if not chunk:
+            self._chunk_start = int(times.min())
+            self._chunk_end = int(times.max())
+        offsets = len(chunk) + np.arange(n, dtype=np.uint64) * np.uint64(layout.itemsize)
+        chunk += memoryview(records).cast("B")
+        self._batches.setdefault(channel_id, []).append((times, offsets))
+        self._per_channel[channel_id] = sequence + n
+        self._message_count += n
+        first, last = int(times.min()), int(times.max())
+        self._chunk_start = min(self._chunk_start, first)
+        self._chunk_end = max(self._chunk_end, last)
+        if self._start_ns is None or first < self._start_ns:
+            self._start_ns = first
+        self._end_ns = max(self._end_ns, last)
+        if len(chunk) >= self.chunk_bytes:
+            self.flush_chunk()
+
+    def _index_body(self, channel_id: int) -> bytes:
+        """A channel's message index entries in the open chunk, by log time (spec)."""
+        singles = self._index.get(channel_id, [])
+        batches = self._batches.get(channel_id, [])
+        if not batches:
+            return b"".join(struct.pack("<QQ", t, o) for t, o in sorted(singles))
+        import numpy as np
+        times = [b[0].astype(np.uint64) for b in batches]
+        offsets = [b[1] for b in batches]
+        if singles:
+            times.append(np.array([t for t, _ in singles], dtype=np.uint64))
+            offsets.append(np.array([o for _, o in singles], dtype=np.uint64))
+        t = np.concatenate(times)
+        o = np.concatenate(offsets)
+        order = np.lexsort((o, t))
+        pairs = np.empty((len(t), 2), dtype="<u8")
+        pairs[:, 0] = t[order]
+        pairs[:, 1] = o[order]
+        return pairs.tobytes()
+
     def flush_chunk(self) -> None:
         """Write the open chunk and its message indexes (nothing if it is empty)."""
         records = self._chunk
@@ -177,9 +250,8 @@ class McapWriter:
         chunk_length = self.position - chunk_offset
         index_start = self.position
         offsets = bytearray()
-        for channel_id in sorted(self._index):
-            entries = sorted(self._index[channel_id])           # by log time (spec)
-            body = b"".join(struct.pack("<QQ", t, o) for t, o in entries)
+        for channel_id in sorted(set(self._index) | set(self._batches)):
+            body = self._index_body(channel_id)
             offsets += struct.pack("<HQ", channel_id, self.position)
             self._write(_record(OP_MESSAGE_INDEX, struct.pack("<HI", channel_id, len(body))
                                 + body))
@@ -191,6 +263,7 @@ class McapWriter:
             + struct.pack("<QQ", len(records), len(records))))
         self._chunk = bytearray()
         self._index = {}
+        self._batches = {}
 
     def add_metadata(self, name: str, entries: Mapping[str, str]) -> None:
         """A Metadata record (the run's configuration, its summary): written after the open

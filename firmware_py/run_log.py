@@ -12,7 +12,6 @@ time of day it happened and the cycle-to-cycle spacing is the loop's own.
 from __future__ import annotations
 
 import json
-import struct
 from collections.abc import Mapping, Sequence
 from typing import BinaryIO
 
@@ -52,7 +51,6 @@ class RunLog:
         except KeyError as exc:
             raise ValueError(f"telemetry has no column {exc}: the log needs t_s, state, "
                              "mode, x_m, y_m, heading_rad and vx_m_s") from None
-        self._row = struct.Struct(f"<{self.width}d")
         self.definitions = lc.channel_definitions(self.columns, self.units)
         self.mcap: McapWriter | None = None
         self._channel: dict[str, int] = {}
@@ -87,6 +85,13 @@ class RunLog:
         # a new file starts with the pose and the state, whatever came before
         self._last_pose_s = self._last_state_s = -1e300
 
+    def restart(self, epoch_offset_ns: int) -> None:
+        """The same channels for a new run (the bridge, after the firmware restarted)."""
+        self.epoch_offset_ns = epoch_offset_ns
+        self._last_pose_s = self._last_state_s = -1e300
+        self._last_state = None
+        self.fault = None
+
     def close(self, summary: Mapping[str, str] | None = None) -> None:
         if self.mcap is None:
             return
@@ -100,35 +105,62 @@ class RunLog:
         return self.epoch_offset_ns + int(round(t_s * 1e9))
 
     def add_rows(self, rows: memoryview | bytes, count: int) -> None:
-        """``count`` rows, back to back (a view of the telemetry ring)."""
+        """``count`` rows, back to back (a view of the telemetry ring): every one on
+        ``/cycle`` in one batch; the pose where its period is due; the state where it
+        changes or its period is due. Array operations, not a Python step per row: this
+        runs on the writer thread, which shares the interpreter with the loop."""
+        import numpy as np
+
         w = self.mcap
-        if w is None:
+        if w is None or count <= 0:
             return
         size = self.row_bytes
-        unpack = self._row.unpack_from
-        cycle = self._channel[lc.CYCLE_TOPIC]
+        data = np.frombuffer(rows, dtype="<f8", count=count * self.width).reshape(
+            count, self.width)
+        t = data[:, self._i_t]
+        times = self.epoch_offset_ns + np.round(t * 1e9).astype(np.int64)
+        add_batch = getattr(w, "add_batch", None)
+        if add_batch is not None:
+            add_batch(self._channel[lc.CYCLE_TOPIC], times, rows[:count * size], size,
+                      lc.CDR_LE)
+        else:                                 # a sink without batches (the bridge's)
+            cycle = self._channel[lc.CYCLE_TOPIC]
+            for k in range(count):
+                w.add_message(cycle, int(times[k]), rows[k * size:(k + 1) * size],
+                              prefix=lc.CDR_LE)
         ix, iy, ih = self._i_pose
-        for k in range(count):
-            base = k * size
-            row = unpack(rows, base)
-            t_s = row[self._i_t]
-            t_ns = self.time_ns(t_s)
-            w.add_message(cycle, t_ns, rows[base:base + size], prefix=lc.CDR_LE)
-            if t_s - self._last_pose_s >= self.pose_period_s:
-                self._last_pose_s = t_s
-                x, y, h = row[ix], row[iy], row[ih]
-                w.add_message(self._channel[lc.TF_TOPIC], t_ns,
-                              lc.frame_transform(t_ns, x, y, h))
-                w.add_message(self._channel[lc.POSE_TOPIC], t_ns,
-                              lc.pose_in_frame(t_ns, x, y, h))
-                self.messages += 2
-            codes = (int(row[self._i_state]), int(row[self._i_mode]))
-            if codes != self._last_state or t_s - self._last_state_s >= self.state_period_s:
-                self._last_state = codes
-                self._last_state_s = t_s
-                w.add_message(self._channel[lc.STATE_TOPIC], t_ns, self.state_message(
-                    t_ns, codes, row[self._i_speed]))
-                self.messages += 1
+        while True:
+            k = int(np.searchsorted(t, self._last_pose_s + self.pose_period_s))
+            if k >= count:
+                break
+            self._last_pose_s = float(t[k])
+            t_ns = int(times[k])
+            x, y, h = float(data[k, ix]), float(data[k, iy]), float(data[k, ih])
+            w.add_message(self._channel[lc.TF_TOPIC], t_ns, lc.frame_transform(t_ns, x, y, h))
+            w.add_message(self._channel[lc.POSE_TOPIC], t_ns, lc.pose_in_frame(t_ns, x, y, h))
+            self.messages += 2
+        states = data[:, self._i_state]
+        modes = data[:, self._i_mode]
+        k = 0
+        while k < count:
+            last = self._last_state
+            if last is None:
+                change = k
+            else:
+                differs = np.flatnonzero((states[k:] != last[0]) | (modes[k:] != last[1]))
+                change = k + int(differs[0]) if differs.size else count
+            due = int(np.searchsorted(t, self._last_state_s + self.state_period_s))
+            j = min(change, max(due, k))
+            if j >= count:
+                break
+            codes = (int(states[j]), int(modes[j]))
+            self._last_state = codes
+            self._last_state_s = float(t[j])
+            t_ns = int(times[j])
+            w.add_message(self._channel[lc.STATE_TOPIC], t_ns, self.state_message(
+                t_ns, codes, float(data[j, self._i_speed])))
+            self.messages += 1
+            k = j + 1
         self.rows += count
         self.messages += count
 

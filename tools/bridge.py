@@ -247,9 +247,17 @@ class Bridge:
             return False
         self.robot_id = robot_id
         self._declare(robot_id)
+        previous = self.hello
+        self.hello = hello
+        if (self.run_log is not None and previous is not None
+                and previous["columns"] == hello["columns"]
+                and previous["units"] == hello["units"]):
+            # the firmware restarted with the same record: the same channels go on, so a
+            # Foxglove client subscribed to them keeps its panels
+            self.run_log.restart(int(hello["epoch_offset_ns"]))
+            return True
         if self.sink is not None:
             self.sink.finish()
-        self.hello = hello
         self.run_log = RunLog(hello["columns"], hello["units"], robot_id=robot_id,
                               epoch_offset_ns=int(hello["epoch_offset_ns"]),
                               state_names={int(s): s.name for s in State},
