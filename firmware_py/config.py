@@ -325,6 +325,10 @@ class TelemetryConfig:
     robot_id: str = ""
     # the live stream's AF_UNIX socket, which `casterbrake bridge` reads ("" = no stream)
     live_socket: str = ""
+    # where the MCAP log is encoded and the live stream served: "process", a process of its
+    # own (the default: off the loop's interpreter, see firmware_py/log_process.py), or
+    # "thread", a thread of the firmware's (tests, and a computer that cannot spawn)
+    writer: str = field(default="process", metadata=spec(choices=("process", "thread")))
     # the pose (/tf, /pose) and the state (/state) channels' rates; every cycle is on /cycle
     pose_rate_hz: float = field(default=50.0, metadata=spec(low=1.0, high=1000.0, unit="Hz"))
     state_rate_hz: float = field(default=10.0, metadata=spec(low=0.1, high=100.0, unit="Hz"))

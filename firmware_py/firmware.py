@@ -371,9 +371,13 @@ class Firmware:
         # (the log's folder and first files are made before the robot runs, not in the
         # first RUNNING cycles)
         if self.ring is not None and self.writer is None:
-            self.writer = self._make_writer()
-            self.writer.start()
-            if self.writer.errors:
+            try:
+                self.writer = self._make_writer()
+                self.writer.start()
+            except Exception as exc:  # noqa: BLE001 - a log never stops the robot
+                self.writer = None
+                self.events.put(("warning", f"telemetry: no log ({describe(exc)})"))
+            if self.writer is not None and self.writer.errors:
                 # a log that cannot be written never stops the robot: said, counted, on
                 self.events.put(("warning", f"telemetry: cannot write "
                                             f"{self.config.telemetry.folder} "
@@ -391,7 +395,7 @@ class Firmware:
         self._finish()
         return self.state
 
-    def _make_writer(self) -> TelemetryWriter:
+    def _make_writer(self) -> Any:
         """The run's MCAP log and, if configured, its live stream (both off the loop's
         thread; see firmware_py/telemetry.py and firmware_py/live.py)."""
         import time as wall
@@ -414,6 +418,21 @@ class Firmware:
                          metadata={"config": self.config.source,
                                    "backend": self.config.scenario.backend,
                                    "rate_hz": str(self.config.loop.rate_hz)})
+        if tc.writer == "process":
+            # the encoding and the stream in a process of their own, off this interpreter
+            # (firmware_py/log_process.py says why)
+            from .log_process import LogForwarder
+            return LogForwarder(ring, {
+                "folder": tc.folder, "columns": columns, "units": units,
+                "robot_id": self.robot_id, "epoch_offset_ns": epoch_offset_ns,
+                "state_names": {str(int(s)): s.name for s in State},
+                "mode_names": {str(int(m)): m.name for m in Mode},
+                "pose_rate_hz": tc.pose_rate_hz, "state_rate_hz": tc.state_rate_hz,
+                "metadata": run_log.metadata, "live_socket": tc.live_socket,
+                "rate_hz": self.config.loop.rate_hz, "capacity": tc.capacity,
+                "segment_bytes": int(tc.segment_mb * (1 << 20)),
+                "retention_bytes": int(tc.retention_mb * (1 << 20))},
+                transitions=self.transitions, status=self.live_status, events=self.events)
         live = None
         if tc.live_socket:
             from .live import LiveServer

@@ -278,6 +278,7 @@ class TelemetryWriter:
         self._last_status = -math.inf
         self._unflushed = 0          # records in the open chunk
         self._last_open = -math.inf
+        self.status_due = False      # a new status to send now (the log process sets it)
 
     def note(self, t_s: float, level: int, text: str) -> None:
         """An event for the log (any thread): a warning, an overrun, a traceback."""
@@ -479,10 +480,13 @@ class TelemetryWriter:
         if self.live is not None:
             joined = self.live.poll()
             if self.status is not None and self.live.readers and (
-                    joined or now - self._last_status >= 1.0):
-                # once a second, and at once for a reader that just came
-                self._last_status = now
-                self.live.status(self.status())
+                    joined or self.status_due or now - self._last_status >= 1.0):
+                # once a second, at once for a reader that just came, and when told
+                status = self.status()
+                if status:
+                    self._last_status = now
+                    self.status_due = False
+                    self.live.status(status)
 
 
 def _live(run: Path) -> bool:

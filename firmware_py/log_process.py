@@ -1,0 +1,411 @@
+"""The run's log and live stream in a process of their own.
+
+Why a process: the firmware is one Python interpreter, and every thread in it takes turns
+on one lock (the GIL). Encoding MCAP and serving the live stream cost the writer some
+hundreds of µs of interpreter time per second of data; in the loop's process each of
+those moments is one in which a waking loop must first get the lock back (measured by
+``make bench``, benchmarks/bench_live.py: the lateness p99 grew by about 150 µs with the
+encoding on a thread). So the firmware's side stays what the old raw log was — a thread
+that moves the ring's bytes on, now into a socket instead of a file — and this process,
+with an interpreter of its own, at normal priority and nice 10, does the rest.
+
+Parent (:class:`LogForwarder`, the firmware's ``writer``) → child, one packet each on a
+``SOCK_SEQPACKET`` socket pair:
+
+* ``C`` + JSON: the configuration (first, once);
+* ``R`` + ``count:u32`` + rows: cycle records, straight from the ring;
+* ``T`` + JSON ``[t, old, new, reason]``: a state transition;
+* ``N`` + JSON ``[t, level, text]``: a warning, an overrun, a traceback;
+* ``S`` + JSON: the firmware's status, once a second, for the live stream;
+* ``Q`` + JSON: the run's summary: finish the file and exit.
+
+Child → parent: ``K`` + JSON counters (folder, written, lost_on_disk, errors, last_error,
+segments, live) after each drain, and a last one before it exits.
+
+If the child dies, the firmware notes it (a warning), counts the records it could not hand
+over as lost, and starts a new child (a new run folder) after ``RESPAWN_S``; the loop never
+waits for any of it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import struct
+import sys
+import threading
+import time
+from typing import Any
+
+from .telemetry import TelemetryRing
+
+ROWS_PER_PACKET = 64
+RESPAWN_S = 5.0
+SOCKET_BUFFER = 4 << 20
+_COUNT = struct.Struct("<I")
+
+
+def _spawn(sock: socket.socket) -> int:
+    """Start ``python -m firmware_py.log_process`` with ``sock`` as fd 3, under
+    SCHED_OTHER (the firmware may already be SCHED_FIFO, which a child would inherit) and
+    nice 10. posix_spawn sets the policy atomically with the start."""
+    fd = sock.fileno()
+    os.set_inheritable(fd, True)
+    env = dict(os.environ)
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH")
+                                else "")
+    # the calling thread's signal mask is not the child's business (setsigmask), and
+    # SCHED_OTHER whatever the firmware runs at (scheduler)
+    kwargs: dict[str, Any] = {"file_actions": [(os.POSIX_SPAWN_DUP2, fd, 3)],
+                              "setsigmask": ()}
+    if sys.platform.startswith("linux"):
+        kwargs["scheduler"] = (os.SCHED_OTHER, os.sched_param(0))
+    pid = os.posix_spawn(sys.executable, [sys.executable, "-m", "firmware_py.log_process"],
+                         env, **kwargs)
+    try:
+        os.setpriority(os.PRIO_PROCESS, pid, 10)
+    except OSError:
+        pass
+    return pid
+
+
+class LogForwarder:
+    """The firmware's side: drains its :class:`TelemetryRing` into the log process, with
+    the transitions and notes; has the counters a :class:`~firmware_py.telemetry.
+    TelemetryWriter` has (the child's, as it last reported them)."""
+
+    def __init__(self, ring: TelemetryRing, config: dict[str, Any],
+                 transitions: list | None = None, status=None, period_s: float = 0.05,
+                 events=None) -> None:
+        self.ring = ring
+        self.config = config
+        self.period_s = period_s
+        self.status = status
+        self.events = events            # the firmware's event queue, for our warnings
+        self._transitions = transitions if transitions is not None else []
+        self._seen = 0
+        self._notes: list[tuple[float, int, str]] = []
+        self._notes_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="log-forwarder", daemon=True)
+        self._sock: socket.socket | None = None
+        self._pid: int | None = None
+        self._died_at = -1e300
+        self._summary: dict | None = None
+        self.children = 0
+        self.lost_in_transfer = 0       # records the child never got (it was gone)
+        self.counters: dict[str, Any] = {}
+        self._previous_written = 0      # records earlier children wrote
+        self._previous_lost = 0
+        self._previous_errors = 0
+        self.last_status = -1e300
+
+    # -------------------------------------------------------------- counters
+    @property
+    def folder(self) -> Any:
+        from pathlib import Path
+        f = self.counters.get("folder")
+        return Path(f) if f else Path(self.config["folder"])
+
+    @property
+    def written(self) -> int:
+        return self._previous_written + int(self.counters.get("written", 0))
+
+    @property
+    def lost_on_disk(self) -> int:
+        return (self._previous_lost + int(self.counters.get("lost_on_disk", 0))
+                + self.lost_in_transfer)
+
+    @property
+    def errors(self) -> int:
+        return self._previous_errors + int(self.counters.get("errors", 0))
+
+    @property
+    def last_error(self) -> str | None:
+        return self.counters.get("last_error")
+
+    @property
+    def segments(self) -> int:
+        return int(self.counters.get("segments", 0))
+
+    @property
+    def live(self) -> Any:
+        live = self.counters.get("live")
+        return None if live is None else _Diagnostics(live)
+
+    # ------------------------------------------------------------- lifecycle
+    def note(self, t_s: float, level: int, text: str) -> None:
+        with self._notes_lock:
+            self._notes.append((t_s, level, text))
+
+    def start(self, timeout_s: float = 10.0) -> None:
+        """Start the child and wait (before the loop runs) for its first report: its run
+        folder, or why it has none."""
+        self._launch()
+        end = time.monotonic() + timeout_s
+        while self._sock is not None and not self.counters and time.monotonic() < end:
+            self._read_counters(0.05)
+        if not self.counters:
+            self.counters = {"errors": 1, "last_error": "the log process did not start"}
+        self._thread.start()
+
+    def _launch(self) -> None:
+        parent, child = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        try:
+            for s in (parent, child):
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SOCKET_BUFFER)
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, SOCKET_BUFFER)
+            self._pid = _spawn(child)
+        except OSError as exc:
+            parent.close()
+            self._gone(f"cannot start the log process: {exc}")
+            return
+        finally:
+            child.close()
+        parent.settimeout(1.0)
+        self._sock = parent
+        self.children += 1
+        self._send(b"C" + json.dumps(self.config).encode())
+
+    def stop(self, timeout_s: float = 10.0, summary: dict | None = None) -> None:
+        self._summary = summary
+        self._stop.set()
+        self._thread.join(timeout_s)
+
+    # ------------------------------------------------------------------ run
+    def _run(self) -> None:
+        from .realtime import demote_current_thread
+        demote_current_thread()
+        while not self._stop.is_set():
+            self._cycle()
+            self._stop.wait(self.period_s)
+        self._cycle()
+        if self._sock is not None:
+            self._send(b"Q" + json.dumps(self._summary or {}, default=str).encode())
+            end = time.monotonic() + 10.0
+            while self._sock is not None and time.monotonic() < end:
+                if self._read_counters(0.2) == "closed":
+                    break
+            self._close_child()
+
+    def _cycle(self) -> None:
+        try:
+            if self._sock is None and time.monotonic() - self._died_at >= RESPAWN_S:
+                self._launch()
+            self._forward()
+            self._read_counters(0.0)
+        except Exception as exc:  # noqa: BLE001 - the forwarder never dies
+            self._gone(f"log forwarder: {type(exc).__name__}: {exc}")
+
+    def _forward(self) -> None:
+        ring = self.ring
+        while self._seen < len(self._transitions):
+            t = self._transitions[self._seen]
+            self._seen += 1
+            self._send(b"T" + json.dumps(list(t)).encode())
+        with self._notes_lock:
+            notes, self._notes = self._notes, []
+        for n in notes:
+            self._send(b"N" + json.dumps(list(n)).encode())
+        now = time.monotonic()
+        if self.status is not None and now - self.last_status >= 1.0:
+            self.last_status = now
+            self._send(b"S" + json.dumps(self.status(), default=str).encode())
+        size = 8 * ring.width
+        while True:
+            view, records = ring.pending(ROWS_PER_PACKET)
+            if view is None or not records:
+                return
+            try:
+                packet = bytearray(b"R")
+                packet += _COUNT.pack(records)
+                packet += view[:records * size]
+            finally:
+                view.release()
+                ring.release(records)
+            if not self._send(packet):
+                self.lost_in_transfer += records
+
+    def _send(self, packet: bytes | bytearray) -> bool:
+        if self._sock is None:
+            return False
+        try:
+            self._sock.send(packet, socket.MSG_NOSIGNAL)
+            return True
+        except TimeoutError:
+            return False                     # a child a second behind: drop, counted
+        except OSError as exc:
+            self._gone(f"the log process is gone ({exc}); a new one in {RESPAWN_S:g} s")
+            return False
+
+    def _read_counters(self, timeout_s: float) -> str | None:
+        sock = self._sock
+        if sock is None:
+            return "closed"
+        try:
+            sock.settimeout(timeout_s if timeout_s > 0 else None)
+            if timeout_s <= 0:
+                sock.setblocking(False)
+            while True:
+                try:
+                    packet = sock.recv(1 << 16)
+                except (BlockingIOError, TimeoutError):
+                    return None
+                if not packet:
+                    self._gone("the log process ended")
+                    return "closed"
+                if packet[:1] == b"K":
+                    try:
+                        self.counters = json.loads(packet[1:])
+                    except ValueError:
+                        pass
+                if timeout_s > 0:
+                    return None
+        finally:
+            if self._sock is not None:
+                self._sock.settimeout(1.0)
+
+    def _gone(self, why: str) -> None:
+        if self._sock is not None or self._pid is not None:
+            self._previous_written += int(self.counters.get("written", 0))
+            self._previous_lost += int(self.counters.get("lost_on_disk", 0))
+            self._previous_errors += int(self.counters.get("errors", 0))
+            self.counters = {k: v for k, v in self.counters.items()
+                             if k in ("folder", "last_error", "segments", "live")}
+        self._close_child()
+        self._died_at = time.monotonic()
+        self.counters["last_error"] = why
+        self._previous_errors += 1
+        if self.events is not None and not self._stop.is_set():
+            self.events.put(("warning", f"telemetry: {why}"))
+
+    def _close_child(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+        if self._pid is not None:
+            try:
+                pid, _ = os.waitpid(self._pid, os.WNOHANG)
+                if pid == 0:
+                    os.kill(self._pid, 15)
+                    os.waitpid(self._pid, 0)
+            except (ChildProcessError, ProcessLookupError, OSError):
+                pass
+            self._pid = None
+
+
+class _Diagnostics:
+    """The child's live-stream counters, read as the LiveServer's attributes are."""
+
+    def __init__(self, d: dict[str, Any]) -> None:
+        self._d = d
+        self.__dict__.update(d)
+
+    def diagnostics(self) -> dict[str, Any]:
+        return dict(self._d)
+
+
+# ---------------------------------------------------------------------- the child
+def child_main(fd: int = 3) -> int:
+    import signal
+
+    from . import log_channels as lc
+    # The firmware ends this process (the summary, or its socket closing), never a signal:
+    # Ctrl-C reaches the whole process group and systemd's stop the whole unit, and either
+    # would cut the file short before the firmware's last records and its summary.
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_IGN)
+    from .live import LiveServer
+    from .run_log import RunLog
+    from .telemetry import TelemetryWriter
+
+    sock = socket.socket(fileno=fd)
+    packet = sock.recv(1 << 20)
+    if packet[:1] != b"C":
+        return 2
+    cfg = json.loads(packet[1:])
+    columns, units = cfg["columns"], cfg["units"]
+    ring = TelemetryRing(columns, cfg.get("capacity", 16384))
+    run_log = RunLog(columns, units, robot_id=cfg["robot_id"],
+                     epoch_offset_ns=int(cfg["epoch_offset_ns"]),
+                     state_names={int(k): v for k, v in cfg["state_names"].items()},
+                     mode_names={int(k): v for k, v in cfg["mode_names"].items()},
+                     pose_rate_hz=cfg["pose_rate_hz"], state_rate_hz=cfg["state_rate_hz"],
+                     metadata=cfg.get("metadata", {}))
+    live = None
+    if cfg.get("live_socket"):
+        live = LiveServer(cfg["live_socket"], robot_id=cfg["robot_id"], columns=columns,
+                          units=units, epoch_offset_ns=int(cfg["epoch_offset_ns"]),
+                          rate_hz=cfg["rate_hz"])
+    transitions: list = []
+    status: dict[str, Any] = {}
+    writer = TelemetryWriter(ring, cfg["folder"], run_log,
+                             segment_bytes=int(cfg["segment_bytes"]),
+                             retention_bytes=int(cfg["retention_bytes"]),
+                             transitions=transitions, live=live,
+                             status=(lambda: status) if live is not None else None)
+
+    def counters() -> bytes:
+        return b"K" + json.dumps({
+            "folder": str(writer.folder), "written": writer.written,
+            "lost_on_disk": writer.lost_on_disk + ring.dropped, "errors": writer.errors,
+            "last_error": writer.last_error, "segments": writer.segments,
+            "live": live.diagnostics() if live is not None else None}).encode()
+    writer.start()
+    sock.send(counters())
+    summary: dict = {}
+    while True:
+        try:
+            packet = sock.recv(1 << 20)
+        except OSError:
+            break
+        if not packet:
+            break                           # the firmware is gone: finish the file
+        kind = packet[:1]
+        if kind == b"R":
+            (count,) = _COUNT.unpack_from(packet, 1)
+            base = ring.slot()
+            k = 0
+            while k < count and base >= 0:
+                ring.buffer[base:base + ring.width] = _row(packet, k, ring.width)
+                ring.commit()
+                k += 1
+                if k < count:
+                    base = ring.slot()
+        elif kind == b"T":
+            transitions.append(tuple(json.loads(packet[1:])))
+        elif kind == b"N":
+            t, level, text = json.loads(packet[1:])
+            writer.note(float(t), int(level), str(text))
+        elif kind == b"S":
+            status.clear()
+            status.update(json.loads(packet[1:]))
+            writer.status_due = True
+        elif kind == b"Q":
+            summary = json.loads(packet[1:])
+            break
+        try:
+            sock.send(counters(), socket.MSG_DONTWAIT)
+        except OSError:
+            pass
+    writer.stop(summary=summary)
+    del lc
+    try:
+        sock.send(counters())
+    except OSError:
+        pass
+    sock.close()
+    return 0
+
+
+def _row(packet: bytes, k: int, width: int):
+    from array import array
+    out = array("d")
+    out.frombytes(packet[5 + 8 * width * k:5 + 8 * width * (k + 1)])
+    return out
+
+
+if __name__ == "__main__":
+    sys.exit(child_main())
