@@ -36,7 +36,7 @@ def ws(host: str, port: int, seconds: float) -> dict:
     client.close()
     return {"count": len(times), "first_t_s": times[0] if times else None,
             "last_t_s": times[-1] if times else None,
-            "out_of_order": sum(1 for a, b in zip(times, times[1:]) if b <= a)}
+            "out_of_order": sum(1 for a, b in zip(times, times[1:], strict=False) if b <= a)}
 
 
 def zenoh_sub(endpoint: str, robot: str, seconds: float) -> dict:
@@ -60,7 +60,7 @@ def zenoh_sub(endpoint: str, robot: str, seconds: float) -> dict:
     session.close()
     return {"count": len(times), "batches": batches[0],
             "first_t_s": times[0] if times else None, "last_t_s": times[-1] if times else None,
-            "out_of_order": sum(1 for a, b in zip(times, times[1:]) if b <= a)}
+            "out_of_order": sum(1 for a, b in zip(times, times[1:], strict=False) if b <= a)}
 
 
 if __name__ == "__main__":

@@ -17,9 +17,9 @@ checks across fields are written out here.
 from __future__ import annotations
 
 import copy
-import re
 import dataclasses
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources

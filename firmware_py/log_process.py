@@ -78,8 +78,9 @@ class LogForwarder:
 
     def __init__(self, ring: TelemetryRing, config: dict[str, Any],
                  transitions: list | None = None, status=None, period_s: float = 0.05,
-                 events=None) -> None:
+                 events=None, respawn_s: float = RESPAWN_S) -> None:
         self.ring = ring
+        self.respawn_s = respawn_s
         self.config = config
         self.period_s = period_s
         self.status = status
@@ -192,7 +193,7 @@ class LogForwarder:
 
     def _cycle(self) -> None:
         try:
-            if self._sock is None and time.monotonic() - self._died_at >= RESPAWN_S:
+            if self._sock is None and time.monotonic() - self._died_at >= self.respawn_s:
                 self._launch()
             self._forward()
             self._read_counters(0.0)
@@ -237,7 +238,7 @@ class LogForwarder:
         except TimeoutError:
             return False                     # a child a second behind: drop, counted
         except OSError as exc:
-            self._gone(f"the log process is gone ({exc}); a new one in {RESPAWN_S:g} s")
+            self._gone(f"the log process is gone ({exc}); a new one in {self.respawn_s:g} s")
             return False
 
     def _read_counters(self, timeout_s: float) -> str | None:
@@ -253,8 +254,12 @@ class LogForwarder:
                     packet = sock.recv(1 << 16)
                 except (BlockingIOError, TimeoutError):
                     return None
+                except OSError as exc:
+                    self._gone(f"the log process is gone ({exc}); a new one in "
+                               f"{self.respawn_s:g} s")
+                    return "closed"
                 if not packet:
-                    self._gone("the log process ended")
+                    self._gone(f"the log process ended; a new one in {self.respawn_s:g} s")
                     return "closed"
                 if packet[:1] == b"K":
                     try:

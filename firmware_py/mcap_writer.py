@@ -202,7 +202,7 @@ class McapWriter:
             self._chunk_start = int(times.min())
             self._chunk_end = int(times.max())
         offsets = len(chunk) + np.arange(n, dtype=np.uint64) * np.uint64(layout.itemsize)
-        chunk += memoryview(records).cast("B")
+        chunk += records.tobytes()
         self._batches.setdefault(channel_id, []).append((times, offsets))
         self._per_channel[channel_id] = sequence + n
         self._message_count += n

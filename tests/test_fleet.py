@@ -84,7 +84,7 @@ def fleet(tmp_path):
         yield ids, zenoh_ports, ready, robots, bridges
     finally:
         results = _stop(bridges + robots)
-        for code, text in results:
+        for _code, text in results:
             assert "Traceback" not in text, text
 
 

@@ -188,3 +188,43 @@ def test_a_firmware_whose_live_socket_cannot_be_made_runs_on(tmp_path):
 def test_malformed_packets_are_named(packet, width, match):
     with pytest.raises(ValueError, match=match):
         live.parse_packet(packet, width)
+
+
+def test_a_log_process_that_dies_is_replaced_and_the_robot_never_notices(tmp_path):
+    """kill -9 of the log process mid-run: a warning, no FAULT, the records it could not
+    take counted as lost, a new process (a new run folder) after the respawn delay; both
+    folders read back."""
+    import signal
+    import time
+    fw, io_ = _firmware(tmp_path, tmp_path / "live.sock", writer="process")
+    killed = []
+
+    def hook(k):
+        if k == 1:
+            fw.writer.respawn_s = 0.1
+        if k == 4000 and not killed:
+            os.kill(fw.writer._pid, signal.SIGKILL)
+            killed.append(fw.writer._pid)
+        if killed and k % 500 == 0:
+            time.sleep(0.05)              # (wall time for the forwarder to respawn it)
+    _run(fw, io_, 8.0, hook)
+    w = fw.writer
+    assert fw.fault_reason is None and w.children == 2
+    runs = sorted(p for p in (tmp_path / "log").iterdir())
+    assert len(runs) == 2
+    first = read_log(runs[0])[1]
+    second = read_log(runs[1])[1]
+    assert len(first) > 0 and len(second) > 0
+    # what is lost is one stretch: the dead child's open chunk (≤ 1 s of log), what was in
+    # its socket, and what came while there was none (counted)
+    t1, t2 = first[:, 0], second[:, 0]
+    assert (np.diff(t1) > 0).all() and (np.diff(t2) > 0).all() and t2[0] > t1[-1]
+    assert t2[-1] == pytest.approx(fw.summary()["transitions"][-1][0], abs=0.01)
+    assert t2[0] - t1[-1] < 3.0
+    assert w.errors >= 1 and 0 < w.lost_on_disk <= fw.cycles - len(first) - len(second)
+    warnings = []
+    while not fw.events.empty():
+        event = fw.events.get_nowait()
+        if event[0] == "warning":
+            warnings.append(event[1])
+    assert any("log process" in text for text in warnings), warnings

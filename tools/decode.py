@@ -24,6 +24,7 @@ import re
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from control.config import ConfigError, check_output_file
 from drivers import io_node_protocol as proto
@@ -88,8 +89,9 @@ def read_python_can(path: Path) -> Iterator[Frame]:
     only what the format keeps: python-can's ``is_error_frame``, its id and data)."""
     import can
     for msg in can.LogReader(str(path)):
-        yield Frame(int(round(float(msg.timestamp) * 1e9)), int(msg.arbitration_id), bool(msg.is_extended_id),
-                    bool(msg.is_remote_frame), bool(msg.is_error_frame), bytes(msg.data),
+        yield Frame(int(round(float(msg.timestamp) * 1e9)), int(msg.arbitration_id),
+                    bool(msg.is_extended_id), bool(msg.is_remote_frame),
+                    bool(msg.is_error_frame), bytes(msg.data),
                     str(msg.channel if msg.channel is not None else ""),
                     error_bits=int(msg.arbitration_id) & 0x3FF if msg.is_error_frame else 0)
 
@@ -132,7 +134,9 @@ _FRAME_SCHEMA = {"title": "casterbrake.can.Frame", "type": "object", "properties
 
 def decode(rec: Path, out: Path, dbc: Path, kind: str) -> dict:
     import cantools
-    db = cantools.database.load_file(str(dbc))
+    db: Any = cantools.database.load_file(str(dbc))
+    if not hasattr(db, "messages"):
+        raise ValueError(f"{dbc}: not a CAN database (DBC)")
     frames = read_candump(rec) if kind == "candump" else read_python_can(rec)
     counts = {"frames": 0, "decoded": 0, "unknown": 0, "errors": 0, "crc_failures": 0,
               "undecodable": 0}
@@ -178,7 +182,7 @@ def decode(rec: Path, out: Path, dbc: Path, kind: str) -> dict:
                    and len(frame.data) == 8 else None)
             if e2e is False:
                 counts["crc_failures"] += 1
-            record = {k: float(v) for k, v in signals.items()}
+            record: dict[str, Any] = {k: float(v) for k, v in dict(signals).items()}
             record.update(e2e_ok=e2e, data=frame.data.hex(), channel=frame.channel)
             w.add_message(ch, t_ns, json.dumps(record).encode())
             counts["decoded"] += 1

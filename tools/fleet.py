@@ -32,8 +32,11 @@ def add_arguments(p) -> None:
 
 
 def query(session: Any, timeout_s: float) -> list[dict[str, Any]]:
+    import zenoh
     robots: dict[str, dict[str, Any]] = {}
-    replies = session.get(f"{zenoh_net.PREFIX}/*/status", timeout=timeout_s)
+    # every reply as it comes (no consolidation: one slow robot must not hold the others)
+    replies = session.get(f"{zenoh_net.PREFIX}/*/status", timeout=timeout_s,
+                          consolidation=zenoh.ConsolidationMode.NONE)
     for reply in replies:
         if reply.ok is None:
             continue
@@ -74,14 +77,27 @@ def main(args) -> int:
     if not 0 <= args.expect <= 10000:
         raise ConfigError("--expect", args.expect, "must be 0…10000", source="fleet")
     import zenoh
-    session = zenoh.open(zenoh_net.session_config(args))
+    session = zenoh.open(zenoh_net.session_config(args, listen_by_default=False))
     try:
         if args.once:
+            # Zenoh learns the other sessions in its first moments: a first answer can be
+            # partial. Ask until --expect robots answered, or the set stopped growing for
+            # half a second, or --timeout.
             end = time.monotonic() + args.timeout
-            robots = query(session, args.timeout if not args.expect else
-                           min(0.5, args.timeout))
-            while len(robots) < args.expect and time.monotonic() < end:
-                robots = query(session, min(0.5, max(0.05, end - time.monotonic())))
+            seen: dict[str, dict[str, Any]] = {}
+            stable_since = time.monotonic()
+            while True:
+                found = query(session, min(0.5, max(0.05, end - time.monotonic())))
+                grew = any(r.get("robot_id") not in seen for r in found)
+                seen.update({str(r.get("robot_id")): r for r in found})
+                now = time.monotonic()
+                if grew:
+                    stable_since = now
+                if (now >= end or (args.expect and len(seen) >= args.expect)
+                        or (not args.expect and seen and now - stable_since >= 0.5)):
+                    break
+                time.sleep(0.05)
+            robots = [seen[k] for k in sorted(seen)]
             print(json.dumps(robots) if args.json else table(robots))
             return 0
         while True:

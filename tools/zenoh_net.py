@@ -49,8 +49,10 @@ def _endpoint(value: str, flag: str) -> str:
     return value
 
 
-def session_config(args) -> Any:
-    """A ``zenoh.Config`` from the command line (see the module's doc)."""
+def session_config(args, listen_by_default: bool = True) -> Any:
+    """A ``zenoh.Config`` from the command line (see the module's doc). Without
+    ``listen_by_default`` (``casterbrake fleet``, a client) the session listens on nothing
+    unless told to: Zenoh's own default is every interface."""
     import zenoh
 
     from control.config import ConfigError, read_text_file
@@ -70,7 +72,7 @@ def session_config(args) -> Any:
     listen = [_endpoint(e, "--zenoh-listen") for e in args.zenoh_listen]
     if connect:
         config.insert_json5("connect/endpoints", json.dumps(connect))
-    if listen:
+    if listen or (not listen_by_default and not args.zenoh_config):
         config.insert_json5("listen/endpoints", json.dumps(listen))
     if args.no_multicast:
         config.insert_json5("scouting/multicast/enabled", "false")
