@@ -132,11 +132,21 @@ _FRAME_SCHEMA = {"title": "casterbrake.can.Frame", "type": "object", "properties
     "channel": {"type": "string"}}}
 
 
-def decode(rec: Path, out: Path, dbc: Path, kind: str) -> dict:
+def load_dbc(dbc: Path) -> Any:
+    """The CAN database, or a ConfigError naming ``--dbc``."""
     import cantools
-    db: Any = cantools.database.load_file(str(dbc))
+    try:
+        db: Any = cantools.database.load_file(str(dbc))
+    except Exception as exc:  # noqa: BLE001 - cantools' parse errors are of many types
+        raise ConfigError("--dbc", str(dbc), f"not a DBC file ({type(exc).__name__}: "
+                          f"{exc})", source="decode") from None
     if not hasattr(db, "messages"):
-        raise ValueError(f"{dbc}: not a CAN database (DBC)")
+        raise ConfigError("--dbc", str(dbc), "not a CAN database", source="decode")
+    return db
+
+
+def decode(rec: Path, out: Path, dbc: Path, kind: str, db: Any = None) -> dict:
+    db = db if db is not None else load_dbc(dbc)
     frames = read_candump(rec) if kind == "candump" else read_python_can(rec)
     counts = {"frames": 0, "decoded": 0, "unknown": 0, "errors": 0, "crc_failures": 0,
               "undecodable": 0}
@@ -215,8 +225,9 @@ def main(args) -> int:
     check_output_file(str(out), "--out", source="decode")
     if out.exists():
         raise ConfigError("--out", str(out), "exists: not overwritten", source="decode")
+    db = load_dbc(Path(args.dbc))
     try:
-        counts = decode(rec, out, Path(args.dbc), kind)
+        counts = decode(rec, out, Path(args.dbc), kind, db)
     except ValueError as exc:
         out.unlink(missing_ok=True)
         raise ConfigError("recording", str(rec), str(exc), source="decode") from None
