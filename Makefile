@@ -16,7 +16,8 @@ help:
 	@echo "make lint   ruff over the tree, mypy over the packages (strict for control and hal)"
 	@echo "make bench  benchmarks: allocation (ours vs lsq_linear, OSQP, naive numpy), simulation,"
 	@echo "            the firmware cycle split (read / update / write / overhead), the real-time"
-	@echo "            loop vs a bare loop"
+	@echo "            loop vs a bare loop, the MCAP log and live stream on vs off and 60 s through"
+	@echo "            the bridge"
 	@echo "make sweep  Monte Carlo sweeps, 50 randomized runs of each family (path, avoid, slope;"
 	@echo "            out/sweeps/<family>), the tuning tables, the 20-seed commissioning acceptance"
 	@echo "make sweep-full  the README's figures: 500 runs of each family (about 35 min on 2 cores)"
@@ -55,6 +56,7 @@ bench: $(STAMP)
 	-$(PY) benchmarks/bench_sim.py
 	-$(PY) benchmarks/bench_firmware.py
 	-$(PY) benchmarks/bench_loop.py
+	-$(PY) benchmarks/bench_live.py
 	-$(PY) benchmarks/fault_detection.py
 
 # longer measurement runs through the firmware on the simulated robot: the Monte Carlo

@@ -147,3 +147,29 @@ def test_a_fault_is_on_the_state_channel_with_its_reason(tmp_path):
         RunLog(["t_s"], [""], robot_id="x", epoch_offset_ns=0, state_names={}, mode_names={})
     with pytest.raises(ValueError, match="ROS 2 field name"):
         lc.cycle_schema(["Bad Name"], [""])
+
+
+def test_the_shipped_foxglove_layout_is_what_the_builder_makes_and_names_our_channels():
+    pytest.importorskip("foxglove")
+    from tools.foxglove_layout import SHIPPED, build
+    assert SHIPPED.read_text().strip() == build()
+    layout = json.loads(build())
+    text = json.dumps(layout)
+    for path in ("/cycle.human_force_n", "/cycle.brake_torque_nm_1", "/state.state",
+                 lc.EVENTS_TOPIC):
+        assert path in text
+    from firmware_py.telemetry import firmware_columns
+    names = {c.name for c in firmware_columns(2)}
+    plotted = {p["value"].split(".", 1)[1] for p in _plot_paths(layout)}
+    assert plotted <= names, plotted - names
+
+
+def _plot_paths(node):
+    if isinstance(node, dict):
+        if node.get("panelType") == "Plot":
+            yield from node["config"]["paths"]
+        for v in node.values():
+            yield from _plot_paths(v)
+    elif isinstance(node, list):
+        for v in node:
+            yield from _plot_paths(v)
