@@ -81,6 +81,8 @@ class LogForwarder:
                  events=None, respawn_s: float = RESPAWN_S) -> None:
         self.ring = ring
         self.respawn_s = respawn_s
+        # each packet's head, b"R" + its row count, made once
+        self._row_heads = [b"R" + _COUNT.pack(n) for n in range(ROWS_PER_PACKET + 1)]
         self.config = config
         self.period_s = period_s
         self.status = status
@@ -214,20 +216,31 @@ class LogForwarder:
         if self.status is not None and now - self.last_status >= 1.0:
             self.last_status = now
             self._send(b"S" + json.dumps(self.status(), default=str).encode())
-        size = 8 * ring.width
         while True:
             view, records = ring.pending(ROWS_PER_PACKET)
             if view is None or not records:
                 return
             try:
-                packet = bytearray(b"R")
-                packet += _COUNT.pack(records)
-                packet += view[:records * size]
+                # straight from the ring's memory (gathered by the kernel): no copy of the
+                # rows in this process, which shares its interpreter with the loop
+                sent = self._send_parts(self._row_heads[records], view)
             finally:
                 view.release()
                 ring.release(records)
-            if not self._send(packet):
+            if not sent:
                 self.lost_in_transfer += records
+
+    def _send_parts(self, head: bytes, rows: memoryview) -> bool:
+        if self._sock is None:
+            return False
+        try:
+            self._sock.sendmsg((head, rows), (), socket.MSG_NOSIGNAL)
+            return True
+        except TimeoutError:
+            return False
+        except OSError as exc:
+            self._gone(f"the log process is gone ({exc}); a new one in {self.respawn_s:g} s")
+            return False
 
     def _send(self, packet: bytes | bytearray) -> bool:
         if self._sock is None:
