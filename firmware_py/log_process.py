@@ -42,31 +42,41 @@ from .telemetry import TelemetryRing
 
 ROWS_PER_PACKET = 64
 RESPAWN_S = 5.0
+HANG_S = 3.0              # a child that confirms nothing this long while fed is hung: killed
+SEND_TIMEOUT_S = 0.2      # a full socket this long: the packet is dropped (counted)
+START_S = 3.0             # the wait for the child's first report, before the loop runs
+FINISH_S = 3.0            # the wait for its last, after the loop stopped
 SOCKET_BUFFER = 4 << 20
 _COUNT = struct.Struct("<I")
 
 
 def _spawn(sock: socket.socket) -> int:
-    """Start ``python -m firmware_py.log_process`` with ``sock`` as fd 3, under
-    SCHED_OTHER (the firmware may already be SCHED_FIFO, which a child would inherit) and
-    nice 10. posix_spawn sets the policy atomically with the start."""
-    fd = sock.fileno()
-    os.set_inheritable(fd, True)
+    """Start ``python -P -m firmware_py.log_process`` with ``sock`` as fd 3 (dup2'd by
+    posix_spawn: no other descriptor of ours goes with it), under SCHED_OTHER (the firmware
+    may already be SCHED_FIFO, which a child would inherit), nice 10, and on the CPUs the
+    loop is not pinned to. ``-P``: not the working directory (on the robot the firmware's
+    writable state folder) first on the module path."""
     env = dict(os.environ)
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH")
                                 else "")
-    # the calling thread's signal mask is not the child's business (setsigmask), and
-    # SCHED_OTHER whatever the firmware runs at (scheduler)
-    kwargs: dict[str, Any] = {"file_actions": [(os.POSIX_SPAWN_DUP2, fd, 3)],
+    # the calling thread's signal mask is not the child's business (setsigmask)
+    kwargs: dict[str, Any] = {"file_actions": [(os.POSIX_SPAWN_DUP2, sock.fileno(), 3)],
                               "setsigmask": ()}
     if sys.platform.startswith("linux"):
         kwargs["scheduler"] = (os.SCHED_OTHER, os.sched_param(0))
-    pid = os.posix_spawn(sys.executable, [sys.executable, "-m", "firmware_py.log_process"],
-                         env, **kwargs)
+    pid = os.posix_spawn(sys.executable,
+                         [sys.executable, "-P", "-m", "firmware_py.log_process"], env, **kwargs)
     try:
         os.setpriority(os.PRIO_PROCESS, pid, 10)
     except OSError:
+        pass
+    try:
+        # not the loop's core when the loop is pinned (realtime cpu_affinity)
+        every = set(range(os.cpu_count() or 1))
+        others = every - os.sched_getaffinity(0)
+        os.sched_setaffinity(pid, others or every)
+    except (OSError, AttributeError):
         pass
     return pid
 
@@ -74,18 +84,25 @@ def _spawn(sock: socket.socket) -> int:
 class LogForwarder:
     """The firmware's side: drains its :class:`TelemetryRing` into the log process, with
     the transitions and notes; has the counters a :class:`~firmware_py.telemetry.
-    TelemetryWriter` has (the child's, as it last reported them)."""
+    TelemetryWriter` has.
+
+    Counting: ``written`` is what the log processes confirmed on disk; ``lost_on_disk``
+    what they reported lost, what could not be handed over, and — for a child that died
+    or hung — everything it was given and never confirmed (some of it may be in its
+    file: it is counted lost, not guessed written). At a clean stop written + lost =
+    the records taken from the ring."""
 
     def __init__(self, ring: TelemetryRing, config: dict[str, Any],
                  transitions: list | None = None, status=None, period_s: float = 0.05,
-                 events=None, respawn_s: float = RESPAWN_S) -> None:
+                 events=None, respawn_s: float = RESPAWN_S, hang_s: float = HANG_S) -> None:
         self.ring = ring
         self.respawn_s = respawn_s
+        self.hang_s = hang_s
         # each packet's head, b"R" + its row count, made once
         self._row_heads = [b"R" + _COUNT.pack(n) for n in range(ROWS_PER_PACKET + 1)]
         self.config = config
         self.period_s = period_s
-        self.status = status
+        self.status = status if config.get("live_socket") else None
         self.events = events            # the firmware's event queue, for our warnings
         self._transitions = transitions if transitions is not None else []
         self._seen = 0
@@ -97,12 +114,18 @@ class LogForwarder:
         self._pid: int | None = None
         self._died_at = -1e300
         self._summary: dict | None = None
+        self._finishing = False
         self.children = 0
-        self.lost_in_transfer = 0       # records the child never got (it was gone)
+        self.lost_in_transfer = 0       # records never handed over (no child, a full socket)
         self.counters: dict[str, Any] = {}
-        self._previous_written = 0      # records earlier children wrote
+        self._sent = 0                  # records handed to the current child
+        self._fed_at = -1e300           # when it was last given records
+        self._heard_at = -1e300         # when it last reported
+        self._previous_written = 0      # what earlier children confirmed
         self._previous_lost = 0
         self._previous_errors = 0
+        self._errors = 0                # the forwarder's own (a child dead or hung)
+        self._last_error: str | None = None
         self.last_status = -1e300
 
     # -------------------------------------------------------------- counters
@@ -123,11 +146,11 @@ class LogForwarder:
 
     @property
     def errors(self) -> int:
-        return self._previous_errors + int(self.counters.get("errors", 0))
+        return self._previous_errors + int(self.counters.get("errors", 0)) + self._errors
 
     @property
     def last_error(self) -> str | None:
-        return self.counters.get("last_error")
+        return self._last_error or self.counters.get("last_error")
 
     @property
     def segments(self) -> int:
@@ -143,19 +166,21 @@ class LogForwarder:
         with self._notes_lock:
             self._notes.append((t_s, level, text))
 
-    def start(self, timeout_s: float = 10.0) -> None:
-        """Start the child and wait (before the loop runs) for its first report: its run
-        folder, or why it has none."""
+    def start(self, timeout_s: float = START_S) -> None:
+        """Start the child and wait (before the loop runs, at most ``timeout_s``) for its
+        first report: its run folder, or why it has none."""
         self._launch()
         end = time.monotonic() + timeout_s
         while self._sock is not None and not self.counters and time.monotonic() < end:
             self._read_counters(0.05)
-        if not self.counters:
-            self.counters = {"errors": 1, "last_error": "the log process did not start"}
+        if not self.counters and self._sock is not None:
+            self._failed("the log process did not report within "
+                         f"{timeout_s:g} s", kill=True)
         self._thread.start()
 
     def _launch(self) -> None:
-        parent, child = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        parent, child = socket.socketpair(socket.AF_UNIX,
+                                          socket.SOCK_SEQPACKET | socket.SOCK_CLOEXEC)
         try:
             for s in (parent, child):
                 s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SOCKET_BUFFER)
@@ -163,16 +188,20 @@ class LogForwarder:
             self._pid = _spawn(child)
         except OSError as exc:
             parent.close()
-            self._gone(f"cannot start the log process: {exc}")
+            self._died_at = time.monotonic()
+            self._count_error(f"cannot start the log process: {exc}")
             return
         finally:
             child.close()
-        parent.settimeout(1.0)
+        parent.settimeout(SEND_TIMEOUT_S)
         self._sock = parent
         self.children += 1
+        self.counters = {}
+        self._sent = 0
+        self._heard_at = time.monotonic()
         self._send(b"C" + json.dumps(self.config).encode())
 
-    def stop(self, timeout_s: float = 10.0, summary: dict | None = None) -> None:
+    def stop(self, timeout_s: float = FINISH_S + 2.0, summary: dict | None = None) -> None:
         self._summary = summary
         self._stop.set()
         self._thread.join(timeout_s)
@@ -186,21 +215,31 @@ class LogForwarder:
             self._stop.wait(self.period_s)
         self._cycle()
         if self._sock is not None:
+            self._finishing = True
             self._send(b"Q" + json.dumps(self._summary or {}, default=str).encode())
-            end = time.monotonic() + 10.0
+            end = time.monotonic() + FINISH_S
             while self._sock is not None and time.monotonic() < end:
                 if self._read_counters(0.2) == "closed":
                     break
-            self._close_child()
+            if self._sock is not None:
+                self._failed(f"the log process did not finish within {FINISH_S:g} s",
+                             kill=True)
+            self._reap()
 
     def _cycle(self) -> None:
         try:
-            if self._sock is None and time.monotonic() - self._died_at >= self.respawn_s:
+            if (self._sock is None and not self._stop.is_set()
+                    and time.monotonic() - self._died_at >= self.respawn_s):
                 self._launch()
             self._forward()
             self._read_counters(0.0)
+            now = time.monotonic()
+            if (self._sock is not None and self._fed_at > self._heard_at
+                    and now - self._heard_at >= self.hang_s):
+                self._failed(f"the log process confirmed nothing for {self.hang_s:g} s "
+                             f"(hung): killed; a new one in {self.respawn_s:g} s", kill=True)
         except Exception as exc:  # noqa: BLE001 - the forwarder never dies
-            self._gone(f"log forwarder: {type(exc).__name__}: {exc}")
+            self._failed(f"log forwarder: {type(exc).__name__}: {exc}", kill=True)
 
     def _forward(self) -> None:
         ring = self.ring
@@ -227,7 +266,10 @@ class LogForwarder:
             finally:
                 view.release()
                 ring.release(records)
-            if not sent:
+            if sent:
+                self._sent += records
+                self._fed_at = time.monotonic()
+            else:
                 self.lost_in_transfer += records
 
     def _send_parts(self, head: bytes, rows: memoryview) -> bool:
@@ -237,9 +279,10 @@ class LogForwarder:
             self._sock.sendmsg((head, rows), (), socket.MSG_NOSIGNAL)
             return True
         except TimeoutError:
-            return False
+            return False                     # its socket full this long: dropped, counted
         except OSError as exc:
-            self._gone(f"the log process is gone ({exc}); a new one in {self.respawn_s:g} s")
+            self._failed(f"the log process is gone ({exc}); a new one in "
+                         f"{self.respawn_s:g} s")
             return False
 
     def _send(self, packet: bytes | bytearray) -> bool:
@@ -249,9 +292,10 @@ class LogForwarder:
             self._sock.send(packet, socket.MSG_NOSIGNAL)
             return True
         except TimeoutError:
-            return False                     # a child a second behind: drop, counted
+            return False
         except OSError as exc:
-            self._gone(f"the log process is gone ({exc}); a new one in {self.respawn_s:g} s")
+            self._failed(f"the log process is gone ({exc}); a new one in "
+                         f"{self.respawn_s:g} s")
             return False
 
     def _read_counters(self, timeout_s: float) -> str | None:
@@ -259,8 +303,9 @@ class LogForwarder:
         if sock is None:
             return "closed"
         try:
-            sock.settimeout(timeout_s if timeout_s > 0 else None)
-            if timeout_s <= 0:
+            if timeout_s > 0:
+                sock.settimeout(timeout_s)
+            else:
                 sock.setblocking(False)
             while True:
                 try:
@@ -268,50 +313,86 @@ class LogForwarder:
                 except (BlockingIOError, TimeoutError):
                     return None
                 except OSError as exc:
-                    self._gone(f"the log process is gone ({exc}); a new one in "
-                               f"{self.respawn_s:g} s")
+                    self._failed(f"the log process is gone ({exc}); a new one in "
+                                 f"{self.respawn_s:g} s")
                     return "closed"
                 if not packet:
-                    self._gone(f"the log process ended; a new one in {self.respawn_s:g} s")
+                    if self._finishing:
+                        self._close_socket()
+                    else:
+                        self._failed(f"the log process ended; a new one in "
+                                     f"{self.respawn_s:g} s")
                     return "closed"
                 if packet[:1] == b"K":
                     try:
                         self.counters = json.loads(packet[1:])
+                        self._heard_at = time.monotonic()
                     except ValueError:
                         pass
                 if timeout_s > 0:
                     return None
         finally:
             if self._sock is not None:
-                self._sock.settimeout(1.0)
+                self._sock.settimeout(SEND_TIMEOUT_S)
 
-    def _gone(self, why: str) -> None:
-        if self._sock is not None or self._pid is not None:
-            self._previous_written += int(self.counters.get("written", 0))
-            self._previous_lost += int(self.counters.get("lost_on_disk", 0))
-            self._previous_errors += int(self.counters.get("errors", 0))
-            self.counters = {k: v for k, v in self.counters.items()
-                             if k in ("folder", "last_error", "segments", "live")}
-        self._close_child()
-        self._died_at = time.monotonic()
-        self.counters["last_error"] = why
-        self._previous_errors += 1
-        if self.events is not None and not self._stop.is_set():
+    # --------------------------------------------------------------- failure
+    def _count_error(self, why: str) -> None:
+        self._errors += 1
+        self._last_error = why
+        if self.events is not None:
             self.events.put(("warning", f"telemetry: {why}"))
 
-    def _close_child(self) -> None:
+    def _failed(self, why: str, kill: bool = False) -> None:
+        """The child is dead, hung or unusable: what it was given and did not confirm is
+        lost; it is killed if asked; a new one comes after ``respawn_s``."""
+        if self._sock is None and self._pid is None:
+            return
+        written = int(self.counters.get("written", 0))
+        self._previous_written += written
+        self._previous_lost += max(0, self._sent - written)
+        self._previous_errors += int(self.counters.get("errors", 0))
+        self.counters = {k: v for k, v in self.counters.items()
+                         if k in ("folder", "segments", "live")}
+        self._sent = 0
+        if kill and self._pid is not None:
+            try:
+                os.kill(self._pid, 9)
+            except OSError:
+                pass
+        self._close_socket()
+        self._reap()
+        self._died_at = time.monotonic()
+        self._count_error(why)
+
+    def _close_socket(self) -> None:
         if self._sock is not None:
             self._sock.close()
             self._sock = None
-        if self._pid is not None:
+
+    def _reap(self, timeout_s: float = 1.0) -> None:
+        """Collect the child (bounded: it is sent SIGKILL if it has not exited)."""
+        if self._pid is None:
+            return
+        end = time.monotonic() + timeout_s
+        killed = False
+        while True:
             try:
                 pid, _ = os.waitpid(self._pid, os.WNOHANG)
-                if pid == 0:
-                    os.kill(self._pid, 15)
-                    os.waitpid(self._pid, 0)
-            except (ChildProcessError, ProcessLookupError, OSError):
-                pass
-            self._pid = None
+            except ChildProcessError:
+                break
+            if pid:
+                break
+            if time.monotonic() >= end:
+                if killed:
+                    break                      # (a zombie at worst; reaped at exit)
+                try:
+                    os.kill(self._pid, 9)
+                except OSError:
+                    pass
+                killed = True
+                end = time.monotonic() + timeout_s
+            time.sleep(0.01)
+        self._pid = None
 
 
 class _Diagnostics:

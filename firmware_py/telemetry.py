@@ -15,6 +15,7 @@ A run's log is a folder of MCAP segments (:class:`TelemetryWriter`, channels in
 
 from __future__ import annotations
 
+import fcntl
 import math
 import os
 import queue
@@ -220,6 +221,15 @@ def _exclusive(path: Path) -> Any:
 
 SEGMENT = "casterbrake-{:04d}.mcap"
 SEGMENT_GLOB = "casterbrake-*.mcap"
+LOCK_NAME = ".writing"     # flock'd by the run's writer while it runs
+
+
+def segments(folder: Path) -> list[Path]:
+    """A run's segments in order (by number: -10000 comes after -9999)."""
+    def number(p: Path) -> int:
+        digits = p.stem.rsplit("-", 1)[-1]
+        return int(digits) if digits.isdigit() else -1
+    return sorted(folder.glob(SEGMENT_GLOB), key=lambda p: (number(p), p.name))
 RETRY_OPEN_S = 5.0        # after a disk error, a new segment is tried this often
 
 
@@ -279,6 +289,7 @@ class TelemetryWriter:
         self._unflushed = 0          # records in the open chunk
         self._last_open = -math.inf
         self.status_due = False      # a new status to send now (the log process sets it)
+        self._lock: int | None = None
 
     def note(self, t_s: float, level: int, text: str) -> None:
         """An event for the log (any thread): a warning, an overrun, a traceback."""
@@ -298,6 +309,10 @@ class TelemetryWriter:
             else:
                 raise FileExistsError(f"no new run folder under {self.root}")
             self.folder = run
+            # held while this run writes: the retention of another run never deletes it
+            self._lock = os.open(run / LOCK_NAME, os.O_WRONLY | os.O_CREAT | os.O_EXCL
+                                 | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
+            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
             self._ready = True
         except OSError as exc:
             self._failed(exc)
@@ -331,6 +346,9 @@ class TelemetryWriter:
         self._close(finish=True)
         if self.live is not None:
             self.live.close()
+        if self._lock is not None:
+            os.close(self._lock)              # (the lock goes with it)
+            self._lock = None
 
     def _close(self, finish: bool) -> None:
         if self._file is None:
@@ -383,7 +401,8 @@ class TelemetryWriter:
                 if run == self.folder or _live(run):
                     continue
                 for f in run.iterdir():
-                    if f.is_file() and not f.is_symlink():
+                    if f.is_file() and not f.is_symlink() and (
+                            f.suffix == ".mcap" or f.name == LOCK_NAME):
                         f.unlink()
                     else:
                         self.errors += 1       # not ours to delete: left, counted
@@ -393,7 +412,7 @@ class TelemetryWriter:
                     pass
                 total -= sizes[run]
             current = SEGMENT.format(self.segments - 1)
-            for f in sorted(self.folder.glob(SEGMENT_GLOB)):
+            for f in segments(self.folder):
                 if total <= self.retention_bytes or f.name == current:
                     return
                 total -= f.stat().st_size
@@ -470,6 +489,11 @@ class TelemetryWriter:
             try:
                 self.log.mcap.flush_chunk()
                 self._file.flush()
+                # on the disk, not in the page cache: a power loss then loses at most the
+                # open chunk (this thread or process is off the loop)
+                fileno = getattr(self._file, "fileno", None)
+                if fileno is not None:
+                    os.fdatasync(fileno())
                 self.written += self._unflushed
                 self._unflushed = 0
             except OSError as exc:
@@ -490,20 +514,23 @@ class TelemetryWriter:
 
 
 def _live(run: Path) -> bool:
-    """Is the run's writer still running? (Its folder ends with its pid.)"""
+    """Is the run's writer still writing? (It holds an flock on its ``.writing`` file: no
+    guess from a process id, which another process, or a reboot, may have taken.)"""
     try:
-        pid = int(run.name.split("-")[2])
-    except (IndexError, ValueError):
-        return False
-    if pid == os.getpid():
-        return False          # an earlier run of this process (the caller skips its own)
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
+        fd = os.open(run / LOCK_NAME, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
+    except FileNotFoundError:
         return False
     except OSError:
+        return True                          # not ours to judge: kept
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
         return True
-    return True
+    except OSError:
+        return True
+    finally:
+        os.close(fd)
+    return False
 
 
 def run_folder(folder: str | Path) -> Path:
@@ -526,18 +553,25 @@ def read_log(folder: str | Path):
     from .run_log import read_cycles
     path = Path(folder)
     if path.is_file():
-        segments = [path]
+        found = [path]
         folder = path.parent
     else:
         folder = run_folder(path)
-        segments = sorted(folder.glob(SEGMENT_GLOB))
+        found = segments(folder)
     columns: list[str] | None = None
     parts = []
-    meta: dict[str, Any] = {}
-    for f in segments:
+    meta: dict[str, Any] = {"skipped": []}
+    for f in found:
         if f.is_symlink() or not f.is_file():
             raise ValueError(f"{f}: not a regular file")
-        names, units, data, run_meta = read_cycles(str(f))
+        try:
+            names, units, data, run_meta = read_cycles(str(f))
+        except ValueError as exc:
+            if len(found) == 1:
+                raise
+            # a segment a crash left empty, cut in its header: the others still count
+            meta["skipped"].append(str(exc))
+            continue
         if columns is not None and names != columns:
             raise ValueError(f"{f}: other columns than the run's first segment")
         columns = names
@@ -545,7 +579,8 @@ def read_log(folder: str | Path):
         meta.update(run_meta)
         parts.append(data)
     if columns is None:
-        raise FileNotFoundError(f"no telemetry segment in {folder}")
+        raise ValueError(f"no readable telemetry segment in {folder}: "
+                         + "; ".join(meta["skipped"]))
     meta["folder"] = str(folder)
-    meta["segments"] = [str(f) for f in segments]
+    meta["segments"] = [str(f) for f in found]
     return columns, np.concatenate(parts), meta

@@ -62,6 +62,16 @@ class Reader(threading.Thread):
         return np.concatenate(parts) if parts else np.zeros((0, self.width))
 
 
+def _until(condition, timeout_s=10.0):
+    """Wait (wall time, bounded) for ``condition()``: the faster-than-real-time run waits
+    for the log process, which runs in real time."""
+    import time
+    end = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < end, "timed out"
+        time.sleep(0.005)
+
+
 def _run(fw, io_, seconds, hook=None):
     """``hook(k)`` with k the run's cycle count, from 1 (the self-test ran before)."""
     count = [0]
@@ -85,6 +95,7 @@ def test_a_reader_gets_the_hello_every_row_the_events_and_the_status(tmp_path, w
         if k == 1:
             readers.append(Reader(path))
             readers[0].start()
+            _until(lambda: readers[0].packets)         # the hello: the reader is in
     _run(fw, io_, 2.0, hook)
     reader = readers[0]
     reader.join(5.0)
@@ -203,10 +214,13 @@ def test_a_log_process_that_dies_is_replaced_and_the_robot_never_notices(tmp_pat
         if k == 1:
             fw.writer.respawn_s = 0.1
         if k == 4000 and not killed:
+            _until(lambda: fw.writer.written > 0)      # something of its own on disk
             os.kill(fw.writer._pid, signal.SIGKILL)
             killed.append(fw.writer._pid)
-        if killed and k % 500 == 0:
+        if killed and fw.writer.children == 1 and k % 200 == 0:
             time.sleep(0.05)              # (wall time for the forwarder to respawn it)
+        if k == 7000:
+            _until(lambda: fw.writer.children == 2)
     _run(fw, io_, 8.0, hook)
     w = fw.writer
     assert fw.fault_reason is None and w.children == 2
@@ -221,10 +235,53 @@ def test_a_log_process_that_dies_is_replaced_and_the_robot_never_notices(tmp_pat
     assert (np.diff(t1) > 0).all() and (np.diff(t2) > 0).all() and t2[0] > t1[-1]
     assert t2[-1] == pytest.approx(fw.summary()["transitions"][-1][0], abs=0.01)
     assert t2[0] - t1[-1] < 3.0
-    assert w.errors >= 1 and 0 < w.lost_on_disk <= fw.cycles - len(first) - len(second)
+    # counted lost: all the dead one was given and had not confirmed, and what came while
+    # there was none; the rest is confirmed written; together, every record
+    assert w.errors == 1 and w.written + w.lost_on_disk == fw.ring.head
+    assert w.lost_on_disk >= fw.cycles - len(first) - len(second)
     warnings = []
     while not fw.events.empty():
         event = fw.events.get_nowait()
         if event[0] == "warning":
             warnings.append(event[1])
     assert any("log process" in text for text in warnings), warnings
+
+
+def test_a_clean_stop_counts_every_record_and_no_error(tmp_path):
+    fw, io_ = _firmware(tmp_path, tmp_path / "live.sock", writer="process")
+    _run(fw, io_, 2.0)
+    w = fw.writer
+    assert w.errors == 0 and w.last_error is None, w.last_error
+    assert w.written == fw.ring.head == fw.cycles and w.lost_on_disk == 0
+    assert w._pid is None                                # reaped
+
+
+def test_a_hung_log_process_is_killed_and_replaced(tmp_path):
+    """SIGSTOP of the log process (it lives but takes nothing): after hang_s without a
+    confirmation it is killed and replaced, with a warning; no FAULT; the stop is not
+    held up by it."""
+    import signal
+    import time
+    fw, io_ = _firmware(tmp_path, tmp_path / "live.sock", writer="process")
+    stopped = []
+
+    def hook(k):
+        if k == 1:
+            fw.writer.respawn_s = 0.1
+            fw.writer.hang_s = 0.5
+        if k == 2000 and not stopped:
+            stopped.append(fw.writer._pid)
+            os.kill(fw.writer._pid, signal.SIGSTOP)
+        if stopped and k == 2500:
+            _until(lambda: fw.writer.children == 2)
+    started = time.monotonic()
+    _run(fw, io_, 5.0, hook)
+    assert time.monotonic() - started < 20
+    w = fw.writer
+    assert fw.fault_reason is None and w.children == 2 and w.errors == 1
+    assert "hung" in w.last_error
+    with pytest.raises(ProcessLookupError):
+        os.kill(stopped[0], 0)                           # killed and reaped
+    assert w.written + w.lost_on_disk == fw.ring.head
+    runs = sorted((tmp_path / "log").iterdir())
+    assert len(runs) == 2 and read_log(runs[1])[1].shape[0] > 0
