@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import signal
 import socket
 import threading
@@ -36,6 +37,9 @@ from . import zenoh_net
 
 log = logging.getLogger("casterbrake.bridge")
 RECV_BYTES = 1 << 20
+STALE_S = 3.0             # connected and silent this long: the status says STALE
+MISMATCH_RETRY_S = 5.0    # a stream of another robot: looked at again this often
+EPOCH_LIMIT_NS = 1 << 63
 
 
 def add_arguments(p) -> None:
@@ -123,6 +127,9 @@ class Bridge:
         self.rows = 0
         self.bad_packets = 0
         self.last_event: str | None = None
+        self.last_packet = -1e300
+        self.zid = ""
+        self._i_t = 0
 
     # ------------------------------------------------------------------ setup
     def start(self) -> None:
@@ -136,6 +143,7 @@ class Bridge:
         if self.zenoh_config is not None:
             import zenoh
             self.session = zenoh.open(self.zenoh_config)
+            self.zid = str(self.session.zid())
             if self.robot_id:
                 self._declare(self.robot_id)
 
@@ -158,6 +166,14 @@ class Bridge:
 
     def fleet_status(self) -> dict[str, Any]:
         status = dict(self.status)
+        silent = time.monotonic() - self.last_packet
+        if status.get("state") != "OFFLINE" and silent > STALE_S:
+            # connected, but the firmware says nothing: what it said last is not now
+            status["state"] = "STALE"
+            status["why"] = (f"no data from the firmware for {silent:.0f} s (last state "
+                             f"{self.status.get('state')})")
+        status["age_s"] = round(silent, 1) if self.last_packet > 0 else None
+        status["zid"] = self.zid
         status["robot_id"] = self.robot_id or status.get("robot_id", "")
         status["last_event"] = self.last_event or status.get("last_event")
         status["bridge"] = {"connections": self.connections, "packets": self.packets,
@@ -217,6 +233,7 @@ class Bridge:
             if not packet:
                 return                                  # the firmware closed (or is gone)
             self.packets += 1
+            self.last_packet = time.monotonic()
             try:
                 kind, content = live.parse_packet(packet, width)
                 if kind == live.HELLO:
@@ -230,20 +247,37 @@ class Bridge:
                 elif kind == live.EVENT:
                     self._event(content)
                 elif kind == live.STATUS:
+                    if not isinstance(content, dict):
+                        raise ValueError("status: not an object")
                     content["received"] = time.time()
                     self.status = content
                     self._put_state()
-            except (ValueError, KeyError, TypeError) as exc:
+            except Exception as exc:  # noqa: BLE001 - no packet ends the bridge
                 self.bad_packets += 1
-                log.warning("bad packet from the firmware: %s", exc)
+                if self.bad_packets <= 10 or self.bad_packets % 1000 == 0:
+                    log.warning("bad packet from the firmware (%d so far): %s: %s",
+                                self.bad_packets, type(exc).__name__, exc)
 
     def _hello(self, hello: dict[str, Any]) -> bool:
-        robot_id = str(hello.get("robot_id", ""))
+        from firmware_py.config import ROBOT_ID
+        robot_id = hello.get("robot_id")
+        if not isinstance(robot_id, str) or not ROBOT_ID.match(robot_id):
+            raise ValueError(f"hello: robot_id {robot_id!r} is not a robot id (1–64 of "
+                             "A–Z a–z 0–9 - _)")
+        epoch = hello.get("epoch_offset_ns")
+        if not isinstance(epoch, int) or not 0 <= epoch < EPOCH_LIMIT_NS:
+            raise ValueError(f"hello: epoch_offset_ns {epoch!r} out of range")
+        columns, units = hello.get("columns"), hello.get("units")
+        if (not isinstance(columns, list) or not columns or "t_s" not in columns
+                or not all(isinstance(c, str) for c in columns)
+                or not isinstance(units, list) or len(units) != len(columns)
+                or not all(isinstance(u, str) for u in units)):
+            raise ValueError("hello: no valid columns and units")
         if self.robot_id and robot_id != self.robot_id:
-            log.error("the stream at %s is robot %r, not %r: not served", self.socket_path,
-                      robot_id, self.robot_id)
+            log.error("the stream at %s is robot %r, not %r: not served (again in %g s)",
+                      self.socket_path, robot_id, self.robot_id, MISMATCH_RETRY_S)
             self.status = self._offline(f"the stream is robot {robot_id!r}")
-            self._stop.wait(self.retry_s)
+            self._stop.wait(MISMATCH_RETRY_S)
             return False
         self.robot_id = robot_id
         self._declare(robot_id)
@@ -258,6 +292,7 @@ class Bridge:
             return True
         if self.sink is not None:
             self.sink.finish()
+        self._i_t = hello["columns"].index("t_s")
         self.run_log = RunLog(hello["columns"], hello["units"], robot_id=robot_id,
                               epoch_offset_ns=int(hello["epoch_offset_ns"]),
                               state_names={int(s): s.name for s in State},
@@ -269,6 +304,11 @@ class Bridge:
 
     def _rows(self, count: int, rows: bytes) -> None:
         assert self.run_log is not None and self.hello is not None
+        import numpy as np
+        t = np.frombuffer(rows, dtype="<f8").reshape(count, -1)[:, self._i_t]
+        t_ns = t * 1e9 + self.run_log.epoch_offset_ns
+        if not (np.isfinite(t).all() and (t_ns >= 0).all() and (t_ns < EPOCH_LIMIT_NS).all()):
+            raise ValueError("rows with a time that is not finite or out of range")
         self.rows += count
         if self.sink is not None:
             self.run_log.add_rows(memoryview(rows), count)
@@ -279,7 +319,10 @@ class Bridge:
 
     def _event(self, event: dict[str, Any]) -> None:
         assert self.run_log is not None
-        t_s, level, text = float(event["t_s"]), int(event["level"]), str(event["text"])
+        t_s, level, text = float(event["t_s"]), int(event["level"]), str(event["text"])[:4096]
+        t_ns = t_s * 1e9 + self.run_log.epoch_offset_ns
+        if not (math.isfinite(t_s) and 0 <= t_ns < EPOCH_LIMIT_NS and 0 <= level <= 5):
+            raise ValueError(f"event: time {t_s!r} or level {level!r} out of range")
         transition = event.get("transition")
         if transition:
             if self.sink is not None:

@@ -46,8 +46,17 @@ def query(session: Any, timeout_s: float) -> list[dict[str, Any]]:
             continue
         if isinstance(status, dict):
             rid = str(status.get("robot_id") or str(reply.ok.key_expr).split("/")[1])
-            robots[rid] = status
-    return [robots[k] for k in sorted(robots)]
+            status["robot_id"] = rid
+            # one row per bridge (its Zenoh session), not per id: two robots with one id
+            # (an SD image copied with its hostname) must not hide one another
+            robots[f"{rid}\0{status.get('zid', '')}"] = status
+    out = [robots[k] for k in sorted(robots)]
+    counts: dict[str, int] = {}
+    for r in out:
+        counts[r["robot_id"]] = counts.get(r["robot_id"], 0) + 1
+    for r in out:
+        r["duplicate_id"] = counts[r["robot_id"]] > 1
+    return out
 
 
 def _cell(value: Any, fmt: str = "{}") -> str:
@@ -55,15 +64,18 @@ def _cell(value: Any, fmt: str = "{}") -> str:
 
 
 def table(robots: list[dict[str, Any]]) -> str:
-    head = (f"{'robot':16s} {'state':9s} {'speed':>8s} {'uptime':>9s} {'loop p99':>9s}  "
-            f"{'fault / last event'}")
+    head = (f"{'robot':16s} {'state':9s} {'speed':>8s} {'uptime':>9s} {'loop p99':>9s} "
+            f"{'age':>5s}  {'fault / last event'}")
     lines = [head, "-" * len(head)]
     for r in robots:
         note = r.get("fault") or r.get("why") or r.get("last_event") or ""
+        if r.get("duplicate_id"):
+            note = f"DUPLICATE ID (bridge {str(r.get('zid', ''))[:8]}) " + str(note)
         lines.append(f"{str(r.get('robot_id', '?'))[:16]:16s} {str(r.get('state', '?')):9s} "
                      f"{_cell(r.get('speed_m_s'), '{:+.2f}m/s'):>8s} "
                      f"{_cell(r.get('uptime_s'), '{:.0f}s'):>9s} "
-                     f"{_cell(r.get('loop_p99_us'), '{:.0f}us'):>9s}  {str(note)[:60]}")
+                     f"{_cell(r.get('loop_p99_us'), '{:.0f}us'):>9s} "
+                     f"{_cell(r.get('age_s'), '{:.0f}s'):>5s}  {str(note)[:60]}")
     if not robots:
         lines.append("(no robot answered)")
     return "\n".join(lines)
@@ -88,8 +100,9 @@ def main(args) -> int:
             stable_since = time.monotonic()
             while True:
                 found = query(session, min(0.5, max(0.05, end - time.monotonic())))
-                grew = any(r.get("robot_id") not in seen for r in found)
-                seen.update({str(r.get("robot_id")): r for r in found})
+                keys = {f"{r.get('robot_id')}\0{r.get('zid', '')}": r for r in found}
+                grew = any(k not in seen for k in keys)
+                seen.update(keys)
                 now = time.monotonic()
                 if grew:
                     stable_since = now
@@ -98,6 +111,9 @@ def main(args) -> int:
                     break
                 time.sleep(0.05)
             robots = [seen[k] for k in sorted(seen)]
+            ids = [r["robot_id"] for r in robots]
+            for r in robots:
+                r["duplicate_id"] = ids.count(r["robot_id"]) > 1
             print(json.dumps(robots) if args.json else table(robots))
             return 0
         while True:

@@ -1,0 +1,154 @@
+"""The bridge against a hostile or silent stream, and the fleet against two robots of one
+id: in process, with a fake firmware end on an AF_UNIX socket the test owns."""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import struct
+import threading
+import time
+
+import pytest
+
+from firmware_py import live
+
+pytest.importorskip("zenoh")
+pytest.importorskip("foxglove")
+
+from tools import bridge as bridge_mod  # noqa: E402
+from tools import fleet  # noqa: E402
+
+COLUMNS = ["t_s", "state", "mode", "x_m", "y_m", "heading_rad", "vx_m_s"]
+UNITS = ["s", "", "", "m", "m", "rad", "m/s"]
+
+
+def _hello(**over):
+    h = {"protocol": 1, "robot_id": "r1", "columns": COLUMNS, "units": UNITS,
+         "rate_hz": 1000.0, "epoch_offset_ns": 1_797_000_000_000_000_000, "pid": 1}
+    h.update(over)
+    return live.HELLO + json.dumps(h).encode()
+
+
+def _rows(*times):
+    body = b"".join(struct.pack("<7d", t, 3, 1, 0.1 * t, 0.0, 0.0, 0.5) for t in times)
+    return live.ROWS + struct.pack("<I", len(times)) + body
+
+
+@pytest.fixture
+def stream(tmp_path):
+    path = tmp_path / "live.sock"
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    listener.bind(str(path))
+    listener.listen(1)
+    b = bridge_mod.Bridge(str(path), None, foxglove_server=True, host="127.0.0.1", port=0,
+                          zenoh_config=None, retry_s=0.05)
+    b.start()
+    thread = threading.Thread(target=b.run, daemon=True)
+    thread.start()
+    listener.settimeout(5)
+    conn, _ = listener.accept()
+    yield b, conn, thread
+    b.stop()
+    thread.join(5)
+    b.close()
+    conn.close()
+    listener.close()
+
+
+def _settle(b, packets, timeout_s=5.0):
+    end = time.monotonic() + timeout_s
+    while b.packets < packets and time.monotonic() < end:
+        time.sleep(0.01)
+
+
+def test_hostile_packets_are_counted_and_the_bridge_serves_on(stream):
+    b, conn, thread = stream
+    hostile = [
+        b"\xff garbage", b"R\x01\x00",                    # not a packet
+        _rows(0.001),                                      # rows before any hello
+        _hello(robot_id="**"), _hello(robot_id=""),        # not robot ids (Zenoh keys)
+        _hello(robot_id="a/b"), _hello(epoch_offset_ns=10 ** 30),
+        _hello(columns=["x"], units=[""]),                 # no t_s
+        _hello(), _rows(float("nan")), _rows(-1e10), _rows(1e12),
+        live.EVENT + json.dumps({"t_s": math.inf, "level": 2, "text": "x"}).encode()
+        .replace(b"Infinity", b"1e999"),
+        live.EVENT + json.dumps({"t_s": 1.0, "level": 99, "text": "x"}).encode(),
+        live.STATUS + b"[1, 2]", live.STATUS + b"[" * 100000,
+    ]
+    for packet in hostile:
+        conn.send(packet)
+    good = [_rows(0.001, 0.002, 0.003), live.STATUS + json.dumps(
+        {"robot_id": "r1", "state": "RUNNING", "mode": "RUNNING"}).encode(),
+        live.EVENT + json.dumps({"t_s": 0.002, "level": 2, "text": "ok",
+                                 "transition": ["READY", "RUNNING", "start"]}).encode()]
+    for packet in good:
+        conn.send(packet)
+    _settle(b, len(hostile) + len(good))
+    assert thread.is_alive()
+    assert b.bad_packets == len(hostile) - 1                 # all but the good hello
+    assert b.rows == 3 and b.robot_id == "r1" and b.last_event == "ok"
+    assert b.fleet_status()["state"] == "RUNNING"
+
+
+def test_a_silent_stream_is_stale_not_running(stream, monkeypatch):
+    b, conn, _ = stream
+    monkeypatch.setattr(bridge_mod, "STALE_S", 0.3)
+    conn.send(_hello())
+    conn.send(live.STATUS + json.dumps({"robot_id": "r1", "state": "RUNNING",
+                                        "mode": "RUNNING"}).encode())
+    _settle(b, 2)
+    assert b.fleet_status()["state"] == "RUNNING"
+    time.sleep(0.5)                                          # the firmware froze
+    status = b.fleet_status()
+    assert status["state"] == "STALE" and "last state RUNNING" in status["why"]
+    assert status["age_s"] >= 0.3
+
+
+def test_two_robots_with_one_id_are_two_rows_flagged(tmp_path):
+    import zenoh
+
+    from tools import zenoh_net
+
+    class Args:
+        zenoh_config = None
+        no_multicast = True
+        zenoh_connect: list[str] = []
+        zenoh_listen: list[str] = []
+    ports = []
+    for _ in range(2):
+        s = socket.socket()
+        s.bind(("127.0.0.1", 0))
+        ports.append(s.getsockname()[1])
+        s.close()
+    bridges = []
+    try:
+        for k, port in enumerate(ports):
+            args = Args()
+            args.zenoh_listen = [f"tcp/127.0.0.1:{port}"]
+            b = bridge_mod.Bridge(str(tmp_path / f"none{k}.sock"), "raspberrypi",
+                                  foxglove_server=False, host="127.0.0.1", port=0,
+                                  zenoh_config=zenoh_net.session_config(args), retry_s=1.0)
+            b.start()
+            b.status = {"robot_id": "raspberrypi", "state": ["FAULT", "RUNNING"][k],
+                        "mode": "", "fault": "encoders: stale" if k == 0 else None}
+            b.last_packet = time.monotonic() + 3600           # (not stale in this test)
+            bridges.append(b)
+        args = Args()
+        args.zenoh_connect = [f"tcp/127.0.0.1:{p}" for p in ports]
+        session = zenoh.open(zenoh_net.session_config(args, listen_by_default=False))
+        try:
+            end = time.monotonic() + 10
+            robots: list = []
+            while len(robots) < 2 and time.monotonic() < end:
+                robots = fleet.query(session, 1.0)
+            assert len(robots) == 2, robots
+            assert {r["state"] for r in robots} == {"FAULT", "RUNNING"}
+            assert all(r["duplicate_id"] for r in robots)
+            assert "DUPLICATE ID" in fleet.table(robots)
+        finally:
+            session.close()
+    finally:
+        for b in bridges:
+            b.close()
