@@ -71,8 +71,9 @@ def test_a_blf_recording_keeps_its_error_frame_class_bits(tmp_path):
     good = bytearray(8)
     p.pack_encoder(good, p.ENCODER_PIVOTS_ID, 5, 6, 9, 0)
     with can.BLFWriter(str(rec)) as w:
-        w.on_message_received(can.Message(timestamp=1797400000.0, arbitration_id=p.ENCODER_PIVOTS_ID,
-                                          is_extended_id=False, data=bytes(good), channel=0))
+        w.on_message_received(can.Message(
+            timestamp=1797400000.0, arbitration_id=p.ENCODER_PIVOTS_ID, is_extended_id=False,
+            data=bytes(good), channel=0))
         w.on_message_received(can.Message(timestamp=1797400000.1, arbitration_id=0x20000040,
                                           is_extended_id=True, is_error_frame=True,
                                           data=bytes(8), channel=0))
