@@ -1,5 +1,6 @@
-"""An MCAP writer in the standard library alone, so the robot's real-time install needs no
-extra package to keep its log in the format Foxglove and the ``mcap`` tools read.
+"""An MCAP writer on the standard library (and numpy, a core dependency, for batches), so
+the robot's real-time install needs no extra package to keep its log in the format
+Foxglove and the ``mcap`` tools read.
 
 MCAP (https://mcap.dev/spec) is a sequence of records, each ``opcode:u8, length:u64,
 content``, between two magic strings. This writer produces the indexed layout the spec
