@@ -155,14 +155,19 @@ class McapWriter:
             chunk += prefix
         chunk += data
         self._index.setdefault(channel_id, []).append((log_time_ns, offset))
-        self._per_channel[channel_id] = sequence + 1
-        self._message_count += 1
-        self._chunk_start = min(self._chunk_start, log_time_ns)
-        self._chunk_end = max(self._chunk_end, log_time_ns)
-        if self._start_ns is None or log_time_ns < self._start_ns:
-            self._start_ns = log_time_ns
-        self._end_ns = max(self._end_ns, log_time_ns)
-        if len(chunk) >= self.chunk_bytes:
+        self._added(channel_id, 1, log_time_ns, log_time_ns)
+
+    def _added(self, channel_id: int, count: int, first_ns: int, last_ns: int) -> None:
+        """The counts and time ranges after ``count`` messages went into the open chunk;
+        the chunk closes when full."""
+        self._per_channel[channel_id] += count
+        self._message_count += count
+        self._chunk_start = min(self._chunk_start, first_ns)
+        self._chunk_end = max(self._chunk_end, last_ns)
+        if self._start_ns is None or first_ns < self._start_ns:
+            self._start_ns = first_ns
+        self._end_ns = max(self._end_ns, last_ns)
+        if len(self._chunk) >= self.chunk_bytes:
             self.flush_chunk()
 
     def add_batch(self, channel_id: int, log_times_ns: Any, rows: bytes | memoryview,
@@ -205,16 +210,7 @@ class McapWriter:
         offsets = len(chunk) + np.arange(n, dtype=np.uint64) * np.uint64(layout.itemsize)
         chunk += records.tobytes()
         self._batches.setdefault(channel_id, []).append((times, offsets))
-        self._per_channel[channel_id] = sequence + n
-        self._message_count += n
-        first, last = int(times.min()), int(times.max())
-        self._chunk_start = min(self._chunk_start, first)
-        self._chunk_end = max(self._chunk_end, last)
-        if self._start_ns is None or first < self._start_ns:
-            self._start_ns = first
-        self._end_ns = max(self._end_ns, last)
-        if len(chunk) >= self.chunk_bytes:
-            self.flush_chunk()
+        self._added(channel_id, n, int(times.min()), int(times.max()))
 
     def _index_body(self, channel_id: int) -> bytes:
         """A channel's message index entries in the open chunk, by log time (spec)."""

@@ -112,7 +112,9 @@ def _cases(tmp: Path) -> list[list[str]]:
             ["calibrate", "show", "--file", f],
             ["calibrate", "ft-bias", "--yes", "--config", f, "--file", str(tmp / "c.toml")],
             ["calibrate", "verify", "--file", f],
-            ["plot", f], ["reset", "--lock", f],
+            ["plot", f], ["reset", "--lock", f], ["decode", f],
+            ["decode", str(tmp / "rec.log"), "--dbc", f, "--out", str(tmp / "d.mcap")],
+            ["bridge", "--config", f, "--duration", "0.1", "--no-zenoh", "--no-foxglove"],
         ]
     numbers = ["nan", "inf", "-inf", "1e308", "-1e308", "abc", "", "1e-320", "0x10"]
     for n in numbers:
@@ -160,7 +162,15 @@ def _cases(tmp: Path) -> list[list[str]]:
     cases += [[], ["nope"], ["--version", "x"], ["params", "--json", "--json", "x", "y"],
               ["calibrate"], ["calibrate", "nope"],
               ["run", "--backend", "vcan", "--duration", "0.1"], ["reset", "--pid", "1"],
-              ["reset", "--pid", "-5"], ["reset", "--pid", str(2 ** 70)]]
+              ["reset", "--pid", "-5"], ["reset", "--pid", str(2 ** 70)],
+              ["bridge", "--port", "70000", "--socket", "x"], ["bridge", "--retry", "nan"],
+              ["bridge", "--socket", "x", "--robot-id", "a/b", "--no-zenoh"],
+              ["bridge", "--socket", str(tmp / "none.sock"), "--duration", "0.1",
+               "--no-zenoh", "--no-foxglove"],
+              ["fleet", "--once", "--timeout", "nan"], ["fleet", "--once", "--expect", "-1"],
+              ["fleet", "--once", "--zenoh-connect", "bogus"],
+              ["fleet", "--once", "--zenoh-config", str(tmp / "a_directory")],
+              ["decode", str(tmp / "a_directory")], ["decode", "/dev/zero"]]
     return cases
 
 

@@ -153,35 +153,27 @@ def build_parser() -> argparse.ArgumentParser:
     run_tool.add_arguments(p)
     p.set_defaults(func=run_tool.main)
 
-    from . import calibrate as calibrate_tool
-    from . import reset as reset_tool
-    for name, tool, text in (
-            ("calibrate", calibrate_tool, "commission the robot: F/T bias, encoders, pivot "
-                                          "zeros, brake curves; show, verify"),
-            ("reset", reset_tool, "clear a FAULT of the running firmware (a person's reset: "
-                                  "taken only in FAULT, through the self-test)")):
-        # the module's docstring: its first paragraph the description, the rest the epilog
-        doc = tool.__doc__ or ""
-        p = sub.add_parser(name, help=text, description=doc.split("\n\n")[0],
-                           epilog="\n\n".join(doc.split("\n\n")[1:]),
-                           formatter_class=argparse.RawDescriptionHelpFormatter)
-        tool.add_arguments(p)
-        p.set_defaults(func=tool.main)
-
-    p = sub.add_parser("plot", help="draw the sim figures from a firmware telemetry log")
+    p = sub.add_parser("plot", help="draw the sim figures from a run's MCAP log")
     from . import plot as plot_tool
     plot_tool.add_arguments(p)
     p.set_defaults(func=plot_tool.main)
 
     from . import bridge as bridge_tool
+    from . import calibrate as calibrate_tool
     from . import decode as decode_tool
     from . import fleet as fleet_tool
+    from . import reset as reset_tool
     for name, tool, text in (
+            ("calibrate", calibrate_tool, "commission the robot: F/T bias, encoders, pivot "
+                                          "zeros, brake curves; show, verify"),
+            ("reset", reset_tool, "clear a FAULT of the running firmware (a person's reset: "
+                                  "taken only in FAULT, through the self-test)"),
             ("bridge", bridge_tool, "serve the firmware's live stream to Foxglove "
                                     "(WebSocket) and to the fleet (Zenoh)"),
             ("fleet", fleet_tool, "a table of every robot on the Zenoh network"),
             ("decode", decode_tool, "a CAN bus recording (candump log, BLF, ASC) to MCAP "
                                     "through the I/O node's DBC")):
+        # the module's docstring: its first paragraph the description, the rest the epilog
         doc = tool.__doc__ or ""
         p = sub.add_parser(name, help=text, description=doc.split("\n\n")[0],
                            epilog="\n\n".join(doc.split("\n\n")[1:]),
