@@ -44,7 +44,7 @@ ROWS_PER_PACKET = 64
 RESPAWN_S = 5.0
 HANG_S = 3.0              # a child that confirms nothing this long while fed is hung: killed
 SEND_TIMEOUT_S = 0.2      # a full socket this long: the packet is dropped (counted)
-START_S = 3.0             # the wait for the child's first report, before the loop runs
+START_S = 1.0             # the longest wait for its first report, before the loop runs
 FINISH_S = 3.0            # the wait for its last, after the loop stopped
 SOCKET_BUFFER = 4 << 20
 _COUNT = struct.Struct("<I")
@@ -173,9 +173,8 @@ class LogForwarder:
         end = time.monotonic() + timeout_s
         while self._sock is not None and not self.counters and time.monotonic() < end:
             self._read_counters(0.05)
-        if not self.counters and self._sock is not None:
-            self._failed("the log process did not report within "
-                         f"{timeout_s:g} s", kill=True)
+        # a child slower than that to start (a cold card) is not waited for: its report
+        # comes to the forwarder, and one that never reports is killed as hung
         self._thread.start()
 
     def _launch(self) -> None:

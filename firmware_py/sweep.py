@@ -592,8 +592,11 @@ def run_sweep(family: str, count: int, out: Path, jobs: int = 1, seed: int = 1,
     else:
         import multiprocessing
         # fork: the workers start with the modules already imported (a second per worker
-        # saved); the parent holds no device, no thread and no lock at this point
-        method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+        # saved) — but only from a process of one thread: a fork copies the locks other
+        # threads hold (a library's native threads too, e.g. a Zenoh session's runtime)
+        # and a worker can wait on one forever; then spawn
+        method = ("fork" if "fork" in multiprocessing.get_all_start_methods()
+                  and _single_threaded() else "spawn")
         with multiprocessing.get_context(method).Pool(jobs) as pool:
             for run in pool.imap_unordered(_run_star, tasks, chunksize=1):
                 runs.append(run)
@@ -635,3 +638,13 @@ def progress_bar(stream: Any = sys.stderr) -> Callable[[int, int, int, float], N
 def default_jobs() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
                else (os.cpu_count() or 1))
+
+
+def _single_threaded() -> bool:
+    """This process has one thread, native ones counted (Linux: /proc/self/task)."""
+    import os
+    import threading
+    try:
+        return len(os.listdir("/proc/self/task")) == 1
+    except OSError:
+        return threading.active_count() == 1
