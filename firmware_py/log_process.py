@@ -119,8 +119,8 @@ class LogForwarder:
         self.lost_in_transfer = 0       # records never handed over (no child, a full socket)
         self.counters: dict[str, Any] = {}
         self._sent = 0                  # records handed to the current child
-        self._fed_at = -1e300           # when it was last given records
-        self._heard_at = -1e300         # when it last reported
+        self._taken = 0                 # of those, the ones it says it has taken
+        self._progress_at = -1e300      # when that last grew (or it started)
         self._previous_written = 0      # what earlier children confirmed
         self._previous_lost = 0
         self._previous_errors = 0
@@ -197,7 +197,8 @@ class LogForwarder:
         self.children += 1
         self.counters = {}
         self._sent = 0
-        self._heard_at = time.monotonic()
+        self._taken = 0
+        self._progress_at = time.monotonic()
         self._send(b"C" + json.dumps(self.config).encode())
 
     def stop(self, timeout_s: float = FINISH_S + 2.0, summary: dict | None = None) -> None:
@@ -233,8 +234,8 @@ class LogForwarder:
             self._forward()
             self._read_counters(0.0)
             now = time.monotonic()
-            if (self._sock is not None and self._fed_at > self._heard_at
-                    and now - self._heard_at >= self.hang_s):
+            if (self._sock is not None and self._sent > self._taken
+                    and now - self._progress_at >= self.hang_s):
                 self._failed(f"the log process confirmed nothing for {self.hang_s:g} s "
                              f"(hung): killed; a new one in {self.respawn_s:g} s", kill=True)
         except Exception as exc:  # noqa: BLE001 - the forwarder never dies
@@ -266,8 +267,9 @@ class LogForwarder:
                 view.release()
                 ring.release(records)
             if sent:
+                if self._sent == self._taken:
+                    self._progress_at = time.monotonic()    # (the clock starts when fed)
                 self._sent += records
-                self._fed_at = time.monotonic()
             else:
                 self.lost_in_transfer += records
 
@@ -325,9 +327,12 @@ class LogForwarder:
                 if packet[:1] == b"K":
                     try:
                         self.counters = json.loads(packet[1:])
-                        self._heard_at = time.monotonic()
                     except ValueError:
-                        pass
+                        continue
+                    taken = int(self.counters.get("received", 0))
+                    if taken > self._taken:
+                        self._taken = taken
+                        self._progress_at = time.monotonic()
                 if timeout_s > 0:
                     return None
         finally:
@@ -352,7 +357,7 @@ class LogForwarder:
         self._previous_errors += int(self.counters.get("errors", 0))
         self.counters = {k: v for k, v in self.counters.items()
                          if k in ("folder", "segments", "live")}
-        self._sent = 0
+        self._sent = self._taken = 0
         if kill and self._pid is not None:
             try:
                 os.kill(self._pid, 9)
@@ -445,9 +450,11 @@ def child_main(fd: int = 3) -> int:
                              transitions=transitions, live=live,
                              status=(lambda: status) if live is not None else None)
 
+    received = [0]
+
     def counters() -> bytes:
         return b"K" + json.dumps({
-            "folder": str(writer.folder), "written": writer.written,
+            "folder": str(writer.folder), "received": received[0], "written": writer.written,
             "lost_on_disk": writer.lost_on_disk + ring.dropped, "errors": writer.errors,
             "last_error": writer.last_error, "segments": writer.segments,
             "live": live.diagnostics() if live is not None else None}).encode()
@@ -464,6 +471,7 @@ def child_main(fd: int = 3) -> int:
         kind = packet[:1]
         if kind == b"R":
             (count,) = _COUNT.unpack_from(packet, 1)
+            received[0] += count
             base = ring.slot()
             k = 0
             while k < count and base >= 0:

@@ -93,6 +93,7 @@ def test_a_reader_gets_the_hello_every_row_the_events_and_the_status(tmp_path, w
 
     def hook(k):
         if k == 1:
+            _until(path.exists)                         # the log process is serving
             readers.append(Reader(path))
             readers[0].start()
             _until(lambda: readers[0].packets)         # the hello: the reader is in
