@@ -427,7 +427,7 @@ ROBOT_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 def check_robot_id(robot_id: str, name: str, source: str | None = None) -> None:
     """A robot id is one Zenoh key chunk and one file-name part: 1–64 of A–Z a–z 0–9 - _
     ("" is allowed: the hostname, cleaned, see :func:`robot_id`)."""
-    if robot_id and not ROBOT_ID.match(robot_id):
+    if robot_id and not ROBOT_ID.fullmatch(robot_id):
         raise ConfigError(name, robot_id, "must be 1–64 letters, digits, '-' or '_' (it "
                           "is a Zenoh key chunk: no '/', '*', '$', '?', '#')", source=source)
 

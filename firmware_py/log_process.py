@@ -43,9 +43,9 @@ from .telemetry import TelemetryRing
 ROWS_PER_PACKET = 64
 RESPAWN_S = 5.0
 HANG_S = 3.0              # a child that confirms nothing this long while fed is hung: killed
-SEND_TIMEOUT_S = 0.2      # a full socket this long: the packet is dropped (counted)
 START_S = 1.0             # the longest wait for its first report, before the loop runs
-FINISH_S = 3.0            # the wait for its last, after the loop stopped
+START_LIMIT_S = 15.0      # a child that has not reported this long after its start: hung
+FINISH_S = 3.5            # the wait for its last report, after the loop stopped
 SOCKET_BUFFER = 4 << 20
 _COUNT = struct.Struct("<I")
 
@@ -73,7 +73,8 @@ def _spawn(sock: socket.socket) -> int:
         pass
     try:
         # not the loop's core when the loop is pinned (realtime cpu_affinity)
-        every = set(range(os.cpu_count() or 1))
+        from .realtime import ORIGINAL_AFFINITY
+        every = ORIGINAL_AFFINITY or set(range(os.cpu_count() or 1))
         others = every - os.sched_getaffinity(0)
         os.sched_setaffinity(pid, others or every)
     except (OSError, AttributeError):
@@ -121,6 +122,7 @@ class LogForwarder:
         self._sent = 0                  # records handed to the current child
         self._taken = 0                 # of those, the ones it says it has taken
         self._progress_at = -1e300      # when that last grew (or it started)
+        self._child_errors = 0
         self._previous_written = 0      # what earlier children confirmed
         self._previous_lost = 0
         self._previous_errors = 0
@@ -192,12 +194,13 @@ class LogForwarder:
             return
         finally:
             child.close()
-        parent.settimeout(SEND_TIMEOUT_S)
+        parent.setblocking(False)      # every send: taken now, or dropped and counted
         self._sock = parent
         self.children += 1
         self.counters = {}
         self._sent = 0
         self._taken = 0
+        self._child_errors = 0
         self._progress_at = time.monotonic()
         self._send(b"C" + json.dumps(self.config).encode())
 
@@ -221,6 +224,7 @@ class LogForwarder:
             while self._sock is not None and time.monotonic() < end:
                 if self._read_counters(0.2) == "closed":
                     break
+                self._forward()               # (what the loop recorded to the end)
             if self._sock is not None:
                 self._failed(f"the log process did not finish within {FINISH_S:g} s",
                              kill=True)
@@ -234,8 +238,11 @@ class LogForwarder:
             self._forward()
             self._read_counters(0.0)
             now = time.monotonic()
+            # before its first report a child may still be starting (a cold card): a longer
+            # limit, counted from its start
+            limit = self.hang_s if self.counters else START_LIMIT_S
             if (self._sock is not None and self._sent > self._taken
-                    and now - self._progress_at >= self.hang_s):
+                    and now - self._progress_at >= limit):
                 self._failed(f"the log process confirmed nothing for {self.hang_s:g} s "
                              f"(hung): killed; a new one in {self.respawn_s:g} s", kill=True)
         except Exception as exc:  # noqa: BLE001 - the forwarder never dies
@@ -243,18 +250,28 @@ class LogForwarder:
 
     def _forward(self) -> None:
         ring = self.ring
+        # transitions and notes are kept until the child takes them (a full socket now is
+        # tried again next cycle: a FAULT's transition is never dropped)
         while self._seen < len(self._transitions):
-            t = self._transitions[self._seen]
+            if not self._send(b"T" + json.dumps(list(self._transitions[self._seen])).encode()):
+                break
             self._seen += 1
-            self._send(b"T" + json.dumps(list(t)).encode())
         with self._notes_lock:
             notes, self._notes = self._notes, []
-        for n in notes:
-            self._send(b"N" + json.dumps(list(n)).encode())
+        for k, n in enumerate(notes):
+            if not self._send(b"N" + json.dumps(list(n)).encode()):
+                with self._notes_lock:
+                    self._notes[:0] = notes[k:]
+                break
         now = time.monotonic()
         if self.status is not None and now - self.last_status >= 1.0:
             self.last_status = now
-            self._send(b"S" + json.dumps(self.status(), default=str).encode())
+            try:
+                status = json.dumps(self.status(), default=str).encode()
+            except Exception:  # noqa: BLE001 - a status that cannot be made is skipped
+                status = b""
+            if status:
+                self._send(b"S" + status)
         while True:
             view, records = ring.pending(ROWS_PER_PACKET)
             if view is None or not records:
@@ -277,10 +294,10 @@ class LogForwarder:
         if self._sock is None:
             return False
         try:
-            self._sock.sendmsg((head, rows), (), socket.MSG_NOSIGNAL)
+            self._sock.sendmsg((head, rows), (), socket.MSG_NOSIGNAL | socket.MSG_DONTWAIT)
             return True
-        except TimeoutError:
-            return False                     # its socket full this long: dropped, counted
+        except BlockingIOError:
+            return False                     # its socket is full: dropped, counted
         except OSError as exc:
             self._failed(f"the log process is gone ({exc}); a new one in "
                          f"{self.respawn_s:g} s")
@@ -290,9 +307,9 @@ class LogForwarder:
         if self._sock is None:
             return False
         try:
-            self._sock.send(packet, socket.MSG_NOSIGNAL)
+            self._sock.send(packet, socket.MSG_NOSIGNAL | socket.MSG_DONTWAIT)
             return True
-        except TimeoutError:
+        except BlockingIOError:
             return False
         except OSError as exc:
             self._failed(f"the log process is gone ({exc}); a new one in "
@@ -318,8 +335,10 @@ class LogForwarder:
                                  f"{self.respawn_s:g} s")
                     return "closed"
                 if not packet:
-                    if self._finishing:
+                    if self._finishing and self.counters.get("done"):
                         self._close_socket()
+                    elif self._finishing:
+                        self._failed("the log process ended before its last report")
                     else:
                         self._failed(f"the log process ended; a new one in "
                                      f"{self.respawn_s:g} s")
@@ -333,11 +352,18 @@ class LogForwarder:
                     if taken > self._taken:
                         self._taken = taken
                         self._progress_at = time.monotonic()
+                    errors = int(self.counters.get("errors", 0))
+                    if errors > self._child_errors:
+                        # the child's own trouble (a full disk): said once per new error
+                        self._child_errors = errors
+                        if self.events is not None:
+                            self.events.put(("warning", "telemetry: "
+                                             f"{self.counters.get('last_error')}"))
                 if timeout_s > 0:
                     return None
         finally:
             if self._sock is not None:
-                self._sock.settimeout(SEND_TIMEOUT_S)
+                self._sock.setblocking(False)
 
     # --------------------------------------------------------------- failure
     def _count_error(self, why: str) -> None:
@@ -448,12 +474,13 @@ def child_main(fd: int = 3) -> int:
                              segment_bytes=int(cfg["segment_bytes"]),
                              retention_bytes=int(cfg["retention_bytes"]),
                              transitions=transitions, live=live,
-                             status=(lambda: status) if live is not None else None)
+                             status=(lambda: status) if live is not None else None,
+                             status_periodic=False)
 
     received = [0]
 
-    def counters() -> bytes:
-        return b"K" + json.dumps({
+    def counters(done: bool = False) -> bytes:
+        return b"K" + json.dumps({"done": done,
             "folder": str(writer.folder), "received": received[0], "written": writer.written,
             "lost_on_disk": writer.lost_on_disk + ring.dropped, "errors": writer.errors,
             "last_error": writer.last_error, "segments": writer.segments,
@@ -480,6 +507,8 @@ def child_main(fd: int = 3) -> int:
                 k += 1
                 if k < count:
                     base = ring.slot()
+            if k < count:
+                ring.dropped += count - k - 1      # (slot() counted the first)
         elif kind == b"T":
             transitions.append(tuple(json.loads(packet[1:])))
         elif kind == b"N":
@@ -496,10 +525,11 @@ def child_main(fd: int = 3) -> int:
             sock.send(counters(), socket.MSG_DONTWAIT)
         except OSError:
             pass
-    writer.stop(summary=summary)
+    writer.stop(timeout_s=2.5, summary=summary)
     del lc
     try:
-        sock.send(counters())
+        sock.setblocking(True)
+        sock.send(counters(done=True))
     except OSError:
         pass
     sock.close()

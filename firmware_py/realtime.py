@@ -90,6 +90,18 @@ def apply(config: RealtimeConfig) -> list[tuple[str, bool, str]]:
     return report
 
 
+def _affinity() -> set[int] | None:
+    try:
+        return set(os.sched_getaffinity(0))
+    except (OSError, AttributeError):
+        return None
+
+
+# the CPUs this process may use before apply() pins anything (an operator's taskset, a
+# cgroup's cpuset): what the log process is given, less the loop's
+ORIGINAL_AFFINITY = _affinity()
+
+
 def demote_current_thread() -> None:
     """Run the calling (helper) thread under SCHED_OTHER. Threads inherit the loop's
     SCHED_FIFO; a busy helper at the same priority would take the GIL from the loop."""

@@ -260,7 +260,8 @@ class TelemetryWriter:
     def __init__(self, ring: TelemetryRing, folder: str | Path, run_log: RunLog,
                  period_s: float = 0.05, opener=None, segment_bytes: int = 64 << 20,
                  retention_bytes: int = 1 << 30, transitions: list | None = None,
-                 live=None, flush_s: float = 1.0, status=None) -> None:
+                 live=None, flush_s: float = 1.0, status=None,
+                 status_periodic: bool = True) -> None:
         self.ring = ring
         self.root = Path(folder)
         self.folder = self.root           # the run's own folder, once start() made it
@@ -276,6 +277,10 @@ class TelemetryWriter:
         self.segments = 0
         self.live = live
         self.status = status        # () -> dict for the live stream's status, or None
+        # a status once a second from ``status`` (the firmware's own, live); the log process
+        # sends one only when the firmware sent it (``status_due``): a cached status sent
+        # again would look like a live robot when the firmware is frozen
+        self.status_periodic = status_periodic
         self._opener = opener or _exclusive
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="telemetry-writer", daemon=True)
@@ -504,7 +509,8 @@ class TelemetryWriter:
         if self.live is not None:
             joined = self.live.poll()
             if self.status is not None and self.live.readers and (
-                    joined or self.status_due or now - self._last_status >= 1.0):
+                    joined or self.status_due
+                    or (self.status_periodic and now - self._last_status >= 1.0)):
                 # once a second, at once for a reader that just came, and when told
                 status = self.status()
                 if status:

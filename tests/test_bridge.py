@@ -69,7 +69,7 @@ def test_hostile_packets_are_counted_and_the_bridge_serves_on(stream):
         b"\xff garbage", b"R\x01\x00",                    # not a packet
         _rows(0.001),                                      # rows before any hello
         _hello(robot_id="**"), _hello(robot_id=""),        # not robot ids (Zenoh keys)
-        _hello(robot_id="a/b"), _hello(epoch_offset_ns=10 ** 30),
+        _hello(robot_id="a/b"), _hello(robot_id="r1\n"), _hello(epoch_offset_ns=10 ** 30),
         _hello(columns=["x"], units=[""]),                 # no t_s
         _hello(), _rows(float("nan")), _rows(-1e10), _rows(1e12),
         live.EVENT + json.dumps({"t_s": math.inf, "level": 2, "text": "x"}).encode()
@@ -92,18 +92,25 @@ def test_hostile_packets_are_counted_and_the_bridge_serves_on(stream):
     assert b.fleet_status()["state"] == "RUNNING"
 
 
-def test_a_silent_stream_is_stale_not_running(stream, monkeypatch):
+def test_a_stream_without_cycles_is_stale_not_running(stream, monkeypatch):
+    """A frozen firmware: its status may still come (an old one, or from a thread that
+    lives on), but no cycle records: STALE, with the last state."""
     b, conn, _ = stream
     monkeypatch.setattr(bridge_mod, "STALE_S", 0.3)
+    status = live.STATUS + json.dumps({"robot_id": "r1", "state": "RUNNING",
+                                       "mode": "RUNNING"}).encode()
     conn.send(_hello())
-    conn.send(live.STATUS + json.dumps({"robot_id": "r1", "state": "RUNNING",
-                                        "mode": "RUNNING"}).encode())
-    _settle(b, 2)
+    conn.send(_rows(0.001, 0.002))
+    conn.send(status)
+    _settle(b, 3)
     assert b.fleet_status()["state"] == "RUNNING"
-    time.sleep(0.5)                                          # the firmware froze
-    status = b.fleet_status()
-    assert status["state"] == "STALE" and "last state RUNNING" in status["why"]
-    assert status["age_s"] >= 0.3
+    for _ in range(5):                                       # statuses, no rows
+        time.sleep(0.1)
+        conn.send(status)
+    _settle(b, 8)
+    fresh = b.fleet_status()
+    assert fresh["state"] == "STALE" and "last state RUNNING" in fresh["why"]
+    assert fresh["age_s"] >= 0.3
 
 
 def test_two_robots_with_one_id_are_two_rows_flagged(tmp_path):
@@ -133,7 +140,7 @@ def test_two_robots_with_one_id_are_two_rows_flagged(tmp_path):
             b.start()
             b.status = {"robot_id": "raspberrypi", "state": ["FAULT", "RUNNING"][k],
                         "mode": "", "fault": "encoders: stale" if k == 0 else None}
-            b.last_packet = time.monotonic() + 3600           # (not stale in this test)
+            b.last_rows = time.monotonic() + 3600             # (not stale in this test)
             bridges.append(b)
         args = Args()
         args.zenoh_connect = [f"tcp/127.0.0.1:{p}" for p in ports]

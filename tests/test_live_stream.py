@@ -257,7 +257,8 @@ def test_a_clean_stop_counts_every_record_and_no_error(tmp_path):
     assert w._pid is None                                # reaped
 
 
-def test_a_hung_log_process_is_killed_and_replaced(tmp_path):
+@pytest.mark.parametrize("socket_buffer", [4 << 20, 8192])
+def test_a_hung_log_process_is_killed_and_replaced(tmp_path, monkeypatch, socket_buffer):
     """SIGSTOP of the log process (it lives but takes nothing): after hang_s without a
     confirmation it is killed and replaced, with a warning; no FAULT; the stop is not
     held up by it."""

@@ -128,6 +128,7 @@ class Bridge:
         self.bad_packets = 0
         self.last_event: str | None = None
         self.last_packet = -1e300
+        self.last_rows = -1e300
         self.zid = ""
         self._i_t = 0
 
@@ -166,13 +167,15 @@ class Bridge:
 
     def fleet_status(self) -> dict[str, Any]:
         status = dict(self.status)
-        silent = time.monotonic() - self.last_packet
+        # fresh means cycle records: a status alone can be an old one sent again, and a
+        # frozen loop sends no rows
+        silent = time.monotonic() - self.last_rows
         if status.get("state") != "OFFLINE" and silent > STALE_S:
-            # connected, but the firmware says nothing: what it said last is not now
+            # connected, but no cycles: what the firmware said last is not what it does now
             status["state"] = "STALE"
-            status["why"] = (f"no data from the firmware for {silent:.0f} s (last state "
-                             f"{self.status.get('state')})")
-        status["age_s"] = round(silent, 1) if self.last_packet > 0 else None
+            status["why"] = (f"no cycle records from the firmware for {silent:.0f} s (last "
+                             f"state {self.status.get('state')})")
+        status["age_s"] = round(silent, 1) if self.last_rows > 0 else None
         status["zid"] = self.zid
         status["robot_id"] = self.robot_id or status.get("robot_id", "")
         status["last_event"] = self.last_event or status.get("last_event")
@@ -227,6 +230,7 @@ class Bridge:
             try:
                 packet = sock.recv(RECV_BYTES)
             except TimeoutError:
+                self._put_state()             # (a silent stream turns STALE on Zenoh too)
                 continue
             except OSError:
                 return
@@ -261,7 +265,7 @@ class Bridge:
     def _hello(self, hello: dict[str, Any]) -> bool:
         from firmware_py.config import ROBOT_ID
         robot_id = hello.get("robot_id")
-        if not isinstance(robot_id, str) or not ROBOT_ID.match(robot_id):
+        if not isinstance(robot_id, str) or not ROBOT_ID.fullmatch(robot_id):
             raise ValueError(f"hello: robot_id {robot_id!r} is not a robot id (1–64 of "
                              "A–Z a–z 0–9 - _)")
         epoch = hello.get("epoch_offset_ns")
@@ -310,6 +314,7 @@ class Bridge:
         if not (np.isfinite(t).all() and (t_ns >= 0).all() and (t_ns < EPOCH_LIMIT_NS).all()):
             raise ValueError("rows with a time that is not finite or out of range")
         self.rows += count
+        self.last_rows = time.monotonic()
         if self.sink is not None:
             self.run_log.add_rows(memoryview(rows), count)
         pub = self.publishers.get("telemetry")
@@ -339,12 +344,12 @@ class Bridge:
         pub = self.publishers.get("state")
         if pub is None:
             return
-        s = self.status
+        s = self.fleet_status()
         key = (s.get("state"), s.get("mode"), s.get("fault"))
         now = time.monotonic()
         if key != self.last_state or now - self.last_state_put >= 1.0:
             self.last_state, self.last_state_put = key, now
-            pub.put(json.dumps(self.fleet_status()).encode())
+            pub.put(json.dumps(s).encode())
 
 
 def main(args) -> int:

@@ -54,6 +54,8 @@ def main(args) -> int:
     print(f"{args.log}: {data.shape[0]} records ({running} running) at "
           f"{meta.get('rate_hz', '?')} Hz" + (f"; cut short ({meta['truncated']})"
                                                if meta.get("truncated") else ""))
+    for skipped in meta.get("skipped", []):
+        print(f"  skipped an unreadable segment: {skipped}")
     for f in figures:
         print(f"  wrote {f}")
     return 0
