@@ -478,6 +478,7 @@ def child_main(fd: int = 3) -> int:
                              status_periodic=False)
 
     received = [0]
+    full_reported = [False]
 
     def counters(done: bool = False) -> bytes:
         return b"K" + json.dumps({"done": done,
@@ -509,6 +510,13 @@ def child_main(fd: int = 3) -> int:
                     base = ring.slot()
             if k < count:
                 ring.dropped += count - k - 1      # (slot() counted the first)
+                if not full_reported[0]:
+                    # its writer takes nothing (a disk stuck in a write): said once, so the
+                    # firmware warns; the records are counted lost
+                    full_reported[0] = True
+                    writer.errors += 1
+                    writer.last_error = ("the log process's ring is full (the disk is slow "
+                                         "or stuck): records dropped")
         elif kind == b"T":
             transitions.append(tuple(json.loads(packet[1:])))
         elif kind == b"N":
