@@ -15,6 +15,7 @@ A run's log is a folder of MCAP segments (:class:`TelemetryWriter`, channels in
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import math
 import os
@@ -317,7 +318,14 @@ class TelemetryWriter:
             # held while this run writes: the retention of another run never deletes it
             self._lock = os.open(run / LOCK_NAME, os.O_WRONLY | os.O_CREAT | os.O_EXCL
                                  | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
-            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            try:
+                fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as exc:
+                if exc.errno not in (errno.ENOLCK, errno.EOPNOTSUPP, errno.EINVAL):
+                    raise
+                # a file system without locks (NFS, CIFS): the run is logged all the same;
+                # the retention then keeps such folders (it cannot tell them finished)
+                self.last_error = f"no lock on {run / LOCK_NAME}: {exc.strerror}"
             self._ready = True
         except OSError as exc:
             self._failed(exc)

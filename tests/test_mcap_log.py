@@ -173,3 +173,17 @@ def _plot_paths(node):
     elif isinstance(node, list):
         for v in node:
             yield from _plot_paths(v)
+
+
+def test_a_file_system_without_locks_still_gets_the_log(tmp_path, monkeypatch):
+    """flock unsupported (NFS, CIFS): the run is logged all the same, the reason noted."""
+    import errno
+    import fcntl
+
+    def no_locks(fd, op):
+        raise OSError(errno.ENOLCK, "No locks available")
+    monkeypatch.setattr(fcntl, "flock", no_locks)
+    fw = _run(tmp_path, seconds=0.5, writer="thread")
+    assert fw.writer.written == fw.cycles and fw.writer.errors == 0
+    assert "no lock" in fw.writer.last_error
+    assert read_log(fw.writer.folder)[1].shape[0] == fw.cycles
