@@ -44,6 +44,7 @@ from control import BrakeCurve, RobotParameters
 from hal.errors import DeadlineMissed, HalError
 from hal.interfaces import LifecycleState, RobotIO, RobotState
 
+from . import log_channels as lc
 from .config import FirmwareConfig, brake_curves
 from .controller import Command, Controller, Mode, Status
 from .fault_store import FaultStore
@@ -65,6 +66,9 @@ class State(enum.IntEnum):
 
 
 STATE_CODES = {s: int(s) for s in State}
+# the names of the State and Mode codes in the telemetry, for the log's /state channel
+STATE_NAMES = {int(s): s.name for s in State}
+MODE_NAMES = {int(m): m.name for m in Mode}
 
 
 def describe(exc: BaseException) -> str:
@@ -410,39 +414,35 @@ class Firmware:
         units = [c.unit for c in ring.columns]
         # the wall clock at the injected clock's zero (once, before the loop runs)
         epoch_offset_ns = wall.time_ns() - int(round(self.clock.now() * 1e9))
-        run_log = RunLog(columns, units, robot_id=self.robot_id,
-                         epoch_offset_ns=epoch_offset_ns,
-                         state_names={int(s): s.name for s in State},
-                         mode_names={int(m): m.name for m in Mode},
-                         pose_rate_hz=tc.pose_rate_hz, state_rate_hz=tc.state_rate_hz,
-                         metadata={"config": self.config.source,
-                                   "backend": self.config.scenario.backend,
-                                   "rate_hz": str(self.config.loop.rate_hz)})
+        # the log's arguments: for RunLog / LiveServer here, or as JSON for the log process
+        run_log: dict[str, Any] = {
+            "columns": columns, "units": units, "robot_id": self.robot_id,
+            "epoch_offset_ns": epoch_offset_ns, "state_names": STATE_NAMES,
+            "mode_names": MODE_NAMES, "pose_rate_hz": tc.pose_rate_hz,
+            "state_rate_hz": tc.state_rate_hz,
+            "metadata": {"config": self.config.source, "backend": self.config.scenario.backend,
+                         "rate_hz": str(self.config.loop.rate_hz)}}
+        files: dict[str, Any] = {
+            "folder": tc.folder, "segment_bytes": int(tc.segment_mb * (1 << 20)),
+            "retention_bytes": int(tc.retention_mb * (1 << 20))}
+        live: dict[str, Any] | None = {
+            "path": tc.live_socket, "robot_id": self.robot_id, "columns": columns,
+            "units": units, "epoch_offset_ns": epoch_offset_ns,
+            "rate_hz": self.config.loop.rate_hz} if tc.live_socket else None
         if tc.writer == "process":
             # the encoding and the stream in a process of their own, off this interpreter
             # (firmware_py/log_process.py says why)
             from .log_process import LogForwarder
-            return LogForwarder(ring, {
-                "folder": tc.folder, "columns": columns, "units": units,
-                "robot_id": self.robot_id, "epoch_offset_ns": epoch_offset_ns,
-                "state_names": {str(int(s)): s.name for s in State},
-                "mode_names": {str(int(m)): m.name for m in Mode},
-                "pose_rate_hz": tc.pose_rate_hz, "state_rate_hz": tc.state_rate_hz,
-                "metadata": run_log.metadata, "live_socket": tc.live_socket,
-                "rate_hz": self.config.loop.rate_hz, "capacity": tc.capacity,
-                "segment_bytes": int(tc.segment_mb * (1 << 20)),
-                "retention_bytes": int(tc.retention_mb * (1 << 20))},
-                transitions=self.transitions, status=self.live_status, events=self.events)
-        live = None
-        if tc.live_socket:
-            from .live import LiveServer
-            live = LiveServer(tc.live_socket, robot_id=self.robot_id, columns=columns,
-                              units=units, epoch_offset_ns=epoch_offset_ns,
-                              rate_hz=self.config.loop.rate_hz)
-        return TelemetryWriter(ring, tc.folder, run_log,
-                               segment_bytes=int(tc.segment_mb * (1 << 20)),
-                               retention_bytes=int(tc.retention_mb * (1 << 20)),
-                               transitions=self.transitions, live=live,
+            return LogForwarder(ring, {"run_log": run_log, "files": files, "live": live,
+                                       "capacity": tc.capacity},
+                                transitions=self.transitions, status=self.live_status,
+                                events=self.events)
+        from .live import LiveServer
+        return TelemetryWriter(ring, files["folder"], RunLog(**run_log),
+                               segment_bytes=files["segment_bytes"],
+                               retention_bytes=files["retention_bytes"],
+                               transitions=self.transitions,
+                               live=LiveServer(**live) if live else None,
                                status=self.live_status)
 
     def live_status(self) -> dict[str, Any]:
@@ -451,7 +451,7 @@ class Firmware:
         r = self.controller.report
         now = self.clock.now()
         last = self.transitions[-1] if self.transitions else None
-        return {"robot_id": getattr(self, "robot_id", ""), "state": self.state.name,
+        return {"robot_id": self.robot_id, "state": self.state.name,
                 "mode": self.mode.name, "fault": self.fault_reason,
                 "speed_m_s": round(float(r.twist[0]), 4),
                 "uptime_s": round(now - self._started_at, 3),
@@ -766,20 +766,20 @@ class Firmware:
                 log.warning("t=%.3f loop overrun (total %d, %d more since last warning)",
                             t, total, suppressed)
                 if writer is not None:
-                    writer.note(t, 3, f"loop overrun (total {total}, {suppressed} more "
+                    writer.note(t, lc.WARNING, f"loop overrun (total {total}, {suppressed} more "
                                       "since the last warning)")
             elif kind == "traceback":
                 log.error("the fault's traceback:\n%s", event[1])
                 if writer is not None:
-                    writer.note(self.clock.now(), 4, "the fault's traceback:\n" + event[1])
+                    writer.note(self.clock.now(), lc.ERROR, "the fault's traceback:\n" + event[1])
             elif kind == "stopping":
                 log.info("t=%.3f stopping: ramping the brakes to the safe hold", event[1])
                 if writer is not None:
-                    writer.note(event[1], 2, "stopping: ramping the brakes to the safe hold")
+                    writer.note(event[1], lc.INFO, "stopping: ramping the brakes to the safe hold")
             elif kind == "warning":
                 log.warning("%s", event[1])
                 if writer is not None:
-                    writer.note(self.clock.now(), 3, event[1])
+                    writer.note(self.clock.now(), lc.WARNING, event[1])
 
 
 class EventLogger:

@@ -102,7 +102,7 @@ STATE = {
                    "speed_m_s": {"type": "number"}},
     "required": ["timestamp", "state", "mode"]}
 
-# topic -> (schema name, schema encoding, schema JSON, message encoding)
+# topic -> (schema name, JSON Schema): jsonschema-encoded schemas of json messages
 JSON_CHANNELS = {
     TF_TOPIC: ("foxglove.FrameTransform", FRAME_TRANSFORM),
     POSE_TOPIC: ("foxglove.PoseInFrame", POSE_IN_FRAME),

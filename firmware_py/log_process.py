@@ -103,7 +103,7 @@ class LogForwarder:
         self._row_heads = [b"R" + _COUNT.pack(n) for n in range(ROWS_PER_PACKET + 1)]
         self.config = config
         self.period_s = period_s
-        self.status = status if config.get("live_socket") else None
+        self.status = status if config.get("live") else None
         self.events = events            # the firmware's event queue, for our warnings
         self._transitions = transitions if transitions is not None else []
         self._seen = 0
@@ -135,7 +135,7 @@ class LogForwarder:
     def folder(self) -> Any:
         from pathlib import Path
         f = self.counters.get("folder")
-        return Path(f) if f else Path(self.config["folder"])
+        return Path(f) if f else Path(self.config["files"]["folder"])
 
     @property
     def written(self) -> int:
@@ -279,7 +279,7 @@ class LogForwarder:
             try:
                 # straight from the ring's memory (gathered by the kernel): no copy of the
                 # rows in this process, which shares its interpreter with the loop
-                sent = self._send_parts(self._row_heads[records], view)
+                sent = self._send(self._row_heads[records], view)
             finally:
                 view.release()
                 ring.release(records)
@@ -290,24 +290,13 @@ class LogForwarder:
             else:
                 self.lost_in_transfer += records
 
-    def _send_parts(self, head: bytes, rows: memoryview) -> bool:
+    def _send(self, *parts: bytes | bytearray | memoryview) -> bool:
+        """One packet of ``parts``, gathered by the kernel; never waits: a full socket drops
+        it (False)."""
         if self._sock is None:
             return False
         try:
-            self._sock.sendmsg((head, rows), (), socket.MSG_NOSIGNAL | socket.MSG_DONTWAIT)
-            return True
-        except BlockingIOError:
-            return False                     # its socket is full: dropped, counted
-        except OSError as exc:
-            self._failed(f"the log process is gone ({exc}); a new one in "
-                         f"{self.respawn_s:g} s")
-            return False
-
-    def _send(self, packet: bytes | bytearray) -> bool:
-        if self._sock is None:
-            return False
-        try:
-            self._sock.send(packet, socket.MSG_NOSIGNAL | socket.MSG_DONTWAIT)
+            self._sock.sendmsg(parts, (), socket.MSG_NOSIGNAL | socket.MSG_DONTWAIT)
             return True
         except BlockingIOError:
             return False
@@ -440,7 +429,6 @@ class _Diagnostics:
 def child_main(fd: int = 3) -> int:
     import signal
 
-    from . import log_channels as lc
     # The firmware ends this process (the summary, or its socket closing), never a signal:
     # Ctrl-C reaches the whole process group and systemd's stop the whole unit, and either
     # would cut the file short before the firmware's last records and its summary.
@@ -455,24 +443,18 @@ def child_main(fd: int = 3) -> int:
     if packet[:1] != b"C":
         return 2
     cfg = json.loads(packet[1:])
-    columns, units = cfg["columns"], cfg["units"]
-    ring = TelemetryRing(columns, cfg.get("capacity", 16384))
-    run_log = RunLog(columns, units, robot_id=cfg["robot_id"],
-                     epoch_offset_ns=int(cfg["epoch_offset_ns"]),
-                     state_names={int(k): v for k, v in cfg["state_names"].items()},
-                     mode_names={int(k): v for k, v in cfg["mode_names"].items()},
-                     pose_rate_hz=cfg["pose_rate_hz"], state_rate_hz=cfg["state_rate_hz"],
-                     metadata=cfg.get("metadata", {}))
-    live = None
-    if cfg.get("live_socket"):
-        live = LiveServer(cfg["live_socket"], robot_id=cfg["robot_id"], columns=columns,
-                          units=units, epoch_offset_ns=int(cfg["epoch_offset_ns"]),
-                          rate_hz=cfg["rate_hz"])
+    log_args = cfg["run_log"]
+    for names in ("state_names", "mode_names"):            # (JSON keys are strings)
+        log_args[names] = {int(k): v for k, v in log_args[names].items()}
+    ring = TelemetryRing(log_args["columns"], cfg["capacity"])
+    run_log = RunLog(**log_args)
+    live = LiveServer(**cfg["live"]) if cfg.get("live") else None
+    files = cfg["files"]
     transitions: list = []
     status: dict[str, Any] = {}
-    writer = TelemetryWriter(ring, cfg["folder"], run_log,
-                             segment_bytes=int(cfg["segment_bytes"]),
-                             retention_bytes=int(cfg["retention_bytes"]),
+    writer = TelemetryWriter(ring, files["folder"], run_log,
+                             segment_bytes=int(files["segment_bytes"]),
+                             retention_bytes=int(files["retention_bytes"]),
                              transitions=transitions, live=live,
                              status=(lambda: status) if live is not None else None,
                              status_periodic=False)
@@ -500,10 +482,13 @@ def child_main(fd: int = 3) -> int:
         if kind == b"R":
             (count,) = _COUNT.unpack_from(packet, 1)
             received[0] += count
+            rows = memoryview(packet)[5:]
+            size = 8 * ring.width
             base = ring.slot()
             k = 0
             while k < count and base >= 0:
-                ring.buffer[base:base + ring.width] = _row(packet, k, ring.width)
+                # the row's bytes into the ring's own memory, no object per row
+                ring.bytes[8 * base:8 * base + size] = rows[k * size:(k + 1) * size]
                 ring.commit()
                 k += 1
                 if k < count:
@@ -534,7 +519,6 @@ def child_main(fd: int = 3) -> int:
         except OSError:
             pass
     writer.stop(timeout_s=2.5, summary=summary)
-    del lc
     try:
         sock.setblocking(True)
         sock.send(counters(done=True))
@@ -542,13 +526,6 @@ def child_main(fd: int = 3) -> int:
         pass
     sock.close()
     return 0
-
-
-def _row(packet: bytes, k: int, width: int):
-    from array import array
-    out = array("d")
-    out.frombytes(packet[5 + 8 * width * k:5 + 8 * width * (k + 1)])
-    return out
 
 
 if __name__ == "__main__":

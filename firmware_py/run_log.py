@@ -71,8 +71,8 @@ class RunLog:
 
     def attach(self, w) -> None:
         """Write to ``w``: an :class:`McapWriter`, or anything with its
-        ``register_schema``, ``register_channel``, ``add_message``, ``add_metadata`` and
-        ``finish`` (the bridge's Foxglove channels)."""
+        ``register_schema``, ``register_channel``, ``add_message``, ``add_batch``,
+        ``add_metadata`` and ``finish`` (the bridge's Foxglove channels)."""
         self._channel = {}
         for topic, name, encoding, data, message_encoding, meta in self.definitions:
             schema = w.register_schema(name, encoding, data)
@@ -119,15 +119,8 @@ class RunLog:
             count, self.width)
         t = data[:, self._i_t]
         times = self.epoch_offset_ns + np.round(t * 1e9).astype(np.int64)
-        add_batch = getattr(w, "add_batch", None)
-        if add_batch is not None:
-            add_batch(self._channel[lc.CYCLE_TOPIC], times, rows[:count * size], size,
-                      lc.CDR_LE)
-        else:                                 # a sink without batches (the bridge's)
-            cycle = self._channel[lc.CYCLE_TOPIC]
-            for k in range(count):
-                w.add_message(cycle, int(times[k]), rows[k * size:(k + 1) * size],
-                              prefix=lc.CDR_LE)
+        w.add_batch(self._channel[lc.CYCLE_TOPIC], times, rows[:count * size], size,
+                    lc.CDR_LE)
         ix, iy, ih = self._i_pose
         while True:
             k = int(np.searchsorted(t, self._last_pose_s + self.pose_period_s))
@@ -196,7 +189,7 @@ def write_mcap(path: str, log: RunLog, data, transitions: Sequence[Sequence] = (
 
     rows = np.ascontiguousarray(data, dtype="<f8")
     raw = memoryview(rows.tobytes())
-    t = rows[:, log.columns.index("t_s")] if len(rows) else np.zeros(0)
+    t = rows[:, log._i_t] if len(rows) else np.zeros(0)
     with open(path, "xb") as f:
         log.open(f)
         start = 0

@@ -159,7 +159,7 @@ def compile_row(columns: Sequence[Column], prelude: Sequence[str] = (),
 
 
 class TelemetryRing:
-    __slots__ = ("columns", "width", "capacity", "buffer", "head", "tail", "dropped", "_bytes")
+    __slots__ = ("columns", "width", "capacity", "buffer", "head", "tail", "dropped", "bytes")
 
     def __init__(self, columns: Sequence[Column | str], capacity: int) -> None:
         self.columns = [c if isinstance(c, Column) else Column(c, "", "") for c in columns]
@@ -169,7 +169,7 @@ class TelemetryRing:
         self.head = 0          # records committed by the loop
         self.tail = 0          # records taken by the writer
         self.dropped = 0       # records the loop could not store (ring full)
-        self._bytes = memoryview(self.buffer).cast("B")      # the writer's zero-copy view
+        self.bytes = memoryview(self.buffer).cast("B")       # the writer's zero-copy view
 
     def slot(self) -> int:
         """Index of the first value of the next record, or −1 if the ring is full (the
@@ -192,7 +192,7 @@ class TelemetryRing:
         start = self.tail % self.capacity
         count = min(count, self.capacity - start)
         size = 8 * self.width
-        return self._bytes[start * size:(start + count) * size], count
+        return self.bytes[start * size:(start + count) * size], count
 
     def release(self, count: int) -> None:
         self.tail += count

@@ -29,8 +29,7 @@ from typing import Any
 
 from control.config import ConfigError
 from firmware_py import live
-from firmware_py.controller import Mode
-from firmware_py.firmware import State
+from firmware_py.firmware import MODE_NAMES, STATE_NAMES
 from firmware_py.run_log import RunLog
 
 from . import zenoh_net
@@ -91,6 +90,14 @@ class FoxgloveSink:
                     publish_time_ns: int | None = None) -> None:
         self.channels[channel_id].log(prefix + bytes(data), log_time=log_time_ns)
         self.logged += 1
+
+    def add_batch(self, channel_id: int, log_times_ns, rows, row_bytes: int,
+                  prefix: bytes = b"") -> None:
+        channel = self.channels[channel_id]
+        for k, t in enumerate(log_times_ns):
+            channel.log(prefix + bytes(rows[k * row_bytes:(k + 1) * row_bytes]),
+                        log_time=int(t))
+        self.logged += len(log_times_ns)
 
     def add_metadata(self, name: str, entries: dict[str, str]) -> None:
         pass
@@ -299,8 +306,7 @@ class Bridge:
         self._i_t = hello["columns"].index("t_s")
         self.run_log = RunLog(hello["columns"], hello["units"], robot_id=robot_id,
                               epoch_offset_ns=int(hello["epoch_offset_ns"]),
-                              state_names={int(s): s.name for s in State},
-                              mode_names={int(m): m.name for m in Mode})
+                              state_names=STATE_NAMES, mode_names=MODE_NAMES)
         if self.context is not None:
             self.sink = FoxgloveSink(self.context)
             self.run_log.attach(self.sink)

@@ -35,16 +35,14 @@ def write_telemetry(result: RunResult, path: Path) -> Path:
     the firmware's; the transitions on ``/events``; the metrics as metadata."""
     import time
 
-    from firmware_py.controller import Mode
-    from firmware_py.firmware import State
+    from firmware_py.firmware import MODE_NAMES, STATE_NAMES
     from firmware_py.run_log import RunLog, write_mcap
 
     target = path / "telemetry.mcap"
     target.unlink(missing_ok=True)           # a re-run replaces its own output
     log = RunLog(result.columns, result.units or [""] * len(result.columns),
                  robot_id="sim", epoch_offset_ns=time.time_ns(),
-                 state_names={int(s): s.name for s in State},
-                 mode_names={int(m): m.name for m in Mode},
+                 state_names=STATE_NAMES, mode_names=MODE_NAMES,
                  metadata={"scenario": result.scenario.name, "source": "casterbrake sim",
                            "seed": str(result.metrics.get("seed", ""))})
     write_mcap(str(target), log, result.telemetry, result.metrics.get("transitions", []),
