@@ -4,6 +4,7 @@ the MCAP log."""
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import threading
@@ -287,3 +288,51 @@ def test_a_hung_log_process_is_killed_and_replaced(tmp_path, monkeypatch, socket
     assert w.written + w.lost_on_disk == fw.ring.head
     runs = sorted((tmp_path / "log").iterdir())
     assert len(runs) == 2 and read_log(runs[1])[1].shape[0] > 0
+
+
+def test_sigterm_to_the_whole_group_stops_cleanly_and_finishes_the_log(tmp_path):
+    """systemd's stop (SIGTERM to every process of the unit) and Ctrl-C (SIGINT to the
+    process group) reach the log process too: it ignores them, the firmware ramps to the
+    hold, stops, hands over its summary, and the segment is finished (its summary section,
+    read by the seeking reader); no log process is left."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    from mcap.reader import make_reader
+    root = Path(__file__).resolve().parents[1]
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        log = tmp_path / f"log-{sig.name}"
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "tools.entry", "run", "--no-realtime", "--quiet",
+             "--telemetry", str(log), "--live-socket", str(tmp_path / f"{sig.name}.sock"),
+             "--summary", str(tmp_path / f"{sig.name}.json")],
+            cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(root)},
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+        try:
+            _until(lambda: any(log.glob("*/casterbrake-0000.mcap")), timeout_s=30)
+            time.sleep(1.0)
+            children = [int(p) for p in Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+                        .read_text().split()]
+            assert children                                  # the log process
+            os.killpg(proc.pid, sig)                         # the whole group
+            out, err = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        assert proc.returncode == 0, err
+        summary = json.loads((tmp_path / f"{sig.name}.json").read_text())
+        t = summary["telemetry"]
+        assert summary["state"] == "STOPPED" and summary["fault"] is None
+        assert t["written"] == t["recorded"] == summary["cycles"] and t["disk_errors"] == 0
+        for pid in children:
+            assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(
+                f"/proc/{pid}/status").read_text()
+        segment = next(log.glob("*/casterbrake-0000.mcap"))
+        with open(segment, "rb") as f:
+            reader = make_reader(f, validate_crcs=True)
+            assert reader.get_summary().statistics.message_count > summary["cycles"]
+            names = {m.name for m in reader.iter_metadata()}
+        assert {"casterbrake.run", "casterbrake.summary"} <= names
