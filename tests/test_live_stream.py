@@ -312,7 +312,7 @@ def test_sigterm_to_the_whole_group_stops_cleanly_and_finishes_the_log(tmp_path)
             cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(root)},
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
         try:
-            _until(lambda: any(log.glob("*/casterbrake-0000.mcap")), timeout_s=30)
+            _until(lambda log=log: any(log.glob("*/casterbrake-0000.mcap")), timeout_s=30)
             time.sleep(1.0)
             children = [int(p) for p in Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
                         .read_text().split()]
