@@ -1,10 +1,15 @@
-"""Shared test configuration: hypothesis profiles and robot-layout strategies."""
+"""Shared test configuration: hypothesis profiles, robot-layout strategies and the default
+suite's wall-clock sleep budget."""
 
 from __future__ import annotations
 
 import math
 import os
+import sys
+import threading
+import time
 
+import pytest
 from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 
@@ -83,3 +88,69 @@ def near_singular_angles(draw, params) -> list[float]:
         phi += draw(st.sampled_from([0.0, 1e-12, -1e-9, 1e-6, -1e-4, 1e-3]))
         out.append(phi)
     return out
+
+
+# ---------------------------------------------------------------- the wall-clock sleep budget
+# A default-suite test may sleep on the wall clock for at most SLEEP_BUDGET_S in total: a fixed
+# sleep is a bet on the machine's speed (too short under load, wasted when idle). What counts
+# is every time.sleep called from a test file, on any thread (a fake device's pacing too);
+# waiting for an event (tests/waiting.py, a socket or queue timeout) does not. Tests marked
+# `realtime` are exempt: they run only in `make test-realtime`. Each test's total is written
+# to the JUnit report as the property wall_sleep_s (benchmarks/flake_check.py reports it).
+SLEEP_BUDGET_S = 0.2
+_TESTS_DIR = os.path.dirname(os.path.abspath(__file__)) + os.sep
+_EXEMPT = {os.path.join(_TESTS_DIR, "waiting.py")}
+_real_sleep = time.sleep
+
+
+class _SleepMeter:
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.total_s = 0.0
+        self.sites: dict[str, float] = {}
+
+    def reset(self) -> None:
+        with self.lock:
+            self.total_s = 0.0
+            self.sites = {}
+
+    def add(self, seconds: float, site: str) -> None:
+        with self.lock:
+            self.total_s += seconds
+            self.sites[site] = self.sites.get(site, 0.0) + seconds
+
+
+_meter = _SleepMeter()
+
+
+def _metered_sleep(seconds: float) -> None:
+    code = sys._getframe(1).f_code
+    if code.co_filename.startswith(_TESTS_DIR) and code.co_filename not in _EXEMPT:
+        try:
+            counted = max(0.0, float(seconds))
+        except (TypeError, ValueError):
+            counted = 0.0
+        _meter.add(counted, f"{os.path.basename(code.co_filename)}:{code.co_name}")
+    _real_sleep(seconds)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    time.sleep = _metered_sleep
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    time.sleep = _real_sleep
+
+
+@pytest.fixture(autouse=True)
+def _wall_clock_sleep_budget(request: pytest.FixtureRequest):
+    _meter.reset()
+    yield
+    total, sites = _meter.total_s, dict(_meter.sites)
+    request.node.user_properties.append(("wall_sleep_s", round(total, 4)))
+    if total > SLEEP_BUDGET_S and request.node.get_closest_marker("realtime") is None:
+        worst = ", ".join(f"{k} {v:.3f} s" for k, v in sorted(sites.items(),
+                                                              key=lambda kv: -kv[1])[:3])
+        pytest.fail(f"this test slept {total:.3f} s on the wall clock (budget "
+                    f"{SLEEP_BUDGET_S} s: wait for the event instead, tests/waiting.py): {worst}",
+                    pytrace=False)
