@@ -5,19 +5,22 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: help setup test lint bench sweep sweep-full sweep-ci run calibrate figures clean install-service
+.PHONY: help setup test test-realtime flake-check lint bench sweep sweep-full sweep-ci run calibrate figures clean install-service
 
 help:
 	@echo "make run    set up, run the paper's experiments on the simulated robot, print a table,"
 	@echo "            commission it (make calibrate), then the real-time firmware loop for 10 s"
 	@echo "make calibrate  commission the simulated robot (random true parameters, seed 1):"
 	@echo "            every calibration step, then show and verify (out/calibration.toml)"
-	@echo "make test   set up and run the whole test suite"
+	@echo "make test   set up and run the test suite (deterministic: what CI runs)"
+	@echo "make test-realtime  the tests whose verdict depends on the machine's timing (real-time"
+	@echo "            loop, wall-clock bounds; marked realtime, not in make test; in make bench)"
+	@echo "make flake-check  make test 10 times on a clean clone beside a busy loop on every core"
 	@echo "make lint   ruff over the tree, mypy over the packages (strict for control and hal)"
 	@echo "make bench  benchmarks: allocation (ours vs lsq_linear, OSQP, naive numpy), simulation,"
 	@echo "            the firmware cycle split (read / update / write / overhead), the real-time"
 	@echo "            loop vs a bare loop, the MCAP log and live stream on vs off and 60 s through"
-	@echo "            the bridge"
+	@echo "            the bridge, then make test-realtime"
 	@echo "make sweep  Monte Carlo sweeps, 50 randomized runs of each family (path, avoid, slope;"
 	@echo "            out/sweeps/<family>), the tuning tables, the 20-seed commissioning acceptance"
 	@echo "make sweep-full  the README's figures: 500 runs of each family (about 35 min on 2 cores)"
@@ -35,6 +38,16 @@ setup: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q
+
+# the tests marked `realtime` (docs/testing.md#real-time-tests): their verdict depends on how
+# busy the machine is, so they run on a quiet machine or a real-time target, never in CI
+test-realtime: $(STAMP)
+	$(PY) -m pytest -q -m realtime
+
+# the default suite N times on a clean clone of HEAD, a CPU-bound process on every core
+FLAKE_RUNS ?= 10
+flake-check: $(STAMP)
+	$(PY) benchmarks/flake_check.py --runs $(FLAKE_RUNS)
 
 # static checks: ruff over the whole tree, mypy over the packages (strict for control and
 # hal, see pyproject.toml); both run, and either failing fails the target. The tools come
@@ -58,6 +71,7 @@ bench: $(STAMP)
 	-$(PY) benchmarks/bench_loop.py
 	-$(PY) benchmarks/bench_live.py
 	-$(PY) benchmarks/fault_detection.py
+	-$(MAKE) --no-print-directory test-realtime
 
 # longer measurement runs through the firmware on the simulated robot: the Monte Carlo
 # sweeps (docs/simulation.md), the tuning tables of docs/tuning.md and the commissioning

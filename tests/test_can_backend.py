@@ -560,35 +560,48 @@ def test_a_sensor_that_does_not_answer_fails_the_selftest():
     io.shutdown()
 
 
-def test_a_host_frozen_after_its_wake_up_reads_fresh_frames_in_real_time():
-    """A real node goes on sending while the host is frozen (a VM steal, a page fault):
-    the frames waiting after a 30 ms freeze are fresh. The simulated node lives in the
-    host's thread, so the real-time sim clock lets it catch up when read late; without
-    that, a freeze between the wake-up and the read aged the sample past its 20 ms limit
-    (the one spurious FAULT in 20 real-time runs)."""
-    import time as _time
+def _frozen_host_run(wall: str, freeze_s: float = 0.03):
     config = parse_firmware({"firmware": {"scenario": "path"}, "scenario": {"backend": "can-sim"},
-                             "sim": {"realtime": True, "encoders": {"max_age_s": 0.02},
-                                     "ft": {"max_age_s": 0.02}},
+                             "sim": {"realtime": True, "wall_clock": wall,
+                                     "encoders": {"max_age_s": 0.02}, "ft": {"max_age_s": 0.02},
+                                     "faults": {"freeze": [[0.8, freeze_s]]}},
                              "telemetry": {"enabled": False}}, "test")
     sc = config.scenario
     io = create_io(sc.backend, sc.params, sc.backend_options)
     fw = Firmware(config, io)
-    sleep = io.clock.sleep_until
-    frozen = []
-
-    def sleep_then_freeze(deadline):
-        sleep(deadline)
-        if deadline > 0.8 and not frozen:
-            frozen.append(deadline)
-            _time.sleep(0.03)                  # frozen after the wake-up, before the read
-    io.clock.sleep_until = sleep_then_freeze
     try:
         fw.run(duration_s=1.2)
     finally:
         io.shutdown()
-    assert frozen and fw.lateness.summary()["max"] < 50_000
+    return fw
+
+
+@pytest.mark.parametrize("wall", ["virtual", pytest.param("monotonic", marks=pytest.mark.realtime)])
+def test_a_host_frozen_after_its_wake_up_reads_fresh_frames(wall):
+    """A real node goes on sending while the host is frozen (a VM steal, a page fault): the
+    frames waiting after a 30 ms freeze are fresh. The simulated node lives in the host's
+    thread, so the real-time sim clock lets it catch up when read late; without that, a
+    freeze between the wake-up and the read aged the sample past its 20 ms limit (the one
+    spurious FAULT in 20 real-time runs). On the virtual wall clock the freeze is exactly
+    30 ms whatever the machine's load; on the host's clock (make test-realtime) it is a real
+    sleep, and the machine may add its own lateness."""
+    fw = _frozen_host_run(wall)
     assert fw.fault_reason is None, fw.fault_reason
+    late = fw.lateness.summary()
+    if wall == "virtual":
+        assert late["max"] == pytest.approx(30_000, abs=1.0)     # the freeze, and only it
+    else:
+        assert 30_000 <= late["max"] < 50_000
+
+
+def test_without_the_catch_up_a_frozen_host_would_read_stale_frames(monkeypatch):
+    """The catch-up is what keeps the frozen host's frames fresh: without it (a clock read
+    never lets the world catch up) the same 30 ms freeze ages the samples past 20 ms."""
+    from hal.errors import StaleSample
+    from hal.sim.backend import SimClock
+    monkeypatch.setattr(SimClock, "CATCH_UP_S", 1.0)
+    fw = _frozen_host_run("virtual")
+    assert isinstance(fw.fault_error, StaleSample), fw.fault_reason
 
 
 def test_a_hidden_forger_is_seen_in_the_nodes_sequence_gaps():

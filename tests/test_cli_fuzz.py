@@ -1,5 +1,5 @@
 """Every subcommand against bad command lines and bad files: no traceback, no hang. Each
-case runs in-process (``tools.cli.main``) under a 2 s alarm; it must return (exit 2 for bad
+case runs in-process (``tools.cli.main``) under an alarm (HANG_S); it must return (exit 2 for bad
 input, or another code the command documents) or exit through argparse (``SystemExit``),
 print no traceback, and any ``--json`` output must be valid JSON (no NaN)."""
 
@@ -174,6 +174,12 @@ def _cases(tmp: Path) -> list[list[str]]:
     return cases
 
 
+# a command still running after this long is hung (a FIFO that never opens, /dev/zero read
+# to the end): each answers in milliseconds on an idle machine, and a loaded one must not
+# turn a slow answer into a "hang", so the bound is generous; a real hang costs it once
+HANG_S = 30.0
+
+
 def _run(argv: list[str]) -> tuple[int | str, str, str]:
     out, err = io.StringIO(), io.StringIO()
     handlers = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)}
@@ -181,7 +187,7 @@ def _run(argv: list[str]) -> tuple[int | str, str, str]:
     def alarm(signum, frame):
         raise Hang
     signal.signal(signal.SIGALRM, alarm)
-    signal.setitimer(signal.ITIMER_REAL, 2.0)
+    signal.setitimer(signal.ITIMER_REAL, HANG_S)
     try:
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
             try:
@@ -202,8 +208,8 @@ def _run(argv: list[str]) -> tuple[int | str, str, str]:
 def test_every_subcommand_refuses_bad_input_without_a_traceback_or_a_hang(
         tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)                  # (anything a command writes stays here)
-    # the 2 s limit is for hangs, not for matplotlib's first import inside `plot` (over 2 s
-    # on a loaded machine once): import it before the clock runs
+    # the limit is for hangs, not for matplotlib's first import inside `plot` (over 2 s on a
+    # loaded machine once): import it before the clock runs
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot  # noqa: F401

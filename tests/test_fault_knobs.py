@@ -63,6 +63,8 @@ KNOBS = {
                              {"start": 0.0}),
     # one 80 ms stall of the loop: a FAULT at the late cycle itself
     "sim.faults.stall": (*_sim({"stall": [[0.5, 0.08]]}), DeadlineMissed, 0.081),
+    # the host frozen for 80 ms after a wake-up, before its reads: the same late cycle
+    "sim.faults.freeze": (*_sim({"freeze": [[0.5, 0.08]]}), DeadlineMissed, 0.081),
     "sim.can.faults.silent": (*_can({"silent": ON}), StaleSample, 0.025),
     "sim.can.faults.corrupt": (*_can({"corrupt": ON}), CorruptData, 0.003),
     "sim.can.faults.error_frames": (*_can({"error_frames": ON}), None, None),
@@ -215,7 +217,9 @@ def test_the_documented_knobs_are_the_simulators_and_all_are_tested():
 
 # the wire knobs again in real time (casterbrake run's clock), on the path from 0.5 s: each
 # still ends in its typed FAULT with the brakes at the hold (the simulated-time test above
-# holds the detection bounds; a busy machine may make a real-time run late by some cycles)
+# holds the detection bounds). On the virtual wall clock ([sim] wall_clock) the real-time
+# path runs with no lateness but the injected; on the host's clock (make test-realtime) a
+# busy machine may make the run late by some cycles, or fault it first on a late cycle
 REALTIME = {
     "sim.can.faults.frozen": _can({"frozen": ON}),
     "sim.can.faults.replay": _can({"replay": ON}),
@@ -226,17 +230,20 @@ REALTIME = {
     "sim.serial.faults.frozen": _serial({"frozen": ON}),
     "sim.serial.faults.over_range": _serial({"over_range": ON}),
     "sim.faults.stall": ("can-sim", {"faults": {"stall": [[0.5, 0.15]]}}),
+    "sim.faults.freeze": ("can-sim", {"faults": {"freeze": [[0.5, 0.15]]}}),
 }
 
 
+@pytest.mark.parametrize("wall", ["virtual", pytest.param("monotonic", marks=pytest.mark.realtime)])
 @pytest.mark.parametrize("knob", sorted(REALTIME))
-def test_the_wire_knobs_in_real_time(knob):
+def test_the_wire_knobs_in_real_time(knob, wall):
     backend, sim = REALTIME[knob]
     error = KNOBS[knob][2]
     config = parse_firmware({"firmware": {"scenario": "path"},
                              "scenario": {"backend": backend},
                              # the age limits of the shipped real-time config
-                             "sim": {"realtime": True, "encoders": {"max_age_s": 0.02},
+                             "sim": {"realtime": True, "wall_clock": wall,
+                                     "encoders": {"max_age_s": 0.02},
                                      "ft": {"max_age_s": 0.02}, **sim},
                              "safety": {"max_cycle_gap_s": 0.1},
                              "telemetry": {"enabled": False}}, "test")

@@ -104,15 +104,22 @@ def test_reads_fill_preallocated_samples():
     assert w is io.ft_sensor.sample and w.status == 0
 
 
-def test_sim_clock_runs_the_world_faster_than_real_time():
+def test_sim_clock_runs_the_world_faster_than_real_time(monkeypatch):
+    """Simulated time never waits on the wall clock: 2 s of world without one sleep or one
+    read of the host's clock (how fast that is, is the machine's business: make bench)."""
     import time
+
+    def no_wall(*args):
+        raise AssertionError("the simulated clock touched the wall clock")
     io = _io()
-    start = time.perf_counter()
+    for name in ("sleep", "monotonic", "perf_counter", "time"):
+        monkeypatch.setattr(time, name, no_wall)
     io.clock.sleep_until(2.0)
     assert io.clock.now() == pytest.approx(2.0)
-    assert time.perf_counter() - start < 1.0
     io.clock.sleep_until(1.0)             # in the past: returns at once
     assert io.clock.now() == pytest.approx(2.0)
+    monkeypatch.undo()
+    assert io.truth.time_s == pytest.approx(2.0)
 
 
 @pytest.mark.parametrize("faults, role, error", [

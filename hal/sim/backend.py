@@ -56,6 +56,8 @@ class SimFaults:
     amplifier_ignores: tuple[tuple[float, float], ...] = ()  # applies 0 A, reports that
     latency_s: float = 0.0                                  # sensors report this late
     stall: tuple[tuple[float, float], ...] = ()   # (t_s, duration_s): the loop wakes that late
+    # (t_s, duration_s): the host frozen after its wake-up, before it reads (a VM steal)
+    freeze: tuple[tuple[float, float], ...] = ()
     pivot_glitches: tuple[tuple[float, int, float], ...] = ()  # (t_s, caster, degrees)
     # (start_s, end_s, caster, degrees): the pivot reads off by an offset that ramps in
     pivot_offset: tuple[tuple[float, float, int, float], ...] = ()
@@ -65,6 +67,9 @@ class SimFaults:
 class SimOptions:
     seed: int = 0
     realtime: bool = False
+    # in real time, whose clock: the host's CLOCK_MONOTONIC, or a virtual wall clock that moves
+    # only when slept on or frozen (the real-time path in tests, whatever the machine's load)
+    wall_clock: str = "monotonic"
     physics_step_s: float = 0.0005
     start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
     start_pivot_deg: tuple[float, ...] = ()
@@ -109,6 +114,25 @@ class SimOptions:
             damping_n_m_s_per_rad=(params.damping_n_m_s_per_rad
                                    if self.damping_n_m_s_per_rad is None
                                    else self.damping_n_m_s_per_rad))
+
+
+# ``[sim] wall_clock``: the real-time clock's source (:class:`SimClock`)
+WALL_CLOCKS = ("monotonic", "virtual")
+
+
+def _late_list(fl: Table, key: str) -> tuple[tuple[float, float], ...]:
+    """``[sim.faults] stall`` / ``freeze``: a list of ``[t_s, duration_s]``, in time order."""
+    raw = fl.value(key, [])
+    if not isinstance(raw, list):
+        raise fl.error(key, raw, "must be a list of [t_s, duration_s]")
+    out = []
+    for k, g in enumerate(raw):
+        if (not isinstance(g, list) or len(g) != 2
+                or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in g)
+                or not all(math.isfinite(v) for v in g) or not 0.0 < g[1] <= 10.0):
+            raise fl.error(f"{key}[{k}]", g, "must be [t_s, duration_s] with 0 < duration ≤ 10 s")
+        out.append((float(g[0]), float(g[1])))
+    return tuple(sorted(out))
 
 
 def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOptions:
@@ -203,16 +227,8 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
             raise fl.error(f"encoder_glitches[{k}]", g,
                            f"must be [t_s, caster index 0…{n - 1}, integer counts]")
         glitches.append((float(g[0]), g[1], g[2]))
-    stall_raw = fl.value("stall", [])
-    stalls = []
-    if not isinstance(stall_raw, list):
-        raise fl.error("stall", stall_raw, "must be a list of [t_s, duration_s]")
-    for k, g in enumerate(stall_raw):
-        if (not isinstance(g, list) or len(g) != 2
-                or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in g)
-                or not all(math.isfinite(v) for v in g) or not 0.0 < g[1] <= 10.0):
-            raise fl.error(f"stall[{k}]", g, "must be [t_s, duration_s] with 0 < duration ≤ 10 s")
-        stalls.append((float(g[0]), float(g[1])))
+    stalls = _late_list(fl, "stall")
+    freezes = _late_list(fl, "freeze")
     pivot_glitches = pivot_glitch_list(fl, n)
     pivot_offsets = pivot_offset_list(fl, n)
     faults = SimFaults(
@@ -226,7 +242,8 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
         amplifier_fault=fl.windows("amplifier_fault"),
         amplifier_ignores=fl.windows("amplifier_ignores"),
         latency_s=fl.number("latency_s", 0.0, low=0.0, high=1.0),
-        stall=tuple(sorted(stalls)),
+        stall=stalls,
+        freeze=freezes,
         pivot_glitches=pivot_glitches,
         pivot_offset=pivot_offsets,
     )
@@ -235,6 +252,7 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
     opts = SimOptions(
         seed=t.integer("seed", 0),
         realtime=t.boolean("realtime", False),
+        wall_clock=t.string("wall_clock", "monotonic", choices=WALL_CLOCKS),
         physics_step_s=t.number("physics_step_s", d.physics_step_s, low=1e-5, high=0.01),
         start_pose=_pose(t.vector("start_pose", 3, d.start_pose)),
         start_pivot_deg=start_pivot,
@@ -614,28 +632,55 @@ class SimWorld(SimTruth):
                             "hysteresis_nm": b.hysteresis_nm} for b in o.brakes]}
 
 
+class VirtualWallClock(Clock):
+    """A wall clock whose time moves only when it is slept on or the host is frozen
+    (``[sim] wall_clock = "virtual"``). The real-time path of :class:`SimClock` — the world
+    catching up with a late host, a wake-up that comes late, a freeze between the wake-up and
+    the read — then runs exactly as on a wall clock, but its timing is the one injected
+    (``[sim.faults] stall`` / ``freeze``), never the machine's load: a test of the real-time
+    logic gives the same verdict on an idle machine and on a busy one."""
+
+    def __init__(self, start_s: float = 1000.0) -> None:
+        self.time_s = start_s            # far from 0: nothing may rely on the wall's origin
+
+    def now(self) -> float:
+        return self.time_s
+
+    def sleep_until(self, deadline_s: float) -> None:
+        if deadline_s > self.time_s:
+            self.time_s = deadline_s
+
+    def freeze(self, duration_s: float) -> None:
+        """The host does not run for ``duration_s``: the wall goes on without it."""
+        self.time_s += duration_s
+
+
 class SimClock(Clock):
     """Simulated time: ``sleep_until`` advances the world to the deadline.
 
     ``devices`` are simulated wire devices (the CAN I/O node, the serial F/T sensor) with
     ``receive(t)`` / ``publish(t)``: before the physics advances they take what the host
     sent, after it they publish the new state. With ``realtime`` (``casterbrake run`` on a
-    simulated backend) the clock is the real one: after advancing the world it sleeps to the
+    simulated backend) the clock is a wall clock (``wall``: the host's CLOCK_MONOTONIC
+    unless a :class:`VirtualWallClock` is given): after advancing the world it sleeps to the
     deadline, and the world catches up with a late controller instead of waiting for it
     (also when the clock is read late: :attr:`CATCH_UP_S`).
     """
 
-    def __init__(self, world: SimWorld, devices: Sequence[Any] = (), realtime: bool = False
-                 ) -> None:
+    def __init__(self, world: SimWorld, devices: Sequence[Any] = (), realtime: bool = False,
+                 wall: Clock | None = None) -> None:
         self.world = world
         self._stepping = False
         self._stall_next = 0
+        self._freeze_next = 0
         self.devices = tuple(devices)
-        self.real = None
+        self.real: Clock | None = None
         if realtime:
-            from ..clock import MonotonicClock
-            self.real = MonotonicClock()
-            self.origin = self.real.now() - world.time_s
+            if wall is None:
+                from ..clock import MonotonicClock
+                wall = MonotonicClock()
+            self.real = wall
+            self.origin = wall.now() - world.time_s
         for d in self.devices:
             d.publish(world.time_s)
 
@@ -679,6 +724,23 @@ class SimClock(Clock):
             now = self.now()
             if now > self.world.time_s + self.world.dt:
                 self._step_to(now)
+        freezes = self.world.opts.faults.freeze
+        if self._freeze_next < len(freezes) and freezes[self._freeze_next][0] <= deadline_s:
+            self._freeze(freezes[self._freeze_next][1])
+            self._freeze_next += 1
+
+    def _freeze(self, duration_s: float) -> None:
+        """[sim.faults] freeze: the host stops right after its wake-up, before it reads the
+        devices. The world goes on: in simulated time it is advanced now (the reads see its
+        devices' newest frames, stamped after the freeze), in real time the wall moves on and
+        the first clock read lets the world catch up (:attr:`CATCH_UP_S`)."""
+        if self.real is None:
+            self._step_to(self.world.time_s + duration_s)
+        elif isinstance(self.real, VirtualWallClock):
+            self.real.freeze(duration_s)
+        else:
+            import time
+            time.sleep(duration_s)       # the host really frozen: nothing of ours runs
 
 
 class SimEncoderBank(EncoderBank):
@@ -743,10 +805,15 @@ class SimBrakeAmplifiers(BrakeAmplifiers):
         status.timestamp_s = w.time_s
 
 
+def _wall(opts: SimOptions) -> Clock | None:
+    """The real-time clock ``[sim] wall_clock`` names (None: the host's monotonic clock)."""
+    return VirtualWallClock() if opts.realtime and opts.wall_clock == "virtual" else None
+
+
 def create(params: RobotParameters, options: Mapping[str, Any]) -> RobotIO:
     """The ``sim`` backend's factory (:data:`hal.registry.BACKENDS`)."""
     world = SimWorld(params, parse_options(params, options))
-    clock = SimClock(world, realtime=world.opts.realtime)
+    clock = SimClock(world, realtime=world.opts.realtime, wall=_wall(world.opts))
     return RobotIO(backend="sim", clock=clock, encoders=SimEncoderBank(world),
                    ft_sensor=SimForceTorqueSensor(world), brakes=SimBrakeAmplifiers(world),
                    truth=world)
@@ -843,10 +910,12 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
     os.close(slave)
     # in simulated time the device waits for the kernel's pty hand-off of each frame (the
     # world runs ahead of the kernel); in real time the clock itself gives the kernel its
-    # time, and a wait there would stall the loop it shares a thread with
+    # time, and a wait there would stall the loop it shares a thread with (a virtual wall
+    # clock gives the kernel no time: there the device waits as in simulated time)
+    wall = _wall(opts)
     sensor = SimBotaDevice(world, master, serial_faults,
-                           host_port=None if opts.realtime else port)
-    clock = SimClock(world, (node, sensor), realtime=opts.realtime)
+                           host_port=None if opts.realtime and wall is None else port)
+    clock = SimClock(world, (node, sensor), realtime=opts.realtime, wall=wall)
     encoders = CanEncoderBank(client, clock, opts.wheel_counts_per_rev, opts.pivot_counts_per_rev,
                               opts.encoder_max_age_s)
     brakes = CanBrakeAmplifiers(client, AmplifierLimits(opts.max_current_a, opts.safe_current_a),

@@ -18,6 +18,8 @@ class SimBotaDevice:
     SERIAL_NUMBER = 4242
     FIRMWARE_VERSION = "1.2.0-sim"
 
+    HANDOFF_TIMEOUT_S = 1.0      # simulated time: the longest wait for the kernel's pty hand-off
+
     def __init__(self, world: Any, master_fd: int,
                  faults: dict[str, tuple[tuple[float, float], ...]] | None = None,
                  host_port: Any = None) -> None:
@@ -117,6 +119,9 @@ class SimBotaDevice:
         except OSError:
             return                                  # host not reading: the pty is full
         if self.host_port is not None and before == 0:     # (a host not reading: no wait)
-            deadline = time.monotonic() + 0.05
+            # the kernel's hand-off takes microseconds when idle, but its worker may wait for
+            # a core on a loaded machine: wait for the event (yielding the core to it), with
+            # a bound that only a broken pty reaches
+            deadline = time.monotonic() + self.HANDOFF_TIMEOUT_S
             while self.host_port.in_waiting < before + len(frame) and time.monotonic() < deadline:
-                pass
+                os.sched_yield()
