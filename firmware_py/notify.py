@@ -61,9 +61,13 @@ class Notifier:
 
 class WatchdogPinger:
     """A non-real-time thread that pings systemd while ``healthy()`` says the loop is alive
-    (its cycle counter moved since the last ping) and sends ``STATUS=`` each second."""
+    (its cycle counter moved since the last ping) and sends ``STATUS=`` each second.
 
-    def __init__(self, notifier: Notifier, heartbeat, healthy, status) -> None:
+    ``wait(timeout_s) -> bool`` waits one interval and says whether to stop; by default the
+    stop event's timed wait (the wall clock). A test passes a clock of its own and runs
+    :meth:`serve` on its thread, stepping the pinger in time it controls."""
+
+    def __init__(self, notifier: Notifier, heartbeat, healthy, status, wait=None) -> None:
         self.notifier = notifier
         self.heartbeat = heartbeat     # () -> int, the loop's cycle counter
         self.healthy = healthy         # () -> bool
@@ -71,6 +75,7 @@ class WatchdogPinger:
         interval = notifier.watchdog_s / 2.0 if notifier.watchdog_s else 1.0
         self.interval_s = min(interval, 1.0)
         self._stop = threading.Event()
+        self._wait = self._stop.wait if wait is None else wait
         self._thread = threading.Thread(target=self._run, name="systemd-notify", daemon=True)
         self.pings = 0
 
@@ -84,9 +89,15 @@ class WatchdogPinger:
     def _run(self) -> None:
         from firmware_py.realtime import demote_current_thread
         demote_current_thread()
+        self.serve()
+
+    def serve(self) -> None:
+        """The pinger's loop on the calling thread, until ``wait`` says stop: each
+        ``interval_s`` a ``WATCHDOG=1`` if the counter moved since the previous interval
+        and ``healthy()``; ``STATUS=`` in the first interval and each second after."""
         last = self.heartbeat()
         since_status = 1e9
-        while not self._stop.wait(self.interval_s):
+        while not self._wait(self.interval_s):
             beat = self.heartbeat()
             fields = []
             if self.notifier.watchdog_s and beat != last and self.healthy():
