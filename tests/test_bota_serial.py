@@ -3,7 +3,9 @@ CRC rejection, partial reads, and a stream over a real pty pair with pyserial.""
 
 from __future__ import annotations
 
+import math
 import os
+import select
 import struct
 import threading
 import time
@@ -14,6 +16,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from drivers import bota_serial as b
+from waiting import wait_for
 
 f32 = st.floats(-1e4, 1e4, allow_nan=False, allow_infinity=False, width=32)
 
@@ -78,33 +81,33 @@ def test_config_commands():
 
 def test_stream_over_a_pty_pair():
     """A simulated sensor writes frames (with some garbage) into the pty's master side; the
-    host reads the slave side through pyserial and parses them."""
+    host reads the slave side through pyserial, whatever has arrived each time, and parses
+    them. The sensor writes as fast as the pty takes them (a full pty blocks its write until
+    the host reads), so the host sees the stream in pieces, frames cut across reads."""
     master, slave = os.openpty()
     port = serial.Serial(os.ttyname(slave), baudrate=460800, timeout=0)
-    sent = []
 
     def device():
         for k in range(200):
             frame = b.pack_frame(0, [0.5 * k, 0, 0, 0, 0, 0.01 * k], k, 25.0)
             os.write(master, (b"\xAA\x01junk" if k % 50 == 7 else b"") + frame)
-            sent.append(k)
-            time.sleep(0.0005)
-    thread = threading.Thread(target=device)
+    thread = threading.Thread(target=device, daemon=True)
     thread.start()
     parser = b.FrameParser()
-    deadline = time.monotonic() + 5.0
+    deadline = time.monotonic() + 60.0            # for a machine busy on every core
     while parser.timestamp_us < 199 and time.monotonic() < deadline:
+        select.select([port], [], [], 1.0)        # until bytes arrive, not for a time
         waiting = port.in_waiting
         if waiting:
             parser.feed(port.read(waiting))
-        else:
-            time.sleep(0.0005)
-    thread.join()
+    thread.join(60.0)
     port.close()
     os.close(master)
     os.close(slave)
     assert parser.timestamp_us == 199 and parser.wrench[0] == pytest.approx(99.5)
-    assert parser.frames >= 195                     # a frame after each garbage burst may go
+    # every frame, however the reads cut the stream; each garbage burst's 0xAA is one CRC
+    # failure and its 6 bytes are skipped
+    assert (parser.frames, parser.crc_errors, parser.skipped) == (200, 4, 24)
 
 
 @pytest.mark.parametrize("status, needle", [(b.STATUS_OVERRANGE, "over-range"),
@@ -116,34 +119,18 @@ def test_status_bits_through_the_hal_device(status, needle):
     """The HAL device refuses frames whose status says the reading cannot be used
     (over-range: a saturated push; invalid; RAW gauge values, not newtons; the sensor's
     application took too long for the sample) and takes a frame with status 0."""
-    from hal.clock import MonotonicClock
     from hal.errors import CorruptData
-    from hal.serial_devices import SerialForceTorqueSensor
-    from wire_devices import SensorResponder
-    master, slave = os.openpty()
-    port = serial.Serial(os.ttyname(slave), baudrate=460800, timeout=0)
-    responder = SensorResponder(master)           # answers the identity reset at configure
-    responder.start()
+    dev, clock, master = _sensor_on_pty()
     try:
-        dev = SerialForceTorqueSensor(port, MonotonicClock(), 0.1)
-        dev.configure()
-        responder.stop.set()
-        responder.join()
-        dev.activate()
-        os.write(master, b.pack_frame(status, [1, 2, 3, 0, 0, 0], 7, 25.0))
-        deadline = time.monotonic() + 2.0
-        while port.in_waiting < b.FRAME and time.monotonic() < deadline:
-            time.sleep(0.001)
-        now = MonotonicClock().now()
+        _send(master, dev.port, b.pack_frame(status, [1, 2, 3, 0, 0, 0], 7, 25.0))
         if needle is None:
-            assert dev.read(now).force_n == [1.0, 2.0, 3.0]
+            assert dev.read(clock.t).force_n == [1.0, 2.0, 3.0]
         else:
             with pytest.raises(CorruptData, match=needle):
-                dev.read(now)
+                dev.read(clock.t)
     finally:
-        port.close()
+        dev.port.close()
         os.close(master)
-        os.close(slave)
 
 
 def test_the_age_limit_must_cover_two_sample_periods_of_the_filter():
@@ -219,9 +206,12 @@ def test_offsets_must_be_finite():
         b.offset_command([0.0, float("nan"), 0.0, 0.0, 0.0, 0.0])
 
 
-def _step_clock():
-    """A clock the test sets (the HAL device reads time only through it); its sleeps take
-    real time too, so the responder thread answers the set-up within its timeouts."""
+def _step_clock(port):
+    """A clock the test sets (the HAL device reads time only through it). Its sleeps wait
+    for the sensor's next bytes on ``port`` (select: an event, not a time), then pass the
+    simulated time: the set-up's timeouts count the sensor's answers, not the machine's
+    speed. A line silent for a minute of real time passes every timeout at once (a sensor
+    that does not answer is a DeviceTimeout, not a hang)."""
     from hal.interfaces import Clock
 
     class StepClock(Clock):
@@ -231,8 +221,8 @@ def _step_clock():
             return self.t
 
         def sleep_until(self, deadline_s: float) -> None:
-            time.sleep(0.001)
-            self.t = max(self.t, deadline_s)
+            answered, _, _ = select.select([port], [], [], 60.0)
+            self.t = max(self.t, deadline_s) if answered else math.inf
     return StepClock()
 
 
@@ -243,9 +233,9 @@ def _sensor_on_pty():
     master, slave = os.openpty()
     port = serial.Serial(os.ttyname(slave), baudrate=460800, timeout=0)
     os.close(slave)
-    responder = SensorResponder(master)
+    responder = SensorResponder(master)           # answers the identity reset at configure
     responder.start()
-    clock = _step_clock()
+    clock = _step_clock(port)
     dev = SerialForceTorqueSensor(port, clock, 0.005)
     dev.configure()
     clock.t = 0.0
@@ -256,10 +246,11 @@ def _sensor_on_pty():
 
 
 def _send(master, port, *frames):
-    os.write(master, b"".join(frames))
-    deadline = time.monotonic() + 2.0
-    while port.in_waiting < len(b"".join(frames)) and time.monotonic() < deadline:
-        time.sleep(0.001)
+    """Write ``frames`` on the sensor's side and wait until the host's side has them all."""
+    data = b"".join(frames)
+    os.write(master, data)
+    wait_for(lambda: port.in_waiting >= len(data), timeout_s=60.0,
+             what=f"{len(data)} bytes on the host's side of the pty")
 
 
 def test_a_bad_frame_is_not_hidden_by_a_good_one_in_the_same_read():

@@ -231,15 +231,19 @@ def test_the_firmware_refuses_a_recorded_failed_encoder_check(tmp_path):
         parse_firmware(_firmware_doc(path))
 
 
-def test_interactive_mode_prompts_and_draws_progress_on_a_terminal(tmp_path):
-    """On a terminal the tool waits for Enter at each instruction and draws a live bar."""
+@pytest.mark.parametrize("realtime", [False, pytest.param(True, marks=pytest.mark.realtime)])
+def test_interactive_mode_prompts_and_draws_progress_on_a_terminal(tmp_path, realtime):
+    """On a terminal the tool waits for Enter at each instruction and draws a live bar.
+    As fast as the simulation goes, nothing here depends on the machine's speed (how many
+    cycles a prompt holds the step: the next test); ``--realtime`` (a 1 kHz loop whose
+    cycle-gap limit a busy machine can break) only in ``make test-realtime``."""
     import os
     import select
     import subprocess
     import sys
     import time
     master, slave = os.openpty()
-    # the widest cycle-gap limit: this is about the prompts, on a machine busy with the suite
+    # the widest cycle-gap limit: in real time, on a machine busy with the suite
     shipped = (Path(__file__).resolve().parents[1] / "firmware_py" / "configs" / "robot.toml")
     config = tmp_path / "robot.toml"
     config.write_text(shipped.read_text().replace("max_cycle_gap_s = 0.05",
@@ -247,13 +251,13 @@ def test_interactive_mode_prompts_and_draws_progress_on_a_terminal(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "calibrate", "ft-bias",
                              "--config", str(config),
                              "--file", str(tmp_path / "c.toml"), "--sim-truth-seed", "1",
-                             "--realtime"],
+                             *(["--realtime"] if realtime else [])],
                             stdin=slave, stdout=slave, stderr=slave, close_fds=True,
                             cwd=Path(__file__).resolve().parents[1])
     os.close(slave)
     seen = b""
     sent = False
-    deadline = time.monotonic() + 60.0
+    deadline = time.monotonic() + 120.0              # for the whole run, on a busy machine
     try:
         while time.monotonic() < deadline:
             ready, _, _ = select.select([master], [], [], 0.5)
@@ -267,7 +271,8 @@ def test_interactive_mode_prompts_and_draws_progress_on_a_terminal(tmp_path):
                 seen += chunk
             if not sent and b"press Enter when ready" in seen:
                 assert proc.poll() is None               # waiting for the person
-                time.sleep(0.3)
+                if realtime:
+                    time.sleep(0.3)                      # 300 cycles of the real-time loop
                 assert b"%" not in seen.split(b"press Enter")[-1]   # nothing measured yet
                 os.write(master, b"\n")
                 sent = True
@@ -276,11 +281,69 @@ def test_interactive_mode_prompts_and_draws_progress_on_a_terminal(tmp_path):
     finally:
         proc.kill() if proc.poll() is None else None
         os.close(master)
-    assert sent and proc.wait(5) == 0
+    assert sent and proc.wait(60) == 0
     text = seen.decode(errors="replace")
     assert "==> Take your hands off the handle" in text
     assert "[" in text and "#" in text and "%" in text          # the progress bar
     assert "written" in text
+
+
+def test_a_prompt_holds_the_step_until_enter(tmp_path, monkeypatch, capsys):
+    """The step waits at its instruction, cycle by cycle, for as long as the person takes:
+    here Enter comes after 3000 cycles (3 s simulated, longer than the whole measurement of
+    0.5 s at rest and 2 s of samples), the step polls exactly until then, draws no bar
+    meanwhile, and measures and writes only after it. The terminal's Enter through a pipe,
+    the firmware at the simulation's pace: no wall-clock time in the verdict."""
+    import io
+    import os
+    import sys
+
+    from control.calibration import CalibrationError
+    enter_after = 3000
+    read_fd, write_fd = os.pipe()
+    bar = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", bar)          # where the live bar goes
+
+    class Person(calibrate.TerminalOperator):
+        unconfirmed = 0
+        drawn_while_waiting = 0
+        drawn = 0
+
+        def confirmed(self) -> bool:
+            if super().confirmed():
+                return True
+            self.unconfirmed += 1
+            if self.unconfirmed == enter_after:
+                os.write(write_fd, b"\n")            # the person presses Enter
+            elif self.unconfirmed > enter_after + 100:
+                raise CalibrationError("prompt", "Enter was not taken")
+            return False
+
+        def progress(self, fraction: float, reading: str) -> None:
+            if self._waiting:
+                self.drawn_while_waiting += 1
+            else:
+                self.drawn += 1
+            super().progress(fraction, reading)
+
+    prompts = io.StringIO()
+    with os.fdopen(read_fd) as source:
+        person = Person(auto=False, stream=prompts, source=source)
+        person.bar = True                            # as on a terminal
+        try:
+            rc = calibrate.run_step(_args("ft-bias", tmp_path / "cal.toml", yes=False,
+                                          sim_truth_seed=1), operator=person)
+        finally:
+            os.close(write_fd)
+    assert rc == 0 and "written" in capsys.readouterr().out
+    assert "==> Take your hands off the handle" in prompts.getvalue()
+    assert "press Enter when ready" in prompts.getvalue()
+    # the step waited for the Enter (polled until the line came, then went on) ...
+    assert person.unconfirmed == enter_after
+    # ... and measured only after it: progress (about 10 a second) only then, on the bar
+    assert person.drawn_while_waiting == 0 and person.drawn >= 20
+    assert "[" in bar.getvalue() and "#" in bar.getvalue() and "%" in bar.getvalue()
+    assert store.load(tmp_path / "cal.toml").ft_bias is not None
 
 
 # ------------------------------------------------------------------ review findings
@@ -504,6 +567,22 @@ def test_a_sensor_swapped_while_held_is_refused_at_the_reset(tmp_path):
     assert "this sensor is S/N 9999" in fw.fault_reason
 
 
+def _read_until(proc, needle: bytes, timeout_s: float = 60.0) -> bytes:
+    """What ``proc`` wrote on its stdout up to and with ``needle`` (less if it ended first,
+    or nothing came for ``timeout_s``): waiting for its output, not for a time."""
+    import os
+    import select
+    seen = b""
+    fd = proc.stdout.fileno()
+    while needle not in seen:
+        ready, _, _ = select.select([fd], [], [], timeout_s)
+        chunk = os.read(fd, 4096) if ready else b""
+        if not chunk:
+            break
+        seen += chunk
+    return seen
+
+
 def test_the_temp_file_goes_on_every_exit_path(tmp_path, monkeypatch):
     """The calibration is written to a mkstemp file in the target's folder, then renamed;
     an error (here the fsync) or an interrupt while writing leaves no temp file behind and
@@ -512,7 +591,6 @@ def test_the_temp_file_goes_on_every_exit_path(tmp_path, monkeypatch):
     import signal
     import subprocess
     import sys
-    import time
     path = tmp_path / "cal.toml"
     assert calibrate.run_step(_args("ft-bias", path)) == 0
     before = path.read_bytes()
@@ -527,13 +605,17 @@ def test_the_temp_file_goes_on_every_exit_path(tmp_path, monkeypatch):
         assert path.read_bytes() == before
         assert [p.name for p in tmp_path.iterdir()] == ["cal.toml"]
     root = Path(__file__).resolve().parents[1]
-    for delay in (0.5, 1.0, 1.5):
-        proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "calibrate", "ft-bias",
-                                 "--yes", "--file", str(path)], cwd=root,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        time.sleep(delay)
+    # a SIGTERM at each stage of a run, each taken when the tool reports it (never after a
+    # guessed time): while it starts (before or during its imports), while it measures (its
+    # first instruction printed), and as it writes (the result printed, the file next)
+    for stage in (None, b"==> Take your hands off", b"ft-bias: ["):
+        proc = subprocess.Popen([sys.executable, "-u", "-m", "tools.cli", "calibrate",
+                                 "ft-bias", "--yes", "--file", str(path)], cwd=root,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        out = _read_until(proc, stage) if stage is not None else b""
         proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=30)
+        rest, err = proc.communicate(timeout=60)
         assert b"Traceback" not in err, err
+        assert stage is None or stage in out, out + rest
         assert sorted(p.name for p in tmp_path.iterdir()) == ["cal.toml"]
         store.load(path)                                  # intact, old or new
