@@ -142,12 +142,14 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SysfsO
     return out
 
 
-def create(params: RobotParameters, options: Mapping[str, Any], port: Any = None) -> RobotIO:
+def create(params: RobotParameters, options: Mapping[str, Any], port: Any = None,
+           clock: Clock | None = None) -> RobotIO:
     """The ``sysfs`` backend's factory (:data:`hal.registry.BACKENDS`); ``port``: an open
-    serial port for the F/T sensor (tests)."""
+    serial port for the F/T sensor, ``clock``: the time source, the host's monotonic clock
+    unless given (both for tests: a pty's sensor in time the test drives)."""
     c = parse_options(params, options)
     o = c.devices
-    clock = MonotonicClock()
+    clock = MonotonicClock() if clock is None else clock
     root = c.sysfs_root_counter
     return RobotIO(
         backend="sysfs", clock=clock,

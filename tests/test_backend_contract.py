@@ -1,6 +1,7 @@
 """One contract, every backend (as python-can runs one suite over its interfaces): ``sim``,
 ``can-sim`` (the CAN and serial drivers against simulated devices) and ``sysfs`` on a fake
-sysfs tree with an F/T sensor streaming on a pty.
+sysfs tree with an F/T sensor on a pty (in test time; on the wall clock in make
+test-realtime).
 
 What every backend must do: the lifecycle with its physical meaning (configured = the
 brakes hold the safe current), ``read`` refused before activation, one ``read`` handing out
@@ -23,30 +24,37 @@ from hal.errors import CorruptData, LifecycleError
 from hal.interfaces import LifecycleState, RobotIO
 from hal.registry import create_io
 from test_sysfs_backend import _tree
-from wire_devices import SensorResponder
+from wire_devices import FrameStepClock, SensorResponder
 
-BACKENDS = ("sim", "can-sim", "sysfs")
+# sysfs: the real drivers on a fake tree and a pty sensor, in time the test drives (the
+# sensor sends each cycle's frame when slept to: FrameStepClock); sysfs-wall: the same on the
+# host's clock with the sensor streaming at 1 kHz on its own thread (make test-realtime: on
+# a loaded machine its thread may come late, and the firmware rightly faults a stale sample)
+BACKENDS = ("sim", "can-sim", "sysfs", pytest.param("sysfs-wall", marks=pytest.mark.realtime))
 
 
 class Rig:
     """A backend with what it needs to produce fresh samples: ``advance()`` lets about a
-    millisecond of the device's time pass (simulated time, or real time on sysfs)."""
+    millisecond of the device's time pass (simulated time, test time or real time)."""
 
     def __init__(self, name: str, tmp_path) -> None:
         self.name = name
         self.closers = []
         params = paper_robot()
-        if name == "sysfs":
+        if name.startswith("sysfs"):
             root = _tree(tmp_path)
             master, slave = os.openpty()
             port = serial.Serial(os.ttyname(slave), baudrate=460800, timeout=0)
             self.port = port
-            sensor = SensorResponder(master, stream_hz=1000.0, wrench=(3.0, -1.0, 0.5, 0, 0, 0.2))
+            wall = name == "sysfs-wall"
+            sensor = SensorResponder(master, stream_hz=1000.0 if wall else 0.0,
+                                     wrench=(3.0, -1.0, 0.5, 0, 0, 0.2))
             sensor.start()
             from hal.sysfs_devices import create
             self.io: RobotIO = create(params, {
                 "sysfs_root_counter": str(root / "counter"), "sysfs_root_pwm": str(root / "pwm"),
-                "max_current_a": 0.5, "safe_current_a": 0.4}, port=port)
+                "max_current_a": 0.5, "safe_current_a": 0.4}, port=port,
+                clock=None if wall else FrameStepClock(sensor, port))
 
             def stop():
                 sensor.stop.set()
@@ -62,9 +70,9 @@ class Rig:
 
     def advance(self) -> None:
         clock = self.io.clock
-        if self.name == "sysfs":
+        if self.name == "sysfs-wall":
             # real time: wait (select, no sleep) for the sensor's next frame on the line
-            select.select([self.port.fileno()], [], [], 0.05)
+            select.select([self.port.fileno()], [], [], 60.0)
         else:
             clock.sleep_until(clock.now() + 0.001)
 
@@ -149,10 +157,11 @@ def test_setpoints_are_clamped_and_non_finite_ones_hold(rig):
 
 
 def test_the_firmware_runs_on_it(rig, tmp_path):
-    document = {"firmware": {"scenario": "path"}, "scenario": {"backend": rig.name},
+    backend = "sysfs" if rig.name.startswith("sysfs") else rig.name
+    document = {"firmware": {"scenario": "path"}, "scenario": {"backend": backend},
                 "sim": {"realtime": False}, "telemetry": {"enabled": False},
                 "calibration": {"required": False}}
-    if rig.name == "sysfs":
+    if rig.name.startswith("sysfs"):
         document["hardware"] = {**rig.options, "max_current_a": 0.5, "safe_current_a": 0.4}
     config = parse_firmware(document, "test")
     fw = Firmware(config, rig.io)
