@@ -11,7 +11,7 @@ import serial
 from control import paper_robot
 from hal.errors import BusError, CorruptData
 from hal.sysfs_devices import create
-from wire_devices import SensorResponder
+from wire_devices import FrameStepClock, SensorResponder
 
 
 def _tree(root):
@@ -38,9 +38,12 @@ def _io(root, **extra):
     port = serial.Serial(os.ttyname(slave), baudrate=460800, timeout=0)
     sensor = SensorResponder(master)            # the F/T sensor answering its setup
     sensor.start()
+    # in test time: the setup's answer timeouts count the sensor's answers, not the machine's
+    # speed (the sensor's thread may wait for a core on a loaded machine)
     io = create(paper_robot(), {"sysfs_root_counter": str(root / "counter"),
                                 "sysfs_root_pwm": str(root / "pwm"), "max_current_a": 0.5,
-                                "safe_current_a": 0.4, **extra}, port=port)
+                                "safe_current_a": 0.4, **extra}, port=port,
+                clock=FrameStepClock(sensor, port))
 
     def stop_sensor():
         sensor.stop.set()
