@@ -36,6 +36,7 @@ import struct
 import sys
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 from .telemetry import TelemetryRing
@@ -91,14 +92,23 @@ class LogForwarder:
     what they reported lost, what could not be handed over, and — for a child that died
     or hung — everything it was given and never confirmed (some of it may be in its
     file: it is counted lost, not guessed written). At a clean stop written + lost =
-    the records taken from the ring."""
+    the records taken from the ring.
+
+    ``clock`` (monotonic, s) is the supervision's: the respawn delay and the hang limits
+    are measured on it, so a test can drive them by hand. The bounded waits for a child
+    (its first report, its last within ``finish_s``, its reaping) and the status's
+    once-a-second are on the host's monotonic clock."""
 
     def __init__(self, ring: TelemetryRing, config: dict[str, Any],
                  transitions: list | None = None, status=None, period_s: float = 0.05,
-                 events=None, respawn_s: float = RESPAWN_S, hang_s: float = HANG_S) -> None:
+                 events=None, respawn_s: float = RESPAWN_S, hang_s: float = HANG_S,
+                 finish_s: float = FINISH_S,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.ring = ring
         self.respawn_s = respawn_s
         self.hang_s = hang_s
+        self.finish_s = finish_s
+        self.clock = clock
         # each packet's head, b"R" + its row count, made once
         self._row_heads = [b"R" + _COUNT.pack(n) for n in range(ROWS_PER_PACKET + 1)]
         self.config = config
@@ -116,6 +126,7 @@ class LogForwarder:
         self._died_at = -1e300
         self._summary: dict | None = None
         self._finishing = False
+        self._summary_sent = False      # after it the child reads nothing more
         self.children = 0
         self.lost_in_transfer = 0       # records never handed over (no child, a full socket)
         self.counters: dict[str, Any] = {}
@@ -189,7 +200,7 @@ class LogForwarder:
             self._pid = _spawn(child)
         except OSError as exc:
             parent.close()
-            self._died_at = time.monotonic()
+            self._died_at = self.clock()
             self._count_error(f"cannot start the log process: {exc}")
             return
         finally:
@@ -201,13 +212,16 @@ class LogForwarder:
         self._sent = 0
         self._taken = 0
         self._child_errors = 0
-        self._progress_at = time.monotonic()
+        self._progress_at = self.clock()
         self._send(b"C" + json.dumps(self.config).encode())
 
-    def stop(self, timeout_s: float = FINISH_S + 2.0, summary: dict | None = None) -> None:
+    def stop(self, timeout_s: float | None = None, summary: dict | None = None) -> None:
+        """Hand the child the run's summary and wait for it to finish the log (at most
+        ``finish_s``, then it is killed); the forwarder's thread is waited for at most
+        ``timeout_s`` (default ``finish_s`` + 2 s)."""
         self._summary = summary
         self._stop.set()
-        self._thread.join(timeout_s)
+        self._thread.join(self.finish_s + 2.0 if timeout_s is None else timeout_s)
 
     # ------------------------------------------------------------------ run
     def _run(self) -> None:
@@ -219,25 +233,34 @@ class LogForwarder:
         self._cycle()
         if self._sock is not None:
             self._finishing = True
-            self._send(b"Q" + json.dumps(self._summary or {}, default=str).encode())
-            end = time.monotonic() + FINISH_S
+            end = time.monotonic() + self.finish_s
+            summary = b"Q" + json.dumps(self._summary or {}, default=str).encode()
+            # the summary is what makes the child finish: a full socket (a child behind on
+            # a small buffer) must not drop it, so it is offered again while the child
+            # drains, within the same bound as the finish
+            while (not self._send(summary) and self._sock is not None and time.monotonic() < end):
+                if self._read_counters(0.01) == "closed":
+                    break
+            self._summary_sent = True
             while self._sock is not None and time.monotonic() < end:
                 if self._read_counters(0.2) == "closed":
                     break
-                self._forward()               # (what the loop recorded to the end)
+                # (anything the loop recorded after the summary: counted lost, the
+                # child takes no more)
+                self._forward()
             if self._sock is not None:
-                self._failed(f"the log process did not finish within {FINISH_S:g} s",
+                self._failed(f"the log process did not finish within {self.finish_s:g} s",
                              kill=True)
             self._reap()
 
     def _cycle(self) -> None:
         try:
             if (self._sock is None and not self._stop.is_set()
-                    and time.monotonic() - self._died_at >= self.respawn_s):
+                    and self.clock() - self._died_at >= self.respawn_s):
                 self._launch()
             self._forward()
             self._read_counters(0.0)
-            now = time.monotonic()
+            now = self.clock()
             # before its first report a child may still be starting (a cold card): a longer
             # limit, counted from its start
             limit = self.hang_s if self.counters else START_LIMIT_S
@@ -285,15 +308,17 @@ class LogForwarder:
                 ring.release(records)
             if sent:
                 if self._sent == self._taken:
-                    self._progress_at = time.monotonic()    # (the clock starts when fed)
+                    self._progress_at = self.clock()    # (the clock starts when fed)
                 self._sent += records
             else:
                 self.lost_in_transfer += records
 
     def _send(self, *parts: bytes | bytearray | memoryview) -> bool:
         """One packet of ``parts``, gathered by the kernel; never waits: a full socket drops
-        it (False)."""
-        if self._sock is None:
+        it (False). After the summary nothing goes: the child reads no more, and a packet
+        left unread in its socket when it closes resets the connection, which would lose its
+        last report (a status due while it finishes, on a busy machine)."""
+        if self._sock is None or self._summary_sent:
             return False
         try:
             self._sock.sendmsg(parts, (), socket.MSG_NOSIGNAL | socket.MSG_DONTWAIT)
@@ -340,7 +365,7 @@ class LogForwarder:
                     taken = int(self.counters.get("received", 0))
                     if taken > self._taken:
                         self._taken = taken
-                        self._progress_at = time.monotonic()
+                        self._progress_at = self.clock()
                     errors = int(self.counters.get("errors", 0))
                     if errors > self._child_errors:
                         # the child's own trouble (a full disk): said once per new error
@@ -380,7 +405,7 @@ class LogForwarder:
                 pass
         self._close_socket()
         self._reap()
-        self._died_at = time.monotonic()
+        self._died_at = self.clock()
         self._count_error(why)
 
     def _close_socket(self) -> None:

@@ -19,10 +19,13 @@ import time
 GUID = "258EAFA5-E914-47DA-95CA-C5AB0DC85B11"
 SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
 MESSAGE_DATA = 0x01
+# every wait is for an event (a frame, a channel, a message) and ends when it comes: long
+# enough for a server on a machine loaded on every core
+TIMEOUT_S = 60.0
 
 
 class FoxgloveClient:
-    def __init__(self, host: str, port: int, timeout_s: float = 5.0) -> None:
+    def __init__(self, host: str, port: int, timeout_s: float = TIMEOUT_S) -> None:
         self.sock = socket.create_connection((host, port), timeout=timeout_s)
         key = base64.b64encode(os.urandom(16)).decode()
         self.sock.sendall((
@@ -117,7 +120,8 @@ class FoxgloveClient:
                 self.channels.pop(int(cid), None)
 
     # ---------------------------------------------------------------- protocol
-    def wait_for_topics(self, topics: set[str], timeout_s: float = 10.0) -> dict[str, dict]:
+    def wait_for_topics(self, topics: set[str], timeout_s: float = TIMEOUT_S
+                        ) -> dict[str, dict]:
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             have = {c["topic"]: c for c in self.channels.values()}
@@ -131,7 +135,7 @@ class FoxgloveClient:
         self._send(0x1, json.dumps({"op": "subscribe", "subscriptions": [
             {"id": subscription_id, "channelId": channel_id}]}).encode())
 
-    def messages(self, subscription_id: int, count: int, timeout_s: float = 10.0
+    def messages(self, subscription_id: int, count: int, timeout_s: float = TIMEOUT_S
                  ) -> list[tuple[int, bytes]]:
         """``count`` (log time ns, payload) of one subscription."""
         out: list[tuple[int, bytes]] = []

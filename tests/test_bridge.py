@@ -8,11 +8,11 @@ import math
 import socket
 import struct
 import threading
-import time
 
 import pytest
 
 from firmware_py import live
+from waiting import wait_for
 
 pytest.importorskip("zenoh")
 pytest.importorskip("foxglove")
@@ -36,35 +36,62 @@ def _rows(*times):
     return live.ROWS + struct.pack("<I", len(times)) + body
 
 
+class ManualClock:
+    """The bridge's monotonic clock (s), moved only by the test: its STALE verdict then
+    depends on the time the test says has passed, not on how busy the machine is."""
+
+    def __init__(self, start_s: float = 1000.0) -> None:
+        self.now_s = start_s
+
+    def __call__(self) -> float:
+        return self.now_s
+
+    def advance(self, seconds: float) -> None:
+        self.now_s += seconds
+
+
 @pytest.fixture
 def stream(tmp_path):
     path = tmp_path / "live.sock"
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
     listener.bind(str(path))
     listener.listen(1)
+    clock = ManualClock()
     b = bridge_mod.Bridge(str(path), None, foxglove_server=True, host="127.0.0.1", port=0,
-                          zenoh_config=None, retry_s=0.05)
+                          zenoh_config=None, retry_s=0.05, clock=clock)
     b.start()
     thread = threading.Thread(target=b.run, daemon=True)
     thread.start()
-    listener.settimeout(5)
+    listener.settimeout(60)
     conn, _ = listener.accept()
-    yield b, conn, thread
+    yield b, conn, thread, clock
     b.stop()
-    thread.join(5)
+    thread.join(60)
     b.close()
     conn.close()
     listener.close()
 
 
-def _settle(b, packets, timeout_s=5.0):
-    end = time.monotonic() + timeout_s
-    while b.packets < packets and time.monotonic() < end:
-        time.sleep(0.01)
+# The bridge takes packets in order on its thread, counting each as it begins on it: the
+# tests wait for the last one's effect, which also says every earlier one was taken.
+
+def _send_status(b, conn, packet):
+    """Send a status packet and wait until the bridge has taken it (its status is a new
+    one: every packet sent before it was taken too)."""
+    before = b.status
+    conn.send(packet)
+    wait_for(lambda: b.status is not before, what="the bridge taking the status")
+
+
+def _send_rows(b, conn, packet, clock):
+    """Send a rows packet and wait until the bridge has taken it (its cycle records are
+    as fresh as ``clock`` says)."""
+    conn.send(packet)
+    wait_for(lambda: b.last_rows == clock(), what="the bridge taking the rows")
 
 
 def test_hostile_packets_are_counted_and_the_bridge_serves_on(stream):
-    b, conn, thread = stream
+    b, conn, thread, _ = stream
     hostile = [
         b"\xff garbage", b"R\x01\x00",                    # not a packet
         _rows(0.001),                                      # rows before any hello
@@ -85,32 +112,39 @@ def test_hostile_packets_are_counted_and_the_bridge_serves_on(stream):
                                  "transition": ["READY", "RUNNING", "start"]}).encode()]
     for packet in good:
         conn.send(packet)
-    _settle(b, len(hostile) + len(good))
-    assert thread.is_alive()
+    wait_for(lambda: b.last_event == "ok", what="the bridge taking the last packet")
+    assert thread.is_alive() and b.packets == len(hostile) + len(good)
     assert b.bad_packets == len(hostile) - 1                 # all but the good hello
     assert b.rows == 3 and b.robot_id == "r1" and b.last_event == "ok"
     assert b.fleet_status()["state"] == "RUNNING"
 
 
-def test_a_stream_without_cycles_is_stale_not_running(stream, monkeypatch):
+def test_a_stream_without_cycles_is_stale_not_running(stream):
     """A frozen firmware: its status may still come (an old one, or from a thread that
-    lives on), but no cycle records: STALE, with the last state."""
-    b, conn, _ = stream
-    monkeypatch.setattr(bridge_mod, "STALE_S", 0.3)
+    lives on), but no cycle records: STALE after ``STALE_S`` (on the bridge's clock,
+    driven here by hand), with the last state; rows again make it fresh."""
+    b, conn, _, clock = stream
     status = live.STATUS + json.dumps({"robot_id": "r1", "state": "RUNNING",
                                        "mode": "RUNNING"}).encode()
     conn.send(_hello())
     conn.send(_rows(0.001, 0.002))
-    conn.send(status)
-    _settle(b, 3)
-    assert b.fleet_status()["state"] == "RUNNING"
-    for _ in range(5):                                       # statuses, no rows
-        time.sleep(0.1)
-        conn.send(status)
-    _settle(b, 8)
-    fresh = b.fleet_status()
-    assert fresh["state"] == "STALE" and "last state RUNNING" in fresh["why"]
-    assert fresh["age_s"] >= 0.3
+    _send_status(b, conn, status)
+    assert b.rows == 2
+    assert b.fleet_status()["state"] == "RUNNING" and b.fleet_status()["age_s"] == 0.0
+    # statuses, no rows, for just under the limit: still what the firmware said
+    for _ in range(5):
+        clock.advance((bridge_mod.STALE_S - 0.01) / 5)
+        _send_status(b, conn, status)
+    almost = b.fleet_status()
+    assert almost["state"] == "RUNNING" and "why" not in almost, almost
+    assert almost["age_s"] == pytest.approx(bridge_mod.STALE_S, abs=0.05)
+    clock.advance(0.02)                                      # past it: a status is no news
+    _send_status(b, conn, status)
+    stale = b.fleet_status()
+    assert stale["state"] == "STALE" and "last state RUNNING" in stale["why"]
+    assert stale["age_s"] >= bridge_mod.STALE_S
+    _send_rows(b, conn, _rows(0.003), clock)                 # cycles again: fresh
+    assert b.fleet_status()["state"] == "RUNNING" and b.fleet_status()["age_s"] == 0.0
 
 
 def test_two_robots_with_one_id_are_two_rows_flagged(tmp_path):
@@ -134,22 +168,26 @@ def test_two_robots_with_one_id_are_two_rows_flagged(tmp_path):
         for k, port in enumerate(ports):
             args = Args()
             args.zenoh_listen = [f"tcp/127.0.0.1:{port}"]
+            clock = ManualClock()
             b = bridge_mod.Bridge(str(tmp_path / f"none{k}.sock"), "raspberrypi",
                                   foxglove_server=False, host="127.0.0.1", port=0,
-                                  zenoh_config=zenoh_net.session_config(args), retry_s=1.0)
+                                  zenoh_config=zenoh_net.session_config(args), retry_s=1.0,
+                                  clock=clock)
             b.start()
             b.status = {"robot_id": "raspberrypi", "state": ["FAULT", "RUNNING"][k],
                         "mode": "", "fault": "encoders: stale" if k == 0 else None}
-            b.last_rows = time.monotonic() + 3600             # (not stale in this test)
+            b.last_rows = clock()              # (rows just now; its clock stands still)
             bridges.append(b)
         args = Args()
         args.zenoh_connect = [f"tcp/127.0.0.1:{p}" for p in ports]
         session = zenoh.open(zenoh_net.session_config(args, listen_by_default=False))
         try:
-            end = time.monotonic() + 10
-            robots: list = []
-            while len(robots) < 2 and time.monotonic() < end:
-                robots = fleet.query(session, 1.0)
+            # Zenoh learns the other sessions in its first moments: ask until both answered
+            def both():
+                found = fleet.query(session, 1.0)
+                return found if len(found) >= 2 else None
+            robots = wait_for(both, timeout_s=60, interval_s=0.05,
+                              what="both bridges answering the fleet's query")
             assert len(robots) == 2, robots
             assert {r["state"] for r in robots} == {"FAULT", "RUNNING"}
             assert all(r["duplicate_id"] for r in robots)

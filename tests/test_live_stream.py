@@ -6,17 +6,20 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import socket
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from firmware_py import live
+from firmware_py import live, log_process
 from firmware_py.config import parse_firmware
 from firmware_py.firmware import Firmware
 from firmware_py.telemetry import read_log
 from hal.registry import create_io
+from waiting import wait_for
 
 
 def _firmware(tmp_path, sock_path, writer="thread"):
@@ -33,13 +36,98 @@ def _firmware(tmp_path, sock_path, writer="thread"):
     return Firmware(config, io_), io_
 
 
+# The log process runs at nice 10: on a machine busy on every core it gets little of a CPU,
+# and its cold start alone (an interpreter, numpy) can take seconds. Waits on it get this.
+CHILD_TIMEOUT_S = 120.0
+
+
+class ManualClock:
+    """A monotonic clock (s) that moves only when the test says: the log forwarder's
+    supervision (the respawn delay, the hang limits) on it gives the verdict of the time the
+    test says has passed, never that of how busy the machine is."""
+
+    def __init__(self, start_s: float = 1000.0) -> None:
+        self.now_s = start_s
+
+    def __call__(self) -> float:
+        return self.now_s
+
+    def advance(self, seconds: float) -> None:
+        self.now_s += seconds
+
+
+@pytest.fixture
+def forwarders(monkeypatch):
+    """Every LogForwarder the firmware makes in the test supervises its log process on a
+    :class:`ManualClock` of its own (``w.clock``: no hang or respawn unless the test moves
+    it), waits up to CHILD_TIMEOUT_S for the child's last report, and counts its cycles
+    (``w.test_cycles``). The list of those made; a log process a failed test left (stopped,
+    or its forwarder blocked) is killed at the end."""
+    made = []
+
+    class Forwarder(log_process.LogForwarder):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, clock=ManualClock(), finish_s=CHILD_TIMEOUT_S, **kwargs)
+            self.test_cycles = 0
+            made.append(self)
+
+        def _cycle(self):
+            super()._cycle()
+            self.test_cycles += 1
+
+    # (the firmware imports it when it makes its writer)
+    monkeypatch.setattr(log_process, "LogForwarder", Forwarder)
+    yield made
+    for w in made:
+        w._stop.set()
+        pid = w._pid
+        if pid is not None:
+            try:
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+            except (ProcessLookupError, ChildProcessError):
+                pass
+
+
+def _after_cycles(w, n=2):
+    """Wait until the forwarder ``w`` has run ``n`` more cycles (with n ≥ 2, at least one
+    of them wholly after the call: it has looked at its clock as it stands now)."""
+    start = w.test_cycles
+    wait_for(lambda: w.test_cycles >= start + n, what=f"{n} cycles of the log forwarder")
+
+
+def _reported(w):
+    """The forwarder's current log process has sent its first report."""
+    return "received" in w.counters
+
+
+def _events(fw):
+    """The firmware's events, taken from its queue."""
+    out = []
+    while not fw.events.empty():
+        out.append(fw.events.get_nowait())
+    return out
+
+
+def _gone(pid):
+    """The process is gone, or dead and not yet reaped (a zombie)."""
+    try:
+        return "zombie" in Path(f"/proc/{pid}/status").read_text()
+    except FileNotFoundError:
+        return True
+
+
 class Reader(threading.Thread):
     """A bridge's side in a thread: every packet, parsed, until the firmware closes."""
 
     def __init__(self, path, read=True):
         super().__init__(daemon=True)
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-        self.sock.connect(str(path))
+        try:
+            self.sock.connect(str(path))
+        except OSError:
+            self.sock.close()
+            raise
         self.read = read
         self.packets = []
         self.width = 0
@@ -63,16 +151,6 @@ class Reader(threading.Thread):
         return np.concatenate(parts) if parts else np.zeros((0, self.width))
 
 
-def _until(condition, timeout_s=10.0):
-    """Wait (wall time, bounded) for ``condition()``: the faster-than-real-time run waits
-    for the log process, which runs in real time."""
-    import time
-    end = time.monotonic() + timeout_s
-    while not condition():
-        assert time.monotonic() < end, "timed out"
-        time.sleep(0.005)
-
-
 def _run(fw, io_, seconds, hook=None):
     """``hook(k)`` with k the run's cycle count, from 1 (the self-test ran before)."""
     count = [0]
@@ -86,21 +164,38 @@ def _run(fw, io_, seconds, hook=None):
         io_.shutdown()
 
 
+def _connect(path, readers):
+    """A reader on the stream at ``path``, in once it has the hello (the firmware's loop,
+    blocked in its hook meanwhile, records nothing it could miss)."""
+    def connected():
+        # the socket file is there from its bind, but refuses until the listen that follows
+        try:
+            return Reader(path)
+        except (FileNotFoundError, ConnectionRefusedError):
+            return None
+    reader = wait_for(connected, timeout_s=CHILD_TIMEOUT_S, what="the live socket listening")
+    reader.start()
+    wait_for(lambda: reader.packets, timeout_s=CHILD_TIMEOUT_S, what="the hello")
+    readers.append(reader)
+
+
 @pytest.mark.parametrize("writer", ["thread", "process"])
-def test_a_reader_gets_the_hello_every_row_the_events_and_the_status(tmp_path, writer):
+def test_a_reader_gets_the_hello_every_row_the_events_and_the_status(tmp_path, writer,
+                                                                     forwarders):
     path = tmp_path / "live.sock"
     fw, io_ = _firmware(tmp_path, path, writer)
     readers = []
 
     def hook(k):
         if k == 1:
-            _until(path.exists)                         # the log process is serving
-            readers.append(Reader(path))
-            readers[0].start()
-            _until(lambda: readers[0].packets)         # the hello: the reader is in
+            _connect(path, readers)
+            # a status while the robot runs (one comes at once to a reader that just came,
+            # or with the firmware's next, once a second)
+            wait_for(lambda: any(kind == live.STATUS for kind, _ in readers[0].packets),
+                     timeout_s=CHILD_TIMEOUT_S, what="a status")
     _run(fw, io_, 2.0, hook)
     reader = readers[0]
-    reader.join(5.0)
+    reader.join(60)
     assert not reader.is_alive()                         # the firmware closed the stream
     kind, hello = reader.packets[0]
     assert kind == live.HELLO and hello["robot_id"] == "r7" and hello["protocol"] == 1
@@ -113,9 +208,12 @@ def test_a_reader_gets_the_hello_every_row_the_events_and_the_status(tmp_path, w
     assert len(rows) == len(data) - first and (rows == data[first:]).all()
     events = [c for k, c in reader.packets if k == live.EVENT]
     assert events[-1]["transition"] == ["RUNNING", "STOPPED", "duration"]
+    # (a later one may be the stop's: how many come depends on the wall time the run took)
     statuses = [c for k, c in reader.packets if k == live.STATUS]
-    assert statuses and statuses[0]["robot_id"] == "r7"
-    assert statuses[-1]["state"] in ("READY", "RUNNING")
+    assert statuses[0]["robot_id"] == "r7" and statuses[0]["state"] in ("READY", "RUNNING")
+    states = [s["state"] for s in statuses]
+    assert set(states) <= {"READY", "RUNNING", "STOPPED"}
+    assert states == sorted(states, key=["READY", "RUNNING", "STOPPED"].index)
 
 
 def test_a_stalled_reader_loses_messages_not_the_log(tmp_path):
@@ -136,31 +234,41 @@ def test_a_stalled_reader_loses_messages_not_the_log(tmp_path):
     stalled[0].sock.close()
 
 
-def test_a_reader_killed_mid_run_is_dropped_and_a_new_one_picks_the_stream_up(tmp_path):
+@pytest.mark.parametrize("writer", ["thread", "process"])
+def test_a_reader_killed_mid_run_is_dropped_and_a_new_one_picks_the_stream_up(tmp_path, writer,
+                                                                            forwarders):
+    """kill -9 of the bridge mid-run (its socket closed with unread data in it), then a
+    bridge started again: the loop and the log lose nothing (every cycle on disk, none
+    dropped in the loop or on the way, no FAULT), and the new reader gets the hello and
+    every row from its start to the end. (The same through real processes in real time:
+    tests/test_fleet.py, make test-realtime.)"""
     path = tmp_path / "live.sock"
-    fw, io_ = _firmware(tmp_path, path)
+    fw, io_ = _firmware(tmp_path, path, writer)
     readers = []
+    recorded = []
 
     def hook(k):
         if k == 1:
-            readers.append(Reader(path))
-            readers[-1].start()
+            _connect(path, readers)
         elif k == 800:
-            # kill -9 of the bridge: its socket closes with unread data in it
             readers[0].sock.shutdown(socket.SHUT_RDWR)
             readers[0].sock.close()
         elif k == 1600:
-            readers.append(Reader(path))
-            readers[-1].start()
+            recorded.append(fw.cycles)
+            _connect(path, readers)
     _run(fw, io_, 3.0, hook)
     second = readers[1]
-    second.join(5.0)
-    assert second.packets[0][0] == live.HELLO
+    second.join(60)
+    assert not second.is_alive() and second.packets[0][0] == live.HELLO
     rows = second.rows()
     columns, data, _ = read_log(tmp_path / "log")
-    assert len(rows) > 500 and rows[-1, 0] == data[-1, 0]
-    assert fw.writer.live.accepted == 2 and fw.writer.written == fw.cycles
-    assert fw.fault_reason is None
+    # in before the next cycle was recorded: every row from then on, bit for bit, to the last
+    assert len(rows) >= fw.cycles - recorded[0]
+    assert (rows == data[len(data) - len(rows):]).all()
+    w = fw.writer
+    assert w.live.accepted == 2 and w.live.dropped == 0
+    assert w.written == fw.cycles == len(data) and w.lost_on_disk == 0
+    assert fw.ring.dropped == 0 and fw.fault_reason is None
 
 
 def test_a_stale_socket_is_replaced_and_a_file_that_is_no_socket_is_never_touched(tmp_path):
@@ -203,103 +311,214 @@ def test_malformed_packets_are_named(packet, width, match):
         live.parse_packet(packet, width)
 
 
-def test_a_log_process_that_dies_is_replaced_and_the_robot_never_notices(tmp_path):
+def test_a_log_process_that_dies_is_replaced_and_the_robot_never_notices(tmp_path,
+                                                                       forwarders):
     """kill -9 of the log process mid-run: a warning, no FAULT, the records it could not
-    take counted as lost, a new process (a new run folder) after the respawn delay; both
-    folders read back."""
-    import signal
-    import time
+    take counted as lost, a new process (a new run folder) after the respawn delay — not
+    before (on the supervision's clock, moved here by hand) — and both folders read back."""
     fw, io_ = _firmware(tmp_path, tmp_path / "live.sock", writer="process")
-    killed = []
+    seen = {}
 
     def hook(k):
-        if k == 1:
-            fw.writer.respawn_s = 0.1
-        if k == 4000 and not killed:
-            _until(lambda: fw.writer.written > 0)      # something of its own on disk
-            os.kill(fw.writer._pid, signal.SIGKILL)
-            killed.append(fw.writer._pid)
-        if killed and fw.writer.children == 1 and k % 200 == 0:
-            time.sleep(0.05)              # (wall time for the forwarder to respawn it)
-        if k == 7000:
-            _until(lambda: fw.writer.children == 2)
+        w = fw.writer
+        if k == 4000:
+            # everything so far confirmed on disk by the first log process
+            wait_for(lambda: w.written == fw.ring.head, timeout_s=CHILD_TIMEOUT_S,
+                     what="the log process confirming every record")
+        elif k == 4500:
+            # 500 more that it may not have confirmed yet: kill -9
+            seen.update(confirmed=w.written, head=fw.ring.head)
+            os.kill(w._pid, signal.SIGKILL)
+            wait_for(lambda: w._sock is None, what="the forwarder seeing it gone")
+            w.clock.advance(w.respawn_s - 0.01)
+            _after_cycles(w)
+            seen["children_before_respawn"] = w.children
+            w.clock.advance(0.02)
+            wait_for(lambda: w.children == 2 and _reported(w), timeout_s=CHILD_TIMEOUT_S,
+                     what="a new log process, reporting")
     _run(fw, io_, 8.0, hook)
     w = fw.writer
-    assert fw.fault_reason is None and w.children == 2
+    assert seen["children_before_respawn"] == 1
+    assert fw.fault_reason is None and w.children == 2 and w.errors == 1
     runs = sorted(p for p in (tmp_path / "log").iterdir())
     assert len(runs) == 2
     first = read_log(runs[0])[1]
     second = read_log(runs[1])[1]
-    assert len(first) > 0 and len(second) > 0
-    # what is lost is one stretch: the dead child's open chunk (≤ 1 s of log), what was in
-    # its socket, and what came while there was none (counted)
     t1, t2 = first[:, 0], second[:, 0]
     assert (np.diff(t1) > 0).all() and (np.diff(t2) > 0).all() and t2[0] > t1[-1]
     assert t2[-1] == pytest.approx(fw.summary()["transitions"][-1][0], abs=0.01)
-    assert t2[0] - t1[-1] < 3.0
+    # what the dead one confirmed is in its file; the new one has every record from its
+    # start to the end; what is in neither is one stretch, at most what came after the
+    # dead one's last confirmation: its open chunk, its socket, the ring while there was
+    # no process
+    assert len(first) >= seen["confirmed"]
+    assert len(second) == fw.ring.head - seen["head"]
+    missing = fw.ring.head - len(first) - len(second)
+    assert 0 <= missing <= seen["head"] - seen["confirmed"]
     # counted lost: all the dead one was given and had not confirmed, and what came while
     # there was none; the rest is confirmed written; together, every record
-    assert w.errors == 1 and w.written + w.lost_on_disk == fw.ring.head
-    assert w.lost_on_disk >= fw.cycles - len(first) - len(second)
-    warnings = []
-    while not fw.events.empty():
-        event = fw.events.get_nowait()
-        if event[0] == "warning":
-            warnings.append(event[1])
+    assert w.written + w.lost_on_disk == fw.ring.head and w.lost_on_disk >= missing
+    warnings = [e[1] for e in _events(fw) if e[0] == "warning"]
     assert any("log process" in text for text in warnings), warnings
 
 
-def test_a_clean_stop_counts_every_record_and_no_error(tmp_path):
+def test_a_clean_stop_counts_every_record_and_no_error(tmp_path, forwarders):
     fw, io_ = _firmware(tmp_path, tmp_path / "live.sock", writer="process")
     _run(fw, io_, 2.0)
     w = fw.writer
     assert w.errors == 0 and w.last_error is None, w.last_error
     assert w.written == fw.ring.head == fw.cycles and w.lost_on_disk == 0
-    assert w._pid is None                                # reaped
+    assert w.counters.get("done") and w._pid is None    # its last report, then reaped
 
 
-@pytest.mark.parametrize("socket_buffer", [4 << 20, 8192])
-def test_a_hung_log_process_is_killed_and_replaced(tmp_path, monkeypatch, socket_buffer):
+# 212992: a stock kernel's net.core.wmem_max, all that a 4 MiB request gets there (this
+# machine's may be larger); the sends into the full socket are then dropped, not waited on.
+# (Below one packet of rows, 64 of them, the socket could take none: EMSGSIZE.)
+@pytest.mark.parametrize("socket_buffer", [4 << 20, 212992])
+def test_a_hung_log_process_is_killed_and_replaced(tmp_path, monkeypatch, forwarders,
+                                                   socket_buffer):
     """SIGSTOP of the log process (it lives but takes nothing): after hang_s without a
-    confirmation it is killed and replaced, with a warning; no FAULT; the stop is not
-    held up by it."""
-    import signal
-    import time
+    confirmation while fed — not before — it is killed, with a warning, and replaced after
+    respawn_s (both on the supervision's clock, moved here by hand); no FAULT; the stop
+    then finishes with the new one's last report."""
+    monkeypatch.setattr(log_process, "SOCKET_BUFFER", socket_buffer)
     fw, io_ = _firmware(tmp_path, tmp_path / "live.sock", writer="process")
-    stopped = []
+    seen = {}
 
     def hook(k):
-        if k == 1:
-            fw.writer.respawn_s = 0.1
-            fw.writer.hang_s = 0.5
-        if k == 2000 and not stopped:
-            stopped.append(fw.writer._pid)
-            os.kill(fw.writer._pid, signal.SIGSTOP)
-        if stopped and k == 2500:
-            _until(lambda: fw.writer.children == 2)
-    started = time.monotonic()
+        w = fw.writer
+        if k == 2000:
+            wait_for(lambda: _reported(w) and w._taken == w._sent, timeout_s=CHILD_TIMEOUT_S,
+                     what="the log process taking every record")
+            seen["pid"] = pid = w._pid
+            os.kill(pid, signal.SIGSTOP)
+            wait_for(lambda: Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+                     == "T", what="the log process stopped")
+        elif k == 2100:
+            wait_for(lambda: w._sent > w._taken, what="records given and not taken")
+            w.clock.advance(w.hang_s - 0.01)
+            _after_cycles(w)
+            seen["before_hang"] = (w.children, w.errors, w._pid)
+            w.clock.advance(0.02)
+            wait_for(lambda: w.errors >= 1, what="the hung log process found")
+            seen["why"] = w.last_error
+            w.clock.advance(w.respawn_s - 0.01)
+            _after_cycles(w)
+            seen["children_before_respawn"] = w.children
+            w.clock.advance(0.02)
+            wait_for(lambda: w.children == 2 and _reported(w), timeout_s=CHILD_TIMEOUT_S,
+                     what="a new log process, reporting")
+        elif k == 4900:
+            # the new one caught up before the stop: the last 200 records and the summary
+            # fit in its socket (the summary is sent once: a full socket would drop it, and
+            # the stop would kill the log process after finish_s)
+            wait_for(lambda: w._taken == w._sent, timeout_s=CHILD_TIMEOUT_S,
+                     what="the new log process taking every record")
     _run(fw, io_, 5.0, hook)
-    assert time.monotonic() - started < 20
     w = fw.writer
-    assert fw.fault_reason is None and w.children == 2 and w.errors == 1
-    assert "hung" in w.last_error
-    with pytest.raises(ProcessLookupError):
-        os.kill(stopped[0], 0)                           # killed and reaped
+    assert seen["before_hang"] == (1, 0, seen["pid"])
+    assert "hung" in seen["why"] and seen["children_before_respawn"] == 1
+    assert fw.fault_reason is None and w.children == 2 and w.errors == 1, w.last_error
+    wait_for(lambda: _gone(seen["pid"]), what="the hung log process killed")
     assert w.written + w.lost_on_disk == fw.ring.head
+    assert w.counters.get("done") and w._pid is None
     runs = sorted((tmp_path / "log").iterdir())
     assert len(runs) == 2 and read_log(runs[1])[1].shape[0] > 0
+    warnings = [e[1] for e in _events(fw) if e[0] == "warning"]
+    assert any("hung" in text for text in warnings), warnings
 
 
+def test_the_summary_reaches_a_log_process_behind_at_the_stop(tmp_path, monkeypatch,
+                                                            forwarders):
+    """The stop's summary is what makes the log process finish its segment. A log process
+    behind at the stop (stopped here with SIGSTOP until its socket is full: the loop's
+    records are dropped and counted) gets it once it drains, not never: the summary is
+    offered again until the socket takes it, within the finish's bound. (Sent once, it was
+    dropped, and the stop killed the log process after finish_s: no summary in its log.)"""
+    monkeypatch.setattr(log_process, "SOCKET_BUFFER", 212992)
+    fw, io_ = _firmware(tmp_path, tmp_path / "live.sock", writer="process")
+    seen = {}
+
+    def resume_when_finishing(w, pid):
+        wait_for(lambda: w._finishing, timeout_s=CHILD_TIMEOUT_S, what="the stop's finish")
+        seen["full_at_stop"] = w.lost_in_transfer
+        os.kill(pid, signal.SIGCONT)
+
+    def hook(k):
+        w = fw.writer
+        if k == 500:
+            wait_for(lambda: _reported(w), timeout_s=CHILD_TIMEOUT_S,
+                     what="the log process's first report")
+            seen["pid"] = pid = w._pid
+            os.kill(pid, signal.SIGSTOP)
+            seen["resumer"] = t = threading.Thread(target=resume_when_finishing,
+                                                   args=(w, pid), daemon=True)
+            t.start()
+        elif k == 2999:
+            wait_for(lambda: w.lost_in_transfer > 0, what="the stopped child's socket full")
+    _run(fw, io_, 3.0, hook)
+    seen["resumer"].join(CHILD_TIMEOUT_S)
+    w = fw.writer
+    assert seen["full_at_stop"] > 0                      # the socket was full at the stop
+    assert w.children == 1 and w.errors == 0, w.last_error
+    assert w.counters.get("done") and w._pid is None and _gone(seen["pid"])
+    assert w.written + w.lost_on_disk == fw.ring.head
+    from mcap.reader import make_reader
+    segment = next((tmp_path / "log").glob("*/casterbrake-0000.mcap"))
+    with open(segment, "rb") as f:
+        names = [m.name for m in make_reader(f).iter_metadata()]
+    assert "casterbrake.summary" in names, names
+
+
+def test_the_log_process_ignores_a_stop_s_signals_and_finishes_the_log(tmp_path, forwarders):
+    """What the SIGTERM test below shows through `casterbrake run` in real time, here on
+    the simulated clock: SIGTERM, SIGINT and SIGHUP (systemd's stop of the unit, Ctrl-C to
+    the group) to the log process change nothing — it ignores them, takes the rest of the
+    run, and the stop finishes its segment with the summary; it is reaped."""
+    from mcap.reader import make_reader
+    fw, io_ = _firmware(tmp_path, tmp_path / "live.sock", writer="process")
+    seen = {}
+    signals = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
+
+    def hook(k):
+        if k == 500:
+            w = fw.writer
+            # (its handlers are set before its first report)
+            wait_for(lambda: _reported(w), timeout_s=CHILD_TIMEOUT_S,
+                     what="the log process's first report")
+            seen["pid"] = pid = w._pid
+            status = Path(f"/proc/{pid}/status").read_text()
+            seen["ignored"] = int(status.split("SigIgn:")[1].split()[0], 16)
+            for sig in signals:
+                os.kill(pid, sig)
+    _run(fw, io_, 2.0, hook)
+    w = fw.writer
+    assert all(seen["ignored"] >> (sig - 1) & 1 for sig in signals), hex(seen["ignored"])
+    assert w.children == 1 and w.errors == 0, w.last_error
+    assert w.written == fw.ring.head == fw.cycles and w.lost_on_disk == 0
+    assert w.counters.get("done") and w._pid is None and _gone(seen["pid"])
+    segment = next((tmp_path / "log").glob("*/casterbrake-0000.mcap"))
+    with open(segment, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        assert reader.get_summary().statistics.message_count > fw.cycles
+        names = {m.name for m in reader.iter_metadata()}
+    assert {"casterbrake.run", "casterbrake.summary"} <= names
+
+
+@pytest.mark.realtime
 def test_sigterm_to_the_whole_group_stops_cleanly_and_finishes_the_log(tmp_path):
     """systemd's stop (SIGTERM to every process of the unit) and Ctrl-C (SIGINT to the
     process group) reach the log process too: it ignores them, the firmware ramps to the
     hold, stops, hands over its summary, and the segment is finished (its summary section,
-    read by the seeking reader); no log process is left."""
-    import signal
+    read by the seeking reader); no log process is left.
+
+    Real time (make test-realtime): `casterbrake run` on the wall clock, whose no-FAULT and
+    every-record verdicts depend on the machine keeping up. The same on the simulated
+    clock, in the default suite (and the firmware's own clean stop on SIGTERM in
+    tests/test_service.py):
+    test_the_log_process_ignores_a_stop_s_signals_and_finishes_the_log."""
     import subprocess
     import sys
-    import time
-    from pathlib import Path
 
     from mcap.reader import make_reader
     root = Path(__file__).resolve().parents[1]
@@ -312,13 +531,17 @@ def test_sigterm_to_the_whole_group_stops_cleanly_and_finishes_the_log(tmp_path)
             cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(root)},
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
         try:
-            _until(lambda log=log: any(log.glob("*/casterbrake-0000.mcap")), timeout_s=30)
-            time.sleep(1.0)
+            segment = wait_for(lambda log=log: next(log.glob("*/casterbrake-0000.mcap"), None),
+                               timeout_s=60, what="the first segment")
+            # its first chunk on disk: the log process is taking the run's records
+            size = segment.stat().st_size
+            wait_for(lambda segment=segment, size=size: segment.stat().st_size > size,
+                     timeout_s=60, what="the first chunk")
             children = [int(p) for p in Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
                         .read_text().split()]
             assert children                                  # the log process
             os.killpg(proc.pid, sig)                         # the whole group
-            out, err = proc.communicate(timeout=30)
+            out, err = proc.communicate(timeout=60)
         finally:
             if proc.poll() is None:
                 proc.kill()
@@ -328,8 +551,7 @@ def test_sigterm_to_the_whole_group_stops_cleanly_and_finishes_the_log(tmp_path)
         assert summary["state"] == "STOPPED" and summary["fault"] is None
         assert t["written"] == t["recorded"] == summary["cycles"] and t["disk_errors"] == 0
         for pid in children:
-            assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(
-                f"/proc/{pid}/status").read_text()
+            assert _gone(pid)
         segment = next(log.glob("*/casterbrake-0000.mcap"))
         with open(segment, "rb") as f:
             reader = make_reader(f, validate_crcs=True)

@@ -25,6 +25,7 @@ import signal
 import socket
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 from control.config import ConfigError
@@ -109,9 +110,16 @@ class FoxgloveSink:
 
 
 class Bridge:
+    """The stream at ``socket_path`` served to Foxglove and Zenoh (see the module's doc).
+    ``clock`` (monotonic, s): the stream's freshness (STALE after ``STALE_S`` without
+    cycle records) and the state key's once-a-second are measured on it, so a test can
+    drive them by hand."""
+
     def __init__(self, socket_path: str, robot_id: str | None, *, foxglove_server: bool,
-                 host: str, port: int, zenoh_config: Any | None, retry_s: float) -> None:
+                 host: str, port: int, zenoh_config: Any | None, retry_s: float,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.socket_path = socket_path
+        self.clock = clock
         self.robot_id = robot_id
         self.retry_s = retry_s
         self.host, self.port = host, port
@@ -176,7 +184,7 @@ class Bridge:
         status = dict(self.status)
         # fresh means cycle records: a status alone can be an old one sent again, and a
         # frozen loop sends no rows
-        silent = time.monotonic() - self.last_rows
+        silent = self.clock() - self.last_rows
         if status.get("state") != "OFFLINE" and silent > STALE_S:
             # connected, but no cycles: what the firmware said last is not what it does now
             status["state"] = "STALE"
@@ -244,7 +252,7 @@ class Bridge:
             if not packet:
                 return                                  # the firmware closed (or is gone)
             self.packets += 1
-            self.last_packet = time.monotonic()
+            self.last_packet = self.clock()
             try:
                 kind, content = live.parse_packet(packet, width)
                 if kind == live.HELLO:
@@ -320,7 +328,7 @@ class Bridge:
         if not (np.isfinite(t).all() and (t_ns >= 0).all() and (t_ns < EPOCH_LIMIT_NS).all()):
             raise ValueError("rows with a time that is not finite or out of range")
         self.rows += count
-        self.last_rows = time.monotonic()
+        self.last_rows = self.clock()
         if self.sink is not None:
             self.run_log.add_rows(memoryview(rows), count)
         pub = self.publishers.get("telemetry")
@@ -352,7 +360,7 @@ class Bridge:
             return
         s = self.fleet_status()
         key = (s.get("state"), s.get("mode"), s.get("fault"))
-        now = time.monotonic()
+        now = self.clock()
         if key != self.last_state or now - self.last_state_put >= 1.0:
             self.last_state, self.last_state_put = key, now
             pub.put(json.dumps(s).encode())
