@@ -37,11 +37,24 @@ ROOT = Path(__file__).resolve().parents[1]
 HOG = "while True: pass"
 
 
-def _positive_int(text: str) -> int:
-    value = int(text)
+def _count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: not a whole number") from None
     if value < 0:
         raise argparse.ArgumentTypeError(f"{text}: must be ≥ 0")
     return value
+
+
+def _die_with_parent() -> None:
+    """In a child, before exec: SIGKILL when this script dies, however it dies (a SIGKILL
+    to the script skips every `finally`, and a pinned busy loop left behind would slow
+    the machine for good)."""
+    import ctypes
+    libc = ctypes.CDLL(None, use_errno=True)
+    PR_SET_PDEATHSIG = 1
+    libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
 
 
 def start_hogs(count: int) -> list[subprocess.Popen]:
@@ -50,9 +63,12 @@ def start_hogs(count: int) -> list[subprocess.Popen]:
     hogs = []
     for k in range(count):
         cpu = cpus[k % len(cpus)]
-        hogs.append(subprocess.Popen(
-            [sys.executable, "-c", HOG], stdin=subprocess.DEVNULL,
-            preexec_fn=lambda cpu=cpu: os.sched_setaffinity(0, {cpu})))
+
+        def pin(cpu: int = cpu) -> None:
+            _die_with_parent()
+            os.sched_setaffinity(0, {cpu})
+        hogs.append(subprocess.Popen([sys.executable, "-c", HOG], stdin=subprocess.DEVNULL,
+                                     preexec_fn=pin))
     return hogs
 
 
@@ -75,11 +91,13 @@ def parse_junit(path: Path) -> dict:
     for case in root.iter("testcase"):
         out["tests"] += 1
         name = f"{case.get('classname', '')}::{case.get('name', '')}"
+        whys = []
         for kind in ("failure", "error"):
-            node = case.find(kind)
-            if node is not None:
+            for node in case.findall(kind):
                 message = (node.get("message") or node.text or "").strip().splitlines()
-                out["failed"][name] = f"{kind}: {message[0][:200] if message else ''}"
+                whys.append(f"{kind}: {message[0][:200] if message else ''}")
+        if whys:
+            out["failed"][name] = "; ".join(whys)
         if case.find("skipped") is not None:
             out["skipped"] += 1
         for prop in case.iter("property"):
@@ -93,9 +111,13 @@ def parse_junit(path: Path) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--runs", type=_positive_int, default=10, help="runs of make test (10)")
-    ap.add_argument("--hogs", type=_positive_int, default=os.cpu_count() or 1,
-                    help="CPU-bound processes beside each run (default: one per core)")
+    ap.add_argument("--runs", type=_count, default=10, help="runs of make test (10)")
+    ap.add_argument("--hogs", type=_count, default=len(os.sched_getaffinity(0)),
+                    help="CPU-bound processes beside each run (default: one per CPU this "
+                         "process may use)")
+    ap.add_argument("--timeout", type=float, default=1800.0,
+                    help="seconds a run may take before it is killed and counted failed "
+                         "(1800)")
     ap.add_argument("--repo", type=Path, default=ROOT, help="the repository to clone (this one)")
     ap.add_argument("--ref", default="HEAD", help="the commit to measure (HEAD)")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "flake_check",
@@ -104,6 +126,12 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.runs < 1:
         ap.error(f"--runs = {args.runs}: must be ≥ 1")
+    if not args.timeout > 0:
+        ap.error(f"--timeout = {args.timeout}: must be > 0")
+    # (pytest writes --junitxml relative to the clone, which each run cleans)
+    args.out = args.out.resolve()
+    # a SIGTERM (a cancelled job, `timeout`) unwinds like Ctrl-C: the hogs and the clone go
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
 
     args.out.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix="casterbrake-flake-"))
@@ -115,7 +143,8 @@ def main(argv: list[str] | None = None) -> int:
         commit = subprocess.run(["git", "-C", str(clone), "rev-parse", "--short", "HEAD"],
                                 capture_output=True, text=True, check=True).stdout.strip()
         print(f"flake check of {commit}: {args.runs} runs of `make test` on a clean clone, "
-              f"{args.hogs} CPU-bound process(es) beside each ({os.cpu_count()} CPUs)",
+              f"{args.hogs} CPU-bound process(es) beside each "
+              f"({len(os.sched_getaffinity(0))} CPUs)",
               flush=True)
         # the venv, once, outside the measured runs (a fresh machine's first make test does
         # the same before its pytest)
@@ -134,24 +163,45 @@ def main(argv: list[str] | None = None) -> int:
             env.pop("HYPOTHESIS_PROFILE", None)       # CI's profile, as .ci/run has it
             hogs = start_hogs(args.hogs)
             start = time.monotonic()
+            # its own session: a run that hangs is killed whole (pytest, the robots and log
+            # processes its tests started), and nothing of it outlives the run
+            make = subprocess.Popen(["make", "test"], cwd=clone, env=env, text=True,
+                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                    start_new_session=True, preexec_fn=_die_with_parent)
             try:
-                done = subprocess.run(["make", "test"], cwd=clone, env=env,
-                                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                      text=True)
+                output, _ = make.communicate(timeout=args.timeout)
+                code = make.returncode
+            except subprocess.TimeoutExpired:
+                output, code = "", None
             finally:
+                try:
+                    os.killpg(make.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                if make.poll() is None or code is None:
+                    more, _ = make.communicate()
+                    output += more or ""
                 stop_hogs(hogs)
             wall_s = time.monotonic() - start
             result = parse_junit(report)
-            (args.out / f"run-{k:02d}.log").write_text(done.stdout)
+            (args.out / f"run-{k:02d}.log").write_text(output)
+            if code is None:
+                result["failed"]["(the run)"] = f"hung: killed after {args.timeout:g} s"
+            elif code != 0 and not result["failed"]:
+                # a run that failed outside any test (make, pip, a crash, no report)
+                result["failed"]["(the run)"] = (f"exit {code}, no failed test in the report "
+                                                 f"({result['tests']} tests)")
+            elif result["tests"] == 0:
+                result["failed"]["(the run)"] = "no tests in the report"
             for name, why in result["failed"].items():
                 failures.setdefault(name, []).append((k, why))
-            tail = [ln for ln in done.stdout.splitlines() if ln.strip()][-1:] or [""]
-            runs.append({"run": k, "exit": done.returncode, "wall_s": round(wall_s, 1),
+            tail = [ln for ln in output.splitlines() if ln.strip()][-1:] or [""]
+            runs.append({"run": k, "exit": code, "wall_s": round(wall_s, 1),
                          "tests": result["tests"], "failed": len(result["failed"]),
                          "max_wall_sleep_s": result["max_wall_sleep_s"],
                          "max_wall_sleep_test": result["max_wall_sleep_test"],
                          "last_line": tail[0].strip()})
-            print(f"run {k:2d}: exit {done.returncode}, {result['tests']} tests, "
+            print(f"run {k:2d}: exit {code}, {result['tests']} tests, "
                   f"{len(result['failed'])} failed, {wall_s:.0f} s wall, largest sleep "
                   f"{result['max_wall_sleep_s']:.3f} s — {tail[0].strip()}", flush=True)
     finally:
@@ -160,11 +210,14 @@ def main(argv: list[str] | None = None) -> int:
         else:
             shutil.rmtree(work, ignore_errors=True)
 
-    passed = sum(r["exit"] == 0 for r in runs)
+    if not runs:
+        print("flake check: no run finished", file=sys.stderr)
+        return 1
+    passed = sum(r["exit"] == 0 and r["failed"] == 0 for r in runs)
     walls = [r["wall_s"] for r in runs]
     summary = {
         "commit": commit, "runs": len(runs), "passed": passed, "hogs": args.hogs,
-        "cpus": os.cpu_count(),
+        "cpus": len(os.sched_getaffinity(0)),
         "wall_s": {"min": min(walls), "median": statistics.median(walls), "max": max(walls)},
         "max_wall_sleep_s": max(r["max_wall_sleep_s"] for r in runs),
         "failures": {name: [{"run": k, "why": why} for k, why in seen]

@@ -93,10 +93,11 @@ def near_singular_angles(draw, params) -> list[float]:
 # ---------------------------------------------------------------- the wall-clock sleep budget
 # A default-suite test may sleep on the wall clock for at most SLEEP_BUDGET_S in total: a fixed
 # sleep is a bet on the machine's speed (too short under load, wasted when idle). What counts
-# is every time.sleep called from a test file, on any thread (a fake device's pacing too);
-# waiting for an event (tests/waiting.py, a socket or queue timeout) does not. Tests marked
-# `realtime` are exempt: they run only in `make test-realtime`. Each test's total is written
-# to the JUnit report as the property wall_sleep_s (benchmarks/flake_check.py reports it).
+# is every time.sleep called from a test file, on any thread (a fake device's pacing too),
+# and the real-time clock's sleeps in the test's process (below); waiting for an event
+# (tests/waiting.py, a socket or queue timeout) does not. Tests marked `realtime` are
+# exempt: they run only in `make test-realtime`. Each test's total is written to the JUnit
+# report as the property wall_sleep_s (benchmarks/flake_check.py reports it).
 SLEEP_BUDGET_S = 0.2
 _TESTS_DIR = os.path.dirname(os.path.abspath(__file__)) + os.sep
 _EXEMPT = {os.path.join(_TESTS_DIR, "waiting.py")}
@@ -134,12 +135,29 @@ def _metered_sleep(seconds: float) -> None:
     _real_sleep(seconds)
 
 
+# … and every sleep of the real-time clock (hal.clock.MonotonicClock) in the test's process,
+# whoever calls it: a firmware loop on the host's clock in a default-suite test (the pattern
+# of issue #21) is a real-time run, and its sleeps count against the budget
+from hal.clock import MonotonicClock  # noqa: E402
+
+_real_sleep_until = MonotonicClock.sleep_until
+
+
+def _metered_sleep_until(self: MonotonicClock, deadline_s: float) -> None:
+    ahead = deadline_s - self.now()
+    if ahead > 0.0:
+        _meter.add(ahead, "hal.clock.MonotonicClock.sleep_until (a real-time loop)")
+    _real_sleep_until(self, deadline_s)
+
+
 def pytest_configure(config: pytest.Config) -> None:
     time.sleep = _metered_sleep
+    MonotonicClock.sleep_until = _metered_sleep_until  # type: ignore[method-assign]
 
 
 def pytest_unconfigure(config: pytest.Config) -> None:
     time.sleep = _real_sleep
+    MonotonicClock.sleep_until = _real_sleep_until  # type: ignore[method-assign]
 
 
 @pytest.fixture(autouse=True)

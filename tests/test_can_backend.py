@@ -604,6 +604,29 @@ def test_without_the_catch_up_a_frozen_host_would_read_stale_frames(monkeypatch)
     assert isinstance(fw.fault_error, StaleSample), fw.fault_reason
 
 
+@pytest.mark.parametrize("realtime, wall, waits", [
+    (False, "monotonic", True), (True, "virtual", True), (True, "monotonic", False)])
+def test_the_sim_sensor_waits_for_the_pty_only_where_no_wall_clock_gives_the_kernel_time(
+        realtime, wall, waits):
+    """The simulated Bota device shares the host's thread: on the host's clock a wait for
+    the kernel's pty hand-off of each frame (up to 50 ms of busy waiting once) made a
+    58.9 ms gap and a FAULT, so there it never waits (the clock's own sleeps give the kernel
+    its time); in simulated time and on the virtual wall clock nothing else does, so it
+    waits. (The real-time consequence is in make test-realtime; this is its wiring.)"""
+    config = parse_firmware({"firmware": {"scenario": "path"}, "scenario": {"backend": "can-sim"},
+                             "sim": {"realtime": realtime, "wall_clock": wall},
+                             "telemetry": {"enabled": False}}, "test")
+    sc = config.scenario
+    io = create_io(sc.backend, sc.params, sc.backend_options)
+    try:
+        device, host = io.truth.serial
+        assert (device.host_port is not None) is waits
+        if waits:
+            assert device.host_port is host.port
+    finally:
+        io.shutdown()
+
+
 def test_a_hidden_forger_is_seen_in_the_nodes_sequence_gaps():
     """A forger whose setpoints reach only the node, for 50 ms while the path needs little
     brake (the readback may not tell): the node's heartbeat counts setpoints out of our

@@ -116,6 +116,10 @@ def _cases(tmp: Path) -> list[list[str]]:
             ["decode", str(tmp / "rec.log"), "--dbc", f, "--out", str(tmp / "d.mcap")],
             ["bridge", "--config", f, "--duration", "0.1", "--no-zenoh", "--no-foxglove"],
         ]
+    # the runs below step the simulated robot in simulated time: a real-time loop's verdict
+    # (and its sleeps) would be the machine's, not the command line's
+    simtime = tmp / "simulated-time.toml"
+    simtime.write_text('[firmware]\nscenario = "path"\n[sim]\nrealtime = false\n')
     numbers = ["nan", "inf", "-inf", "1e308", "-1e308", "abc", "", "1e-320", "0x10"]
     for n in numbers:
         cases += [
@@ -129,7 +133,7 @@ def _cases(tmp: Path) -> list[list[str]]:
              "--moment", n],
             ["allocate", "--pivot-deg", "0", "0", "--rate", "1", "1", "--force", "1",
              "--moment", "0", "--regularisation", n],
-            ["run", "--duration", n, "--no-realtime", "--quiet"],
+            ["run", "--config", str(simtime), "--duration", n, "--no-realtime", "--quiet"],
             ["sim", "--seed", n, "--no-figures"],
             ["calibrate", "encoders", "--yes", "--distance", n, "--file", str(tmp / "c.toml")],
             ["calibrate", "brake-curve", "--yes", "--levels", n, "--file", str(tmp / "c.toml")],
@@ -148,8 +152,10 @@ def _cases(tmp: Path) -> list[list[str]]:
     outputs = ["/proc/version", "/proc/self/nope/x", str(tmp / "a_directory"), "/dev/full",
                str(tmp / "a_fifo")]
     for o in outputs:
-        cases += [["run", "--duration", "0.05", "--no-realtime", "--quiet", "--summary", o],
-                  ["run", "--duration", "0.05", "--no-realtime", "--quiet", "--telemetry", o],
+        cases += [["run", "--config", str(simtime), "--duration", "0.05", "--no-realtime",
+                   "--quiet", "--summary", o],
+                  ["run", "--config", str(simtime), "--duration", "0.05", "--no-realtime",
+                   "--quiet", "--telemetry", o],
                   *([] if o.endswith("a_directory") else [["sim", "--out", o, "--no-figures"]]),
                   ["calibrate", "ft-bias", "--yes", "--file", o],
                   ["plot", str(tmp / "a_directory"), "--out", o]]

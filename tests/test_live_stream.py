@@ -151,15 +151,28 @@ class Reader(threading.Thread):
         return np.concatenate(parts) if parts else np.zeros((0, self.width))
 
 
-def _run(fw, io_, seconds, hook=None):
-    """``hook(k)`` with k the run's cycle count, from 1 (the self-test ran before)."""
+def _run(fw, io_, seconds, hook=None, paced=False):
+    """``hook(k)`` with k the run's cycle count, from 1 (the self-test ran before).
+
+    ``paced``: every packet of rows (64 cycles), the loop waits until the log process has
+    taken all it was given. A loop stepped as fast as it computes outruns a log process
+    the machine starves (it runs at nice 10), and whether its socket then holds the backlog
+    depends on the kernel's ``net.core.wmem_max`` (4 MiB here, 212992 on a stock kernel):
+    a verdict of nothing lost is about the accounting, not about that race."""
     count = [0]
 
     def on_cycle(f):
         count[0] += 1
-        hook(count[0])
+        if hook:
+            hook(count[0])
+        w = f.writer
+        if paced and count[0] % 64 == 0 and getattr(w, "_sock", None) is not None:
+            wait_for(lambda: w._sock is None or (w._taken == w._sent
+                                                 and w._sent + w.lost_in_transfer
+                                                 >= f.ring.head - 64),
+                     timeout_s=CHILD_TIMEOUT_S, what="the log process taking its records")
     try:
-        fw.run(duration_s=seconds, on_cycle=on_cycle if hook else None)
+        fw.run(duration_s=seconds, on_cycle=on_cycle if hook or paced else None)
     finally:
         io_.shutdown()
 
@@ -256,7 +269,7 @@ def test_a_reader_killed_mid_run_is_dropped_and_a_new_one_picks_the_stream_up(tm
         elif k == 1600:
             recorded.append(fw.cycles)
             _connect(path, readers)
-    _run(fw, io_, 3.0, hook)
+    _run(fw, io_, 3.0, hook, paced=True)
     second = readers[1]
     second.join(60)
     assert not second.is_alive() and second.packets[0][0] == live.HELLO
@@ -328,8 +341,12 @@ def test_a_log_process_that_dies_is_replaced_and_the_robot_never_notices(tmp_pat
         elif k == 4500:
             # 500 more that it may not have confirmed yet: kill -9
             seen.update(confirmed=w.written, head=fw.ring.head)
+            failures = w._errors
             os.kill(w._pid, signal.SIGKILL)
-            wait_for(lambda: w._sock is None, what="the forwarder seeing it gone")
+            # (not only the socket gone: the death's time is taken after the reap, and the
+            # clock must not move between the two, or the respawn delay counts from later)
+            wait_for(lambda: w._sock is None and w._errors > failures,
+                     what="the forwarder seeing it gone")
             w.clock.advance(w.respawn_s - 0.01)
             _after_cycles(w)
             seen["children_before_respawn"] = w.children
@@ -364,7 +381,7 @@ def test_a_log_process_that_dies_is_replaced_and_the_robot_never_notices(tmp_pat
 
 def test_a_clean_stop_counts_every_record_and_no_error(tmp_path, forwarders):
     fw, io_ = _firmware(tmp_path, tmp_path / "live.sock", writer="process")
-    _run(fw, io_, 2.0)
+    _run(fw, io_, 2.0, paced=True)
     w = fw.writer
     assert w.errors == 0 and w.last_error is None, w.last_error
     assert w.written == fw.ring.head == fw.cycles and w.lost_on_disk == 0
@@ -491,7 +508,7 @@ def test_the_log_process_ignores_a_stop_s_signals_and_finishes_the_log(tmp_path,
             seen["ignored"] = int(status.split("SigIgn:")[1].split()[0], 16)
             for sig in signals:
                 os.kill(pid, sig)
-    _run(fw, io_, 2.0, hook)
+    _run(fw, io_, 2.0, hook, paced=True)
     w = fw.writer
     assert all(seen["ignored"] >> (sig - 1) & 1 for sig in signals), hex(seen["ignored"])
     assert w.children == 1 and w.errors == 0, w.last_error
