@@ -50,6 +50,10 @@ class RunResult:
     telemetry: np.ndarray          # (cycles, columns)
     metrics: dict[str, Any]
     units: list[str] = dataclasses.field(default_factory=list)
+    #: the simulator's physics when the person let go (None without a let-go), the
+    #: amplifiers' top current and the physics step: what the physical-limit oracle
+    #: (hal/sim/oracle.py) starts from
+    let_go_state: tuple[Any, float, float] | None = None
 
 
 def true_lateral_error_m(point_p: tuple[float, float] | list[float], path_cfg: Any) -> float:
@@ -214,7 +218,13 @@ def run_scenario(scenario: ScenarioConfig,
     columns = [c.name for c in recorder.columns]
     telemetry = recorder.data()
     metrics = compute_metrics(scenario, columns, telemetry, truth, wall, ends, fw)
-    return RunResult(scenario, columns, telemetry, metrics, [c.unit for c in recorder.columns])
+    snapshot = getattr(truth, "let_go_physics", None)
+    let_go = None
+    if snapshot is not None:
+        opts = truth.opts  # type: ignore[attr-defined]
+        let_go = (snapshot, opts.max_current_a, opts.physics_step_s)
+    return RunResult(scenario, columns, telemetry, metrics, [c.unit for c in recorder.columns],
+                     let_go)
 
 
 LET_GO_STOPPED_M_S = 0.005    # the robot has stopped after the person let go: slower than this

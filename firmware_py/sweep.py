@@ -507,6 +507,7 @@ def summarize(family: str, runs: Sequence[dict[str, Any]], wall_s: float, jobs: 
         "runs_with_violations": sum(1 for r in runs if r["metrics"]["constraint_violations"]),
         "faults": sum(1 for r in runs if r["metrics"]["fault_reason"] is not None),
         "stopped_by_stop_rule": sum(1 for r in runs if r["metrics"]["stopped_by_stop_rule"]),
+        **feasibility_summary(runs),
         "percentiles": {m: percentiles([r["measures"].get(m, r["metrics"].get(m))
                                         for r in runs]) for m in metric_names},
         "worst": [{"seed": r["seed"], "success": r["success"],
@@ -555,11 +556,56 @@ def run_one(family: str, seed: int, out: str | None) -> dict[str, Any]:
                 "scenario_file": str(path) if path else None,
                 "wall_s": time.perf_counter() - started}
     metrics = result.metrics
+    metrics.update(oracle_metrics(family, result.let_go_state))
     return {"seed": seed, "family": family, "parameters": document["sweep"]["parameters"],
             "measures": run_measures(family, metrics), "metrics": metrics,
             "success": run_measures(family, metrics)["success"],
             "scenario_file": str(path) if path else None,
             "wall_s": round(time.perf_counter() - started, 4)}
+
+
+#: the families the physical-limit oracle (hal/sim/oracle.py) judges so far
+ORACLE_FAMILIES = ("slope",)
+
+
+def oracle_metrics(family: str, let_go_state: tuple[Any, float, float] | None
+                   ) -> dict[str, Any]:
+    """The physical-limit oracle's verdict on a run, for its metrics: ``feasible`` (could
+    any brake-only controller meet the family's criterion?), ``infeasible_reason`` and the
+    oracle's figures (``oracle``). ``feasible`` is None for a family it does not judge yet."""
+    if family not in ORACLE_FAMILIES:
+        return {"feasible": None, "infeasible_reason": None, "oracle": None}
+    from hal.sim.oracle import slope_verdict
+    if let_go_state is None:
+        verdict = slope_verdict(None, 0.0, 0.0)
+    else:
+        physics, max_current_a, step_s = let_go_state
+        verdict = slope_verdict(physics, max_current_a, step_s)
+    return {"feasible": verdict.feasible, "infeasible_reason": verdict.reason,
+            "oracle": verdict.figures}
+
+
+def feasibility_summary(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The summary's oracle counts: of the runs the oracle judged, those it calls
+    feasible, and how many of them succeeded (the controller's figure against physics)."""
+    judged = [r for r in runs if r["metrics"].get("feasible") is not None]
+    feasible = [r for r in judged if r["metrics"]["feasible"]]
+    ok = sum(1 for r in feasible if r["success"])
+    reasons: dict[str, int] = {}
+    for r in judged:
+        if not r["metrics"]["feasible"]:
+            kind = str(r["metrics"].get("infeasible_reason") or "").split(":")[0]
+            reasons[kind] = reasons.get(kind, 0) + 1
+    return {"oracle_judged_runs": len(judged) if judged else None,
+            "feasible_runs": len(feasible) if judged else None,
+            "feasible_succeeded": ok if judged else None,
+            "feasible_success_rate": (round(ok / len(feasible), 6) if feasible else None),
+            "feasible_success_ci95": ([round(v, 6) for v in wilson_interval(ok, len(feasible))]
+                                      if feasible else None),
+            "infeasible_by": reasons if judged else None,
+            "succeeded_though_infeasible": (sum(1 for r in judged if r["success"]
+                                                and not r["metrics"]["feasible"])
+                                            if judged else None)}
 
 
 def _run_star(args: tuple[str, int, str | None]) -> dict[str, Any]:

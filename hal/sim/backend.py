@@ -373,6 +373,10 @@ class SimWorld(SimTruth):
         self._person_wrench = (0.0, 0.0, 0.0)
         self._person_down_n = 0.0            # the hands' weight on the handle
         self.person = opts.person.actor(opts.seed)
+        # the physics as the person's hands left the handle (a copy, taken once): where the
+        # physical-limit oracle (hal/sim/oracle.py) starts its brake sequences from
+        self._let_go_s = opts.person.let_go_s
+        self.let_go_physics: RobotPhysics | None = None
         self._at_goal = False
         self._goal_reached = False          # latched: the person reached the goal once
         self._collided = False
@@ -417,6 +421,10 @@ class SimWorld(SimTruth):
         amp_fault, amp_ignores = o.faults.amplifier_fault, o.faults.amplifier_ignores
         while self.step_index * self.dt < t_s - 1e-12:
             t = self.step_index * self.dt
+            if self.let_go_physics is None and self._let_go_s is not None \
+                    and t >= self._let_go_s:
+                import copy
+                self.let_go_physics = copy.deepcopy(ph)
             self.amp_fault = bool(amp_fault) and _inside(amp_fault, t)
             wx, wy = ph.point_world(*self.params.rigid_wheel_m)
             fx, fy, mz, self._at_goal = self.person.wrench(

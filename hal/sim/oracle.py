@@ -1,0 +1,235 @@
+"""The physical-limit oracle: what *any* brake-only controller could achieve in a run.
+
+A sweep's figure means little without the bar physics sets: a run no brake sequence could
+win is no failure of the controller, and a run some sequence wins is. The oracle judges a
+run from the simulator's truth alone — the drawn parameters, the geometry and the physics
+state when it matters — never from the controller (its kinematics, allocation, estimates).
+It answers with a :class:`Verdict`: ``feasible`` and, when not, a short reason that says
+which bound or search decided it (docs/simulation.md, "The physical-limit oracle").
+
+Slope family (the person lets go on a slope; success: stopped within 0.3 m, then < 1 cm of
+creep in 10 s). From the physics at the instant the hands leave (:attr:`SimWorld.let_go_physics`):
+
+1. **The stop bound** (:func:`least_stop_distance_m`), a strict lower bound on the stopping
+   distance of every brake sequence: the robot along its heading only, every brake
+   commanded the amplifiers' top current at once, its torque rising from where it is by
+   its first-order lag (the coil's own lag left out), each at most its τ_max and the
+   tyre's μ·N·r, every caster's force along the travel (|cos φ| = 1), the rolling drag and
+   gravity along the travel. Each simplification makes the stop shorter, so a bound above
+   0.3 m proves the run out of reach.
+2. **The hold bound**: at rest, all brakes at their most, with the casters in line, hold at
+   most Σ min(τ_i, μ·N·r)/r along the slope; a slope pulling harder rolls any robot away.
+3. **The search** (:func:`slope_verdict`): brake sequences run open-loop on the simulator's
+   own physics from the let-go state — all brakes at the top current, then, if that fails,
+   differential ones (the stronger brake eased to the weaker's torque, or each brake at
+   90 % and 80 % with the other full), because unequal brakes turn a robot stopping uphill
+   and its casters, leading once it starts back, swing round (the roll-back). The run is
+   feasible when one of them stops within the limit and creeps less than the limit. When
+   the bounds pass but no searched sequence succeeds, the run is called infeasible *by
+   search*, and its reason says so: a weaker claim than a bound's, and tested as such.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from .physics import RobotPhysics
+
+#: the slope family's criteria (firmware_py.sweep.CRITERIA states the same)
+SLOPE_STOP_LIMIT_M = 0.3
+SLOPE_CREEP_LIMIT_M = 0.01
+SLOPE_HOLD_S = 10.0
+STOPPED_SPEED_M_S = 0.005       # as the metrics: stopped below this speed
+#: how long a searched sequence may take to stop before it counts as not stopping
+SEARCH_STOP_LIMIT_S = 15.0
+#: the bound's integration step (explicit, the torque taken at the end of each step: the
+#: step errs towards a shorter stop)
+BOUND_STEP_S = 2e-4
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """Whether any brake-only controller could meet the run's criterion, and why not."""
+
+    feasible: bool
+    reason: str | None = None              # short, when infeasible
+    figures: dict[str, float | None] = field(default_factory=dict)
+
+
+def _full_torque_nm(ph: RobotPhysics, i: int, current_a: float) -> float:
+    """Brake i's static torque at ``current_a``: residual + gain·I, at most its τ_max."""
+    b = ph.brakes[i]
+    return min(b.residual_torque_nm + b.gain_nm_per_a * max(current_a, 0.0), b.max_torque_nm)
+
+
+def least_stop_distance_m(ph: RobotPhysics, max_current_a: float,
+                          stopped_speed_m_s: float = STOPPED_SPEED_M_S,
+                          limit_s: float = SEARCH_STOP_LIMIT_S) -> float:
+    """A strict lower bound on how far the robot in state ``ph`` travels before its speed
+    falls below ``stopped_speed_m_s``, whatever its brakes do (the module docstring, 1);
+    ``inf`` when even that does not stop it within ``limit_s``."""
+    speed = abs(ph.speed_m_s)
+    if speed < stopped_speed_m_s:
+        return 0.0
+    travel = 1.0 if ph.speed_m_s > 0.0 else -1.0
+    along = ph.gravity_force_n() * travel           # gravity along the travel (+: onwards)
+    grip = ph.grip_torque_nm
+    targets = [min(_full_torque_nm(ph, i, max_current_a), grip) for i in range(ph.n)]
+    starts = [min(ph.torque_magnitude_nm[i], grip) for i in range(ph.n)]
+    lags = [b.torque_lag_s for b in ph.brakes]
+    if sum(targets) / ph.r + ph.damping * stopped_speed_m_s <= along:
+        return math.inf                             # the slope outpulls the brakes: no stop
+    dt = BOUND_STEP_S
+    t = distance = 0.0
+    while speed >= stopped_speed_m_s:
+        t += dt
+        if t > limit_s:
+            return math.inf
+        force = 0.0
+        for i in range(ph.n):
+            lag = lags[i]
+            torque = (targets[i] if lag <= 0.0 else
+                      targets[i] + (starts[i] - targets[i]) * math.exp(-t / lag))
+            force += max(torque, starts[i]) / ph.r
+        decel = (force + ph.damping * speed - along) / ph.mass
+        new = speed - decel * dt
+        if new <= 0.0:
+            # the rest of the way at constant deceleration
+            distance += speed * speed / (2.0 * decel) if decel > 0.0 else 0.0
+            break
+        distance += new * dt                        # the lower of the step's two speeds
+        speed = new
+    return distance
+
+
+def hold_capacity_n(ph: RobotPhysics, max_current_a: float) -> float:
+    """The most all brakes at their top torque hold along the robot's x at rest with the
+    casters in line (the tyres' grip permitting)."""
+    grip = ph.grip_torque_nm
+    return sum(min(_full_torque_nm(ph, i, max_current_a), grip) for i in range(ph.n)) / ph.r
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What one open-loop brake sequence did from the let-go state."""
+
+    stopped: bool
+    stop_distance_m: float | None
+    creep_m: float | None
+
+
+def run_open_loop(ph: RobotPhysics, currents_a: Sequence[float], dt: float,
+                  hold_s: float = SLOPE_HOLD_S,
+                  stopped_speed_m_s: float = STOPPED_SPEED_M_S,
+                  limit_s: float = SEARCH_STOP_LIMIT_S) -> Outcome:
+    """Constant coil currents from the state ``ph`` (a copy is stepped; the person's hands
+    off): the distance travelled until the speed first fell below ``stopped_speed_m_s``
+    and how far the robot moved in the ``hold_s`` after that — the slope family's two
+    measures, on the simulator's own physics."""
+    sim = copy.deepcopy(ph)
+    command = tuple(currents_a)
+    hx = hy = 0.0
+    distance = 0.0
+    steps = int(round(limit_s / dt))
+    stop_at = None
+    for _ in range(steps):
+        if abs(sim.speed_m_s) < stopped_speed_m_s:
+            stop_at = (sim.x_m, sim.y_m)
+            break
+        sim.step(dt, command, 0.0, 0.0, 0.0, hx, hy)
+        distance += abs(sim.speed_m_s) * dt
+    if stop_at is None:
+        return Outcome(False, None, None)
+    for _ in range(int(round(hold_s / dt))):
+        sim.step(dt, command, 0.0, 0.0, 0.0, hx, hy)
+    creep = math.hypot(sim.x_m - stop_at[0], sim.y_m - stop_at[1])
+    return Outcome(True, distance, creep)
+
+
+def searched_sequences(ph: RobotPhysics, max_current_a: float) -> list[tuple[float, ...]]:
+    """The open-loop sequences the search tries, the full brake first (the module
+    docstring, 3)."""
+    n = ph.n
+    full = (max_current_a,) * n
+    out = [full]
+    torques = [_full_torque_nm(ph, i, max_current_a) for i in range(n)]
+    weakest = min(torques)
+    equal = []
+    for i in range(n):
+        b = ph.brakes[i]
+        need = (weakest - b.residual_torque_nm) / b.gain_nm_per_a if b.gain_nm_per_a > 0 \
+            else max_current_a
+        equal.append(min(max(need, 0.0), max_current_a))
+    if tuple(equal) != full:
+        out.append(tuple(equal))
+    for share in (0.9, 0.8):
+        for i in range(n):
+            seq = list(full)
+            seq[i] = share * max_current_a
+            out.append(tuple(seq))
+    return out
+
+
+def slope_verdict(ph: RobotPhysics | None, max_current_a: float, dt: float,
+                  stop_limit_m: float = SLOPE_STOP_LIMIT_M,
+                  creep_limit_m: float = SLOPE_CREEP_LIMIT_M,
+                  hold_s: float = SLOPE_HOLD_S) -> Verdict:
+    """Could any brake-only controller stop the robot let go in state ``ph`` within
+    ``stop_limit_m`` and then hold it to less than ``creep_limit_m`` over ``hold_s``?
+    (The module docstring; ``ph`` None: the person never let go in the run.)"""
+    if ph is None:
+        return Verdict(False, "no let-go in the run", {})
+    speed = abs(ph.speed_m_s)
+    along = abs(ph.gravity_force_n())
+    bound = least_stop_distance_m(ph, max_current_a)
+    hold = hold_capacity_n(ph, max_current_a)
+    figures: dict[str, float | None] = {
+        "let_go_speed_m_s": round(speed, 5),
+        "stop_bound_m": None if not math.isfinite(bound) else round(bound, 5),
+        "hold_capacity_n": round(hold, 3), "slope_pull_n": round(along, 3),
+    }
+    if bound > stop_limit_m:
+        what = ("never stops" if not math.isfinite(bound) else f"needs ≥ {bound:.3f} m")
+        return Verdict(False, f"stop bound: from {speed:.2f} m/s it {what} "
+                              f"(limit {stop_limit_m:g} m)", figures)
+    if along >= hold:
+        return Verdict(False, f"hold bound: the slope pulls {along:.1f} N, the brakes hold "
+                              f"{hold:.1f} N", figures)
+    best: Outcome | None = None
+    for k, currents in enumerate(searched_sequences(ph, max_current_a)):
+        outcome = run_open_loop(ph, currents, dt, hold_s)
+        if k == 0:
+            figures["full_brake_stop_m"] = (None if outcome.stop_distance_m is None
+                                            else round(outcome.stop_distance_m, 5))
+            figures["full_brake_creep_m"] = (None if outcome.creep_m is None
+                                             else round(outcome.creep_m, 6))
+        if (outcome.stopped and outcome.stop_distance_m is not None
+                and outcome.creep_m is not None and outcome.stop_distance_m <= stop_limit_m
+                and outcome.creep_m < creep_limit_m):
+            figures["sequences_tried"] = k + 1
+            return Verdict(True, None, figures)
+        if best is None or _worse(best, outcome, stop_limit_m):
+            best = outcome
+    figures["sequences_tried"] = len(searched_sequences(ph, max_current_a))
+    assert best is not None
+    if not best.stopped or best.stop_distance_m is None:
+        return Verdict(False, "search: no brake sequence tried stops it", figures)
+    if best.stop_distance_m > stop_limit_m:
+        return Verdict(False, f"search: the shortest stop tried is {best.stop_distance_m:.3f} m",
+                       figures)
+    return Verdict(False, f"search: every sequence tried creeps ≥ {best.creep_m:.3f} m after "
+                          "the stop (roll-back: the casters swing round)", figures)
+
+
+def _worse(a: Outcome, b: Outcome, stop_limit_m: float) -> bool:
+    """``a`` is further from success than ``b`` (not stopped, then over the stop limit,
+    then the creep)."""
+    def key(o: Outcome) -> tuple[int, float, float]:
+        if not o.stopped or o.stop_distance_m is None:
+            return (2, 0.0, 0.0)
+        over = o.stop_distance_m > stop_limit_m
+        return (1 if over else 0, o.stop_distance_m if over else 0.0, o.creep_m or 0.0)
+    return key(a) > key(b)

@@ -1,0 +1,202 @@
+"""The physical-limit oracle (hal/sim/oracle.py): its equations, its verdicts on hand-built
+cases, and its claims checked against the simulator's physics under brake sequences the
+oracle itself did not try.
+
+* the stop bound against the closed form it reduces to (no drag, no lag, level floor);
+* the bound is below what every brake sequence does on the full physics (hypothesis,
+  random states, random constant currents and the searched ones): it is a bound;
+* 20 hand-built cases, each with its verdict and reason;
+* every run called infeasible fails under the searched sequences and under random others;
+  every run called feasible is met by the sequence the search names."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import random
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from control.parameters import paper_robot
+from hal.sim import oracle
+from hal.sim.physics import BrakeTruth, Floor, RobotPhysics
+
+GAIN = (2.0 - 0.04) / 0.5          # the paper robot's nominal N·m per A
+DT = 0.001                          # the sweeps' physics step
+
+
+def state(speed=0.5, load=20.0, slope_deg=0.0, uphill=False, lag=0.1, scales=(1.0, 1.0),
+          torque0=0.04, friction=0.7, phi=(0.0, 0.0), turn=0.0, damping=None):
+    """The robot as the person lets go: heading +x at ``speed``, the floor falling away
+    behind it (``uphill``) or ahead, each brake at ``torque0``."""
+    base = paper_robot()
+    params = dataclasses.replace(base, mass_kg=base.mass_kg + load,
+                                 inertia_kgm2=base.inertia_kgm2 + load * 0.3 ** 2,
+                                 **({} if damping is None else {"damping_n_s_per_m": damping}))
+    brakes = tuple(BrakeTruth(0.04, GAIN * s, 2.0, 0.005, lag, 0.0, 0.005) for s in scales)
+    floor = Floor(math.radians(slope_deg), math.pi if uphill else 0.0, friction, 0.02)
+    ph = RobotPhysics(params, brakes, (0.0, 0.0, 0.0), list(phi), floor)
+    ph.speed_m_s = speed
+    ph.turn_rate_rad_s = turn
+    ph.torque_magnitude_nm = [torque0] * len(scales)
+    ph._update_wheel_rates()
+    return ph
+
+
+def test_the_stop_bound_is_the_closed_form_without_drag_and_lag():
+    """m·v̇ = −F with F = Σ τ_max/r from the first instant: the distance to the stopped
+    speed is m·(v₀² − v_s²)/(2F)."""
+    ph = state(speed=0.8, load=40.0, lag=0.0, torque0=2.0, damping=0.0)
+    force = 2 * 2.0 / ph.r
+    expected = ph.mass * (0.8 ** 2 - oracle.STOPPED_SPEED_M_S ** 2) / (2 * force)
+    assert oracle.least_stop_distance_m(ph, 0.5) == pytest.approx(expected, rel=2e-3)
+
+
+def test_the_lag_costs_what_a_first_order_lag_costs():
+    """With a lag τ from zero torque and no drag, the bound exceeds the lag-free stop by
+    about v₀·τ (a constant speed through the lag, less the braking during it): between
+    the lag-free stop and that plus v₀·τ."""
+    free = oracle.least_stop_distance_m(state(speed=0.6, lag=0.0, torque0=2.0, damping=0.0), 0.5)
+    lagged = oracle.least_stop_distance_m(state(speed=0.6, lag=0.2, torque0=0.0, damping=0.0),
+                                          0.5)
+    assert free < lagged < free + 0.6 * 0.2
+
+
+def _outcomes(ph, sequences, hold_s=0.0):
+    return [oracle.run_open_loop(ph, seq, DT, hold_s) for seq in sequences]
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(speed=st.floats(0.05, 1.2), load=st.floats(0.0, 40.0), slope=st.floats(0.0, 5.0),
+       uphill=st.booleans(), lag=st.floats(0.0, 0.3), s1=st.floats(0.85, 1.15),
+       s2=st.floats(0.85, 1.15), torque0=st.floats(0.04, 2.0), friction=st.floats(0.4, 0.9),
+       phi1=st.floats(-0.3, 0.3), phi2=st.floats(-0.3, 0.3), seed=st.integers(0, 2 ** 16))
+def test_the_stop_bound_is_below_every_brake_sequence(speed, load, slope, uphill, lag, s1, s2,
+                                                      torque0, friction, phi1, phi2, seed):
+    ph = state(speed=speed, load=load, slope_deg=slope, uphill=uphill, lag=lag,
+               scales=(s1, s2), torque0=torque0, friction=friction, phi=(phi1, phi2))
+    bound = oracle.least_stop_distance_m(ph, 0.5)
+    rng = random.Random(seed)
+    sequences = oracle.searched_sequences(ph, 0.5)[:2] + [
+        (rng.uniform(0.0, 0.5), rng.uniform(0.0, 0.5)) for _ in range(2)]
+    for seq, out in zip(sequences, _outcomes(ph, sequences), strict=True):
+        if out.stopped:
+            assert bound <= out.stop_distance_m + 1e-4, (seq, bound, out)
+
+
+# (state kwargs, feasible, reason's start)
+CASES = [
+    # level floors: only the speed and the lag decide
+    (dict(speed=0.3), True, None),
+    (dict(speed=0.6, lag=0.05), True, None),
+    (dict(speed=0.0), True, None),
+    (dict(speed=0.01, lag=0.3), True, None),
+    (dict(speed=1.0, lag=0.3, load=40.0), False, "stop bound"),
+    (dict(speed=1.2, lag=0.1, load=40.0), False, "stop bound"),
+    (dict(speed=0.8, lag=0.3, load=40.0, torque0=2.0), True, None),   # already braking
+    # a slick floor: the tyres, not the brakes, set the force
+    (dict(speed=0.6, friction=0.05), False, "stop bound"),
+    (dict(speed=0.3, friction=0.3), True, None),
+    # downhill
+    (dict(speed=0.5, slope_deg=3.0, load=20.0), True, None),
+    (dict(speed=0.9, slope_deg=5.0, load=40.0, lag=0.2), False, "stop bound"),
+    (dict(speed=0.3, slope_deg=12.0, load=40.0), False, "stop bound"),          # never stops
+    (dict(speed=0.3, slope_deg=5.0, load=40.0, scales=(0.85, 0.85)), False, "stop bound"),
+    (dict(speed=0.05, slope_deg=5.0, load=40.0, scales=(0.6, 0.6), torque0=1.2),
+     False, "stop bound"),
+    # uphill: gravity helps the stop, then pulls back
+    (dict(speed=0.5, slope_deg=3.0, uphill=True), True, None),
+    (dict(speed=0.8, slope_deg=5.0, uphill=True, load=40.0, lag=0.1), True, None),
+    (dict(speed=0.2, slope_deg=12.0, uphill=True, load=40.0), False, "hold bound"),
+    (dict(speed=0.2, slope_deg=5.0, uphill=True, load=40.0, lag=0.3, scales=(0.85, 0.9)),
+     False, "search"),                                  # stops before the brakes hold
+    (dict(speed=0.2, slope_deg=5.0, uphill=True, load=40.0, lag=0.3, scales=(0.85, 0.9),
+          torque0=1.7), True, None),                    # … unless they were on already
+    (dict(speed=0.6, slope_deg=2.0, uphill=True, load=10.0, lag=0.2), True, None),
+]
+
+
+@pytest.mark.parametrize("kwargs, feasible, reason", CASES)
+def test_hand_built_cases(kwargs, feasible, reason):
+    ph = state(**kwargs)
+    verdict = oracle.slope_verdict(ph, 0.5, DT)
+    assert verdict.feasible is feasible, verdict
+    if reason is None:
+        assert verdict.reason is None
+    else:
+        assert verdict.reason.startswith(reason), verdict.reason
+
+
+@pytest.mark.parametrize("kwargs, feasible, reason", [c for c in CASES if not c[1]])
+def test_what_the_oracle_calls_infeasible_fails_under_every_sequence_tried_and_others(
+        kwargs, feasible, reason):
+    """Out of reach for the searched sequences (full, eased, 90 % and 80 % on either side)
+    and for random constant currents too."""
+    ph = state(**kwargs)
+    rng = random.Random(1)
+    sequences = oracle.searched_sequences(ph, 0.5) + [
+        (rng.uniform(0.3, 0.5), rng.uniform(0.3, 0.5)) for _ in range(3)]
+    outcomes = _outcomes(ph, sequences, hold_s=oracle.SLOPE_HOLD_S)
+    for seq, out in zip(sequences, outcomes, strict=True):
+        met = (out.stopped and out.stop_distance_m <= oracle.SLOPE_STOP_LIMIT_M
+               and out.creep_m < oracle.SLOPE_CREEP_LIMIT_M)
+        assert not met, (seq, out)
+
+
+@pytest.mark.parametrize("kwargs, feasible, reason", [c for c in CASES if c[1]])
+def test_what_the_oracle_calls_feasible_a_brake_sequence_achieves(kwargs, feasible, reason):
+    ph = state(**kwargs)
+    verdict = oracle.slope_verdict(ph, 0.5, DT)
+    seq = oracle.searched_sequences(ph, 0.5)[int(verdict.figures.get("sequences_tried", 1)) - 1]
+    out = oracle.run_open_loop(ph, seq, DT, oracle.SLOPE_HOLD_S)
+    assert out.stopped and out.stop_distance_m <= oracle.SLOPE_STOP_LIMIT_M
+    assert out.creep_m < oracle.SLOPE_CREEP_LIMIT_M
+
+
+def test_the_oracle_starts_from_the_physics_as_the_hands_left():
+    """The world keeps a copy of its physics at the step the person lets go; the run
+    itself goes on (the copy is not the running physics)."""
+    import tomllib
+
+    from firmware_py.config import parse_scenario
+    from firmware_py.simulation import run_scenario
+    from firmware_py.sweep import generate, toml_text
+    doc = generate("slope", 3)
+    doc["scenario"]["duration_s"] = doc["sim"]["person"]["let_go_s"] + 0.5
+    scenario = parse_scenario(tomllib.loads(toml_text(doc)), "test")
+    result = run_scenario(scenario, lean=True)
+    physics, current, step = result.let_go_state
+    assert current == pytest.approx(0.5) and step == pytest.approx(0.001)
+    t = result.telemetry[:, result.columns.index("t_s")]
+    speed = result.telemetry[:, result.columns.index("true_speed_m_s")]
+    k = int((t >= doc["sim"]["person"]["let_go_s"]).nonzero()[0][0])
+    assert physics.speed_m_s == pytest.approx(speed[k], abs=0.02)
+    assert "feasible" not in result.metrics        # (the sweep judges, not run_scenario)
+
+
+def test_a_slope_sweep_records_each_verdict_and_counts_the_feasible_runs(tmp_path):
+    from firmware_py import sweep
+    summary = sweep.run_sweep("slope", 3, tmp_path, jobs=1, seed=4, figures=False)
+    import json
+    runs = json.loads((tmp_path / "runs.json").read_text())
+    for r in runs:
+        m = r["metrics"]
+        assert isinstance(m["feasible"], bool)
+        assert (m["infeasible_reason"] is None) is m["feasible"]
+        assert m["oracle"]["let_go_speed_m_s"] == pytest.approx(m["let_go_speed_m_s"], abs=0.02)
+    feasible = [r for r in runs if r["metrics"]["feasible"]]
+    assert summary["oracle_judged_runs"] == 3
+    assert summary["feasible_runs"] == len(feasible)
+    assert summary["feasible_succeeded"] == sum(r["success"] for r in feasible)
+    assert summary["succeeded_though_infeasible"] == sum(
+        r["success"] for r in runs if not r["metrics"]["feasible"])
+
+
+def test_a_family_the_oracle_does_not_judge_yet_says_so(tmp_path):
+    from firmware_py import sweep
+    assert sweep.oracle_metrics("path", None) == {"feasible": None, "infeasible_reason": None,
+                                                  "oracle": None}
+    assert sweep.feasibility_summary([{"success": True, "metrics": {"feasible": None}}]) \
+        ["feasible_runs"] is None
