@@ -378,6 +378,8 @@ def run_measures(family: str, metrics: dict[str, Any]) -> dict[str, Any]:
         ok = bool(metrics["reached_goal"]) and not metrics["collided"] and not fault
         return {"success": ok, "min_clearance_m": metrics["min_clearance_m"],
                 "overpowered_s": metrics.get("overpowered_s"),
+                # safe and at the goal, told apart: a stop short of an obstacle is safe
+                "safe": not metrics["collided"],
                 "reached_goal": bool(metrics["reached_goal"]),
                 "stopped_by_stop_rule": bool(metrics["stopped_by_stop_rule"])}
     stop, creep = metrics.get("let_go_stop_distance_m"), metrics.get("let_go_creep_m")
@@ -508,6 +510,13 @@ def summarize(family: str, runs: Sequence[dict[str, Any]], wall_s: float, jobs: 
         "faults": sum(1 for r in runs if r["metrics"]["fault_reason"] is not None),
         "stopped_by_stop_rule": sum(1 for r in runs if r["metrics"]["stopped_by_stop_rule"]),
         **feasibility_summary(runs),
+        **({"safe_runs": sum(1 for r in runs if not r["metrics"]["collided"]),
+            "safe_rate": (round(sum(1 for r in runs if not r["metrics"]["collided"]) / n, 6)
+                          if n else None),
+            "goal_reached": sum(1 for r in runs if r["metrics"].get("reached_goal")),
+            # (these need the avoid family's oracle: not built yet)
+            "collisions_preventable": None, "goal_reachable_runs": None,
+            "goal_reached_of_reachable": None} if family == "avoid" else {}),
         "percentiles": {m: percentiles([r["measures"].get(m, r["metrics"].get(m))
                                         for r in runs]) for m in metric_names},
         "worst": [{"seed": r["seed"], "success": r["success"],

@@ -98,6 +98,25 @@ def test_a_short_sweep_writes_its_summary(tmp_path):
     assert (tmp_path / "run-11.toml").exists() and (tmp_path / "histograms.png").exists()
 
 
+def test_avoid_counts_safe_runs_and_goals_apart():
+    """A stop short of an obstacle is safe, not a goal; a collision is neither."""
+    def run(seed, collided, goal, stopped):
+        metrics = {"collided": collided, "reached_goal": goal, "stopped_by_stop_rule": stopped,
+                   "fault_reason": None, "constraint_violations": 0, "duration_s": 10.0,
+                   "ended_by": "collision" if collided else ("goal" if goal else "stopped"),
+                   "overpowered_s": 0.0 if collided else None, "min_clearance_m": 0.3}
+        return {"seed": seed, "success": goal and not collided, "parameters": {"x": seed},
+                "metrics": metrics, "measures": sweep.run_measures("avoid", metrics),
+                "scenario_file": None}
+    runs = [run(1, False, True, False), run(2, False, False, True), run(3, True, False, False)]
+    assert [r["measures"]["safe"] for r in runs] == [True, True, False]
+    s = sweep.summarize("avoid", runs, 1.0, 1, 1)
+    assert (s["safe_runs"], s["safe_rate"], s["goal_reached"], s["succeeded"]) == \
+        (2, round(2 / 3, 6), 1, 1)
+    assert s["collisions_preventable"] is None        # (the avoid oracle: not yet)
+    assert "safe_rate" not in sweep.summarize("slope", [], 1.0, 1, 1)
+
+
 # ---------------------------------------------------------------- the physics on its own
 
 
