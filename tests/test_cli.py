@@ -60,3 +60,14 @@ def test_unknown_subcommand_exits_2():
     with pytest.raises(SystemExit) as info:
         main(["fly"])
     assert info.value.code == 2
+
+
+def test_run_refuses_the_virtual_wall_clock_which_never_sleeps(tmp_path, capsys):
+    """``[sim] wall_clock = "virtual"`` is for in-process tests of the real-time path: a
+    loop on it never sleeps (at SCHED_FIFO it would take its CPU whole)."""
+    config = tmp_path / "virtual.toml"
+    config.write_text('[firmware]\nscenario = "path"\n[sim]\nwall_clock = "virtual"\n')
+    assert main(["run", "--config", str(config), "--duration", "0.05", "--no-realtime",
+                 "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "sim.wall_clock" in err and "virtual" in err and "Traceback" not in err

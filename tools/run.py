@@ -91,6 +91,12 @@ def build(args):
         config = dataclasses.replace(config, telemetry=tc)
     if args.state_file:
         config = dataclasses.replace(config, state_file=args.state_file)
+    if config.scenario.backend_options.get("wall_clock") == "virtual":
+        # a wall clock that moves only when slept on never sleeps: at SCHED_FIFO the loop
+        # would take its CPU whole. It is for tests of the real-time path, in one process.
+        raise ConfigError("sim.wall_clock", "virtual", "is for in-process tests: casterbrake "
+                          "run keeps the host's time (leave it out, or \"monotonic\")",
+                          source="run")
     io = open_robot(config, "casterbrake run")
     return config, io
 
