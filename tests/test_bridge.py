@@ -12,7 +12,7 @@ import threading
 import pytest
 
 from firmware_py import live
-from waiting import wait_for
+from waiting import ManualClock, wait_for
 
 pytest.importorskip("zenoh")
 pytest.importorskip("foxglove")
@@ -34,20 +34,6 @@ def _hello(**over):
 def _rows(*times):
     body = b"".join(struct.pack("<7d", t, 3, 1, 0.1 * t, 0.0, 0.0, 0.5) for t in times)
     return live.ROWS + struct.pack("<I", len(times)) + body
-
-
-class ManualClock:
-    """The bridge's monotonic clock (s), moved only by the test: its STALE verdict then
-    depends on the time the test says has passed, not on how busy the machine is."""
-
-    def __init__(self, start_s: float = 1000.0) -> None:
-        self.now_s = start_s
-
-    def __call__(self) -> float:
-        return self.now_s
-
-    def advance(self, seconds: float) -> None:
-        self.now_s += seconds
 
 
 @pytest.fixture

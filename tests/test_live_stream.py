@@ -19,7 +19,7 @@ from firmware_py.config import parse_firmware
 from firmware_py.firmware import Firmware
 from firmware_py.telemetry import read_log
 from hal.registry import create_io
-from waiting import wait_for
+from waiting import ManualClock, wait_for
 
 
 def _firmware(tmp_path, sock_path, writer="thread"):
@@ -39,21 +39,6 @@ def _firmware(tmp_path, sock_path, writer="thread"):
 # The log process runs at nice 10: on a machine busy on every core it gets little of a CPU,
 # and its cold start alone (an interpreter, numpy) can take seconds. Waits on it get this.
 CHILD_TIMEOUT_S = 120.0
-
-
-class ManualClock:
-    """A monotonic clock (s) that moves only when the test says: the log forwarder's
-    supervision (the respawn delay, the hang limits) on it gives the verdict of the time the
-    test says has passed, never that of how busy the machine is."""
-
-    def __init__(self, start_s: float = 1000.0) -> None:
-        self.now_s = start_s
-
-    def __call__(self) -> float:
-        return self.now_s
-
-    def advance(self, seconds: float) -> None:
-        self.now_s += seconds
 
 
 @pytest.fixture
@@ -149,6 +134,17 @@ class Reader(threading.Thread):
         parts = [np.frombuffer(c[1], dtype="<f8").reshape(c[0], self.width)
                  for k, c in self.packets if k == live.ROWS]
         return np.concatenate(parts) if parts else np.zeros((0, self.width))
+
+
+def _respawn(w, seen):
+    """The respawn delay on the test's clock: no new log process 10 ms before it
+    (``seen["children_before_respawn"]``), a second one, reporting, 10 ms after."""
+    w.clock.advance(w.respawn_s - 0.01)
+    _after_cycles(w)
+    seen["children_before_respawn"] = w.children
+    w.clock.advance(0.02)
+    wait_for(lambda: w.children == 2 and _reported(w), timeout_s=CHILD_TIMEOUT_S,
+             what="a new log process, reporting")
 
 
 def _run(fw, io_, seconds, hook=None, paced=False):
@@ -347,12 +343,7 @@ def test_a_log_process_that_dies_is_replaced_and_the_robot_never_notices(tmp_pat
             # clock must not move between the two, or the respawn delay counts from later)
             wait_for(lambda: w._sock is None and w._errors > failures,
                      what="the forwarder seeing it gone")
-            w.clock.advance(w.respawn_s - 0.01)
-            _after_cycles(w)
-            seen["children_before_respawn"] = w.children
-            w.clock.advance(0.02)
-            wait_for(lambda: w.children == 2 and _reported(w), timeout_s=CHILD_TIMEOUT_S,
-                     what="a new log process, reporting")
+            _respawn(w, seen)
     _run(fw, io_, 8.0, hook)
     w = fw.writer
     assert seen["children_before_respawn"] == 1
@@ -419,12 +410,7 @@ def test_a_hung_log_process_is_killed_and_replaced(tmp_path, monkeypatch, forwar
             w.clock.advance(0.02)
             wait_for(lambda: w.errors >= 1, what="the hung log process found")
             seen["why"] = w.last_error
-            w.clock.advance(w.respawn_s - 0.01)
-            _after_cycles(w)
-            seen["children_before_respawn"] = w.children
-            w.clock.advance(0.02)
-            wait_for(lambda: w.children == 2 and _reported(w), timeout_s=CHILD_TIMEOUT_S,
-                     what="a new log process, reporting")
+            _respawn(w, seen)
         elif k == 4900:
             # the new one caught up before the stop: the last 200 records and the summary
             # fit in its socket (the summary is sent once: a full socket would drop it, and

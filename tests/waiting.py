@@ -36,3 +36,19 @@ def wait_for(condition: Callable[[], T], timeout_s: float = TIMEOUT_S, interval_
         if time.monotonic() >= deadline:
             raise WaitTimeout(f"{what} did not happen within {timeout_s} s")
         time.sleep(interval_s)
+
+
+class ManualClock:
+    """A monotonic clock (s, called as ``clock()``) that moves only when the test says
+    (``advance``): supervision on it (a respawn delay, a hang limit, a STALE verdict) gives
+    the verdict of the time the test says has passed, never that of how busy the machine
+    is."""
+
+    def __init__(self, start_s: float = 1000.0) -> None:
+        self.now_s = start_s
+
+    def __call__(self) -> float:
+        return self.now_s
+
+    def advance(self, seconds: float) -> None:
+        self.now_s += seconds
