@@ -200,3 +200,15 @@ def test_a_family_the_oracle_does_not_judge_yet_says_so(tmp_path):
                                                   "oracle": None}
     assert sweep.feasibility_summary([{"success": True, "metrics": {"feasible": None}}]) \
         ["feasible_runs"] is None
+
+
+@pytest.mark.parametrize("kwargs", [c[0] for c in CASES if c[1]] + [CASES[17][0]])
+def test_the_coarse_hold_creeps_as_the_fine_one(kwargs, monkeypatch):
+    """Once the robot has stood a second in the rest band, the hold's coarser step gives
+    the creep of the run's own step (within 0.3 mm or 5 %)."""
+    ph = state(**kwargs)
+    coarse = oracle.run_open_loop(ph, (0.5, 0.5), DT, oracle.SLOPE_HOLD_S)
+    monkeypatch.setattr(oracle, "COARSE_HOLD_STEPS", 1)
+    fine = oracle.run_open_loop(ph, (0.5, 0.5), DT, oracle.SLOPE_HOLD_S)
+    assert coarse.stop_distance_m == fine.stop_distance_m
+    assert coarse.creep_m == pytest.approx(fine.creep_m, abs=3e-4, rel=0.05)

@@ -45,6 +45,10 @@ SLOPE_HOLD_S = 10.0
 STOPPED_SPEED_M_S = 0.005       # as the metrics: stopped below this speed
 #: how long a searched sequence may take to stop before it counts as not stopping
 SEARCH_STOP_LIMIT_S = 15.0
+#: how long a stopped robot must stand in the brakes' rest band before the rest of the
+#: hold is stepped COARSE_HOLD_STEPS times coarser (run_open_loop)
+HOLD_SETTLE_S = 1.0
+COARSE_HOLD_STEPS = 10
 #: the bound's integration step (explicit, the torque taken at the end of each step: the
 #: step errs towards a shorter stop)
 BOUND_STEP_S = 2e-4
@@ -143,8 +147,24 @@ def run_open_loop(ph: RobotPhysics, currents_a: Sequence[float], dt: float,
         distance += abs(sim.speed_m_s) * dt
     if stop_at is None:
         return Outcome(False, None, None)
-    for _ in range(int(round(hold_s / dt))):
-        sim.step(dt, command, 0.0, 0.0, 0.0, hx, hy)
+    # the hold: at the run's step while anything can happen (a roll-back starts at once);
+    # once the robot has stood HOLD_SETTLE_S inside the brakes' rest band, the rest at a
+    # coarser step. Inside the band every wheel creeps at most ω_ε·r, so over the 10 s the
+    # casters' swivel can grow by at most exp(ω_ε·r·t/s) (≈ 1.04 here): no roll-back can
+    # start, and the slow creep left is a stiff damper's equilibrium, which the linearly
+    # implicit step resolves at any step (tested against the fine step)
+    band = min(b.rest_band_rad_s for b in sim.brakes) * sim.r
+    t = 0.0
+    coarse = False
+    while t < hold_s - 1e-12:
+        step = dt
+        if not coarse and t >= HOLD_SETTLE_S and abs(sim.speed_m_s) < band \
+                and abs(sim.turn_rate_rad_s) * max(abs(v) for v in sim.rel_x) < band:
+            coarse = True
+        if coarse:
+            step = min(COARSE_HOLD_STEPS * dt, hold_s - t)
+        sim.step(step, command, 0.0, 0.0, 0.0, hx, hy)
+        t += step
     creep = math.hypot(sim.x_m - stop_at[0], sim.y_m - stop_at[1])
     return Outcome(True, distance, creep)
 
