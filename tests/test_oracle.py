@@ -204,7 +204,7 @@ def test_a_family_the_oracle_does_not_judge_yet_says_so(tmp_path):
 
 @pytest.mark.parametrize("kwargs", [c[0] for c in CASES if c[1]] + [CASES[17][0]])
 def test_the_coarse_hold_creeps_as_the_fine_one(kwargs, monkeypatch):
-    """Once the robot has stood a second in the rest band, the hold's coarser step gives
+    """Once the robot has stood HOLD_SETTLE_S in the rest band, the hold's coarser step gives
     the creep of the run's own step (within 0.3 mm or 5 %)."""
     ph = state(**kwargs)
     coarse = oracle.run_open_loop(ph, (0.5, 0.5), DT, oracle.SLOPE_HOLD_S)
