@@ -586,10 +586,11 @@ def oracle_metrics(family: str, let_go_state: tuple[Any, float, float] | None
         return {"feasible": None, "infeasible_reason": None, "oracle": None}
     from hal.sim.oracle import slope_verdict
     if let_go_state is None:
-        verdict = slope_verdict(None, 0.0, 0.0)
-    else:
-        physics, max_current_a, step_s = let_go_state
-        verdict = slope_verdict(physics, max_current_a, step_s)
+        # the run ended before the person let go (a FAULT, an error): nothing to judge
+        # against, and no reason to take the run out of the controller's count
+        return {"feasible": None, "infeasible_reason": "no let-go in the run", "oracle": None}
+    physics, max_current_a, step_s = let_go_state
+    verdict = slope_verdict(physics, max_current_a, step_s)
     return {"feasible": verdict.feasible, "infeasible_reason": verdict.reason,
             "oracle": verdict.figures}
 
@@ -605,7 +606,23 @@ def feasibility_summary(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
         if not r["metrics"]["feasible"]:
             kind = str(r["metrics"].get("infeasible_reason") or "").split(":")[0]
             reasons[kind] = reasons.get(kind, 0) + 1
+    # a search finds no sequence, it proves none exists: the rate with those runs counted
+    # feasible too is the stricter figure
+    unproven = [r for r in judged if r["metrics"]["feasible"]
+                or str(r["metrics"].get("infeasible_reason") or "").startswith("search")]
+    unproven_ok = sum(1 for r in unproven if r["success"])
+    # the bound is a bound: a run that stopped shorter than it would prove it wrong
+    below = sum(1 for r in judged
+                if (r["metrics"].get("oracle") or {}).get("stop_bound_m") is not None
+                and r["metrics"].get("let_go_stop_distance_m") is not None
+                and r["metrics"]["let_go_stop_distance_m"]
+                < r["metrics"]["oracle"]["stop_bound_m"] - 1e-5)
     return {"oracle_judged_runs": len(judged) if judged else None,
+            "oracle_unjudged_runs": len(runs) - len(judged) if judged else None,
+            "feasible_or_unproven_runs": len(unproven) if judged else None,
+            "feasible_or_unproven_success_rate": (round(unproven_ok / len(unproven), 6)
+                                                  if unproven else None),
+            "runs_below_the_stop_bound": below if judged else None,
             "feasible_runs": len(feasible) if judged else None,
             "feasible_succeeded": ok if judged else None,
             "feasible_success_rate": (round(ok / len(feasible), 6) if feasible else None),

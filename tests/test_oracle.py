@@ -28,19 +28,25 @@ DT = 0.001                          # the sweeps' physics step
 
 
 def state(speed=0.5, load=20.0, slope_deg=0.0, uphill=False, lag=0.1, scales=(1.0, 1.0),
-          torque0=0.04, friction=0.7, phi=(0.0, 0.0), turn=0.0, damping=None):
+          torque0=0.04, friction=0.7, phi=(0.0, 0.0), turn=0.0, damping=None,
+          downhill_deg=None):
     """The robot as the person lets go: heading +x at ``speed``, the floor falling away
-    behind it (``uphill``) or ahead, each brake at ``torque0``."""
+    behind it (``uphill``) or ahead (or towards ``downhill_deg``), each brake at
+    ``torque0`` with its coil at the current that holds it there."""
     base = paper_robot()
     params = dataclasses.replace(base, mass_kg=base.mass_kg + load,
                                  inertia_kgm2=base.inertia_kgm2 + load * 0.3 ** 2,
                                  **({} if damping is None else {"damping_n_s_per_m": damping}))
     brakes = tuple(BrakeTruth(0.04, GAIN * s, 2.0, 0.005, lag, 0.0, 0.005) for s in scales)
-    floor = Floor(math.radians(slope_deg), math.pi if uphill else 0.0, friction, 0.02)
+    downhill = (math.radians(downhill_deg) if downhill_deg is not None
+                else (math.pi if uphill else 0.0))
+    floor = Floor(math.radians(slope_deg), downhill, friction, 0.02)
     ph = RobotPhysics(params, brakes, (0.0, 0.0, 0.0), list(phi), floor)
     ph.speed_m_s = speed
     ph.turn_rate_rad_s = turn
     ph.torque_magnitude_nm = [torque0] * len(scales)
+    ph.coil_current_a = [min(max((torque0 - b.residual_torque_nm) / b.gain_nm_per_a, 0.0), 0.5)
+                         for b in brakes]
     ph._update_wheel_rates()
     return ph
 
@@ -51,16 +57,17 @@ def test_the_stop_bound_is_the_closed_form_without_drag_and_lag():
     ph = state(speed=0.8, load=40.0, lag=0.0, torque0=2.0, damping=0.0)
     force = 2 * 2.0 / ph.r
     expected = ph.mass * (0.8 ** 2 - oracle.STOPPED_SPEED_M_S ** 2) / (2 * force)
-    assert oracle.least_stop_distance_m(ph, 0.5) == pytest.approx(expected, rel=2e-3)
+    assert oracle.least_stop_distance_m(ph, 0.5, DT) == pytest.approx(expected, rel=5e-3)
 
 
 def test_the_lag_costs_what_a_first_order_lag_costs():
     """With a lag τ from zero torque and no drag, the bound exceeds the lag-free stop by
     about v₀·τ (a constant speed through the lag, less the braking during it): between
     the lag-free stop and that plus v₀·τ."""
-    free = oracle.least_stop_distance_m(state(speed=0.6, lag=0.0, torque0=2.0, damping=0.0), 0.5)
+    free = oracle.least_stop_distance_m(state(speed=0.6, lag=0.0, torque0=2.0, damping=0.0),
+                                        0.5, DT)
     lagged = oracle.least_stop_distance_m(state(speed=0.6, lag=0.2, torque0=0.0, damping=0.0),
-                                          0.5)
+                                          0.5, DT)
     assert free < lagged < free + 0.6 * 0.2
 
 
@@ -68,22 +75,27 @@ def _outcomes(ph, sequences, hold_s=0.0):
     return [oracle.run_open_loop(ph, seq, DT, hold_s) for seq in sequences]
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(speed=st.floats(0.05, 1.2), load=st.floats(0.0, 40.0), slope=st.floats(0.0, 5.0),
-       uphill=st.booleans(), lag=st.floats(0.0, 0.3), s1=st.floats(0.85, 1.15),
-       s2=st.floats(0.85, 1.15), torque0=st.floats(0.04, 2.0), friction=st.floats(0.4, 0.9),
-       phi1=st.floats(-0.3, 0.3), phi2=st.floats(-0.3, 0.3), seed=st.integers(0, 2 ** 16))
-def test_the_stop_bound_is_below_every_brake_sequence(speed, load, slope, uphill, lag, s1, s2,
-                                                      torque0, friction, phi1, phi2, seed):
-    ph = state(speed=speed, load=load, slope_deg=slope, uphill=uphill, lag=lag,
-               scales=(s1, s2), torque0=torque0, friction=friction, phi=(phi1, phi2))
-    bound = oracle.least_stop_distance_m(ph, 0.5)
+       downhill=st.floats(-180.0, 180.0), lag=st.floats(0.0, 0.3), s1=st.floats(0.85, 1.15),
+       s2=st.floats(0.85, 1.15), torque0=st.floats(0.04, 2.0), friction=st.floats(0.05, 0.9),
+       phi1=st.floats(-0.3, 0.3), phi2=st.floats(-0.3, 0.3), turn=st.floats(-0.5, 0.5),
+       seed=st.integers(0, 2 ** 16))
+def test_the_stop_bound_is_below_every_brake_sequence(speed, load, slope, downhill, lag, s1,
+                                                      s2, torque0, friction, phi1, phi2, turn,
+                                                      seed):
+    """Any floor direction, a turning robot, slick floors that cap the brakes, coils at the
+    current of their torque: every sequence's stop is at least the bound (no slack)."""
+    ph = state(speed=speed, load=load, slope_deg=slope, downhill_deg=downhill, lag=lag,
+               scales=(s1, s2), torque0=torque0, friction=friction, phi=(phi1, phi2),
+               turn=turn)
+    bound = oracle.least_stop_distance_m(ph, 0.5, DT)
     rng = random.Random(seed)
     sequences = oracle.searched_sequences(ph, 0.5)[:2] + [
         (rng.uniform(0.0, 0.5), rng.uniform(0.0, 0.5)) for _ in range(2)]
     for seq, out in zip(sequences, _outcomes(ph, sequences), strict=True):
         if out.stopped:
-            assert bound <= out.stop_distance_m + 1e-4, (seq, bound, out)
+            assert bound <= out.stop_distance_m + 1e-9, (seq, bound, out)
 
 
 # (state kwargs, feasible, reason's start)
@@ -103,13 +115,15 @@ CASES = [
     (dict(speed=0.5, slope_deg=3.0, load=20.0), True, None),
     (dict(speed=0.9, slope_deg=5.0, load=40.0, lag=0.2), False, "stop bound"),
     (dict(speed=0.3, slope_deg=12.0, load=40.0), False, "stop bound"),          # never stops
-    (dict(speed=0.3, slope_deg=5.0, load=40.0, scales=(0.85, 0.85)), False, "stop bound"),
+    # (weak brakes on a long stop: the bound, which lets the robot turn as fast as all its
+    # brakes' moment could spin it, proves nothing here; no sequence tried stops in time)
+    (dict(speed=0.3, slope_deg=5.0, load=40.0, scales=(0.85, 0.85)), False, "search"),
     (dict(speed=0.05, slope_deg=5.0, load=40.0, scales=(0.6, 0.6), torque0=1.2),
-     False, "stop bound"),
+     False, "search"),
     # uphill: gravity helps the stop, then pulls back
     (dict(speed=0.5, slope_deg=3.0, uphill=True), True, None),
     (dict(speed=0.8, slope_deg=5.0, uphill=True, load=40.0, lag=0.1), True, None),
-    (dict(speed=0.2, slope_deg=12.0, uphill=True, load=40.0), False, "hold bound"),
+    (dict(speed=0.2, slope_deg=12.0, uphill=True, load=40.0), False, "search"),   # rolls away
     (dict(speed=0.2, slope_deg=5.0, uphill=True, load=40.0, lag=0.3, scales=(0.85, 0.9)),
      False, "search"),                                  # stops before the brakes hold
     (dict(speed=0.2, slope_deg=5.0, uphill=True, load=40.0, lag=0.3, scales=(0.85, 0.9),
@@ -192,6 +206,7 @@ def test_a_slope_sweep_records_each_verdict_and_counts_the_feasible_runs(tmp_pat
     assert summary["feasible_succeeded"] == sum(r["success"] for r in feasible)
     assert summary["succeeded_though_infeasible"] == sum(
         r["success"] for r in runs if not r["metrics"]["feasible"])
+    assert summary["runs_below_the_stop_bound"] == 0       # the bound held for the controller
 
 
 def test_a_family_the_oracle_does_not_judge_yet_says_so(tmp_path):

@@ -66,7 +66,10 @@ def test_scenario_file_replays_the_run_exactly(tmp_path):
     run = sweep.run_one("slope", 3, str(tmp_path))
     path = tmp_path / "run-3.toml"
     scenario = parse_scenario(tomllib.loads(path.read_text()), str(path))
-    again = run_scenario(scenario).metrics           # every column, as a user's replay
+    replay = run_scenario(scenario)                   # every column, as a user's replay
+    again = replay.metrics
+    # the oracle's verdict replays too (the sweep adds it to the run's metrics)
+    again.update(sweep.oracle_metrics("slope", replay.let_go_state))
     # the sweep recorded only the metrics' columns: every metric the same but the timing
     for key in set(again) | set(run["metrics"]):
         if key not in ("wall_s", "realtime_factor"):

@@ -15,10 +15,13 @@ creep in 10 s). From the physics at the instant the hands leave (:attr:`SimWorld
    commanded the amplifiers' top current at once, its torque rising from where it is by
    its first-order lag (the coil's own lag left out), each at most its τ_max and the
    tyre's μ·N·r, every caster's force along the travel (|cos φ| = 1), the rolling drag and
-   gravity along the travel. Each simplification makes the stop shorter, so a bound above
-   0.3 m proves the run out of reach.
+   the slope's onward pull at the most uphill heading the robot can have turned to, on the
+   physics' own step. Each simplification makes the stop shorter, so a bound above 0.3 m
+   proves the run out of reach (and each sweep checks that no run stopped shorter).
 2. **The hold bound**: at rest, all brakes at their most, with the casters in line, hold at
-   most Σ min(τ_i, μ·N·r)/r along the slope; a slope pulling harder rolls any robot away.
+   most Σ min(τ_i, μ·N·r)/r along the robot's x; a slope pulling harder along x at every
+   heading the robot can turn to (across the fall line the rigid wheel takes it) rolls any
+   robot away.
 3. **The search** (:func:`slope_verdict`): brake sequences run open-loop on the simulator's
    own physics from the let-go state — all brakes at the top current, then, if that fails,
    differential ones (the stronger brake eased to the weaker's torque, or each brake at
@@ -49,9 +52,6 @@ SEARCH_STOP_LIMIT_S = 15.0
 #: hold is stepped COARSE_HOLD_STEPS times coarser (run_open_loop)
 HOLD_SETTLE_S = 1.0
 COARSE_HOLD_STEPS = 10
-#: the bound's integration step (explicit, the torque taken at the end of each step: the
-#: step errs towards a shorter stop)
-BOUND_STEP_S = 2e-4
 
 
 @dataclass(frozen=True)
@@ -69,43 +69,68 @@ def _full_torque_nm(ph: RobotPhysics, i: int, current_a: float) -> float:
     return min(b.residual_torque_nm + b.gain_nm_per_a * max(current_a, 0.0), b.max_torque_nm)
 
 
-def least_stop_distance_m(ph: RobotPhysics, max_current_a: float,
+def _heading_reach_rad(ph: RobotPhysics, max_current_a: float, t_s: float) -> float:
+    """How far the heading can have turned ``t_s`` after the let-go, at most: the turn
+    rate then, plus all brakes' moment about the rigid wheel (each at its top torque, at
+    the larger of its pivot's lever arms) spun up against the yaw inertia alone
+    (``|ω₀|·t + ½·(Σ Sᵢ·ℓᵢ/r)/J·t²``; drag, which slows the turn, left out)."""
+    lever = max(math.hypot(x, y) for x, y in zip(ph.rel_x, ph.rel_y, strict=True))
+    moment = sum(_full_torque_nm(ph, i, max_current_a) for i in range(ph.n)) / ph.r * lever
+    return abs(ph.turn_rate_rad_s) * t_s + 0.5 * moment / ph.inertia * t_s * t_s
+
+
+def _most_along(angle_rad: float, reach_rad: float) -> float:
+    """max cos(angle + Δ) over |Δ| ≤ reach."""
+    if reach_rad >= math.pi:
+        return 1.0
+    a = math.atan2(math.sin(angle_rad), math.cos(angle_rad))
+    if abs(a) <= reach_rad:
+        return 1.0
+    return max(math.cos(a - reach_rad), math.cos(a + reach_rad))
+
+
+def least_stop_distance_m(ph: RobotPhysics, max_current_a: float, dt: float,
                           stopped_speed_m_s: float = STOPPED_SPEED_M_S,
                           limit_s: float = SEARCH_STOP_LIMIT_S) -> float:
     """A strict lower bound on how far the robot in state ``ph`` travels before its speed
     falls below ``stopped_speed_m_s``, whatever its brakes do (the module docstring, 1);
-    ``inf`` when even that does not stop it within ``limit_s``."""
+    ``inf`` when even that does not stop it within ``limit_s``.
+
+    It steps the physics' own scheme on its grid ``dt`` (the torque's exact lag over the
+    step, the force at the step's end, the drag implicit, the distance at the new speed),
+    each part at least what the physics has: the brakes' targets at once (no coil lag),
+    every caster's force along the travel, the tyre's cap on the risen torque, and the
+    slope's onward pull the least over every heading the robot can have turned to by then
+    — so, step by step, its speed is never above the physics'."""
     speed = abs(ph.speed_m_s)
     if speed < stopped_speed_m_s:
         return 0.0
-    travel = 1.0 if ph.speed_m_s > 0.0 else -1.0
-    along = ph.gravity_force_n() * travel           # gravity along the travel (+: onwards)
+    travel = 0.0 if ph.speed_m_s > 0.0 else math.pi
+    # the slope's pull and the angle from the travel to the fall line
+    pull = ph.downhill_force_n
+    angle = ph.downhill_rad - ph.heading_rad - travel
     grip = ph.grip_torque_nm
-    targets = [min(_full_torque_nm(ph, i, max_current_a), grip) for i in range(ph.n)]
-    starts = [min(ph.torque_magnitude_nm[i], grip) for i in range(ph.n)]
-    lags = [b.torque_lag_s for b in ph.brakes]
-    if sum(targets) / ph.r + ph.damping * stopped_speed_m_s <= along:
-        return math.inf                             # the slope outpulls the brakes: no stop
-    dt = BOUND_STEP_S
+    targets = [_full_torque_nm(ph, i, max_current_a) for i in range(ph.n)]
+    torque = list(ph.torque_magnitude_nm)
+    keep = [1.0 - math.exp(-dt / b.torque_lag_s) if b.torque_lag_s > 0 else 1.0
+            for b in ph.brakes]
     t = distance = 0.0
+    denominator = ph.mass + dt * ph.damping
     while speed >= stopped_speed_m_s:
         t += dt
         if t > limit_s:
             return math.inf
         force = 0.0
         for i in range(ph.n):
-            lag = lags[i]
-            torque = (targets[i] if lag <= 0.0 else
-                      targets[i] + (starts[i] - targets[i]) * math.exp(-t / lag))
-            force += max(torque, starts[i]) / ph.r
-        decel = (force + ph.damping * speed - along) / ph.mass
-        new = speed - decel * dt
-        if new <= 0.0:
-            # the rest of the way at constant deceleration
-            distance += speed * speed / (2.0 * decel) if decel > 0.0 else 0.0
+            torque[i] += (targets[i] - torque[i]) * keep[i]
+            force += min(torque[i], grip) / ph.r
+        # (the least onward pull: the most uphill heading within reach)
+        along = -pull * _most_along(angle + math.pi, _heading_reach_rad(ph, max_current_a, t)) \
+            if pull else 0.0
+        speed += dt * (along - ph.damping * speed - force) / denominator
+        if speed <= 0.0:
             break
-        distance += new * dt                        # the lower of the step's two speeds
-        speed = new
+        distance += speed * dt
     return distance
 
 
@@ -193,31 +218,39 @@ def searched_sequences(ph: RobotPhysics, max_current_a: float) -> list[tuple[flo
     return out
 
 
-def slope_verdict(ph: RobotPhysics | None, max_current_a: float, dt: float,
+def slope_verdict(ph: RobotPhysics, max_current_a: float, dt: float,
                   stop_limit_m: float = SLOPE_STOP_LIMIT_M,
                   creep_limit_m: float = SLOPE_CREEP_LIMIT_M,
                   hold_s: float = SLOPE_HOLD_S) -> Verdict:
     """Could any brake-only controller stop the robot let go in state ``ph`` within
     ``stop_limit_m`` and then hold it to less than ``creep_limit_m`` over ``hold_s``?
-    (The module docstring; ``ph`` None: the person never let go in the run.)"""
-    if ph is None:
-        return Verdict(False, "no let-go in the run", {})
+    (The module docstring.) A bound decides only what it proves; a sequence tried that
+    succeeds makes the run feasible whatever else was said."""
     speed = abs(ph.speed_m_s)
-    along = abs(ph.gravity_force_n())
-    bound = least_stop_distance_m(ph, max_current_a)
+    bound = least_stop_distance_m(ph, max_current_a, dt)
     hold = hold_capacity_n(ph, max_current_a)
+    # the least pull along x over every heading the robot can reach by the end of the hold
+    # (turned across the fall line, the rigid wheel takes the slope, not the brakes)
+    reach = _heading_reach_rad(ph, max_current_a, SEARCH_STOP_LIMIT_S + hold_s)
+    offset = abs(math.atan2(math.sin(ph.downhill_rad - ph.heading_rad),
+                            math.cos(ph.downhill_rad - ph.heading_rad)))
+    offset = min(offset, math.pi - offset)            # from the fall line, either way
+    least = max(0.0, math.cos(min(offset + reach, 0.5 * math.pi)))
+    along = abs(ph.downhill_force_n) * least
     figures: dict[str, float | None] = {
         "let_go_speed_m_s": round(speed, 5),
+        "let_go_turn_rate_rad_s": round(ph.turn_rate_rad_s, 5),
+        "let_go_heading_rad": round(ph.heading_rad, 5),
         "stop_bound_m": None if not math.isfinite(bound) else round(bound, 5),
-        "hold_capacity_n": round(hold, 3), "slope_pull_n": round(along, 3),
+        "hold_capacity_n": round(hold, 3), "slope_pull_n": round(abs(ph.gravity_force_n()), 3),
     }
     if bound > stop_limit_m:
         what = ("never stops" if not math.isfinite(bound) else f"needs ≥ {bound:.3f} m")
         return Verdict(False, f"stop bound: from {speed:.2f} m/s it {what} "
                               f"(limit {stop_limit_m:g} m)", figures)
     if along >= hold:
-        return Verdict(False, f"hold bound: the slope pulls {along:.1f} N, the brakes hold "
-                              f"{hold:.1f} N", figures)
+        return Verdict(False, f"hold bound: the slope pulls ≥ {along:.1f} N at any heading "
+                              f"it can reach, the brakes hold {hold:.1f} N", figures)
     best: Outcome | None = None
     for k, currents in enumerate(searched_sequences(ph, max_current_a)):
         outcome = run_open_loop(ph, currents, dt, hold_s)
@@ -241,7 +274,7 @@ def slope_verdict(ph: RobotPhysics | None, max_current_a: float, dt: float,
         return Verdict(False, f"search: the shortest stop tried is {best.stop_distance_m:.3f} m",
                        figures)
     return Verdict(False, f"search: every sequence tried creeps ≥ {best.creep_m:.3f} m after "
-                          "the stop (roll-back: the casters swing round)", figures)
+                          "the stop", figures)
 
 
 def _worse(a: Outcome, b: Outcome, stop_limit_m: float) -> bool:
