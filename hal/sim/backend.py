@@ -10,6 +10,7 @@ bias and noise — and every fault knob is deterministic for a given seed.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import random
@@ -423,7 +424,6 @@ class SimWorld(SimTruth):
             t = self.step_index * self.dt
             if self.let_go_physics is None and self._let_go_s is not None \
                     and t >= self._let_go_s:
-                import copy
                 self.let_go_physics = copy.deepcopy(ph)
             self.amp_fault = bool(amp_fault) and _inside(amp_fault, t)
             wx, wy = ph.point_world(*self.params.rigid_wheel_m)

@@ -252,7 +252,8 @@ def slope_verdict(ph: RobotPhysics, max_current_a: float, dt: float,
         return Verdict(False, f"hold bound: the slope pulls ≥ {along:.1f} N at any heading "
                               f"it can reach, the brakes hold {hold:.1f} N", figures)
     best: Outcome | None = None
-    for k, currents in enumerate(searched_sequences(ph, max_current_a)):
+    sequences = searched_sequences(ph, max_current_a)
+    for k, currents in enumerate(sequences):
         outcome = run_open_loop(ph, currents, dt, hold_s)
         if k == 0:
             figures["full_brake_stop_m"] = (None if outcome.stop_distance_m is None
@@ -266,7 +267,7 @@ def slope_verdict(ph: RobotPhysics, max_current_a: float, dt: float,
             return Verdict(True, None, figures)
         if best is None or _worse(best, outcome, stop_limit_m):
             best = outcome
-    figures["sequences_tried"] = len(searched_sequences(ph, max_current_a))
+    figures["sequences_tried"] = len(sequences)
     assert best is not None
     if not best.stopped or best.stop_distance_m is None:
         return Verdict(False, "search: no brake sequence tried stops it", figures)
