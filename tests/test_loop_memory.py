@@ -56,4 +56,10 @@ def test_hundred_thousand_cycles_do_not_grow(tmp_path):
     per_file = marks["end"].compare_to(marks["start"], "filename")
     worst = max((d.size_diff for d in per_file), default=0)
     assert worst < 16 * 1024, [str(d) for d in per_file[:5]]
-    assert fw.ring.dropped == 0
+    # Every cycle is accounted for: stored and written, or dropped and counted. Whether the
+    # writer keeps up with an unpaced loop (~10x the robot's 1 kHz) depends on the machine's
+    # load, so "none dropped" is not asserted here: at the robot's rate it is checked by the
+    # short runs whose ring holds the whole run (test_firmware, test_can_backend) and by
+    # the real-time tests. (CI on a loaded machine once dropped 4176 of 100 000 here.)
+    assert fw.ring.head + fw.ring.dropped == fw.cycles
+    assert fw.writer.written == fw.ring.head > 0
