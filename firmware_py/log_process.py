@@ -101,13 +101,14 @@ class LogForwarder:
 
     def __init__(self, ring: TelemetryRing, config: dict[str, Any],
                  transitions: list | None = None, status=None, period_s: float = 0.05,
-                 events=None, respawn_s: float = RESPAWN_S, hang_s: float = HANG_S,
-                 finish_s: float = FINISH_S,
+                 events=None, respawn_s: float | None = None, hang_s: float | None = None,
+                 finish_s: float | None = None,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.ring = ring
-        self.respawn_s = respawn_s
-        self.hang_s = hang_s
-        self.finish_s = finish_s
+        # (the module's bounds, read now: a test suite on a loaded machine sets them wide)
+        self.respawn_s = RESPAWN_S if respawn_s is None else respawn_s
+        self.hang_s = HANG_S if hang_s is None else hang_s
+        self.finish_s = FINISH_S if finish_s is None else finish_s
         self.clock = clock
         # each packet's head, b"R" + its row count, made once
         self._row_heads = [b"R" + _COUNT.pack(n) for n in range(ROWS_PER_PACKET + 1)]
@@ -213,7 +214,9 @@ class LogForwarder:
         self._taken = 0
         self._child_errors = 0
         self._progress_at = self.clock()
-        self._send(b"C" + json.dumps(self.config).encode())
+        # the child finishes its file within our bound, with a second to report it
+        self._send(b"C" + json.dumps({**self.config,
+                                      "finish_s": max(0.5, self.finish_s - 1.0)}).encode())
 
     def stop(self, timeout_s: float | None = None, summary: dict | None = None) -> None:
         """Hand the child the run's summary and wait for it to finish the log (at most
@@ -543,7 +546,7 @@ def child_main(fd: int = 3) -> int:
             sock.send(counters(), socket.MSG_DONTWAIT)
         except OSError:
             pass
-    writer.stop(timeout_s=2.5, summary=summary)
+    writer.stop(timeout_s=float(cfg.get("finish_s", FINISH_S - 1.0)), summary=summary)
     try:
         sock.setblocking(True)
         sock.send(counters(done=True))

@@ -234,6 +234,10 @@ def segments(folder: Path) -> list[Path]:
 RETRY_OPEN_S = 5.0        # after a disk error, a new segment is tried this often
 
 
+#: the longest the firmware's stop waits for the writer thread to close its segment
+STOP_TIMEOUT_S = 5.0
+
+
 class TelemetryWriter:
     """Drains a :class:`TelemetryRing` into a run's MCAP log from its own thread.
 
@@ -338,12 +342,13 @@ class TelemetryWriter:
             self.live.start()
         self._thread.start()
 
-    def stop(self, timeout_s: float = 5.0, summary: dict | None = None) -> None:
+    def stop(self, timeout_s: float | None = None, summary: dict | None = None) -> None:
         """Drain what is left, close the segment (its summary and footer) and stop (call
-        after the loop has stopped)."""
+        after the loop has stopped); the thread is waited for at most ``timeout_s``
+        (default :data:`STOP_TIMEOUT_S`)."""
         self._summary = summary
         self._stop.set()
-        self._thread.join(timeout_s)
+        self._thread.join(STOP_TIMEOUT_S if timeout_s is None else timeout_s)
 
     def _failed(self, exc: OSError) -> None:
         self.errors += 1

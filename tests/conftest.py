@@ -172,3 +172,24 @@ def _wall_clock_sleep_budget(request: pytest.FixtureRequest):
         pytest.fail(f"this test slept {total:.3f} s on the wall clock (budget "
                     f"{SLEEP_BUDGET_S} s: wait for the event instead, tests/waiting.py): {worst}",
                     pytrace=False)
+
+
+# The log process (firmware_py/log_process.py) and the writer thread are supervised on the
+# host's clock with the robot's bounds: a child silent for 3 s while fed is killed as hung,
+# one not finished 3.5 s after the stop is killed, a writer thread gets 5 s to close its
+# segment. On a machine busy on every core a child at nice 10 can miss those without being
+# broken, and a test that expects every record on disk would then fail by the machine's
+# load. The default suite therefore gives them CHILD_TIMEOUT_S: only a broken child reaches
+# it. Tests of the bounds themselves set their own (tests/test_live_stream.py moves a
+# ManualClock by hand); `realtime` tests keep the robot's.
+CHILD_TIMEOUT_S = 120.0
+
+
+@pytest.fixture(autouse=True)
+def _patient_log_supervision(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch):
+    if request.node.get_closest_marker("realtime") is None:
+        from firmware_py import log_process, telemetry
+        monkeypatch.setattr(log_process, "HANG_S", CHILD_TIMEOUT_S)
+        monkeypatch.setattr(log_process, "FINISH_S", CHILD_TIMEOUT_S)
+        monkeypatch.setattr(telemetry, "STOP_TIMEOUT_S", CHILD_TIMEOUT_S)
+    yield

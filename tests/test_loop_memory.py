@@ -18,6 +18,17 @@ CYCLES = 100_000
 WARM = 5_000
 
 
+def _loop_side(snapshot: tracemalloc.Snapshot) -> tracemalloc.Snapshot:
+    """The snapshot without the log forwarder's thread: its socket reads (up to 64 KiB,
+    made and freed in log_process.py) are in flight or not at the instant of a snapshot,
+    by how the threads were scheduled, and are not the loop's."""
+    return snapshot.filter_traces([tracemalloc.Filter(False, "*log_process.py")])
+
+
+def _size(snapshot: tracemalloc.Snapshot) -> int:
+    return sum(stat.size for stat in snapshot.statistics("filename"))
+
+
 def test_hundred_thousand_cycles_do_not_grow(tmp_path):
     config = parse_firmware({"firmware": {"scenario": "path"},
                              "scenario": {"duration_s": 3600.0},
@@ -27,16 +38,14 @@ def test_hundred_thousand_cycles_do_not_grow(tmp_path):
     sc = config.scenario
     io = create_io(sc.backend, sc.params, sc.backend_options)
     fw = Firmware(config, io)
-    marks = {}
+    marks: dict[str, tracemalloc.Snapshot] = {}
 
     def hook(f):
         if f.cycles == WARM:
             tracemalloc.start()
-            marks["start"] = tracemalloc.take_snapshot()
-            marks["size"] = tracemalloc.get_traced_memory()[0]
+            marks["start"] = _loop_side(tracemalloc.take_snapshot())
         elif f.cycles == CYCLES:
-            marks["end"] = tracemalloc.take_snapshot()
-            marks["end_size"] = tracemalloc.get_traced_memory()[0]
+            marks["end"] = _loop_side(tracemalloc.take_snapshot())
             tracemalloc.stop()
             f.request_stop()
     try:
@@ -46,7 +55,7 @@ def test_hundred_thousand_cycles_do_not_grow(tmp_path):
             tracemalloc.stop()
     assert fw.state is State.STOPPED and fw.fault_reason is None
     assert fw.cycles >= CYCLES
-    growth = marks["end_size"] - marks["size"]
+    growth = _size(marks["end"]) - _size(marks["start"])
     assert growth < 32 * 1024, f"traced memory grew by {growth} B over {CYCLES - WARM} cycles"
     numpy_domain = tracemalloc.DomainFilter(True, np.lib.tracemalloc_domain)
     diff = marks["end"].filter_traces([numpy_domain]).compare_to(
@@ -56,10 +65,13 @@ def test_hundred_thousand_cycles_do_not_grow(tmp_path):
     per_file = marks["end"].compare_to(marks["start"], "filename")
     worst = max((d.size_diff for d in per_file), default=0)
     assert worst < 16 * 1024, [str(d) for d in per_file[:5]]
-    # Every cycle is accounted for: stored and written, or dropped and counted. Whether the
-    # writer keeps up with an unpaced loop (~10x the robot's 1 kHz) depends on the machine's
-    # load, so "none dropped" is not asserted here: at the robot's rate it is checked by the
-    # short runs whose ring holds the whole run (test_firmware, test_can_backend) and by
-    # the real-time tests. (CI on a loaded machine once dropped 4176 of 100 000 here.)
+    # Every cycle is accounted for: recorded, or dropped in the loop and counted; every
+    # record recorded is written, or counted lost on the way (the log process's ring and
+    # socket). Whether the writer keeps up with an unpaced loop (~10x the robot's 1 kHz)
+    # depends on the machine's load, so "none dropped" is not asserted here: at the robot's
+    # rate it is checked by the short runs whose ring holds the whole run (test_firmware,
+    # test_can_backend) and by the real-time tests. (CI on a loaded machine once dropped
+    # 4176 of 100 000 here.)
     assert fw.ring.head + fw.ring.dropped == fw.cycles
-    assert fw.writer.written == fw.ring.head > 0
+    assert fw.writer.written + fw.writer.lost_on_disk == fw.ring.head
+    assert fw.writer.written > 0

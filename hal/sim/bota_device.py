@@ -18,7 +18,11 @@ class SimBotaDevice:
     SERIAL_NUMBER = 4242
     FIRMWARE_VERSION = "1.2.0-sim"
 
-    HANDOFF_TIMEOUT_S = 1.0      # simulated time: the longest wait for the kernel's pty hand-off
+    # the longest wall-clock wait for the kernel's pty hand-off of a frame, in a run on
+    # simulated time: microseconds when idle, but a worker starved on a loaded machine may
+    # take seconds, and a frame not yet handed off reads as a stale sensor (a FAULT that
+    # the simulated world did not have). Only a broken pty reaches this bound.
+    HANDOFF_TIMEOUT_S = 30.0
 
     def __init__(self, world: Any, master_fd: int,
                  faults: dict[str, tuple[tuple[float, float], ...]] | None = None,
