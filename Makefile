@@ -31,7 +31,7 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "casterbrake needs Python >= 3.11"'
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test,tools]'
+	$(PY) -m pip install --quiet -e '.[test,tools,cluster]'
 	touch $(STAMP)
 
 setup: $(STAMP)

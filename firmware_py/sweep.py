@@ -475,9 +475,10 @@ def _ranks(values: Sequence[float]) -> np.ndarray:
     return ranks
 
 
-def summarize(family: str, runs: Sequence[dict[str, Any]], wall_s: float, jobs: int,
-              base_seed: int) -> dict[str, Any]:
-    """The sweep's summary JSON (see docs/simulation.md for each key)."""
+def summarize(family: str, runs: Sequence[dict[str, Any]], base_seed: int) -> dict[str, Any]:
+    """The sweep's summary JSON (see docs/simulation.md for each key): the runs' results
+    only, so the same seeds give the same summary wherever they ran (:func:`sweep_timing`
+    has the cost)."""
     n = len(runs)
     ok = sum(1 for r in runs if r["success"])
     lo, hi = wilson_interval(ok, n)
@@ -522,15 +523,12 @@ def summarize(family: str, runs: Sequence[dict[str, Any]], wall_s: float, jobs: 
         "worst": [{"seed": r["seed"], "success": r["success"],
                    key: r["measures"].get(key, r["metrics"].get(key)),
                    "ended_by": r["metrics"]["ended_by"], "fault": r["metrics"]["fault_reason"],
-                   "scenario": r["scenario_file"]} for r in worst],
+                   # (named in the sweep's folder, like the figures)
+                   "scenario": (Path(r["scenario_file"]).name if r["scenario_file"]
+                                else None)} for r in worst],
         "influence": influence(runs, family)[:8],
         "seeds": [base_seed, base_seed + n - 1] if n else [],
-        "jobs": jobs,
-        "wall_s": round(wall_s, 3),
         "simulated_s": round(simulated, 3),
-        "runs_per_minute": round(60.0 * n / wall_s, 2) if wall_s > 0 else None,
-        "twenty_second_runs_per_minute": (round(60.0 * simulated / 20.0 / wall_s, 2)
-                                          if wall_s > 0 else None),
     }
 
 
@@ -538,22 +536,22 @@ def summarize(family: str, runs: Sequence[dict[str, Any]], wall_s: float, jobs: 
 
 
 def run_one(family: str, seed: int, out: str | None) -> dict[str, Any]:
-    """Generate, write and run one scenario of the sweep (in a worker process). Any error
-    is the run's result, not the sweep's end."""
+    """Generate and run one scenario of the sweep (in a worker process, maybe on another
+    machine). Any error is the run's result, not the sweep's end. ``out`` only names the
+    scenario file (its ``source``): the worker writes nothing; the scenario's text comes
+    back as ``scenario_text``, for the sweep to write (:func:`keep_scenario`)."""
     import tomllib
 
     from .config import parse_scenario
     from .simulation import run_scenario
     started = time.perf_counter()
     document: dict[str, Any] = {"sweep": {"parameters": {}}}
-    path = None
+    path = Path(out) / f"run-{seed}.toml" if out is not None else None
+    text = None
     try:
         document = generate(family, seed)
         text = toml_text(document, f"casterbrake sweep: family {family}, seed {seed}\n"
                                    "replay: casterbrake sim --scenario <this file>")
-        if out is not None:
-            path = Path(out) / f"run-{seed}.toml"
-            path.write_text(text, encoding="utf-8")
         scenario = parse_scenario(tomllib.loads(text), str(path) if path else "<sweep>")
         result = run_scenario(scenario, lean=True)        # no figures: the metrics' columns
     except Exception as exc:  # noqa: BLE001 — recorded as the run's failure
@@ -562,15 +560,24 @@ def run_one(family: str, seed: int, out: str | None) -> dict[str, Any]:
                 "metrics": {"duration_s": 0.0, "collided": False, "constraint_violations": 0,
                             "fault_reason": f"run error: {exc!r}", "stopped_by_stop_rule":
                             False, "ended_by": "error"},
-                "scenario_file": str(path) if path else None,
+                "scenario_file": str(path) if path else None, "scenario_text": text,
                 "wall_s": time.perf_counter() - started}
     metrics = result.metrics
     metrics.update(oracle_metrics(family, result.let_go_state))
     return {"seed": seed, "family": family, "parameters": document["sweep"]["parameters"],
             "measures": run_measures(family, metrics), "metrics": metrics,
             "success": run_measures(family, metrics)["success"],
-            "scenario_file": str(path) if path else None,
+            "scenario_file": str(path) if path else None, "scenario_text": text,
             "wall_s": round(time.perf_counter() - started, 4)}
+
+
+def keep_scenario(run: dict[str, Any]) -> dict[str, Any]:
+    """Write the run's scenario (``run-<seed>.toml``, its replay) where its metrics say it
+    is, here, whichever machine ran it; the run without its text."""
+    text = run.pop("scenario_text", None)
+    if text is not None and run.get("scenario_file"):
+        Path(run["scenario_file"]).write_text(text, encoding="utf-8")
+    return run
 
 
 #: the families the physical-limit oracle (hal/sim/oracle.py) judges so far
@@ -640,10 +647,15 @@ def _run_star(args: tuple[str, int, str | None]) -> dict[str, Any]:
 
 def run_sweep(family: str, count: int, out: Path, jobs: int = 1, seed: int = 1,
               progress: Callable[[int, int, int, float], None] | None = None,
-              figures: bool = True) -> dict[str, Any]:
+              figures: bool = True, cluster: str | None = None) -> dict[str, Any]:
     """Run ``count`` scenarios of ``family`` (seeds ``seed`` … ``seed + count − 1``) in
-    ``jobs`` processes; write ``run-<seed>.toml`` each, ``runs.json``, ``summary.json`` and
-    the figures into ``out``. Returns the summary."""
+    ``jobs`` local processes, or on the Dask distributed scheduler at ``cluster``
+    (``tcp://HOST:8786``, the ``cluster`` extra); write ``run-<seed>.toml`` each,
+    ``runs.json``, ``summary.json``, ``timing.json`` and the figures into ``out``.
+
+    ``summary.json`` holds only what the runs gave, so the same seeds give the same file,
+    byte for byte, wherever they ran; how long it took, and on what, is ``timing.json``.
+    Returns the summary with the timing as its ``timing`` entry."""
     if family not in FAMILIES:
         raise ValueError(f"unknown family {family!r}")
     out.mkdir(parents=True, exist_ok=True)
@@ -654,13 +666,21 @@ def run_sweep(family: str, count: int, out: Path, jobs: int = 1, seed: int = 1,
     tasks = [(family, s, str(out)) for s in range(seed, seed + count)]
     runs: list[dict[str, Any]] = []
     started = time.perf_counter()
-    failed = 0
-    if jobs <= 1:
+    failed = [0]
+
+    def done(run: dict[str, Any]) -> None:
+        runs.append(keep_scenario(run))
+        failed[0] += 0 if run["success"] else 1
+        if progress:
+            progress(len(runs), count, failed[0], time.perf_counter() - started)
+
+    if cluster is not None:
+        executor: dict[str, Any] = {"executor": "dask", "cluster": cluster,
+                                    "workers": _run_on_cluster(cluster, tasks, done)}
+    elif jobs <= 1:
+        executor = {"executor": "process", "jobs": 1}
         for task in tasks:
-            runs.append(_run_star(task))
-            failed += 0 if runs[-1]["success"] else 1
-            if progress:
-                progress(len(runs), count, failed, time.perf_counter() - started)
+            done(_run_star(task))
     else:
         import multiprocessing
         # fork: the workers start with the modules already imported (a second per worker
@@ -669,22 +689,76 @@ def run_sweep(family: str, count: int, out: Path, jobs: int = 1, seed: int = 1,
         # and a worker can wait on one forever; then spawn
         method = ("fork" if "fork" in multiprocessing.get_all_start_methods()
                   and _single_threaded() else "spawn")
+        executor = {"executor": "processes", "jobs": jobs}
         with multiprocessing.get_context(method).Pool(jobs) as pool:
             for run in pool.imap_unordered(_run_star, tasks, chunksize=1):
-                runs.append(run)
-                failed += 0 if run["success"] else 1
-                if progress:
-                    progress(len(runs), count, failed, time.perf_counter() - started)
+                done(run)
     wall = time.perf_counter() - started
     runs.sort(key=lambda r: r["seed"])
-    summary = summarize(family, runs, wall, jobs, seed)
+    summary = summarize(family, runs, seed)
+    timing = sweep_timing(runs, wall, executor)
     from . import jsonsafe
     (out / "runs.json").write_text(jsonsafe.dumps(runs) + "\n")
     if figures and runs:
         from .sweep_figures import write_sweep_figures
-        summary["figures"] = [str(p) for p in write_sweep_figures(family, runs, summary, out)]
+        # (named in the folder: the summary is the same wherever the folder is)
+        summary["figures"] = [Path(p).name for p in
+                              write_sweep_figures(family, runs, summary, out)]
     (out / "summary.json").write_text(jsonsafe.dumps(summary) + "\n")
-    return summary
+    (out / "timing.json").write_text(jsonsafe.dumps(timing) + "\n")
+    return {**summary, "timing": timing}
+
+
+def sweep_timing(runs: Sequence[dict[str, Any]], wall_s: float, executor: dict[str, Any]
+                 ) -> dict[str, Any]:
+    """What the sweep cost, and where it ran (``timing.json``; not the summary's: it is the
+    machine's, not the runs')."""
+    n = len(runs)
+    simulated = sum(r["metrics"]["duration_s"] for r in runs)
+    return {**executor,
+            "wall_s": round(wall_s, 3),
+            "runs_per_minute": round(60.0 * n / wall_s, 2) if wall_s > 0 else None,
+            "twenty_second_runs_per_minute": (round(60.0 * simulated / 20.0 / wall_s, 2)
+                                              if wall_s > 0 else None)}
+
+
+#: the longest a sweep waits for the Dask scheduler to answer
+CLUSTER_CONNECT_TIMEOUT_S = 30.0
+
+
+def _run_on_cluster(address: str, tasks: Sequence[tuple[str, int, str | None]],
+                    done: Callable[[dict[str, Any]], None]) -> int:
+    """The runs on the Dask distributed scheduler at ``address``, each result to ``done``
+    as it comes; the number of workers the scheduler had. Each worker needs this same
+    casterbrake installed (the run is imported there, not shipped): a run is a pure
+    function of its seed, so it gives the same result on any of them."""
+    from control.config import ConfigError
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise ConfigError("--cluster", address, "needs Dask distributed: pip install "
+                          "'casterbrake[cluster]'", source="sim") from None
+    try:
+        client = Client(address, timeout=CLUSTER_CONNECT_TIMEOUT_S)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise ConfigError("--cluster", address, f"no Dask scheduler answered within "
+                          f"{CLUSTER_CONNECT_TIMEOUT_S:g} s ({exc})", source="sim") from None
+    try:
+        workers = len(client.scheduler_info().get("workers", {}))
+        # pure=False: two sweeps of the same seeds are two sets of runs, not a cache hit
+        futures = [client.submit(run_one, *task, pure=False) for task in tasks]
+        for future in as_completed(futures):
+            try:
+                run = future.result()
+            except Exception as exc:  # noqa: BLE001 — a worker that cannot run casterbrake
+                raise ConfigError("--cluster", address, f"a worker could not run seed "
+                                  f"{tasks[futures.index(future)][1]}: {exc!r} (each "
+                                  "worker needs this casterbrake installed)",
+                                  source="sim") from None
+            done(run)
+        return workers
+    finally:
+        client.close()
 
 
 def progress_bar(stream: Any = sys.stderr) -> Callable[[int, int, int, float], None]:

@@ -63,7 +63,7 @@ def test_obstacles_leave_every_gap_passable():
 
 
 def test_scenario_file_replays_the_run_exactly(tmp_path):
-    run = sweep.run_one("slope", 3, str(tmp_path))
+    run = sweep.keep_scenario(sweep.run_one("slope", 3, str(tmp_path)))
     path = tmp_path / "run-3.toml"
     scenario = parse_scenario(tomllib.loads(path.read_text()), str(path))
     replay = run_scenario(scenario)                   # every column, as a user's replay
@@ -98,6 +98,11 @@ def test_a_short_sweep_writes_its_summary(tmp_path):
         assert key in saved
     assert summary["succeeded"] == sum(r["success"] for r in json.loads(
         (tmp_path / "runs.json").read_text()))
+    # what it cost is the machine's, apart from what the runs gave
+    timing = json.loads((tmp_path / "timing.json").read_text())
+    assert timing["executor"] == "processes" and timing["jobs"] == 2 and timing["wall_s"] > 0
+    assert summary["timing"] == timing
+    assert not {"wall_s", "jobs", "runs_per_minute"} & set(saved)
     assert (tmp_path / "run-11.toml").exists() and (tmp_path / "histograms.png").exists()
 
 
@@ -113,11 +118,11 @@ def test_avoid_counts_safe_runs_and_goals_apart():
                 "scenario_file": None}
     runs = [run(1, False, True, False), run(2, False, False, True), run(3, True, False, False)]
     assert [r["measures"]["safe"] for r in runs] == [True, True, False]
-    s = sweep.summarize("avoid", runs, 1.0, 1, 1)
+    s = sweep.summarize("avoid", runs, 1)
     assert (s["safe_runs"], s["safe_rate"], s["goal_reached"], s["succeeded"]) == \
         (2, round(2 / 3, 6), 1, 1)
     assert s["collisions_preventable"] is None        # (the avoid oracle: not yet)
-    assert "safe_rate" not in sweep.summarize("slope", [], 1.0, 1, 1)
+    assert "safe_rate" not in sweep.summarize("slope", [], 1)
 
 
 # ---------------------------------------------------------------- the physics on its own

@@ -91,6 +91,10 @@ def add_arguments(p) -> None:
                    help="the sweep's scenario family (path, avoid, slope)")
     p.add_argument("--jobs", type=_job_count, default=None, metavar="J",
                    help="worker processes for --sweep (default: the CPUs this process may use)")
+    p.add_argument("--cluster", default=None, metavar="tcp://HOST:8786",
+                   help="run --sweep's runs on this Dask distributed scheduler instead of "
+                        "local processes (the cluster extra; each worker needs this "
+                        "casterbrake): the same summary.json as a local run of the seeds")
 
 
 def prepare(args) -> ScenarioConfig:
@@ -206,32 +210,39 @@ def run_sweep_command(args) -> int:
         if given:
             raise ConfigError(flag, None, "does not go with --sweep (the family makes each "
                                           "scenario)", source="sim")
+    if args.cluster is not None and args.jobs is not None:
+        raise ConfigError("--jobs", args.jobs, "does not go with --cluster (the scheduler's "
+                                               "workers run the runs)", source="sim")
     out = check_output_folder(args.out or Path("out") / f"sweep-{args.family}", "--out",
                               source="sim")
     jobs = args.jobs or default_jobs()
     seed = 1 if args.seed is None else args.seed
     summary = run_sweep(args.family, args.sweep, out, jobs=jobs, seed=seed,
-                        progress=progress_bar(sys.stderr), figures=not args.no_figures)
+                        progress=progress_bar(sys.stderr), figures=not args.no_figures,
+                        cluster=args.cluster)
     if args.json:
         print(jsonsafe.dumps(summary))
     else:
         print(sweep_table(summary))
-        print(f"  wrote {out}/summary.json, runs.json, run-<seed>.toml"
+        print(f"  wrote {out}/summary.json, timing.json, runs.json, run-<seed>.toml"
               + ("".join(f", {Path(f).name}" for f in summary.get("figures", []))))
     return 0
 
 
 def sweep_table(s: dict) -> str:
     lo, hi = s["success_ci95"]
+    t = s["timing"]
+    where = (f"{t['workers']} Dask workers at {t['cluster']}" if t["executor"] == "dask"
+             else f"{t['jobs']} jobs")
     lines = [f"sweep {s['family']}: {s['succeeded']}/{s['runs']} succeeded "
              f"({100 * s['success_rate']:.1f} %, 95 % CI {100 * lo:.1f}–{100 * hi:.1f} %) — "
              f"{s['criteria']}",
              f"  collisions {s['collisions']}, constraint violations "
              f"{s['constraint_violations']}, faults {s['faults']}, stopped by the stop rule "
              f"{s['stopped_by_stop_rule']}",
-             f"  {s['runs']} runs, {s['simulated_s']:.0f} s simulated in {s['wall_s']:.1f} s "
-             f"with {s['jobs']} jobs: {s['twenty_second_runs_per_minute']} twenty-second "
-             "runs per minute"]
+             f"  {s['runs']} runs, {s['simulated_s']:.0f} s simulated in {t['wall_s']:.1f} s "
+             f"on {where}: {t['twenty_second_runs_per_minute']} twenty-second runs per "
+             "minute"]
     for name, p in s["percentiles"].items():
         if p["p50"] is not None:
             lines.append(f"  {name:24s} p50 {p['p50']:<10.4g} p95 {p['p95']:<10.4g} "
@@ -249,7 +260,8 @@ def main(args) -> int:
     if getattr(args, "sweep", None) is not None:
         return run_sweep_command(args)
     for flag, given in (("--family", getattr(args, "family", None)),
-                        ("--jobs", getattr(args, "jobs", None))):
+                        ("--jobs", getattr(args, "jobs", None)),
+                        ("--cluster", getattr(args, "cluster", None))):
         if given is not None:
             from control.config import ConfigError
             raise ConfigError(flag, given, "goes only with --sweep N", source="sim")
