@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 
+import dask
 import pytest
 from distributed import LocalCluster
 
@@ -27,8 +28,13 @@ def _without_timing(runs: list[dict]) -> list[dict]:
 def test_a_dask_cluster_gives_the_local_summary_byte_for_byte(tmp_path):
     first, count = SEEDS
     local = sweep.run_sweep("slope", count, tmp_path / "local", jobs=2, seed=first)
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                      dashboard_address=None, death_timeout=120) as cluster:
+    # (a machine busy on every core starts worker processes slowly: bounds only a broken
+    # cluster reaches, not the machine's load)
+    with dask.config.set({"distributed.comm.timeouts.connect": "120s",
+                          "distributed.comm.timeouts.tcp": "120s",
+                          "distributed.deploy.lost-worker-timeout": "120s"}), \
+            LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                         dashboard_address=None, death_timeout=120) as cluster:
         remote = sweep.run_sweep("slope", count, tmp_path / "cluster", seed=first,
                                  cluster=cluster.scheduler_address)
     a, b = tmp_path / "local", tmp_path / "cluster"
