@@ -57,9 +57,40 @@ class RunResult:
 
 
 def true_lateral_error_m(point_p: tuple[float, float] | list[float], path_cfg: Any) -> float:
-    """The true P's distance in y from the reference path (eq. 19), for metrics and checks."""
-    return point_p[1] - path_reference(point_p[0], 0.0, path_cfg.period_m,
-                                       path_cfg.amplitude_m)[0]
+    """The true P's signed distance from the reference path (eq. 19), normal to it (+ to
+    the left of the path walked along +x), for metrics and checks: what a tape measure
+    between the robot and a line on the floor gives. (y − y_ref(x) overstates it where the
+    path slopes, by 1/cos of the path's angle: 13 % on a 0.3 m × 3 m cosine.)"""
+    return path_normal_distance_m(point_p[0], point_p[1], path_cfg.period_m,
+                                  path_cfg.amplitude_m)
+
+
+def path_normal_distance_m(px: float, py: float, period_m: float, amplitude_m: float
+                           ) -> float:
+    """Signed distance from (px, py) to the nearest point q of the cosine path
+    y = f(x) (control.laws.path_reference, eq. 19): Newton's method on the squared distance
+    g(x) = (x − px)² + (f(x) − py)², from x = px. The nearest point lies within
+    |f(px) − py| of px, less than the path's least radius of curvature a²/(4π²b) in every
+    scenario (0.76 m at the sweeps' tightest 3 m × 0.3 m), so g has one minimum there and
+    Newton converges to it; a step is damped so it never leaves that interval."""
+    k = 2.0 * math.pi / period_m
+    f0 = path_reference(px, 0.0, period_m, amplitude_m)[0]
+    reach = abs(f0 - py)
+    x = px
+    for _ in range(8):
+        f, slope = path_reference(x, 1.0, period_m, amplitude_m)   # (ẋ = 1: ẏ = f′)
+        curvature = -k * k * (f + amplitude_m)                     # f″ = −k²·b·cos(kx)
+        gradient = (x - px) + (f - py) * slope
+        hessian = 1.0 + slope * slope + (f - py) * curvature
+        if hessian <= 0.0:
+            break
+        step = -gradient / hessian
+        x = min(px + reach, max(px - reach, x + step))
+        if abs(step) < 1e-12:
+            break
+    f, slope = path_reference(x, 1.0, period_m, amplitude_m)
+    # the offset along the path's left normal (−f′, 1)/√(1 + f′²)
+    return ((py - f) - slope * (px - x)) / math.sqrt(1.0 + slope * slope)
 
 
 def sim_columns(n: int) -> list[Column]:

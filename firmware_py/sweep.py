@@ -43,9 +43,13 @@ from typing import Any
 import numpy as np
 
 from control.config import toml_value
+from control.parameters import paper_robot
 
 FAMILIES = ("path", "avoid", "slope")
 GRAVITY_M_S2 = 9.80665
+
+#: the sweeps' robot (every family runs the shipped paper robot): its own mass, kg
+ROBOT_MASS_KG = paper_robot().mass_kg
 
 
 @dataclass(frozen=True)
@@ -175,15 +179,12 @@ def generate(family: str, seed: int) -> dict[str, Any]:
     damping = d.uniform("damping_n_s_per_m")
     slope = d.uniform("slope_deg")
     downhill = d.uniform("downhill_deg")
-    mass = 30.0 + load
+    mass = ROBOT_MASS_KG + load
     # the force a walk at this speed needs on this floor (uphill at the worst heading)
     need = mass * GRAVITY_M_S2 * math.sin(math.radians(slope)) + damping * speed
     headroom = d.uniform("force_headroom_n")
     max_force = need + headroom
-    if family == "avoid":
-        # a person who out-pulls the brakes drags any passive robot into the obstacle (the
-        # stop rule can only brake): here the force limit is only a little above the need
-        max_force = need + d.uniform("avoid_headroom_n")
+    avoid_headroom = d.uniform("avoid_headroom_n") if family == "avoid" else 0.0
     d.values["max_force_n"] = round(max_force, 3)
     lag = d.uniform("brake_lag_s")
     person: dict[str, Any] = {
@@ -233,6 +234,16 @@ def generate(family: str, seed: int) -> dict[str, Any]:
         distance = d.uniform("goal_distance_m")
         lateral = d.uniform("goal_lateral_m")
         goal = (START_POSE[0] + 0.8 + distance, lateral)
+        # a person who out-pulls the brakes drags any passive robot into the obstacle (the
+        # stop rule can only brake): here the force limit is only a little above the need,
+        # the need of this run's walk: drag, and gravity along the way to the goal as this
+        # floor slopes (downhill it is the holding back; across the slope, drag alone)
+        along = mass * GRAVITY_M_S2 * math.sin(math.radians(slope)) * math.cos(
+            math.radians(downhill) - math.atan2(goal[1] - START_POSE[1],
+                                                goal[0] - START_POSE[0]))
+        max_force = abs(damping * speed - along) + avoid_headroom
+        person["max_force_n"] = round(max_force, 6)
+        d.values["max_force_n"] = round(max_force, 3)
         obstacles = _place_obstacles(d, goal)
         doc["world"] = {"obstacles": [[round(v, 6) for v in o] for o in obstacles],
                         "footprint_m": list(FOOTPRINT_M)}
@@ -277,9 +288,7 @@ def generate(family: str, seed: int) -> dict[str, Any]:
         k = 2.0 * math.pi / controller["path"]["period_m"]
         d.values["path_lateral_accel_m_s2"] = round(
             speed * speed * controller["path"]["amplitude_m"] * k * k, 6)
-    if family == "slope":
-        d.values["ideal_stop_m"] = round(ideal_stop_m(
-            speed, lag, mass, slope, downhill, sim["brakes"]["gain_scale"]), 6)
+    # (slope: ideal_stop_m, from the speed at the let-go, after the run: run_one)
     doc["scenario"] = {"name": f"{family}-{seed}", "description": description,
                        "duration_s": duration, "law": law}
     doc["sweep"] = {"family": family, "seed": seed, "parameters": d.values}
@@ -564,7 +573,15 @@ def run_one(family: str, seed: int, out: str | None) -> dict[str, Any]:
                 "wall_s": time.perf_counter() - started}
     metrics = result.metrics
     metrics.update(oracle_metrics(family, result.let_go_state))
-    return {"seed": seed, "family": family, "parameters": document["sweep"]["parameters"],
+    parameters = dict(document["sweep"]["parameters"])
+    if family == "slope" and metrics.get("let_go_speed_m_s") is not None:
+        # derived from the run: the walking speed drawn is not the speed let go at (the
+        # person's PI, the slope and the pauses make it 0.5–1.2 times that)
+        parameters["ideal_stop_m"] = round(ideal_stop_m(
+            metrics["let_go_speed_m_s"], parameters["brake_lag_s"],
+            ROBOT_MASS_KG + parameters["load_kg"], parameters["slope_deg"],
+            parameters["downhill_deg"], parameters["brake_gain_scale"]), 6)
+    return {"seed": seed, "family": family, "parameters": parameters,
             "measures": run_measures(family, metrics), "metrics": metrics,
             "success": run_measures(family, metrics)["success"],
             "scenario_file": str(path) if path else None, "scenario_text": text,

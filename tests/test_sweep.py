@@ -74,7 +74,13 @@ def test_scenario_file_replays_the_run_exactly(tmp_path):
     for key in set(again) | set(run["metrics"]):
         if key not in ("wall_s", "realtime_factor"):
             assert again[key] == run["metrics"][key], key
-    assert again["sweep"]["parameters"] == run["parameters"]
+    # (what the run drew; ideal_stop_m is derived from the run, after it)
+    drawn = {k: v for k, v in run["parameters"].items() if k != "ideal_stop_m"}
+    assert again["sweep"]["parameters"] == drawn
+    assert run["parameters"]["ideal_stop_m"] == round(sweep.ideal_stop_m(
+        run["metrics"]["let_go_speed_m_s"], drawn["brake_lag_s"],
+        sweep.ROBOT_MASS_KG + drawn["load_kg"], drawn["slope_deg"], drawn["downhill_deg"],
+        drawn["brake_gain_scale"]), 6)
 
 
 def test_wilson_interval_matches_known_values():
@@ -276,3 +282,24 @@ def test_a_collision_the_push_and_the_slope_forced_is_told_from_one_the_brakes_c
     rows[t > 2.5, 1] = -0.3          # rolling back: that push is against the travel
     assert overpowered_before_contact(rows, col, 0.001, True) == 0.0
     assert overpowered_before_contact(rows, col, 0.001, False) is None
+
+
+def test_the_avoid_force_limit_is_this_runs_need_plus_the_headroom():
+    """The avoid person's force limit is a little above what this run's walk needs: drag
+    plus gravity along the way to the goal, as this floor slopes (issue #22: it was sized
+    uphill at the worst heading, so walking downhill a person could out-push the brakes)."""
+    below_uphill_sizing = 0
+    for seed in range(1, 41):
+        doc = sweep.generate("avoid", seed)
+        p = doc["sweep"]["parameters"]
+        gx, gy = doc["sim"]["person"]["goal_m"]
+        heading = math.atan2(gy - sweep.START_POSE[1], gx - sweep.START_POSE[0])
+        mass = sweep.ROBOT_MASS_KG + p["load_kg"]
+        g = mass * sweep.GRAVITY_M_S2 * math.sin(math.radians(p["slope_deg"]))
+        along = g * math.cos(math.radians(p["downhill_deg"]) - heading)
+        need = abs(p["damping_n_s_per_m"] * p["walking_speed_m_s"] - along)
+        assert p["max_force_n"] == pytest.approx(need + p["avoid_headroom_n"], abs=2e-3)
+        uphill = g + p["damping_n_s_per_m"] * p["walking_speed_m_s"] + p["avoid_headroom_n"]
+        assert p["max_force_n"] <= uphill + 2e-3
+        below_uphill_sizing += p["max_force_n"] < uphill - 1.0
+    assert below_uphill_sizing >= 10          # the runs not walked straight uphill
