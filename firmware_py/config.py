@@ -127,10 +127,12 @@ class ControllerConfig:
     kinematic_hold_s: float = field(default=0.2, metadata=spec(low=0.0, high=5.0, unit="s"))
     # hands off: the horizontal |F_h| (not z: a bag on the handle weighs too) below this force
     # (N) for hands_off_time_s brakes to a stop and holds; 0 = off. The time is what a
-    # walking-speed robot rolls before it brakes: 0.05 s is 5 cm at 1 m/s (0.15 s let 27 of
-    # 40 slope runs stop within 0.3 m, 0.05 s 32; docs/tuning.md)
+    # walking-speed robot rolls before it brakes: 0.01 s is 1 cm at 1 m/s, ten F/T samples
+    # (the sensor's noise, 0.1 N, never stays 2.5 N off for ten). 0.05 s left 19 of the 389
+    # feasible slope runs of 500 stopping 2-5 cm past 0.3 m, where 0.01 s leaves 3 of 385,
+    # with the path and avoid sweeps unchanged (docs/control.md#hands-off)
     hands_off_force_n: float = field(default=2.5, metadata=spec(low=0.0, unit="N"))
-    hands_off_time_s: float = field(default=0.05, metadata=spec(low=0.0, high=5.0, unit="s"))
+    hands_off_time_s: float = field(default=0.01, metadata=spec(low=0.0, high=5.0, unit="s"))
 
 
 @dataclass(frozen=True)

@@ -146,25 +146,27 @@ def test_hand_built_cases(kwargs, feasible, reason):
 @pytest.mark.parametrize("kwargs, feasible, reason", [c for c in CASES if not c[1]])
 def test_what_the_oracle_calls_infeasible_fails_under_every_sequence_tried_and_others(
         kwargs, feasible, reason):
-    """Out of reach for the searched sequences (full, eased, 90 % and 80 % on either side)
-    and for random constant currents too."""
+    """Out of reach for the searched sequences (full, eased, 90 % and 80 % on either side,
+    the full brake after each delay) and for random constant currents, after random
+    delays, too."""
     ph = state(**kwargs)
     rng = random.Random(1)
-    sequences = oracle.searched_sequences(ph, 0.5) + [
-        (rng.uniform(0.3, 0.5), rng.uniform(0.3, 0.5)) for _ in range(3)]
-    outcomes = _outcomes(ph, sequences, hold_s=oracle.SLOPE_HOLD_S)
-    for seq, out in zip(sequences, outcomes, strict=True):
+    plan = oracle.search_plan(ph, 0.5) + [
+        ((rng.uniform(0.3, 0.5), rng.uniform(0.3, 0.5)), rng.choice((0.0, 0.003, 0.03)))
+        for _ in range(3)]
+    for seq, delay in plan:
+        out = oracle.run_open_loop(ph, seq, DT, oracle.SLOPE_HOLD_S, delay_s=delay)
         met = (out.stopped and out.stop_distance_m <= oracle.SLOPE_STOP_LIMIT_M
                and out.creep_m < oracle.SLOPE_CREEP_LIMIT_M)
-        assert not met, (seq, out)
+        assert not met, (seq, delay, out)
 
 
 @pytest.mark.parametrize("kwargs, feasible, reason", [c for c in CASES if c[1]])
 def test_what_the_oracle_calls_feasible_a_brake_sequence_achieves(kwargs, feasible, reason):
     ph = state(**kwargs)
     verdict = oracle.slope_verdict(ph, 0.5, DT)
-    seq = oracle.searched_sequences(ph, 0.5)[int(verdict.figures.get("sequences_tried", 1)) - 1]
-    out = oracle.run_open_loop(ph, seq, DT, oracle.SLOPE_HOLD_S)
+    seq, delay = oracle.search_plan(ph, 0.5)[int(verdict.figures.get("sequences_tried", 1)) - 1]
+    out = oracle.run_open_loop(ph, seq, DT, oracle.SLOPE_HOLD_S, delay_s=delay)
     assert out.stopped and out.stop_distance_m <= oracle.SLOPE_STOP_LIMIT_M
     assert out.creep_m < oracle.SLOPE_CREEP_LIMIT_M
 
@@ -227,3 +229,16 @@ def test_the_coarse_hold_creeps_as_the_fine_one(kwargs, monkeypatch):
     fine = oracle.run_open_loop(ph, (0.5, 0.5), DT, oracle.SLOPE_HOLD_S)
     assert coarse.stop_distance_m == fine.stop_distance_m
     assert coarse.creep_m == pytest.approx(fine.creep_m, abs=3e-4, rel=0.05)
+
+
+def test_a_delay_before_the_full_brake_is_that_long_with_no_current():
+    """The delayed sequences: no current for the delay, then the full brake — the robot
+    goes further than braking at once, by about the speed times the delay."""
+    ph = state(speed=0.8)
+    now = oracle.run_open_loop(ph, (0.5, 0.5), DT, 0.5)
+    later = oracle.run_open_loop(ph, (0.5, 0.5), DT, 0.5, delay_s=0.05)
+    assert now.stopped and later.stopped
+    extra = later.stop_distance_m - now.stop_distance_m
+    assert 0.5 * 0.8 * 0.05 < extra < 1.5 * 0.8 * 0.05
+    assert oracle.search_plan(ph, 0.5)[-len(oracle.SEARCH_DELAYS_S):] == [
+        ((0.5, 0.5), d) for d in oracle.SEARCH_DELAYS_S]

@@ -26,8 +26,11 @@ creep in 10 s). From the physics at the instant the hands leave (:attr:`SimWorld
    own physics from the let-go state — all brakes at the top current, then, if that fails,
    differential ones (the stronger brake eased to the weaker's torque, or each brake at
    90 % and 80 % with the other full), because unequal brakes turn a robot stopping uphill
-   and its casters, leading once it starts back, swing round (the roll-back). The run is
-   feasible when one of them stops within the limit and creeps less than the limit. When
+   and its casters, leading once it starts back, swing round (the roll-back); then all
+   brakes at the top current after a delay (:data:`SEARCH_DELAYS_S`, no current before),
+   because the casters' swivel in those milliseconds changes how a slow robot settles (a
+   controller that waited 10 ms once held a run every immediate sequence crept in). The
+   run is feasible when one of them stops within the limit and creeps less than the limit. When
    the bounds pass but no searched sequence succeeds, the run is called infeasible *by
    search*, and its reason says so: a weaker claim than a bound's, and tested as such.
 """
@@ -52,6 +55,8 @@ SEARCH_STOP_LIMIT_S = 15.0
 #: hold is stepped COARSE_HOLD_STEPS times coarser (run_open_loop)
 HOLD_SETTLE_S = 1.0
 COARSE_HOLD_STEPS = 10
+#: the delays before the full brake that the search tries too (slope_verdict)
+SEARCH_DELAYS_S = (0.005, 0.01, 0.02, 0.05)
 
 
 @dataclass(frozen=True)
@@ -153,22 +158,24 @@ class Outcome:
 def run_open_loop(ph: RobotPhysics, currents_a: Sequence[float], dt: float,
                   hold_s: float = SLOPE_HOLD_S,
                   stopped_speed_m_s: float = STOPPED_SPEED_M_S,
-                  limit_s: float = SEARCH_STOP_LIMIT_S) -> Outcome:
+                  limit_s: float = SEARCH_STOP_LIMIT_S, delay_s: float = 0.0) -> Outcome:
     """Constant coil currents from the state ``ph`` (a copy is stepped; the person's hands
-    off): the distance travelled until the speed first fell below ``stopped_speed_m_s``
-    and how far the robot moved in the ``hold_s`` after that — the slope family's two
-    measures, on the simulator's own physics."""
+    off), after ``delay_s`` of no current: the distance travelled until the speed first
+    fell below ``stopped_speed_m_s`` and how far the robot moved in the ``hold_s`` after
+    that — the slope family's two measures, on the simulator's own physics."""
     sim = copy.deepcopy(ph)
     command = tuple(currents_a)
+    idle = (0.0,) * len(command)
+    delay_steps = int(round(delay_s / dt))
     hx = hy = 0.0
     distance = 0.0
     steps = int(round(limit_s / dt))
     stop_at = None
-    for _ in range(steps):
+    for k in range(steps):
         if abs(sim.speed_m_s) < stopped_speed_m_s:
             stop_at = (sim.x_m, sim.y_m)
             break
-        sim.step(dt, command, 0.0, 0.0, 0.0, hx, hy)
+        sim.step(dt, idle if k < delay_steps else command, 0.0, 0.0, 0.0, hx, hy)
         distance += abs(sim.speed_m_s) * dt
     if stop_at is None:
         return Outcome(False, None, None)
@@ -218,6 +225,15 @@ def searched_sequences(ph: RobotPhysics, max_current_a: float) -> list[tuple[flo
     return out
 
 
+def search_plan(ph: RobotPhysics, max_current_a: float
+                ) -> list[tuple[tuple[float, ...], float]]:
+    """Every (currents, delay before them) the search tries, in its order: the constant
+    sequences from the let-go step, then the full brake after each delay."""
+    full = (max_current_a,) * ph.n
+    return ([(currents, 0.0) for currents in searched_sequences(ph, max_current_a)]
+            + [(full, delay) for delay in SEARCH_DELAYS_S])
+
+
 def slope_verdict(ph: RobotPhysics, max_current_a: float, dt: float,
                   stop_limit_m: float = SLOPE_STOP_LIMIT_M,
                   creep_limit_m: float = SLOPE_CREEP_LIMIT_M,
@@ -252,9 +268,9 @@ def slope_verdict(ph: RobotPhysics, max_current_a: float, dt: float,
         return Verdict(False, f"hold bound: the slope pulls ≥ {along:.1f} N at any heading "
                               f"it can reach, the brakes hold {hold:.1f} N", figures)
     best: Outcome | None = None
-    sequences = searched_sequences(ph, max_current_a)
-    for k, currents in enumerate(sequences):
-        outcome = run_open_loop(ph, currents, dt, hold_s)
+    sequences = search_plan(ph, max_current_a)
+    for k, (currents, delay) in enumerate(sequences):
+        outcome = run_open_loop(ph, currents, dt, hold_s, delay_s=delay)
         if k == 0:
             figures["full_brake_stop_m"] = (None if outcome.stop_distance_m is None
                                             else round(outcome.stop_distance_m, 5))
