@@ -1,5 +1,5 @@
 """Calibration acceptance on the simulated robot: every step (ft-bias, encoders,
-pivot-zero, brake-curve) through the firmware on seeds of random true parameters, and the
+pivot-zero, brake-curve, brake-lag) through the firmware on seeds of random true parameters, and the
 worst errors against the truth (the table in docs/calibration.md).
 
 Usage: python benchmarks/calibration_acceptance.py [--seeds 1-20]   (about 5 s a seed)
@@ -23,12 +23,13 @@ from firmware_py import calibration_store as store  # noqa: E402
 from tools import calibrate  # noqa: E402
 
 P = paper_robot()
+COIL_LAG_S = 0.005      # hal/sim/backend.py: [sim.brakes] current_lag_s, default
 NOMINAL_GAIN = (P.brake_max_torque_nm - P.brake_residual_torque_nm) / P.brake_rated_current_a
 
 
 def _args(step: str, path: Path, seed: int) -> argparse.Namespace:
     return argparse.Namespace(step=step, config=None, backend=None, file=str(path), yes=True,
-                              replace=False, distance=1.0, levels=6, average=0.5,
+                              replace=False, distance=1.0, levels=6, average=0.5, repeats=2,
                               duration=6.0, max_rms=0.05, sim_truth_seed=seed,
                               realtime=False)
 
@@ -40,7 +41,7 @@ def _signed(counts: int) -> int:
 def one_seed(seed: int) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "cal.toml"
-        for step in ("ft-bias", "encoders", "pivot-zero", "brake-curve"):
+        for step in ("ft-bias", "encoders", "pivot-zero", "brake-curve", "brake-lag"):
             with contextlib.redirect_stdout(io.StringIO()):
                 if calibrate.run_step(_args(step, path, seed)) != 0:
                     raise SystemExit(f"seed {seed}: {step} failed")
@@ -58,8 +59,12 @@ def one_seed(seed: int) -> dict[str, float]:
         residuals.append(abs(brake.residual_torque_nm
                              - truth["brakes"]["residual_torque_nm"][b]))
         hysteresis.append(abs(brake.hysteresis_nm - truth["brakes"]["hysteresis_nm"][b]))
+    # the lag the step measures is the torque's behind the coil's current plus the coil's
+    # own (the simulator's default 5 ms): what the stop rule plans with
+    true_lag = truth["brakes"]["torque_lag_s"] + COIL_LAG_S
+    lag = max(abs(v - true_lag) for v in cal.brake_lag_s)
     return {"bias_n": bias, "pivot_zero_counts": zero, "gain": max(gains),
-            "residual_nm": max(residuals), "hysteresis_nm": max(hysteresis)}
+            "residual_nm": max(residuals), "hysteresis_nm": max(hysteresis), "lag": lag}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -82,8 +87,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  brake gain {worst['gain'] * 100:.2f} % (required 3 %)")
     print(f"  residual torque {worst['residual_nm']:.3f} N·m (required 0.02 N·m)")
     print(f"  hysteresis {worst['hysteresis_nm']:.3f} N·m")
+    print(f"  brake lag {worst['lag'] * 1000:.1f} ms (required 10 ms)")
     ok = (worst["bias_n"] < 0.05 and worst["pivot_zero_counts"] * 360 / 10000 < 0.5
-          and worst["gain"] < 0.03 and worst["residual_nm"] < 0.02)
+          and worst["gain"] < 0.03 and worst["residual_nm"] < 0.02 and worst["lag"] < 0.010)
     print("PASS" if ok else "FAIL")
     return 0 if ok else 1
 

@@ -463,3 +463,157 @@ def fit_brake_curve(points: Sequence[tuple[float, bool, float]], brake: int,
                     rising_nm=tuple(rising.get(c, nan) for c in xs_all),
                     falling_nm=tuple(falling.get(c, nan) for c in xs_all),
                     fit_rms_nm=rms, saturated_from_a=saturated)
+
+
+# --------------------------------------------------------------------------- brake lag
+
+
+@dataclass(frozen=True)
+class BrakeLagFit:
+    """One current step's fit: the brake force rising from ``force_before_n`` by
+    ``force_step_n`` with the first-order time constant ``lag_s``; ``mass_kg`` the mass
+    the travel's response to the push says (a check on the robot file's); ``rms_m`` the
+    fit's residual on the robot's travel."""
+
+    lag_s: float
+    force_before_n: float
+    force_step_n: float
+    mass_kg: float
+    rms_m: float
+
+
+def _solve(a: list[list[float]], b: list[float]) -> list[float] | None:
+    """Gaussian elimination with partial pivoting (None if singular)."""
+    n = len(b)
+    m = [row[:] + [b[i]] for i, row in enumerate(a)]
+    for c in range(n):
+        p = max(range(c, n), key=lambda r: abs(m[r][c]))
+        if abs(m[p][c]) < 1e-300:
+            return None
+        m[c], m[p] = m[p], m[c]
+        for r in range(c + 1, n):
+            f = m[r][c] / m[c][c]
+            for k in range(c, n + 1):
+                m[r][k] -= f * m[c][k]
+    x = [0.0] * n
+    for r in range(n - 1, -1, -1):
+        x[r] = (m[r][n] - math.fsum(m[r][k] * x[k] for k in range(r + 1, n))) / m[r][r]
+    return x
+
+
+def _integral(values: Sequence[float], dt: float) -> list[float]:
+    """The running integral at each sample (0 at the first), by the trapezoid rule: the
+    samples' own timing is known to a sample (the state is read, then the command
+    written), and the symmetric rule halves that ambiguity."""
+    out, total = [0.0], 0.0
+    for k in range(1, len(values)):
+        total += 0.5 * (values[k - 1] + values[k]) * dt
+        out.append(total)
+    return out[:len(values)]
+
+
+def _least_squares(basis: Sequence[Sequence[float]], target: Sequence[float]
+                   ) -> tuple[list[float], float] | None:
+    """Coefficients and RMS residual; the columns scaled to unit norm first (the basis
+    spans metres to seconds⁴·N), with a ridge far below any signal so that a collinear
+    pair (a push that hardly varied) still solves."""
+    n = len(target)
+    norms = [math.sqrt(math.fsum(v * v for v in col)) or 1.0 for col in basis]
+    cols = [[v / s for v in col] for col, s in zip(basis, norms, strict=True)]
+    g = [[math.fsum(ci[k] * cj[k] for k in range(n)) for cj in cols] for ci in cols]
+    for i in range(len(g)):
+        g[i][i] += 1e-12
+    rhs = [math.fsum(ci[k] * target[k] for k in range(n)) for ci in cols]
+    coef = _solve(g, rhs)
+    if coef is None:
+        return None
+    err = [target[k] - math.fsum(coef[j] * cols[j][k] for j in range(len(cols)))
+           for k in range(n)]
+    return ([c / s for c, s in zip(coef, norms, strict=True)],
+            math.sqrt(math.fsum(e * e for e in err) / n))
+
+
+def brake_lag_residual(period_s: float, travel_m: Sequence[float], force_n: Sequence[float],
+                       step_index: int, damping_n_s_per_m: float, lag_s: float
+                       ) -> tuple[float, float, float, float]:
+    """For a trial lag: the least-squares (force before, force step, mass) and the fit's
+    RMS on the travel. Twice integrated, the robot's x dynamics m·ẍ = F_h − D·ẋ − F_b
+    (eq. 8) read ``x = x₀ + u₀·t + c·(∬F_h − D·∫(x − x₀)) − c·F₀·t²/2 − c·ΔF·∬s(t)``
+    with ``c = 1/m`` and s the lag's unit rise: linear in (x₀, u₀, c, c·F₀, c·ΔF) given the
+    lag and D, with no derivative of the measured travel. The mass is fitted, not taken
+    from the robot file: the push's share of the travel scales with 1/m, and a wrong m
+    would be taken up by the brake's terms and move the lag. D is given (the robot file's):
+    fitted too, it took up the single brake's turn and read a slow brake's lag 10 % long;
+    given 5 N·s/m wrong, it moves the lag by some 4 %."""
+    n = len(travel_m)
+    dt = period_s
+    x0 = travel_m[0]
+    t = [k * dt for k in range(n)]
+    pushed = _integral(_integral(force_n, dt), dt)
+    damped = _integral([x - x0 for x in travel_m], dt)
+    driven = [pushed[k] - damping_n_s_per_m * damped[k] for k in range(n)]
+    ramp = _integral(_integral([1.0] * n, dt), dt)
+    rise = _integral(_integral(
+        [0.0 if k < step_index else 1.0 - math.exp(-(k - step_index) * dt / lag_s)
+         for k in range(n)], dt), dt)
+    basis = [[1.0] * n, t, driven, [-v for v in ramp], [-v for v in rise]]
+    solved = _least_squares(basis, travel_m)
+    if solved is None:
+        return (0.0, 0.0, math.inf, math.inf)
+    coef, rms = solved
+    c = coef[2]
+    if not c > 0.0:
+        return (0.0, 0.0, math.inf, rms)
+    return (coef[3] / c, coef[4] / c, 1.0 / c, rms)
+
+
+def fit_brake_lag(period_s: float, travel_m: Sequence[float], force_n: Sequence[float],
+                  step_index: int, damping_n_s_per_m: float, min_lag_s: float = 0.005, max_lag_s: float = 1.0,
+                  min_step_n: float = 5.0) -> BrakeLagFit:
+    """A brake's torque lag from one current step while the robot is walked: the travel
+    (the casters' mean, which is the rigid wheel's along x), the person's push along x
+    (the F/T sensor; a constant bias is one with the force before the step) and the step's
+    sample index. The brake's force along the travel is modelled as a first-order lag
+    behind the step (its coil's own lag included, as the controller plans with it); the
+    lag is the one whose least-squares fit of the travel is best (:func:`brake_lag_residual`,
+    the mass fitted with it): a log-spaced scan, then golden-section refinement. A step that
+    gave no force, a push the travel does not follow (no positive mass), or a lag at the
+    search's bounds, is an error."""
+    if not (len(travel_m) == len(force_n) and 0 < step_index < len(travel_m) - 10):
+        raise CalibrationError("brake-lag", "too few samples around the current step")
+    def cost(log_lag: float) -> float:
+        return brake_lag_residual(period_s, travel_m, force_n, step_index,
+                                  damping_n_s_per_m, math.exp(log_lag))[3]
+    lo, hi = math.log(min_lag_s), math.log(max_lag_s)
+    grid = [lo + (hi - lo) * k / 24 for k in range(25)]
+    costs = [cost(g) for g in grid]
+    best = min(range(len(grid)), key=costs.__getitem__)
+    a, b = grid[max(best - 1, 0)], grid[min(best + 1, len(grid) - 1)]
+    ratio = (math.sqrt(5.0) - 1.0) / 2.0
+    c, d = b - ratio * (b - a), a + ratio * (b - a)
+    fc, fd = cost(c), cost(d)
+    for _ in range(30):
+        if fc < fd:
+            b, d, fd = d, c, fc
+            c = b - ratio * (b - a)
+            fc = cost(c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + ratio * (b - a)
+            fd = cost(d)
+    lag = math.exp(0.5 * (a + b))
+    before, step, mass, rms = brake_lag_residual(period_s, travel_m, force_n, step_index,
+                                                 damping_n_s_per_m, lag)
+    if not math.isfinite(mass):
+        raise CalibrationError("brake-lag", "the travel does not follow the push (no positive "
+                                            "mass fits it): keep a hand on the handle and walk "
+                                            "steadily")
+    if step < min_step_n:
+        raise CalibrationError("brake-lag", f"the current step gave {step:.1f} N of braking "
+                                            f"(need ≥ {min_step_n:g} N): is the brake wired?")
+    if lag <= min_lag_s * 1.05 or lag >= max_lag_s / 1.05:
+        raise CalibrationError("brake-lag", f"the lag fits at the search's bound ({lag:.3f} s, "
+                                            f"{min_lag_s:g}–{max_lag_s:g} s): keep walking "
+                                            "steadily through each step")
+    return BrakeLagFit(lag_s=lag, force_before_n=before, force_step_n=step, mass_kg=mass,
+                       rms_m=rms)

@@ -12,6 +12,7 @@ Layout (version 2)::
     [encoders]      date, passed, wheel_direction, wheel_counts_per_rev, pivot_direction
     [[brake]]       one per brake: date, residual_torque_nm, gain_nm_per_a, hysteresis_nm,
                     current_a / torque_nm (monotone table), rising_nm / falling_nm (measured)
+    [brake_lag]     date, lag_s (each brake's torque lag behind a current step, s), fit_rms_m
     [integrity]     checksum = "sha256:<hex of every byte before the [integrity] line>"
 
 Any section may be missing (not calibrated yet). Older versions are migrated by pure
@@ -33,6 +34,9 @@ from .config import parse_toml, toml_value
 from .errors import ParameterError
 
 VERSION = 2
+#: the longest brake lag a calibration file may hold (s): the controller's planning bound
+#: (controller.avoid.brake_lag_s) goes to 1 s
+MAX_BRAKE_LAG_S = 0.8
 INTEGRITY_HEADER = "[integrity]\n"
 # the whole tail after the checksummed body: nothing else may follow it (a table added after
 # the checksum would be parsed but not covered)
@@ -70,6 +74,9 @@ class Calibration:
     pivot_zero_date: str = ""
     encoders: dict[str, Any] | None = None
     brakes: tuple[BrakeCalibration, ...] | None = None
+    brake_lag_s: tuple[float, ...] | None = None     # per brake, the first-order time constant
+    brake_lag_date: str = ""
+    brake_lag_fit_rms_m: tuple[float, ...] = ()
     migrated_from: int | None = field(default=None, compare=False)
 
     def missing(self) -> list[str]:
@@ -232,7 +239,10 @@ def from_document(doc: dict[str, Any]) -> Calibration:
     pivot_zero_date = ""
     encoders: dict[str, Any] | None = None
     brakes: tuple[BrakeCalibration, ...] | None = None
-    known = {"calibration", "ft_bias", "pivot_zero", "encoders", "brake"}
+    brake_lag_s: tuple[float, ...] | None = None
+    brake_lag_date = ""
+    brake_lag_fit_rms_m: tuple[float, ...] = ()
+    known = {"calibration", "ft_bias", "pivot_zero", "encoders", "brake", "brake_lag"}
     for key in doc:
         if key not in known:
             raise ParameterError(key, doc[key],
@@ -295,12 +305,22 @@ def from_document(doc: dict[str, Any]) -> Calibration:
                                      exc.reason) from None
             found.append(b)
         brakes = tuple(found)
+    if "brake_lag" in doc:
+        s = _section(doc, "brake_lag")
+        brake_lag_s = _numbers("brake_lag", "lag_s", s.get("lag_s"), n)
+        if any(not 0.0 < v <= MAX_BRAKE_LAG_S for v in brake_lag_s):
+            raise ParameterError("brake_lag.lag_s", list(brake_lag_s),
+                                 f"must be > 0 and ≤ {MAX_BRAKE_LAG_S:g} s each")
+        brake_lag_fit_rms_m = _numbers("brake_lag", "fit_rms_m", s.get("fit_rms_m", []), None)
+        brake_lag_date = _date("brake_lag", s.get("date", ""))
     return Calibration(robot_id=robot_id, caster_count=n, created=created, updated=updated,
                        ft_bias=ft_bias, ft_bias_std=ft_bias_std, ft_bias_date=ft_bias_date,
                        ft_sensor_serial=ft_serial, ft_sensor_firmware=ft_firmware,
                        pivot_zero_counts=pivot_zero_counts,
                        pivot_zero_spread_deg=pivot_zero_spread_deg,
                        pivot_zero_date=pivot_zero_date, encoders=encoders, brakes=brakes,
+                       brake_lag_s=brake_lag_s, brake_lag_date=brake_lag_date,
+                       brake_lag_fit_rms_m=brake_lag_fit_rms_m,
                        migrated_from=original if original != VERSION else None)
 
 
@@ -352,5 +372,9 @@ def format_calibration(cal: Calibration) -> str:
             ("gain_nm_per_a", b.gain_nm_per_a), ("hysteresis_nm", b.hysteresis_nm),
             ("current_a", list(b.current_a)), ("torque_nm", list(b.torque_nm)),
             ("rising_nm", list(b.rising_nm)), ("falling_nm", list(b.falling_nm))], array=True))
+    if cal.brake_lag_s is not None:
+        out.append(_table("brake_lag", [("date", cal.brake_lag_date),
+                                        ("lag_s", list(cal.brake_lag_s)),
+                                        ("fit_rms_m", list(cal.brake_lag_fit_rms_m))]))
     body = "".join(out)
     return body + INTEGRITY_HEADER + f'checksum = "{checksum(body)}"\n'

@@ -98,6 +98,26 @@ class Steady:
 
 
 @dataclass(frozen=True)
+class LagStep:
+    """One recorded current step of brake-lag: the samples at the loop's period from
+    ``pre_s`` before the step; the fit is :func:`control.calibration.fit_brake_lag`'s,
+    after the run (it takes longer than a cycle)."""
+
+    brake: int
+    current_a: float
+    step_index: int
+    travel_m: list
+    force_n: list
+    pivot_rad: list
+
+
+@dataclass(frozen=True)
+class BrakeLagRecording:
+    steps: tuple[LagStep, ...]
+    period_s: float
+
+
+@dataclass(frozen=True)
 class BrakeCurveResult:
     fits: tuple[BrakeFit, ...]
     damping_n_s_per_m: float
@@ -478,6 +498,54 @@ class CalibrationSession:
             fits.append(fit_brake_curve(per_brake, b, nominal, p.brake_max_torque_nm))
         return BrakeCurveResult(fits=tuple(fits), damping_n_s_per_m=damping, drag_n=drag,
                                 points=tuple(points))
+
+    def measure_brake_lag(self, step_fraction: float = 0.6, repeats: int = 2,
+                          pre_s: float = 0.3, record_s: float = 2.0, settle_s: float = 1.0
+                          ) -> Procedure:
+        """Each brake's torque lag: while the person walks steadily, each brake in turn
+        gets a current step (``step_fraction`` of the top current, from none), ``repeats``
+        times; the travel, the push and the caster's angle are recorded from ``pre_s``
+        before each step to ``record_s`` after (returns :class:`BrakeLagRecording`; the
+        fit is after the run)."""
+        step = "brake-lag"
+        top = self.settings.limits.max_current_a
+        current = step_fraction * top
+        self.currents[:] = [0.0] * self.n
+        yield from self.instruct("Walk the robot straight ahead at your normal pace and keep "
+                                 "it steady: each brake will pull for a second, one after the "
+                                 "other. Keep pushing until told.")
+        self._walking = False
+        yield from self._steady(step, 0.5, "a steady walk", max_wait_s=20.0)
+        self._walking = True
+        steps = []
+        total = self.n * repeats
+        for rep in range(repeats):
+            for b in range(self.n):
+                self.currents[:] = [0.0] * self.n
+                end = self.now + settle_s
+                while self.now < end:
+                    yield from self.cycle()
+                    self.keep_pushing(step)
+                # steady again before the step: a step into a speed change fits worse
+                yield from self._steady(step, 0.2, "a steady walk", min_speed=0.15)
+                travel, force, pivot = [], [], []
+                index = -1
+                start = self.now
+                while self.now - start < pre_s + record_s:
+                    if index < 0 and self.now - start >= pre_s:
+                        index = len(travel)
+                        self.currents[b] = current
+                    yield from self.cycle()
+                    self.keep_pushing(step)
+                    travel.append(math.fsum(self.travel_m()) / self.n)
+                    force.append(self.force_n)
+                    pivot.append(self.pivot_rad[b])
+                self.currents[:] = [0.0] * self.n
+                steps.append(LagStep(brake=b, current_a=current, step_index=index,
+                                     travel_m=travel, force_n=force, pivot_rad=pivot))
+                self._progress(len(steps) / total, f"brake {b}: step {rep + 1} of {repeats}")
+        self.recorded = {"lag_steps": [dataclasses.asdict(s) for s in steps]}
+        return BrakeLagRecording(steps=tuple(steps), period_s=self.period_s)
 
 
 def run_procedure(firmware: Any, session: CalibrationSession, procedure: Procedure,

@@ -353,14 +353,25 @@ class FirmwareConfig:
 FIRMWARE_TABLES = ("firmware", "loop", "realtime", "safety", "telemetry", "calibration")
 
 
+#: the stop rule plans with the slowest measured brake lag times this (a fit's scatter over
+#: repeats is a few per cent; the powder's warm-up and wear move it more)
+BRAKE_LAG_MARGIN = 1.25
+
+
 def apply_calibration(scenario: ScenarioConfig, cal) -> ScenarioConfig:
     """The scenario with the calibration's F/T bias and pivot zeros in the controller's
-    config (the brake curves go to the controller itself: :func:`brake_curves`)."""
-    changes = {}
+    config, and the stop rule planning with the measured brake lag (the slowest brake's,
+    times :data:`BRAKE_LAG_MARGIN`, instead of the assumed ``avoid.brake_lag_s``); the
+    brake curves go to the controller itself (:func:`brake_curves`)."""
+    changes: dict[str, Any] = {}
     if cal.ft_bias is not None:
         changes["ft_bias"] = tuple(cal.ft_bias)
     if cal.pivot_zero_counts is not None:
         changes["pivot_zero_counts"] = tuple(cal.pivot_zero_counts)
+    lags = cal.brake_lag_s
+    if lags:
+        changes["avoid"] = dataclasses.replace(
+            scenario.controller.avoid, brake_lag_s=min(1.0, max(lags) * BRAKE_LAG_MARGIN))
     controller = dataclasses.replace(scenario.controller, **changes)  # type: ignore[arg-type]
     return dataclasses.replace(scenario, controller=controller)
 

@@ -23,7 +23,7 @@ NOMINAL_GAIN = (P.brake_max_torque_nm - P.brake_residual_torque_nm) / P.brake_ra
 
 def _args(step, path, **kw):
     base = dict(step=step, config=None, backend=None, file=str(path), yes=True, replace=False,
-                distance=1.0, levels=6, average=0.5, duration=6.0, max_rms=0.05,
+                distance=1.0, levels=6, average=0.5, repeats=2, duration=6.0, max_rms=0.05,
                 sim_truth_seed=None, realtime=False)
     base.update(kw)
     return argparse.Namespace(**base)

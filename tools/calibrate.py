@@ -7,6 +7,7 @@ Steps (run them in this order on a new robot)::
     encoders     push a measured distance, then turn: directions and counts per revolution
     pivot-zero   push straight about a metre: each pivot encoder's count at φ = 0
     brake-curve  walk at a steady pace while each brake's current steps up and down
+    brake-lag    walk at a steady pace while each brake gets current steps: its torque lag
     show         print the calibration file and check it
     verify       a short path-following run with the calibration, reporting tracking error
 
@@ -16,7 +17,7 @@ the previous file as it was. ``--yes`` (or no terminal) runs without waiting for
 
 On the simulated backends the person is simulated too: each step comes with a scripted
 commissioning person (``SIM_PEOPLE``), and ``--sim-truth-seed N`` draws random true
-parameters (F/T bias, pivot zeros, brake gains, residual torques, hysteresis) so the run
+parameters (F/T bias, pivot zeros, brake gains, residual torques, hysteresis, lag) so the run
 can be checked against the truth, which is printed at the end.
 """
 
@@ -37,6 +38,7 @@ from firmware_py import calibration_store as store
 from firmware_py.calibration import CalibrationSession, SessionSettings, run_procedure
 from firmware_py.config import (
     SHIPPED_CONFIGS,
+    BRAKE_LAG_MARGIN,
     apply_calibration,
     calibration_path,
     config_dir,
@@ -48,7 +50,7 @@ from hal.errors import HalError
 from hal.interfaces import SimTruth
 from hal.registry import DEFAULT_BACKEND, backend_spec
 
-STEPS = ("ft-bias", "encoders", "pivot-zero", "brake-curve", "show", "verify")
+STEPS = ("ft-bias", "encoders", "pivot-zero", "brake-curve", "brake-lag", "show", "verify")
 DEFAULT_FILE = "out/calibration.toml"
 # above this scatter of the brake points about their line (N·m), the 3 % gain target is at
 # risk with 6 levels (a per-level noise of 0.01 N·m misses it in 7 % of sweeps)
@@ -72,8 +74,42 @@ SIM_PEOPLE = {
                  {"until_s": 120.0, "action": "hold"}],
     "brake-curve": [{"until_s": 1.0, "action": "off"}, _walk(4.5, 0.3), _walk(8.0, 0.6),
                     _walk(120.0, 0.4)],
+    "brake-lag": [{"until_s": 1.0, "action": "off"}, _walk(120.0, 0.5)],
     "verify": None,                     # the scenario's own person (the path follower)
 }
+
+
+# above this spread of one brake's steps (relative), the push was not steady enough
+LAG_SPREAD = 0.3
+
+
+@dataclasses.dataclass(frozen=True)
+class LagResult:
+    lag_s: tuple[float, ...]              # per brake, the median of its steps
+    per_step_s: tuple[tuple[float, ...], ...]
+    rms_m: tuple[float, ...]              # per brake, the worst step's fit residual
+    force_n: tuple[float, ...]            # per brake, the median step in brake force
+    mass_kg: float                        # the median mass the fits found (a check)
+    spread: float                         # the largest (max − min)/median of one brake's steps
+
+
+def fit_lags(recording, params) -> LagResult:
+    """Each recorded step's fit (control.calibration.fit_brake_lag), per brake."""
+    from statistics import median
+
+    from control.calibration import fit_brake_lag
+    n = params.caster_count
+    fits: list[list] = [[] for _ in range(n)]
+    for s in recording.steps:
+        fits[s.brake].append(fit_brake_lag(recording.period_s, s.travel_m, s.force_n,
+                                           s.step_index, params.damping_n_s_per_m))
+    lags = tuple(median(f.lag_s for f in fb) for fb in fits)
+    spread = max((max(f.lag_s for f in fb) - min(f.lag_s for f in fb)) / lag
+                 for fb, lag in zip(fits, lags, strict=True))
+    return LagResult(lag_s=lags, per_step_s=tuple(tuple(f.lag_s for f in fb) for fb in fits),
+                     rms_m=tuple(max(f.rms_m for f in fb) for fb in fits),
+                     force_n=tuple(median(f.force_step_n for f in fb) for fb in fits),
+                     mass_kg=median(f.mass_kg for fb in fits for f in fb), spread=spread)
 
 
 def random_truth(seed: int, caster_count: int) -> dict:
@@ -86,7 +122,9 @@ def random_truth(seed: int, caster_count: int) -> dict:
         "encoders": {"pivot_zero_counts": [rng.randrange(-3000, 3000) for _ in range(n)]},
         "brakes": {"gain_scale": [rng.uniform(0.85, 1.15) for _ in range(n)],
                    "residual_torque_nm": [rng.uniform(0.02, 0.10) for _ in range(n)],
-                   "hysteresis_nm": [rng.uniform(0.0, 0.10) for _ in range(n)]},
+                   "hysteresis_nm": [rng.uniform(0.0, 0.10) for _ in range(n)],
+                   # (drawn last: the values above are what they were before it)
+                   "torque_lag_s": rng.uniform(0.03, 0.3)},
     }
 
 
@@ -155,6 +193,8 @@ def add_arguments(p) -> None:
                    help="brake-curve: current levels from 0 A to the maximum (≥ 4)")
     p.add_argument("--average", type=float, default=0.5,
                    help="brake-curve: seconds of steady walking averaged per current level")
+    p.add_argument("--repeats", type=int, default=2,
+                   help="brake-lag: current steps per brake (1–10)")
     p.add_argument("--duration", type=float, default=10.0, help="verify: run length (s)")
     p.add_argument("--max-rms", type=float, default=0.05,
                    help="verify: the lateral RMS error (m, the controller's estimate) it passes at")
@@ -236,6 +276,9 @@ def _show(path: str) -> int:
         print(f"  brake {k} ({b.date}): residual {b.residual_torque_nm:.4f} N·m, gain "
               f"{b.gain_nm_per_a:.4f} N·m/A, hysteresis {b.hysteresis_nm:.4f} N·m; table "
               f"{_fmt(b.current_a, 2)} A → {_fmt(b.torque_nm)} N·m")
+    if cal.brake_lag_s is not None:
+        print(f"  brake-lag ({cal.brake_lag_date}): {_fmt(cal.brake_lag_s)} s (the stop rule "
+              f"plans with {max(cal.brake_lag_s) * BRAKE_LAG_MARGIN:.3f} s)")
     missing = cal.missing()
     if missing:
         print(f"  not calibrated yet: {', '.join(missing)}")
@@ -301,6 +344,8 @@ def run_step(args, operator=None) -> int:
         _sim_options(document, args.step, args)
     if args.step == "verify":
         return _verify(args, document, source, path)
+    if args.step == "brake-lag" and not (1 <= args.repeats <= 10):
+        raise ConfigError("--repeats", args.repeats, "must be 1–10", source="calibrate")
     if args.step == "brake-curve" and args.levels < 4:
         raise ConfigError("--levels", args.levels, "must be ≥ 4", source="calibrate")
     average = getattr(args, "average", 0.5)
@@ -386,6 +431,23 @@ def run_step(args, operator=None) -> int:
                       f"pivot {i} direction {r.pivot_direction[i]:+d}")
             for problem in r.problems:
                 print(f"  problem: {problem}")
+        elif args.step == "brake-lag":
+            recording = run(session.measure_brake_lag(repeats=args.repeats))
+            r = fit_lags(recording, params)
+            sections = dict(brake_lag_s=r.lag_s, brake_lag_date=date,
+                            brake_lag_fit_rms_m=r.rms_m)
+            for k in range(n):
+                print(f"brake-lag: brake {k} {r.lag_s[k]:.3f} s (steps "
+                      f"{_fmt(r.per_step_s[k])} s, fit rms {r.rms_m[k] * 1000:.2f} mm, "
+                      f"{r.force_n[k]:.1f} N at {recording.steps[0].current_a:.2f} A)")
+            print(f"  the travel's response to the push says {r.mass_kg:.1f} kg (the robot "
+                  f"file: {params.mass_kg:g} kg)")
+            print(f"  the stop rule plans with {max(r.lag_s) * BRAKE_LAG_MARGIN:.3f} s "
+                  f"(the slowest × {BRAKE_LAG_MARGIN:g}; it assumed "
+                  f"{sc.controller.avoid.brake_lag_s:g} s without)")
+            if r.spread > LAG_SPREAD:
+                print(f"  note: the steps of one brake differ by up to {r.spread:.0%}: a push "
+                      "that was not steady; run it again with more --repeats")
         else:
             r = run(session.measure_brake_curve(levels=args.levels, average_s=average))
             sections = dict(brakes=tuple(BrakeCalibration(
@@ -442,7 +504,8 @@ def _print_truth(truth: SimTruth, params) -> None:
           f"{t['pivot_zero_counts']}; brakes "
           + "; ".join(f"gain {b['gain_nm_per_a']:.4f} (×{b['gain_nm_per_a'] / nominal:.3f}) "
                       f"residual {b['residual_torque_nm']:.4f} hysteresis "
-                      f"{b['hysteresis_nm']:.4f}" for b in t["brakes"]))
+                      f"{b['hysteresis_nm']:.4f} lag {b['torque_lag_s']:.3f} s (coil "
+                      f"{b['current_lag_s']:.3f} s)" for b in t["brakes"]))
 
 
 def main(args) -> int:

@@ -637,7 +637,9 @@ class SimWorld(SimTruth):
         return {"ft_bias": list(o.ft_bias), "pivot_zero_counts": list(o.pivot_zero_counts),
                 "brakes": [{"gain_nm_per_a": b.gain_nm_per_a,
                             "residual_torque_nm": b.residual_torque_nm,
-                            "hysteresis_nm": b.hysteresis_nm} for b in o.brakes]}
+                            "hysteresis_nm": b.hysteresis_nm,
+                            "torque_lag_s": b.torque_lag_s,
+                            "current_lag_s": b.current_lag_s} for b in o.brakes]}
 
 
 class VirtualWallClock(Clock):
