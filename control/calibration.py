@@ -568,8 +568,8 @@ def brake_lag_residual(period_s: float, travel_m: Sequence[float], force_n: Sequ
 
 
 def fit_brake_lag(period_s: float, travel_m: Sequence[float], force_n: Sequence[float],
-                  step_index: int, damping_n_s_per_m: float, min_lag_s: float = 0.005, max_lag_s: float = 1.0,
-                  min_step_n: float = 5.0) -> BrakeLagFit:
+                  step_index: int, damping_n_s_per_m: float, min_lag_s: float = 0.005,
+                  max_lag_s: float = 1.0, min_step_n: float = 5.0) -> BrakeLagFit:
     """A brake's torque lag from one current step while the robot is walked: the travel
     (the casters' mean, which is the rigid wheel's along x), the person's push along x
     (the F/T sensor; a constant bias is one with the force before the step) and the step's

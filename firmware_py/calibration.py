@@ -528,7 +528,9 @@ class CalibrationSession:
                     self.keep_pushing(step)
                 # steady again before the step: a step into a speed change fits worse
                 yield from self._steady(step, 0.2, "a steady walk", min_speed=0.15)
-                travel, force, pivot = [], [], []
+                travel: list[float] = []
+                force: list[float] = []
+                pivot: list[float] = []
                 index = -1
                 start = self.now
                 while self.now - start < pre_s + record_s:

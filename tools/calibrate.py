@@ -37,8 +37,8 @@ from control.config import ConfigError, Table
 from firmware_py import calibration_store as store
 from firmware_py.calibration import CalibrationSession, SessionSettings, run_procedure
 from firmware_py.config import (
-    SHIPPED_CONFIGS,
     BRAKE_LAG_MARGIN,
+    SHIPPED_CONFIGS,
     apply_calibration,
     calibration_path,
     config_dir,
