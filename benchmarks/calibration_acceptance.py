@@ -1,5 +1,5 @@
 """Calibration acceptance on the simulated robot: every step (ft-bias, encoders,
-pivot-zero, brake-curve, brake-lag) through the firmware on seeds of random true parameters, and the
+pivot-zero, brake-lag, brake-curve) through the firmware on seeds of random true parameters, and the
 worst errors against the truth (the table in docs/calibration.md).
 
 Usage: python benchmarks/calibration_acceptance.py [--seeds 1-20]   (about 5 s a seed)
@@ -20,10 +20,10 @@ sys.path.insert(0, str(ROOT))
 
 from control import paper_robot  # noqa: E402
 from firmware_py import calibration_store as store  # noqa: E402
+from hal.sim.backend import DEFAULT_COIL_LAG_S  # noqa: E402
 from tools import calibrate  # noqa: E402
 
 P = paper_robot()
-COIL_LAG_S = 0.005      # hal/sim/backend.py: [sim.brakes] current_lag_s, default
 NOMINAL_GAIN = (P.brake_max_torque_nm - P.brake_residual_torque_nm) / P.brake_rated_current_a
 
 
@@ -41,7 +41,7 @@ def _signed(counts: int) -> int:
 def one_seed(seed: int) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "cal.toml"
-        for step in ("ft-bias", "encoders", "pivot-zero", "brake-curve", "brake-lag"):
+        for step in ("ft-bias", "encoders", "pivot-zero", "brake-lag", "brake-curve"):
             with contextlib.redirect_stdout(io.StringIO()):
                 if calibrate.run_step(_args(step, path, seed)) != 0:
                     raise SystemExit(f"seed {seed}: {step} failed")
@@ -61,8 +61,12 @@ def one_seed(seed: int) -> dict[str, float]:
         hysteresis.append(abs(brake.hysteresis_nm - truth["brakes"]["hysteresis_nm"][b]))
     # the lag the step measures is the torque's behind the coil's current plus the coil's
     # own (the simulator's default 5 ms): what the stop rule plans with
-    true_lag = truth["brakes"]["torque_lag_s"] + COIL_LAG_S
-    lag = max(abs(v - true_lag) for v in cal.brake_lag_s)
+    lag = 0.0
+    for v, torque_lag in zip(cal.brake_lag_s, truth["brakes"]["torque_lag_s"], strict=True):
+        # the tests' bound, 5 % and 4 ms: the coil is a second lag in series, which a
+        # first-order fit reads a few ms long; the figure is how much of it the worst used
+        true_lag = torque_lag + DEFAULT_COIL_LAG_S
+        lag = max(lag, abs(v - true_lag) / (0.05 * true_lag + 0.004))
     return {"bias_n": bias, "pivot_zero_counts": zero, "gain": max(gains),
             "residual_nm": max(residuals), "hysteresis_nm": max(hysteresis), "lag": lag}
 
@@ -87,9 +91,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  brake gain {worst['gain'] * 100:.2f} % (required 3 %)")
     print(f"  residual torque {worst['residual_nm']:.3f} N·m (required 0.02 N·m)")
     print(f"  hysteresis {worst['hysteresis_nm']:.3f} N·m")
-    print(f"  brake lag {worst['lag'] * 1000:.1f} ms (required 10 ms)")
+    print(f"  brake lag {worst['lag']:.2f} of its bound, 5 % + 4 ms of the true lag (required ≤ 1)")
     ok = (worst["bias_n"] < 0.05 and worst["pivot_zero_counts"] * 360 / 10000 < 0.5
-          and worst["gain"] < 0.03 and worst["residual_nm"] < 0.02 and worst["lag"] < 0.010)
+          and worst["gain"] < 0.03 and worst["residual_nm"] < 0.02 and worst["lag"] <= 1.0)
     print("PASS" if ok else "FAIL")
     return 0 if ok else 1
 

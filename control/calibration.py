@@ -468,6 +468,14 @@ def fit_brake_curve(points: Sequence[tuple[float, bool, float]], brake: int,
 # --------------------------------------------------------------------------- brake lag
 
 
+#: the brake lags a calibration may report (s): below 20 ms no powder brake of this size
+#: builds its torque even from a forcing current amplifier (a faster reading is a timing
+#: fault, and would let the stop rule brake late); above 0.8 s the stop rule's planning
+#: (controller.avoid.brake_lag_s ≤ 1 s with its margin) cannot cover it: the robot must
+#: not run until the brake is fixed
+BRAKE_LAG_RANGE_S = (0.02, 0.8)
+
+
 @dataclass(frozen=True)
 class BrakeLagFit:
     """One current step's fit: the brake force rising from ``force_before_n`` by
@@ -615,5 +623,14 @@ def fit_brake_lag(period_s: float, travel_m: Sequence[float], force_n: Sequence[
         raise CalibrationError("brake-lag", f"the lag fits at the search's bound ({lag:.3f} s, "
                                             f"{min_lag_s:g}–{max_lag_s:g} s): keep walking "
                                             "steadily through each step")
+    low, high = BRAKE_LAG_RANGE_S
+    if lag < low:
+        raise CalibrationError("brake-lag", f"a lag of {lag * 1000:.1f} ms is faster than a "
+                                            f"powder brake builds its torque (≥ {low:g} s): "
+                                            "check the amplifier and the loop's timing")
+    if lag > high:
+        raise CalibrationError("brake-lag", f"a lag of {lag:.3f} s is slower than the stop "
+                                            f"rule can plan for (≤ {high:g} s): the brake or "
+                                            "its amplifier needs fixing before the robot runs")
     return BrakeLagFit(lag_s=lag, force_before_n=before, force_step_n=step, mass_kg=mass,
                        rms_m=rms)

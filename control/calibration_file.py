@@ -30,13 +30,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .brakes import BrakeCurve
+from .calibration import BRAKE_LAG_RANGE_S
 from .config import parse_toml, toml_value
 from .errors import ParameterError
 
 VERSION = 2
-#: the longest brake lag a calibration file may hold (s): the controller's planning bound
-#: (controller.avoid.brake_lag_s) goes to 1 s
-MAX_BRAKE_LAG_S = 0.8
 INTEGRITY_HEADER = "[integrity]\n"
 # the whole tail after the checksummed body: nothing else may follow it (a table added after
 # the checksum would be parsed but not covered)
@@ -308,9 +306,11 @@ def from_document(doc: dict[str, Any]) -> Calibration:
     if "brake_lag" in doc:
         s = _section(doc, "brake_lag")
         brake_lag_s = _numbers("brake_lag", "lag_s", s.get("lag_s"), n)
-        if any(not 0.0 < v <= MAX_BRAKE_LAG_S for v in brake_lag_s):
+        low, high = BRAKE_LAG_RANGE_S
+        if any(not low <= v <= high for v in brake_lag_s):
             raise ParameterError("brake_lag.lag_s", list(brake_lag_s),
-                                 f"must be > 0 and ≤ {MAX_BRAKE_LAG_S:g} s each")
+                                 f"must be {low:g}–{high:g} s each (what a calibration may "
+                                 "measure: control.calibration.BRAKE_LAG_RANGE_S)")
         brake_lag_fit_rms_m = _numbers("brake_lag", "fit_rms_m", s.get("fit_rms_m", []), None)
         brake_lag_date = _date("brake_lag", s.get("date", ""))
     return Calibration(robot_id=robot_id, caster_count=n, created=created, updated=updated,

@@ -512,7 +512,7 @@ class CalibrationSession:
         current = step_fraction * top
         self.currents[:] = [0.0] * self.n
         yield from self.instruct("Walk the robot straight ahead at your normal pace and keep "
-                                 "it steady: each brake will pull for a second, one after the "
+                                 "it steady: each brake will pull for two seconds, one after the "
                                  "other. Keep pushing until told.")
         self._walking = False
         yield from self._steady(step, 0.5, "a steady walk", max_wait_s=20.0)

@@ -60,7 +60,9 @@ class AvoidLawConfig:
     # the share of the brakes' nominal force the stop rule counts on: the brakes' gain
     # spreads (±15 % unless calibrated), and a person braked keeps pushing, harder
     capacity_factor: float = field(default=0.8, metadata=spec(positive=True, high=1.0))
-    # command → full torque, for the stop rule's stopping distance
+    # the brakes' torque lag (a first-order time constant, the coil's included) the stop
+    # rule's stopping distance plans with; assumed until `casterbrake calibrate brake-lag`
+    # measures it (then the slowest brake's × BRAKE_LAG_MARGIN: apply_calibration)
     brake_lag_s: float = field(default=0.3, metadata=spec(low=0.0, high=1.0, unit="s"))
 
 

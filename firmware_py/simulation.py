@@ -70,13 +70,23 @@ def path_normal_distance_m(px: float, py: float, period_m: float, amplitude_m: f
     """Signed distance from (px, py) to the nearest point q of the cosine path
     y = f(x) (control.laws.path_reference, eq. 19): Newton's method on the squared distance
     g(x) = (x − px)² + (f(x) − py)², from x = px. The nearest point lies within
-    |f(px) − py| of px, less than the path's least radius of curvature a²/(4π²b) in every
-    scenario (0.76 m at the sweeps' tightest 3 m × 0.3 m), so g has one minimum there and
-    Newton converges to it; a step is damped so it never leaves that interval."""
+    |f(px) − py| of px. Within the path's least radius of curvature a²/(4π²b) (0.76 m at
+    the sweeps' tightest 3 m × 0.3 m) g has one minimum there and Newton converges to it
+    from px; a robot further off than that (a run already failed) starts Newton from the
+    best of a scan of the interval instead, as g may have several minima. A step never
+    leaves the interval."""
     k = 2.0 * math.pi / period_m
     f0 = path_reference(px, 0.0, period_m, amplitude_m)[0]
     reach = abs(f0 - py)
     x = px
+    if amplitude_m > 0.0 and reach * amplitude_m * k * k >= 1.0:
+        best = math.inf
+        for j in range(129):
+            xs = px - reach + 2.0 * reach * j / 128
+            fs = path_reference(xs, 0.0, period_m, amplitude_m)[0]
+            d = (xs - px) ** 2 + (fs - py) ** 2
+            if d < best:
+                best, x = d, xs
     for _ in range(8):
         f, slope = path_reference(x, 1.0, period_m, amplitude_m)   # (ẋ = 1: ẏ = f′)
         curvature = -k * k * (f + amplitude_m)                     # f″ = −k²·b·cos(kx)

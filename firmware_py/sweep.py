@@ -564,10 +564,12 @@ def run_one(family: str, seed: int, out: str | None) -> dict[str, Any]:
         scenario = parse_scenario(tomllib.loads(text), str(path) if path else "<sweep>")
         result = run_scenario(scenario, lean=True)        # no figures: the metrics' columns
     except Exception as exc:  # noqa: BLE001 — recorded as the run's failure
-        return {"seed": seed, "family": family, "success": False, "error": repr(exc),
+        # (named in the sweep's folder: where it ran must not show in the summary)
+        what = repr(exc).replace(str(out) + os.sep, "") if out is not None else repr(exc)
+        return {"seed": seed, "family": family, "success": False, "error": what,
                 "parameters": document["sweep"]["parameters"], "measures": {},
                 "metrics": {"duration_s": 0.0, "collided": False, "constraint_violations": 0,
-                            "fault_reason": f"run error: {exc!r}", "stopped_by_stop_rule":
+                            "fault_reason": f"run error: {what}", "stopped_by_stop_rule":
                             False, "ended_by": "error"},
                 "scenario_file": str(path) if path else None, "scenario_text": text,
                 "wall_s": time.perf_counter() - started}
@@ -739,6 +741,20 @@ def sweep_timing(runs: Sequence[dict[str, Any]], wall_s: float, executor: dict[s
                                               if wall_s > 0 else None)}
 
 
+def source_fingerprint() -> str:
+    """A hash of this casterbrake's code (every module of its packages, by content): what
+    a worker must match for its runs to be this machine's."""
+    import hashlib
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for package in ("control", "hal", "drivers", "firmware_py"):
+        for path in sorted((root / package).rglob("*")):
+            if path.suffix in (".py", ".toml", ".dbc") and path.is_file():
+                h.update(str(path.relative_to(root)).encode())
+                h.update(path.read_bytes())
+    return h.hexdigest()
+
+
 #: the longest a sweep waits for the Dask scheduler to answer
 CLUSTER_CONNECT_TIMEOUT_S = 30.0
 
@@ -761,6 +777,22 @@ def _run_on_cluster(address: str, tasks: Sequence[tuple[str, int, str | None]],
         raise ConfigError("--cluster", address, f"no Dask scheduler answered within "
                           f"{CLUSTER_CONNECT_TIMEOUT_S:g} s ({exc})", source="sim") from None
     try:
+        try:
+            # a scheduler with no workers would take the runs and never give them back
+            client.wait_for_workers(1, timeout=CLUSTER_CONNECT_TIMEOUT_S)
+        except (OSError, TimeoutError) as exc:
+            raise ConfigError("--cluster", address, f"the scheduler has no workers after "
+                              f"{CLUSTER_CONNECT_TIMEOUT_S:g} s ({exc}): start them with "
+                              "`dask worker ADDRESS`", source="sim") from None
+        # the same casterbrake on every worker, or the runs are not these runs
+        mine = source_fingerprint()
+        theirs = client.run(source_fingerprint)
+        other = sorted(w for w, fp in theirs.items() if fp != mine)
+        if other:
+            raise ConfigError("--cluster", address, f"{len(other)} worker(s) run another "
+                              f"casterbrake ({other[0]}: {theirs[other[0]][:12]}, here "
+                              f"{mine[:12]}): install this one on every worker",
+                              source="sim")
         workers = len(client.scheduler_info().get("workers", {}))
         # pure=False: two sweeps of the same seeds are two sets of runs, not a cache hit
         futures = [client.submit(run_one, *task, pure=False) for task in tasks]

@@ -16,6 +16,7 @@ from control.calibration_file import Calibration, format_calibration, parse_cali
 from control.errors import ParameterError
 from firmware_py import calibration_store as store
 from firmware_py.config import BRAKE_LAG_MARGIN, apply_calibration, parse_firmware
+from hal.sim.backend import DEFAULT_COIL_LAG_S
 from tests.test_calibrate_cli import _args
 from tools import calibrate
 
@@ -41,7 +42,7 @@ def _walk(lag_s, mass=30.0, damping=5.0, step_n=40.0, n=2300, step=300, seed=1,
 
 
 @settings(max_examples=20, deadline=None)
-@given(lag=st.floats(0.02, 0.3), mass=st.floats(20.0, 80.0), step_n=st.floats(15.0, 80.0),
+@given(lag=st.floats(0.025, 0.3), mass=st.floats(20.0, 80.0), step_n=st.floats(15.0, 80.0),
        seed=st.integers(0, 1000))
 def test_the_fit_finds_the_lag_of_data_made_with_it(lag, mass, step_n, seed):
     """To 3 % plus two loop periods (when in its cycle a sample was taken is known to one;
@@ -92,7 +93,8 @@ def _cal(**kw):
 def test_the_file_keeps_the_lag_and_refuses_a_bad_one():
     cal = _cal(brake_lag_s=(0.12, 0.15), brake_lag_date="d", brake_lag_fit_rms_m=(1e-5, 2e-5))
     assert parse_calibration(format_calibration(cal)) == cal
-    for bad in ((0.0, 0.1), (0.1, 0.9), (0.1,)):
+    # (1e-6: a hand-edited file would have the stop rule brake late)
+    for bad in ((0.0, 0.1), (1e-6, 1e-6), (0.1, 0.9), (0.1,)):
         text = format_calibration(cal).replace("lag_s = [0.12, 0.15]",
                                                f"lag_s = {list(bad)}")
         body = text[:text.index("[integrity]")]
@@ -111,7 +113,7 @@ def test_the_stop_rule_plans_with_the_measured_lag():
     assert slow.brake_lag_s == 1.0                                   # the config's bound
 
 
-@pytest.mark.parametrize("seed", [1, 2])
+@pytest.mark.parametrize("seed", [1, 3])        # (brakes 0.03 / 0.15 s and 0.20 / 0.07 s)
 def test_the_step_measures_the_simulated_brakes_lag(tmp_path, seed, capsys):
     """Through the firmware on the simulated robot with random true parameters: each
     brake's lag within 5 % and 4 ms of the truth's (its torque lag plus the coil's 5 ms:
@@ -120,8 +122,12 @@ def test_the_step_measures_the_simulated_brakes_lag(tmp_path, seed, capsys):
     path = tmp_path / "cal.toml"
     assert calibrate.run_step(_args("brake-lag", path, sim_truth_seed=seed)) == 0
     cal = store.load(path)
-    true_lag = calibrate.random_truth(seed, 2)["brakes"]["torque_lag_s"] + 0.005
-    for lag in cal.brake_lag_s:
+    # each brake its own (the simulator draws one per brake: a step filed under the wrong
+    # brake would read the other's)
+    lags = calibrate.random_truth(seed, 2)["brakes"]["torque_lag_s"]
+    assert abs(lags[0] - lags[1]) > 0.02
+    for lag, torque_lag in zip(cal.brake_lag_s, lags, strict=True):
+        true_lag = torque_lag + DEFAULT_COIL_LAG_S
         assert abs(lag - true_lag) <= 0.05 * true_lag + 0.004
     out = capsys.readouterr().out
     assert "brake-lag: brake 1" in out and "written" in out

@@ -7,9 +7,11 @@ chunk per write, which a snapshot could catch in flight)."""
 from __future__ import annotations
 
 import tracemalloc
+from pathlib import Path
 
 import numpy as np
 
+from firmware_py import log_process
 from firmware_py.config import parse_firmware
 from firmware_py.firmware import Firmware, State
 from hal.registry import create_io
@@ -18,11 +20,16 @@ CYCLES = 100_000
 WARM = 5_000
 
 
+# the log forwarder thread's socket read (up to 64 KiB, made and freed on that line): in
+# flight or not at the instant of a snapshot, by how the threads were scheduled, and not the
+# loop's. Only that line is left out: a leak anywhere else in the forwarder still shows.
+_RECV_LINE = next(n for n, line in enumerate(
+    Path(log_process.__file__).read_text().splitlines(), 1) if "sock.recv(1 << 16)" in line)
+
+
 def _loop_side(snapshot: tracemalloc.Snapshot) -> tracemalloc.Snapshot:
-    """The snapshot without the log forwarder's thread: its socket reads (up to 64 KiB,
-    made and freed in log_process.py) are in flight or not at the instant of a snapshot,
-    by how the threads were scheduled, and are not the loop's."""
-    return snapshot.filter_traces([tracemalloc.Filter(False, "*log_process.py")])
+    return snapshot.filter_traces([tracemalloc.Filter(False, log_process.__file__,
+                                                      lineno=_RECV_LINE)])
 
 
 def _size(snapshot: tracemalloc.Snapshot) -> int:

@@ -50,5 +50,16 @@ def test_the_distance_is_the_nearest_point_by_brute_force(a, b, px, dy):
     assert abs(got) <= abs(dy) + 1e-12             # never more than y − y_ref(x)
 
 
+@given(a=st.floats(3.0, 6.0), b=st.floats(0.1, 0.3), px=st.floats(0.0, 12.0),
+       dy=st.sampled_from([-1.5, -1.0, 1.0, 1.5]))
+def test_far_off_the_path_too(a, b, px, dy):
+    """Beyond the least radius of curvature (a run gone far off) the nearest point may be
+    on another stretch of the path: still the true distance."""
+    py = _path(px, a, b)[0] + dy
+    xs = np.linspace(px - 1.6, px + 1.6, 320001)
+    nearest = float(np.min(np.hypot(xs - px, _path(xs, a, b)[0] - py)))
+    assert math.isclose(abs(path_normal_distance_m(px, py, a, b)), nearest, abs_tol=1e-5)
+
+
 def test_a_straight_path_is_y():
     assert path_normal_distance_m(2.0, 0.05, 4.0, 0.0) == 0.05

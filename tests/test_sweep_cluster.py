@@ -59,6 +59,15 @@ def test_no_scheduler_is_a_clear_error(tmp_path, monkeypatch, capsys):
     assert "no Dask scheduler answered" in err
 
 
+def test_a_scheduler_without_workers_is_a_clear_error(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(sweep, "CLUSTER_CONNECT_TIMEOUT_S", 2.0)
+    with LocalCluster(n_workers=0, processes=True, dashboard_address=None) as cluster:
+        code = cli(["sim", "--sweep", "2", "--family", "slope", "--out", str(tmp_path / "s"),
+                    "--cluster", cluster.scheduler_address])
+    err = capsys.readouterr().err
+    assert code == 2 and "has no workers" in err and "Traceback" not in err
+
+
 def test_without_the_extra_the_cluster_names_it(tmp_path, monkeypatch, capsys):
     monkeypatch.setitem(__import__("sys").modules, "distributed", None)   # not installed
     code = cli(["sim", "--sweep", "2", "--family", "slope", "--out", str(tmp_path / "s"),

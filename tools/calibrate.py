@@ -6,8 +6,8 @@ Steps (run them in this order on a new robot)::
     ft-bias      hands off: the F/T sensor's offsets (rejected if the handle is touched)
     encoders     push a measured distance, then turn: directions and counts per revolution
     pivot-zero   push straight about a metre: each pivot encoder's count at φ = 0
-    brake-curve  walk at a steady pace while each brake's current steps up and down
     brake-lag    walk at a steady pace while each brake gets current steps: its torque lag
+    brake-curve  walk at a steady pace while each brake's current steps up and down
     show         print the calibration file and check it
     verify       a short path-following run with the calibration, reporting tracking error
 
@@ -50,7 +50,7 @@ from hal.errors import HalError
 from hal.interfaces import SimTruth
 from hal.registry import DEFAULT_BACKEND, backend_spec
 
-STEPS = ("ft-bias", "encoders", "pivot-zero", "brake-curve", "brake-lag", "show", "verify")
+STEPS = ("ft-bias", "encoders", "pivot-zero", "brake-lag", "brake-curve", "show", "verify")
 DEFAULT_FILE = "out/calibration.toml"
 # above this scatter of the brake points about their line (N·m), the 3 % gain target is at
 # risk with 6 levels (a per-level noise of 0.01 N·m misses it in 7 % of sweeps)
@@ -85,7 +85,7 @@ LAG_SPREAD = 0.3
 
 @dataclasses.dataclass(frozen=True)
 class LagResult:
-    lag_s: tuple[float, ...]              # per brake, the median of its steps
+    lag_s: tuple[float, ...]              # per brake, the slowest of its steps
     per_step_s: tuple[tuple[float, ...], ...]
     rms_m: tuple[float, ...]              # per brake, the worst step's fit residual
     force_n: tuple[float, ...]            # per brake, the median step in brake force
@@ -103,9 +103,11 @@ def fit_lags(recording, params) -> LagResult:
     for s in recording.steps:
         fits[s.brake].append(fit_brake_lag(recording.period_s, s.travel_m, s.force_n,
                                            s.step_index, params.damping_n_s_per_m))
-    lags = tuple(median(f.lag_s for f in fb) for fb in fits)
-    spread = max((max(f.lag_s for f in fb) - min(f.lag_s for f in fb)) / lag
-                 for fb, lag in zip(fits, lags, strict=True))
+    # the slowest of each brake's steps: a median would let one quick step plan the stop
+    # rule below a lag the brake was measured to have
+    lags = tuple(max(f.lag_s for f in fb) for fb in fits)
+    spread = max((max(f.lag_s for f in fb) - min(f.lag_s for f in fb)) / median(
+        f.lag_s for f in fb) for fb in fits)
     return LagResult(lag_s=lags, per_step_s=tuple(tuple(f.lag_s for f in fb) for fb in fits),
                      rms_m=tuple(max(f.rms_m for f in fb) for fb in fits),
                      force_n=tuple(median(f.force_step_n for f in fb) for fb in fits),
@@ -124,7 +126,7 @@ def random_truth(seed: int, caster_count: int) -> dict:
                    "residual_torque_nm": [rng.uniform(0.02, 0.10) for _ in range(n)],
                    "hysteresis_nm": [rng.uniform(0.0, 0.10) for _ in range(n)],
                    # (drawn last: the values above are what they were before it)
-                   "torque_lag_s": rng.uniform(0.03, 0.3)},
+                   "torque_lag_s": [rng.uniform(0.03, 0.3) for _ in range(n)]},
     }
 
 
@@ -446,10 +448,18 @@ def run_step(args, operator=None) -> int:
                   f"(the slowest × {BRAKE_LAG_MARGIN:g}; it assumed "
                   f"{sc.controller.avoid.brake_lag_s:g} s without)")
             if r.spread > LAG_SPREAD:
-                print(f"  note: the steps of one brake differ by up to {r.spread:.0%}: a push "
-                      "that was not steady; run it again with more --repeats")
+                raise CalibrationError("brake-lag", f"the steps of one brake differ by "
+                                                    f"{r.spread:.0%} (more than "
+                                                    f"{LAG_SPREAD:.0%}): a push that was not "
+                                                    "steady; walk evenly and run it again")
         else:
-            r = run(session.measure_brake_curve(levels=args.levels, average_s=average))
+            # each level waits for the brakes' torque to settle: five of the slowest lag
+            # when brake-lag has measured it (a 0.3 s brake is at 74 % after the 0.4 s
+            # otherwise waited, and the curve reads it low), else 0.4 s
+            lags = existing.brake_lag_s if existing is not None else None
+            settle = max(0.4, 5.0 * max(lags)) if lags else 0.4
+            r = run(session.measure_brake_curve(levels=args.levels, average_s=average,
+                                                settle_s=settle))
             sections = dict(brakes=tuple(BrakeCalibration(
                 date=date, residual_torque_nm=f.residual_torque_nm,
                 gain_nm_per_a=f.gain_nm_per_a, hysteresis_nm=f.hysteresis_nm,

@@ -42,6 +42,11 @@ from .physics import BrakeTruth, Floor, RobotPhysics, nearest_clearance
 TWO_PI = 2.0 * math.pi
 
 
+#: the brake coils' current lag behind the amplifier's setpoint when [sim.brakes] does not
+#: say (s): a forcing current amplifier's
+DEFAULT_COIL_LAG_S = 0.005
+
+
 @dataclass(frozen=True)
 class SimFaults:
     """Fault knobs, each a list of ``[start_s, end_s]`` windows unless said otherwise."""
@@ -154,15 +159,15 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
     hysteresis = b.per_item("hysteresis_nm", n, 0.0, low=0.0)
     nominal_gain = (params.brake_max_torque_nm - params.brake_residual_torque_nm) / \
         params.brake_rated_current_a
-    current_lag = b.number("current_lag_s", 0.005, low=0.0)
-    torque_lag = b.number("torque_lag_s", 0.03, low=0.0)
+    current_lag = b.number("current_lag_s", DEFAULT_COIL_LAG_S, low=0.0)
+    torque_lag = b.per_item("torque_lag_s", n, 0.03, low=0.0)
     rest_band = b.number("rest_band_rad_s", 0.005, positive=True)
     brakes = tuple(BrakeTruth(
         residual_torque_nm=tau_res[i],
         gain_nm_per_a=nominal_gain * scale[i],      # gain_scale 0: a brake that does not respond
         max_torque_nm=tau_max[i],
         current_lag_s=current_lag,
-        torque_lag_s=torque_lag,
+        torque_lag_s=torque_lag[i],
         hysteresis_nm=hysteresis[i],
         rest_band_rad_s=rest_band,
     ) for i in range(n))
