@@ -23,17 +23,20 @@ import dataclasses
 import math
 from collections.abc import Callable, Generator
 from dataclasses import dataclass
+from statistics import median
 from typing import Any, Protocol
 
 from control import RobotParameters
 from control.calibration import (
     BrakeFit,
+    BrakeLagFit,
     CalibrationError,
     PivotZero,
     brake_torques,
     check_encoders,
     check_geometry,
     fit_brake_curve,
+    fit_brake_lag,
     fit_damping,
     ft_bias,
     heading_change_rad,
@@ -108,13 +111,45 @@ class LagStep:
     step_index: int
     travel_m: list
     force_n: list
-    pivot_rad: list
 
 
 @dataclass(frozen=True)
 class BrakeLagRecording:
     steps: tuple[LagStep, ...]
     period_s: float
+
+
+# above this spread of one brake's steps (relative), the push was not steady enough
+LAG_SPREAD = 0.3
+
+
+@dataclass(frozen=True)
+class LagResult:
+    lag_s: tuple[float, ...]              # per brake, the slowest of its steps
+    per_step_s: tuple[tuple[float, ...], ...]
+    rms_m: tuple[float, ...]              # per brake, the worst step's fit residual
+    force_n: tuple[float, ...]            # per brake, the median step in brake force
+    mass_kg: float                        # the median mass the fits found (a check)
+    spread: float                         # the largest (max − min)/median of one brake's steps
+
+
+def fit_lags(recording: BrakeLagRecording, params: RobotParameters) -> LagResult:
+    """Each recorded step's fit (:func:`control.calibration.fit_brake_lag`), per brake:
+    after the run, as a fit takes longer than a cycle."""
+    n = params.caster_count
+    fits: list[list[BrakeLagFit]] = [[] for _ in range(n)]
+    for s in recording.steps:
+        fits[s.brake].append(fit_brake_lag(recording.period_s, s.travel_m, s.force_n,
+                                           s.step_index, params.damping_n_s_per_m))
+    # the slowest of each brake's steps: a median would let one quick step plan the stop
+    # rule below a lag the brake was measured to have
+    lags = tuple(max(f.lag_s for f in fb) for fb in fits)
+    spread = max((max(f.lag_s for f in fb) - min(f.lag_s for f in fb)) / median(
+        f.lag_s for f in fb) for fb in fits)
+    return LagResult(lag_s=lags, per_step_s=tuple(tuple(f.lag_s for f in fb) for fb in fits),
+                     rms_m=tuple(max(f.rms_m for f in fb) for fb in fits),
+                     force_n=tuple(median(f.force_step_n for f in fb) for fb in fits),
+                     mass_kg=median(f.mass_kg for fb in fits for f in fb), spread=spread)
 
 
 @dataclass(frozen=True)
@@ -504,7 +539,7 @@ class CalibrationSession:
                           ) -> Procedure:
         """Each brake's torque lag: while the person walks steadily, each brake in turn
         gets a current step (``step_fraction`` of the top current, from none), ``repeats``
-        times; the travel, the push and the caster's angle are recorded from ``pre_s``
+        times; the travel and the push are recorded from ``pre_s``
         before each step to ``record_s`` after (returns :class:`BrakeLagRecording`; the
         fit is after the run)."""
         step = "brake-lag"
@@ -530,7 +565,6 @@ class CalibrationSession:
                 yield from self._steady(step, 0.2, "a steady walk", min_speed=0.15)
                 travel: list[float] = []
                 force: list[float] = []
-                pivot: list[float] = []
                 index = -1
                 start = self.now
                 while self.now - start < pre_s + record_s:
@@ -541,10 +575,9 @@ class CalibrationSession:
                     self.keep_pushing(step)
                     travel.append(math.fsum(self.travel_m()) / self.n)
                     force.append(self.force_n)
-                    pivot.append(self.pivot_rad[b])
                 self.currents[:] = [0.0] * self.n
                 steps.append(LagStep(brake=b, current_a=current, step_index=index,
-                                     travel_m=travel, force_n=force, pivot_rad=pivot))
+                                     travel_m=travel, force_n=force))
                 self._progress(len(steps) / total, f"brake {b}: step {rep + 1} of {repeats}")
         self.recorded = {"lag_steps": [dataclasses.asdict(s) for s in steps]}
         return BrakeLagRecording(steps=tuple(steps), period_s=self.period_s)

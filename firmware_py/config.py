@@ -360,6 +360,12 @@ FIRMWARE_TABLES = ("firmware", "loop", "realtime", "safety", "telemetry", "calib
 BRAKE_LAG_MARGIN = 1.25
 
 
+def planned_brake_lag_s(lags_s) -> float:
+    """The lag the stop rule plans with, from each brake's measured one: the slowest
+    × :data:`BRAKE_LAG_MARGIN`, at most ``avoid.brake_lag_s``'s 1 s bound."""
+    return min(1.0, max(lags_s) * BRAKE_LAG_MARGIN)
+
+
 def apply_calibration(scenario: ScenarioConfig, cal) -> ScenarioConfig:
     """The scenario with the calibration's F/T bias and pivot zeros in the controller's
     config, and the stop rule planning with the measured brake lag (the slowest brake's,
@@ -373,7 +379,7 @@ def apply_calibration(scenario: ScenarioConfig, cal) -> ScenarioConfig:
     lags = cal.brake_lag_s
     if lags:
         changes["avoid"] = dataclasses.replace(
-            scenario.controller.avoid, brake_lag_s=min(1.0, max(lags) * BRAKE_LAG_MARGIN))
+            scenario.controller.avoid, brake_lag_s=planned_brake_lag_s(lags))
     controller = dataclasses.replace(scenario.controller, **changes)  # type: ignore[arg-type]
     return dataclasses.replace(scenario, controller=controller)
 

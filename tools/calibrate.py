@@ -35,7 +35,13 @@ from control.calibration import CalibrationError
 from control.calibration_file import BrakeCalibration, format_calibration, parse_calibration
 from control.config import ConfigError, Table
 from firmware_py import calibration_store as store
-from firmware_py.calibration import CalibrationSession, SessionSettings, run_procedure
+from firmware_py.calibration import (
+    LAG_SPREAD,
+    CalibrationSession,
+    SessionSettings,
+    fit_lags,
+    run_procedure,
+)
 from firmware_py.config import (
     BRAKE_LAG_MARGIN,
     SHIPPED_CONFIGS,
@@ -43,6 +49,7 @@ from firmware_py.config import (
     calibration_path,
     config_dir,
     parse_firmware,
+    planned_brake_lag_s,
     read_document,
 )
 from firmware_py.instance_lock import open_robot
@@ -77,41 +84,6 @@ SIM_PEOPLE = {
     "brake-lag": [{"until_s": 1.0, "action": "off"}, _walk(120.0, 0.5)],
     "verify": None,                     # the scenario's own person (the path follower)
 }
-
-
-# above this spread of one brake's steps (relative), the push was not steady enough
-LAG_SPREAD = 0.3
-
-
-@dataclasses.dataclass(frozen=True)
-class LagResult:
-    lag_s: tuple[float, ...]              # per brake, the slowest of its steps
-    per_step_s: tuple[tuple[float, ...], ...]
-    rms_m: tuple[float, ...]              # per brake, the worst step's fit residual
-    force_n: tuple[float, ...]            # per brake, the median step in brake force
-    mass_kg: float                        # the median mass the fits found (a check)
-    spread: float                         # the largest (max − min)/median of one brake's steps
-
-
-def fit_lags(recording, params) -> LagResult:
-    """Each recorded step's fit (control.calibration.fit_brake_lag), per brake."""
-    from statistics import median
-
-    from control.calibration import fit_brake_lag
-    n = params.caster_count
-    fits: list[list] = [[] for _ in range(n)]
-    for s in recording.steps:
-        fits[s.brake].append(fit_brake_lag(recording.period_s, s.travel_m, s.force_n,
-                                           s.step_index, params.damping_n_s_per_m))
-    # the slowest of each brake's steps: a median would let one quick step plan the stop
-    # rule below a lag the brake was measured to have
-    lags = tuple(max(f.lag_s for f in fb) for fb in fits)
-    spread = max((max(f.lag_s for f in fb) - min(f.lag_s for f in fb)) / median(
-        f.lag_s for f in fb) for fb in fits)
-    return LagResult(lag_s=lags, per_step_s=tuple(tuple(f.lag_s for f in fb) for fb in fits),
-                     rms_m=tuple(max(f.rms_m for f in fb) for fb in fits),
-                     force_n=tuple(median(f.force_step_n for f in fb) for fb in fits),
-                     mass_kg=median(f.mass_kg for fb in fits for f in fb), spread=spread)
 
 
 def random_truth(seed: int, caster_count: int) -> dict:
@@ -280,7 +252,7 @@ def _show(path: str) -> int:
               f"{_fmt(b.current_a, 2)} A → {_fmt(b.torque_nm)} N·m")
     if cal.brake_lag_s is not None:
         print(f"  brake-lag ({cal.brake_lag_date}): {_fmt(cal.brake_lag_s)} s (the stop rule "
-              f"plans with {max(cal.brake_lag_s) * BRAKE_LAG_MARGIN:.3f} s)")
+              f"plans with {planned_brake_lag_s(cal.brake_lag_s):.3f} s)")
     missing = cal.missing()
     if missing:
         print(f"  not calibrated yet: {', '.join(missing)}")
@@ -444,7 +416,7 @@ def run_step(args, operator=None) -> int:
                       f"{r.force_n[k]:.1f} N at {recording.steps[0].current_a:.2f} A)")
             print(f"  the travel's response to the push says {r.mass_kg:.1f} kg (the robot "
                   f"file: {params.mass_kg:g} kg)")
-            print(f"  the stop rule plans with {max(r.lag_s) * BRAKE_LAG_MARGIN:.3f} s "
+            print(f"  the stop rule plans with {planned_brake_lag_s(r.lag_s):.3f} s "
                   f"(the slowest × {BRAKE_LAG_MARGIN:g}; it assumed "
                   f"{sc.controller.avoid.brake_lag_s:g} s without)")
             if r.spread > LAG_SPREAD:
