@@ -246,3 +246,81 @@ def braking_distance(
     if not decel >= min_deceleration_m_s2:          # (a NaN is the floor too)
         decel = min_deceleration_m_s2
     return v * brake_lag_s + v * v / (2.0 * decel)
+
+
+# ------------------------------------------------------------- moment-first path law
+
+
+def cosine_path_shape(x_m: float, period_m: float, amplitude_m: float
+                      ) -> tuple[float, float, float]:
+    """``(θ_p, κ, κ′)`` of the path ``y = b·cos(kx) − b`` (eq. 19) at ``x``: its angle
+    ``atan(y′)`` (rad), its signed curvature ``y″/(1 + y′²)^{3/2}`` (1/m, + turning left
+    walked along +x) and the curvature's rate per metre of arc ``dκ/ds`` (1/m²)."""
+    k = 2.0 * math.pi / period_m
+    s, c = math.sin(k * x_m), math.cos(k * x_m)
+    y1 = -amplitude_m * k * s
+    y2 = -amplitude_m * k * k * c
+    y3 = amplitude_m * k * k * k * s
+    g = 1.0 + y1 * y1
+    root = math.sqrt(g)
+    kappa = y2 / (g * root)
+    # dκ/dx = (y‴·g − 3·y′·y″²)/g^{5/2}; ds/dx = √g
+    kappa_rate = (y3 * g - 3.0 * y1 * y2 * y2) / (g * g * root) / root
+    return (math.atan(y1), kappa, kappa_rate)
+
+
+def path_error_state(px: float, py: float, pvx: float, pvy: float, period_m: float,
+                     amplitude_m: float) -> tuple[float, float, float, float]:
+    """P's error from the cosine path, to first order in e·κ: ``(e, ė, θ_p, v_t)`` — the
+    normal distance ``(y − y_ref(x))·cos θ_p`` (+ left), its rate ``v_P·n_p``, the path's
+    angle at P's x and P's speed along the path ``v_P·t_p``."""
+    theta, _, _ = cosine_path_shape(px, period_m, amplitude_m)
+    y_ref = path_reference(px, 0.0, period_m, amplitude_m)[0]
+    ct, st = math.cos(theta), math.sin(theta)
+    return ((py - y_ref) * ct, -pvx * st + pvy * ct, theta, pvx * ct + pvy * st)
+
+
+def path_yaw_acceleration(
+    lateral_error_m: float,
+    lateral_rate_m_s: float,
+    relative_heading_rad: float,
+    speed_m_s: float,
+    yaw_rate_rad_s: float,
+    tangential_speed_m_s: float,
+    curvature_per_m: float,
+    representative_distance_m: float,
+    kp_per_s2: float,
+    kd_per_s: float,
+    max_approach_m_s: float = math.inf,
+) -> float:
+    """The yaw acceleration α̈ that gives P's error normal to the path the dynamics
+    ``ë = −k_d·(ė − ė_d)``, ``ė_d = −(k_p/k_d)·e`` clipped to ``±max_approach_m_s``
+    (unclipped: ``ë = −k_p·e − k_d·ė``; docs/control.md#the-moment-first-path-law). The
+    clip bounds the angle P comes back to the path at, so a large error is closed along a
+    straight line at that angle rather than by a turn the brakes cannot stop in time.
+
+    The rigid wheel ``w`` rolls along the heading at ``u`` (no side slip), so
+    ``P = w + R·e_x`` accelerates as ``a_P = (u̇ − Rα̇²)·e_x + (uα̇ + Rα̈)·e_y``. With
+    ``β = α − θ_p`` the heading relative to the path, the normal component is
+    ``a_n = (u̇ − Rα̇²)·sin β + (uα̇ + Rα̈)·cos β`` and the error's second derivative
+    ``ë = a_n − κ·v_t²`` (``v_t`` P's speed along the path: the path's own centripetal
+    term, the curvature feedforward). Solving for α̈ (``u̇`` is the person's and left out;
+    ``cos β`` is floored at 0.2, beyond which no moment turns P usefully):
+
+        α̈ = [−k_p·e − k_d·ė + κ·v_t² + Rα̇²·sin β − uα̇·cos β] / (R·cos β)
+    """
+    cb = math.cos(relative_heading_rad)
+    if cb < 0.2:
+        cb = 0.2
+    sb = math.sin(relative_heading_rad)
+    r = representative_distance_m
+    approach = -kp_per_s2 / kd_per_s * lateral_error_m if kd_per_s > 0.0 else 0.0
+    if approach > max_approach_m_s:
+        approach = max_approach_m_s
+    elif approach < -max_approach_m_s:
+        approach = -max_approach_m_s
+    wanted = (-kd_per_s * (lateral_rate_m_s - approach)
+              + curvature_per_m * tangential_speed_m_s * tangential_speed_m_s
+              + r * yaw_rate_rad_s * yaw_rate_rad_s * sb
+              - speed_m_s * yaw_rate_rad_s * cb)
+    return wanted / (r * cb)

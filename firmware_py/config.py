@@ -44,6 +44,30 @@ class PathLawConfig:
     # the tuned gains (docs/tuning.md): a scenario that omits them gets these
     kp_n_per_m: float = field(default=3000.0, metadata=spec(low=0.0, unit="N/m"))
     kd_n_s_per_m: float = field(default=2000.0, metadata=spec(low=0.0, unit="N·s/m"))
+    # "pd": the paper's PD force at P (eq. 21); "moment_first": the yaw acceleration that
+    # gives P's normal error ë = −ω²e − 2ζωė, with the path's curvature fed forward
+    # (previewed by preview_s), the person's measured moment compensated and the moment
+    # given priority in the allocation (docs/control.md#the-moment-first-path-law)
+    form: str = field(default="moment_first", metadata=spec(choices=("pd", "moment_first")))
+    bandwidth_rad_s: float = field(default=3.0, metadata=spec(positive=True, high=50.0,
+                                                              unit="rad/s"))
+    damping_ratio: float = field(default=1.0, metadata=spec(positive=True, high=5.0))
+    preview_s: float = field(default=0.1, metadata=spec(low=0.0, high=1.0, unit="s"))
+    # the steepest angle to the path P comes back at (a large error is closed along a line)
+    approach_deg: float = field(default=20.0, metadata=spec(positive=True, high=80.0,
+                                                            unit="deg"))
+    # the carried load's radius of gyration about the rigid wheel the yaw inertia is
+    # estimated with (inertia + load × radius²; the load's mass is the load estimate's)
+    load_radius_m: float = field(default=0.35, metadata=spec(low=0.0, high=2.0, unit="m"))
+    # the speed governor (moment_first): brake towards the speed at which the path's
+    # curvature rate over the next governor_preview_s needs at most governor_share of one
+    # brake's moment (less the person's), the force first in the allocation meanwhile;
+    # governor_gain_per_s is how fast. Off (0) by default: on 60 sweep runs it made 15
+    # succeed where 17 did without (docs/control.md#the-moment-first-path-law)
+    governor_gain_per_s: float = field(default=0.0, metadata=spec(low=0.0, high=100.0,
+                                                                  unit="1/s"))
+    governor_share: float = field(default=0.6, metadata=spec(positive=True, high=1.0))
+    governor_preview_s: float = field(default=1.0, metadata=spec(low=0.0, high=5.0, unit="s"))
 
 
 @dataclass(frozen=True)

@@ -34,10 +34,13 @@ from control.calibration import moment_about
 from control.estimation import LoadEstimator
 from control.laws import (
     braking_capacity_n,
+    cosine_path_shape,
     braking_distance,
     footprint_clearance,
+    path_error_state,
     path_force,
     path_reference,
+    path_yaw_acceleration,
     potential_force,
     representative_point,
     representative_point_velocity,
@@ -382,50 +385,173 @@ class NoLaw:
     """No steering: F_d = 0 (the brakes only keep their residual)."""
 
     __slots__ = ()
+    #: the allocation weight this law wants (None: the configured W, default M⁻¹), and the
+    #: one while it governs the speed (``governing``; None: never)
+    allocation_weight = None
+    governed_weight = None
+    governing = False
 
-    def force(self, est: Estimator, report: ControllerReport) -> tuple[float, float]:
+    def wrench(self, est: Estimator, load: LoadEstimator, report: ControllerReport
+               ) -> tuple[float, float]:
         return (0.0, 0.0)
 
 
 class PathLaw:
-    """Eq. (19)–(21): follow ``y = b·cos(2πx/a)`` with a PD force on P's lateral error."""
+    """Eq. (19)–(21): follow ``y = b·cos(2πx/a)`` with a PD force on P's lateral error,
+    mapped to the wrench about the rigid wheel (eq. 27–30 corrected)."""
 
-    __slots__ = ("period_m", "amplitude_m", "kp", "kd")
+    __slots__ = ("period_m", "amplitude_m", "kp", "kd", "_R")
+    allocation_weight = None
+    governed_weight = None
+    governing = False
 
-    def __init__(self, config: ControllerConfig) -> None:
+    def __init__(self, params: RobotParameters, config: ControllerConfig) -> None:
         p = config.path
         self.period_m, self.amplitude_m = p.period_m, p.amplitude_m
         self.kp, self.kd = p.kp_n_per_m, p.kd_n_s_per_m
+        self._R = params.representative_distance_m
 
-    def force(self, est: Estimator, report: ControllerReport) -> tuple[float, float]:
+    def wrench(self, est: Estimator, load: LoadEstimator, report: ControllerReport
+               ) -> tuple[float, float]:
         px, py = est.point_p
         pvx, pvy = est.point_p_velocity
         y_des, y_rate_des = path_reference(px, pvx, self.period_m, self.amplitude_m)
         report.lateral_error_m = py - y_des
-        return path_force(py, pvy, y_des, y_rate_des, self.kp, self.kd)
+        force = path_force(py, pvy, y_des, y_rate_des, self.kp, self.kd)
+        return virtual_force_to_wrench(force, est.pose[2], self._R)
+
+
+#: the moment-first law's allocation weight W = diag(w_f, w_n): a squared newton of force
+#: error weighs as 1e-6 of a squared newton-metre of moment error, so the moment is met
+#: first and, among the torques that meet it, the force nearest the one asked (no braking
+#: along the travel)
+MOMENT_FIRST_WEIGHT = (1e-6, 1.0)
+#: … and while the speed governor brakes: the force first (slowing down is what turns the
+#: robot in time once one brake's moment cannot)
+FORCE_FIRST_WEIGHT = (1.0, 1e-6)
+
+
+class MomentFirstPathLaw:
+    """The path law at the brakes' limit (docs/control.md#the-moment-first-path-law).
+
+    The moment about the rigid wheel turns P onto the path: the yaw acceleration that gives
+    P's normal error ``ë = −ω²e − 2ζωė`` (:func:`control.laws.path_yaw_acceleration`), the
+    path's curvature taken ``preview_s`` ahead (the brakes' lag), times the yaw inertia
+    estimate, plus the yaw drag, less the person's moment the handle measures. The force
+    along the travel asked is zero: the allocation (:data:`MOMENT_FIRST_WEIGHT`) meets the
+    moment with the least braking, so the brakes never both clamp to chase an error."""
+
+    __slots__ = ("period_m", "amplitude_m", "kp", "kd", "preview_s", "inertia_kgm2",
+                 "robot_mass_kg", "radius2", "yaw_damping", "governor_gain",
+                 "governor_preview_s", "brake_moment_nm", "min_speed_m_s", "governing",
+                 "approach_slope",
+                 "_R", "_wheel")
+    allocation_weight = MOMENT_FIRST_WEIGHT
+    governed_weight = FORCE_FIRST_WEIGHT
+
+    def __init__(self, params: RobotParameters, config: ControllerConfig) -> None:
+        p = config.path
+        self.period_m, self.amplitude_m = p.period_m, p.amplitude_m
+        w, z = p.bandwidth_rad_s, p.damping_ratio
+        self.kp, self.kd = w * w, 2.0 * z * w
+        self.preview_s = p.preview_s
+        self.inertia_kgm2 = params.inertia_kgm2
+        self.robot_mass_kg = params.mass_kg
+        self.radius2 = p.load_radius_m * p.load_radius_m
+        self.yaw_damping = params.damping_n_m_s_per_rad
+        self._R = params.representative_distance_m
+        self._wheel = params.rigid_wheel_m
+        self.governor_gain = p.governor_gain_per_s
+        self.approach_slope = math.tan(math.radians(p.approach_deg))
+        self.governor_preview_s = p.governor_preview_s
+        # the moment one brake at τ_max gives with its caster in line (its force along x
+        # at the pivot's lateral lever about the rigid wheel), the governor's share of it
+        wy = params.rigid_wheel_m[1]
+        lever = min(abs(cy - wy) for _, cy in params.caster_pivots_m)
+        self.brake_moment_nm = (p.governor_share * params.brake_max_torque_nm * lever
+                                / params.wheel_radius_m)
+        self.min_speed_m_s = 0.15
+        self.governing = False
+
+    def wrench(self, est: Estimator, load: LoadEstimator, report: ControllerReport
+               ) -> tuple[float, float]:
+        px, py = est.point_p
+        pvx, pvy = est.point_p_velocity
+        alpha = est.pose[2]
+        tw = est.twist
+        yaw_rate = tw[2]
+        u = tw[0] - yaw_rate * self._wheel[1]
+        error, rate, theta, v_t = path_error_state(px, py, pvx, pvy, self.period_m,
+                                                   self.amplitude_m)
+        report.lateral_error_m = error
+        # the curvature where P will be when the brakes have answered
+        _, kappa, _ = cosine_path_shape(px + pvx * self.preview_s, self.period_m,
+                                        self.amplitude_m)
+        accel = path_yaw_acceleration(error, rate, alpha - theta, u, yaw_rate, v_t, kappa,
+                                      self._R, self.kp, self.kd,
+                                      0.02 + abs(v_t) * self.approach_slope)
+        extra = load.mass_kg - self.robot_mass_kg
+        inertia = self.inertia_kgm2 + (extra if extra > 0.0 else 0.0) * self.radius2
+        moment = inertia * accel + self.yaw_damping * yaw_rate - est.human_moment_nm
+        force = 0.0
+        self.governing = False
+        if self.governor_gain > 0.0 and u > self.min_speed_m_s:
+            # the speed at which the path's curvature rate ahead needs no more yaw
+            # acceleration than the brakes' share less the person's moment gives:
+            # α̈ = κ′·v² (ds/dt = v)
+            rate_max = 0.0
+            reach = u * self.governor_preview_s
+            for j in range(5):
+                _, _, kr = cosine_path_shape(px + reach * 0.25 * j, self.period_m,
+                                             self.amplitude_m)
+                kr = kr if kr > 0.0 else -kr
+                if kr > rate_max:
+                    rate_max = kr
+            person = est.human_moment_nm
+            person = person if person > 0.0 else -person
+            spare = self.brake_moment_nm - person
+            if spare < 0.1 * self.brake_moment_nm:
+                spare = 0.1 * self.brake_moment_nm
+            if rate_max > 0.0:
+                limit = math.sqrt(spare / (inertia * rate_max))
+                if limit < self.min_speed_m_s:
+                    limit = self.min_speed_m_s
+                if u > limit:
+                    force = -self.governor_gain * load.mass_kg * (u - limit)
+                    self.governing = True
+        return (force, moment)
 
 
 class AvoidLaw:
     """Eq. (24)–(26): the repulsive potential of the known obstacles, acting at P."""
 
-    __slots__ = ("obstacles", "influence_m", "gain", "inflation_m")
+    __slots__ = ("obstacles", "influence_m", "gain", "inflation_m", "_R")
+    allocation_weight = None
+    governed_weight = None
+    governing = False
 
-    def __init__(self, config: ControllerConfig) -> None:
+    def __init__(self, params: RobotParameters, config: ControllerConfig) -> None:
         a = config.avoid
         self.obstacles = config.obstacles
         self.influence_m, self.gain, self.inflation_m = a.influence_m, a.gain, a.inflation_m
+        self._R = params.representative_distance_m
 
-    def force(self, est: Estimator, report: ControllerReport) -> tuple[float, float]:
-        return potential_force(est.point_p, self.obstacles, self.influence_m, self.gain,
-                               self.inflation_m)
+    def wrench(self, est: Estimator, load: LoadEstimator, report: ControllerReport
+               ) -> tuple[float, float]:
+        force = potential_force(est.point_p, self.obstacles, self.influence_m, self.gain,
+                                self.inflation_m)
+        return virtual_force_to_wrench(force, est.pose[2], self._R)
 
 
-def make_law(config: ControllerConfig) -> NoLaw | PathLaw | AvoidLaw:
+def make_law(params: RobotParameters, config: ControllerConfig
+             ) -> NoLaw | PathLaw | MomentFirstPathLaw | AvoidLaw:
     """The configured law, chosen once at construction."""
     if config.law == "path":
-        return PathLaw(config)
+        if config.path.form == "moment_first":
+            return MomentFirstPathLaw(params, config)
+        return PathLaw(params, config)
     if config.law == "avoid":
-        return AvoidLaw(config)
+        return AvoidLaw(params, config)
     return NoLaw()
 
 
@@ -545,13 +671,22 @@ class HandsOff:
 class CommandStage:
     """Motion classification, the feasible allocation and the brake curves."""
 
-    __slots__ = ("n", "allocator", "classifier", "curves", "enabled", "tau_max", "_stop_current")
+    __slots__ = ("n", "allocator", "governed", "classifier", "curves", "enabled", "tau_max",
+                 "_stop_current")
 
     def __init__(self, params: RobotParameters, config: ControllerConfig,
-                 curves: Sequence[BrakeCurve]) -> None:
+                 curves: Sequence[BrakeCurve],
+                 law_weight: tuple[float, float] | None = None,
+                 governed_weight: tuple[float, float] | None = None) -> None:
         self.n = params.caster_count
-        self.allocator = BrakeAllocator(params, weight=config.allocation_weight,
+        weight = (config.allocation_weight if config.allocation_weight is not None
+                  else law_weight)
+        self.allocator = BrakeAllocator(params, weight=weight,
                                         regularisation=config.regularisation)
+        # the law's second weight, while it governs the speed (the same allocator if none)
+        self.governed = (BrakeAllocator(params, weight=governed_weight,
+                                        regularisation=config.regularisation)
+                         if governed_weight is not None else self.allocator)
         self.classifier = MotionClassifier(self.n, config.start_threshold_rad_s,
                                            config.stop_threshold_rad_s)
         self.curves = list(curves)
@@ -563,7 +698,8 @@ class CommandStage:
         self.classifier.reset()
 
     def allocate(self, est: Estimator, fd: float, md: float, stop: bool,
-                 report: ControllerReport, out_current_a: list[float]) -> None:
+                 report: ControllerReport, out_current_a: list[float],
+                 governing: bool = False) -> None:
         n = self.n
         signs = self.classifier.update(est.wheel_rate_sure_rad_s)
         torque = report.brake_torque_nm
@@ -578,7 +714,8 @@ class CommandStage:
             report.flags = CLIPPED
             report.achieved_force_n = report.achieved_moment_nm = 0.0
             return
-        res = self.allocator.allocate(est.pivot_angle_rad, signs, fd, md)
+        allocator = self.governed if governing else self.allocator
+        res = allocator.allocate(est.pivot_angle_rad, signs, fd, md)
         report.flags = res.flags
         report.achieved_force_n = res.force_n
         report.achieved_moment_nm = res.moment_nm
@@ -619,7 +756,7 @@ class Controller:
             raise ValueError(f"{len(curves)} brake curves for {n} brakes")
         self.curves = curves
         self.estimator = Estimator(params, config)
-        self.law = make_law(config)
+        self.law = make_law(params, config)
         self.stop_rule = StopRule(params, config)
         # the carried mass and the slope, which no sensor sees (control.estimation); free
         # rolling counts once the brakes' torque has decayed (0.9 s: three of the slowest
@@ -630,7 +767,8 @@ class Controller:
         self._max_speed = config.max_speed_m_s
         self._overspeed_gain = config.overspeed_gain_n_s_per_m
         self.hands_off = HandsOff(config)
-        self.command_stage = CommandStage(params, config, curves)
+        self.command_stage = CommandStage(params, config, curves, self.law.allocation_weight,
+                                          self.law.governed_weight)
         self.report = ControllerReport(n)
         self.command = Command(n)
         # the report shows the stages' own buffers (no copies per cycle)
@@ -676,10 +814,9 @@ class Controller:
         est.check.check()
         rep.kinematic_residual_m_s = est.check.value_m_s
         # ---- control law → F_d (eq. 27–30, corrected)
-        fx_w, fy_w = self.law.force(est, rep)
+        fd, md = self.law.wrench(est, self.load, rep)
         pose = est.pose
         tw = est.twist
-        fd, md = virtual_force_to_wrench((fx_w, fy_w), pose[2], est._R)
         # ---- brake assist and overspeed (ours): the person holding the robot back is
         # helped (on a slope a person may not hold a loaded robot alone), and a robot
         # rolling faster than anyone walks is braked whatever the law asks
@@ -705,7 +842,8 @@ class Controller:
         stop = self.stop_rule.update(est, load, t, rep)
         hands_off = self.hands_off.update(est, t)
         # ---- command
-        self.command_stage.allocate(est, fd, md, stop or hands_off, rep, command.current_a)
+        self.command_stage.allocate(est, fd, md, stop or hands_off, rep, command.current_a,
+                                    self.law.governing)
         rep.mode = (Mode.STOP_RULE if stop else Mode.HANDS_OFF) if (stop or hands_off) \
             else Mode.RUNNING
         check = (pose[0] + pose[1] + pose[2] + tw[0] + tw[1] + tw[2] + fd + md

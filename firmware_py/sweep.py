@@ -574,7 +574,7 @@ def run_one(family: str, seed: int, out: str | None) -> dict[str, Any]:
                 "scenario_file": str(path) if path else None, "scenario_text": text,
                 "wall_s": time.perf_counter() - started}
     metrics = result.metrics
-    metrics.update(oracle_metrics(family, result.let_go_state))
+    metrics.update(oracle_metrics(family, result.let_go_state, scenario))
     parameters = dict(document["sweep"]["parameters"])
     if family == "slope" and metrics.get("let_go_speed_m_s") is not None:
         # derived from the run: the walking speed drawn is not the speed let go at (the
@@ -600,16 +600,41 @@ def keep_scenario(run: dict[str, Any]) -> dict[str, Any]:
 
 
 #: the families the physical-limit oracle (hal/sim/oracle.py) judges so far
-ORACLE_FAMILIES = ("slope",)
+ORACLE_FAMILIES = ("path", "slope")
 
 
-def oracle_metrics(family: str, let_go_state: tuple[Any, float, float] | None
-                   ) -> dict[str, Any]:
+def walked_m(person_table: dict[str, Any], duration_s: float) -> float:
+    """How far the person of ``[sim.person]`` means to walk in the run: their speed over
+    the time they walk (after the start delay and the effort's ramp's first half, less the
+    hesitations, until they let go)."""
+    from control.config import Table
+    from hal.sim.person import PersonModel
+    person = PersonModel.from_table(Table(dict(person_table), "sim.person"))
+    end = duration_s if person.let_go_s is None else min(duration_s, person.let_go_s)
+    walking = end - person.start_delay_s - 0.5 * person.ramp_s
+    for start, stop in person.pauses:
+        walking -= max(0.0, min(stop, end) - max(start, 0.0))
+    return max(walking, 0.0) * person.walking_speed_m_s
+
+
+def oracle_metrics(family: str, let_go_state: tuple[Any, float, float] | None,
+                   scenario: Any = None) -> dict[str, Any]:
     """The physical-limit oracle's verdict on a run, for its metrics: ``feasible`` (could
     any brake-only controller meet the family's criterion?), ``infeasible_reason`` and the
-    oracle's figures (``oracle``). ``feasible`` is None for a family it does not judge yet."""
-    if family not in ORACLE_FAMILIES:
+    oracle's figures (``oracle``). ``feasible`` is None for a family it does not judge yet.
+    The path family's verdict needs the run's ``scenario`` (its geometry and person)."""
+    if family not in ORACLE_FAMILIES or (family == "path" and scenario is None):
         return {"feasible": None, "infeasible_reason": None, "oracle": None}
+    if family == "path":
+        from hal.sim.oracle import path_verdict
+        params = scenario.params
+        path = scenario.controller.path
+        person = scenario.backend_options.get("person", {})
+        verdict = path_verdict(params.caster_pivots_m, params.rigid_wheel_m,
+                               params.representative_distance_m, path.period_m,
+                               path.amplitude_m, walked_m(person, scenario.duration_s))
+        return {"feasible": verdict.feasible, "infeasible_reason": verdict.reason,
+                "oracle": verdict.figures}
     from hal.sim.oracle import slope_verdict
     if let_go_state is None:
         # the run ended before the person let go (a FAULT, an error): nothing to judge

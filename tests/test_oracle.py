@@ -213,8 +213,8 @@ def test_a_slope_sweep_records_each_verdict_and_counts_the_feasible_runs(tmp_pat
 
 def test_a_family_the_oracle_does_not_judge_yet_says_so(tmp_path):
     from firmware_py import sweep
-    assert sweep.oracle_metrics("path", None) == {"feasible": None, "infeasible_reason": None,
-                                                  "oracle": None}
+    assert sweep.oracle_metrics("avoid", None) == {"feasible": None, "infeasible_reason": None,
+                                                   "oracle": None}
     assert sweep.feasibility_summary([{"success": True, "metrics": {"feasible": None}}]) \
         ["feasible_runs"] is None
 
@@ -242,3 +242,143 @@ def test_a_delay_before_the_full_brake_is_that_long_with_no_current():
     assert 0.5 * 0.8 * 0.05 < extra < 1.5 * 0.8 * 0.05
     assert oracle.search_plan(ph, 0.5)[-len(oracle.SEARCH_DELAYS_S):] == [
         ((0.5, 0.5), d) for d in oracle.SEARCH_DELAYS_S]
+
+
+# ------------------------------------------------------------------------ the path family
+
+PAPER = paper_robot()
+PIVOTS, WHEEL, R = PAPER.caster_pivots_m, PAPER.rigid_wheel_m, PAPER.representative_distance_m
+
+
+def test_the_brakes_tightest_turn_is_where_a_casters_force_passes_through_the_rigid_wheel():
+    """κ = d_y/|d|² for the pivot d = c − w: (0.2)/(0.5² + 0.2²) = 0.690 1/m on the paper
+    robot, both ways; and at that turn the caster's velocity is perpendicular to d."""
+    left, right = oracle.tightest_turn_per_m(PIVOTS, WHEEL)
+    assert left == pytest.approx(0.2 / 0.29) and right == pytest.approx(0.2 / 0.29)
+    dx, dy = PIVOTS[0][0] - WHEEL[0], PIVOTS[0][1] - WHEEL[1]
+    u, wz = 1.0, left
+    vx, vy = u - wz * dy, wz * dx          # the pivot's velocity: along the wheel
+    assert dx * vy - dy * vx == pytest.approx(0.0, abs=1e-12) or \
+        (dx * vx + dy * vy) == pytest.approx(0.0, abs=1e-12)
+    # its moment about w, −F·(α̇|d|² − u·d_y)/|v|, changes sign there
+    for ratio, sign in ((0.9 * left, 1.0), (1.1 * left, -1.0)):
+        assert sign * -(ratio * (dx * dx + dy * dy) - dy) > 0.0
+    # an asymmetric layout: each side its own
+    assert oracle.tightest_turn_per_m([(0.0, 0.3), (0.0, -0.1)], (0.5, 0.0)) == \
+        pytest.approx((0.3 / 0.34, 0.1 / 0.26))
+
+
+@pytest.mark.parametrize("brake", [0, 1])
+def test_no_constant_brake_turns_the_simulated_robot_tighter(brake):
+    """On the simulator's own physics, a person pushing straight along the robot and one
+    brake at any constant current: the rigid wheel's steady curvature α̇/u stays below the
+    oracle's tightest turn, and the full brake comes close to it (from below, ever more
+    slowly: the brake's moment vanishes as the turn nears it)."""
+    left, right = oracle.tightest_turn_per_m(PIVOTS, WHEEL)
+    limit = left if brake == 0 else right
+    tightest = 0.0
+    for current in (0.1, 0.25, 0.5):
+        ph = state(speed=0.5, load=10.0, lag=0.05, torque0=0.04)
+        ph.damping_rot = 0.0                    # no yaw drag: the turn is the brakes' alone
+        command = [0.0, 0.0]
+        command[brake] = current
+        curvature = []
+        for k in range(8000):
+            ph.step(DT, command, 60.0, 0.0, 0.0, -0.3, 0.0)
+            if k > 6000:
+                curvature.append(abs(ph.turn_rate_rad_s / ph.speed_m_s))
+        assert max(curvature) <= limit * 1.001
+        tightest = max(tightest, max(curvature))
+    assert tightest > 0.85 * limit
+
+
+def test_the_least_path_error_going_straight_is_the_paths_own_depth():
+    """No turn at all: P goes straight along x from the crest, and the least largest error
+    is the path's depth below the crest line, 2b, to the grid's margin (above it, never
+    below: the grid overstates)."""
+    b = 0.1
+    for period, distance, depth in ((4.0, 1.0, b), (4.0, 2.0, 2 * b), (4.0, 4.0, 2 * b),
+                                    (4.0, 6.0, 2 * b), (8.0, 8.0, 2 * b), (3.0, 3.0, 2 * b)):
+        least = oracle.least_path_error_m(period, b, R, 0.0, 0.0, distance)
+        # (the normal distance: at the crest-to-trough midpoint the path slopes)
+        assert depth * 0.97 <= least <= depth + oracle.PATH_GRID_MARGIN_M_PER_M * distance
+
+
+def test_with_no_limit_on_the_turn_the_least_path_error_is_within_the_margin():
+    """A robot that may turn as tight as these paths need follows them: the bound is the
+    grid's overstatement alone, and the margin covers it."""
+    for period, amplitude in ((3.0, 0.3), (4.0, 0.25), (6.0, 0.1)):
+        # (3 1/m, a 0.33 m turn: tighter than any of these paths needs of the rigid wheel)
+        least = oracle.least_path_error_m(period, amplitude, R, 3.0, 3.0, period)
+        assert 0.0 <= least < oracle.PATH_GRID_MARGIN_M_PER_M * period
+
+
+def test_a_tighter_path_needs_no_less_error():
+    """The bound grows as the path tightens (period down, amplitude up) and as the brakes'
+    tightest turn loosens (a turn limit down)."""
+    k = 0.2 / 0.29
+    a = oracle.least_path_error_m(3.0, 0.2, R, k, k, 3.0)
+    b = oracle.least_path_error_m(3.0, 0.3, R, k, k, 3.0)
+    c = oracle.least_path_error_m(2.0, 0.3, R, k, k, 2.0)
+    d = oracle.least_path_error_m(2.0, 0.3, R, 0.5 * k, 0.5 * k, 2.0)
+    assert a <= b <= c <= d
+
+
+#: (period, amplitude, walked, feasible, reason starts with): the paper robot's tightest
+#: turn is 0.69 1/m (1.45 m at w, 1.48 m at P); the family's paths are 3–6 m × 0.1–0.3 m
+PATH_CASES = [
+    ((4.0, 0.25, 20.0), True, None),           # the paper's path
+    ((4.0, 0.0, 20.0), True, None),            # straight (the slope family's)
+    ((6.0, 0.1, 20.0), True, None),            # the family's gentlest
+    ((3.0, 0.3, 20.0), True, None),            # the family's tightest: crests of 0.76 m
+    ((3.0, 0.1, 20.0), True, None),
+    ((5.0, 0.3, 20.0), True, None),
+    ((3.5, 0.2, 20.0), True, None),
+    ((4.0, 0.3, 20.0), True, None),
+    ((3.39, 0.283, 20.0), True, None),
+    ((6.0, 0.3, 20.0), True, None),
+    ((2.0, 0.3, 20.0), True, None),            # least error 13 cm: within the grid's margin
+    ((1.5, 0.3, 20.0), False, "turning authority"),
+    ((2.0, 0.5, 20.0), False, "turning authority"),
+    ((2.0, 0.8, 20.0), False, "turning authority"),
+    ((2.5, 0.5, 20.0), False, "turning authority"),
+    ((2.0, 0.3, 0.0), True, None),             # a person who never walks: nothing to follow
+    ((1.0, 0.05, 20.0), True, None),           # tight, but so shallow that cutting it is close
+    ((1.5, 0.15, 20.0), True, None),          # least error 8 cm: within the margin
+    ((3.0, 0.8, 20.0), False, "turning authority"),
+    ((1.2, 0.3, 20.0), False, "turning authority"),
+]
+
+
+@pytest.mark.parametrize("case,feasible,reason", PATH_CASES)
+def test_path_hand_built_cases(case, feasible, reason):
+    period, amplitude, walked = case
+    verdict = oracle.path_verdict(PIVOTS, WHEEL, R, period, amplitude, walked)
+    assert verdict.feasible is feasible, verdict
+    if reason is None:
+        assert verdict.reason is None
+    else:
+        assert verdict.reason.startswith(reason)
+        assert verdict.figures["least_error_m"] > oracle.PATH_MAX_ERROR_M + \
+            verdict.figures["grid_margin_m"]
+
+
+def test_a_path_the_oracle_calls_out_of_reach_the_firmware_cannot_follow():
+    """The firmware on the simulated robot, with the best laws and gains we have (the
+    moment-first law at three bandwidths, the paper's PD), a steady person pushing straight
+    with no hand offset or wander: on a path the oracle calls infeasible the error exceeds
+    the limit every time."""
+    from firmware_py.config import parse_scenario
+    from firmware_py.simulation import run_scenario
+    period, amplitude = 1.5, 0.3
+    assert not oracle.path_verdict(PIVOTS, WHEEL, R, period, amplitude, 20.0).feasible
+    for path in ({"form": "moment_first", "bandwidth_rad_s": 2.0},
+                 {"form": "moment_first", "bandwidth_rad_s": 4.0},
+                 {"form": "moment_first", "bandwidth_rad_s": 8.0}, {"form": "pd"}):
+        doc = {"scenario": {"name": "tight", "duration_s": 8.0, "law": "path"},
+               "controller": {"start_pose": [-0.8, 0.0, 0.0],
+                              "path": {"period_m": period, "amplitude_m": amplitude, **path}},
+               "sim": {"brakes": {"torque_lag_s": 0.03},
+                       "person": {"walking_speed_m_s": 0.4}}}
+        result = run_scenario(parse_scenario(doc, "<test>"), lean=True)
+        assert result.metrics["lateral_max_m"] > oracle.PATH_MAX_ERROR_M, path

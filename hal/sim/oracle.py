@@ -42,6 +42,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from .physics import RobotPhysics
 
 #: the slope family's criteria (firmware_py.sweep.CRITERIA states the same)
@@ -303,3 +305,194 @@ def _worse(a: Outcome, b: Outcome, stop_limit_m: float) -> bool:
         over = o.stop_distance_m > stop_limit_m
         return (1 if over else 0, o.stop_distance_m if over else 0.0, o.creep_m or 0.0)
     return key(a) > key(b)
+
+
+# ---------------------------------------------------------------------------- path family
+
+#: the path family's criterion on the largest error (firmware_py.sweep.CRITERIA states it)
+PATH_MAX_ERROR_M = 0.08
+#: the bound's grid (tests/test_oracle.py checks it against cases known in closed form):
+#: w's lateral offset and heading relative to where P on the path puts them (half-span,
+#: step), the x step and the curvatures tried. Coarse, for a sweep's cost (0.3 s a run):
+#: halving every step moves the family's tightest path's bound from 4.8 to 4.3 cm, and
+#: again to 3.9 cm (the converged value is lower: the grid overstates, see the margin)
+PATH_GRID_OFFSET_M = (0.5, 0.01)
+PATH_GRID_HEADING_RAD = (1.2, 0.02)
+PATH_STEP_M = 0.04
+PATH_CURVATURES = 9
+#: a path whose tightest turn at P needs less than this share of the brakes' tightest is
+#: feasible without the search (it can be followed exactly, with room for the transients)
+PATH_SCREEN_SHARE = 0.8
+#: what the bound must exceed the limit by, per metre of path searched, before it proves a
+#: run out of reach: the bilinear look-up of a maximum overstates it, more the further the
+#: programme runs (going straight past a 0.2 m trough: +0.4 cm after 2 m, +5 cm after 4 m,
+#: +14 cm after 6 m of a 4 m path; +12 cm after 8 m of an 8 m one; tests/test_oracle.py)
+PATH_GRID_MARGIN_M_PER_M = 0.03
+
+
+def tightest_turn_per_m(caster_pivots_m: Sequence[Sequence[float]],
+                        rigid_wheel_m: Sequence[float]) -> tuple[float, float]:
+    """The tightest turns the brakes alone can hold, as the rigid wheel's path curvature
+    (1/m): ``(left, right)``, both ≥ 0 (docs/simulation.md, "The path family").
+
+    The rigid wheel ``w`` rolls along the heading at ``u`` with the robot turning at α̇, so a
+    caster's pivot, at ``d = c − w`` from it, moves at ``(u − α̇·d_y, α̇·d_x)``; a trailing
+    caster's wheel rolls that way, and its brake pushes against it. That force's moment about
+    ``w`` is ``−F·(α̇·|d|² − u·d_y)/|v|``: it turns the robot further left (α̇ > 0) only while
+    ``α̇/u < d_y/|d|²``. Beyond the largest such ratio every brake's moment opposes the turn,
+    so no brake sequence holds a tighter one: ``κ_left = max d_y/|d|²`` over the casters
+    left of ``w``, and ``κ_right`` likewise (0.69 1/m, a 1.45 m radius, on the paper robot)."""
+    left = right = 0.0
+    wx, wy = rigid_wheel_m[0], rigid_wheel_m[1]
+    for cx, cy in caster_pivots_m:
+        dx, dy = cx - wx, cy - wy
+        ratio = dy / (dx * dx + dy * dy)
+        if ratio > left:
+            left = ratio
+        if -ratio > right:
+            right = -ratio
+    return (left, right)
+
+
+def _path_shape(x: np.ndarray, period_m: float, amplitude_m: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The cosine path's ``y`` and slope ``y′`` at ``x`` (eq. 19)."""
+    k = 2.0 * math.pi / period_m
+    return (amplitude_m * np.cos(k * x) - amplitude_m, -amplitude_m * k * np.sin(k * x))
+
+
+def least_path_error_m(period_m: float, amplitude_m: float, representative_distance_m: float,
+                       curvature_left: float, curvature_right: float,
+                       distance_m: float) -> float:
+    """The least largest error of P over the path's first ``distance_m`` that any robot whose
+    rigid wheel turns no tighter than ``(curvature_left, curvature_right)`` can have: a
+    minimax dynamic programme over the rigid wheel's path (state: its lateral position and
+    heading at each x, on a grid relative to where following the path exactly puts them;
+    control: the curvature, anywhere in the bounds at once, with no inertia, lag or person).
+    It starts as the runs do, P on the path's crest at x = 0, heading along it.
+
+    Every relaxation is in the robot's favour (the curvature changes instantly, the speed
+    plays no part), so it is a lower bound of the error on that path — the grid apart, whose
+    resolution apart: the bilinear look-up of a maximum overstates it, by up to a few
+    centimetres a metre (:data:`PATH_GRID_MARGIN_M_PER_M` covers it; tests/test_oracle.py
+    measures it). A state off
+    the grid (w more than ``PATH_GRID_OFFSET_M`` or ``PATH_GRID_HEADING_RAD`` from where the
+    path puts it) counts only its own error, in the robot's favour."""
+    R = representative_distance_m
+    span_y, dy = PATH_GRID_OFFSET_M
+    span_a, da = PATH_GRID_HEADING_RAD
+    offsets = np.arange(-span_y, span_y + 0.5 * dy, dy)
+    headings = np.arange(-span_a, span_a + 0.5 * da, da)
+    ny, na = offsets.size, headings.size
+    stations = np.arange(-R, distance_m - R + 0.5 * PATH_STEP_M, PATH_STEP_M)
+
+    def reference(xw: float) -> tuple[float, float]:
+        # where w is and how it heads when P is on the path, from w's x (fixed point: P's x
+        # is w's plus R·cos α, α the path's angle at P)
+        xp = xw + R
+        for _ in range(4):
+            _, s = _path_shape(np.array([xp]), period_m, amplitude_m)
+            ang = math.atan(float(s[0]))
+            xp = xw + R * math.cos(ang)
+        yp, s = _path_shape(np.array([xp]), period_m, amplitude_m)
+        ang = math.atan(float(s[0]))
+        return (float(yp[0]) - R * math.sin(ang), ang)
+
+    refs = [reference(float(x)) for x in stations]
+    Y, A = np.meshgrid(offsets, headings, indexing="ij")
+
+    def error_at(j: int, yw: np.ndarray, al: np.ndarray) -> np.ndarray:
+        # P's distance from the path, normal to it to first order
+        px = stations[j] + R * np.cos(al)
+        py = yw + R * np.sin(al)
+        fy, slope = _path_shape(px, period_m, amplitude_m)
+        return np.abs(py - fy) / np.sqrt(1.0 + slope * slope)
+
+    kappas = np.linspace(-curvature_right, curvature_left, PATH_CURVATURES)
+    value = error_at(len(stations) - 1, refs[-1][0] + Y, refs[-1][1] + A)
+    h = PATH_STEP_M
+    for j in range(len(stations) - 2, -1, -1):
+        yw = refs[j][0] + Y
+        al = refs[j][1] + A
+        best = np.full((ny, na), np.inf)
+        ny_ref, na_ref = refs[j + 1]
+        for kappa in kappas:
+            # the rigid wheel's arc over h of x: dα/dx = κ/cos α, dy/dx = tan α (midpoint)
+            al2 = al + kappa * h / np.cos(al)
+            yw2 = yw + h * np.tan(0.5 * (al + al2))
+            # bilinear look-up in the next station's value
+            gi = (yw2 - ny_ref + span_y) / dy
+            gk = (al2 - na_ref + span_a) / da
+            i0 = np.floor(gi).astype(int)
+            k0 = np.floor(gk).astype(int)
+            inside = (i0 >= 0) & (i0 < ny - 1) & (k0 >= 0) & (k0 < na - 1)
+            i0 = np.clip(i0, 0, ny - 2)
+            k0 = np.clip(k0, 0, na - 2)
+            ti = np.clip(gi - i0, 0.0, 1.0)
+            tk = np.clip(gk - k0, 0.0, 1.0)
+            v = ((1.0 - ti) * ((1.0 - tk) * value[i0, k0] + tk * value[i0, k0 + 1])
+                 + ti * ((1.0 - tk) * value[i0 + 1, k0] + tk * value[i0 + 1, k0 + 1]))
+            if not inside.all():
+                # off the grid: only that state's own error counts (the rest of the path
+                # taken as perfect: in the robot's favour, so still a lower bound)
+                v = np.where(inside, v, error_at(j + 1, yw2, al2))
+            np.minimum(best, v, out=best)
+        value = np.maximum(error_at(j, yw, al), best)
+    # the start: w at (−R, 0) heading along x, on the grid's node of the first station
+    y0, a0 = refs[0]
+    gi, gk = (0.0 - y0 + span_y) / dy, (0.0 - a0 + span_a) / da
+    i0, k0 = int(math.floor(gi)), int(math.floor(gk))
+    ti, tk = gi - i0, gk - k0
+    return float((1.0 - ti) * ((1.0 - tk) * value[i0, k0] + tk * value[i0, k0 + 1])
+                 + ti * ((1.0 - tk) * value[i0 + 1, k0] + tk * value[i0 + 1, k0 + 1]))
+
+
+def path_tightest_radius_m(period_m: float, amplitude_m: float) -> float:
+    """The cosine path's least radius of curvature, ``a²/(4π²b)`` at its crests (m)."""
+    return math.inf if amplitude_m <= 0.0 else period_m * period_m / (
+        4.0 * math.pi * math.pi * amplitude_m)
+
+
+def path_verdict(caster_pivots_m: Sequence[Sequence[float]], rigid_wheel_m: Sequence[float],
+                 representative_distance_m: float, period_m: float, amplitude_m: float,
+                 walk_m: float, max_error_m: float = PATH_MAX_ERROR_M) -> Verdict:
+    """Can any brake-only controller keep P within ``max_error_m`` of the path while the
+    robot goes the ``walk_m`` the person walks (at most one period: the path repeats)?
+
+    **Turning authority** (:func:`tightest_turn_per_m`): the brakes alone hold no turn of
+    the rigid wheel tighter than ``κ_max``, so P on a circle of radius ρ needs
+    ``1/√(ρ² − R²) ≤ κ_max``. A path whose crests are tighter than that (less
+    ``PATH_SCREEN_SHARE`` of room) is searched by :func:`least_path_error_m`, and is
+    infeasible when even that bound's error exceeds ``max_error_m`` by more than the grid's
+    margin. P swings ahead of w as the heading turns, so it can cut a crest far tighter
+    than w's turn: on the paper robot the family's tightest path (3 m × 0.3 m, crests of
+    0.76 m where the brakes hold 1.48 m at P) has a least error of about 4–5 cm, and the
+    bound rules out no run of the family (docs/simulation.md). Not counted, in the
+    robot's favour for the path but not a proof against every person: a person who turns
+    the robot with their own moment can take it tighter than the brakes (the simulated
+    person's hand offset and wander do so in one direction or the other at random), and a
+    controller that holds the robot still meets the error criterion by never following the
+    path, which the oracle does not count as following it."""
+    kl, kr = tightest_turn_per_m(caster_pivots_m, rigid_wheel_m)
+    R = representative_distance_m
+    rho = path_tightest_radius_m(period_m, amplitude_m)
+    need = 0.0 if rho == math.inf else 1.0 / math.sqrt(max(rho * rho - R * R, 1e-12))
+    authority = min(kl, kr)
+    figures: dict[str, float | None] = {
+        "tightest_turn_per_m": round(authority, 6),
+        "path_tightest_radius_m": None if rho == math.inf else round(rho, 6),
+        "needed_turn_per_m": round(need, 6), "least_error_m": None}
+    distance = min(max(walk_m, 0.0), period_m)
+    if need <= PATH_SCREEN_SHARE * authority or distance <= 0.0:
+        return Verdict(True, None, figures)
+    least = least_path_error_m(period_m, amplitude_m, R, kl, kr, distance)
+    figures["least_error_m"] = round(least, 6)
+    margin = PATH_GRID_MARGIN_M_PER_M * distance
+    figures["grid_margin_m"] = round(margin, 6)
+    if least > max_error_m + margin:
+        return Verdict(False, f"turning authority: the path's {rho:.2f} m crests need the "
+                              f"rigid wheel to turn at {need:.2f} 1/m, the brakes hold "
+                              f"{authority:.2f} 1/m; the least error is {least:.3f} m "
+                              f"(limit {max_error_m:g} m + the grid's {margin:.3f} m)",
+                       figures)
+    return Verdict(True, None, figures)
