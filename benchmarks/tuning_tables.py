@@ -1,5 +1,6 @@
 """The tuning tables of docs/tuning.md, measured through the firmware on the simulated robot:
-path gains (K_p, K_d) → true lateral RMS, and the avoidance gain k × inflation → outcome.
+path gains (eq. 21's K_p, K_d; the moment-first law's bandwidth) → true lateral RMS, and the
+avoidance gain k × inflation → outcome.
 
 Usage: python benchmarks/tuning_tables.py   (about a minute; prints Markdown tables)
 """
@@ -26,8 +27,15 @@ def run(name: str, *sets: str) -> dict:
 def main() -> int:
     print("| K_p / K_d | lateral RMS / max |\n|---|---|")
     for kp, kd in ((1000, 400), (2000, 600), (3000, 800), (4000, 1000), (3000, 2000)):
-        m = run("path", f"controller.path.kp_n_per_m={kp}", f"controller.path.kd_n_s_per_m={kd}")
+        m = run("path", "controller.path.form=pd", f"controller.path.kp_n_per_m={kp}",
+                f"controller.path.kd_n_s_per_m={kd}")
         print(f"| {kp} / {kd} | {m['lateral_rms_m'] * 100:.1f} / "
+              f"{m['lateral_max_m'] * 100:.1f} cm |")
+    print("\n| moment-first ω (ζ = 1) | lateral RMS / max |\n|---|---|")
+    for omega in (2.0, 3.0, 4.0, 5.0):
+        m = run("path", "controller.path.form=moment_first",
+                f"controller.path.bandwidth_rad_s={omega}")
+        print(f"| {omega:g} rad/s | {m['lateral_rms_m'] * 100:.1f} / "
               f"{m['lateral_max_m'] * 100:.1f} cm |")
     print("\n| k | inflation 0 (the paper's ρ) | inflation 0.3 m |\n|---|---|---|")
     for k in (8, 12, 14, 16, 20, 24):
