@@ -524,9 +524,7 @@ def summarize(family: str, runs: Sequence[dict[str, Any]], base_seed: int) -> di
             "safe_rate": (round(sum(1 for r in runs if not r["metrics"]["collided"]) / n, 6)
                           if n else None),
             "goal_reached": sum(1 for r in runs if r["metrics"].get("reached_goal")),
-            # (these need the avoid family's oracle: not built yet)
-            "collisions_preventable": None, "goal_reachable_runs": None,
-            "goal_reached_of_reachable": None} if family == "avoid" else {}),
+            **avoid_oracle_summary(runs)} if family == "avoid" else {}),
         "percentiles": {m: percentiles([r["measures"].get(m, r["metrics"].get(m))
                                         for r in runs]) for m in metric_names},
         "worst": [{"seed": r["seed"], "success": r["success"],
@@ -599,8 +597,8 @@ def keep_scenario(run: dict[str, Any]) -> dict[str, Any]:
     return run
 
 
-#: the families the physical-limit oracle (hal/sim/oracle.py) judges so far
-ORACLE_FAMILIES = ("path", "slope")
+#: the families the physical-limit oracle (hal/sim/oracle.py) judges
+ORACLE_FAMILIES = ("path", "avoid", "slope")
 
 
 def walked_m(person_table: dict[str, Any], duration_s: float) -> float:
@@ -623,8 +621,20 @@ def oracle_metrics(family: str, let_go_state: tuple[Any, float, float] | None,
     any brake-only controller meet the family's criterion?), ``infeasible_reason`` and the
     oracle's figures (``oracle``). ``feasible`` is None for a family it does not judge yet.
     The path family's verdict needs the run's ``scenario`` (its geometry and person)."""
-    if family not in ORACLE_FAMILIES or (family == "path" and scenario is None):
+    if family not in ORACLE_FAMILIES or (family in ("path", "avoid") and scenario is None):
         return {"feasible": None, "infeasible_reason": None, "oracle": None}
+    if family == "avoid":
+        from hal.sim.backend import SimWorld, parse_options
+        from hal.sim.oracle import avoid_verdict
+
+        from .simulation import firmware_config
+        options = parse_options(scenario.params, scenario.backend_options)
+        # the world's clock runs through the firmware's self-test before the run's duration
+        world_s = firmware_config(scenario).safety.selftest_s + scenario.duration_s
+        verdict = avoid_verdict(lambda: SimWorld(scenario.params, options),
+                                options.max_current_a, world_s)
+        return {"feasible": verdict.feasible, "infeasible_reason": verdict.reason,
+                "oracle": verdict.figures}
     if family == "path":
         from hal.sim.oracle import path_verdict
         params = scenario.params
@@ -644,6 +654,40 @@ def oracle_metrics(family: str, let_go_state: tuple[Any, float, float] | None,
     verdict = slope_verdict(physics, max_current_a, step_s)
     return {"feasible": verdict.feasible, "infeasible_reason": verdict.reason,
             "oracle": verdict.figures}
+
+
+def avoid_oracle_summary(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The avoid family's oracle counts (hal.sim.oracle.avoid_verdict): collisions in runs
+    where holding or a searched sequence met no obstacle (``collisions_preventable``: the
+    target is 0) and in the others (``collisions_unproven``); the runs whose goal the
+    oracle does not rule out (all: it proves none out of reach) and how many reached it;
+    the runs where a constant brake sequence took the person to the goal without a contact
+    and how many of those the controller did too."""
+    judged = [r for r in runs if r["metrics"].get("oracle")]
+    if not judged:
+        return {"collisions_preventable": None, "collisions_unproven": None,
+                "goal_reachable_runs": None, "goal_reached_of_reachable": None}
+
+    def figure(r: dict[str, Any], key: str) -> Any:
+        return r["metrics"]["oracle"].get(key)
+
+    def reached(r: dict[str, Any]) -> bool:
+        return bool(r["metrics"].get("reached_goal")) and not r["metrics"]["collided"]
+
+    collided = [r for r in judged if r["metrics"]["collided"]]
+    exhibited = [r for r in judged if figure(r, "goal_exhibited")]
+    ok = sum(1 for r in judged if reached(r))
+    ok_exhibited = sum(1 for r in exhibited if reached(r))
+    return {"collisions_preventable": sum(1 for r in collided
+                                          if figure(r, "collision_preventable")),
+            "collisions_unproven": sum(1 for r in collided
+                                       if not figure(r, "collision_preventable")),
+            "preventable_runs": sum(1 for r in judged if figure(r, "collision_preventable")),
+            "goal_reachable_runs": len(judged),
+            "goal_reached_of_reachable": round(ok / len(judged), 6),
+            "goal_exhibited_runs": len(exhibited),
+            "goal_reached_of_exhibited": (round(ok_exhibited / len(exhibited), 6)
+                                          if exhibited else None)}
 
 
 def feasibility_summary(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:

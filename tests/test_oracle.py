@@ -211,7 +211,7 @@ def test_a_slope_sweep_records_each_verdict_and_counts_the_feasible_runs(tmp_pat
     assert summary["runs_below_the_stop_bound"] == 0       # the bound held for the controller
 
 
-def test_a_family_the_oracle_does_not_judge_yet_says_so(tmp_path):
+def test_a_run_with_nothing_to_judge_says_so(tmp_path):
     from firmware_py import sweep
     assert sweep.oracle_metrics("avoid", None) == {"feasible": None, "infeasible_reason": None,
                                                    "oracle": None}
@@ -382,3 +382,115 @@ def test_a_path_the_oracle_calls_out_of_reach_the_firmware_cannot_follow():
                        "person": {"walking_speed_m_s": 0.4}}}
         result = run_scenario(parse_scenario(doc, "<test>"), lean=True)
         assert result.metrics["lateral_max_m"] > oracle.PATH_MAX_ERROR_M, path
+
+
+# --------------------------------------------------------------------------- avoid family
+
+#: a row of obstacles across the way, 1.6 m ahead of P, from −3 to +3 m: no way round
+WALL = tuple((1.6, y, 0.3) for y in (-3.0, -2.4, -1.8, -1.2, -0.6, 0.0, 0.6, 1.2, 1.8, 2.4,
+                                     3.0))
+AHEAD = ((1.6, 0.0, 0.3),)
+
+
+def avoid_scenario(max_force=40.0, slope=0.0, downhill=0.0, obstacles=AHEAD, goal=(5.0, 0.0),
+                   grip="push", speed=0.6, let_go=None, duration=10.0, load=20.0, seed=3):
+    """A goal-directed person walking at ``goal`` past ``obstacles`` (x, y, radius)."""
+    from firmware_py.config import parse_scenario
+    person = {"behaviour": "goal", "goal_m": list(goal), "grip": grip,
+              "walking_speed_m_s": speed, "max_force_n": max_force, "reaction_delay_s": 0.2}
+    if let_go is not None:
+        person["let_go_s"] = let_go
+    doc = {"scenario": {"name": "case", "duration_s": duration, "law": "avoid"},
+           "controller": {"start_pose": [-0.8, 0.0, 0.0],
+                          "handle_m": [-0.3 if grip == "push" else 0.9, 0.0]},
+           "world": {"obstacles": [list(o) for o in obstacles],
+                     "footprint_m": [-0.1, 0.6, -0.3, 0.3]},
+           "sim": {"seed": seed, "physics_step_s": 0.001, "load": {"mass_kg": load},
+                   "floor": {"slope_deg": slope, "downhill_deg": downhill},
+                   "person": person}}
+    return parse_scenario(doc, "<avoid case>")
+
+
+def avoid_world_factory(scenario):
+    from hal.sim.backend import SimWorld, parse_options
+    options = parse_options(scenario.params, scenario.backend_options)
+    return (lambda: SimWorld(scenario.params, options)), options.max_current_a
+
+
+#: (scenario, feasible, how the collision is prevented or the reason's start): the brakes
+#: hold about 80 N along the robot's x on the paper robot
+AVOID_CASES = [
+    (dict(max_force=40.0), True, "hold"),                         # a push the brakes hold
+    (dict(max_force=40.0, grip="pull"), True, "hold"),
+    (dict(max_force=60.0), True, "hold"),
+    (dict(max_force=60.0, grip="pull", obstacles=WALL), True, "hold"),
+    (dict(max_force=40.0, slope=3.0, downhill=0.0, load=40.0), True, "hold"),
+    (dict(max_force=40.0, slope=3.0, downhill=90.0, load=40.0), True, "hold"),
+    (dict(max_force=0.0, slope=5.0, downhill=0.0, load=40.0), True, "hold"),  # no person
+    (dict(max_force=150.0, let_go=1.0, obstacles=WALL), True, "hold"),  # lets go in time
+    (dict(max_force=40.0, obstacles=()), True, "hold"),            # nothing in the way
+    (dict(max_force=150.0, obstacles=()), True, "hold"),
+    (dict(max_force=150.0, obstacles=((1.6, 1.0, 0.3),)), True, "hold"),  # passes it anyway
+    (dict(max_force=150.0), True, "constant"),                     # out-pushed: turned aside
+    (dict(max_force=150.0, grip="pull"), False, "search"),         # pulled along the way
+    (dict(max_force=150.0, obstacles=WALL), False, "search"),      # out-pushed into a wall
+    (dict(max_force=150.0, grip="pull", obstacles=WALL), False, "search"),
+    (dict(max_force=200.0, obstacles=WALL, speed=1.0), False, "search"),
+    (dict(max_force=120.0, obstacles=WALL, seed=7), False, "search"),
+    (dict(max_force=60.0, slope=5.0, downhill=0.0, load=90.0, obstacles=WALL), False,
+     "search"),                                                    # downhill, heavy
+    (dict(max_force=150.0, let_go=4.0, obstacles=WALL), False, "search"),  # lets go too late
+    (dict(max_force=150.0, obstacles=WALL, goal=(5.0, 2.0)), False, "search"),
+]
+
+
+def test_the_avoid_search_tries_no_brake_then_each_turn():
+    assert oracle.avoid_search_shares(2) == [(0.0, 0.0), (0.0, 1.0), (1.0, 0.0),
+                                             (0.5, 1.0), (1.0, 0.5)]
+
+
+@pytest.mark.parametrize("case,feasible,how", AVOID_CASES)
+def test_avoid_hand_built_cases(case, feasible, how):
+    """Each case's verdict; a feasible one's exhibit, run again, meets no obstacle; an
+    infeasible one meets an obstacle under random constant currents besides the search's."""
+    scenario = avoid_scenario(**case)
+    make, top = avoid_world_factory(scenario)
+    duration = scenario.duration_s
+    verdict = oracle.avoid_verdict(make, top, duration)
+    assert verdict.feasible is feasible, verdict
+    if feasible:
+        named = verdict.figures["collision_preventable"]
+        assert verdict.reason is None and named.startswith(how)
+        shares = ((1.0,) * 2 if named == "hold"
+                  else tuple(float(v) for v in named.split()[1].split("/")))
+        out = oracle.run_world_open_loop(make(), [s * top for s in shares], duration)
+        assert not out.collided
+        if named == "hold" and case.get("max_force", 0.0) <= 60.0 and case.get("load", 20) < 90:
+            # held: the robot barely moved (the casters' swivel under the push)
+            assert verdict.figures["hold_rolled_m"] < 0.05
+    else:
+        assert verdict.reason.startswith(how)
+        assert verdict.figures["collision_preventable"] is None
+        rng = random.Random(repr(case))
+        for _ in range(3):
+            shares = [rng.uniform(0.0, 1.0) for _ in range(2)]
+            assert oracle.run_world_open_loop(make(), [s * top for s in shares],
+                                              duration).collided, shares
+
+
+def test_an_avoid_sweep_records_each_verdict_and_counts_the_preventable_collisions(tmp_path):
+    from firmware_py import sweep
+    summary = sweep.run_sweep("avoid", 2, tmp_path, jobs=1, seed=5, figures=False)
+    import json
+    runs = json.loads((tmp_path / "runs.json").read_text())
+    for r in runs:
+        m = r["metrics"]
+        assert isinstance(m["feasible"], bool)
+        assert (m["infeasible_reason"] is None) is m["feasible"]
+        assert m["oracle"]["sequences_tried"] >= 1
+    collided = [r for r in runs if r["metrics"]["collided"]]
+    assert summary["collisions_preventable"] == sum(
+        1 for r in collided if r["metrics"]["oracle"]["collision_preventable"])
+    assert summary["collisions_preventable"] + summary["collisions_unproven"] == len(collided)
+    assert summary["goal_reachable_runs"] == 2
+    assert summary["feasible_runs"] == sum(1 for r in runs if r["metrics"]["feasible"])

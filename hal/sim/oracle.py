@@ -39,8 +39,9 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -67,7 +68,7 @@ class Verdict:
 
     feasible: bool
     reason: str | None = None              # short, when infeasible
-    figures: dict[str, float | None] = field(default_factory=dict)
+    figures: dict[str, Any] = field(default_factory=dict)
 
 
 def _full_torque_nm(ph: RobotPhysics, i: int, current_a: float) -> float:
@@ -495,4 +496,103 @@ def path_verdict(caster_pivots_m: Sequence[Sequence[float]], rigid_wheel_m: Sequ
                               f"{authority:.2f} 1/m; the least error is {least:.3f} m "
                               f"(limit {max_error_m:g} m + the grid's {margin:.3f} m)",
                        figures)
+    return Verdict(True, None, figures)
+
+
+# --------------------------------------------------------------------------- avoid family
+
+#: how often the open-loop sequences look for a contact or the goal (the world checks the
+#: contact at each time it is advanced to; at ≤ 1.2 m/s the robot moves ≤ 2.4 cm between)
+AVOID_LOOK_S = 0.02
+#: the search's constant brake currents besides all full, as shares of the top current
+#: (one per caster; :func:`avoid_search_shares`)
+AVOID_RELEASE_SHARES = (0.0, 0.5)
+
+
+@dataclass(frozen=True)
+class WorldOutcome:
+    """What one open-loop brake sequence did in the whole simulated world (the person in
+    the loop, walking at the goal)."""
+
+    collided: bool
+    reached_goal: bool
+    min_clearance_m: float
+    rolled_m: float                  # the rigid wheel's rolled distance
+    ended_s: float
+
+
+def run_world_open_loop(world: Any, currents_a: Sequence[float], duration_s: float
+                        ) -> WorldOutcome:
+    """Hold the amplifiers of a fresh :class:`~hal.sim.backend.SimWorld` at ``currents_a``
+    until ``duration_s``, a contact or the goal (the person within its tolerance), the
+    person acting as in the run."""
+    world.amp_setpoint_a = list(currents_a)
+    t = 0.0
+    while t < duration_s - 1e-9 and not world.collided and not world.goal_reached:
+        t = min(t + AVOID_LOOK_S, duration_s)
+        world.advance_to(t)
+    return WorldOutcome(bool(world.collided), bool(world.goal_reached),
+                        float(world.min_clearance_m), float(world.distance_m), t)
+
+
+def avoid_search_shares(casters: int) -> list[tuple[float, ...]]:
+    """The constant-current sequences the avoid search tries after all brakes full: no
+    brake at all (the person alone steers), then each caster's brake released (0) or
+    halved with the others full (a turn one way)."""
+    shares: list[tuple[float, ...]] = [(0.0,) * casters]
+    for release in AVOID_RELEASE_SHARES:
+        for i in range(casters):
+            shares.append(tuple(release if j == i else 1.0 for j in range(casters)))
+    return shares
+
+
+def _sequence_name(shares: Sequence[float]) -> str:
+    return "constant " + "/".join(f"{s:g}" for s in shares)
+
+
+def avoid_verdict(make_world: Callable[[], Any], max_current_a: float, duration_s: float
+                  ) -> Verdict:
+    """Can a brake-only controller keep the robot off the obstacles? Exhibits and a search
+    on copies of the run's world (``make_world``: the same seed, person, slope and
+    obstacles, from the first step).
+
+    All brakes at the top current from the first step, held for the run: if that meets no
+    obstacle, no collision was forced on the robot (``collision_preventable`` = "hold").
+    Otherwise the first of the constant sequences of :func:`avoid_search_shares` that
+    meets none names itself. If none does, the collision is called unpreventable *by
+    search* (a weaker claim than a bound's: ``collision_preventable`` = None) and the run
+    infeasible, reason "search: …".
+
+    **The goal has no verdict** (``goal_exhibited`` records a sequence that reached it,
+    if one did): no goal is proved out of reach. Whether it is reachable in the run's time
+    has no bound — the robot is not self-propelled, but a slope moves it (unbraked after the
+    hands leave, it rolls on at any speed), so the distance the person walks does not bound
+    the distance it goes — and the constant sequences, tried for it on 8 runs, reached no
+    goal in any (at 2–3 times the oracle's cost): a goal needs steering, which is the
+    controller's job, so every goal counts as reachable (the strict bar)."""
+    world = make_world()
+    casters = world.n
+    figures: dict[str, Any] = {"collision_preventable": None, "goal_exhibited": None}
+    hold = run_world_open_loop(world, [max_current_a] * casters, duration_s)
+    figures["hold_min_clearance_m"] = round(hold.min_clearance_m, 6)
+    figures["hold_rolled_m"] = round(hold.rolled_m, 6)
+    tried = 1
+    if not hold.collided:
+        figures["collision_preventable"] = "hold"
+        if hold.reached_goal:
+            figures["goal_exhibited"] = "hold"
+    else:
+        for shares in avoid_search_shares(casters):
+            out = run_world_open_loop(make_world(), [s * max_current_a for s in shares],
+                                      duration_s)
+            tried += 1
+            if not out.collided:
+                figures["collision_preventable"] = _sequence_name(shares)
+                if out.reached_goal:
+                    figures["goal_exhibited"] = _sequence_name(shares)
+                break
+    figures["sequences_tried"] = tried
+    if figures["collision_preventable"] is None:
+        return Verdict(False, f"search: all brakes held and {tried - 1} other constant "
+                              "currents all meet an obstacle", figures)
     return Verdict(True, None, figures)
