@@ -34,8 +34,8 @@ from control.calibration import moment_about
 from control.estimation import LoadEstimator
 from control.laws import (
     braking_capacity_n,
-    cosine_path_shape,
     braking_distance,
+    cosine_path_shape,
     footprint_clearance,
     path_error_state,
     path_force,

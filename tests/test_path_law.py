@@ -132,7 +132,7 @@ def test_the_moment_first_weight_meets_the_moment_with_the_least_braking(phi0, p
     tmax, tres = params.brake_max_torque_nm, params.brake_residual_torque_nm
     wx, wy = params.rigid_wheel_m
     arms = [((cx - wx) * math.sin(p) - (cy - wy) * math.cos(p)) / r
-            for (cx, cy), p in zip(params.caster_pivots_m, (phi0, phi1))]
+            for (cx, cy), p in zip(params.caster_pivots_m, (phi0, phi1), strict=True)]
     heads = [math.cos(p) / r for p in (phi0, phi1)]
     # the reachable moments (each τ in [−τ_max, −τ_res] on a forward-rolling wheel)
     lo = sum(min(-tmax * a, -tres * a) for a in arms)

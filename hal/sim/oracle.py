@@ -407,7 +407,8 @@ def least_path_error_m(period_m: float, amplitude_m: float, representative_dista
         px = stations[j] + R * np.cos(al)
         py = yw + R * np.sin(al)
         fy, slope = _path_shape(px, period_m, amplitude_m)
-        return np.abs(py - fy) / np.sqrt(1.0 + slope * slope)
+        error: np.ndarray = np.abs(py - fy) / np.sqrt(1.0 + slope * slope)
+        return error
 
     kappas = np.linspace(-curvature_right, curvature_left, PATH_CURVATURES)
     value = error_at(len(stations) - 1, refs[-1][0] + Y, refs[-1][1] + A)
