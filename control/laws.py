@@ -248,6 +248,33 @@ def braking_distance(
     return v * brake_lag_s + v * v / (2.0 * decel)
 
 
+def barrier_deceleration_m_s2(
+    barrier_m: float,
+    closing_speed_m_s: float,
+    deceleration_m_s2: float,
+    brake_lag_s: float,
+    rate_per_s: float,
+    min_deceleration_m_s2: float = 0.2,
+) -> float:
+    """The least deceleration that keeps the stop barrier ``h = c − c_min − d(v)`` (``d``
+    the :func:`braking_distance` at the closing speed ``v``, with the deceleration ``a``
+    the stop rule counts on) from falling faster than ``−γ·h`` (Ames et al., IEEE TAC
+    2017: ``ḣ ≥ −γ·h`` keeps ``h ≥ 0``): with ``ċ = −v``, ``ḣ = −v − (τ + v/a)·v̇``, so
+
+        v̇ ≤ −(v − γ·h)/(τ + v/a),
+
+    i.e. a deceleration of at least ``(v − γh)/(τ + v/a)`` when that is positive, else
+    none (docs/control.md#the-stop-barrier). ``a`` is taken as constant over the step."""
+    v = closing_speed_m_s if closing_speed_m_s > 0.0 else 0.0
+    decel = deceleration_m_s2
+    if not decel >= min_deceleration_m_s2:
+        decel = min_deceleration_m_s2
+    need = v - rate_per_s * barrier_m
+    if not need > 0.0:
+        return 0.0
+    return need / (brake_lag_s + v / decel)
+
+
 # ------------------------------------------------------------- moment-first path law
 
 

@@ -88,6 +88,11 @@ class AvoidLawConfig:
     # rule's stopping distance plans with; assumed until `casterbrake calibrate brake-lag`
     # measures it (then the slowest brake's × BRAKE_LAG_MARGIN: apply_calibration)
     brake_lag_s: float = field(default=0.3, metadata=spec(low=0.0, high=1.0, unit="s"))
+    # the stop barrier (docs/control.md#the-stop-barrier): brake, before the stop rule
+    # must, just enough that the clearance left over the stopping distance falls no faster
+    # than this rate times itself (γ of ḣ ≥ −γh); 0 = off, the stop rule alone
+    barrier_rate_per_s: float = field(default=2.0, metadata=spec(low=0.0, high=100.0,
+                                                                   unit="1/s"))
 
 
 @dataclass(frozen=True)

@@ -33,6 +33,7 @@ from control.allocation import CLIPPED
 from control.calibration import moment_about
 from control.estimation import LoadEstimator
 from control.laws import (
+    barrier_deceleration_m_s2,
     braking_capacity_n,
     braking_distance,
     cosine_path_shape,
@@ -570,7 +571,8 @@ class StopRule:
 
     __slots__ = ("enabled", "obstacles", "footprint", "clearance_m", "capacity_n",
                  "capacity_factor", "deceleration_m_s2", "params", "brake_lag_s", "latched",
-                 "_ring", "_times", "_head")
+                 "closing_m_s", "barrier_m", "push_accel_m_s2", "clearance_now_m", "_ring",
+                 "_times", "_head")
 
     def __init__(self, params: RobotParameters, config: ControllerConfig) -> None:
         self.enabled = config.avoid.stop_rule and bool(config.obstacles)
@@ -585,6 +587,12 @@ class StopRule:
         self.brake_lag_s = config.avoid.brake_lag_s
         self.capacity_factor = config.avoid.capacity_factor
         self.deceleration_m_s2 = 0.0
+        # this cycle's closing speed, the barrier h (the clearance left over the stopping
+        # distance) and the acceleration the push and the slope give (the stop barrier's)
+        self.closing_m_s = 0.0
+        self.clearance_now_m = math.inf
+        self.barrier_m = math.inf
+        self.push_accel_m_s2 = 0.0
         k = config.rate_window + 1
         self._ring = [math.inf] * k
         self._times = [-math.inf] * k
@@ -630,10 +638,60 @@ class StopRule:
             accel += along
         decel = capacity * self.capacity_factor * load.inverse_mass_low - accel
         self.deceleration_m_s2 = decel
-        if self.enabled and clearance < self.clearance_m + braking_distance(
-                closing, decel, self.brake_lag_s):
+        self.closing_m_s = closing
+        self.clearance_now_m = clearance
+        self.push_accel_m_s2 = accel
+        self.barrier_m = clearance - self.clearance_m - braking_distance(
+            closing, decel, self.brake_lag_s)
+        if self.enabled and self.barrier_m < 0.0:
             self.latched = True
         return self.latched
+
+
+class StopBarrier:
+    """The stop rule's barrier as a control barrier function (docs/control.md#the-stop-
+    barrier): before the stop rule must brake everything, the least braking force along
+    the travel that keeps ``h`` = clearance − ``stop_clearance_m`` − stopping distance from
+    falling faster than ``−γ·h`` (:func:`control.laws.barrier_deceleration_m_s2`), counted
+    with the stop rule's own deceleration, push and heaviest mass. The law's moment stays:
+    the robot slows and still steers. When that force is more than the brakes have, ``h``
+    goes negative and the stop rule latches, as before."""
+
+    __slots__ = ("rate_per_s", "brake_lag_s", "force_n")
+
+    def __init__(self, config: ControllerConfig) -> None:
+        self.rate_per_s = config.avoid.barrier_rate_per_s
+        self.brake_lag_s = config.avoid.brake_lag_s
+        self.force_n = 0.0
+
+    def force_along_x(self, rule: StopRule, load: LoadEstimator, speed_m_s: float,
+                      law_force_n: float) -> float:
+        """The law's force along x, or the barrier's braking if it asks more."""
+        self.force_n = 0.0
+        if not (rule.enabled and self.rate_per_s > 0.0) or rule.barrier_m == math.inf:
+            return law_force_n
+        # the closing speed the barrier counts is at least the robot's own speed: rolling
+        # past an obstacle the clearance hardly shrinks, but a turn can point the robot at
+        # it faster than the stop rule, which watches the clearance shrink, then stops it
+        # (avoid seed 35: 0.9 m/s at 0.18 m). So near an obstacle the robot goes no faster
+        # than it could stop from within the clearance left.
+        speed = speed_m_s if speed_m_s > 0.0 else -speed_m_s
+        closing = rule.closing_m_s if rule.closing_m_s > speed else speed
+        barrier = rule.clearance_now_m - rule.clearance_m - braking_distance(
+            closing, rule.deceleration_m_s2, self.brake_lag_s)
+        decel = barrier_deceleration_m_s2(barrier, closing, rule.deceleration_m_s2,
+                                          self.brake_lag_s, self.rate_per_s)
+        if not decel > 0.0:
+            return law_force_n
+        # the brakes' force that gives it: the wanted deceleration plus what the push and
+        # the slope accelerate, at the heaviest mass (1/inverse_mass_low)
+        force = (decel + rule.push_accel_m_s2) / load.inverse_mass_low
+        self.force_n = force
+        if speed_m_s > 0.01:
+            return law_force_n if law_force_n < -force else -force
+        if speed_m_s < -0.01:
+            return law_force_n if law_force_n > force else force
+        return law_force_n
 
 
 class HandsOff:
@@ -758,6 +816,7 @@ class Controller:
         self.estimator = Estimator(params, config)
         self.law = make_law(params, config)
         self.stop_rule = StopRule(params, config)
+        self.barrier = StopBarrier(config)
         # the carried mass and the slope, which no sensor sees (control.estimation); free
         # rolling counts once the brakes' torque has decayed (0.9 s: three of the slowest
         # lag a powder brake of this size has, whatever the stop rule plans with)
@@ -840,6 +899,8 @@ class Controller:
         rep.disturbance_n = load.disturbance_n
         # ---- safety rules
         stop = self.stop_rule.update(est, load, t, rep)
+        if not stop:
+            fd = self.barrier.force_along_x(self.stop_rule, load, u, fd)
         hands_off = self.hands_off.update(est, t)
         # ---- command
         self.command_stage.allocate(est, fd, md, stop or hands_off, rep, command.current_a,

@@ -79,7 +79,13 @@ def test_dead_ahead_ends_stopped_not_collided():
     # the stop clearance is 0.05 m; the person (a PI on speed) pulls harder once the robot
     # brakes than the stopping distance assumed at the trigger, which costs about a cm
     assert stopped["min_clearance_m"] >= 0.03
+    # … and close: the stop barrier slows the robot as it nears, so the stop rule latches
+    # at a crawl (issue #22's target: within 0.15 m); the stop rule alone, braking from
+    # the walking speed on its conservative deceleration, stops far short
+    assert stopped["min_clearance_m"] <= 0.15
     assert stopped["constraint_violations"] == 0
+    rule_alone = _run("avoid_dead_ahead", "controller.avoid.barrier_rate_per_s=0")
+    assert not rule_alone["collided"] and rule_alone["min_clearance_m"] > 0.3
     unguarded = _run("avoid_dead_ahead", "controller.avoid.stop_rule=false")
     assert unguarded["collided"]
 

@@ -1,0 +1,86 @@
+"""The stop barrier (docs/control.md#the-stop-barrier): the control-barrier-function layer
+that slows the robot before the stop rule must latch.
+
+``h = c − c_min − d(v)``, ``d(v) = v·τ + v²/(2a)`` (control.laws.braking_distance); the
+least deceleration that keeps ``ḣ ≥ −γh`` is ``(v − γh)/(τ + v/a)`` when positive."""
+
+from __future__ import annotations
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from control.laws import barrier_deceleration_m_s2, braking_distance
+
+
+def _h(clearance, v, a, lag, c_min=0.05):
+    return clearance - c_min - braking_distance(v, a, lag)
+
+
+@settings(max_examples=300, deadline=None)
+@given(clearance=st.floats(0.1, 3.0), v=st.floats(0.0, 1.5), a=st.floats(0.2, 3.0),
+       lag=st.floats(0.0, 0.5), rate=st.floats(0.1, 10.0))
+def test_the_barriers_deceleration_holds_the_rate_it_asks(clearance, v, a, lag, rate):
+    """A step of the asked deceleration (the closing speed v shrinking the clearance)
+    changes h at −γh where the barrier acts, and where it asks nothing h falls no faster
+    than that anyway (finite differences, 1 µs)."""
+    h = _h(clearance, v, a, lag)
+    decel = barrier_deceleration_m_s2(h, v, a, lag, rate)
+    assert decel >= 0.0
+    dt = 1e-6
+    h2 = _h(clearance - v * dt, v - decel * dt, a, lag)
+    rate_of_h = (h2 - h) / dt
+    if decel > 0.0:
+        assert rate_of_h == pytest.approx(-rate * h, abs=1e-3 * (1.0 + abs(rate * h)))
+    else:
+        assert rate_of_h >= -rate * h - 1e-3 * (1.0 + abs(rate * h))
+
+
+def test_the_barrier_asks_nothing_far_away_and_everything_at_the_boundary():
+    # 2 m of margin at 0.5 m/s with γ = 2: v − γh < 0, no braking
+    assert barrier_deceleration_m_s2(2.0, 0.5, 1.0, 0.3, 2.0) == 0.0
+    # at h = 0 it asks v/(τ + v/a): the deceleration that holds h at 0
+    assert barrier_deceleration_m_s2(0.0, 0.5, 1.0, 0.3, 2.0) == pytest.approx(0.5 / 0.8)
+    # standing still: nothing
+    assert barrier_deceleration_m_s2(0.0, 0.0, 1.0, 0.3, 2.0) == 0.0
+    # the stop rule's floor on a (a push the brakes cannot beat)
+    assert barrier_deceleration_m_s2(0.1, 0.5, -1.0, 0.3, 2.0) == pytest.approx(
+        (0.5 - 0.2) / (0.3 + 0.5 / 0.2))
+
+
+@pytest.mark.parametrize("push_n", [20.0, 40.0, 60.0])
+def test_a_lagged_point_mass_under_the_barrier_stops_short_and_close(push_n):
+    """1-D: a 50 kg robot 3 m from an obstacle, a person walking it at 0.5 m/s (a
+    proportional push, 200 N per m/s, limited to ``push_n``; the robot rolls free), brakes
+    of 80 N through a 0.2 s first-order lag. The barrier (γ = 2) asks its force each
+    millisecond with the stop rule's deceleration (0.8 of the brakes less the measured
+    push, 0.3 s planned lag), and the stop rule's full brake takes over once h < 0. It never
+    touches, and ends within 0.15 m of the obstacle (the stop rule alone does too in this
+    model, where the push at the trigger is the push at the stop; with the simulated
+    person's PI it is not: tests/test_scenarios.py, the dead-ahead scene)."""
+    def run(barrier: bool) -> float:
+        mass, capacity, lag, c_min, factor = 50.0, 80.0, 0.2, 0.05, 0.8
+        x, v, force, latched = 0.0, 0.5, 0.0, False
+        dt = 1e-3
+        for _ in range(60000):
+            clearance = 3.0 - x
+            assert clearance > 0.0
+            person = min(push_n, max(-push_n, 200.0 * (0.5 - v)))
+            decel = (factor * capacity - abs(person)) / mass
+            h = clearance - c_min - braking_distance(v, decel, 0.3)
+            if h < 0.0:
+                latched = True
+            wanted = capacity if latched else 0.0
+            if barrier and not latched:
+                a = barrier_deceleration_m_s2(h, v, decel, 0.3, 2.0)
+                wanted = min(capacity, (a + abs(person) / mass) * mass) if a > 0.0 else 0.0
+            force += (wanted - force) * dt / lag
+            # at rest the brake holds up to its force (static), rolling it opposes the roll
+            resist = force if v > 0.0 else min(force, max(person, 0.0))
+            v = max(v + (person - resist) / mass * dt, 0.0)
+            x += v * dt
+            if latched and v == 0.0:
+                break
+        return 3.0 - x
+    assert 0.0 < run(True) <= 0.15
+    assert 0.0 < run(False)
