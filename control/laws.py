@@ -248,31 +248,50 @@ def braking_distance(
     return v * brake_lag_s + v * v / (2.0 * decel)
 
 
+def barrier_distance_m(closing_speed_m_s: float, deceleration_m_s2: float,
+                       brake_lag_s: float, lag_accel_m_s2: float = 0.0,
+                       min_deceleration_m_s2: float = 0.2) -> float:
+    """The stop barrier's stopping distance: the robot may go on accelerating at
+    ``lag_accel_m_s2`` (the push and the slope, no brake yet) over the brakes' lag τ, then
+    decelerates at ``a`` from the speed it reached:
+    ``v·τ + ½·a_p·τ² + (v + a_p·τ)²/(2a)`` (with ``a_p`` = 0: :func:`braking_distance`)."""
+    v = closing_speed_m_s if closing_speed_m_s > 0.0 else 0.0
+    decel = deceleration_m_s2
+    if not decel >= min_deceleration_m_s2:
+        decel = min_deceleration_m_s2
+    ap = lag_accel_m_s2 if lag_accel_m_s2 > 0.0 else 0.0
+    reached = v + ap * brake_lag_s
+    return v * brake_lag_s + 0.5 * ap * brake_lag_s * brake_lag_s + reached * reached / (
+        2.0 * decel)
+
+
 def barrier_deceleration_m_s2(
     barrier_m: float,
     closing_speed_m_s: float,
     deceleration_m_s2: float,
     brake_lag_s: float,
     rate_per_s: float,
+    lag_accel_m_s2: float = 0.0,
     min_deceleration_m_s2: float = 0.2,
 ) -> float:
     """The least deceleration that keeps the stop barrier ``h = c − c_min − d(v)`` (``d``
-    the :func:`braking_distance` at the closing speed ``v``, with the deceleration ``a``
-    the stop rule counts on) from falling faster than ``−γ·h`` (Ames et al., IEEE TAC
-    2017: ``ḣ ≥ −γ·h`` keeps ``h ≥ 0``): with ``ċ = −v``, ``ḣ = −v − (τ + v/a)·v̇``, so
+    the :func:`barrier_distance_m` at the closing speed ``v``) from falling faster than
+    ``−γ·h`` (Ames et al., IEEE TAC 2017: ``ḣ ≥ −γ·h`` keeps ``h ≥ 0``): with ``ċ = −v``
+    and ``d′(v) = τ + (v + a_p·τ)/a``, ``ḣ = −v − d′(v)·v̇``, so
 
-        v̇ ≤ −(v − γ·h)/(τ + v/a),
+        v̇ ≤ −(v − γ·h)/(τ + (v + a_p·τ)/a),
 
-    i.e. a deceleration of at least ``(v − γh)/(τ + v/a)`` when that is positive, else
-    none (docs/control.md#the-stop-barrier). ``a`` is taken as constant over the step."""
+    i.e. a deceleration of at least that when positive, else none
+    (docs/control.md#the-stop-barrier). ``a`` and ``a_p`` are taken as constant."""
     v = closing_speed_m_s if closing_speed_m_s > 0.0 else 0.0
     decel = deceleration_m_s2
     if not decel >= min_deceleration_m_s2:
         decel = min_deceleration_m_s2
+    ap = lag_accel_m_s2 if lag_accel_m_s2 > 0.0 else 0.0
     need = v - rate_per_s * barrier_m
     if not need > 0.0:
         return 0.0
-    return need / (brake_lag_s + v / decel)
+    return need / (brake_lag_s + (v + ap * brake_lag_s) / decel)
 
 
 # ------------------------------------------------------------- moment-first path law

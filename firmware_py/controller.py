@@ -34,6 +34,7 @@ from control.calibration import moment_about
 from control.estimation import LoadEstimator
 from control.laws import (
     barrier_deceleration_m_s2,
+    barrier_distance_m,
     braking_capacity_n,
     braking_distance,
     cosine_path_shape,
@@ -657,17 +658,39 @@ class StopBarrier:
     the robot slows and still steers. When that force is more than the brakes have, ``h``
     goes negative and the stop rule latches, as before."""
 
-    __slots__ = ("rate_per_s", "brake_lag_s", "force_n")
+    __slots__ = ("rate_per_s", "brake_lag_s", "force_n", "braking", "peak_push_n",
+                 "_memory_s")
 
     def __init__(self, config: ControllerConfig) -> None:
         self.rate_per_s = config.avoid.barrier_rate_per_s
         self.brake_lag_s = config.avoid.brake_lag_s
         self.force_n = 0.0
+        self.braking = False
+        self.peak_push_n = 0.0
+        self._memory_s = config.avoid.barrier_push_memory_s
+
+    def reset(self) -> None:
+        self.force_n = 0.0
+        self.braking = False
+        self.peak_push_n = 0.0
 
     def force_along_x(self, rule: StopRule, load: LoadEstimator, speed_m_s: float,
-                      law_force_n: float) -> float:
-        """The law's force along x, or the barrier's braking if it asks more."""
+                      push_n: float, dt_s: float, law_force_n: float) -> float:
+        """The law's force along x, or the barrier's braking if it asks more (then
+        :attr:`braking`: the allocation meets the force first)."""
         self.force_n = 0.0
+        self.braking = False
+        # the strongest push of the last barrier_push_memory_s (decaying): a person braked
+        # pushes harder (their speed integral winds up), so the stopping distance the
+        # barrier keeps is the one against the push this person has shown, not the push of
+        # the moment (avoid seed 41: 18 N as the barrier began, 42 N half a second later,
+        # and the stop rule latched too late at 0.69 m/s)
+        push = push_n if push_n > 0.0 else -push_n
+        peak = self.peak_push_n
+        if self._memory_s > 0.0 and dt_s > 0.0:
+            keep = dt_s / self._memory_s
+            peak *= 1.0 - (keep if keep < 1.0 else 1.0)
+        self.peak_push_n = peak = push if push > peak else peak
         if not (rule.enabled and self.rate_per_s > 0.0) or rule.barrier_m == math.inf:
             return law_force_n
         # the closing speed the barrier counts is at least the robot's own speed: rolling
@@ -677,20 +700,30 @@ class StopBarrier:
         # than it could stop from within the clearance left.
         speed = speed_m_s if speed_m_s > 0.0 else -speed_m_s
         closing = rule.closing_m_s if rule.closing_m_s > speed else speed
-        barrier = rule.clearance_now_m - rule.clearance_m - braking_distance(
-            closing, rule.deceleration_m_s2, self.brake_lag_s)
-        decel = barrier_deceleration_m_s2(barrier, closing, rule.deceleration_m_s2,
-                                          self.brake_lag_s, self.rate_per_s)
+        planned = rule.deceleration_m_s2 - (peak - push) * load.inverse_mass
+        # … and over the brakes' lag the robot may gain speed from the push this person has
+        # shown and is not pushing now, before the brakes bite: a robot slowed to a crawl
+        # near an obstacle is not safe from a person who pauses and pulls again (seed 41:
+        # 0.13 → 0.31 m/s at 0.25 m after a pause). (The push of the moment is the stop
+        # rule's, in its deceleration and its v·τ; counting it again here kept the
+        # dead-ahead scene 0.3 m short, standing, with the person pulling.)
+        lag_accel = (peak - push) * load.inverse_mass
+        barrier = rule.clearance_now_m - rule.clearance_m - barrier_distance_m(
+            closing, planned, self.brake_lag_s, lag_accel)
+        decel = barrier_deceleration_m_s2(barrier, closing, planned, self.brake_lag_s,
+                                          self.rate_per_s, lag_accel)
         if not decel > 0.0:
             return law_force_n
         # the brakes' force that gives it: the wanted deceleration plus what the push and
         # the slope accelerate, at the heaviest mass (1/inverse_mass_low)
         force = (decel + rule.push_accel_m_s2) / load.inverse_mass_low
         self.force_n = force
-        if speed_m_s > 0.01:
-            return law_force_n if law_force_n < -force else -force
-        if speed_m_s < -0.01:
-            return law_force_n if law_force_n > force else force
+        if speed_m_s > 0.01 and law_force_n > -force:
+            self.braking = True
+            return -force
+        if speed_m_s < -0.01 and law_force_n < force:
+            self.braking = True
+            return force
         return law_force_n
 
 
@@ -845,6 +878,7 @@ class Controller:
         reference, so nothing jumps. ``pose`` resets the odometry (default: the start pose)."""
         self.estimator.reset(pose if pose is not None else self.config.start_pose)
         self.stop_rule.reset()
+        self.barrier.reset()
         self.load.reset()
         self.hands_off.reset()
         self.command_stage.reset()
@@ -900,7 +934,7 @@ class Controller:
         # ---- safety rules
         stop = self.stop_rule.update(est, load, t, rep)
         if not stop:
-            fd = self.barrier.force_along_x(self.stop_rule, load, u, fd)
+            fd = self.barrier.force_along_x(self.stop_rule, load, u, push, est.dt_s, fd)
         hands_off = self.hands_off.update(est, t)
         # ---- command
         self.command_stage.allocate(est, fd, md, stop or hands_off, rep, command.current_a,

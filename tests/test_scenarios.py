@@ -64,12 +64,17 @@ def test_avoidance_reaches_the_goal_clear_of_every_obstacle(avoid_runs):
 
 
 def test_paper_gain_is_too_weak_here():
-    """k = 8 (the paper's) without inflation: the stop rule has to end the run short of the
-    goal (docs/tuning.md documents this with a figure)."""
+    """k = 8 (the paper's) without inflation: the run ends short of the goal, never touching
+    (docs/tuning.md documents this with a figure): held off by the stop barrier, within
+    0.15 m of the obstacle, for the rest of the run; by the stop rule's latch without it."""
     m = _run("avoid", "controller.avoid.gain=8.0", "controller.avoid.inflation_m=0.0")
     assert not m["collided"]
     assert not m["reached_goal"]
-    assert m["stopped_by_stop_rule"]
+    assert 0.03 < m["min_clearance_m"] <= 0.15
+    alone = _run("avoid", "controller.avoid.gain=8.0", "controller.avoid.inflation_m=0.0",
+                 "controller.avoid.barrier_rate_per_s=0")
+    assert not alone["collided"] and not alone["reached_goal"]
+    assert alone["stopped_by_stop_rule"]
 
 
 def test_dead_ahead_ends_stopped_not_collided():

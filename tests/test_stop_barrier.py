@@ -10,25 +10,35 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from control.laws import barrier_deceleration_m_s2, braking_distance
+from control.laws import barrier_deceleration_m_s2, barrier_distance_m, braking_distance
 
 
-def _h(clearance, v, a, lag, c_min=0.05):
-    return clearance - c_min - braking_distance(v, a, lag)
+def _h(clearance, v, a, lag, ap=0.0, c_min=0.05):
+    return clearance - c_min - barrier_distance_m(v, a, lag, ap)
+
+
+def test_the_barriers_distance_is_the_stop_rules_plus_what_the_lag_lets_the_push_gain():
+    for v, a, lag in ((0.5, 1.0, 0.3), (1.2, 0.3, 0.1), (0.0, 0.5, 0.2)):
+        assert barrier_distance_m(v, a, lag) == pytest.approx(braking_distance(v, a, lag))
+    # accelerating at a_p over τ, then decelerating at a from v + a_p·τ
+    v, a, lag, ap = 0.2, 0.8, 0.3, 0.5
+    reached = v + ap * lag
+    assert barrier_distance_m(v, a, lag, ap) == pytest.approx(
+        v * lag + 0.5 * ap * lag ** 2 + reached ** 2 / (2 * a))
 
 
 @settings(max_examples=300, deadline=None)
 @given(clearance=st.floats(0.1, 3.0), v=st.floats(0.0, 1.5), a=st.floats(0.2, 3.0),
-       lag=st.floats(0.0, 0.5), rate=st.floats(0.1, 10.0))
-def test_the_barriers_deceleration_holds_the_rate_it_asks(clearance, v, a, lag, rate):
+       lag=st.floats(0.0, 0.5), rate=st.floats(0.1, 10.0), ap=st.floats(0.0, 2.0))
+def test_the_barriers_deceleration_holds_the_rate_it_asks(clearance, v, a, lag, rate, ap):
     """A step of the asked deceleration (the closing speed v shrinking the clearance)
     changes h at −γh where the barrier acts, and where it asks nothing h falls no faster
     than that anyway (finite differences, 1 µs)."""
-    h = _h(clearance, v, a, lag)
-    decel = barrier_deceleration_m_s2(h, v, a, lag, rate)
+    h = _h(clearance, v, a, lag, ap)
+    decel = barrier_deceleration_m_s2(h, v, a, lag, rate, ap)
     assert decel >= 0.0
     dt = 1e-6
-    h2 = _h(clearance - v * dt, v - decel * dt, a, lag)
+    h2 = _h(clearance - v * dt, v - decel * dt, a, lag, ap)
     rate_of_h = (h2 - h) / dt
     if decel > 0.0:
         assert rate_of_h == pytest.approx(-rate * h, abs=1e-3 * (1.0 + abs(rate * h)))
