@@ -289,7 +289,10 @@ def barrier_deceleration_m_s2(
         decel = min_deceleration_m_s2
     ap = lag_accel_m_s2 if lag_accel_m_s2 > 0.0 else 0.0
     need = v - rate_per_s * barrier_m
-    if not need > 0.0:
+    if not (need > 0.0 and v > 0.0):
+        # (standing, there is nothing to decelerate: inside d(0) — a shown push the lag
+        # would let act — no braking lifts h, and the barrier asks braking against any
+        # motion there, holding the robot off)
         return 0.0
     return need / (brake_lag_s + (v + ap * brake_lag_s) / decel)
 

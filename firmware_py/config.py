@@ -93,7 +93,8 @@ class AvoidLawConfig:
     # than this rate times itself (γ of ḣ ≥ −γh); 0 = off, the stop rule alone
     barrier_rate_per_s: float = field(default=2.0, metadata=spec(low=0.0, high=100.0,
                                                                    unit="1/s"))
-    # … planning against the strongest push of about this long (a decaying peak)
+    # … planning against the strongest push of about this long (a decaying peak; 0 = the
+    # push of the moment only)
     barrier_push_memory_s: float = field(default=10.0, metadata=spec(low=0.0, high=600.0,
                                                                        unit="s"))
 

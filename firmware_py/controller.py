@@ -677,7 +677,8 @@ class StopBarrier:
     def force_along_x(self, rule: StopRule, load: LoadEstimator, speed_m_s: float,
                       push_n: float, dt_s: float, law_force_n: float) -> float:
         """The law's force along x, or the barrier's braking if it asks more (then
-        :attr:`braking`: the allocation meets the force first)."""
+        :attr:`braking`: the allocation drops the law's weight, so the braking is not
+        traded for the law's moment)."""
         self.force_n = 0.0
         self.braking = False
         # the strongest push of the last barrier_push_memory_s (decaying): a person braked
@@ -687,7 +688,9 @@ class StopBarrier:
         # and the stop rule latched too late at 0.69 m/s)
         push = push_n if push_n > 0.0 else -push_n
         peak = self.peak_push_n
-        if self._memory_s > 0.0 and dt_s > 0.0:
+        if not self._memory_s > 0.0:
+            peak = 0.0                       # no memory: the push of the moment alone
+        elif dt_s > 0.0:
             keep = dt_s / self._memory_s
             peak *= 1.0 - (keep if keep < 1.0 else 1.0)
         self.peak_push_n = peak = push if push > peak else peak
@@ -762,8 +765,8 @@ class HandsOff:
 class CommandStage:
     """Motion classification, the feasible allocation and the brake curves."""
 
-    __slots__ = ("n", "allocator", "governed", "classifier", "curves", "enabled", "tau_max",
-                 "_stop_current")
+    __slots__ = ("n", "allocator", "governed", "plain", "classifier", "curves", "enabled",
+                 "tau_max", "_stop_current")
 
     def __init__(self, params: RobotParameters, config: ControllerConfig,
                  curves: Sequence[BrakeCurve],
@@ -778,6 +781,14 @@ class CommandStage:
         self.governed = (BrakeAllocator(params, weight=governed_weight,
                                         regularisation=config.regularisation)
                          if governed_weight is not None else self.allocator)
+        # while the controller brakes on top of the law (overspeed, brake assist, the stop
+        # barrier): the allocation without the law's weight, so a moment-first law's moment
+        # does not take the braking away (at φ = 0, −200 N and 10 N·m asked give −41 N
+        # moment-first, −80 N without)
+        self.plain = (BrakeAllocator(params, weight=config.allocation_weight,
+                                     regularisation=config.regularisation)
+                      if law_weight is not None and config.allocation_weight is None
+                      else self.allocator)
         self.classifier = MotionClassifier(self.n, config.start_threshold_rad_s,
                                            config.stop_threshold_rad_s)
         self.curves = list(curves)
@@ -790,7 +801,7 @@ class CommandStage:
 
     def allocate(self, est: Estimator, fd: float, md: float, stop: bool,
                  report: ControllerReport, out_current_a: list[float],
-                 governing: bool = False) -> None:
+                 governing: bool = False, safety_braking: bool = False) -> None:
         n = self.n
         signs = self.classifier.update(est.wheel_rate_sure_rad_s)
         torque = report.brake_torque_nm
@@ -805,7 +816,8 @@ class CommandStage:
             report.flags = CLIPPED
             report.achieved_force_n = report.achieved_moment_nm = 0.0
             return
-        allocator = self.governed if governing else self.allocator
+        allocator = (self.plain if safety_braking
+                     else self.governed if governing else self.allocator)
         res = allocator.allocate(est.pivot_angle_rad, signs, fd, md)
         report.flags = res.flags
         report.achieved_force_n = res.force_n
@@ -915,12 +927,16 @@ class Controller:
         # rolling faster than anyone walks is braked whatever the law asks
         u = tw[0] - tw[2] * self._rigid_wheel_y
         push = est.human_force_n
-        if push * u < 0.0 and (u > 0.05 or u < -0.05):
+        safety_braking = False
+        if push * u < 0.0 and (u > 0.05 or u < -0.05) and self._assist > 0.0:
             fd += self._assist * push
+            safety_braking = True
         if u > self._max_speed:
             fd -= self._overspeed_gain * (u - self._max_speed)
+            safety_braking = True
         elif u < -self._max_speed:
             fd -= self._overspeed_gain * (u + self._max_speed)
+            safety_braking = True
         # ---- the load: free rolling if no brake was asked for current last cycle
         command = self.command
         braking = False
@@ -933,12 +949,14 @@ class Controller:
         rep.disturbance_n = load.disturbance_n
         # ---- safety rules
         stop = self.stop_rule.update(est, load, t, rep)
+        self.barrier.braking = False
         if not stop:
             fd = self.barrier.force_along_x(self.stop_rule, load, u, push, est.dt_s, fd)
         hands_off = self.hands_off.update(est, t)
         # ---- command
         self.command_stage.allocate(est, fd, md, stop or hands_off, rep, command.current_a,
-                                    self.law.governing)
+                                    self.law.governing,
+                                    safety_braking or self.barrier.braking)
         rep.mode = (Mode.STOP_RULE if stop else Mode.HANDS_OFF) if (stop or hands_off) \
             else Mode.RUNNING
         check = (pose[0] + pose[1] + pose[2] + tw[0] + tw[1] + tw[2] + fd + md

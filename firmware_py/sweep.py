@@ -572,7 +572,11 @@ def run_one(family: str, seed: int, out: str | None) -> dict[str, Any]:
                 "scenario_file": str(path) if path else None, "scenario_text": text,
                 "wall_s": time.perf_counter() - started}
     metrics = result.metrics
-    metrics.update(oracle_metrics(family, result.let_go_state, scenario))
+    try:
+        metrics.update(oracle_metrics(family, result.let_go_state, scenario))
+    except Exception as exc:  # noqa: BLE001 — the run stands; its verdict is missing
+        metrics.update({"feasible": None, "infeasible_reason": f"oracle error: {exc!r}",
+                        "oracle": None})
     parameters = dict(document["sweep"]["parameters"])
     if family == "slope" and metrics.get("let_go_speed_m_s") is not None:
         # derived from the run: the walking speed drawn is not the speed let go at (the
@@ -690,6 +694,12 @@ def avoid_oracle_summary(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
                                           if exhibited else None)}
 
 
+#: the oracle's infeasible reasons that are not proofs (a search found nothing; the path's
+#: bound takes the brakes' steady tightest turn, which a robot braking hard exceeds for a
+#: moment): the stricter figure counts those runs as feasible
+UNPROVEN = ("search", "turning authority")
+
+
 def feasibility_summary(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """The summary's oracle counts: of the runs the oracle judged, those it calls
     feasible, and how many of them succeeded (the controller's figure against physics)."""
@@ -704,7 +714,7 @@ def feasibility_summary(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
     # a search finds no sequence, it proves none exists: the rate with those runs counted
     # feasible too is the stricter figure
     unproven = [r for r in judged if r["metrics"]["feasible"]
-                or str(r["metrics"].get("infeasible_reason") or "").startswith("search")]
+                or str(r["metrics"].get("infeasible_reason") or "").startswith(UNPROVEN)]
     unproven_ok = sum(1 for r in unproven if r["success"])
     # the bound is a bound: a run that stopped shorter than it would prove it wrong
     below = sum(1 for r in judged

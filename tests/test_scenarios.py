@@ -34,7 +34,7 @@ def avoid_runs():
 
 def test_path_tracking_with_brakes_only(path_runs):
     braked, free = path_runs
-    assert braked["lateral_rms_m"] <= 0.03
+    assert braked["lateral_rms_m"] <= 0.02          # issue #22's target for the paper's path
     assert braked["lateral_max_m"] <= 0.08
     assert braked["constraint_violations"] == 0
     assert not braked["collided"]

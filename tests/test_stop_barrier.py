@@ -6,6 +6,8 @@ least deceleration that keeps ``ḣ ≥ −γh`` is ``(v − γh)/(τ + v/a)`` w
 
 from __future__ import annotations
 
+import math
+
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -28,12 +30,12 @@ def test_the_barriers_distance_is_the_stop_rules_plus_what_the_lag_lets_the_push
 
 
 @settings(max_examples=300, deadline=None)
-@given(clearance=st.floats(0.1, 3.0), v=st.floats(0.0, 1.5), a=st.floats(0.2, 3.0),
+@given(clearance=st.floats(0.1, 3.0), v=st.floats(1e-3, 1.5), a=st.floats(0.2, 3.0),
        lag=st.floats(0.0, 0.5), rate=st.floats(0.1, 10.0), ap=st.floats(0.0, 2.0))
 def test_the_barriers_deceleration_holds_the_rate_it_asks(clearance, v, a, lag, rate, ap):
-    """A step of the asked deceleration (the closing speed v shrinking the clearance)
-    changes h at −γh where the barrier acts, and where it asks nothing h falls no faster
-    than that anyway (finite differences, 1 µs)."""
+    """Moving (v > 0), a step of the asked deceleration (the closing speed v shrinking the
+    clearance) changes h at −γh where the barrier acts, and where it asks nothing h falls no
+    faster than that anyway (finite differences, 1 µs)."""
     h = _h(clearance, v, a, lag, ap)
     decel = barrier_deceleration_m_s2(h, v, a, lag, rate, ap)
     assert decel >= 0.0
@@ -44,6 +46,17 @@ def test_the_barriers_deceleration_holds_the_rate_it_asks(clearance, v, a, lag, 
         assert rate_of_h == pytest.approx(-rate * h, abs=1e-3 * (1.0 + abs(rate * h)))
     else:
         assert rate_of_h >= -rate * h - 1e-3 * (1.0 + abs(rate * h))
+
+
+@given(h=st.floats(-1.0, 1.0), a=st.floats(0.2, 3.0), lag=st.floats(0.0, 0.5),
+       ap=st.floats(0.0, 2.0))
+def test_standing_the_barrier_asks_nothing_even_inside_its_lag_zone(h, a, lag, ap):
+    """v = 0: nothing to decelerate (and no division by zero with τ = 0); inside
+    d(0) = ½a_pτ² + (a_pτ)²/2a, h < 0 and no braking lifts it: the barrier asks braking
+    as soon as the robot moves there (next test), holding it off."""
+    assert barrier_deceleration_m_s2(h, 0.0, a, lag, 2.0, ap) == 0.0
+    if h < 0.0:
+        assert barrier_deceleration_m_s2(h, 1e-3, a, lag, 2.0, ap) > 0.0
 
 
 def test_the_barrier_asks_nothing_far_away_and_everything_at_the_boundary():
@@ -94,3 +107,96 @@ def test_a_lagged_point_mass_under_the_barrier_stops_short_and_close(push_n):
         return 3.0 - x
     assert 0.0 < run(True) <= 0.15
     assert 0.0 < run(False)
+
+
+# ------------------------------------------------------------- the controller's barrier
+
+
+def _rule(clearance=1.0, closing=0.5, decel=1.0, push_accel=0.5):
+    from types import SimpleNamespace
+    return SimpleNamespace(enabled=True, clearance_now_m=clearance, clearance_m=0.05,
+                           closing_m_s=closing, deceleration_m_s2=decel,
+                           push_accel_m_s2=push_accel, barrier_m=0.0)
+
+
+def _load(mass=50.0, heavy=70.0):
+    from types import SimpleNamespace
+    return SimpleNamespace(inverse_mass=1.0 / mass, inverse_mass_low=1.0 / heavy)
+
+
+def _barrier(memory_s=10.0, rate=2.0):
+    import dataclasses
+
+    from firmware_py.config import ControllerConfig
+    from firmware_py.controller import StopBarrier
+    base = ControllerConfig()
+    avoid = dataclasses.replace(base.avoid, barrier_rate_per_s=rate,
+                                barrier_push_memory_s=memory_s)
+    return StopBarrier(dataclasses.replace(base, avoid=avoid))
+
+
+def test_the_barrier_brakes_against_the_travel_only_near_an_obstacle():
+    b = _barrier()
+    # far: the law's force, untouched
+    assert b.force_along_x(_rule(clearance=3.0), _load(), 0.5, 20.0, 1e-3, 5.0) == 5.0
+    assert not b.braking
+    # near, rolling forward: braking (negative along x), more than the law asked
+    f = b.force_along_x(_rule(clearance=0.4), _load(), 0.5, 20.0, 1e-3, 5.0)
+    assert f < 0.0 and b.braking and b.force_n == pytest.approx(-f)
+    # … backwards: the same braking, the other sign
+    g = b.force_along_x(_rule(clearance=0.4), _load(), -0.5, 20.0, 1e-3, 5.0)
+    assert g == pytest.approx(-f) and b.braking
+    # a law already braking harder keeps its own
+    assert b.force_along_x(_rule(clearance=0.4), _load(), 0.5, 20.0, 1e-3, -500.0) == -500.0
+    # rolling past (the clearance not shrinking) at 0.8 m/s, 0.25 m off: the robot's own
+    # speed counts, so it is slowed all the same
+    assert b.force_along_x(_rule(clearance=0.25, closing=0.0), _load(), 0.8, 20.0, 1e-3,
+                           0.0) < 0.0
+    # off: the law's force
+    off = _barrier(rate=0.0)
+    assert off.force_along_x(_rule(clearance=0.4), _load(), 0.5, 20.0, 1e-3, 5.0) == 5.0
+
+
+def test_the_barrier_remembers_the_strongest_push_for_its_memory():
+    b = _barrier(memory_s=10.0)
+    b.force_along_x(_rule(clearance=3.0), _load(), 0.5, -40.0, 1e-3, 0.0)
+    assert b.peak_push_n == pytest.approx(40.0)
+    for _ in range(10000):                      # 10 s of no push at 1 kHz
+        b.force_along_x(_rule(clearance=3.0), _load(), 0.5, 0.0, 1e-3, 0.0)
+    assert b.peak_push_n == pytest.approx(40.0 * math.exp(-1.0), rel=1e-3)
+    # the remembered push makes the same place brake harder than a push of the moment
+    near = _rule(clearance=0.5)
+    remembered = b.force_along_x(near, _load(), 0.5, 0.0, 1e-3, 0.0)
+    b.reset()
+    assert b.peak_push_n == 0.0
+    fresh = b.force_along_x(near, _load(), 0.5, 0.0, 1e-3, 0.0)
+    assert remembered < fresh <= 0.0
+    none = _barrier(memory_s=0.0)
+    none.force_along_x(_rule(clearance=3.0), _load(), 0.5, 40.0, 1e-3, 0.0)
+    none.force_along_x(_rule(clearance=3.0), _load(), 0.5, 5.0, 1e-3, 0.0)
+    assert none.peak_push_n == 5.0
+
+
+def test_safety_braking_is_not_traded_for_the_moment_first_laws_moment():
+    """At φ = 0, −200 N and 10 N·m asked: the moment-first weight keeps about half the
+    braking; the allocation the controller uses while it brakes on top of the law (the
+    barrier, overspeed, brake assist) keeps the full brakes' force."""
+    from control import BrakeAllocator, paper_robot
+    from firmware_py.controller import MOMENT_FIRST_WEIGHT
+    params = paper_robot()
+    first = BrakeAllocator(params, weight=MOMENT_FIRST_WEIGHT).allocate(
+        [0.0, 0.0], [1, 1], -200.0, 10.0)
+    plain = BrakeAllocator(params).allocate([0.0, 0.0], [1, 1], -200.0, 10.0)
+    assert first.force_n > -60.0
+    assert plain.force_n < -75.0
+
+
+def test_only_a_law_with_its_own_weight_gets_a_second_allocation_for_safety_braking():
+    from firmware_py.config import load_scenario
+    from firmware_py.controller import Controller
+    path = load_scenario("path")
+    avoid = load_scenario("avoid")
+    stage = Controller(path.params, path.controller).command_stage
+    assert stage.plain is not stage.allocator
+    stage = Controller(avoid.params, avoid.controller).command_stage
+    assert stage.plain is stage.allocator

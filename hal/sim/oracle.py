@@ -372,11 +372,13 @@ def least_path_error_m(period_m: float, amplitude_m: float, representative_dista
     control: the curvature, anywhere in the bounds at once, with no inertia, lag or person).
     It starts as the runs do, P on the path's crest at x = 0, heading along it.
 
-    Every relaxation is in the robot's favour (the curvature changes instantly, the speed
-    plays no part), so it is a lower bound of the error on that path — the grid apart, whose
-    resolution apart: the bilinear look-up of a maximum overstates it, by up to a few
-    centimetres a metre (:data:`PATH_GRID_MARGIN_M_PER_M` covers it; tests/test_oracle.py
-    measures it). A state off
+    The relaxations are in the robot's favour (the curvature changes instantly, the speed
+    plays no part) but one: the curvature bound is the brakes' *steady* tightest turn, and a
+    robot braked hard turns tighter for a moment (one full brake from straight at 1 m/s:
+    α̇/u = 0.86 1/m over about 0.3 m, 25 % above the steady 0.69), so its verdicts are
+    not proofs (the sweep counts them unproven, :data:`firmware_py.sweep.UNPROVEN`); and
+    the bilinear look-up of a maximum overstates it, by up to a few centimetres a metre
+    (:data:`PATH_GRID_MARGIN_M_PER_M` covers it; tests/test_oracle.py measures it). A state off
     the grid (w more than ``PATH_GRID_OFFSET_M`` or ``PATH_GRID_HEADING_RAD`` from where the
     path puts it) counts only its own error, in the robot's favour."""
     R = representative_distance_m
