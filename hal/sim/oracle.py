@@ -375,7 +375,7 @@ def least_path_error_m(period_m: float, amplitude_m: float, representative_dista
     The relaxations are in the robot's favour (the curvature changes instantly, the speed
     plays no part) but one: the curvature bound is the brakes' *steady* tightest turn, and a
     robot braked hard turns tighter for a moment (one full brake from straight at 1 m/s:
-    α̇/u = 0.86 1/m over about 0.3 m, 25 % above the steady 0.69), so its verdicts are
+    α̇/u up to 0.85–0.88 1/m while it slows, 25 % above the steady 0.69), so its verdicts are
     not proofs (the sweep counts them unproven, :data:`firmware_py.sweep.UNPROVEN`); and
     the bilinear look-up of a maximum overstates it, by up to a few centimetres a metre
     (:data:`PATH_GRID_MARGIN_M_PER_M` covers it; tests/test_oracle.py measures it). A state off
