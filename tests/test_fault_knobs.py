@@ -84,26 +84,28 @@ KNOBS = {
     "sim.can.faults.node_fault": (*_can({"node_fault": ON}), DeviceFault, 0.102),
     # one encoder frame with the counts-lost bit, a good one after it in the same poll
     "sim.can.faults.counts_lost": (*_can({"counts_lost": ON}), DeviceFault, 0.003),
-    # while the stop rule brakes hard (0.5 A): the amplifier applies 0 A and says so, or
+    # while the stop rule brakes hard (0.5 A; latched at 8.67 s, the stop barrier slowing
+    # the robot from about 5 s with a setpoint that moves): the amplifier applies 0 A and
+    # says so, or
     # another sender's valid 0 A setpoints follow ours; the readback exposes both within the
     # amplifiers' response time (50 ms)
-    "sim.faults.amplifier_ignores": (*_sim({"amplifier_ignores": [[7.0, 30.0]]}),
-                          DeviceFault, 0.053, {"scenario": "avoid_dead_ahead", "start": 7.0}),
+    "sim.faults.amplifier_ignores": (*_sim({"amplifier_ignores": [[9.0, 30.0]]}),
+                          DeviceFault, 0.053, {"scenario": "avoid_dead_ahead", "start": 9.0}),
     # another sender's setpoints are on the bus: the host sees them (it never receives its
     # own) at once; while the forger goes on the node obeys it whatever we send: the hold is
     # checked once it stops (docs/threat-model.md)
     "sim.can.faults.forged_setpoints": (*_can({
         "forged_setpoints": [[7.0, 7.2]]}), CorruptData, 0.003, {
         "scenario": "avoid_dead_ahead", "start": 7.0, "hold_after": 7.2, "ramped": False}),
-    "sim.can.faults.amplifier_ignores": (*_can({"amplifier_ignores": [[7.0, 30.0]]}),
+    "sim.can.faults.amplifier_ignores": (*_can({"amplifier_ignores": [[9.0, 30.0]]}),
                                          DeviceFault, 0.053,
-                                         {"scenario": "avoid_dead_ahead", "start": 7.0}),
+                                         {"scenario": "avoid_dead_ahead", "start": 9.0}),
     # a forger whose frames only the node hears (its socket's loopback off): the node counts
     # the setpoints out of our sequence in its heartbeat, and the readback no longer follows
     # our setpoints (50 ms), whichever comes first
-    "sim.can.faults.forged_hidden": (*_can({"forged_hidden": [[7.0, 7.2]]}), DeviceFault, 0.053,
-                                     {"scenario": "avoid_dead_ahead", "start": 7.0,
-                                      "hold_after": 7.2, "ramped": False}),
+    "sim.can.faults.forged_hidden": (*_can({"forged_hidden": [[9.0, 9.2]]}), DeviceFault, 0.053,
+                                     {"scenario": "avoid_dead_ahead", "start": 9.0,
+                                      "hold_after": 9.2, "ramped": False}),
     # the node repeats its last frames (same tick, same counts, same CRC): not new, so the
     # sample ages past its limit (3 ms)
     "sim.can.faults.frozen": (*_can({"frozen": ON}), StaleSample,

@@ -268,3 +268,21 @@ def test_the_simulators_clearance_agrees_with_the_controllers(x, y, heading, obs
     sim = nearest_clearance(ph, footprint, obstacles)
     ctl = footprint_clearance((ph.x_m, ph.y_m, ph.heading_rad), footprint, obstacles)
     assert sim == pytest.approx(ctl, abs=1e-9) or (sim == ctl == math.inf)
+
+
+def test_a_clock_step_that_takes_no_physics_step_samples_no_new_encoder_reading():
+    """Advancing the world to where it already is (or within 1e-12 s of it) takes no step and
+    draws no new edge jitter: a second reading at the same instant would be a count jump in
+    0 ms to the encoder check (an avoid sweep run once faulted so)."""
+    from control.parameters import paper_robot
+    from hal.sim.backend import SimWorld, parse_options
+    params = paper_robot()
+    world = SimWorld(params, parse_options(params, {"encoders": {"noise_counts": 1.0}}))
+    world.advance_to(0.010)
+    sequence, counts = world.encoder_sequence, [world.encoder_counts(i) for i in range(2)]
+    for t in (0.010, world.time_s + 1e-13, 0.005):
+        world.advance_to(t)
+        assert world.encoder_sequence == sequence
+        assert [world.encoder_counts(i) for i in range(2)] == counts
+    world.advance_to(0.011)
+    assert world.encoder_sequence == sequence + 1

@@ -415,11 +415,17 @@ class SimWorld(SimTruth):
 
     # ---------------------------------------------------------------- time
     def advance_to(self, t_s: float) -> None:
-        """Run the physics until ``t_s`` (in fixed steps), sampling the sensors on the way."""
+        """Run the physics until ``t_s`` (in fixed steps), sampling the sensors on the way.
+        A call that takes no step (``t_s`` not past the world's time, or within 1e-12 s of
+        it) samples nothing: a second sample at the same instant would carry fresh edge
+        jitter with no time between, which the encoder check rightly calls a jump (a sweep
+        run once faulted so: 3 counts in 0 ms, the deadline 1e-13 s past the world)."""
+        start = self.step_index
         if self._collided:
             self.step_index = max(self.step_index, int(math.ceil(t_s / self.dt - 1e-9)))
             self.time_s = self.step_index * self.dt
-            self._sample_encoders()
+            if self.step_index != start:
+                self._sample_encoders()
             return
         ph = self.physics
         o = self.opts
@@ -446,6 +452,8 @@ class SimWorld(SimTruth):
             self.time_s = self.step_index * self.dt
             while self.ft_next_s <= self.time_s + 1e-12:
                 self._sample_ft()
+        if self.step_index == start:
+            return
         self._check_collision()
         self._sample_encoders()
 
