@@ -192,15 +192,25 @@ def test_the_oracle_starts_from_the_physics_as_the_hands_left():
     assert "feasible" not in result.metrics        # (the sweep judges, not run_scenario)
 
 
-def test_a_slope_sweep_records_each_verdict_and_counts_the_feasible_runs(tmp_path):
-    from firmware_py import sweep
-    summary = sweep.run_sweep("slope", 3, tmp_path, jobs=1, seed=4, figures=False)
+def _judged_sweep(family, count, seed, folder):
+    """A small sweep's summary and runs, every run with a verdict and a reason exactly when
+    infeasible."""
     import json
-    runs = json.loads((tmp_path / "runs.json").read_text())
+
+    from firmware_py import sweep
+    summary = sweep.run_sweep(family, count, folder, jobs=1, seed=seed, figures=False)
+    runs = json.loads((folder / "runs.json").read_text())
     for r in runs:
         m = r["metrics"]
         assert isinstance(m["feasible"], bool)
         assert (m["infeasible_reason"] is None) is m["feasible"]
+    return summary, runs
+
+
+def test_a_slope_sweep_records_each_verdict_and_counts_the_feasible_runs(tmp_path):
+    summary, runs = _judged_sweep("slope", 3, 4, tmp_path)
+    for r in runs:
+        m = r["metrics"]
         assert m["oracle"]["let_go_speed_m_s"] == pytest.approx(m["let_go_speed_m_s"], abs=0.02)
     feasible = [r for r in runs if r["metrics"]["feasible"]]
     assert summary["oracle_judged_runs"] == 3
@@ -479,18 +489,15 @@ def test_avoid_hand_built_cases(case, feasible, how):
 
 
 def test_an_avoid_sweep_records_each_verdict_and_counts_the_preventable_collisions(tmp_path):
-    from firmware_py import sweep
-    summary = sweep.run_sweep("avoid", 2, tmp_path, jobs=1, seed=5, figures=False)
-    import json
-    runs = json.loads((tmp_path / "runs.json").read_text())
+    summary, runs = _judged_sweep("avoid", 2, 5, tmp_path)
     for r in runs:
-        m = r["metrics"]
-        assert isinstance(m["feasible"], bool)
-        assert (m["infeasible_reason"] is None) is m["feasible"]
-        assert m["oracle"]["sequences_tried"] >= 1
+        assert r["metrics"]["oracle"]["sequences_tried"] >= 1
     collided = [r for r in runs if r["metrics"]["collided"]]
     assert summary["collisions_preventable"] == sum(
         1 for r in collided if r["metrics"]["oracle"]["collision_preventable"])
     assert summary["collisions_preventable"] + summary["collisions_unproven"] == len(collided)
+    # no goal is proved out of reach: all count, and the rate is the runs' own
     assert summary["goal_reachable_runs"] == 2
+    assert summary["goal_reached_of_reachable"] == sum(
+        1 for r in runs if r["metrics"]["reached_goal"] and not r["metrics"]["collided"]) / 2
     assert summary["feasible_runs"] == sum(1 for r in runs if r["metrics"]["feasible"])

@@ -68,13 +68,10 @@ def test_the_yaw_acceleration_gives_the_error_the_dynamics_asked(e, rate, beta, 
     assert a_n - kappa * vt * vt == pytest.approx(-kd * (rate - wanted), abs=1e-9)
 
 
-@pytest.mark.parametrize("period,amplitude,speed", [(4.0, 0.25, 0.6), (3.0, 0.3, 0.5),
-                                                    (6.0, 0.1, 1.0)])
-def test_on_the_ideal_kinematics_the_law_keeps_p_on_the_path(period, amplitude, speed):
+def _ideal_loop(period, amplitude, speed, feedforward=True, approach=True):
     """The rigid wheel rolling at a steady speed along its heading, the yaw acceleration
-    exactly the law's (no brake limits, no lag): from P on the crest, P's error normal to
-    the path stays within a millimetre, with the curvature fed forward and the errors as
-    the firmware computes them (path_error_state)."""
+    exactly the law's (no brake limits, no lag), from P on the crest for two periods, the
+    errors as the firmware computes them (path_error_state): P's largest normal error."""
     R = 0.3
     w = 3.0
     xw, yw, alpha, wz = -R, 0.0, 0.0, 0.0
@@ -85,37 +82,30 @@ def test_on_the_ideal_kinematics_the_law_keeps_p_on_the_path(period, amplitude, 
         px, py = xw + R * c, yw + R * s
         pvx, pvy = speed * c - R * wz * s, speed * s + R * wz * c
         e, rate, theta, vt = path_error_state(px, py, pvx, pvy, period, amplitude)
-        kappa = cosine_path_shape(px, period, amplitude)[1]
+        kappa = cosine_path_shape(px, period, amplitude)[1] if feedforward else 0.0
+        limit = 0.02 + vt * math.tan(math.radians(20)) if approach else math.inf
         accel = path_yaw_acceleration(e, rate, alpha - theta, speed, wz, vt, kappa, R,
-                                      w * w, 2 * w, 0.02 + vt * math.tan(math.radians(20)))
+                                      w * w, 2 * w, limit)
         worst = max(worst, abs(e))
         wz += accel * dt
         alpha += wz * dt
         xw += speed * math.cos(alpha) * dt
         yw += speed * math.sin(alpha) * dt
-    assert worst < 1e-3
+    return worst
+
+
+@pytest.mark.parametrize("period,amplitude,speed", [(4.0, 0.25, 0.6), (3.0, 0.3, 0.5),
+                                                    (6.0, 0.1, 1.0)])
+def test_on_the_ideal_kinematics_the_law_keeps_p_on_the_path(period, amplitude, speed):
+    """With the curvature fed forward and the approach clipped as the firmware does, P
+    stays within a millimetre of the path."""
+    assert _ideal_loop(period, amplitude, speed) < 1e-3
 
 
 def test_without_the_curvature_fed_forward_it_does_not():
-    """The same loop with κ = 0 in the law lags the path by centimetres: the feedforward is
-    what keeps it on."""
-    R, w, speed, period, amplitude = 0.3, 3.0, 0.6, 4.0, 0.25
-    xw, yw, alpha, wz = -R, 0.0, 0.0, 0.0
-    dt = 0.001
-    worst = 0.0
-    for _ in range(int(2.0 * period / speed / dt)):
-        c, s = math.cos(alpha), math.sin(alpha)
-        px, py = xw + R * c, yw + R * s
-        pvx, pvy = speed * c - R * wz * s, speed * s + R * wz * c
-        e, rate, theta, vt = path_error_state(px, py, pvx, pvy, period, amplitude)
-        accel = path_yaw_acceleration(e, rate, alpha - theta, speed, wz, vt, 0.0, R,
-                                      w * w, 2 * w)
-        worst = max(worst, abs(e))
-        wz += accel * dt
-        alpha += wz * dt
-        xw += speed * math.cos(alpha) * dt
-        yw += speed * math.sin(alpha) * dt
-    assert worst > 0.01
+    """The same loop with κ = 0 in the law (and no clip) lags the path by centimetres: the
+    feedforward is what keeps it on."""
+    assert _ideal_loop(4.0, 0.25, 0.6, feedforward=False, approach=False) > 0.01
 
 
 @settings(max_examples=200, deadline=None)
