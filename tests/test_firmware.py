@@ -89,9 +89,16 @@ def test_fault_ramp_is_gradual(tmp_path):
     fw, io = _firmware(tmp_path, sim={"faults": {"ft_dropout": [[0.5, 9.0]]}},
                        safety={"safe_ramp_s": 0.1, "safe_current_a": 0.5},
                        controller={"hands_off_force_n": 0.0})
-    currents = []
-    fw.run(duration_s=0.8, on_cycle=lambda f: currents.append(list(io.truth.amp_setpoint_a)))
-    steps = [abs(b[0] - a[0]) for a, b in zip(currents, currents[1:], strict=False)]
+    cycles = []
+    fw.run(duration_s=0.8, on_cycle=lambda f: cycles.append(
+        (f.state, list(io.truth.amp_setpoint_a))))
+    # from the last RUNNING setpoint on (what the controller asked before is its own: the
+    # moment-first law moves small currents between the brakes cycle to cycle)
+    first = next(k for k, (state, _) in enumerate(cycles) if state is State.FAULT)
+    currents = [c for _, c in cycles[first - 1:]]
+    assert len(currents) > 50
+    steps = [abs(b[i] - a[i]) for a, b in zip(currents, currents[1:], strict=False)
+             for i in range(len(a))]
     assert max(steps) <= 0.5 * 0.001 / 0.1 + 1e-12          # never a jump to the hold
 
 
