@@ -59,15 +59,6 @@ class PathLawConfig:
     # the carried load's radius of gyration about the rigid wheel the yaw inertia is
     # estimated with (inertia + load × radius²; the load's mass is the load estimate's)
     load_radius_m: float = field(default=0.35, metadata=spec(low=0.0, high=2.0, unit="m"))
-    # the speed governor (moment_first): brake towards the speed at which the path's
-    # curvature rate over the next governor_preview_s needs at most governor_share of one
-    # brake's moment (less the person's), the force first in the allocation meanwhile;
-    # governor_gain_per_s is how fast. Off (0) by default: on 60 sweep runs it made 15
-    # succeed where 17 did without (docs/control.md#the-moment-first-path-law)
-    governor_gain_per_s: float = field(default=0.0, metadata=spec(low=0.0, high=100.0,
-                                                                  unit="1/s"))
-    governor_share: float = field(default=0.6, metadata=spec(positive=True, high=1.0))
-    governor_preview_s: float = field(default=1.0, metadata=spec(low=0.0, high=5.0, unit="s"))
 
 
 @dataclass(frozen=True)

@@ -387,11 +387,8 @@ class NoLaw:
     """No steering: F_d = 0 (the brakes only keep their residual)."""
 
     __slots__ = ()
-    #: the allocation weight this law wants (None: the configured W, default M⁻¹), and the
-    #: one while it governs the speed (``governing``; None: never)
+    #: the allocation weight this law wants (None: the configured W, default M⁻¹)
     allocation_weight = None
-    governed_weight = None
-    governing = False
 
     def wrench(self, est: Estimator, load: LoadEstimator, report: ControllerReport
                ) -> tuple[float, float]:
@@ -404,8 +401,6 @@ class PathLaw:
 
     __slots__ = ("period_m", "amplitude_m", "kp", "kd", "_R")
     allocation_weight = None
-    governed_weight = None
-    governing = False
 
     def __init__(self, params: RobotParameters, config: ControllerConfig) -> None:
         p = config.path
@@ -428,9 +423,6 @@ class PathLaw:
 #: first and, among the torques that meet it, the force nearest the one asked (no braking
 #: along the travel)
 MOMENT_FIRST_WEIGHT = (1e-6, 1.0)
-#: … and while the speed governor brakes: the force first (slowing down is what turns the
-#: robot in time once one brake's moment cannot)
-FORCE_FIRST_WEIGHT = (1.0, 1e-6)
 
 
 class MomentFirstPathLaw:
@@ -444,12 +436,8 @@ class MomentFirstPathLaw:
     moment with the least braking, so the brakes never both clamp to chase an error."""
 
     __slots__ = ("period_m", "amplitude_m", "kp", "kd", "preview_s", "inertia_kgm2",
-                 "robot_mass_kg", "radius2", "yaw_damping", "governor_gain",
-                 "governor_preview_s", "brake_moment_nm", "min_speed_m_s", "governing",
-                 "approach_slope",
-                 "_R", "_wheel")
+                 "robot_mass_kg", "radius2", "yaw_damping", "approach_slope", "_R", "_wheel")
     allocation_weight = MOMENT_FIRST_WEIGHT
-    governed_weight = FORCE_FIRST_WEIGHT
 
     def __init__(self, params: RobotParameters, config: ControllerConfig) -> None:
         p = config.path
@@ -463,17 +451,7 @@ class MomentFirstPathLaw:
         self.yaw_damping = params.damping_n_m_s_per_rad
         self._R = params.representative_distance_m
         self._wheel = params.rigid_wheel_m
-        self.governor_gain = p.governor_gain_per_s
         self.approach_slope = math.tan(math.radians(p.approach_deg))
-        self.governor_preview_s = p.governor_preview_s
-        # the moment one brake at τ_max gives with its caster in line (its force along x
-        # at the pivot's lateral lever about the rigid wheel), the governor's share of it
-        wy = params.rigid_wheel_m[1]
-        lever = min(abs(cy - wy) for _, cy in params.caster_pivots_m)
-        self.brake_moment_nm = (p.governor_share * params.brake_max_torque_nm * lever
-                                / params.wheel_radius_m)
-        self.min_speed_m_s = 0.15
-        self.governing = False
 
     def wrench(self, est: Estimator, load: LoadEstimator, report: ControllerReport
                ) -> tuple[float, float]:
@@ -495,33 +473,7 @@ class MomentFirstPathLaw:
         extra = load.mass_kg - self.robot_mass_kg
         inertia = self.inertia_kgm2 + (extra if extra > 0.0 else 0.0) * self.radius2
         moment = inertia * accel + self.yaw_damping * yaw_rate - est.human_moment_nm
-        force = 0.0
-        self.governing = False
-        if self.governor_gain > 0.0 and u > self.min_speed_m_s:
-            # the speed at which the path's curvature rate ahead needs no more yaw
-            # acceleration than the brakes' share less the person's moment gives:
-            # α̈ = κ′·v² (ds/dt = v)
-            rate_max = 0.0
-            reach = u * self.governor_preview_s
-            for j in range(5):
-                _, _, kr = cosine_path_shape(px + reach * 0.25 * j, self.period_m,
-                                             self.amplitude_m)
-                kr = kr if kr > 0.0 else -kr
-                if kr > rate_max:
-                    rate_max = kr
-            person = est.human_moment_nm
-            person = person if person > 0.0 else -person
-            spare = self.brake_moment_nm - person
-            if spare < 0.1 * self.brake_moment_nm:
-                spare = 0.1 * self.brake_moment_nm
-            if rate_max > 0.0:
-                limit = math.sqrt(spare / (inertia * rate_max))
-                if limit < self.min_speed_m_s:
-                    limit = self.min_speed_m_s
-                if u > limit:
-                    force = -self.governor_gain * load.mass_kg * (u - limit)
-                    self.governing = True
-        return (force, moment)
+        return (0.0, moment)
 
 
 class AvoidLaw:
@@ -529,8 +481,6 @@ class AvoidLaw:
 
     __slots__ = ("obstacles", "influence_m", "gain", "inflation_m", "_R")
     allocation_weight = None
-    governed_weight = None
-    governing = False
 
     def __init__(self, params: RobotParameters, config: ControllerConfig) -> None:
         a = config.avoid
@@ -572,8 +522,8 @@ class StopRule:
 
     __slots__ = ("enabled", "obstacles", "footprint", "clearance_m", "capacity_n",
                  "capacity_factor", "deceleration_m_s2", "params", "brake_lag_s", "latched",
-                 "closing_m_s", "barrier_m", "push_accel_m_s2", "clearance_now_m", "_ring",
-                 "_times", "_head")
+                 "closing_m_s", "push_accel_m_s2", "clearance_now_m", "_ring", "_times",
+                 "_head")
 
     def __init__(self, params: RobotParameters, config: ControllerConfig) -> None:
         self.enabled = config.avoid.stop_rule and bool(config.obstacles)
@@ -588,11 +538,10 @@ class StopRule:
         self.brake_lag_s = config.avoid.brake_lag_s
         self.capacity_factor = config.avoid.capacity_factor
         self.deceleration_m_s2 = 0.0
-        # this cycle's closing speed, the barrier h (the clearance left over the stopping
-        # distance) and the acceleration the push and the slope give (the stop barrier's)
+        # this cycle's closing speed, clearance and the acceleration the push and the slope
+        # give (what the stop barrier plans with)
         self.closing_m_s = 0.0
         self.clearance_now_m = math.inf
-        self.barrier_m = math.inf
         self.push_accel_m_s2 = 0.0
         k = config.rate_window + 1
         self._ring = [math.inf] * k
@@ -642,9 +591,8 @@ class StopRule:
         self.closing_m_s = closing
         self.clearance_now_m = clearance
         self.push_accel_m_s2 = accel
-        self.barrier_m = clearance - self.clearance_m - braking_distance(
-            closing, decel, self.brake_lag_s)
-        if self.enabled and self.barrier_m < 0.0:
+        if self.enabled and clearance < self.clearance_m + braking_distance(
+                closing, decel, self.brake_lag_s):
             self.latched = True
         return self.latched
 
@@ -694,7 +642,7 @@ class StopBarrier:
             keep = dt_s / self._memory_s
             peak *= 1.0 - (keep if keep < 1.0 else 1.0)
         self.peak_push_n = peak = push if push > peak else peak
-        if not (rule.enabled and self.rate_per_s > 0.0) or rule.barrier_m == math.inf:
+        if not (rule.enabled and self.rate_per_s > 0.0) or rule.clearance_now_m == math.inf:
             return law_force_n
         # the closing speed the barrier counts is at least the robot's own speed: rolling
         # past an obstacle the clearance hardly shrinks, but a turn can point the robot at
@@ -765,22 +713,17 @@ class HandsOff:
 class CommandStage:
     """Motion classification, the feasible allocation and the brake curves."""
 
-    __slots__ = ("n", "allocator", "governed", "plain", "classifier", "curves", "enabled",
-                 "tau_max", "_stop_current")
+    __slots__ = ("n", "allocator", "plain", "classifier", "curves", "enabled", "tau_max",
+                 "_stop_current")
 
     def __init__(self, params: RobotParameters, config: ControllerConfig,
                  curves: Sequence[BrakeCurve],
-                 law_weight: tuple[float, float] | None = None,
-                 governed_weight: tuple[float, float] | None = None) -> None:
+                 law_weight: tuple[float, float] | None = None) -> None:
         self.n = params.caster_count
         weight = (config.allocation_weight if config.allocation_weight is not None
                   else law_weight)
         self.allocator = BrakeAllocator(params, weight=weight,
                                         regularisation=config.regularisation)
-        # the law's second weight, while it governs the speed (the same allocator if none)
-        self.governed = (BrakeAllocator(params, weight=governed_weight,
-                                        regularisation=config.regularisation)
-                         if governed_weight is not None else self.allocator)
         # while the controller brakes on top of the law (overspeed, brake assist, the stop
         # barrier): the allocation without the law's weight, so a moment-first law's moment
         # does not take the braking away (at φ = 0, −200 N and 10 N·m asked give −41 N
@@ -801,7 +744,7 @@ class CommandStage:
 
     def allocate(self, est: Estimator, fd: float, md: float, stop: bool,
                  report: ControllerReport, out_current_a: list[float],
-                 governing: bool = False, safety_braking: bool = False) -> None:
+                 safety_braking: bool = False) -> None:
         n = self.n
         signs = self.classifier.update(est.wheel_rate_sure_rad_s)
         torque = report.brake_torque_nm
@@ -816,8 +759,7 @@ class CommandStage:
             report.flags = CLIPPED
             report.achieved_force_n = report.achieved_moment_nm = 0.0
             return
-        allocator = (self.plain if safety_braking
-                     else self.governed if governing else self.allocator)
+        allocator = self.plain if safety_braking else self.allocator
         res = allocator.allocate(est.pivot_angle_rad, signs, fd, md)
         report.flags = res.flags
         report.achieved_force_n = res.force_n
@@ -871,8 +813,7 @@ class Controller:
         self._max_speed = config.max_speed_m_s
         self._overspeed_gain = config.overspeed_gain_n_s_per_m
         self.hands_off = HandsOff(config)
-        self.command_stage = CommandStage(params, config, curves, self.law.allocation_weight,
-                                          self.law.governed_weight)
+        self.command_stage = CommandStage(params, config, curves, self.law.allocation_weight)
         self.report = ControllerReport(n)
         self.command = Command(n)
         # the report shows the stages' own buffers (no copies per cycle)
@@ -949,14 +890,13 @@ class Controller:
         rep.disturbance_n = load.disturbance_n
         # ---- safety rules
         stop = self.stop_rule.update(est, load, t, rep)
-        self.barrier.braking = False
         if not stop:
             fd = self.barrier.force_along_x(self.stop_rule, load, u, push, est.dt_s, fd)
         hands_off = self.hands_off.update(est, t)
         # ---- command
+        # (stopping, the allocation is not used: the flag needs no reset then)
         self.command_stage.allocate(est, fd, md, stop or hands_off, rep, command.current_a,
-                                    self.law.governing,
-                                    safety_braking or self.barrier.braking)
+                                    safety_braking or (not stop and self.barrier.braking))
         rep.mode = (Mode.STOP_RULE if stop else Mode.HANDS_OFF) if (stop or hands_off) \
             else Mode.RUNNING
         check = (pose[0] + pose[1] + pose[2] + tw[0] + tw[1] + tw[2] + fd + md

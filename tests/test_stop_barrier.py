@@ -116,7 +116,7 @@ def _rule(clearance=1.0, closing=0.5, decel=1.0, push_accel=0.5):
     from types import SimpleNamespace
     return SimpleNamespace(enabled=True, clearance_now_m=clearance, clearance_m=0.05,
                            closing_m_s=closing, deceleration_m_s2=decel,
-                           push_accel_m_s2=push_accel, barrier_m=0.0)
+                           push_accel_m_s2=push_accel)
 
 
 def _load(mass=50.0, heavy=70.0):
