@@ -150,9 +150,13 @@ class Firmware:
                                is not None else limits.safe_current_a)
         self.safe_current_a = min(self.safe_current_a, limits.max_current_a)
         ramp = config.safety.safe_ramp_s
-        self._ramp_step = (limits.max_current_a * self.period_s / ramp) if ramp > 0 else math.inf
+        # the ramp is a function of the time since it began, not of cycles: a loop slowed to
+        # 250 Hz (a CAN storm) still reaches the hold by safe_ramp_s
+        self.ramp_rate_a_per_s = limits.max_current_a / ramp if ramp > 0 else math.inf
         # what was written last (the ramp starts from it); the amplifiers start at the hold
         self.command_a = [limits.safe_current_a] * n
+        self._ramp_from = [limits.safe_current_a] * n
+        self._ramp_since: float | None = None     # when the ramp began (None: not ramping)
         self._selftest_end = math.inf
         self._selftest_first: list[float] | None = None
         # stop requests (signal handlers set it; the loop reads it)
@@ -468,6 +472,7 @@ class Firmware:
             pass
         for i in range(self.n):
             self.command_a[i] = self.safe_current_a
+        self._ramp_since = None
         if self.state is not State.FAULT:
             try:
                 self._enter_fault(f"loop ended by {describe(exc)}", exc)
@@ -554,6 +559,7 @@ class Firmware:
                     out = self.command_a
                     for i in range(self.n):
                         out[i] = currents[i]
+                    self._ramp_since = None          # a ramp starts from this command
                     if command.status is Status.FINISHED:
                         self.request_stop()
                     return False
@@ -573,7 +579,7 @@ class Firmware:
         # up while the robot holds, and a reset starts from fresh samples); errors here are
         # the fault already being handled
         self._drain_inputs(wake)
-        return self._ramp_to_hold() and self._stopping
+        return self._ramp_to_hold(wake) and self._stopping
 
     def _go_running(self, reason: str, pose: tuple[float, ...] | None = None) -> None:
         try:
@@ -613,20 +619,28 @@ class Firmware:
             except Exception:  # noqa: BLE001
                 pass
 
-    def _ramp_to_hold(self) -> bool:
-        """One step of the ramp from the last command to the safe current; True when there.
-        If the amplifiers cannot take setpoints any more, tell them to hold outright."""
+    def _ramp_to_hold(self, now: float) -> bool:
+        """The ramp from the command written last to the safe current, at
+        ``max_current_a / safe_ramp_s``, as a function of the time since it began (the
+        first call after a command); True when there. If the amplifiers cannot take
+        setpoints any more, tell them to hold outright."""
         target = self.safe_current_a
-        step = self._ramp_step
-        done = True
         cmd = self.command_a
+        start = self._ramp_from
+        if self._ramp_since is None:
+            self._ramp_since = now
+            for i in range(self.n):
+                start[i] = cmd[i]
+        rate = self.ramp_rate_a_per_s
+        reach = math.inf if rate == math.inf else rate * (now - self._ramp_since)
+        done = True
         for i in range(self.n):
-            c = cmd[i]
-            if c < target - step:
-                c += step
+            c = start[i]
+            if c < target - reach:
+                c += reach
                 done = False
-            elif c > target + step:
-                c -= step
+            elif c > target + reach:
+                c -= reach
                 done = False
             else:
                 c = target

@@ -181,13 +181,13 @@ def test_each_knob_ends_in_its_typed_fault_and_the_hold(knob):
     # the end-of-run stop): never released below where they were at the fault, each step
     # at most one ramp step, at the hold within safe_ramp_s and there from then on
     hold = fw.safe_current_a
-    step = fw._ramp_step + 1e-9
+    rate = fw.ramp_rate_a_per_s
     first = applied[0][1]
     ramped = extra.get("ramped", True)      # (a forger's 0 A ends in a step to the hold)
-    for (_, a), (_, b) in zip(applied, applied[1:], strict=False):
+    for (ta, a), (tb, b) in zip(applied, applied[1:], strict=False):
         for i in range(2):
             assert b[i] >= min(a[i], hold) - 1e-9, (a, b)
-            assert not ramped or abs(b[i] - a[i]) <= step, (a, b)
+            assert not ramped or abs(b[i] - a[i]) <= rate * (tb - ta) + 1e-9, (a, b)
     assert all(v >= min(first[i], hold) - 1e-9 for _, c in applied for i, v in enumerate(c))
     ramp_s = config.safety.safe_ramp_s
     held = [t for t, c in applied if c == [hold, hold]]
@@ -265,3 +265,42 @@ def test_the_wire_knobs_in_real_time(knob, wall):
     assert isinstance(fw.fault_error, error), (fw.fault_reason, type(fw.fault_error))
     assert seen["fault"] >= 0.5 - 0.002
     assert held == [pytest.approx(fw.safe_current_a, abs=1e-4)] * 2
+
+
+def test_the_fault_ramp_reaches_the_hold_by_time_on_a_slow_loop():
+    """A loop slowed to 250 Hz in FAULT (a CAN storm, a starved process: each wake-up 3 ms
+    late) still has the brakes at the hold ``safe_ramp_s`` after the FAULT: the ramp is a
+    function of the time since it began, not of cycles (a ramp that counted 1 kHz cycles
+    would take four times as long)."""
+    stalls = [[round(0.52 + 0.004 * k, 6), 0.003] for k in range(200)]
+    config = parse_firmware({"firmware": {"scenario": "path"},
+                             "scenario": {"backend": "sim"},
+                             "sim": {"realtime": False,
+                                     "faults": {"ft_nan": [[0.5, 9.0]], "stall": stalls}},
+                             "telemetry": {"enabled": False}}, "test")
+    sc = config.scenario
+    io = create_io(sc.backend, sc.params, sc.backend_options)
+    fw = Firmware(config, io)
+    world = io.truth
+    applied = []
+
+    def watch(f):
+        if f.state is State.FAULT and not f.stopping:
+            applied.append((f.clock.now(), list(world.amp_setpoint_a)))
+    try:
+        fw.run(duration_s=1.3, on_cycle=watch)
+    finally:
+        io.shutdown()
+    assert isinstance(fw.fault_error, CorruptData), fw.fault_reason
+    fault_t = applied[0][0]
+    gaps = [b[0] - a[0] for a, b in zip(applied, applied[1:], strict=False)]
+    assert sorted(gaps)[len(gaps) // 2] >= 0.0035           # the loop really ran at ~250 Hz
+    # the last setpoint of RUNNING was well below the hold: the ramp had a long way to go
+    assert min(applied[0][1]) < fw.safe_current_a - 0.5 * fw.ramp_rate_a_per_s * \
+        config.safety.safe_ramp_s
+    hold = [fw.safe_current_a] * 2
+    held = [t for t, c in applied if c == hold]
+    assert held and held[0] - fault_t <= config.safety.safe_ramp_s + 0.004
+    assert all(c == hold for t, c in applied if t >= held[0])
+    # and the robot was held: it stopped after the FAULT (the true motion, not the state)
+    assert world.speed_m_s < 0.01
