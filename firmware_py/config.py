@@ -19,6 +19,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import os
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -146,19 +147,27 @@ class ControllerConfig:
     # the wheels' rim speed for longer than kinematic_hold_s is a FAULT (a pivot angle
     # off, a wheel slipping, a frame that lies); false turns it off
     kinematic_check: bool = True
-    kinematic_band_m_s: float = field(default=0.01, metadata=spec(positive=True, unit="m/s"))
-    kinematic_band_ratio: float = field(default=0.05, metadata=spec(low=0.0, high=1.0))
+    # bounded so that no value switches the check off (issue #23): a band of 0.2 m/s is a
+    # fifth of a walk, 0.3 of the rim speed a caster a third off; a longer hold than 1 s
+    # lets a robot at 1 m/s roll a metre on a lying frame
+    kinematic_band_m_s: float = field(default=0.01, metadata=spec(positive=True, high=0.2,
+                                                                  unit="m/s"))
+    kinematic_band_ratio: float = field(default=0.05, metadata=spec(low=0.0, high=0.3))
     kinematic_tau_s: float = field(default=0.05, metadata=spec(positive=True, high=1.0,
                                                                 unit="s"))
-    kinematic_hold_s: float = field(default=0.2, metadata=spec(low=0.0, high=5.0, unit="s"))
+    kinematic_hold_s: float = field(default=0.2, metadata=spec(low=0.0, high=1.0, unit="s"))
     # hands off: the horizontal |F_h| (not z: a bag on the handle weighs too) below this force
-    # (N) for hands_off_time_s brakes to a stop and holds; 0 = off. The time is what a
+    # (N) for hands_off_time_s brakes to a stop and holds. The time is what a
     # walking-speed robot rolls before it brakes: 0.01 s is 1 cm at 1 m/s, ten F/T samples
     # (the sensor's noise, 0.1 N, never stays 2.5 N off for ten). 0.05 s left 19 of the 389
     # feasible slope runs of 500 stopping 2-5 cm past 0.3 m, where 0.01 s leaves 3 of 385,
     # with the path and avoid sweeps unchanged (docs/control.md#hands-off)
-    hands_off_force_n: float = field(default=2.5, metadata=spec(low=0.0, unit="N"))
-    hands_off_time_s: float = field(default=0.01, metadata=spec(low=0.0, high=5.0, unit="s"))
+    # No value turns it off (issue #23): above 0 N, and at most 20 N, below the push a walk
+    # needs (10–90 N in the sweeps; a higher bar brakes a person who pushes, the safe side,
+    # but would hide a drifting sensor's bias under it); at most 0.5 s (0.5 m at 1 m/s)
+    hands_off_force_n: float = field(default=2.5, metadata=spec(positive=True, high=20.0,
+                                                                unit="N"))
+    hands_off_time_s: float = field(default=0.01, metadata=spec(low=0.0, high=0.5, unit="s"))
 
 
 @dataclass(frozen=True)
@@ -332,6 +341,10 @@ class SafetyConfig:
     # begins was not made in answer to it)
     reset_min_fault_s: float = field(default=0.1, metadata=spec(low=0.05, high=10.0,
                                                                 unit="s"))
+    # … and clears it only once the cause has been absent this long: the reset's self-test
+    # reads every device for it, and any error in that time is the FAULT again (issue #23: a
+    # SIGHUP every 10 ms cleared a FAULT 0.09 s after it began, its cause gone by itself)
+    reset_clear_s: float = field(default=1.0, metadata=spec(low=0.5, high=10.0, unit="s"))
     max_cycle_gap_s: float = field(default=0.05, metadata=spec(positive=True, high=0.1,
                                                                  unit="s"))
 
@@ -427,6 +440,11 @@ def config_dir(source: str) -> Path | None:
     return Path(source).parent if source and not source.startswith(("shipped:", "<")) else None
 
 
+#: how far a calibrated brake's gain may be from the robot file's rated gain (the sweeps
+#: draw ±15 %; a unit beyond ±30 % is not a ZKG-20YN in working order)
+BRAKE_GAIN_TOLERANCE = 0.3
+
+
 def _calibration(root: Table, scenario: ScenarioConfig, base_dir: Path | None):
     """``[calibration] file`` and ``required`` (default: if the backend's spec says it needs
     one, i.e. on the hardware backends). A named file must exist, be intact and be this
@@ -455,6 +473,20 @@ def _calibration(root: Table, scenario: ScenarioConfig, base_dir: Path | None):
             raise ConfigError(f"brake[{k}].torque_nm", worst,
                               f"in {path}: beyond 1.25 × the robot's brake_max_torque_nm "
                               f"({top:g} N·m): not this robot's brake", source="calibration")
+    # … and a gain (torque per ampere over the table) beyond the brake's rated one ±30 % is
+    # another brake's or a bad fit too (issue #23: a table reaching 2 N·m at a tenth of the
+    # current, the others' tenfold gain, was taken, and the stop rule planned on it)
+    p = scenario.params
+    nominal = (p.brake_max_torque_nm - p.brake_residual_torque_nm) / p.brake_rated_current_a
+    for k, b in enumerate(cal.brakes or ()):
+        span = b.current_a[-1] - b.current_a[0]
+        gain = (b.torque_nm[-1] - b.torque_nm[0]) / span if span > 0.0 else math.inf
+        if not (1.0 - BRAKE_GAIN_TOLERANCE) * nominal <= gain <= \
+                (1.0 + BRAKE_GAIN_TOLERANCE) * nominal:
+            raise ConfigError(f"brake[{k}].torque_nm", round(gain, 4),
+                              f"in {path}: a gain of {gain:.3g} N·m/A over the table, beyond "
+                              f"the rated {nominal:.3g} N·m/A ±{BRAKE_GAIN_TOLERANCE:.0%}: "
+                              "not this robot's brake, or a bad fit", source="calibration")
     if cal.encoders is not None and not cal.encoders["passed"]:
         raise ConfigError("encoders.passed", False,
                           f"the last encoder check in {path} failed: fix the wiring "
@@ -491,6 +523,37 @@ SHIPPED_CONFIGS = ("robot",)
 HARDWARE_STATE_FILE = "/var/lib/casterbrake/state.json"
 
 
+#: the switches that turn a safety function off: a bench's or a simulation's, never the
+#: robot's (issue #23: ``kinematic_check = false`` was taken on hardware, exit 0)
+SAFETY_SWITCHES = (
+    ("controller.kinematic_check", lambda c: c.kinematic_check,
+     "the encoders' kinematic cross-check"),
+    ("controller.brakes_enabled", lambda c: c.brakes_enabled, "the brakes"),
+    ("controller.avoid.stop_rule", lambda c: c.avoid.stop_rule, "the stop rule"),
+)
+
+
+def _refuse_checks_off(scenario: ScenarioConfig, realtime: Any, source: str) -> None:
+    """On a backend that drives hardware no safety function is switched off, and
+    ``[realtime] cpu_affinity`` names only CPUs this machine has."""
+    if backend_spec(scenario.backend).drives_hardware:
+        for key, on, what in SAFETY_SWITCHES:
+            if not on(scenario.controller):
+                raise ConfigError(key, False, f"switches {what} off, which only a simulated "
+                                              f"backend allows (the backend is "
+                                              f"{scenario.backend!r})", source=source)
+    if realtime.cpu_affinity:
+        try:
+            usable = os.sched_getaffinity(0)
+        except (AttributeError, OSError):
+            usable = set(range(os.cpu_count() or 1))
+        missing = sorted(set(realtime.cpu_affinity) - set(usable))
+        if missing:
+            raise ConfigError("realtime.cpu_affinity", list(realtime.cpu_affinity),
+                              f"CPU {', '.join(map(str, missing))} does not exist or may not "
+                              f"be used here (usable: {sorted(usable)})", source=source)
+
+
 def parse_firmware(document: dict[str, Any], source: str = "<table>") -> FirmwareConfig:
     """A firmware config: ``[firmware] scenario = NAME|FILE`` names the scenario document
     (robot, controller, world, sim) which the file's own ``[robot]``, ``[controller]``,
@@ -517,6 +580,7 @@ def parse_firmware(document: dict[str, Any], source: str = "<table>") -> Firmwar
                       defaults={"rate_hz": scenario.controller.rate_hz})
     realtime = from_table(RealtimeConfig, root.table("realtime", {}))
     safety = from_table(SafetyConfig, root.table("safety", {}))
+    _refuse_checks_off(scenario, realtime, source)
     rated = scenario.params.brake_rated_current_a
     if safety.safe_current_a is not None and not (
             0.5 * rated <= safety.safe_current_a <= rated):

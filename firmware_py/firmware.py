@@ -65,6 +65,10 @@ class State(enum.IntEnum):
     STOPPED = 5
 
 
+#: resets taken in any 60 s, at most (issue #23: a process sending SIGHUP in a loop is not
+#: a person answering a FAULT)
+MAX_RESETS_PER_MINUTE = 3
+
 STATE_CODES = {s: int(s) for s in State}
 # the names of the State and Mode codes in the telemetry, for the log's /state channel
 STATE_NAMES = {int(s): s.name for s in State}
@@ -163,6 +167,8 @@ class Firmware:
         self._stop_requested = False
         self._reset_requested = False
         self._resetting = False      # a reset's self-test is running
+        self._reset_times: list[float] = []       # the last resets taken, oldest first
+        self._selftest_window_s = config.safety.selftest_s
         self._fault_since = -math.inf
         # the restart interlock: a FAULT persisted by an earlier process
         self.fault_store = FaultStore(config.state_file) if config.state_file else None
@@ -200,6 +206,17 @@ class Firmware:
                                             f"old (a reset counts after "
                                             f"{self.config.safety.reset_min_fault_s:g} s)"))
                 return False
+            now = self.clock.now()
+            recent = self._reset_times
+            if len(recent) >= MAX_RESETS_PER_MINUTE and now - recent[0] < 60.0:
+                # a person resets now and then; a process that resets in a loop is not one
+                self.events.put(("warning", f"reset ignored: {len(recent)} resets in the last "
+                                            f"{now - recent[0]:.0f} s (at most "
+                                            f"{MAX_RESETS_PER_MINUTE} a minute)"))
+                return False
+            recent.append(now)
+            if len(recent) > MAX_RESETS_PER_MINUTE:
+                del recent[0]
             self._reset_requested = True
             return True
         self.events.put(("warning", f"reset ignored: the firmware is {self.state.name}, "
@@ -275,7 +292,8 @@ class Firmware:
         except Exception as exc:  # noqa: BLE001 - every error ends in FAULT
             self._enter_fault(f"selftest: {exc}", exc)
             return False
-        self._selftest_end = self.clock.now() + self.config.safety.selftest_s
+        self._selftest_window_s = self.config.safety.selftest_s
+        self._selftest_end = self.clock.now() + self._selftest_window_s
         self._selftest_first = None
         return True
 
@@ -337,7 +355,7 @@ class Firmware:
         if now < self._selftest_end:
             return
         limit = (self.io.encoders.max_wheel_rate_rad_s
-                 * (self.config.safety.selftest_s + 0.01))
+                 * (self._selftest_window_s + 0.01))
         for i, (a, b) in enumerate(zip(self._selftest_first, wheels, strict=True)):
             if abs(b - a) > limit:
                 raise HalError("encoders", f"wheel {i} turned {abs(b - a):.2f} rad during "
@@ -689,7 +707,10 @@ class Firmware:
         self.overrun_streak = 0
         # FAULT → SELFTEST: the reset's self-test cycles run in the loop; only their passing
         # leaves FAULT (_selftest_cycle), a failure is a FAULT again
-        self._selftest_end = self.clock.now() + self.config.safety.selftest_s
+        # the reset's self-test lasts reset_clear_s: the cause must stay away that long
+        safety = self.config.safety
+        self._selftest_window_s = max(safety.selftest_s, safety.reset_clear_s)
+        self._selftest_end = self.clock.now() + self._selftest_window_s
         self._selftest_first = None
         self._resetting = True
         self._transition(State.SELFTEST, "reset (by a person)")

@@ -183,8 +183,11 @@ def read_device_options(t: Table, rated_current_a: float) -> DeviceOptions:
         pivot_counts_per_rev=t.integer("pivot_counts_per_rev", 10000, low=4),
         encoder_max_age_s=t.number("encoder_max_age_s", 0.02, positive=True, high=0.1),
         ft_max_age_s=ft_age,
-        ft_max_force_n=t.number("ft_max_force_n", 1000.0, positive=True),
-        ft_max_torque_nm=t.number("ft_max_torque_nm", 100.0, positive=True),
+        # at most 1000 N and 100 N·m (issue #23: 1e308 switched the over-range check off):
+        # no push a person gives a handle comes near, and the sensor's datasheet range,
+        # which is lower, is what belongs here
+        ft_max_force_n=t.number("ft_max_force_n", 1000.0, positive=True, high=1000.0),
+        ft_max_torque_nm=t.number("ft_max_torque_nm", 100.0, positive=True, high=100.0),
         max_current_a=max_current,
         # the hold must hold the robot: at least half the amplifiers' top current
         safe_current_a=t.number("safe_current_a", max_current, low=0.5 * max_current,

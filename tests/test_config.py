@@ -382,6 +382,14 @@ def test_numbers_keep_their_fraction_and_integers_stay_integers():
     ({"controller": {"max_wheel_rate_rad_s": 1e308}}, "controller.max_wheel_rate_rad_s"),
     ({"controller": {"max_pivot_rate_rad_s": 1e308}}, "controller.max_pivot_rate_rad_s"),
     ({"loop": {"overrun_fault_streak": 10 ** 9}}, "loop.overrun_fault_streak"),
+    # issue #23: values that switched a check off, accepted with exit 0
+    ({"controller": {"kinematic_band_m_s": 1e308}}, "controller.kinematic_band_m_s"),
+    ({"controller": {"kinematic_band_ratio": 1.0}}, "controller.kinematic_band_ratio"),
+    ({"controller": {"kinematic_hold_s": 5.0}}, "controller.kinematic_hold_s"),
+    ({"controller": {"hands_off_force_n": 0.0}}, "controller.hands_off_force_n"),
+    ({"controller": {"hands_off_force_n": 1e308}}, "controller.hands_off_force_n"),
+    ({"controller": {"hands_off_time_s": 5.0}}, "controller.hands_off_time_s"),
+    ({"realtime": {"cpu_affinity": [4096]}}, "realtime.cpu_affinity"),
 ])
 def test_safety_limits_out_of_their_range_are_refused(tables, name):
     """Limits that would let the robot run unsafely (a hold of 0 A, a silent node never
@@ -394,10 +402,29 @@ def test_safety_limits_out_of_their_range_are_refused(tables, name):
 def test_hardware_limits_are_bounded_too():
     from hal.serial_devices import read_device_options
     for key, value in (("encoder_max_age_s", 1e308), ("ft_max_age_s", 1.0),
-                       ("safe_current_a", 0.0)):
+                       ("safe_current_a", 0.0), ("ft_max_force_n", 1e308),
+                       ("ft_max_torque_nm", 1e308)):
         with pytest.raises(ConfigError) as info:
             read_device_options(Table({key: value}, "hardware"), 0.5)
         assert info.value.field == f"hardware.{key}"
+
+
+@pytest.mark.parametrize("backend", [b for b in available_backends()
+                                     if backend_spec(b).drives_hardware])
+@pytest.mark.parametrize("key, table", [("controller.kinematic_check", {"kinematic_check": False}),
+                                        ("controller.brakes_enabled", {"brakes_enabled": False}),
+                                        ("controller.avoid.stop_rule",
+                                         {"avoid": {"stop_rule": False}})])
+def test_no_safety_function_is_switched_off_on_hardware(backend, key, table):
+    """``kinematic_check = false`` (and the brakes or the stop rule off) is a bench's or a
+    simulation's: on a backend that drives the robot it is refused, the field named; the
+    same table on the simulator is taken."""
+    doc = {"firmware": {"scenario": "avoid"}, "controller": table,
+           "calibration": {"required": False}}
+    with pytest.raises(ConfigError) as info:
+        parse_firmware({**doc, "scenario": {"backend": backend}}, "test")
+    assert info.value.field == key and "simulated" in str(info.value), str(info.value)
+    parse_firmware({**doc, "scenario": {"backend": "sim"}}, "test")
 
 
 def test_calibration_values_are_bounded_by_the_robot(tmp_path):
@@ -424,6 +451,14 @@ def test_calibration_values_are_bounded_by_the_robot(tmp_path):
     with pytest.raises(ConfigError) as info:
         parse_firmware(doc, "test")
     assert info.value.field == "brake[0].torque_nm"
+    # the same torques at a tenth of the current: ten times the rated gain (issue #23)
+    brake = dataclasses.replace(good.brakes[1], current_a=tuple(
+        c / 10 for c in good.brakes[1].current_a))
+    path.write_text(format_calibration(dataclasses.replace(good, brakes=(good.brakes[0],
+                                                                         brake))))
+    with pytest.raises(ConfigError) as info:
+        parse_firmware(doc, "test")
+    assert info.value.field == "brake[1].torque_nm" and "gain" in str(info.value)
     for changed, field_name in (({"ft_bias": (5000.0, 0, 0, 0, 0, 0)}, "ft_bias"),
                                 ({"pivot_zero_counts": (2 ** 40, 0)}, "pivot_zero_counts")):
         path.write_text(format_calibration(dataclasses.replace(good, **changed)))

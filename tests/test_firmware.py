@@ -85,10 +85,11 @@ def test_each_fault_reaches_the_safe_hold_in_bounded_time(tmp_path, caplog, faul
 
 
 def test_fault_ramp_is_gradual(tmp_path):
-    # hands-off off: its brake-to-a-stop is a step by design, not the fault path's ramp
+    # hands-off slow (it cannot be off): its brake-to-a-stop is a step by design, not the
+    # fault path's ramp
     fw, io = _firmware(tmp_path, sim={"faults": {"ft_dropout": [[0.5, 9.0]]}},
                        safety={"safe_ramp_s": 0.1, "safe_current_a": 0.5},
-                       controller={"hands_off_force_n": 0.0})
+                       controller={"hands_off_time_s": 0.5})
     cycles = []
     fw.run(duration_s=0.8, on_cycle=lambda f: cycles.append(
         (f.state, list(io.truth.amp_setpoint_a))))
@@ -113,7 +114,7 @@ def test_reset_leaves_fault_without_a_jump(tmp_path):
         if t > 0.8 and "reset" not in marks:
             marks["reset"] = True
             f.request_reset()
-    fw.run(duration_s=1.5, on_cycle=hook)
+    fw.run(duration_s=2.5, on_cycle=hook)            # (the reset's self-test: 1 s)
     states = [t[2] for t in fw.transitions]
     # the reset goes through the self-test again
     assert states[:7] == ["SELFTEST", "READY", "RUNNING", "FAULT", "SELFTEST", "READY",
@@ -121,6 +122,61 @@ def test_reset_leaves_fault_without_a_jump(tmp_path):
     assert fw.fault_reason is None
     after = fw.controller.report.pose
     assert math.dist(after[:2], marks["pose"][:2]) < 0.5      # continues from where it was
+
+
+def test_a_reset_clears_only_a_cause_absent_for_reset_clear_s(tmp_path):
+    """Resets sent every 10 ms from the FAULT's start (issue #23's SIGHUP loop) against a
+    cause that comes and goes: the F/T sample is stale 0.5–0.6 s, fresh for 0.5 s, stale
+    again 1.1–1.2 s. The reset taken at 0.6 s runs its self-test for reset_clear_s (1 s);
+    the cause's return at 1.1 s is a FAULT again within it, so the robot never runs
+    between, and the brakes hold all the while (the true robot stays where it stopped)."""
+    fw, io = _firmware(tmp_path, sim={"faults": {"ft_dropout": [[0.5, 0.6], [1.1, 1.2]]}})
+    world = io.truth
+    seen = {"running_after_fault": False, "moved_m": 0.0}
+    start = {}
+
+    def hook(f):
+        t = f.clock.now()
+        if f.state is State.FAULT:
+            f.request_reset()
+            start.setdefault("xy", world.true_pose()[:2])
+        if "xy" in start and t < 1.25:
+            seen["moved_m"] = max(seen["moved_m"], math.dist(start["xy"],
+                                                             world.true_pose()[:2]))
+            seen["running_after_fault"] |= f.state is State.RUNNING
+    fw.run(duration_s=1.25, on_cycle=hook)
+    states = [t[2] for t in fw.transitions]
+    assert states[:6] == ["SELFTEST", "READY", "RUNNING", "FAULT", "SELFTEST", "FAULT"]
+    assert 1.1 <= fw.transitions[5][0] <= 1.11, fw.transitions     # the cause, back
+    assert "RUNNING" not in states[3:] and not seen["running_after_fault"]
+    assert seen["moved_m"] < 0.1, seen
+    assert world.speed_m_s < 0.01
+
+
+def test_at_most_three_resets_a_minute(tmp_path):
+    """A fourth reset within 60 s is ignored, with a warning: resets in a loop are not a
+    person answering a FAULT. After the minute a reset is taken again."""
+    fw, io = _firmware(tmp_path)
+    from firmware_py.firmware import MAX_RESETS_PER_MINUTE
+    assert MAX_RESETS_PER_MINUTE == 3
+    fw.state = State.FAULT
+    fw._fault_since = -10.0
+    now = {"t": 0.0}
+    fw.clock.now = lambda: now["t"]
+    taken = []
+    for k in range(5):
+        now["t"] = 1.0 + k
+        taken.append(fw.request_reset())
+        fw._reset_requested = False
+    assert taken == [True, True, True, False, False]
+    now["t"] = 61.5
+    assert fw.request_reset()
+    warnings = []
+    while not fw.events.empty():
+        e = fw.events.get()
+        if e[0] == "warning":
+            warnings.append(e[1])
+    assert sum("at most 3 a minute" in w for w in warnings) == 2
 
 
 def test_overrun_streak_is_a_fault_and_missed_cycles_are_skipped(tmp_path):
@@ -282,8 +338,8 @@ def test_an_error_in_the_controllers_reset_stays_in_fault(tmp_path):
     def hook(f):
         if f.state is State.FAULT and f.clock.now() > 0.8 and len(calls) == 1:
             f.request_reset()
-    assert fw.run(duration_s=1.5, on_cycle=hook) is State.STOPPED
-    # (the controller is reset when the reset's self-test has passed)
+    assert fw.run(duration_s=2.5, on_cycle=hook) is State.STOPPED
+    # (the controller is reset when the reset's self-test, reset_clear_s, has passed)
     assert "controller reset: ValueError: reset blew up" in fw.fault_reason
     assert [t[2] for t in fw.transitions][-2:] == ["FAULT", "STOPPED"]
     assert io.truth.amp_setpoint_a == [fw.safe_current_a] * 2
@@ -382,7 +438,7 @@ def test_a_restarted_process_comes_up_in_the_fault_until_a_reset(tmp_path):
     io.shutdown()
     # … until a person resets it
     fw, io = _persistent(tmp_path)
-    fw.run(duration_s=0.6, on_cycle=lambda f: f.request_reset()
+    fw.run(duration_s=1.6, on_cycle=lambda f: f.request_reset()
            if f.state is State.FAULT and f.clock.now() > 0.2 else None)
     io.shutdown()
     assert [t[2] for t in fw.transitions][:5] == ["SELFTEST", "FAULT", "SELFTEST", "READY",
