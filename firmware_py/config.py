@@ -162,10 +162,11 @@ class ControllerConfig:
     # (the sensor's noise, 0.1 N, never stays 2.5 N off for ten). 0.05 s left 19 of the 389
     # feasible slope runs of 500 stopping 2-5 cm past 0.3 m, where 0.01 s leaves 3 of 385,
     # with the path and avoid sweeps unchanged (docs/control.md#hands-off)
-    # No value turns it off (issue #23): above 0 N, and at most 20 N, below the push a walk
+    # No value turns it off (issue #23): at least 1 N (ten times the sensor's noise: a bar
+    # under the noise never sees the hands leave), and at most 20 N, below the push a walk
     # needs (10–90 N in the sweeps; a higher bar brakes a person who pushes, the safe side,
     # but would hide a drifting sensor's bias under it); at most 0.5 s (0.5 m at 1 m/s)
-    hands_off_force_n: float = field(default=2.5, metadata=spec(positive=True, high=20.0,
+    hands_off_force_n: float = field(default=2.5, metadata=spec(low=1.0, high=20.0,
                                                                 unit="N"))
     hands_off_time_s: float = field(default=0.01, metadata=spec(low=0.0, high=0.5, unit="s"))
 
@@ -473,20 +474,28 @@ def _calibration(root: Table, scenario: ScenarioConfig, base_dir: Path | None):
             raise ConfigError(f"brake[{k}].torque_nm", worst,
                               f"in {path}: beyond 1.25 × the robot's brake_max_torque_nm "
                               f"({top:g} N·m): not this robot's brake", source="calibration")
-    # … and a gain (torque per ampere over the table) beyond the brake's rated one ±30 % is
-    # another brake's or a bad fit too (issue #23: a table reaching 2 N·m at a tenth of the
-    # current, the others' tenfold gain, was taken, and the stop rule planned on it)
+    # … and a brake stronger or weaker per ampere than the rated one ±30 % is another
+    # brake's or a bad fit too (issue #23: a table reaching 2 N·m at a tenth of the current
+    # was taken, and the stop rule planned on it). Every point of the table against the
+    # rated line from its first point, clipped at the brake's top torque (a table run past
+    # the rated current flattens there): no point may rise faster than 1.3 × the rated
+    # gain, none may fall below 0.7 × the rated rise
     p = scenario.params
     nominal = (p.brake_max_torque_nm - p.brake_residual_torque_nm) / p.brake_rated_current_a
+    headroom = p.brake_max_torque_nm - p.brake_residual_torque_nm
+    low, high = 1.0 - BRAKE_GAIN_TOLERANCE, 1.0 + BRAKE_GAIN_TOLERANCE
     for k, b in enumerate(cal.brakes or ()):
-        span = b.current_a[-1] - b.current_a[0]
-        gain = (b.torque_nm[-1] - b.torque_nm[0]) / span if span > 0.0 else math.inf
-        if not (1.0 - BRAKE_GAIN_TOLERANCE) * nominal <= gain <= \
-                (1.0 + BRAKE_GAIN_TOLERANCE) * nominal:
-            raise ConfigError(f"brake[{k}].torque_nm", round(gain, 4),
-                              f"in {path}: a gain of {gain:.3g} N·m/A over the table, beyond "
-                              f"the rated {nominal:.3g} N·m/A ±{BRAKE_GAIN_TOLERANCE:.0%}: "
-                              "not this robot's brake, or a bad fit", source="calibration")
+        c0, t0 = b.current_a[0], b.torque_nm[0]
+        for c, t in zip(b.current_a[1:], b.torque_nm[1:], strict=True):
+            rise, rated = t - t0, min(nominal * (c - c0), headroom)
+            if not low * rated <= rise <= high * nominal * (c - c0):
+                raise ConfigError(f"brake[{k}].torque_nm", round(t, 4),
+                                  f"in {path}: {t:.3g} N·m at {c:.3g} A rises {rise:.3g} N·m "
+                                  f"from the table's first point, where the rated gain "
+                                  f"({nominal:.3g} N·m/A ±{BRAKE_GAIN_TOLERANCE:.0%}, at "
+                                  f"most to {p.brake_max_torque_nm:g} N·m) gives "
+                                  f"{low * rated:.3g}…{high * nominal * (c - c0):.3g}: not "
+                                  "this robot's brake, or a bad fit", source="calibration")
     if cal.encoders is not None and not cal.encoders["passed"]:
         raise ConfigError("encoders.passed", False,
                           f"the last encoder check in {path} failed: fix the wiring "
@@ -523,13 +532,16 @@ SHIPPED_CONFIGS = ("robot",)
 HARDWARE_STATE_FILE = "/var/lib/casterbrake/state.json"
 
 
-#: the switches that turn a safety function off: a bench's or a simulation's, never the
-#: robot's (issue #23: ``kinematic_check = false`` was taken on hardware, exit 0)
+#: the settings that turn a safety function off when false or 0: a bench's or a
+#: simulation's, never the robot's (issue #23: ``kinematic_check = false`` was taken on
+#: hardware, exit 0)
 SAFETY_SWITCHES = (
     ("controller.kinematic_check", lambda c: c.kinematic_check,
      "the encoders' kinematic cross-check"),
     ("controller.brakes_enabled", lambda c: c.brakes_enabled, "the brakes"),
     ("controller.avoid.stop_rule", lambda c: c.avoid.stop_rule, "the stop rule"),
+    ("controller.overspeed_gain_n_s_per_m", lambda c: c.overspeed_gain_n_s_per_m,
+     "the overspeed brake (a runaway downhill)"),
 )
 
 
@@ -537,21 +549,22 @@ def _refuse_checks_off(scenario: ScenarioConfig, realtime: Any, source: str) -> 
     """On a backend that drives hardware no safety function is switched off, and
     ``[realtime] cpu_affinity`` names only CPUs this machine has."""
     if backend_spec(scenario.backend).drives_hardware:
-        for key, on, what in SAFETY_SWITCHES:
-            if not on(scenario.controller):
-                raise ConfigError(key, False, f"switches {what} off, which only a simulated "
+        for key, setting, what in SAFETY_SWITCHES:
+            value = setting(scenario.controller)
+            if not value:
+                raise ConfigError(key, value, f"switches {what} off, which only a simulated "
                                               f"backend allows (the backend is "
                                               f"{scenario.backend!r})", source=source)
     if realtime.cpu_affinity:
-        try:
-            usable = os.sched_getaffinity(0)
-        except (AttributeError, OSError):
-            usable = set(range(os.cpu_count() or 1))
-        missing = sorted(set(realtime.cpu_affinity) - set(usable))
+        # the CPUs that exist, not this process's mask: an isolated core (isolcpus=) is in
+        # no process's default mask, yet pinning to it is the point (realtime.apply reports
+        # a pinning the kernel refuses)
+        count = os.cpu_count() or 1
+        missing = sorted(c for c in set(realtime.cpu_affinity) if c >= count)
         if missing:
             raise ConfigError("realtime.cpu_affinity", list(realtime.cpu_affinity),
-                              f"CPU {', '.join(map(str, missing))} does not exist or may not "
-                              f"be used here (usable: {sorted(usable)})", source=source)
+                              f"CPU {', '.join(map(str, missing))} does not exist (this "
+                              f"machine has CPUs 0–{count - 1})", source=source)
 
 
 def parse_firmware(document: dict[str, Any], source: str = "<table>") -> FirmwareConfig:

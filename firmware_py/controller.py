@@ -683,7 +683,8 @@ class HandsOff:
     ``hands_off_time_s``. Not the vertical axis: a bag hung on the handle weighs on it as
     resting hands do, and would keep the rule from ever braking (so a person walking
     downhill who pushes with almost nothing is braked, the safe side). Releases as soon as
-    the person holds the handle again. Off when the force is 0."""
+    the person holds the handle again. (A force of 0 turns it off for unit tests that build
+    the config directly; a parsed config refuses anything under 1 N.)"""
 
     __slots__ = ("force_n", "time_s", "_last_on")
 

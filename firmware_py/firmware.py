@@ -168,7 +168,6 @@ class Firmware:
         self._reset_requested = False
         self._resetting = False      # a reset's self-test is running
         self._reset_times: list[float] = []       # the last resets taken, oldest first
-        self._selftest_window_s = config.safety.selftest_s
         self._fault_since = -math.inf
         # the restart interlock: a FAULT persisted by an earlier process
         self.fault_store = FaultStore(config.state_file) if config.state_file else None
@@ -199,6 +198,8 @@ class Firmware:
         ignored (returns False): a reset cannot be stored up for a FAULT to come. Safe from
         a signal handler."""
         if self.state is State.FAULT and not self._stopping and not self._stop_requested:
+            if self._reset_requested:
+                return True                  # already asked for this cycle: not another
             held = self.clock.now() - self._fault_since
             if held < self.config.safety.reset_min_fault_s:
                 # a reset that lands as the FAULT begins was not made in answer to it
@@ -292,8 +293,7 @@ class Firmware:
         except Exception as exc:  # noqa: BLE001 - every error ends in FAULT
             self._enter_fault(f"selftest: {exc}", exc)
             return False
-        self._selftest_window_s = self.config.safety.selftest_s
-        self._selftest_end = self.clock.now() + self._selftest_window_s
+        self._selftest_end = self.clock.now() + self.config.safety.selftest_s
         self._selftest_first = None
         return True
 
@@ -349,13 +349,17 @@ class Firmware:
         otherwise); the brakes hold (the setpoint stream feeds the I/O node's watchdog);
         at the end the wheels may have rolled, but not faster than the wheel-rate limit."""
         self.io.brakes.hold()
+        if self._resetting and self._observing:
+            # the robot held through the reset's reset_clear_s may still creep (a slope):
+            # the estimator follows it, so RUNNING starts from where the robot is
+            self.controller.observe(state, now)
         wheels = state.joints.wheel_angle_rad
         if self._selftest_first is None:
             self._selftest_first = list(wheels)
         if now < self._selftest_end:
             return
         limit = (self.io.encoders.max_wheel_rate_rad_s
-                 * (self._selftest_window_s + 0.01))
+                 * (self.config.safety.selftest_s + 0.01))
         for i, (a, b) in enumerate(zip(self._selftest_first, wheels, strict=True)):
             if abs(b - a) > limit:
                 raise HalError("encoders", f"wheel {i} turned {abs(b - a):.2f} rad during "
@@ -650,7 +654,9 @@ class Firmware:
             for i in range(self.n):
                 start[i] = cmd[i]
         rate = self.ramp_rate_a_per_s
-        reach = math.inf if rate == math.inf else rate * (now - self._ramp_since)
+        # (never negative: a clock read earlier than the ramp's start must not turn it back)
+        elapsed = max(0.0, now - self._ramp_since)
+        reach = math.inf if rate == math.inf else rate * elapsed
         done = True
         for i in range(self.n):
             c = start[i]
@@ -709,8 +715,7 @@ class Firmware:
         # leaves FAULT (_selftest_cycle), a failure is a FAULT again
         # the reset's self-test lasts reset_clear_s: the cause must stay away that long
         safety = self.config.safety
-        self._selftest_window_s = max(safety.selftest_s, safety.reset_clear_s)
-        self._selftest_end = self.clock.now() + self._selftest_window_s
+        self._selftest_end = self.clock.now() + max(safety.selftest_s, safety.reset_clear_s)
         self._selftest_first = None
         self._resetting = True
         self._transition(State.SELFTEST, "reset (by a person)")

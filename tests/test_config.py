@@ -387,6 +387,7 @@ def test_numbers_keep_their_fraction_and_integers_stay_integers():
     ({"controller": {"kinematic_band_ratio": 1.0}}, "controller.kinematic_band_ratio"),
     ({"controller": {"kinematic_hold_s": 5.0}}, "controller.kinematic_hold_s"),
     ({"controller": {"hands_off_force_n": 0.0}}, "controller.hands_off_force_n"),
+    ({"controller": {"hands_off_force_n": 1e-9}}, "controller.hands_off_force_n"),  # < noise
     ({"controller": {"hands_off_force_n": 1e308}}, "controller.hands_off_force_n"),
     ({"controller": {"hands_off_time_s": 5.0}}, "controller.hands_off_time_s"),
     ({"realtime": {"cpu_affinity": [4096]}}, "realtime.cpu_affinity"),
@@ -414,7 +415,9 @@ def test_hardware_limits_are_bounded_too():
 @pytest.mark.parametrize("key, table", [("controller.kinematic_check", {"kinematic_check": False}),
                                         ("controller.brakes_enabled", {"brakes_enabled": False}),
                                         ("controller.avoid.stop_rule",
-                                         {"avoid": {"stop_rule": False}})])
+                                         {"avoid": {"stop_rule": False}}),
+                                        ("controller.overspeed_gain_n_s_per_m",
+                                         {"overspeed_gain_n_s_per_m": 0.0})])
 def test_no_safety_function_is_switched_off_on_hardware(backend, key, table):
     """``kinematic_check = false`` (and the brakes or the stop rule off) is a bench's or a
     simulation's: on a backend that drives the robot it is refused, the field named; the
@@ -459,6 +462,23 @@ def test_calibration_values_are_bounded_by_the_robot(tmp_path):
     with pytest.raises(ConfigError) as info:
         parse_firmware(doc, "test")
     assert info.value.field == "brake[1].torque_nm" and "gain" in str(info.value)
+    # a table that jumps to the top torque at a tenth of the current, then creeps on: its
+    # end points' gain is in range, its first step is not (the review's case)
+    brake = dataclasses.replace(good.brakes[1], current_a=(0.0, 0.05, 0.5),
+                                torque_nm=(0.04, 2.0, 2.5))
+    path.write_text(format_calibration(dataclasses.replace(good, brakes=(good.brakes[0],
+                                                                         brake))))
+    with pytest.raises(ConfigError) as info:
+        parse_firmware(doc, "test")
+    assert info.value.field == "brake[1].torque_nm" and "0.05 A" in str(info.value)
+    # … and a weak one (half the rated rise at the top)
+    brake = dataclasses.replace(good.brakes[1], torque_nm=tuple(
+        0.04 + 0.5 * (t - 0.04) for t in good.brakes[1].torque_nm))
+    path.write_text(format_calibration(dataclasses.replace(good, brakes=(good.brakes[0],
+                                                                         brake))))
+    with pytest.raises(ConfigError) as info:
+        parse_firmware(doc, "test")
+    assert info.value.field == "brake[1].torque_nm"
     for changed, field_name in (({"ft_bias": (5000.0, 0, 0, 0, 0, 0)}, "ft_bias"),
                                 ({"pivot_zero_counts": (2 ** 40, 0)}, "pivot_zero_counts")):
         path.write_text(format_calibration(dataclasses.replace(good, **changed)))

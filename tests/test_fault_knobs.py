@@ -179,7 +179,8 @@ def test_each_knob_ends_in_its_typed_fault_and_the_hold(knob):
         assert 0.0 <= seen["fault"] - start <= within_s + 0.001, seen["fault"]
     # the brakes were on their ramp to the hold and held, in FAULT itself (not only after
     # the end-of-run stop): never released below where they were at the fault, each step
-    # at most one ramp step, at the hold within safe_ramp_s and there from then on
+    # at most the ramp's rate × the time since the step before, at the hold within
+    # safe_ramp_s and there from then on
     hold = fw.safe_current_a
     rate = fw.ramp_rate_a_per_s
     first = applied[0][1]

@@ -169,6 +169,14 @@ def test_at_most_three_resets_a_minute(tmp_path):
         taken.append(fw.request_reset())
         fw._reset_requested = False
     assert taken == [True, True, True, False, False]
+    # a request while one is pending (the same cycle, before the loop takes it) is not
+    # another reset: it uses none of the minute's budget
+    now["t"] = 61.0 + 1.0
+    fw._reset_times.clear()
+    assert fw.request_reset() and fw.request_reset() and len(fw._reset_times) == 1
+    fw._reset_requested = False
+    fw._reset_times.clear()
+    fw._reset_times.extend([1.0, 2.0, 3.0])          # (the first three, as they were)
     now["t"] = 61.5
     assert fw.request_reset()
     warnings = []
@@ -371,7 +379,8 @@ def test_odometry_follows_the_robot_through_a_fault_and_the_log_says_fault(tmp_p
             ph = io.truth.physics
             marks["reset"] = (list(f.controller.report.pose), (ph.x_m, ph.y_m))
             f.request_reset()
-    fw.run(duration_s=2.0, on_cycle=hook)
+    fw.run(duration_s=3.0, on_cycle=hook)            # (the reset's self-test: 1 s)
+    assert [t[2] for t in fw.transitions][-3:] == ["READY", "RUNNING", "STOPPED"]
     pose, truth = marks["reset"]
     assert math.dist(pose[:2], truth) < 0.01
     columns, data, _ = read_log(tmp_path / "log")
