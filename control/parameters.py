@@ -51,6 +51,11 @@ class RobotParameters:
     inertia_kgm2: float
     damping_n_s_per_m: float
     damping_n_m_s_per_rad: float
+    # an enabling grip switch in the handle (two complementary contacts, read by the I/O
+    # node): the hands-on signal that is not the force sensor. Every robot file says
+    # whether it has one (issue #23): without it a drifting or stuck F/T sensor can hold the
+    # brakes released, and only the F/T force tells a hand from no hand (docs/hal.md)
+    grip_switch: bool = True
     name: str = "unnamed"
     assumed: tuple[str, ...] = field(default=())
 
@@ -145,6 +150,9 @@ class RobotParameters:
                     f"{prefix}.rigid_wheel_m", list(rigid), f"coincides with caster_pivots_m[{i}]"
                 )
 
+        grip = table["grip_switch"]
+        if not isinstance(grip, bool):
+            raise ParameterError(f"{prefix}.grip_switch", grip, "must be true or false")
         name = table.get("name", "unnamed")
         if not isinstance(name, str) or not name:
             raise ParameterError(f"{prefix}.name", name, "must be a non-empty string")
@@ -170,6 +178,7 @@ class RobotParameters:
             inertia_kgm2=number("inertia_kgm2"),
             damping_n_s_per_m=number("damping_n_s_per_m", allow_zero=True),
             damping_n_m_s_per_rad=number("damping_n_m_s_per_rad", allow_zero=True),
+            grip_switch=grip,
             name=name,
             assumed=tuple(assumed_raw),
         )

@@ -99,6 +99,10 @@ class IoNodeClient:
         self._reported_state = can.BusState.ACTIVE
         self.encoder_status = 0
         self.pivot_status = 0
+        # the grip switch's channels, from the newest ENCODER_PIVOTS (A open, B closed:
+        # released, until a frame says otherwise)
+        self.grip_a = False
+        self.grip_b = True
         self.encoder_status_seen = 0
         # per stream: the unwrapped tick of its newest accepted frame (-1: none yet)
         self.ticks = [-1, -1, -1, -1]
@@ -264,10 +268,13 @@ class IoNodeClient:
                     self.encoder_status = status
             elif frame_id == p.ENCODER_PIVOTS_ID:
                 c0, c1, tick, status = p.unpack_encoder(data)
-                self.encoder_status_seen |= status
+                decoder = status & p.ENCODER_STATUS_MASK
+                self.encoder_status_seen |= decoder
                 if self._advance(PIVOTS, tick, msg, now_s, bus_time_offset_s):
                     self.pivot_counts[0], self.pivot_counts[1] = c0, c1
-                    self.pivot_status = status
+                    self.pivot_status = decoder
+                    self.grip_a = bool(status & p.GRIP_A)
+                    self.grip_b = bool(status & p.GRIP_B)
             elif frame_id == p.BRAKE_STATUS_ID:
                 i0, i1, tick, f0, f1, node_state = p.unpack_status(data)
                 self.faults_seen |= f0 | f1

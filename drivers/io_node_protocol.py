@@ -67,6 +67,11 @@ CAN_ERR_CRTL_ACTIVE = 0x40
 # ENCODER_* status bits (the node's quadrature decoder)
 ENCODER_STATUS_ILLEGAL_TRANSITION = 0x01    # both channels changed at once: counts lost
 ENCODER_STATUS_SIGNAL_LOST = 0x02           # a channel stuck or disconnected
+ENCODER_STATUS_MASK = 0x0F                  # the decoder's bits of a status byte
+# ENCODER_PIVOTS' status byte also carries the handle's grip switch, latched with the
+# counts (the frame's E2E covers it, and no frame more loads the bus)
+GRIP_A = 0x10                               # channel A (normally open): 1 = closed
+GRIP_B = 0x20                               # channel B (normally closed): 1 = closed
 # BRAKE_STATUS fault bits, per amplifier
 AMP_OVERCURRENT, AMP_OPEN_COIL, AMP_OVERTEMP = 0x1, 0x2, 0x4
 
@@ -158,6 +163,12 @@ def unpack_encoder(data: Data) -> tuple[int, int, int, int]:
     :func:`e2e_ok`'s."""
     c0, c1, tick, status, _ = _ENCODER.unpack_from(data)
     return c0, c1, tick, status
+
+
+def pivot_status(decoder_status: int, grip_a: bool, grip_b: bool) -> int:
+    """ENCODER_PIVOTS' status byte: the decoder's bits and the grip switch's channels."""
+    return ((decoder_status & ENCODER_STATUS_MASK) | (GRIP_A if grip_a else 0)
+            | (GRIP_B if grip_b else 0))
 
 
 def pack_encoder(out: bytearray, frame_id: int, count_0: int, count_1: int, tick: int,

@@ -95,6 +95,31 @@ class SysfsCounter:
             self._fd = None
 
 
+class SysfsGpioInput:
+    """One GPIO line's level through the sysfs GPIO class (``/sys/class/gpio/gpioN/value``,
+    the line exported and set to input by the board's setup, as the counters' are)."""
+
+    def __init__(self, line: int, root: str | Path = "/sys/class/gpio") -> None:
+        self.path = Path(root) / f"gpio{line}" / "value"
+        self._fd: int | None = None
+
+    def read(self) -> bool:
+        if self._fd is None:
+            self._fd = _open(self.path, os.O_RDONLY)
+        try:
+            raw = os.pread(self._fd, 8, 0).strip()
+        except OSError as exc:
+            raise SysfsError("io", self.path, exc.strerror or str(exc)) from None
+        if raw not in (b"0", b"1"):
+            raise SysfsError("corrupt", self.path, f"not a GPIO level: {raw!r}")
+        return raw == b"1"
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
 class SysfsPwm:
     def __init__(self, chip: int = 0, channel: int = 0, period_ns: int = 50_000,
                  root: str | Path = "/sys/class/pwm") -> None:

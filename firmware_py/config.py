@@ -169,6 +169,12 @@ class ControllerConfig:
     hands_off_force_n: float = field(default=2.5, metadata=spec(low=1.0, high=20.0,
                                                                 unit="N"))
     hands_off_time_s: float = field(default=0.01, metadata=spec(low=0.0, high=0.5, unit="s"))
+    # with the grip switch open the handle's horizontal force must be near its zero: beyond
+    # this for grip_open_hold_s it is a drifting or stuck F/T sensor, a FAULT (issue #23).
+    # 5 N is above what the sweeps' drift (≤ 0.02 N/s an axis) reaches in a 120 s run and
+    # below the 30 N of a bias left in a calibration; the hold rides out a hand's leaving
+    grip_open_force_n: float = field(default=5.0, metadata=spec(low=1.0, high=20.0, unit="N"))
+    grip_open_hold_s: float = field(default=0.2, metadata=spec(low=0.01, high=1.0, unit="s"))
 
 
 @dataclass(frozen=True)

@@ -49,7 +49,7 @@ from control.laws import (
     virtual_force_to_wrench,
 )
 from hal.errors import CorruptData
-from hal.interfaces import RobotState
+from hal.interfaces import GripSample, RobotState
 
 from .config import ControllerConfig
 
@@ -696,7 +696,11 @@ class HandsOff:
     def reset(self) -> None:
         self._last_on = -math.inf
 
-    def update(self, est: Estimator, now: float) -> bool:
+    def update(self, est: Estimator, grip: GripSample | None, now: float) -> bool:
+        if grip is not None and not grip.closed:
+            # the grip switch open: hands off, whatever the F/T sensor says
+            self._last_on = -math.inf
+            return True
         if not self.force_n > 0.0:
             return False
         # the horizontal force only: a bag hung on the handle weighs on it too, and must not
@@ -706,6 +710,45 @@ class HandsOff:
             self._last_on = now
             return False
         return now - self._last_on >= self.time_s
+
+
+class GripForceCheck:
+    """With the grip switch open no hand is on the handle, so the F/T sensor's horizontal
+    force must be near its zero: beyond ``grip_open_force_n`` for ``grip_open_hold_s`` it is
+    a drifting or stuck sensor (or a bias the calibration got wrong), a ``CorruptData`` of
+    the F/T sensor. The two hands-on signals are diverse: a wrong-but-fresh force disagrees
+    with the switch."""
+
+    __slots__ = ("force_n", "hold_s", "_since", "value_n")
+
+    def __init__(self, config: ControllerConfig) -> None:
+        self.force_n = config.grip_open_force_n
+        self.hold_s = config.grip_open_hold_s
+        self._since = math.inf
+        self.value_n = 0.0
+
+    def reset(self) -> None:
+        self._since = math.inf
+
+    def check(self, est: Estimator, grip: GripSample | None, now: float) -> None:
+        if grip is None or grip.closed:
+            self._since = math.inf
+            return
+        fx, fy = est.human_force_n, est.human_lateral_force_n
+        value = math.sqrt(fx * fx + fy * fy)
+        self.value_n = value
+        if value <= self.force_n:                 # (a NaN is beyond: it raises below)
+            self._since = math.inf
+            return
+        if self._since == math.inf:
+            self._since = now
+        if now - self._since > self.hold_s:
+            raise CorruptData("ft_sensor", f"reads {value:.1f} N across the handle with the "
+                                           f"grip switch open for "
+                                           f"{(now - self._since) * 1e3:.0f} ms (at most "
+                                           f"{self.force_n:g} N with no hand on it): a drifting "
+                                           "or stuck F/T sensor, a wrong bias, or a grip switch "
+                                           "stuck open")
 
 
 # ----------------------------------------------------------------------- command stage
@@ -814,6 +857,7 @@ class Controller:
         self._max_speed = config.max_speed_m_s
         self._overspeed_gain = config.overspeed_gain_n_s_per_m
         self.hands_off = HandsOff(config)
+        self.grip_force = GripForceCheck(config)
         self.command_stage = CommandStage(params, config, curves, self.law.allocation_weight)
         self.report = ControllerReport(n)
         self.command = Command(n)
@@ -835,6 +879,7 @@ class Controller:
         self.barrier.reset()
         self.load.reset()
         self.hands_off.reset()
+        self.grip_force.reset()
         self.command_stage.reset()
         self.report.mode = Mode.STARTING
 
@@ -893,7 +938,9 @@ class Controller:
         stop = self.stop_rule.update(est, load, t, rep)
         if not stop:
             fd = self.barrier.force_along_x(self.stop_rule, load, u, push, est.dt_s, fd)
-        hands_off = self.hands_off.update(est, t)
+        grip = state.grip
+        self.grip_force.check(est, grip, t)
+        hands_off = self.hands_off.update(est, grip, t)
         # ---- command
         # (stopping, the allocation is not used: the flag needs no reset then)
         self.command_stage.allocate(est, fd, md, stop or hands_off, rep, command.current_a,

@@ -41,7 +41,7 @@ from collections.abc import Callable
 from typing import Any, Protocol
 
 from control import BrakeCurve, RobotParameters
-from hal.errors import DeadlineMissed, HalError
+from hal.errors import CorruptData, DeadlineMissed, HalError
 from hal.interfaces import LifecycleState, RobotIO, RobotState
 
 from . import log_channels as lc
@@ -364,6 +364,7 @@ class Firmware:
             if abs(b - a) > limit:
                 raise HalError("encoders", f"wheel {i} turned {abs(b - a):.2f} rad during "
                                            f"the self-test (limit {limit:.2f} rad)")
+        self._check_ft_zero(state)
         cal = self.config.calibration
         self._transition(State.READY, "selftest passed (calibration: " + (
             f"{self.config.calibration_file}, updated {cal.updated}" if cal is not None
@@ -378,6 +379,30 @@ class Firmware:
                 self.fault_store.arm()        # (running again: armed, not "ok")
             # from the pose the estimator followed through the FAULT: nothing jumps
             self._go_running("start after reset", tuple(self.controller.report.pose))
+
+    def _check_ft_zero(self, state: RobotState) -> None:
+        """With the grip switch open no hand is on the handle: the F/T sensor, its
+        calibrated bias removed, must read near zero across it (issue #23: a sealed
+        calibration with a bias 30 N off was taken, and hands-off never engaged). A grip
+        held at the self-test leaves the check to the controller's, once released; with no
+        bias configured (a simulated robot before `calibrate ft-bias`) there is nothing to
+        compare."""
+        grip = state.grip
+        if grip is None or grip.closed:
+            return
+        cal = self.config.calibration
+        if not ((cal is not None and cal.ft_bias is not None)
+                or any(self.config.scenario.controller.ft_bias)):
+            return          # no bias to check: the sensor's own offset, before calibration
+        f = state.wrench.force_n
+        value = math.hypot(f[0], f[1])
+        band = self.config.scenario.controller.grip_open_force_n
+        if not value <= band:
+            raise CorruptData("ft_sensor", f"reads {value:.1f} N across the handle with the "
+                                           f"grip switch open (at most {band:g} N): the "
+                                           "calibration's F/T bias is not this sensor's zero, "
+                                           "or the sensor drifts (`casterbrake calibrate "
+                                           "ft-bias`)")
 
     def selftest(self) -> bool:
         """BOOT → SELFTEST → READY (True), or FAULT with the reason (False). The self-test's
@@ -627,7 +652,7 @@ class Firmware:
         except Exception:  # noqa: BLE001
             pass
         joints_ok = False
-        for device in (io.encoders, io.ft_sensor, io.brakes):
+        for device in io.inputs:
             if device.state is LifecycleState.ACTIVE:
                 try:
                     device.read(now)

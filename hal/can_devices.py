@@ -6,7 +6,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from drivers import io_node_protocol as p
-from drivers.io_node_can import HEARTBEAT, STATUS, IoNodeClient, IoNodeError
+from drivers.io_node_can import HEARTBEAT, PIVOTS, STATUS, IoNodeClient, IoNodeError
 
 from .errors import BusError, CorruptData, DeviceFault, DeviceTimeout, HalError
 from .interfaces import (
@@ -16,6 +16,8 @@ from .interfaces import (
     Clock,
     EncoderBank,
     EncoderSample,
+    GripSample,
+    GripSwitch,
     LifecycleState,
     Transport,
 )
@@ -93,6 +95,25 @@ class CanEncoderBank(EncoderBank):
         sample.timestamp_s = client.host_time(tick)
         sample.source_time_s = tick * p.TICK_S
         sample.sequence = tick
+
+
+class CanGripSwitch(GripSwitch):
+    """The handle's grip switch as the I/O node latches it with the pivot counts (the two
+    channels in ENCODER_PIVOTS' status byte, under its E2E CRC): as fresh as those."""
+
+    def __init__(self, client: IoNodeClient, max_age_s: float) -> None:
+        super().__init__(max_age_s)
+        self.client = client
+
+    def _read(self, sample: GripSample) -> None:
+        client = self.client
+        tick = client.ticks[PIVOTS]
+        if tick < 0:
+            raise DeviceTimeout(self.role, "no pivot frames (which carry the grip switch) "
+                                           "from the I/O node yet")
+        sample.channel_a = client.grip_a
+        sample.channel_b = client.grip_b
+        sample.timestamp_s = client.host_time(tick)
 
 
 class CanBrakeAmplifiers(BrakeAmplifiers):

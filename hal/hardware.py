@@ -63,7 +63,7 @@ def create(params: RobotParameters, options: Mapping[str, Any], bus: Any = None,
     # imported here: validating a [hardware] table needs no CAN support on the machine
     from drivers.io_node_can import IoNodeClient
 
-    from .can_devices import CanBrakeAmplifiers, CanEncoderBank, IoNodeTransport
+    from .can_devices import CanBrakeAmplifiers, CanEncoderBank, CanGripSwitch, IoNodeTransport
     c = parse_options(params, options)
     o = c.devices
     closers = []
@@ -86,4 +86,5 @@ def create(params: RobotParameters, options: Mapping[str, Any], bus: Any = None,
         brakes=CanBrakeAmplifiers(client, AmplifierLimits(o.max_current_a, o.safe_current_a),
                                   node_config=(c.node_watchdog_ms, clock),
                                   status_max_age_s=o.encoder_max_age_s),
+        grip=CanGripSwitch(client, o.encoder_max_age_s) if params.grip_switch else None,
         closers=closers, transports=[IoNodeTransport(client, clock)])

@@ -207,6 +207,22 @@ class WrenchSample:
         self.new = False
 
 
+class GripSample:
+    """The handle's enabling grip switch: two complementary contacts, ``channel_a``
+    (normally open: closed while the hand grips) and ``channel_b`` (normally closed: open
+    while it grips), as the I/O node read them at ``timestamp_s``. ``closed`` is the
+    device's verdict: gripped only while A is closed and B open; any other reading counts as
+    released (the safe side)."""
+
+    __slots__ = ("channel_a", "channel_b", "closed", "timestamp_s")
+
+    def __init__(self) -> None:
+        self.channel_a = False
+        self.channel_b = True
+        self.closed = False
+        self.timestamp_s = -math.inf
+
+
 class AmplifierStatus:
     """Brake amplifier readback: measured coil current per brake and fault bits per brake."""
 
@@ -222,14 +238,16 @@ class RobotState:
     """Everything one cycle read, in SI: the firmware's ``read`` fills it, the active
     controller's ``update`` reads it. One instance per robot, refilled in place."""
 
-    __slots__ = ("time_s", "joints", "wrench", "amplifiers")
+    __slots__ = ("time_s", "joints", "wrench", "amplifiers", "grip")
 
     def __init__(self, joints: CasterJointState, wrench: WrenchSample,
-                 amplifiers: AmplifierStatus) -> None:
+                 amplifiers: AmplifierStatus, grip: GripSample | None = None) -> None:
         self.time_s = -math.inf
         self.joints = joints
         self.wrench = wrench
         self.amplifiers = amplifiers
+        # the grip switch's sample; None on a robot without one (its robot file says so)
+        self.grip = grip
 
 
 # ------------------------------------------------------------------------------- roles
@@ -563,6 +581,57 @@ class ForceTorqueSensor(Device):
         sensor's frame), timestamp, status and sequence into ``sample``."""
 
 
+class GripSwitch(Device):
+    """The handle's enabling grip switch (ISO 13849-style: two complementary channels), the
+    hands-on signal that is not the force sensor. :meth:`read` checks the sample's age and
+    the channels' agreement: A closed with B open is gripped, A open with B closed is
+    released; both alike is a contact welded or a wire cut, counted as released at once and
+    a ``DeviceFault`` once it has lasted ``discrepancy_s`` (two contacts switching by the same
+    hand are apart for a few milliseconds)."""
+
+    role = "grip"
+
+    def __init__(self, max_age_s: float, discrepancy_s: float = 0.05) -> None:
+        super().__init__()
+        _check_age(self.role, max_age_s)
+        if not (math.isfinite(discrepancy_s) and 0.0 < discrepancy_s <= 1.0):
+            raise ConfigError("discrepancy_s", discrepancy_s, "must be in (0, 1] s",
+                              source=self.role)
+        self.max_age_s = max_age_s
+        self.discrepancy_s = discrepancy_s
+        self.sample = GripSample()
+        self._disagree_since = math.inf
+
+    def _on_activate(self) -> None:
+        self._disagree_since = math.inf
+
+    def read(self, now_s: float) -> GripSample:
+        """Fill and return :attr:`sample` (``closed`` set as the class says)."""
+        self._require(LifecycleState.ACTIVE)
+        s = self.sample
+        self._read(s)
+        _check_fresh(self.role, now_s, s.timestamp_s, self.max_age_s)
+        a, b = s.channel_a, s.channel_b
+        if a == b:
+            s.closed = False
+            if self._disagree_since == math.inf:
+                self._disagree_since = s.timestamp_s
+            if now_s - self._disagree_since > self.discrepancy_s:
+                raise DeviceFault(self.role, f"the grip's two channels agree (A "
+                                             f"{'closed' if a else 'open'}, B "
+                                             f"{'closed' if b else 'open'}) for "
+                                             f"{(now_s - self._disagree_since) * 1e3:.0f} ms: "
+                                             "a contact welded or a wire cut")
+        else:
+            self._disagree_since = math.inf
+            s.closed = a
+        return s
+
+    @abstractmethod
+    def _read(self, sample: GripSample) -> None:
+        """Backend: write the newest channels and their time into ``sample``."""
+
+
 @dataclass(frozen=True)
 class AmplifierLimits:
     """Per-amplifier current limits: ``max_current_a`` (setpoints are clamped to it) and the
@@ -855,6 +924,8 @@ class RobotIO:
     encoders: EncoderBank
     ft_sensor: ForceTorqueSensor
     brakes: BrakeAmplifiers
+    # the handle's grip switch (None: the robot file says it has none)
+    grip: GripSwitch | None = None
     # The simulator's ground truth (None on hardware). Tools and tests read it for metrics;
     # the controller never does.
     truth: SimTruth | None = None
@@ -864,11 +935,16 @@ class RobotIO:
     transports: list[Transport] = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        self.state = RobotState(self.encoders.joints, self.ft_sensor.sample, self.brakes.status)
+        self.state = RobotState(self.encoders.joints, self.ft_sensor.sample, self.brakes.status,
+                                None if self.grip is None else self.grip.sample)
+        roles: tuple[EncoderBank | ForceTorqueSensor | BrakeAmplifiers | GripSwitch, ...] = (
+            self.encoders, self.ft_sensor, self.brakes)
+        # every device role this robot has, in the order a cycle reads them
+        self.inputs = roles if self.grip is None else roles + (self.grip,)
 
     @property
     def devices(self) -> tuple[Device, ...]:
-        return (self.encoders, self.ft_sensor, self.brakes)
+        return self.inputs
 
     def read(self, now_s: float) -> RobotState:
         """Every transport polled once, then every device read once, in SI: the cycle's
@@ -879,6 +955,8 @@ class RobotIO:
         self.encoders.read(now_s)
         self.ft_sensor.read(now_s)
         self.brakes.read(now_s)
+        if self.grip is not None:
+            self.grip.read(now_s)
         state = self.state
         state.time_s = now_s
         return state

@@ -24,7 +24,7 @@ from typing import Any
 
 from control import RobotParameters
 from control.config import Table
-from drivers.linux_sysfs import SysfsCounter, SysfsError, SysfsPwm
+from drivers.linux_sysfs import SysfsCounter, SysfsError, SysfsGpioInput, SysfsPwm
 
 from .clock import MonotonicClock
 from .errors import BusError, CorruptData, HalError
@@ -35,6 +35,8 @@ from .interfaces import (
     Clock,
     EncoderBank,
     EncoderSample,
+    GripSample,
+    GripSwitch,
     RobotIO,
 )
 from .serial_devices import DeviceOptions, read_device_options, serial_ft_sensor
@@ -109,6 +111,28 @@ class SysfsBrakeAmplifiers(BrakeAmplifiers):
         status.timestamp_s = self.clock.now()
 
 
+class SysfsGripSwitch(GripSwitch):
+    """The handle's grip switch on two GPIO inputs (channel A normally open, B normally
+    closed), read each cycle; the sample is as fresh as the read."""
+
+    def __init__(self, a: SysfsGpioInput, b: SysfsGpioInput, clock: Clock,
+                 max_age_s: float) -> None:
+        super().__init__(max_age_s)
+        self.a, self.b, self.clock = a, b, clock
+
+    def _read(self, sample: GripSample) -> None:
+        try:
+            sample.channel_a = self.a.read()
+            sample.channel_b = self.b.read()
+        except SysfsError as exc:
+            raise _hal_error(self.role, exc) from None
+        sample.timestamp_s = self.clock.now()
+
+    def _on_shutdown(self) -> None:
+        self.a.close()
+        self.b.close()
+
+
 @dataclass(frozen=True)
 class SysfsOptions:
     """The ``sysfs`` backend's ``[hardware]`` options."""
@@ -121,6 +145,8 @@ class SysfsOptions:
     pwm_channels: tuple[int, ...]
     pwm_period_ns: int
     devices: DeviceOptions
+    sysfs_root_gpio: str = "/sys/class/gpio"
+    grip_gpios: tuple[int, ...] = ()           # channel A's line, channel B's
 
 
 def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SysfsOptions:
@@ -137,6 +163,11 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SysfsO
         pwm_channels=t.int_list("pwm_channels", n, list(range(n)), low=0),
         pwm_period_ns=t.integer("pwm_period_ns", 50_000, low=1000, high=100_000_000),
         devices=read_device_options(t, params.brake_rated_current_a),
+        sysfs_root_gpio=t.string("sysfs_root_gpio", "/sys/class/gpio"),
+        # the grip switch's two GPIO lines, channel A then B (the robot file says whether
+        # there is one: then they must be named, there is no default wiring)
+        grip_gpios=(tuple(t.int_list("grip_gpios", 2, low=0)) if params.grip_switch
+                    else ()),
     )
     t.done()
     return out
@@ -160,4 +191,7 @@ def create(params: RobotParameters, options: Mapping[str, Any], port: Any = None
         ft_sensor=serial_ft_sensor(o, clock, port),
         brakes=SysfsBrakeAmplifiers([SysfsPwm(c.pwm_chip, ch, c.pwm_period_ns, c.sysfs_root_pwm)
                                      for ch in c.pwm_channels],
-                                    AmplifierLimits(o.max_current_a, o.safe_current_a), clock))
+                                    AmplifierLimits(o.max_current_a, o.safe_current_a), clock),
+        grip=(SysfsGripSwitch(SysfsGpioInput(c.grip_gpios[0], c.sysfs_root_gpio),
+                              SysfsGpioInput(c.grip_gpios[1], c.sysfs_root_gpio), clock,
+                              o.encoder_max_age_s) if c.grip_gpios else None))

@@ -53,6 +53,7 @@ class Rig:
             from hal.sysfs_devices import create
             self.io: RobotIO = create(params, {
                 "sysfs_root_counter": str(root / "counter"), "sysfs_root_pwm": str(root / "pwm"),
+                "sysfs_root_gpio": str(root / "gpio"), "grip_gpios": [20, 21],
                 "max_current_a": 0.5, "safe_current_a": 0.4}, port=port,
                 clock=None if wall else FrameStepClock(sensor, port))
 
@@ -63,7 +64,8 @@ class Rig:
                 os.close(slave)
             self.closers.append(stop)
             self.options = {"sysfs_root_counter": str(root / "counter"),
-                            "sysfs_root_pwm": str(root / "pwm")}
+                            "sysfs_root_pwm": str(root / "pwm"),
+                            "sysfs_root_gpio": str(root / "gpio"), "grip_gpios": [20, 21]}
         else:
             self.io = create_io(name, params, {"realtime": False,
                                                "amplifiers": {"safe_current_a": 0.4}})

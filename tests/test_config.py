@@ -229,6 +229,9 @@ def test_cross_field_threshold_check_stays():
 def test_every_shipped_scenario_parses_on_every_backend(name, backend):
     document, source = read_document(name, SHIPPED_SCENARIOS, "scenarios")
     document.setdefault("scenario", {})["backend"] = backend
+    if backend == "sysfs":
+        # the board's wiring of the grip switch (no default: a wrong line is no switch)
+        document.setdefault("hardware", {})["grip_gpios"] = [20, 21]
     sc = parse_scenario(document, source)                   # runs the backend's validator
     spec_ = backend_spec(backend)
     assert sc.backend == backend
@@ -242,6 +245,8 @@ def test_every_shipped_scenario_parses_on_every_backend(name, backend):
 def test_every_shipped_firmware_config_parses_on_every_backend(name, backend):
     document, source = read_document(name, SHIPPED_CONFIGS, "configs")
     document.setdefault("scenario", {})["backend"] = backend
+    if backend == "sysfs":
+        document.setdefault("hardware", {})["grip_gpios"] = [20, 21]
     document["calibration"] = {"required": False}          # no robot here to calibrate
     config = parse_firmware(document, source)
     assert config.lock_file == backend_spec(backend).default_lock_file
@@ -322,11 +327,19 @@ def test_registry_specs_are_consistent(name):
     assert spec_.needs_calibration == spec_.drives_hardware
     assert spec_.default_lock_file == (HARDWARE_LOCK_FILE if spec_.drives_hardware else None)
     assert (spec_.options_table == "hardware") == spec_.drives_hardware
-    # the validator accepts the defaults (an empty table) and names a misspelt key
+    # the validator accepts the defaults (an empty table; on sysfs with the grip switch's
+    # GPIO lines, which have no default: a guessed line is no switch) and names a misspelt
+    # key
     params = paper_robot()
-    spec_.validate(params, {})
+    wiring = {"grip_gpios": [20, 21]} if name == "sysfs" else {}
+    spec_.validate(params, wiring)
+    if wiring:
+        with pytest.raises(ConfigError) as info:
+            spec_.validate(params, {})
+        assert info.value.field == "hardware.grip_gpios"
+        spec_.validate(dataclasses.replace(params, grip_switch=False), {})
     with pytest.raises(ConfigError) as info:
-        spec_.validate(params, {"no_such_option": 1})
+        spec_.validate(params, {**wiring, "no_such_option": 1})
     assert info.value.field == f"{spec_.options_table}.no_such_option"
 
 
@@ -423,10 +436,12 @@ def test_no_safety_function_is_switched_off_on_hardware(backend, key, table):
     simulation's: on a backend that drives the robot it is refused, the field named; the
     same table on the simulator is taken."""
     doc = {"firmware": {"scenario": "avoid"}, "controller": table,
-           "calibration": {"required": False}}
+           "calibration": {"required": False}, "hardware": {"grip_gpios": [20, 21]}
+           if backend == "sysfs" else {}}
     with pytest.raises(ConfigError) as info:
         parse_firmware({**doc, "scenario": {"backend": backend}}, "test")
     assert info.value.field == key and "simulated" in str(info.value), str(info.value)
+    doc.pop("hardware")
     parse_firmware({**doc, "scenario": {"backend": "sim"}}, "test")
 
 

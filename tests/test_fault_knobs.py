@@ -122,6 +122,15 @@ KNOBS = {
     "sim.can.faults.pivot_offset": (*_can({
         "pivot_offset": [[2.0, 30.0, 0, 10.0]]}), CorruptData, 0.75, {
         "start": 2.0, "needle": "fit no rigid-body motion"}),
+    # the grip switch (issue #23): both channels closed (B welded) is released at once and a
+    # DeviceFault after the 50 ms discrepancy time; stuck open, the brakes hold and the
+    # person's push the F/T sensor reads with no hand on the grip is a FAULT after 0.2 s;
+    # stuck closed, the F/T's own hands-off is left (ridden through)
+    "sim.faults.grip_channels_disagree": (*_sim({"grip_channels_disagree": ON}), DeviceFault,
+                                          0.053),
+    "sim.faults.grip_stuck_open": (*_sim({"grip_stuck_open": ON}), CorruptData, 0.203,
+                                   {"needle": "grip switch open"}),
+    "sim.faults.grip_stuck_closed": (*_sim({"grip_stuck_closed": ON}), None, None),
     "sim.faults.pivot_offset": (*_sim({"pivot_offset": [[2.0, 30.0, 1, -10.0]]}),
                                 CorruptData, 0.75, {"start": 2.0,
                                                     "needle": "fit no rigid-body motion"}),

@@ -59,11 +59,19 @@ def test_encoder_frames(c0, c1, tick, status, name):
     prefix = "wheel" if name == "ENCODER_WHEELS" else "pivot"
     decoded = DB.decode_message(name, bytes(out), decode_choices=False)
     assert decoded[f"{prefix}_count_0"] == c0 and decoded[f"{prefix}_count_1"] == c1
-    assert decoded["tick"] == tick and decoded["status"] == status
-    assert decoded["e2e_crc"] == p.e2e_crc(frame_id, out)
-    encoded = bytearray(DB.encode_message(name, {f"{prefix}_count_0": c0,
-                                                 f"{prefix}_count_1": c1, "tick": tick,
-                                                 "status": status, "e2e_crc": out[7]}))
+    assert decoded["tick"] == tick and decoded["e2e_crc"] == p.e2e_crc(frame_id, out)
+    signals = {f"{prefix}_count_0": c0, f"{prefix}_count_1": c1, "tick": tick,
+               "status": status, "e2e_crc": out[7]}
+    if name == "ENCODER_PIVOTS":
+        # the status byte's high half: the grip switch's two channels (and 2 spare bits)
+        signals.update(status=status & p.ENCODER_STATUS_MASK,
+                       grip_a=int(bool(status & p.GRIP_A)), grip_b=int(bool(status & p.GRIP_B)),
+                       inputs_reserved=status >> 6)
+        assert p.pivot_status(status, bool(status & p.GRIP_A), bool(status & p.GRIP_B)) == \
+            status & 0x3F
+    for key, value in signals.items():
+        assert decoded[key] == value, key
+    encoded = bytearray(DB.encode_message(name, signals))
     assert encoded == out and p.unpack_encoder(encoded) == (c0, c1, tick, status)
     corrupt = bytearray(out)
     corrupt[tick % 7] ^= 1 << (c0 % 8)                # any one bit flipped: the CRC sees it

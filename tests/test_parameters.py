@@ -40,7 +40,8 @@ def test_round_trip_through_table_and_file(tmp_path):
     t["caster_pivots_m"] = [[0.0, 0.25], [0.0, -0.25], [-0.4, 0.0]]
     lines = ["[robot]"]
     for k, v in t.items():
-        lines.append(f"{k} = {v!r}".replace("'", '"'))
+        text = str(v).lower() if isinstance(v, bool) else repr(v).replace("'", '"')
+        lines.append(f"{k} = {text}")
     path = tmp_path / "three.toml"
     path.write_text("\n".join(lines))
     q = load_parameters(path)
@@ -59,6 +60,7 @@ def _bad(**changes):
     ({"wheel_radius_m": math.nan}, "robot.wheel_radius_m"),
     ({"wheel_radius_m": "5 cm"}, "robot.wheel_radius_m"),
     ({"caster_offset_m": math.inf}, "robot.caster_offset_m"),
+    ({"grip_switch": 1}, "robot.grip_switch"),              # true or false, said outright
     ({"mass_kg": True}, "robot.mass_kg"),
     ({"inertia_kgm2": -1.0}, "robot.inertia_kgm2"),
     ({"damping_n_s_per_m": -0.1}, "robot.damping_n_s_per_m"),

@@ -143,7 +143,9 @@ def test_sim_refuses_a_hardware_backend():
     from firmware_py.simulation import run_scenario
     for backend in ("can", "sysfs"):
         sc = prepare(types.SimpleNamespace(scenario="path", config=None, seed=None,
-                                           set=[f"scenario.backend={backend}"],
+                                           set=[f"scenario.backend={backend}"] + (
+                                               ["hardware.grip_gpios=[20, 21]"]
+                                               if backend == "sysfs" else []),
                                            no_brakes=False))
         with pytest.raises(ConfigError) as info:
             run_scenario(sc)

@@ -30,6 +30,10 @@ def _tree(root):
         (chip / f"pwm{ch}").mkdir()
         for name in ("period", "duty_cycle", "enable", "polarity"):
             (chip / f"pwm{ch}" / name).write_text("")
+    # the grip switch on GPIO 20 (A, closed: gripped) and 21 (B, open)
+    for line, level in ((20, "1"), (21, "0")):
+        (root / "gpio" / f"gpio{line}").mkdir(parents=True)
+        (root / "gpio" / f"gpio{line}" / "value").write_text(level + "\n")
     return root
 
 
@@ -41,7 +45,9 @@ def _io(root, **extra):
     # in test time: the setup's answer timeouts count the sensor's answers, not the machine's
     # speed (the sensor's thread may wait for a core on a loaded machine)
     io = create(paper_robot(), {"sysfs_root_counter": str(root / "counter"),
-                                "sysfs_root_pwm": str(root / "pwm"), "max_current_a": 0.5,
+                                "sysfs_root_pwm": str(root / "pwm"),
+                                "sysfs_root_gpio": str(root / "gpio"), "grip_gpios": [20, 21],
+                                "max_current_a": 0.5,
                                 "safe_current_a": 0.4, **extra}, port=port,
                 clock=FrameStepClock(sensor, port))
 
@@ -70,6 +76,44 @@ def test_counts_and_duty(tmp_path):
         assert (root / "pwm" / "pwmchip0" / "pwm0" / "duty_cycle").read_text().startswith("25000")
         function = root / "counter" / "counter0" / "count0" / "function"
         assert function.read_text() == "quadrature x4"
+    finally:
+        io.shutdown()
+        os.close(master)
+        os.close(slave)
+
+
+def test_the_grip_switch_on_two_gpio_lines(tmp_path):
+    """A closed and B open is gripped; the lines read anew each cycle (the hand lets go);
+    both alike beyond the discrepancy time is a DeviceFault; a level that is not 0/1 is
+    CorruptData naming the file."""
+    from hal.errors import DeviceFault
+    root = _tree(tmp_path)
+    io, master, slave = _io(root)
+    a, b = (root / "gpio" / "gpio20" / "value"), (root / "gpio" / "gpio21" / "value")
+    try:
+        io.configure()
+        io.activate()
+        grip = io.grip
+        assert grip is not None and io.state.grip is grip.sample
+        now = {"t": 1.0}
+
+        class Clock:                    # the time the test says (the read stamps it)
+            def now(self):
+                return now["t"]
+        grip.clock = Clock()
+        assert grip.read(1.0).closed
+        a.write_text("0\n")
+        b.write_text("1\n")
+        assert not grip.read(1.0).closed                       # let go
+        b.write_text("0\n")                                   # both open: a wire cut
+        now["t"] = 1.001
+        assert not grip.read(1.001).closed                     # released at once
+        now["t"] = 1.061
+        with pytest.raises(DeviceFault, match="channels agree"):
+            grip.read(1.061)
+        b.write_text("x\n")
+        with pytest.raises(CorruptData, match="gpio21/value"):
+            grip.read(1.07)
     finally:
         io.shutdown()
         os.close(master)

@@ -30,6 +30,8 @@ from ..interfaces import (
     EncoderBank,
     EncoderSample,
     ForceTorqueSensor,
+    GripSample,
+    GripSwitch,
     RobotIO,
     SimTruth,
     WrenchSample,
@@ -67,6 +69,11 @@ class SimFaults:
     pivot_glitches: tuple[tuple[float, int, float], ...] = ()  # (t_s, caster, degrees)
     # (start_s, end_s, caster, degrees): the pivot reads off by an offset that ramps in
     pivot_offset: tuple[tuple[float, float, int, float], ...] = ()
+    # the handle's grip switch (issue #23): reads gripped whatever the hand does, released
+    # whatever it does, or both channels closed (the normally closed contact welded)
+    grip_stuck_closed: tuple[tuple[float, float], ...] = ()
+    grip_stuck_open: tuple[tuple[float, float], ...] = ()
+    grip_channels_disagree: tuple[tuple[float, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -247,6 +254,9 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
         encoder_dropout=fl.windows("encoder_dropout"),
         amplifier_fault=fl.windows("amplifier_fault"),
         amplifier_ignores=fl.windows("amplifier_ignores"),
+        grip_stuck_closed=fl.windows("grip_stuck_closed"),
+        grip_stuck_open=fl.windows("grip_stuck_open"),
+        grip_channels_disagree=fl.windows("grip_channels_disagree"),
         latency_s=fl.number("latency_s", 0.0, low=0.0, high=1.0),
         stall=stalls,
         freeze=freezes,
@@ -569,6 +579,20 @@ class SimWorld(SimTruth):
         return self.physics.point_world(p.rigid_wheel_m[0] + p.representative_distance_m,
                                         p.rigid_wheel_m[1])
 
+    def grip_channels(self) -> tuple[bool, bool]:
+        """The grip switch's two contacts now (A normally open, B normally closed): closed
+        and open while the person holds the handle, as the ``grip_*`` knobs leave them."""
+        t = self.time_s
+        f = self.opts.faults
+        held = self.person.holding
+        if f.grip_stuck_closed and _inside(f.grip_stuck_closed, t):
+            held = True
+        if f.grip_stuck_open and _inside(f.grip_stuck_open, t):
+            held = False
+        if f.grip_channels_disagree and _inside(f.grip_channels_disagree, t):
+            return (held, True)
+        return (held, not held)
+
     def true_pose(self) -> tuple[float, float, float]:
         ph = self.physics
         return (ph.x_m, ph.y_m, ph.heading_rad)
@@ -809,6 +833,20 @@ class SimForceTorqueSensor(ForceTorqueSensor):
         sample.status = 0
 
 
+class SimGripSwitch(GripSwitch):
+    """The grip switch as the simulated I/O node reads it: the person's hand on the handle
+    (:meth:`SimWorld.grip_channels`), sampled with the encoders."""
+
+    def __init__(self, world: SimWorld) -> None:
+        super().__init__(world.opts.encoder_max_age_s)
+        self.world = world
+
+    def _read(self, sample: GripSample) -> None:
+        w = self.world
+        sample.channel_a, sample.channel_b = w.grip_channels()
+        sample.timestamp_s = w.encoder_time_s
+
+
 class SimBrakeAmplifiers(BrakeAmplifiers):
     def __init__(self, world: SimWorld) -> None:
         o = world.opts
@@ -839,7 +877,7 @@ def create(params: RobotParameters, options: Mapping[str, Any]) -> RobotIO:
     clock = SimClock(world, realtime=world.opts.realtime, wall=_wall(world.opts))
     return RobotIO(backend="sim", clock=clock, encoders=SimEncoderBank(world),
                    ft_sensor=SimForceTorqueSensor(world), brakes=SimBrakeAmplifiers(world),
-                   truth=world)
+                   grip=SimGripSwitch(world) if params.grip_switch else None, truth=world)
 
 
 # ------------------------------------------------------------------------- can-sim
@@ -902,7 +940,7 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
 
     from drivers.io_node_can import IoNodeClient
 
-    from ..can_devices import CanBrakeAmplifiers, CanEncoderBank, IoNodeTransport
+    from ..can_devices import CanBrakeAmplifiers, CanEncoderBank, CanGripSwitch, IoNodeTransport
     from .io_node import SimIoNode
 
     parsed = parse_can_sim_options(params, options)
@@ -958,6 +996,7 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
     closers: list[Callable[[], object]] = [host_bus.shutdown, node_bus.shutdown, close_master]
     if forger_bus is not None:
         closers.append(forger_bus.shutdown)
+    grip = CanGripSwitch(client, opts.encoder_max_age_s) if params.grip_switch else None
     return RobotIO(backend="can-sim", clock=clock, encoders=encoders, ft_sensor=ft_sensor,
-                   brakes=brakes, truth=world, transports=[IoNodeTransport(client, clock)],
-                   closers=closers)
+                   brakes=brakes, grip=grip, truth=world,
+                   transports=[IoNodeTransport(client, clock)], closers=closers)

@@ -132,6 +132,8 @@ class WalkingPerson:
         # its own stream, so the sensors' noise draws do not change the person
         self.rng = random.Random(f"person-{seed}")
         self.vertical_force_n = 0.0
+        # a hand on the handle (the grip switch closed): from the start until they let go
+        self.holding = True
         self.speed_integral = 0.0
         self.noise_rad = (self.rng.gauss(0.0, math.radians(model.steering_noise_deg))
                           if model.steering_noise_deg > 0.0 else 0.0)
@@ -169,6 +171,7 @@ class WalkingPerson:
         self._last_t = t_s
         if m.let_go_s is not None and t_s >= m.let_go_s:
             self.vertical_force_n = 0.0                       # hands off, for good
+            self.holding = False
             return (0.0, 0.0, 0.0, False)
         self.vertical_force_n = m.grip_force_n
         if m.steering_noise_deg > 0.0 and dt > 0.0:
@@ -237,6 +240,7 @@ class ScriptedPerson:
     RAMP_S = 0.3                # effort ramp at the start of a phase
 
     vertical_force_n = 0.0      # a commissioning person's hands carry no weight here
+    holding = False             # a hand on the handle: in every phase but "off"
 
     def __init__(self, model: PersonModel) -> None:
         self.model = model
@@ -261,8 +265,10 @@ class ScriptedPerson:
             self.walked_m = None
             self.heading_target = None
         if self.index >= len(phases):
+            self.holding = False
             return (0.0, 0.0, 0.0, True)                    # script done: hands off
         phase = phases[self.index]
+        self.holding = phase.action != "off"
         if phase.action == "off":
             self.speed_integral = self.heading_integral = 0.0
             return (0.0, 0.0, 0.0, False)
