@@ -56,6 +56,9 @@ class RobotParameters:
     # whether it has one (issue #23): without it a drifting or stuck F/T sensor can hold the
     # brakes released, and only the F/T force tells a hand from no hand (docs/hal.md)
     grip_switch: bool = True
+    # a reset button on the I/O node (a momentary contact, acted on at its release: ISO
+    # 13849-1's manual reset): on the robot a FAULT is cleared only through it (issue #23)
+    reset_button: bool = True
     name: str = "unnamed"
     assumed: tuple[str, ...] = field(default=())
 
@@ -150,9 +153,10 @@ class RobotParameters:
                     f"{prefix}.rigid_wheel_m", list(rigid), f"coincides with caster_pivots_m[{i}]"
                 )
 
-        grip = table["grip_switch"]
-        if not isinstance(grip, bool):
-            raise ParameterError(f"{prefix}.grip_switch", grip, "must be true or false")
+        grip, button = table["grip_switch"], table["reset_button"]
+        for key, value in (("grip_switch", grip), ("reset_button", button)):
+            if not isinstance(value, bool):
+                raise ParameterError(f"{prefix}.{key}", value, "must be true or false")
         name = table.get("name", "unnamed")
         if not isinstance(name, str) or not name:
             raise ParameterError(f"{prefix}.name", name, "must be a non-empty string")
@@ -179,6 +183,7 @@ class RobotParameters:
             damping_n_s_per_m=number("damping_n_s_per_m", allow_zero=True),
             damping_n_m_s_per_rad=number("damping_n_m_s_per_rad", allow_zero=True),
             grip_switch=grip,
+            reset_button=button,
             name=name,
             assumed=tuple(assumed_raw),
         )

@@ -103,6 +103,7 @@ class IoNodeClient:
         # released, until a frame says otherwise)
         self.grip_a = False
         self.grip_b = True
+        self.reset_pressed = False            # the node's reset button, same frame
         self.encoder_status_seen = 0
         # per stream: the unwrapped tick of its newest accepted frame (-1: none yet)
         self.ticks = [-1, -1, -1, -1]
@@ -275,6 +276,7 @@ class IoNodeClient:
                     self.pivot_status = decoder
                     self.grip_a = bool(status & p.GRIP_A)
                     self.grip_b = bool(status & p.GRIP_B)
+                    self.reset_pressed = bool(status & p.RESET_BUTTON)
             elif frame_id == p.BRAKE_STATUS_ID:
                 i0, i1, tick, f0, f1, node_state = p.unpack_status(data)
                 self.faults_seen |= f0 | f1

@@ -72,6 +72,7 @@ ENCODER_STATUS_MASK = 0x0F                  # the decoder's bits of a status byt
 # counts (the frame's E2E covers it, and no frame more loads the bus)
 GRIP_A = 0x10                               # channel A (normally open): 1 = closed
 GRIP_B = 0x20                               # channel B (normally closed): 1 = closed
+RESET_BUTTON = 0x40                         # the node's reset button: 1 = held down
 # BRAKE_STATUS fault bits, per amplifier
 AMP_OVERCURRENT, AMP_OPEN_COIL, AMP_OVERTEMP = 0x1, 0x2, 0x4
 
@@ -165,10 +166,12 @@ def unpack_encoder(data: Data) -> tuple[int, int, int, int]:
     return c0, c1, tick, status
 
 
-def pivot_status(decoder_status: int, grip_a: bool, grip_b: bool) -> int:
-    """ENCODER_PIVOTS' status byte: the decoder's bits and the grip switch's channels."""
+def pivot_status(decoder_status: int, grip_a: bool, grip_b: bool,
+                 reset_button: bool = False) -> int:
+    """ENCODER_PIVOTS' status byte: the decoder's bits, the grip switch's channels and the
+    reset button."""
     return ((decoder_status & ENCODER_STATUS_MASK) | (GRIP_A if grip_a else 0)
-            | (GRIP_B if grip_b else 0))
+            | (GRIP_B if grip_b else 0) | (RESET_BUTTON if reset_button else 0))
 
 
 def pack_encoder(out: bytearray, frame_id: int, count_0: int, count_1: int, tick: int,

@@ -352,6 +352,11 @@ class SafetyConfig:
     # reads every device for it, and any error in that time is the FAULT again (issue #23: a
     # SIGHUP every 10 ms cleared a FAULT 0.09 s after it began, its cause gone by itself)
     reset_clear_s: float = field(default=1.0, metadata=spec(low=0.5, high=10.0, unit="s"))
+    # true: SIGHUP / `casterbrake reset` resets by themselves (a bench, the simulator);
+    # false: they only arm a reset the I/O node's reset button completes. Default: false on
+    # a backend that drives hardware, true on a simulated one (parse_firmware). True is
+    # refused on a robot without a grip switch, false on one without a reset button
+    software_reset: bool | None = None
     max_cycle_gap_s: float = field(default=0.05, metadata=spec(positive=True, high=0.1,
                                                                  unit="s"))
 
@@ -573,6 +578,28 @@ def _refuse_checks_off(scenario: ScenarioConfig, realtime: Any, source: str) -> 
                               f"machine has CPUs 0–{count - 1})", source=source)
 
 
+def _resolve_reset(safety: SafetyConfig, scenario: ScenarioConfig, source: str
+                   ) -> SafetyConfig:
+    """``[safety] software_reset``: unset, false on hardware and true in a simulation. A
+    reset by a signal alone is a bench's way, refused on a robot without a grip switch;
+    one that needs the reset button is refused on a robot without one (nothing could
+    clear its FAULT)."""
+    params = scenario.params
+    software = safety.software_reset
+    if software is None:
+        software = not backend_spec(scenario.backend).drives_hardware or not params.reset_button
+    if software and not params.grip_switch:
+        raise ConfigError("safety.software_reset", True,
+                          "a reset by SIGHUP alone needs the grip switch (robot.grip_switch): "
+                          "without it any process with signal rights counts as a person",
+                          source=source)
+    if not software and not params.reset_button:
+        raise ConfigError("safety.software_reset", False,
+                          "the robot file has no reset button (robot.reset_button): nothing "
+                          "could complete a reset", source=source)
+    return dataclasses.replace(safety, software_reset=software)
+
+
 def parse_firmware(document: dict[str, Any], source: str = "<table>") -> FirmwareConfig:
     """A firmware config: ``[firmware] scenario = NAME|FILE`` names the scenario document
     (robot, controller, world, sim) which the file's own ``[robot]``, ``[controller]``,
@@ -600,6 +627,7 @@ def parse_firmware(document: dict[str, Any], source: str = "<table>") -> Firmwar
     realtime = from_table(RealtimeConfig, root.table("realtime", {}))
     safety = from_table(SafetyConfig, root.table("safety", {}))
     _refuse_checks_off(scenario, realtime, source)
+    safety = _resolve_reset(safety, scenario, source)
     rated = scenario.params.brake_rated_current_a
     if safety.safe_current_a is not None and not (
             0.5 * rated <= safety.safe_current_a <= rated):

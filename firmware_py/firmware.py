@@ -68,6 +68,8 @@ class State(enum.IntEnum):
 #: resets taken in any 60 s, at most (issue #23: a process sending SIGHUP in a loop is not
 #: a person answering a FAULT)
 MAX_RESETS_PER_MINUTE = 3
+#: an armed reset waits this long for the reset button's press and release
+RESET_ARM_S = 30.0
 
 STATE_CODES = {s: int(s) for s in State}
 # the names of the State and Mode codes in the telemetry, for the log's /state channel
@@ -168,6 +170,12 @@ class Firmware:
         self._reset_requested = False
         self._resetting = False      # a reset's self-test is running
         self._reset_times: list[float] = []       # the last resets taken, oldest first
+        # a reset on the robot: armed by the request, completed by the reset button
+        # (unresolved, None, as in a config built in code: the robot's way, the button)
+        self._needs_button = config.safety.software_reset is not True
+        self._reset_armed_until = -math.inf
+        self._button_was_down = False
+        self._button_pressed_since_arm = False
         self._fault_since = -math.inf
         # the restart interlock: a FAULT persisted by an earlier process
         self.fault_store = FaultStore(config.state_file) if config.state_file else None
@@ -218,6 +226,17 @@ class Firmware:
             recent.append(now)
             if len(recent) > MAX_RESETS_PER_MINUTE:
                 del recent[0]
+            if self._needs_button:
+                # on the robot the request only arms the reset: a person completes it by
+                # pressing and releasing the I/O node's reset button (ISO 13849-1's manual
+                # reset, at the release), a press begun after this
+                button = self.io.reset_button
+                self._reset_armed_until = now + RESET_ARM_S
+                self._button_was_down = bool(button is not None and button.sample.pressed)
+                self._button_pressed_since_arm = False
+                self.events.put(("warning", f"reset armed: press and release the reset button "
+                                            f"within {RESET_ARM_S:g} s"))
+                return True
             self._reset_requested = True
             return True
         self.events.put(("warning", f"reset ignored: the firmware is {self.state.name}, "
@@ -241,6 +260,7 @@ class Firmware:
         self.fault_reason = reason
         self.fault_error = exc
         self._reset_requested = False        # only a reset made in this FAULT counts
+        self._reset_armed_until = -math.inf
         self._resetting = False
         self._fault_since = self.clock.now()
         if persist and self.fault_store is not None:
@@ -388,7 +408,8 @@ class Firmware:
         bias configured (a simulated robot before `calibrate ft-bias`) there is nothing to
         compare."""
         grip = state.grip
-        if grip is None or grip.closed:
+        if grip is None or grip.closed or not self.check_ft_identity:
+            # (``calibrate ft-bias`` measures the bias anew: the old one is what it replaces)
             return
         cal = self.config.calibration
         if not ((cal is not None and cal.ft_bias is not None)
@@ -622,6 +643,8 @@ class Firmware:
                 self._reset_requested = False
                 self._do_reset()
                 return False
+            elif self.state is State.FAULT and self._reset_armed_until >= wake:
+                self._watch_reset_button()
         # FAULT, READY, or stopping: the devices are still read (their queues must not fill
         # up while the robot holds, and a reset starts from fresh samples); errors here are
         # the fault already being handled
@@ -639,6 +662,21 @@ class Firmware:
             return
         self._observing = True
         self._transition(State.RUNNING, reason)
+
+    def _watch_reset_button(self) -> None:
+        """An armed reset, each FAULT cycle: a press of the reset button begun after the
+        arming, then its release, completes it (the button's newest sample; a button that
+        cannot be read completes nothing)."""
+        button = self.io.reset_button
+        if button is None:
+            return
+        down = button.sample.pressed
+        if down and not self._button_was_down:
+            self._button_pressed_since_arm = True
+        elif not down and self._button_was_down and self._button_pressed_since_arm:
+            self._reset_armed_until = -math.inf
+            self._reset_requested = True           # taken next cycle
+        self._button_was_down = down
 
     def _drain_inputs(self, now: float) -> None:
         """Outside RUNNING every device is still read (queues drained, fresh samples for a

@@ -114,7 +114,9 @@ def firmware_config(scenario: ScenarioConfig) -> FirmwareConfig:
     controller's rate, the default safety settings, no telemetry files (the recorder keeps
     every cycle in memory)."""
     return FirmwareConfig(scenario=scenario, loop=LoopConfig(rate_hz=scenario.controller.rate_hz),
-                          realtime=RealtimeConfig(), safety=SafetyConfig(),
+                          realtime=RealtimeConfig(),
+                          # (a simulated robot: resets by request, as parse_firmware resolves)
+                          safety=SafetyConfig(software_reset=True),
                           telemetry=TelemetryConfig(enabled=False), source=scenario.source)
 
 

@@ -19,6 +19,8 @@ from .interfaces import (
     GripSample,
     GripSwitch,
     LifecycleState,
+    ResetButton,
+    ResetSample,
     Transport,
 )
 
@@ -113,6 +115,23 @@ class CanGripSwitch(GripSwitch):
                                            "from the I/O node yet")
         sample.channel_a = client.grip_a
         sample.channel_b = client.grip_b
+        sample.timestamp_s = client.host_time(tick)
+
+
+class CanResetButton(ResetButton):
+    """The I/O node's reset button, in ENCODER_PIVOTS' status byte (bit 6)."""
+
+    def __init__(self, client: IoNodeClient, max_age_s: float) -> None:
+        super().__init__(max_age_s)
+        self.client = client
+
+    def _read(self, sample: ResetSample) -> None:
+        client = self.client
+        tick = client.ticks[PIVOTS]
+        if tick < 0:
+            raise DeviceTimeout(self.role, "no pivot frames (which carry the reset button) "
+                                           "from the I/O node yet")
+        sample.pressed = client.reset_pressed
         sample.timestamp_s = client.host_time(tick)
 
 

@@ -63,7 +63,13 @@ def create(params: RobotParameters, options: Mapping[str, Any], bus: Any = None,
     # imported here: validating a [hardware] table needs no CAN support on the machine
     from drivers.io_node_can import IoNodeClient
 
-    from .can_devices import CanBrakeAmplifiers, CanEncoderBank, CanGripSwitch, IoNodeTransport
+    from .can_devices import (
+        CanBrakeAmplifiers,
+        CanEncoderBank,
+        CanGripSwitch,
+        CanResetButton,
+        IoNodeTransport,
+    )
     c = parse_options(params, options)
     o = c.devices
     closers = []
@@ -87,4 +93,6 @@ def create(params: RobotParameters, options: Mapping[str, Any], bus: Any = None,
                                   node_config=(c.node_watchdog_ms, clock),
                                   status_max_age_s=o.encoder_max_age_s),
         grip=CanGripSwitch(client, o.encoder_max_age_s) if params.grip_switch else None,
+        reset_button=(CanResetButton(client, o.encoder_max_age_s) if params.reset_button
+                      else None),
         closers=closers, transports=[IoNodeTransport(client, clock)])

@@ -223,6 +223,16 @@ class GripSample:
         self.timestamp_s = -math.inf
 
 
+class ResetSample:
+    """The reset button: ``pressed`` as the I/O node read it at ``timestamp_s``."""
+
+    __slots__ = ("pressed", "timestamp_s")
+
+    def __init__(self) -> None:
+        self.pressed = False
+        self.timestamp_s = -math.inf
+
+
 class AmplifierStatus:
     """Brake amplifier readback: measured coil current per brake and fault bits per brake."""
 
@@ -632,6 +642,30 @@ class GripSwitch(Device):
         """Backend: write the newest channels and their time into ``sample``."""
 
 
+class ResetButton(Device):
+    """A momentary reset button (on the I/O node): the person's hand in a reset. Only the
+    firmware's supervisor reads it, in FAULT; :meth:`read` checks the sample's age."""
+
+    role = "reset_button"
+
+    def __init__(self, max_age_s: float) -> None:
+        super().__init__()
+        _check_age(self.role, max_age_s)
+        self.max_age_s = max_age_s
+        self.sample = ResetSample()
+
+    def read(self, now_s: float) -> ResetSample:
+        self._require(LifecycleState.ACTIVE)
+        s = self.sample
+        self._read(s)
+        _check_fresh(self.role, now_s, s.timestamp_s, self.max_age_s)
+        return s
+
+    @abstractmethod
+    def _read(self, sample: ResetSample) -> None:
+        """Backend: write the newest level and its time into ``sample``."""
+
+
 @dataclass(frozen=True)
 class AmplifierLimits:
     """Per-amplifier current limits: ``max_current_a`` (setpoints are clamped to it) and the
@@ -926,6 +960,8 @@ class RobotIO:
     brakes: BrakeAmplifiers
     # the handle's grip switch (None: the robot file says it has none)
     grip: GripSwitch | None = None
+    # the reset button (None: the robot file says it has none)
+    reset_button: ResetButton | None = None
     # The simulator's ground truth (None on hardware). Tools and tests read it for metrics;
     # the controller never does.
     truth: SimTruth | None = None
@@ -937,10 +973,13 @@ class RobotIO:
     def __post_init__(self) -> None:
         self.state = RobotState(self.encoders.joints, self.ft_sensor.sample, self.brakes.status,
                                 None if self.grip is None else self.grip.sample)
-        roles: tuple[EncoderBank | ForceTorqueSensor | BrakeAmplifiers | GripSwitch, ...] = (
-            self.encoders, self.ft_sensor, self.brakes)
-        # every device role this robot has, in the order a cycle reads them
-        self.inputs = roles if self.grip is None else roles + (self.grip,)
+        roles: tuple[EncoderBank | ForceTorqueSensor | BrakeAmplifiers | GripSwitch
+                     | ResetButton, ...] = (self.encoders, self.ft_sensor, self.brakes)
+        if self.grip is not None:
+            roles += (self.grip,)
+        # every device role this robot has, in the order a cycle reads them (the reset
+        # button is read only outside RUNNING: the cycle never needs it)
+        self.inputs = roles if self.reset_button is None else roles + (self.reset_button,)
 
     @property
     def devices(self) -> tuple[Device, ...]:

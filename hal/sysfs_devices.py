@@ -37,6 +37,8 @@ from .interfaces import (
     EncoderSample,
     GripSample,
     GripSwitch,
+    ResetButton,
+    ResetSample,
     RobotIO,
 )
 from .serial_devices import DeviceOptions, read_device_options, serial_ft_sensor
@@ -133,6 +135,24 @@ class SysfsGripSwitch(GripSwitch):
         self.b.close()
 
 
+class SysfsResetButton(ResetButton):
+    """The reset button on a GPIO input (1 = held down), read when asked."""
+
+    def __init__(self, line: SysfsGpioInput, clock: Clock, max_age_s: float) -> None:
+        super().__init__(max_age_s)
+        self.line, self.clock = line, clock
+
+    def _read(self, sample: ResetSample) -> None:
+        try:
+            sample.pressed = self.line.read()
+        except SysfsError as exc:
+            raise _hal_error(self.role, exc) from None
+        sample.timestamp_s = self.clock.now()
+
+    def _on_shutdown(self) -> None:
+        self.line.close()
+
+
 @dataclass(frozen=True)
 class SysfsOptions:
     """The ``sysfs`` backend's ``[hardware]`` options."""
@@ -147,6 +167,7 @@ class SysfsOptions:
     devices: DeviceOptions
     sysfs_root_gpio: str = "/sys/class/gpio"
     grip_gpios: tuple[int, ...] = ()           # channel A's line, channel B's
+    reset_gpio: int | None = None              # the reset button's line
 
 
 def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SysfsOptions:
@@ -168,6 +189,7 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SysfsO
         # there is one: then they must be named, there is no default wiring)
         grip_gpios=(tuple(t.int_list("grip_gpios", 2, low=0)) if params.grip_switch
                     else ()),
+        reset_gpio=t.integer("reset_gpio", low=0) if params.reset_button else None,
     )
     t.done()
     return out
@@ -194,4 +216,7 @@ def create(params: RobotParameters, options: Mapping[str, Any], port: Any = None
                                     AmplifierLimits(o.max_current_a, o.safe_current_a), clock),
         grip=(SysfsGripSwitch(SysfsGpioInput(c.grip_gpios[0], c.sysfs_root_gpio),
                               SysfsGpioInput(c.grip_gpios[1], c.sysfs_root_gpio), clock,
-                              o.encoder_max_age_s) if c.grip_gpios else None))
+                              o.encoder_max_age_s) if c.grip_gpios else None),
+        reset_button=(SysfsResetButton(SysfsGpioInput(c.reset_gpio, c.sysfs_root_gpio), clock,
+                                       o.encoder_max_age_s) if c.reset_gpio is not None
+                      else None))

@@ -68,6 +68,7 @@ def robot_layouts(draw, min_casters: int = 2, max_casters: int = 4) -> RobotPara
         "damping_n_s_per_m": 1.0,
         "damping_n_m_s_per_rad": 1.0,
         "grip_switch": draw(st.booleans()),
+        "reset_button": draw(st.booleans()),
     })
 
 

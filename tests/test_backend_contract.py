@@ -54,6 +54,7 @@ class Rig:
             self.io: RobotIO = create(params, {
                 "sysfs_root_counter": str(root / "counter"), "sysfs_root_pwm": str(root / "pwm"),
                 "sysfs_root_gpio": str(root / "gpio"), "grip_gpios": [20, 21],
+                "reset_gpio": 22,
                 "max_current_a": 0.5, "safe_current_a": 0.4}, port=port,
                 clock=None if wall else FrameStepClock(sensor, port))
 
@@ -65,7 +66,8 @@ class Rig:
             self.closers.append(stop)
             self.options = {"sysfs_root_counter": str(root / "counter"),
                             "sysfs_root_pwm": str(root / "pwm"),
-                            "sysfs_root_gpio": str(root / "gpio"), "grip_gpios": [20, 21]}
+                            "sysfs_root_gpio": str(root / "gpio"), "grip_gpios": [20, 21],
+                            "reset_gpio": 22}
         else:
             self.io = create_io(name, params, {"realtime": False,
                                                "amplifiers": {"safe_current_a": 0.4}})

@@ -504,6 +504,42 @@ def test_ft_bias_records_the_sensor_and_the_firmware_checks_it(tmp_path, capsys)
     assert start(other).fault_reason is None
 
 
+def test_a_bias_the_sensor_does_not_read_is_refused_and_measured_anew(tmp_path):
+    """A calibration whose F/T bias is 30 N off (issue #23): with no hand on the grip the
+    firmware's self-test refuses it, naming the bias; ``calibrate ft-bias`` still runs on
+    that file (the bias it replaces is not checked) and the new bias is taken."""
+    import dataclasses
+
+    from control.calibration_file import format_calibration
+    from firmware_py.firmware import Firmware, State
+    from hal.registry import create_io
+    path = tmp_path / "cal.toml"
+    assert calibrate.run_step(_args("ft-bias", path)) == 0
+    cal = store.load(path)
+    off = list(cal.ft_bias)
+    off[0] += 30.0
+    path.write_text(format_calibration(dataclasses.replace(cal, ft_bias=tuple(off))))
+
+    def start():
+        # nobody at the handle: the grip open from the start
+        config = parse_firmware({**_firmware_doc(path), "sim": {
+            "realtime": False, "person": {"let_go_s": 0.0}}}, "test")
+        io = create_io(config.scenario.backend, config.scenario.params,
+                       config.scenario.backend_options)
+        fw = Firmware(config, io, telemetry=False)
+        try:
+            fw.run(duration_s=0.3)
+        finally:
+            io.shutdown()
+        return fw
+    fw = start()
+    assert fw.state is State.STOPPED and fw.transitions[1][2] == "FAULT"
+    assert "calibration's F/T bias" in fw.fault_reason
+    assert calibrate.run_step(_args("ft-bias", path)) == 0
+    assert abs(store.load(path).ft_bias[0] - cal.ft_bias[0]) < 0.1
+    assert start().fault_reason is None
+
+
 def test_a_bias_that_names_no_sensor_is_refused_on_the_robot(tmp_path):
     """A calibration written before sensors were recorded: a warning on the simulated
     robot, a self-test FAULT on hardware (there the bias may be another sensor's)."""

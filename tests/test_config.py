@@ -231,7 +231,7 @@ def test_every_shipped_scenario_parses_on_every_backend(name, backend):
     document.setdefault("scenario", {})["backend"] = backend
     if backend == "sysfs":
         # the board's wiring of the grip switch (no default: a wrong line is no switch)
-        document.setdefault("hardware", {})["grip_gpios"] = [20, 21]
+        document.setdefault("hardware", {}).update(grip_gpios=[20, 21], reset_gpio=22)
     sc = parse_scenario(document, source)                   # runs the backend's validator
     spec_ = backend_spec(backend)
     assert sc.backend == backend
@@ -246,7 +246,7 @@ def test_every_shipped_firmware_config_parses_on_every_backend(name, backend):
     document, source = read_document(name, SHIPPED_CONFIGS, "configs")
     document.setdefault("scenario", {})["backend"] = backend
     if backend == "sysfs":
-        document.setdefault("hardware", {})["grip_gpios"] = [20, 21]
+        document.setdefault("hardware", {}).update(grip_gpios=[20, 21], reset_gpio=22)
     document["calibration"] = {"required": False}          # no robot here to calibrate
     config = parse_firmware(document, source)
     assert config.lock_file == backend_spec(backend).default_lock_file
@@ -331,13 +331,13 @@ def test_registry_specs_are_consistent(name):
     # GPIO lines, which have no default: a guessed line is no switch) and names a misspelt
     # key
     params = paper_robot()
-    wiring = {"grip_gpios": [20, 21]} if name == "sysfs" else {}
+    wiring = {"grip_gpios": [20, 21], "reset_gpio": 22} if name == "sysfs" else {}
     spec_.validate(params, wiring)
     if wiring:
         with pytest.raises(ConfigError) as info:
             spec_.validate(params, {})
         assert info.value.field == "hardware.grip_gpios"
-        spec_.validate(dataclasses.replace(params, grip_switch=False), {})
+        spec_.validate(dataclasses.replace(params, grip_switch=False, reset_button=False), {})
     with pytest.raises(ConfigError) as info:
         spec_.validate(params, {**wiring, "no_such_option": 1})
     assert info.value.field == f"{spec_.options_table}.no_such_option"
@@ -435,9 +435,9 @@ def test_no_safety_function_is_switched_off_on_hardware(backend, key, table):
     """``kinematic_check = false`` (and the brakes or the stop rule off) is a bench's or a
     simulation's: on a backend that drives the robot it is refused, the field named; the
     same table on the simulator is taken."""
+    wiring = {"grip_gpios": [20, 21], "reset_gpio": 22} if backend == "sysfs" else {}
     doc = {"firmware": {"scenario": "avoid"}, "controller": table,
-           "calibration": {"required": False}, "hardware": {"grip_gpios": [20, 21]}
-           if backend == "sysfs" else {}}
+           "calibration": {"required": False}, "hardware": wiring}
     with pytest.raises(ConfigError) as info:
         parse_firmware({**doc, "scenario": {"backend": backend}}, "test")
     assert info.value.field == key and "simulated" in str(info.value), str(info.value)

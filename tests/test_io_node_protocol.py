@@ -66,9 +66,10 @@ def test_encoder_frames(c0, c1, tick, status, name):
         # the status byte's high half: the grip switch's two channels (and 2 spare bits)
         signals.update(status=status & p.ENCODER_STATUS_MASK,
                        grip_a=int(bool(status & p.GRIP_A)), grip_b=int(bool(status & p.GRIP_B)),
-                       inputs_reserved=status >> 6)
-        assert p.pivot_status(status, bool(status & p.GRIP_A), bool(status & p.GRIP_B)) == \
-            status & 0x3F
+                       reset_button=int(bool(status & p.RESET_BUTTON)),
+                       inputs_reserved=status >> 7)
+        assert p.pivot_status(status, bool(status & p.GRIP_A), bool(status & p.GRIP_B),
+                              bool(status & p.RESET_BUTTON)) == status & 0x7F
     for key, value in signals.items():
         assert decoded[key] == value, key
     encoded = bytearray(DB.encode_message(name, signals))

@@ -144,7 +144,8 @@ def test_sim_refuses_a_hardware_backend():
     for backend in ("can", "sysfs"):
         sc = prepare(types.SimpleNamespace(scenario="path", config=None, seed=None,
                                            set=[f"scenario.backend={backend}"] + (
-                                               ["hardware.grip_gpios=[20, 21]"]
+                                               ["hardware.grip_gpios=[20, 21]",
+                                                "hardware.reset_gpio=22"]
                                                if backend == "sysfs" else []),
                                            no_brakes=False))
         with pytest.raises(ConfigError) as info:

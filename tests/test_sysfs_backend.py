@@ -31,7 +31,8 @@ def _tree(root):
         for name in ("period", "duty_cycle", "enable", "polarity"):
             (chip / f"pwm{ch}" / name).write_text("")
     # the grip switch on GPIO 20 (A, closed: gripped) and 21 (B, open)
-    for line, level in ((20, "1"), (21, "0")):
+    # and the reset button on 22 (not pressed)
+    for line, level in ((20, "1"), (21, "0"), (22, "0")):
         (root / "gpio" / f"gpio{line}").mkdir(parents=True)
         (root / "gpio" / f"gpio{line}" / "value").write_text(level + "\n")
     return root
@@ -47,6 +48,7 @@ def _io(root, **extra):
     io = create(paper_robot(), {"sysfs_root_counter": str(root / "counter"),
                                 "sysfs_root_pwm": str(root / "pwm"),
                                 "sysfs_root_gpio": str(root / "gpio"), "grip_gpios": [20, 21],
+                                "reset_gpio": 22,
                                 "max_current_a": 0.5,
                                 "safe_current_a": 0.4, **extra}, port=port,
                 clock=FrameStepClock(sensor, port))

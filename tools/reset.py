@@ -3,7 +3,9 @@
 It sends SIGHUP to the running firmware (``casterbrake run``, the service). The firmware
 takes the reset only while it is in FAULT: it sets the devices up again, runs the
 self-test, and only if that passes leaves FAULT (and clears its state file); at any other
-time the reset is logged and ignored. ``systemctl reload casterbrake`` does the same (the
+time the reset is logged and ignored. On the robot (``[safety] software_reset = false``, the
+hardware backends' default) the signal only arms the reset: the person completes it by
+pressing and releasing the I/O node's reset button within 30 s. ``systemctl reload casterbrake`` does the same (the
 unit's ``ExecReload``). Who may: whoever may signal the service's process — root, or
 through polkit whoever may reload the unit. It is meant for the person at the robot, who
 has seen why it faulted (``systemctl status casterbrake`` shows the reason).
@@ -72,5 +74,6 @@ def main(args) -> int:
                                         "`systemctl reload casterbrake`",
                           source="reset") from None
     print(f"reset sent to casterbrake run (pid {pid}): it is taken only in FAULT, and leaves "
-          "FAULT only if the self-test passes; see `systemctl status casterbrake`")
+          "FAULT only if the self-test passes; on the robot it only arms the reset: press and "
+          "release the reset button within 30 s; see `systemctl status casterbrake`")
     return 0

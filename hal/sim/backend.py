@@ -32,6 +32,8 @@ from ..interfaces import (
     ForceTorqueSensor,
     GripSample,
     GripSwitch,
+    ResetButton,
+    ResetSample,
     RobotIO,
     SimTruth,
     WrenchSample,
@@ -593,6 +595,11 @@ class SimWorld(SimTruth):
             return (held, True)
         return (held, not held)
 
+    def reset_pressed(self) -> bool:
+        """The I/O node's reset button now: held down inside the person's
+        ``reset_presses`` windows."""
+        return _inside(self.opts.person.reset_presses, self.time_s)
+
     def true_pose(self) -> tuple[float, float, float]:
         ph = self.physics
         return (ph.x_m, ph.y_m, ph.heading_rad)
@@ -847,6 +854,19 @@ class SimGripSwitch(GripSwitch):
         sample.timestamp_s = w.encoder_time_s
 
 
+class SimResetButton(ResetButton):
+    """The reset button as the simulated I/O node reads it, sampled with the encoders."""
+
+    def __init__(self, world: SimWorld) -> None:
+        super().__init__(world.opts.encoder_max_age_s)
+        self.world = world
+
+    def _read(self, sample: ResetSample) -> None:
+        w = self.world
+        sample.pressed = w.reset_pressed()
+        sample.timestamp_s = w.encoder_time_s
+
+
 class SimBrakeAmplifiers(BrakeAmplifiers):
     def __init__(self, world: SimWorld) -> None:
         o = world.opts
@@ -877,7 +897,9 @@ def create(params: RobotParameters, options: Mapping[str, Any]) -> RobotIO:
     clock = SimClock(world, realtime=world.opts.realtime, wall=_wall(world.opts))
     return RobotIO(backend="sim", clock=clock, encoders=SimEncoderBank(world),
                    ft_sensor=SimForceTorqueSensor(world), brakes=SimBrakeAmplifiers(world),
-                   grip=SimGripSwitch(world) if params.grip_switch else None, truth=world)
+                   grip=SimGripSwitch(world) if params.grip_switch else None,
+                   reset_button=SimResetButton(world) if params.reset_button else None,
+                   truth=world)
 
 
 # ------------------------------------------------------------------------- can-sim
@@ -940,7 +962,13 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
 
     from drivers.io_node_can import IoNodeClient
 
-    from ..can_devices import CanBrakeAmplifiers, CanEncoderBank, CanGripSwitch, IoNodeTransport
+    from ..can_devices import (
+        CanBrakeAmplifiers,
+        CanEncoderBank,
+        CanGripSwitch,
+        CanResetButton,
+        IoNodeTransport,
+    )
     from .io_node import SimIoNode
 
     parsed = parse_can_sim_options(params, options)
@@ -997,6 +1025,7 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
     if forger_bus is not None:
         closers.append(forger_bus.shutdown)
     grip = CanGripSwitch(client, opts.encoder_max_age_s) if params.grip_switch else None
+    button = CanResetButton(client, opts.encoder_max_age_s) if params.reset_button else None
     return RobotIO(backend="can-sim", clock=clock, encoders=encoders, ft_sensor=ft_sensor,
-                   brakes=brakes, grip=grip, truth=world,
+                   brakes=brakes, grip=grip, reset_button=button, truth=world,
                    transports=[IoNodeTransport(client, clock)], closers=closers)

@@ -236,7 +236,7 @@ class SimIoNode:
         p.pack_encoder(self._wheels.data, p.ENCODER_WHEELS_ID, w0, w1, tick, 0)
         grip_a, grip_b = world.grip_channels()
         p.pack_encoder(self._pivots.data, p.ENCODER_PIVOTS_ID, p0, p1, tick,
-                       p.pivot_status(0, grip_a, grip_b))
+                       p.pivot_status(0, grip_a, grip_b, world.reset_pressed()))
         fault = p.AMP_OPEN_COIL if world.amp_fault else 0
         coil = world.physics.coil_current_a
         p.pack_status(self._status.data, coil[0], coil[1], tick, fault, fault,

@@ -100,6 +100,10 @@ class PersonModel:
     # [start_s, end_s] windows in which the person hesitates: stops the robot and stands
     pauses: tuple[tuple[float, float], ...] = field(default=(), metadata=spec(
         elsewhere="sim.person.pauses, a list of [start_s, end_s]"))
+    # [press_s, release_s] windows in which the person holds the I/O node's reset button
+    # down (a reset is taken at a release, issue #23)
+    reset_presses: tuple[tuple[float, float], ...] = field(default=(), metadata=spec(
+        elsewhere="sim.person.reset_presses, a list of [press_s, release_s]"))
     # the person lets go of the handle for good at this time (absent: never)
     let_go_s: float | None = field(default=None, metadata=spec(low=0.0, unit="s"))
 
@@ -108,7 +112,8 @@ class PersonModel:
         """The person of ``[sim.person]``; errors name ``sim.person.<key>``."""
         person = from_table(cls, t, phases=tuple(from_table(PersonPhase, p)
                                                  for p in t.tables("phases")),
-                            pauses=t.windows("pauses"))
+                            pauses=t.windows("pauses"),
+                            reset_presses=t.windows("reset_presses"))
         for k in range(1, len(person.phases)):
             if not person.phases[k].until_s > person.phases[k - 1].until_s:
                 raise t.error(f"phases[{k}].until_s", person.phases[k].until_s,
