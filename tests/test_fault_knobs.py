@@ -131,6 +131,15 @@ KNOBS = {
     "sim.faults.grip_stuck_open": (*_sim({"grip_stuck_open": ON}), CorruptData, 0.203,
                                    {"needle": "grip switch open"}),
     "sim.faults.grip_stuck_closed": (*_sim({"grip_stuck_closed": ON}), None, None),
+    # a wrong-but-fresh F/T sensor, then the person lets go at 9 s (issue #23): the grip's
+    # opening holds the brakes whatever the sensor says, and its reading with no hand on the
+    # grip is a FAULT 0.2 s later (stuck at the push; drifted 2 N/s × 8.5 s = 17 N)
+    "sim.faults.ft_stuck": ("sim", {"faults": {"ft_stuck": [[8.5, 30.0]]},
+                                    "person": {"let_go_s": 9.0}}, CorruptData, 0.203,
+                            {"start": 9.0, "needle": "grip switch open"}),
+    "sim.faults.ft_drift": ("sim", {"faults": {"ft_drift": [[0.5, 30.0, 0, 2.0]]},
+                                    "person": {"let_go_s": 9.0}}, CorruptData, 0.203,
+                            {"start": 9.0, "needle": "grip switch open"}),
     "sim.faults.pivot_offset": (*_sim({"pivot_offset": [[2.0, 30.0, 1, -10.0]]}),
                                 CorruptData, 0.75, {"start": 2.0,
                                                     "needle": "fit no rigid-body motion"}),

@@ -82,6 +82,21 @@ def test_a_drifting_ft_sensor_cannot_release_the_brakes(honest_let_go):
     assert modes[1] == int(Mode.HANDS_OFF), modes[:5]
 
 
+def test_an_ft_sensor_stuck_at_the_push_cannot_release_the_brakes(honest_let_go):
+    """Issue #23's case: the F/T sensor stuck at the person's push from 2.5 s, fresh, with
+    its noise on it (``ft_stuck``), and the person lets go at 3 s: the grip holds the brakes
+    at the let-go, the robot stops as with an honest sensor, and the push the sensor still
+    reads with no hand on the grip is a FAULT 0.2 s later."""
+    metrics, rolled, speed, modes, _ = _run(faults={"ft_stuck": [[2.5, 30.0]]})
+    _, honest_rolled, _, _, _ = honest_let_go
+    assert "grip switch open" in (metrics["fault_reason"] or "")
+    assert 3.2 <= metrics["fault_time_s"] <= 3.21, metrics["fault_time_s"]
+    assert rolled <= honest_rolled + 0.02
+    # (the FAULT comes while the robot still brakes to its stop, which it reaches)
+    assert metrics["stopped_after_fault_s"] is not None and speed < 0.01
+    assert modes[1] == int(Mode.HANDS_OFF)
+
+
 def test_without_the_grip_switch_the_drift_is_not_seen():
     """What a robot file with ``grip_switch = false`` loses (docs/hal.md): the same drift,
     0.3 N/s, lets the brakes go by themselves once it passes the hands-off force; it is not

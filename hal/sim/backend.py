@@ -73,6 +73,11 @@ class SimFaults:
     pivot_offset: tuple[tuple[float, float, int, float], ...] = ()
     # the handle's grip switch (issue #23): reads gripped whatever the hand does, released
     # whatever it does, or both channels closed (the normally closed contact welded)
+    # a wrong-but-fresh F/T sensor (issue #23): the bias drifting in a window
+    # ([start_s, end_s, axis, rate]), or the values stuck where they were as a window
+    # begins, the sensor's noise still on them (fresh, never bit-identical)
+    ft_drift: tuple[tuple[float, float, int, float], ...] = ()
+    ft_stuck: tuple[tuple[float, float], ...] = ()
     grip_stuck_closed: tuple[tuple[float, float], ...] = ()
     grip_stuck_open: tuple[tuple[float, float], ...] = ()
     grip_channels_disagree: tuple[tuple[float, float], ...] = ()
@@ -256,6 +261,8 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
         encoder_dropout=fl.windows("encoder_dropout"),
         amplifier_fault=fl.windows("amplifier_fault"),
         amplifier_ignores=fl.windows("amplifier_ignores"),
+        ft_drift=ft_drift_list(fl),
+        ft_stuck=fl.windows("ft_stuck"),
         grip_stuck_closed=fl.windows("grip_stuck_closed"),
         grip_stuck_open=fl.windows("grip_stuck_open"),
         grip_channels_disagree=fl.windows("grip_channels_disagree"),
@@ -342,6 +349,24 @@ def pivot_offset_list(t: Table, n: int) -> tuple[tuple[float, float, int, float]
     return tuple(out)
 
 
+def ft_drift_list(t: Table) -> tuple[tuple[float, float, int, float], ...]:
+    """``ft_drift``: a list of ``[start_s, end_s, axis, rate]``: inside the window the F/T
+    bias of that axis (0–2 Fx Fy Fz in N, 3–5 Tx Ty Tz in N·m) drifts at ``rate`` per
+    second; after it the bias stays where the drift left it."""
+    raw = t.value("ft_drift", [])
+    if not isinstance(raw, list):
+        raise t.error("ft_drift", raw, "must be a list of [start_s, end_s, axis, rate]")
+    out = []
+    for k, g in enumerate(raw):
+        if (not isinstance(g, list) or len(g) != 4 or not all(_is_number(v) for v in g)
+                or not isinstance(g[2], int) or not 0 <= g[2] < 6 or not g[0] < g[1]
+                or not abs(g[3]) <= 100.0):
+            raise t.error(f"ft_drift[{k}]", g, "must be [start_s < end_s, axis 0…5, rate "
+                                               "within ±100 per s]")
+        out.append((float(g[0]), float(g[1]), g[2], float(g[3])))
+    return tuple(out)
+
+
 def _pose(v: tuple[float, ...]) -> tuple[float, float, float]:
     return (v[0], v[1], v[2])
 
@@ -416,6 +441,8 @@ class SimWorld(SimTruth):
         self.ft_period_s = 1.0 / opts.ft_rate_hz
         self.ft_next_s = 0.0
         self.ft_values = [0.0] * 6
+        self._ft_noiseless = [0.0] * 6             # the newest sample before its noise
+        self._ft_stuck_values: list[float] | None = None
         self.ft_time_s = -math.inf
         self.ft_sequence = -1
         self._wrench_history: list[tuple[float, float, float, float]] = []
@@ -551,10 +578,23 @@ class SimWorld(SimTruth):
         scale = faults.ft_noise_burst_factor if _inside(faults.ft_noise_burst, t) else 1.0
         draw = self.ft_noise.draw
         drift = o.ft_bias_drift_per_s
+        stuck = bool(faults.ft_stuck) and _inside(faults.ft_stuck, t)
+        if stuck and self._ft_stuck_values is None:
+            self._ft_stuck_values = list(self._ft_noiseless)      # as the window begins
+        elif not stuck:
+            self._ft_stuck_values = None
+        held = self._ft_stuck_values
+        noiseless = self._ft_noiseless
         for k in range(6):
             sigma = (o.ft_noise_force_n if k < 3 else o.ft_noise_torque_nm) * scale
-            self.ft_values[k] = (clean[k] + o.ft_bias[k] + drift[k] * t
-                                 + (sigma * draw() if sigma else 0.0))
+            value = clean[k] + o.ft_bias[k] + drift[k] * t
+            for start, end, axis, rate in faults.ft_drift:
+                if axis == k and t > start:
+                    value += rate * (min(t, end) - start)
+            if held is not None:
+                value = held[k]
+            noiseless[k] = value
+            self.ft_values[k] = value + (sigma * draw() if sigma else 0.0)
         if _inside(faults.ft_nan, t):
             self.ft_values[0] = math.nan
 
