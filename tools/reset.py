@@ -7,8 +7,9 @@ time the reset is logged and ignored. On the robot (``[safety] software_reset = 
 hardware backends' default) the signal only arms the reset: the person completes it by
 pressing and releasing the I/O node's reset button within 30 s. ``systemctl reload
 casterbrake`` does the same (the unit's ``ExecReload``). Who may: whoever may signal the
-service's process — root, or through polkit whoever may reload the unit. It is meant for the person at the robot, who
-has seen why it faulted (``systemctl status casterbrake`` shows the reason).
+service's process — root, or through polkit whoever may reload the unit. It is meant for
+the person at the robot, who has seen why it faulted (``systemctl status casterbrake``
+shows the reason).
 
 The process is found by the robot's lock file (``[firmware] lock_file``; the hardware
 backends' default ``/run/casterbrake/robot.lock``), which names the holder and its PID, or
