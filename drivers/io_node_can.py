@@ -104,6 +104,10 @@ class IoNodeClient:
         self.grip_a = False
         self.grip_b = True
         self.reset_pressed = False            # the node's reset button, same frame
+        # a frame of this poll with the grip not gripped, and its channels
+        self.grip_released_seen = False
+        self.grip_released_a = False
+        self.grip_released_b = True
         self.encoder_status_seen = 0
         # per stream: the unwrapped tick of its newest accepted frame (-1: none yet)
         self.ticks = [-1, -1, -1, -1]
@@ -226,6 +230,7 @@ class IoNodeClient:
         self.encoder_status_seen = 0
         self.faults_seen = 0
         self.node_fault_seen = False
+        self.grip_released_seen = False
         counters = self.counters
         recv = self.bus.recv
         e2e_ok = p.e2e_ok
@@ -269,8 +274,18 @@ class IoNodeClient:
                     self.encoder_status = status
             elif frame_id == p.ENCODER_PIVOTS_ID:
                 c0, c1, tick, status = p.unpack_encoder(data)
+                if status & p.PIVOT_STATUS_RESERVED:
+                    self._reject("corrupt", f"ENCODER_PIVOTS with its reserved status bit set "
+                                            f"(0x{status:02x})")
+                    continue
                 decoder = status & p.ENCODER_STATUS_MASK
                 self.encoder_status_seen |= decoder
+                if (status & (p.GRIP_A | p.GRIP_B)) != p.GRIP_A:
+                    # released (or the channels alike) in any frame of the poll counts: a
+                    # gripped frame after it in the same poll must not hide it
+                    self.grip_released_seen = True
+                    self.grip_released_a = bool(status & p.GRIP_A)
+                    self.grip_released_b = bool(status & p.GRIP_B)
                 if self._advance(PIVOTS, tick, msg, now_s, bus_time_offset_s):
                     self.pivot_counts[0], self.pivot_counts[1] = c0, c1
                     self.pivot_status = decoder

@@ -73,6 +73,7 @@ ENCODER_STATUS_MASK = 0x0F                  # the decoder's bits of a status byt
 GRIP_A = 0x10                               # channel A (normally open): 1 = closed
 GRIP_B = 0x20                               # channel B (normally closed): 1 = closed
 RESET_BUTTON = 0x40                         # the node's reset button: 1 = held down
+PIVOT_STATUS_RESERVED = 0x80                # must be 0: a frame with it set is refused
 # BRAKE_STATUS fault bits, per amplifier
 AMP_OVERCURRENT, AMP_OPEN_COIL, AMP_OVERTEMP = 0x1, 0x2, 0x4
 

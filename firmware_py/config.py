@@ -169,12 +169,14 @@ class ControllerConfig:
     hands_off_force_n: float = field(default=2.5, metadata=spec(low=1.0, high=20.0,
                                                                 unit="N"))
     hands_off_time_s: float = field(default=0.01, metadata=spec(low=0.0, high=0.5, unit="s"))
-    # with the grip switch open the handle's horizontal force must be near its zero: beyond
-    # this for grip_open_hold_s it is a drifting or stuck F/T sensor, a FAULT (issue #23).
-    # 5 N is above what the sweeps' drift (≤ 0.02 N/s an axis) reaches in a 120 s run and
-    # below the 30 N of a bias left in a calibration; the hold rides out a hand's leaving
+    # with the grip switch open the handle's horizontal force (low-passed over 0.1 s) must
+    # be near its zero: beyond this for grip_open_hold_s it is a drifting or stuck F/T
+    # sensor, a FAULT (issue #23). 5 N is above what the sweeps' drift (≤ 0.02 N/s an axis)
+    # reaches in a 120 s run and below the 30 N of a bias left in a calibration. The hold
+    # costs no safety (with the grip open the brakes hold): 1 s rides out the handle's and a
+    # hanging bag's swing as the robot stops
     grip_open_force_n: float = field(default=5.0, metadata=spec(low=1.0, high=20.0, unit="N"))
-    grip_open_hold_s: float = field(default=0.2, metadata=spec(low=0.01, high=1.0, unit="s"))
+    grip_open_hold_s: float = field(default=1.0, metadata=spec(low=0.05, high=5.0, unit="s"))
 
 
 @dataclass(frozen=True)

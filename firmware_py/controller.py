@@ -714,10 +714,14 @@ class HandsOff:
 
 class GripForceCheck:
     """With the grip switch open no hand is on the handle, so the F/T sensor's horizontal
-    force must be near its zero: beyond ``grip_open_force_n`` for ``grip_open_hold_s`` it is
-    a drifting or stuck sensor (or a bias the calibration got wrong), a ``CorruptData`` of
-    the F/T sensor. The two hands-on signals are diverse: a wrong-but-fresh force disagrees
-    with the switch."""
+    force must be near its zero: its magnitude, low-passed over ``GRIP_FORCE_TAU_S`` from
+    0 N at the grip's opening (a single noisy sample neither trips nor resets it), beyond
+    ``grip_open_force_n`` for ``grip_open_hold_s`` is a drifting or stuck sensor (or a bias
+    the calibration got wrong, or a hand on the handle that does not grip), a ``CorruptData``
+    of the F/T sensor. The two hands-on signals are diverse: a wrong-but-fresh force
+    disagrees with the switch. While the grip is open the brakes hold anyway, so the hold
+    can be long enough to ride out the handle's and a hanging bag's swing as the robot
+    stops."""
 
     __slots__ = ("force_n", "hold_s", "_since", "value_n")
 
@@ -729,13 +733,18 @@ class GripForceCheck:
 
     def reset(self) -> None:
         self._since = math.inf
+        self.value_n = 0.0
 
     def check(self, est: Estimator, grip: GripSample | None, now: float) -> None:
         if grip is None or grip.closed:
             self._since = math.inf
+            self.value_n = 0.0
             return
         fx, fy = est.human_force_n, est.human_lateral_force_n
-        value = math.sqrt(fx * fx + fy * fy)
+        a = est.dt_s / GRIP_FORCE_TAU_S
+        if not a < 1.0:
+            a = 1.0
+        value = self.value_n + a * (math.sqrt(fx * fx + fy * fy) - self.value_n)
         self.value_n = value
         if value <= self.force_n:                 # (a NaN is beyond: it raises below)
             self._since = math.inf
@@ -746,9 +755,14 @@ class GripForceCheck:
             raise CorruptData("ft_sensor", f"reads {value:.1f} N across the handle with the "
                                            f"grip switch open for "
                                            f"{(now - self._since) * 1e3:.0f} ms (at most "
-                                           f"{self.force_n:g} N with no hand on it): a drifting "
-                                           "or stuck F/T sensor, a wrong bias, or a grip switch "
-                                           "stuck open")
+                                           f"{self.force_n:g} N with no hand gripping): a "
+                                           "hand on the handle without the grip, a drifting "
+                                           "or stuck F/T sensor, a wrong bias, or a grip "
+                                           "switch stuck open")
+
+
+#: the grip-open force check's low-pass (s): a sensor's noise of 1 N comes down to 0.1 N
+GRIP_FORCE_TAU_S = 0.1
 
 
 # ----------------------------------------------------------------------- command stage

@@ -709,7 +709,6 @@ class Firmware:
         ``max_current_a / safe_ramp_s``, as a function of the time since it began (the
         first call after a command); True when there. If the amplifiers cannot take
         setpoints any more, tell them to hold outright."""
-        target = self.safe_current_a
         cmd = self.command_a
         start = self._ramp_from
         if self._ramp_since is None:
@@ -720,9 +719,16 @@ class Firmware:
         # (never negative: a clock read earlier than the ramp's start must not turn it back)
         elapsed = max(0.0, now - self._ramp_since)
         reach = math.inf if rate == math.inf else rate * elapsed
+        # in FAULT the brakes only ever rise to the hold: a brake braking harder than the
+        # hold when the FAULT came (hands-off, the stop rule) keeps it, as the robot may be
+        # rolling still; a stop ramps to the hold either way
+        faulted = self.state is State.FAULT
         done = True
         for i in range(self.n):
             c = start[i]
+            target = self.safe_current_a
+            if faulted and c > target:
+                target = c
             if c < target - reach:
                 c += reach
                 done = False

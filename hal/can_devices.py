@@ -113,8 +113,13 @@ class CanGripSwitch(GripSwitch):
         if tick < 0:
             raise DeviceTimeout(self.role, "no pivot frames (which carry the grip switch) "
                                            "from the I/O node yet")
-        sample.channel_a = client.grip_a
-        sample.channel_b = client.grip_b
+        if client.grip_released_seen:
+            # any frame of this poll that said released (or alike) wins over the newest
+            sample.channel_a = client.grip_released_a
+            sample.channel_b = client.grip_released_b
+        else:
+            sample.channel_a = client.grip_a
+            sample.channel_b = client.grip_b
         sample.timestamp_s = client.host_time(tick)
 
 

@@ -619,6 +619,7 @@ class GripSwitch(Device):
         """Fill and return :attr:`sample` (``closed`` set as the class says)."""
         self._require(LifecycleState.ACTIVE)
         s = self.sample
+        s.closed = False                  # (a read that raises leaves it released)
         self._read(s)
         _check_fresh(self.role, now_s, s.timestamp_s, self.max_age_s)
         a, b = s.channel_a, s.channel_b

@@ -124,22 +124,22 @@ KNOBS = {
         "start": 2.0, "needle": "fit no rigid-body motion"}),
     # the grip switch (issue #23): both channels closed (B welded) is released at once and a
     # DeviceFault after the 50 ms discrepancy time; stuck open, the brakes hold and the
-    # person's push the F/T sensor reads with no hand on the grip is a FAULT after 0.2 s;
+    # person's push the F/T sensor reads with no hand on the grip is a FAULT after 1 s;
     # stuck closed, the F/T's own hands-off is left (ridden through)
     "sim.faults.grip_channels_disagree": (*_sim({"grip_channels_disagree": ON}), DeviceFault,
                                           0.053),
-    "sim.faults.grip_stuck_open": (*_sim({"grip_stuck_open": ON}), CorruptData, 0.203,
-                                   {"needle": "grip switch open"}),
+    "sim.faults.grip_stuck_open": (*_sim({"grip_stuck_open": ON}), CorruptData, 1.06,
+                                   {"needle": "grip switch open", "duration": 2.2}),
     "sim.faults.grip_stuck_closed": (*_sim({"grip_stuck_closed": ON}), None, None),
     # a wrong-but-fresh F/T sensor, then the person lets go at 9 s (issue #23): the grip's
     # opening holds the brakes whatever the sensor says, and its reading with no hand on the
-    # grip is a FAULT 0.2 s later (stuck at the push; drifted 2 N/s × 8.5 s = 17 N)
+    # grip is a FAULT 1 s later (stuck at the push; drifted 2 N/s × 8.5 s = 17 N)
     "sim.faults.ft_stuck": ("sim", {"faults": {"ft_stuck": [[8.5, 30.0]]},
-                                    "person": {"let_go_s": 9.0}}, CorruptData, 0.203,
-                            {"start": 9.0, "needle": "grip switch open"}),
+                                    "person": {"let_go_s": 9.0}}, CorruptData, 1.1,
+                            {"start": 9.0, "needle": "grip switch open", "duration": 10.7}),
     "sim.faults.ft_drift": ("sim", {"faults": {"ft_drift": [[0.5, 30.0, 0, 2.0]]},
-                                    "person": {"let_go_s": 9.0}}, CorruptData, 0.203,
-                            {"start": 9.0, "needle": "grip switch open"}),
+                                    "person": {"let_go_s": 9.0}}, CorruptData, 1.1,
+                            {"start": 9.0, "needle": "grip switch open", "duration": 10.7}),
     "sim.faults.pivot_offset": (*_sim({"pivot_offset": [[2.0, 30.0, 1, -10.0]]}),
                                 CorruptData, 0.75, {"start": 2.0,
                                                     "needle": "fit no rigid-body motion"}),
@@ -172,7 +172,7 @@ def run_knob(knob: str):
             if f.clock.now() >= hold_after:
                 applied.append((f.clock.now(), list(world.amp_setpoint_a)))
     try:
-        fw.run(duration_s=start + 0.7, on_cycle=watch)
+        fw.run(duration_s=extra.get("duration", start + 0.7), on_cycle=watch)
     finally:
         io.shutdown()
     return fw, config, seen.get("fault"), applied

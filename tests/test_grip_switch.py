@@ -24,7 +24,7 @@ LET_GO_S = 3.0
 
 
 def _slope_scene(*, drift_n_per_s=0.0, grip=True, faults=None, duration_s=7.0,
-                 backend="sim", let_go_s=LET_GO_S, controller=None):
+                 backend="sim", let_go_s=LET_GO_S, controller=None, amplifiers=None):
     """A person walking down a 4° slope who lets go at 3 s (a sweep's slope run, seed 7,
     with the floor falling away ahead), the F/T force bias drifting along x from the start."""
     doc = generate("slope", 7)
@@ -40,6 +40,8 @@ def _slope_scene(*, drift_n_per_s=0.0, grip=True, faults=None, duration_s=7.0,
         sim.setdefault("faults", {}).update(faults)
     if controller:
         doc["controller"].update(controller)
+    if amplifiers:
+        sim["amplifiers"] = amplifiers
     robot = paper_robot().to_table()
     robot["grip_switch"] = grip
     doc["robot"] = robot
@@ -70,12 +72,13 @@ def test_a_drifting_ft_sensor_cannot_release_the_brakes(honest_let_go):
     Without the grip switch the robot rolled on for metres with the brakes at 0 A. With it,
     the grip's opening holds the brakes at the let-go instant whatever the F/T says, the robot
     stops as it does with an honest sensor, and the drift is a FAULT once the reading with no
-    hand on the grip passes 5 N (2 s of drift past the let-go)."""
+    hand on the grip has been past 5 N for 1 s (low-passed over 0.1 s: past 5 N at about
+    5.1 s)."""
     metrics, rolled, speed, modes, t = _run(drift_n_per_s=1.0)
     _, honest_rolled, _, _, _ = honest_let_go
     assert metrics["fault_reason"] and "grip switch open" in metrics["fault_reason"]
     assert metrics["fault_reason"].startswith("ft_sensor")
-    assert 4.9 < metrics["fault_time_s"] < 5.7, metrics["fault_time_s"]
+    assert 5.9 < metrics["fault_time_s"] < 6.3, metrics["fault_time_s"]
     assert rolled <= honest_rolled + 0.02, (rolled, honest_rolled)    # nothing on wrong data
     assert speed < 0.005
     # braked from the let-go itself: the first cycle after it is hands-off already
@@ -86,14 +89,14 @@ def test_an_ft_sensor_stuck_at_the_push_cannot_release_the_brakes(honest_let_go)
     """Issue #23's case: the F/T sensor stuck at the person's push from 2.5 s, fresh, with
     its noise on it (``ft_stuck``), and the person lets go at 3 s: the grip holds the brakes
     at the let-go, the robot stops as with an honest sensor, and the push the sensor still
-    reads with no hand on the grip is a FAULT 0.2 s later."""
+    reads with no hand on the grip is a FAULT 1 s later."""
     metrics, rolled, speed, modes, _ = _run(faults={"ft_stuck": [[2.5, 30.0]]})
     _, honest_rolled, _, _, _ = honest_let_go
     assert "grip switch open" in (metrics["fault_reason"] or "")
-    assert 3.2 <= metrics["fault_time_s"] <= 3.21, metrics["fault_time_s"]
+    assert 4.0 <= metrics["fault_time_s"] <= 4.05, metrics["fault_time_s"]
     assert rolled <= honest_rolled + 0.02
     # (the FAULT comes while the robot still brakes to its stop, which it reaches)
-    assert metrics["stopped_after_fault_s"] is not None and speed < 0.01
+    assert speed < 0.005
     assert modes[1] == int(Mode.HANDS_OFF)
 
 
@@ -119,7 +122,7 @@ def test_a_grip_stuck_closed_leaves_the_force_sensors_hands_off(honest_let_go):
 def test_a_grip_stuck_open_holds_the_robot_and_faults():
     """The switch reads released while the person walks downhill at 1 m/s and pushes: the
     brakes go to the top current in the next cycle (the safe side: more braking, never
-    less), the push the F/T sensor reads with the grip open is a FAULT after 0.2 s, and the
+    less), the push the F/T sensor reads with the grip open is a FAULT 1 s later, and the
     robot slows from then on. (It does not stop within 0.3 m: the person goes on pushing,
     with the slope, against the full brakes, and no brake-only robot does better.)"""
     scene = _slope_scene(faults={"grip_stuck_open": [[1.5, 30.0]]}, let_go_s=6.0)
@@ -129,12 +132,31 @@ def test_a_grip_stuck_open_holds_the_robot_and_faults():
     t = d[:, col["t_s"]]
     k = int((t >= 1.5).argmax())
     assert "grip switch open" in (result.metrics["fault_reason"] or "")
-    assert 1.6 < result.metrics["fault_time_s"] < 1.8
+    assert 2.5 < result.metrics["fault_time_s"] < 2.6, result.metrics["fault_time_s"]
     top = scene.params.brake_rated_current_a
     for j in (k + 2, k + 100, k + 1000):
         assert d[j, col["current_a_0"]] == d[j, col["current_a_1"]] == top
     speed = abs(d[:, col["true_speed_m_s"]])
     assert speed[k + 1000] < speed[k] - 0.1
+
+
+def test_a_fault_never_lowers_the_braking():
+    """The same switch stuck open with a hold of half the top current: the FAULT comes 1 s
+    into hands-off's full braking, and the brakes keep the top current through it (a ramp
+    down to the hold would brake a robot still rolling at 0.7 m/s less)."""
+    scene = _slope_scene(faults={"grip_stuck_open": [[1.5, 30.0]]}, let_go_s=6.0,
+                         amplifiers={"safe_current_a": 0.25})
+    result = run_scenario(scene)
+    col = {n: k for k, n in enumerate(result.columns)}
+    d = result.telemetry
+    t = d[:, col["t_s"]]
+    fault = result.metrics["fault_time_s"]
+    assert fault and 2.5 < fault < 2.6
+    after = (t > fault) & (t < fault + 0.5)
+    for i in (0, 1):
+        assert (d[after, col[f"current_a_{i}"]] == 0.5).all()
+    assert abs(d[after, col["true_speed_m_s"]]).max() < abs(d[int((t >= 1.5).argmax()),
+                                                               col["true_speed_m_s"]])
 
 
 def test_the_self_test_refuses_a_bias_the_sensor_does_not_read():
