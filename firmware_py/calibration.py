@@ -202,6 +202,10 @@ class CalibrationSession:
         self._last_progress = -math.inf
         self.recorded: dict = {}  # the last procedure's raw data (for records and tests)
         self._slow_since: float | None = None
+        # the handle's grip switch (None: the robot has none), and whether this procedure
+        # has seen it closed (a person took the handle)
+        self.grip_closed: bool | None = None
+        self._grip_seen_closed = False
         self._walking = False     # brake-curve: from the first steady walk on, keep moving
 
     # ------------------------------------------------------------------ loop
@@ -211,6 +215,7 @@ class CalibrationSession:
         self._procedure = procedure
         self.result = self.error = None
         self.finished = False
+        self._grip_seen_closed = False
 
     def update(self, state: RobotState, t: float) -> Command:
         """One firmware cycle: new estimates from the state, then the procedure runs on
@@ -266,6 +271,10 @@ class CalibrationSession:
         # body turn rate from the two wheels' travel (casters trailing in line)
         (_, e0), (_, e1) = self._turn_history[0], self._turn_history[-1]
         self.turn_rate_rad_s = (e1 - e0) / (t1 - t0) if t1 > t0 else 0.0
+        grip = state.grip
+        self.grip_closed = None if grip is None else grip.closed
+        if self.grip_closed:
+            self._grip_seen_closed = True
         w = state.wrench
         self.ft_raw[0:3] = w.raw_force_n
         self.ft_raw[3:6] = w.raw_torque_nm
@@ -315,8 +324,20 @@ class CalibrationSession:
     def at_rest(self) -> bool:
         return self.motion_m_s < 0.01
 
+    def keep_gripping(self, step: str) -> None:
+        """A push step, each cycle: the grip switch opening after it was closed means the
+        person let go: the step ends, and with it the procedure's currents (the firmware's
+        stop ramps the brakes to the hold)."""
+        if self.grip_closed is False and self._grip_seen_closed:
+            raise CalibrationError(step, "the grip switch opened: the person let go of the "
+                                         "handle. Run it again and keep the grip closed "
+                                         "until told")
+
     def keep_pushing(self, step: str) -> None:
-        """Once walking has started: standing for a second means the person gave up."""
+        """Once walking has started: standing for a second means the person gave up, and
+        the grip switch opening after it was closed means they let go (the step ends and
+        the brakes go to the hold at once: the procedures' currents are not a hold)."""
+        self.keep_gripping(step)
         if self.speed_m_s < 0.05:
             if self._slow_since is None:
                 self._slow_since = self.now
@@ -337,6 +358,10 @@ class CalibrationSession:
         start = self.now
         while self.now - start < duration_s:
             yield from self.cycle()
+            if self.grip_closed:
+                # the grip is the hands-on signal that is not the force being measured
+                raise CalibrationError(step, "the grip switch is closed: a hand is on the "
+                                             "handle. Take your hands off and run it again")
             samples.append(list(self.ft_raw))
             self._progress((self.now - start) / duration_s,
                            f"F=({self.ft_raw[0]:+.2f}, {self.ft_raw[1]:+.2f}, "
@@ -353,6 +378,7 @@ class CalibrationSession:
         still_since = None
         while True:
             yield from self.cycle()
+            self.keep_gripping(step)
             # how far, whatever each encoder's direction (the encoders step checks those)
             gone = sum(abs(t - s) for t, s in zip(self.travel_m(), start_travel, strict=True))
             gone /= self.n

@@ -80,18 +80,35 @@ def _fails_and_changes_nothing(args, path, before, capsys, *needles):
 
 
 def test_touching_the_handle_during_bias_changes_nothing(tmp_path, monkeypatch, capsys):
+    """A hand on the handle while the bias is measured: the grip switch closes, and the step
+    fails on it (the F/T samples' scatter check, test_calibration.py, is what a robot
+    without a grip switch has)."""
     path, before = _good_file(tmp_path, sim_truth_seed=3)
     monkeypatch.setitem(calibrate.SIM_PEOPLE, "ft-bias",
                         [{"until_s": 1.2, "action": "off"}, {"until_s": 60.0, "action": "touch"}])
     _fails_and_changes_nothing(_args("ft-bias", path, sim_truth_seed=3), path, before, capsys,
-                               "the handle was touched")
+                               "a hand is on the handle")
+
+
+def test_letting_go_in_a_push_step_ends_it_and_changes_nothing(tmp_path, monkeypatch,
+                                                              capsys):
+    """The person lets go of the handle halfway through the brake-curve walk (the grip
+    switch opens): the step ends at once and the file is not changed."""
+    path, before = _good_file(tmp_path, sim_truth_seed=3)
+    people = list(calibrate.SIM_PEOPLE["brake-curve"][:-1]) + [
+        {"until_s": 9.0, "action": "walk", "speed_m_s": 0.4},
+        {"until_s": 120.0, "action": "off"}]
+    monkeypatch.setitem(calibrate.SIM_PEOPLE, "brake-curve", people)
+    _fails_and_changes_nothing(_args("brake-curve", path, sim_truth_seed=3), path, before, capsys,
+                               "the grip switch opened")
 
 
 def test_a_person_who_stops_pushing_changes_nothing(tmp_path, monkeypatch, capsys):
     path, before = _good_file(tmp_path, sim_truth_seed=3)
+    # (a hand still on the handle, the grip closed: letting go is the next test's)
     people = list(calibrate.SIM_PEOPLE["brake-curve"][:-1]) + [
         {"until_s": 14.0, "action": "walk", "speed_m_s": 0.4},
-        {"until_s": 120.0, "action": "off"}]
+        {"until_s": 120.0, "action": "touch"}]
     monkeypatch.setitem(calibrate.SIM_PEOPLE, "brake-curve", people)
     _fails_and_changes_nothing(_args("brake-curve", path, sim_truth_seed=3), path, before, capsys,
                                "the person stopped pushing")
