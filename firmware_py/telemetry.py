@@ -74,6 +74,8 @@ FIRMWARE_COLUMNS = (
     # the load estimate (control.estimation): robot + load, and the force along x
     Column("mass_estimate_kg", "kg", "r.mass_kg"),
     Column("disturbance_n", "N", "r.disturbance_n"),
+    # the handle's grip switch as the firmware read it: 1 gripped, 0 released, −1 none
+    Column("grip_closed", "", "(-1.0 if fw.io.grip is None else float(fw.io.grip.sample.closed))"),
     Column("lateness_us", "us", "late_us"),
     Column("compute_us", "us", "compute_us"),
 )
