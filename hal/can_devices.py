@@ -99,6 +99,14 @@ class CanEncoderBank(EncoderBank):
         sample.sequence = tick
 
 
+def _pivot_tick(client: IoNodeClient, role: str, what: str) -> int:
+    """The newest ENCODER_PIVOTS' tick, which the node's handle inputs are latched at."""
+    tick = client.ticks[PIVOTS]
+    if tick < 0:
+        raise DeviceTimeout(role, f"no pivot frames (which carry {what}) from the I/O node yet")
+    return tick
+
+
 class CanGripSwitch(GripSwitch):
     """The handle's grip switch as the I/O node latches it with the pivot counts (the two
     channels in ENCODER_PIVOTS' status byte, under its E2E CRC): as fresh as those."""
@@ -109,10 +117,7 @@ class CanGripSwitch(GripSwitch):
 
     def _read(self, sample: GripSample) -> None:
         client = self.client
-        tick = client.ticks[PIVOTS]
-        if tick < 0:
-            raise DeviceTimeout(self.role, "no pivot frames (which carry the grip switch) "
-                                           "from the I/O node yet")
+        tick = _pivot_tick(client, self.role, "the grip switch")
         if client.grip_released_seen:
             # any frame of this poll that said released (or alike) wins over the newest
             sample.channel_a = client.grip_released_a
@@ -132,10 +137,7 @@ class CanResetButton(ResetButton):
 
     def _read(self, sample: ResetSample) -> None:
         client = self.client
-        tick = client.ticks[PIVOTS]
-        if tick < 0:
-            raise DeviceTimeout(self.role, "no pivot frames (which carry the reset button) "
-                                           "from the I/O node yet")
+        tick = _pivot_tick(client, self.role, "the reset button")
         sample.pressed = client.reset_pressed
         sample.timestamp_s = client.host_time(tick)
 

@@ -155,6 +155,21 @@ def _firmware_doc(path, **calibration):
             "calibration": {"file": str(path), **calibration}}
 
 
+def _boot(file, **sim):
+    """The firmware on the simulated robot with the calibration ``file``, run for 0.3 s."""
+    from firmware_py.firmware import Firmware
+    from hal.registry import create_io
+    config = parse_firmware({**_firmware_doc(file), "sim": {"realtime": False, **sim}}, "test")
+    io = create_io(config.scenario.backend, config.scenario.params,
+                   config.scenario.backend_options)
+    fw = Firmware(config, io, telemetry=False)
+    try:
+        fw.run(duration_s=0.3)
+    finally:
+        io.shutdown()
+    return fw
+
+
 def test_the_firmware_refuses_missing_corrupt_or_mismatched_calibration(tmp_path):
     path = tmp_path / "cal.toml"
     with pytest.raises(ConfigError, match="no such file"):
@@ -486,8 +501,7 @@ def test_ft_bias_records_the_sensor_and_the_firmware_checks_it(tmp_path, capsys)
     import dataclasses
 
     from control.calibration_file import format_calibration, parse_calibration
-    from firmware_py.firmware import Firmware, State
-    from hal.registry import create_io
+    from firmware_py.firmware import State
     from hal.sim.backend import SimForceTorqueSensor
     path = tmp_path / "cal.toml"
     assert calibrate.run_step(_args("ft-bias", path)) == 0
@@ -497,16 +511,7 @@ def test_ft_bias_records_the_sensor_and_the_firmware_checks_it(tmp_path, capsys)
     assert (cal.ft_sensor_serial, cal.ft_sensor_firmware) == (serial, firmware)
     assert parse_calibration(format_calibration(cal)) == cal
 
-    def start(file):
-        config = parse_firmware({**_firmware_doc(file), "sim": {"realtime": False}}, "test")
-        io = create_io(config.scenario.backend, config.scenario.params,
-                       config.scenario.backend_options)
-        fw = Firmware(config, io, telemetry=False)
-        try:
-            fw.run(duration_s=0.3)
-        finally:
-            io.shutdown()
-        return fw
+    start = _boot
     fw = start(path)
     assert fw.fault_reason is None
     other = tmp_path / "other.toml"
@@ -528,8 +533,7 @@ def test_a_bias_the_sensor_does_not_read_is_refused_and_measured_anew(tmp_path):
     import dataclasses
 
     from control.calibration_file import format_calibration
-    from firmware_py.firmware import Firmware, State
-    from hal.registry import create_io
+    from firmware_py.firmware import State
     path = tmp_path / "cal.toml"
     assert calibrate.run_step(_args("ft-bias", path)) == 0
     cal = store.load(path)
@@ -538,17 +542,7 @@ def test_a_bias_the_sensor_does_not_read_is_refused_and_measured_anew(tmp_path):
     path.write_text(format_calibration(dataclasses.replace(cal, ft_bias=tuple(off))))
 
     def start():
-        # nobody at the handle: the grip open from the start
-        config = parse_firmware({**_firmware_doc(path), "sim": {
-            "realtime": False, "person": {"let_go_s": 0.0}}}, "test")
-        io = create_io(config.scenario.backend, config.scenario.params,
-                       config.scenario.backend_options)
-        fw = Firmware(config, io, telemetry=False)
-        try:
-            fw.run(duration_s=0.3)
-        finally:
-            io.shutdown()
-        return fw
+        return _boot(path, person={"let_go_s": 0.0})   # nobody at the handle: grip open
     fw = start()
     assert fw.state is State.STOPPED and fw.transitions[1][2] == "FAULT"
     assert "calibration's F/T bias" in fw.fault_reason
