@@ -378,7 +378,10 @@ class CalibrationSession:
         still_since = None
         while True:
             yield from self.cycle()
-            self.keep_gripping(step)
+            if not self.at_rest():
+                # letting go at the mark, once standing, ends the push as standing does; a
+                # let-go while the robot still moves ends the step
+                self.keep_gripping(step)
             # how far, whatever each encoder's direction (the encoders step checks those)
             gone = sum(abs(t - s) for t, s in zip(self.travel_m(), start_travel, strict=True))
             gone /= self.n

@@ -356,8 +356,8 @@ class SafetyConfig:
     reset_clear_s: float = field(default=1.0, metadata=spec(low=0.5, high=10.0, unit="s"))
     # true: SIGHUP / `casterbrake reset` resets by themselves (a bench, the simulator);
     # false: they only arm a reset the I/O node's reset button completes. Default: false on
-    # a backend that drives hardware, true on a simulated one (parse_firmware). True is
-    # refused on a robot without a grip switch, false on one without a reset button
+    # a backend that drives hardware, true on a simulated one (parse_firmware). True on
+    # hardware is refused on a robot without a grip switch, false on one without a button
     software_reset: bool | None = None
     max_cycle_gap_s: float = field(default=0.05, metadata=spec(positive=True, high=0.1,
                                                                  unit="s"))
@@ -582,15 +582,16 @@ def _refuse_checks_off(scenario: ScenarioConfig, realtime: Any, source: str) -> 
 
 def _resolve_reset(safety: SafetyConfig, scenario: ScenarioConfig, source: str
                    ) -> SafetyConfig:
-    """``[safety] software_reset``: unset, false on hardware and true in a simulation. A
-    reset by a signal alone is a bench's way, refused on a robot without a grip switch;
-    one that needs the reset button is refused on a robot without one (nothing could
-    clear its FAULT)."""
+    """``[safety] software_reset``: unset, false on a backend that drives hardware and true
+    on a simulated one. On hardware a reset by a signal alone is a bench's way, refused on
+    a robot without a grip switch; one that needs the reset button is refused on a robot
+    without one (nothing could clear its FAULT)."""
     params = scenario.params
+    hardware = backend_spec(scenario.backend).drives_hardware
     software = safety.software_reset
     if software is None:
-        software = not backend_spec(scenario.backend).drives_hardware or not params.reset_button
-    if software and not params.grip_switch:
+        software = not hardware
+    if software and hardware and not params.grip_switch:
         raise ConfigError("safety.software_reset", True,
                           "a reset by SIGHUP alone needs the grip switch (robot.grip_switch): "
                           "without it any process with signal rights counts as a person",
@@ -598,7 +599,8 @@ def _resolve_reset(safety: SafetyConfig, scenario: ScenarioConfig, source: str
     if not software and not params.reset_button:
         raise ConfigError("safety.software_reset", False,
                           "the robot file has no reset button (robot.reset_button): nothing "
-                          "could complete a reset", source=source)
+                          "could complete a reset (a bench may set software_reset = true)",
+                          source=source)
     return dataclasses.replace(safety, software_reset=software)
 
 

@@ -744,6 +744,8 @@ class GripForceCheck:
         a = est.dt_s / GRIP_FORCE_TAU_S
         if not a < 1.0:
             a = 1.0
+        elif a < 0.0:
+            a = 0.0
         value = self.value_n + a * (math.sqrt(fx * fx + fy * fy) - self.value_n)
         self.value_n = value
         if value <= self.force_n:                 # (a NaN is beyond: it raises below)
@@ -761,7 +763,8 @@ class GripForceCheck:
                                            "switch stuck open")
 
 
-#: the grip-open force check's low-pass (s): a sensor's noise of 1 N comes down to 0.1 N
+#: the grip-open force check's low-pass (s): a sample's noise averages out over ~200
+#: samples (the magnitude's mean stays ~1.25 σ: 0.1 N for the sensor's, far under 5 N)
 GRIP_FORCE_TAU_S = 0.1
 
 

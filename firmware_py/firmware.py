@@ -70,6 +70,9 @@ class State(enum.IntEnum):
 MAX_RESETS_PER_MINUTE = 3
 #: an armed reset waits this long for the reset button's press and release
 RESET_ARM_S = 30.0
+#: the press that completes it lasts this long (s), as monitored-reset relays ask: shorter
+#: is a glitch or a bounce, longer a button stuck or leaned on
+RESET_PRESS_S = (0.05, 5.0)
 
 STATE_CODES = {s: int(s) for s in State}
 # the names of the State and Mode codes in the telemetry, for the log's /state channel
@@ -175,7 +178,7 @@ class Firmware:
         self._needs_button = config.safety.software_reset is not True
         self._reset_armed_until = -math.inf
         self._button_was_down = False
-        self._button_pressed_since_arm = False
+        self._button_down_since = math.inf
         self._fault_since = -math.inf
         # the restart interlock: a FAULT persisted by an earlier process
         self.fault_store = FaultStore(config.state_file) if config.state_file else None
@@ -206,8 +209,10 @@ class Firmware:
         ignored (returns False): a reset cannot be stored up for a FAULT to come. Safe from
         a signal handler."""
         if self.state is State.FAULT and not self._stopping and not self._stop_requested:
-            if self._reset_requested:
-                return True                  # already asked for this cycle: not another
+            if self._reset_requested or self._reset_armed_until > self.clock.now():
+                # already asked for, or armed and waiting for the button: not another (a
+                # press in progress is kept, and the minute's count is not spent again)
+                return True
             held = self.clock.now() - self._fault_since
             if held < self.config.safety.reset_min_fault_s:
                 # a reset that lands as the FAULT begins was not made in answer to it
@@ -231,9 +236,13 @@ class Firmware:
                 # pressing and releasing the I/O node's reset button (ISO 13849-1's manual
                 # reset, at the release), a press begun after this
                 button = self.io.reset_button
+                if button is None:
+                    self.events.put(("warning", "reset ignored: it needs the reset button, "
+                                                "and this robot has none"))
+                    return False
                 self._reset_armed_until = now + RESET_ARM_S
-                self._button_was_down = bool(button is not None and button.sample.pressed)
-                self._button_pressed_since_arm = False
+                self._button_was_down = bool(button.sample.pressed)
+                self._button_down_since = math.inf
                 self.events.put(("warning", f"reset armed: press and release the reset button "
                                             f"within {RESET_ARM_S:g} s"))
                 return True
@@ -385,6 +394,11 @@ class Firmware:
                 raise HalError("encoders", f"wheel {i} turned {abs(b - a):.2f} rad during "
                                            f"the self-test (limit {limit:.2f} rad)")
         self._check_ft_zero(state)
+        button = self.io.reset_button
+        if button is not None and button.state is LifecycleState.ACTIVE and \
+                button.read(now).pressed:
+            raise HalError("reset_button", "held down at the self-test: stuck, or wired "
+                                           "inverted (it must read released at rest)")
         cal = self.config.calibration
         self._transition(State.READY, "selftest passed (calibration: " + (
             f"{self.config.calibration_file}, updated {cal.updated}" if cal is not None
@@ -644,7 +658,7 @@ class Firmware:
                 self._do_reset()
                 return False
             elif self.state is State.FAULT and self._reset_armed_until >= wake:
-                self._watch_reset_button()
+                self._watch_reset_button(wake)
         # FAULT, READY, or stopping: the devices are still read (their queues must not fill
         # up while the robot holds, and a reset starts from fresh samples); errors here are
         # the fault already being handled
@@ -663,19 +677,38 @@ class Firmware:
         self._observing = True
         self._transition(State.RUNNING, reason)
 
-    def _watch_reset_button(self) -> None:
+    def _watch_reset_button(self, now: float) -> None:
         """An armed reset, each FAULT cycle: a press of the reset button begun after the
-        arming, then its release, completes it (the button's newest sample; a button that
-        cannot be read completes nothing)."""
+        arming and lasting ``RESET_PRESS_S`` (a glitch or a bounce is no person; a button
+        held for minutes is stuck), then its release, completes it. A button that could not
+        be set up at the FAULT (a device failing before it at boot) is set up here; one
+        that cannot be read completes nothing."""
         button = self.io.reset_button
         if button is None:
             return
+        if button.state is not LifecycleState.ACTIVE:
+            try:
+                if button.state is not LifecycleState.INACTIVE:
+                    button.configure()
+                button.activate()
+                button.read(now)
+            except Exception:  # noqa: BLE001 - a button that cannot come up resets nothing
+                return
+            self._button_was_down = button.sample.pressed   # (a press begins after this)
         down = button.sample.pressed
         if down and not self._button_was_down:
-            self._button_pressed_since_arm = True
-        elif not down and self._button_was_down and self._button_pressed_since_arm:
-            self._reset_armed_until = -math.inf
-            self._reset_requested = True           # taken next cycle
+            self._button_down_since = now
+        elif not down and self._button_was_down and self._button_down_since != math.inf:
+            # (a press begun before the arming has no start here, and counts for nothing)
+            held = now - self._button_down_since
+            self._button_down_since = math.inf
+            if RESET_PRESS_S[0] <= held <= RESET_PRESS_S[1]:
+                self._reset_armed_until = -math.inf
+                self._reset_requested = True       # taken next cycle
+            else:
+                self.events.put(("warning", f"reset button held {held:.2f} s: a press of "
+                                            f"{RESET_PRESS_S[0]:g}–{RESET_PRESS_S[1]:g} s "
+                                            "completes the reset"))
         self._button_was_down = down
 
     def _drain_inputs(self, now: float) -> None:
@@ -721,8 +754,12 @@ class Firmware:
         reach = math.inf if rate == math.inf else rate * elapsed
         # in FAULT the brakes only ever rise to the hold: a brake braking harder than the
         # hold when the FAULT came (hands-off, the stop rule) keeps it, as the robot may be
-        # rolling still; a stop ramps to the hold either way
-        faulted = self.state is State.FAULT
+        # rolling still (a stop in FAULT too); a stop outside FAULT ramps to the hold
+        # (not for a fault of the amplifiers themselves: over-current or over-temperature
+        # is not cured by keeping the current that caused it)
+        error = self.fault_error
+        faulted = self.state is State.FAULT and not (
+            isinstance(error, HalError) and error.device == self.io.brakes.role)
         done = True
         for i in range(self.n):
             c = start[i]
@@ -764,7 +801,8 @@ class Firmware:
                 ft.deactivate()
                 ft.configure()
             for d in self.io.devices:
-                if d.state is LifecycleState.ERROR:
+                # (a device whose setup failed at boot is still unconfigured: set it up now)
+                if d.state is LifecycleState.ERROR or d.state is LifecycleState.UNCONFIGURED:
                     d.configure()
                 if d is ft and d.state is LifecycleState.INACTIVE:
                     self._check_ft_identity()

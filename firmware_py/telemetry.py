@@ -75,7 +75,7 @@ FIRMWARE_COLUMNS = (
     Column("mass_estimate_kg", "kg", "r.mass_kg"),
     Column("disturbance_n", "N", "r.disturbance_n"),
     # the handle's grip switch as the firmware read it: 1 gripped, 0 released, −1 none
-    Column("grip_closed", "", "(-1.0 if fw.io.grip is None else float(fw.io.grip.sample.closed))"),
+    Column("grip_closed", "", "(-1.0 if fw.io.grip is None else fw.io.grip.sample.closed)"),
     Column("lateness_us", "us", "late_us"),
     Column("compute_us", "us", "compute_us"),
 )

@@ -146,7 +146,7 @@ def test_a_person_who_stops_pushing_during_brake_lag_changes_nothing(tmp_path, m
     before = path.read_bytes()
     monkeypatch.setitem(calibrate.SIM_PEOPLE, "brake-lag", [
         {"until_s": 1.0, "action": "off"}, {"until_s": 6.0, "action": "walk", "speed_m_s": 0.5},
-        {"until_s": 120.0, "action": "off"}])
+        {"until_s": 120.0, "action": "touch"}])      # (a hand left on: the grip closed)
     assert calibrate.run_step(_args("brake-lag", path, sim_truth_seed=3)) == 1
     out = capsys.readouterr().out
     assert "the person stopped pushing" in out and "not changed" in out

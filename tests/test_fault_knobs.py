@@ -209,9 +209,14 @@ def test_each_knob_ends_in_its_typed_fault_and_the_hold(knob):
             assert not ramped or abs(b[i] - a[i]) <= rate * (tb - ta) + 1e-9, (a, b)
     assert all(v >= min(first[i], hold) - 1e-9 for _, c in applied for i, v in enumerate(c))
     ramp_s = config.safety.safe_ramp_s
-    held = [t for t, c in applied if c == [hold, hold]]
+    # (a brake above the hold at the FAULT keeps its current: a FAULT never lowers braking,
+    # but for the amplifiers' own faults, which ramp to the hold)
+    own = isinstance(fw.fault_error, DeviceFault) and fw.fault_error.device == "brakes"
+    target = [hold if own else max(hold, first[i]) for i in range(2)]
+    held = [t for t, c in applied if all(abs(c[i] - target[i]) < 1e-9 for i in range(2))]
     assert held and held[0] - max(seen["fault"], hold_after) <= ramp_s + 0.003
-    assert all(c == [hold, hold] for t, c in applied if t >= held[0])
+    assert all(all(abs(c[i] - target[i]) < 1e-9 for i in range(2))
+               for t, c in applied if t >= held[0])
 
 
 def _documented_knobs() -> set[str]:

@@ -86,6 +86,47 @@ def test_a_press_held_from_before_the_request_does_not_count():
     assert states[1][1] == "SELFTEST" and 2.1 <= states[1][0] <= 2.11, states
 
 
+def test_a_glitch_or_a_leaned_on_button_completes_nothing_and_requests_do_not_stack():
+    """A 10 ms press (a glitch, a bounce) and a 6 s one (leaned on) complete nothing; more
+    requests while armed neither spend the minute's resets nor lose a press in progress."""
+    fw, io = _firmware(presses=[(1.0, 1.01)])
+    states, _ = _run(fw, io)
+    assert [s for _, s in states] == ["FAULT", "STOPPED"], states
+    fw, io = _firmware(presses=[(1.0, 7.0)])
+    states, _ = _run(fw, io, duration_s=8.0)
+    assert [s for _, s in states] == ["FAULT", "STOPPED"], states
+    fw, io = _firmware(presses=[(1.0, 1.2)])
+    states, _ = _run(fw, io, requests=(0.8, 1.1, 1.15, 1.18))
+    assert states[1][1] == "SELFTEST" and 1.2 <= states[1][0] <= 1.21, states
+    assert len(fw._reset_times) == 1
+
+
+def test_a_button_held_at_the_self_test_is_a_fault():
+    """A reset button that reads pressed at rest (stuck, or wired inverted) fails the boot
+    self-test: it would otherwise complete a reset on its first release."""
+    fw, io = _firmware(presses=[(0.0, 30.0)])
+    states, _ = _run(fw, io, requests=(), duration_s=0.5)
+    assert fw.transitions[1][2] == "FAULT" and "reset_button: held down" in fw.fault_reason
+
+
+def test_a_button_that_could_not_come_up_at_boot_is_set_up_for_the_reset():
+    """A device failing its setup at boot leaves the FAULT before the reset button is set
+    up; arming and a press still clear it, once the cause is gone."""
+    fw, io = _firmware(presses=[(1.0, 1.1)])
+    ft = io.ft_sensor
+    original = ft._on_configure
+    calls = []
+
+    def flaky():
+        calls.append(1)
+        if len(calls) == 1:
+            raise OSError("the sensor did not answer")
+        original()
+    ft._on_configure = flaky
+    states, _ = _run(fw, io, duration_s=3.0)
+    assert [s for _, s in states[:4]] == ["FAULT", "SELFTEST", "READY", "RUNNING"], states
+
+
 def test_the_software_reset_is_the_simulators_default_and_hardware_needs_the_button():
     sim = parse_firmware({"firmware": {"scenario": "path"}}, "test")
     assert sim.safety.software_reset is True
@@ -99,13 +140,22 @@ def test_the_software_reset_is_the_simulators_default_and_hardware_needs_the_but
     assert bench.safety.software_reset is True
 
 
-@pytest.mark.parametrize("robot, safety, needle", [
-    ({"grip_switch": False}, {"software_reset": True}, "needs the grip switch"),
-    ({"reset_button": False}, {"software_reset": False}, "no reset button"),
+@pytest.mark.parametrize("backend, robot, safety, needle", [
+    ("can", {"grip_switch": False}, {"software_reset": True}, "needs the grip switch"),
+    ("can", {"reset_button": False}, {}, "no reset button"),            # the default: false
+    ("sim", {"reset_button": False}, {"software_reset": False}, "no reset button"),
 ])
-def test_a_reset_that_cannot_be_trusted_or_cannot_happen_is_refused(robot, safety, needle):
+def test_a_reset_that_cannot_be_trusted_or_cannot_happen_is_refused(backend, robot, safety,
+                                                                    needle):
+    """On hardware a robot without a reset button does not quietly fall back to resets by
+    signal (it must say software_reset = true, a bench's way, and have a grip switch)."""
     table = dataclasses.replace(paper_robot(), **robot).to_table()
     with pytest.raises(ConfigError) as info:
-        parse_firmware({"firmware": {"scenario": "path"}, "robot": table, "safety": safety},
+        parse_firmware({"firmware": {"scenario": "path"}, "robot": table, "safety": safety,
+                        "scenario": {"backend": backend}, "calibration": {"required": False}},
                        "test")
     assert info.value.field == "safety.software_reset" and needle in str(info.value)
+    # a simulated robot without a grip switch resets by request (no real person at risk)
+    table = dataclasses.replace(paper_robot(), grip_switch=False).to_table()
+    assert parse_firmware({"firmware": {"scenario": "path"}, "robot": table},
+                          "test").safety.software_reset is True
