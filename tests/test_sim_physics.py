@@ -286,3 +286,29 @@ def test_a_clock_step_that_takes_no_physics_step_samples_no_new_encoder_reading(
         assert [world.encoder_counts(i) for i in range(2)] == counts
     world.advance_to(0.011)
     assert world.encoder_sequence == sequence + 1
+
+
+def test_only_the_loops_thread_moves_the_simulated_world_in_real_time():
+    """In real time a clock read ahead of the world lets the world catch up, but only on the
+    loop's own thread: the live status or the log writer reading the clock from theirs
+    must not run the physics and the node's frames concurrently with the loop (the
+    real-time runs' "frame out of order" FAULTs, issue #23)."""
+    import threading
+
+    from control import paper_robot
+    from hal.registry import create_io
+    io = create_io("sim", paper_robot(), {"realtime": True, "wall_clock": "virtual"})
+    try:
+        clock, world = io.clock, io.truth
+        clock.sleep_until(0.01)                       # the loop's thread: this one
+        before = world.time_s
+        clock.real.freeze(0.05)                       # the wall moves on, the host frozen
+        seen = []
+        other = threading.Thread(target=lambda: seen.append(clock.now()))
+        other.start()
+        other.join()
+        assert seen[0] > before + 0.04 and world.time_s == before    # read, not stepped
+        clock.now()                                   # the loop's own read catches up
+        assert world.time_s > before + 0.04
+    finally:
+        io.shutdown()

@@ -14,6 +14,7 @@ import copy
 import dataclasses
 import math
 import random
+import threading
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -765,6 +766,8 @@ class SimClock(Clock):
                  wall: Clock | None = None) -> None:
         self.world = world
         self._stepping = False
+        # the thread that runs the loop: the one that made the clock, until another sleeps
+        self._owner = threading.current_thread()
         self._stall_next = 0
         self._freeze_next = 0
         self.devices = tuple(devices)
@@ -788,7 +791,12 @@ class SimClock(Clock):
         if self.real is None:
             return self.world.time_s
         now = self.real.now() - self.origin
-        if now > self.world.time_s + self.CATCH_UP_S and not self._stepping:
+        # only the loop's own thread moves the world: another thread reading the clock
+        # (the live status, the log writer) stepping it would run the physics and publish
+        # the node's frames concurrently with the loop (frames out of order, a world torn
+        # mid-step: the real-time runs' spurious FAULTs)
+        if (now > self.world.time_s + self.CATCH_UP_S and not self._stepping
+                and threading.current_thread() is self._owner):
             self._step_to(now)
         return now
 
@@ -805,6 +813,7 @@ class SimClock(Clock):
             self._stepping = False
 
     def sleep_until(self, deadline_s: float) -> None:
+        self._owner = threading.current_thread()         # the loop's thread sleeps here
         stalls = self.world.opts.faults.stall
         if self._stall_next < len(stalls) and stalls[self._stall_next][0] <= deadline_s:
             # [sim.faults] stall: this wake-up comes that much late, as if the process had
