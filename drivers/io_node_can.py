@@ -280,17 +280,16 @@ class IoNodeClient:
                     continue
                 decoder = status & p.ENCODER_STATUS_MASK
                 self.encoder_status_seen |= decoder
-                if (status & (p.GRIP_A | p.GRIP_B)) != p.GRIP_A:
+                grip_a, grip_b = bool(status & p.GRIP_A), bool(status & p.GRIP_B)
+                if not grip_a or grip_b:
                     # released (or the channels alike) in any frame of the poll counts: a
                     # gripped frame after it in the same poll must not hide it
                     self.grip_released_seen = True
-                    self.grip_released_a = bool(status & p.GRIP_A)
-                    self.grip_released_b = bool(status & p.GRIP_B)
+                    self.grip_released_a, self.grip_released_b = grip_a, grip_b
                 if self._advance(PIVOTS, tick, msg, now_s, bus_time_offset_s):
                     self.pivot_counts[0], self.pivot_counts[1] = c0, c1
                     self.pivot_status = decoder
-                    self.grip_a = bool(status & p.GRIP_A)
-                    self.grip_b = bool(status & p.GRIP_B)
+                    self.grip_a, self.grip_b = grip_a, grip_b
                     self.reset_pressed = bool(status & p.RESET_BUTTON)
             elif frame_id == p.BRAKE_STATUS_ID:
                 i0, i1, tick, f0, f1, node_state = p.unpack_status(data)

@@ -30,6 +30,7 @@ a non-real-time thread (or :meth:`drain_events`) turns into log lines.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import enum
 import logging
@@ -172,7 +173,9 @@ class Firmware:
         self._stop_requested = False
         self._reset_requested = False
         self._resetting = False      # a reset's self-test is running
-        self._reset_times: list[float] = []       # the last resets taken, oldest first
+        # the last resets taken, oldest first
+        self._reset_times: collections.deque[float] = collections.deque(
+            maxlen=MAX_RESETS_PER_MINUTE)
         # a reset on the robot: armed by the request, completed by the reset button
         # (unresolved, None, as in a config built in code: the robot's way, the button)
         self._needs_button = config.safety.software_reset is not True
@@ -209,28 +212,26 @@ class Firmware:
         ignored (returns False): a reset cannot be stored up for a FAULT to come. Safe from
         a signal handler."""
         if self.state is State.FAULT and not self._stopping and not self._stop_requested:
-            if self._reset_requested or self._reset_armed_until > self.clock.now():
+            now = self.clock.now()
+            if self._reset_requested or self._reset_armed_until > now:
                 # already asked for, or armed and waiting for the button: not another (a
                 # press in progress is kept, and the minute's count is not spent again)
                 return True
-            held = self.clock.now() - self._fault_since
+            held = now - self._fault_since
             if held < self.config.safety.reset_min_fault_s:
                 # a reset that lands as the FAULT begins was not made in answer to it
                 self.events.put(("warning", f"reset ignored: the FAULT is {held * 1e3:.0f} ms "
                                             f"old (a reset counts after "
                                             f"{self.config.safety.reset_min_fault_s:g} s)"))
                 return False
-            now = self.clock.now()
             recent = self._reset_times
-            if len(recent) >= MAX_RESETS_PER_MINUTE and now - recent[0] < 60.0:
+            if len(recent) == MAX_RESETS_PER_MINUTE and now - recent[0] < 60.0:
                 # a person resets now and then; a process that resets in a loop is not one
                 self.events.put(("warning", f"reset ignored: {len(recent)} resets in the last "
                                             f"{now - recent[0]:.0f} s (at most "
                                             f"{MAX_RESETS_PER_MINUTE} a minute)"))
                 return False
-            recent.append(now)
-            if len(recent) > MAX_RESETS_PER_MINUTE:
-                del recent[0]
+            recent.append(now)                    # (the oldest of more drops out)
             if self._needs_button:
                 # on the robot the request only arms the reset: a person completes it by
                 # pressing and releasing the I/O node's reset button (ISO 13849-1's manual

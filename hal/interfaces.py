@@ -624,7 +624,6 @@ class GripSwitch(Device):
         _check_fresh(self.role, now_s, s.timestamp_s, self.max_age_s)
         a, b = s.channel_a, s.channel_b
         if a == b:
-            s.closed = False
             if self._disagree_since == math.inf:
                 self._disagree_since = s.timestamp_s
             if now_s - self._disagree_since > self.discrepancy_s:
