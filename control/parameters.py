@@ -59,6 +59,12 @@ class RobotParameters:
     # a reset button on the I/O node (a momentary contact, acted on at its release: ISO
     # 13849-1's manual reset): on the robot a FAULT is cleared only through it (issue #23)
     reset_button: bool = True
+    # a 6-axis IMU on the I/O node, at ``imu_position_m`` in the body frame: motion sensing
+    # diverse from the encoders (issue #23's cross-checks). Every robot file says whether it
+    # has one: without it frozen or scaled encoder counts that stay self-consistent are
+    # seen by nothing (docs/hal.md, "The IMU")
+    imu: bool = True
+    imu_position_m: tuple[float, float] = (0.0, 0.0)
     name: str = "unnamed"
     assumed: tuple[str, ...] = field(default=())
 
@@ -87,7 +93,7 @@ class RobotParameters:
         for key in table:
             if key not in known:
                 raise ParameterError(f"{prefix}.{key}", table[key], "unknown key")
-        optional = {"name", "assumed"}
+        optional = {"name", "assumed", "imu_position_m"}
         for key in sorted(known - optional):
             if key not in table:
                 raise ParameterError(f"{prefix}.{key}", None, "missing")
@@ -154,9 +160,16 @@ class RobotParameters:
                 )
 
         grip, button = table["grip_switch"], table["reset_button"]
-        for key, value in (("grip_switch", grip), ("reset_button", button)):
+        imu = table["imu"]
+        for key, value in (("grip_switch", grip), ("reset_button", button), ("imu", imu)):
             if not isinstance(value, bool):
                 raise ParameterError(f"{prefix}.{key}", value, "must be true or false")
+        # where the IMU sits matters (its acceleration is that of its own point): a robot
+        # with one must say where
+        if imu and "imu_position_m" not in table:
+            raise ParameterError(f"{prefix}.imu_position_m", None,
+                                 "missing (the robot has an IMU: where, in the body frame)")
+        imu_at = point(f"{prefix}.imu_position_m", table.get("imu_position_m", [0.0, 0.0]))
         name = table.get("name", "unnamed")
         if not isinstance(name, str) or not name:
             raise ParameterError(f"{prefix}.name", name, "must be a non-empty string")
@@ -166,7 +179,7 @@ class RobotParameters:
         ):
             raise ParameterError(f"{prefix}.assumed", assumed_raw, "must be a list of field names")
         for a in assumed_raw:
-            if a not in known - optional:
+            if a not in known - {"name", "assumed"}:
                 raise ParameterError(f"{prefix}.assumed", a, "is not a parameter name")
 
         params = cls(
@@ -184,6 +197,8 @@ class RobotParameters:
             damping_n_m_s_per_rad=number("damping_n_m_s_per_rad", allow_zero=True),
             grip_switch=grip,
             reset_button=button,
+            imu=imu,
+            imu_position_m=imu_at,
             name=name,
             assumed=tuple(assumed_raw),
         )

@@ -34,7 +34,7 @@ from . import io_node_protocol as p
 from .source_time import LeastDelayClock
 
 _NODE_FRAMES = frozenset((p.ENCODER_WHEELS_ID, p.ENCODER_PIVOTS_ID, p.BRAKE_STATUS_ID,
-                          p.NODE_HEARTBEAT_ID, p.NODE_CONFIG_ACK_ID))
+                          p.IMU_MOTION_ID, p.NODE_HEARTBEAT_ID, p.NODE_CONFIG_ACK_ID))
 _HOST_FRAMES = frozenset((p.BRAKE_SETPOINT_ID, p.NODE_CONFIG_ID))
 
 
@@ -45,7 +45,8 @@ class IoNodeError(Exception):
 
 
 # streams of node frames, each with its own newest tick
-WHEELS, PIVOTS, STATUS, HEARTBEAT = 0, 1, 2, 3
+WHEELS, PIVOTS, STATUS, HEARTBEAT, IMU = 0, 1, 2, 3, 4
+STREAMS = 5
 # a frame stamped later than this after the host's now: the timestamps are not in the
 # host clock's base (they would make every sample look fresh): refused
 FUTURE_TOLERANCE_S = 0.002
@@ -110,10 +111,12 @@ class IoNodeClient:
         self.grip_released_b = True
         self.encoder_status_seen = 0
         # per stream: the unwrapped tick of its newest accepted frame (-1: none yet)
-        self.ticks = [-1, -1, -1, -1]
+        self.ticks = [-1] * STREAMS
         self.newest_tick = -1
-        self._last_data = [bytearray(8) for _ in range(4)]   # each stream's newest frame
-        self._last_arrival = [-math.inf] * 4
+        # the IMU's newest sample: yaw rate (rad/s), specific force x, y (m/s²)
+        self.imu = [0.0, 0.0, 0.0]
+        self._last_data = [bytearray(8) for _ in range(STREAMS)]   # each stream's newest
+        self._last_arrival = [-math.inf] * STREAMS
         self._base_s = math.nan               # the last poll's bus_time_offset_s
         self._relearn_until = -math.inf
         self._follow = False
@@ -142,6 +145,10 @@ class IoNodeClient:
     @property
     def encoder_time_s(self) -> float:
         return self.host_time(self.encoder_tick)
+
+    @property
+    def imu_time_s(self) -> float:
+        return self.host_time(self.ticks[IMU])
 
     @property
     def status_time_s(self) -> float:
@@ -223,7 +230,7 @@ class IoNodeClient:
                 # minimum, no tick-jump check against arrivals from before the step)
                 self._relearn_until = now_s + RELEARN_S
                 last = self._last_arrival
-                for k in range(4):
+                for k in range(STREAMS):
                     last[k] = -math.inf
             self._base_s = bus_time_offset_s
         self._follow = now_s < self._relearn_until
@@ -300,6 +307,16 @@ class IoNodeClient:
                     self.currents_a[0], self.currents_a[1] = i0, i1
                     self.faults[0], self.faults[1] = f0, f1
                     self.node_state = node_state
+            elif frame_id == p.IMU_MOTION_ID:
+                g, ax, ay, low = p.unpack_imu(data)
+                # the frame carries the tick's low byte: unwrapped against the newest full
+                # tick (the node latched it at most a few ms before the newest frame)
+                newest = self.newest_tick
+                tick16 = low if newest < 0 else \
+                    (newest + ((low - newest + 0x80) & 0xFF) - 0x80) & 0xFFFF
+                if self._advance(IMU, tick16, msg, now_s, bus_time_offset_s):
+                    imu = self.imu
+                    imu[0], imu[1], imu[2] = g, ax, ay
             elif frame_id == p.NODE_HEARTBEAT_ID:
                 beat = p.unpack_heartbeat(data)
                 if beat[0] == p.NODE_FAULT:

@@ -13,6 +13,8 @@ ID     frame            sender    period    content
 0x121  ENCODER_PIVOTS   node      1 ms      2 × u16 pivot counts, u16 tick, u8 status, CRC
 0x122  BRAKE_STATUS     node      1 ms      2 × u16 coil current (0.1 mA), u16 tick,
                                             2 × u3 fault, u2 node state, CRC
+0x123  IMU_MOTION       node      4 ms      i16 yaw rate (1 mrad/s), 2 × i16 specific
+                                            force x, y (5 mm/s²), u8 tick (low byte), CRC
 0x200  BRAKE_SETPOINT   host      1 ms      2 × u16 setpoint (0.1 mA), u8 sequence,
                                             u8 enable, u8 reserved, CRC
 0x500  NODE_CONFIG      host      on demand u16 watchdog (ms), u16 safe current (0.1 mA),
@@ -54,6 +56,7 @@ PROTOCOL_VERSION = 2
 ENCODER_WHEELS_ID = 0x120
 ENCODER_PIVOTS_ID = 0x121
 BRAKE_STATUS_ID = 0x122
+IMU_MOTION_ID = 0x123
 BRAKE_SETPOINT_ID = 0x200
 # Linux kernel CAN error frames (include/uapi/linux/can/error.h): class bits in the ID
 CAN_ERR_CRTL = 0x004            # controller problems, details in data[1]
@@ -86,6 +89,11 @@ COUNTER_MASK = (1 << COUNTER_BITS) - 1
 TICK_S = 0.001                  # the node's clock: one tick per node cycle
 TICK_MODULUS = 1 << 16
 CURRENT_LSB_A = 0.0001          # 0.1 mA per bit, 6.5535 A full scale
+GYRO_LSB_RAD_S = 0.001          # IMU_MOTION: 1 mrad/s per bit, ±32.767 rad/s (±1877 °/s)
+ACCEL_LSB_M_S2 = 0.005          # 5 mm/s² per bit, ±163.8 m/s² (±16.7 g)
+# IMU_MOTION goes out every this many ticks (250 Hz): at 1 kHz it would take the classic
+# bus from 54.1 % to 67.6 %, beyond the 60 % target (docs/protocols.md, "Bus load")
+IMU_PERIOD_TICKS = 4
 
 NODE_BOOT, NODE_SAFE, NODE_ACTIVE, NODE_FAULT = 0, 1, 2, 3
 
@@ -95,6 +103,7 @@ _SETPOINT = struct.Struct("<HHBBBB")   # BRAKE_SETPOINT
 _CONFIG = struct.Struct("<HHBHB")      # NODE_CONFIG
 _CONFIG_ACK = struct.Struct("<HHBHB")  # NODE_CONFIG_ACK
 _HEARTBEAT = struct.Struct("<BBHBHB")  # NODE_HEARTBEAT
+_IMU = struct.Struct("<hhhBB")         # IMU_MOTION
 
 
 def _crc8_table() -> bytes:
@@ -127,7 +136,8 @@ def _id_register(frame_id: int) -> int:
 
 
 _ID_REGISTER = {frame_id: _id_register(frame_id) for frame_id in (
-    ENCODER_WHEELS_ID, ENCODER_PIVOTS_ID, BRAKE_STATUS_ID, BRAKE_SETPOINT_ID, NODE_CONFIG_ID,
+    ENCODER_WHEELS_ID, ENCODER_PIVOTS_ID, BRAKE_STATUS_ID, IMU_MOTION_ID, BRAKE_SETPOINT_ID,
+    NODE_CONFIG_ID,
     NODE_CONFIG_ACK_ID, NODE_HEARTBEAT_ID)}
 
 
@@ -194,6 +204,26 @@ def pack_status(out: bytearray, current_0: float, current_1: float, tick: int, f
     _STATUS.pack_into(out, 0, current_to_raw(current_0), current_to_raw(current_1),
                       tick & 0xFFFF, bits, 0)
     out[7] = e2e_crc(BRAKE_STATUS_ID, out)
+
+
+def _i16(value: float, lsb: float) -> int:
+    raw = round(value / lsb) if value == value else 0x7FFF       # (NaN: full scale)
+    return -0x8000 if raw < -0x8000 else (0x7FFF if raw > 0x7FFF else raw)
+
+
+def pack_imu(out: bytearray, gyro_z_rad_s: float, accel_x_m_s2: float, accel_y_m_s2: float,
+             tick: int) -> None:
+    """IMU_MOTION: the yaw rate and the floor-plane specific force (saturating at full
+    scale), the low byte of the tick the sample was latched at, the E2E CRC."""
+    _IMU.pack_into(out, 0, _i16(gyro_z_rad_s, GYRO_LSB_RAD_S), _i16(accel_x_m_s2, ACCEL_LSB_M_S2),
+                   _i16(accel_y_m_s2, ACCEL_LSB_M_S2), tick & 0xFF, 0)
+    out[7] = e2e_crc(IMU_MOTION_ID, out)
+
+
+def unpack_imu(data: Data) -> tuple[float, float, float, int]:
+    """IMU_MOTION → (yaw rate rad/s, specific force x, y m/s², tick low byte)."""
+    g, ax, ay, tick, _ = _IMU.unpack_from(data)
+    return g * GYRO_LSB_RAD_S, ax * ACCEL_LSB_M_S2, ay * ACCEL_LSB_M_S2, tick
 
 
 def unpack_heartbeat(data: Data) -> tuple[int, int, int, int, int]:

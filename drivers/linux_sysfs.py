@@ -16,6 +16,7 @@ path.
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
@@ -113,6 +114,52 @@ class SysfsGpioInput:
         if raw not in (b"0", b"1"):
             raise SysfsError("corrupt", self.path, f"not a GPIO level: {raw!r}")
         return raw == b"1"
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+class SysfsIioChannel:
+    """One channel of a Linux IIO device in SI: ``in_<channel>_raw`` times its scale
+    (``in_<channel>_scale``, or the type's shared ``in_<type>_scale``: rad/s per count for
+    ``anglvel``, m/s² for ``accel``, as the IIO ABI defines them), read once at open."""
+
+    def __init__(self, device_dir: str | Path, channel: str) -> None:
+        d = Path(device_dir)
+        self.path = d / f"in_{channel}_raw"
+        kind = channel.split("_")[0]
+        scale_path = d / f"in_{channel}_scale"
+        if not scale_path.exists():
+            scale_path = d / f"in_{kind}_scale"
+        self.scale_path = scale_path
+        self._fd: int | None = None
+        self.scale = math.nan
+
+    def read(self) -> float:
+        if self._fd is None:
+            fd = _open(self.scale_path, os.O_RDONLY)
+            try:
+                text = os.pread(fd, 32, 0).strip()
+            finally:
+                os.close(fd)
+            try:
+                scale = float(text)
+            except ValueError:
+                raise SysfsError("corrupt", self.scale_path, f"not a scale: {text!r}") from None
+            if not (math.isfinite(scale) and scale > 0.0):
+                raise SysfsError("corrupt", self.scale_path, f"not a scale: {text!r}")
+            self.scale = scale
+            self._fd = _open(self.path, os.O_RDONLY)
+        try:
+            raw = os.pread(self._fd, 24, 0).strip()
+        except OSError as exc:
+            raise SysfsError("io", self.path, exc.strerror or str(exc)) from None
+        try:
+            return int(raw) * self.scale
+        except ValueError:
+            raise SysfsError("corrupt", self.path, f"not an IIO raw value: {raw!r}") from None
 
     def close(self) -> None:
         if self._fd is not None:

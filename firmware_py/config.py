@@ -177,6 +177,25 @@ class ControllerConfig:
     # hanging bag's swing as the robot stops
     grip_open_force_n: float = field(default=5.0, metadata=spec(low=1.0, high=20.0, unit="N"))
     grip_open_hold_s: float = field(default=1.0, metadata=spec(low=0.05, high=5.0, unit="s"))
+    # the motion cross-checks of issue #23 (firmware_py/motion_check.py), on a robot with an
+    # IMU: the gyro's yaw rate against the encoders' (low-passed over 0.05 s), the IMU's
+    # velocity (its acceleration, leaky-integrated, following the encoders' over 0.5 s)
+    # against the encoders', and the IMU's acceleration against the F/T push over the
+    # robot's mass range. Each beyond its band (plus a ratio of the motion's own size) for
+    # motion_hold_s is a FAULT naming the sensor the other two outvote. The bands' sizes
+    # were measured on the sweeps' noise (docs/threat-model.md); the bounds keep each below
+    # what a wrong sensor does in 0.3 m
+    motion_check: bool = True
+    motion_rate_band_rad_s: float = field(default=0.05, metadata=spec(positive=True,
+                                                                      high=0.3, unit="rad/s"))
+    motion_velocity_band_m_s: float = field(default=0.06, metadata=spec(positive=True,
+                                                                        high=0.3, unit="m/s"))
+    motion_band_ratio: float = field(default=0.1, metadata=spec(low=0.0, high=0.3))
+    # the encoders' changes of velocity against the IMU's, as a ratio: beyond 1 ± this
+    motion_scale_band: float = field(default=0.07, metadata=spec(positive=True, high=0.09))
+    motion_force_band_n: float = field(default=20.0, metadata=spec(positive=True, high=100.0,
+                                                                   unit="N"))
+    motion_hold_s: float = field(default=0.1, metadata=spec(low=0.0, high=0.5, unit="s"))
 
 
 @dataclass(frozen=True)
@@ -551,6 +570,8 @@ HARDWARE_STATE_FILE = "/var/lib/casterbrake/state.json"
 SAFETY_SWITCHES = (
     ("controller.kinematic_check", lambda c: c.kinematic_check,
      "the encoders' kinematic cross-check"),
+    ("controller.motion_check", lambda c: c.motion_check,
+     "the motion cross-checks (encoders, IMU, F/T)"),
     ("controller.brakes_enabled", lambda c: c.brakes_enabled, "the brakes"),
     ("controller.avoid.stop_rule", lambda c: c.avoid.stop_rule, "the stop rule"),
     ("controller.overspeed_gain_n_s_per_m", lambda c: c.overspeed_gain_n_s_per_m,

@@ -52,6 +52,7 @@ from hal.errors import CorruptData
 from hal.interfaces import GripSample, RobotState
 
 from .config import ControllerConfig
+from .motion_check import MotionCrossCheck
 
 
 class Mode(enum.IntEnum):
@@ -89,8 +90,10 @@ class ControllerReport:
                  "wheel_rate_rad_s", "human_force_n", "human_moment_nm", "desired_force_n",
                  "desired_moment_nm", "achieved_force_n", "achieved_moment_nm", "brake_torque_nm",
                  "current_a", "motion_signs", "flags", "mode", "clearance_m",
-                 "lateral_error_m", "kinematic_residual_m_s", "mass_kg", "disturbance_n",
-                 "steps")
+                 "lateral_error_m", "kinematic_residual_m_s", "motion_rate_residual_rad_s",
+                 "motion_velocity_residual_m_s", "motion_force_residual_n", "motion_scale",
+                 "mass_kg",
+                 "disturbance_n", "steps")
 
     def __init__(self, n: int) -> None:
         self.time_s = 0.0
@@ -114,6 +117,11 @@ class ControllerReport:
         self.clearance_m = math.inf
         self.lateral_error_m = 0.0
         self.kinematic_residual_m_s = 0.0
+        # the motion cross-checks' residuals (firmware_py/motion_check.py)
+        self.motion_rate_residual_rad_s = 0.0
+        self.motion_velocity_residual_m_s = 0.0
+        self.motion_force_residual_n = 0.0
+        self.motion_scale = 1.0
         self.mass_kg = 0.0                  # the load estimate's robot + load
         self.disturbance_n = 0.0            # … and its force along x (gravity, drag)
         self.steps = 0
@@ -214,7 +222,7 @@ class Estimator:
                  "point_p", "point_p_velocity", "human_force_n", "human_lateral_force_n",
                  "human_moment_nm", "dt_s", "_prev_pivot", "_started",
                  "_window", "_ring_time", "_ring_wheel", "_ring_disp", "_head", "_count",
-                 "_disp", "_handle", "_wheel", "_R", "check")
+                 "_disp", "_handle", "_wheel", "_R", "check", "twist_time_s")
 
     def __init__(self, params: RobotParameters, config: ControllerConfig) -> None:
         n = params.caster_count
@@ -223,6 +231,8 @@ class Estimator:
         self.odometry = Odometry(params, config.start_pose)
         self.pose = [0.0, 0.0, 0.0]
         self.twist = [0.0, 0.0, 0.0]
+        # the instant the twist is the mean velocity of: the rate window's middle
+        self.twist_time_s = -math.inf
         self.wheel_rate_rad_s = [0.0] * n
         # the rate the brakes are classified by: of the window's mean rate, that rate
         # carried forward to the next command (by its change over the last window) and the
@@ -320,11 +330,13 @@ class Estimator:
                     rates[i] = sure[i] = 0.0
                 self._ring_mid[newest] = math.nan
                 tw[0] = tw[1] = tw[2] = 0.0
+                self.twist_time_s = j.timestamp_s
             else:
                 inv = 1.0 / span
                 ra, rb = self._ring_wheel[newest], self._ring_wheel[oldest]
                 t_new = self._ring_time[newest]
                 mid = t_new - 0.5 * span
+                self.twist_time_s = mid
                 old_mid = self._ring_mid[oldest]        # the rate a window ago (NaN: none)
                 lever = 0.0
                 if mid > old_mid:
@@ -875,6 +887,8 @@ class Controller:
         self._overspeed_gain = config.overspeed_gain_n_s_per_m
         self.hands_off = HandsOff(config)
         self.grip_force = GripForceCheck(config)
+        # encoders, IMU and F/T against each other (issue #23)
+        self.motion = MotionCrossCheck(params, config, curves)
         self.command_stage = CommandStage(params, config, curves, self.law.allocation_weight)
         self.report = ControllerReport(n)
         self.command = Command(n)
@@ -897,6 +911,7 @@ class Controller:
         self.load.reset()
         self.hands_off.reset()
         self.grip_force.reset()
+        self.motion.reset()
         self.command_stage.reset()
         self.report.mode = Mode.STARTING
 
@@ -922,6 +937,14 @@ class Controller:
         est.update(state)
         est.check.check()
         rep.kinematic_residual_m_s = est.check.value_m_s
+        # (the currents are last cycle's: what the brakes were told before this sample)
+        motion = self.motion
+        motion.update(state.imu, est.pose, est.twist, est.twist_time_s, est.human_force_n,
+                      self.command.current_a, t)
+        rep.motion_rate_residual_rad_s = motion.rate_residual
+        rep.motion_velocity_residual_m_s = motion.velocity_residual
+        rep.motion_force_residual_n = motion.force_residual_n
+        rep.motion_scale = motion.scale
         # ---- control law → F_d (eq. 27–30, corrected)
         fd, md = self.law.wrench(est, self.load, rep)
         pose = est.pose

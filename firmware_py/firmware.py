@@ -81,6 +81,13 @@ STATE_NAMES = {int(s): s.name for s in State}
 MODE_NAMES = {int(m): m.name for m in Mode}
 
 
+#: the IMU at the self-test, the robot held: no more yaw rate than a trimmed part's bias and
+#: its noise (rad/s), no more specific force than g·sin 15° (the steepest floor modelled) and
+#: the part's bias (m/s²)
+IMU_REST_RATE_RAD_S = 0.05
+IMU_REST_FORCE_M_S2 = 9.80665 * math.sin(math.radians(15.0)) + 0.5
+
+
 def describe(exc: BaseException) -> str:
     """A fault reason: a HAL error says its device and what happened; anything else is
     named by its type too (it was not expected)."""
@@ -395,6 +402,7 @@ class Firmware:
                 raise HalError("encoders", f"wheel {i} turned {abs(b - a):.2f} rad during "
                                            f"the self-test (limit {limit:.2f} rad)")
         self._check_ft_zero(state)
+        self._check_imu_at_rest(state)
         button = self.io.reset_button
         if button is not None and button.state is LifecycleState.ACTIVE and \
                 button.read(now).pressed:
@@ -439,6 +447,26 @@ class Firmware:
                                            "calibration's F/T bias is not this sensor's zero, "
                                            "or the sensor drifts (`casterbrake calibrate "
                                            "ft-bias`)")
+
+    def _check_imu_at_rest(self, state: RobotState) -> None:
+        """The robot is held through the self-test: the IMU must read no turn (a gyro bias
+        beyond what a trimmed part has, or its z axis not vertical) and no more specific
+        force than the steepest floor's gravity and the part's bias (a wrong axis, a g-scale
+        error). The cross-checks start from this reading (firmware_py/motion_check.py)."""
+        imu = state.imu
+        if imu is None:
+            return
+        gyro = imu.gyro_z_rad_s
+        force = math.hypot(imu.accel_m_s2[0], imu.accel_m_s2[1])
+        if not abs(gyro) <= IMU_REST_RATE_RAD_S:
+            raise HalError("imu", f"reads {gyro:.3f} rad/s with the robot held (at most "
+                                  f"{IMU_REST_RATE_RAD_S:g}): a gyro bias beyond the part's, "
+                                  "or its axes not the body's")
+        if not force <= IMU_REST_FORCE_M_S2:
+            raise HalError("imu", f"reads {force:.2f} m/s² along the floor with the robot held "
+                                  f"(at most {IMU_REST_FORCE_M_S2:.2f}: the steepest floor's "
+                                  "gravity and the part's bias): its axes not the body's, or "
+                                  "a wrong scale")
 
     def selftest(self) -> bool:
         """BOOT → SELFTEST → READY (True), or FAULT with the reason (False). The self-test's

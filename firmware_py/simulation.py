@@ -125,7 +125,9 @@ METRIC_COLUMNS = frozenset((
     "t_s", "state", "mode", "flags", "x_m", "y_m", "true_x_m", "true_y_m", "true_p_x_m",
     "true_speed_m_s", "true_distance_m", "true_person_force_n", "true_gravity_force_n",
     "true_full_brake_force_n", "true_lateral_error_m", "brake_torque_nm_{i}",
-    "true_wheel_rate_rad_s_{i}", "motion_sign_{i}", "current_a_{i}"))
+    "true_wheel_rate_rad_s_{i}", "motion_sign_{i}", "current_a_{i}",
+    "motion_rate_residual_rad_s", "motion_velocity_residual_m_s", "motion_force_residual_n",
+    "motion_scale"))
 
 
 class SimRecorder:
@@ -337,6 +339,20 @@ def overpowered_before_contact(telemetry: np.ndarray, col: dict[str, int], perio
     return round(float(np.count_nonzero(beaten)) * period_s, 4)
 
 
+def _motion_residual_max(telemetry: np.ndarray, col: dict[str, int], running: np.ndarray
+                         ) -> dict[str, float]:
+    """The motion cross-checks' largest residuals over the RUNNING cycles."""
+    if not running.any():
+        return {"rate_rad_s": 0.0, "velocity_m_s": 0.0, "force_n": 0.0, "scale": 0.0}
+    d = telemetry[running]
+    return {
+        "rate_rad_s": round(float(np.max(np.abs(d[:, col["motion_rate_residual_rad_s"]]))), 5),
+        "velocity_m_s": round(float(np.max(d[:, col["motion_velocity_residual_m_s"]])), 5),
+        "force_n": round(float(np.max(d[:, col["motion_force_residual_n"]])), 3),
+        "scale": round(float(np.max(np.abs(d[:, col["motion_scale"]] - 1.0))), 5),
+    }
+
+
 def compute_metrics(scenario: ScenarioConfig, columns: list[str], telemetry: np.ndarray,
                     truth: SimTruth, wall_s: float, ends: _EndConditions, fw: Firmware
                     ) -> dict[str, Any]:
@@ -412,6 +428,9 @@ def compute_metrics(scenario: ScenarioConfig, columns: list[str], telemetry: np.
         "min_clearance_m": (None if not math.isfinite(truth.min_clearance_m)
                             else round(float(truth.min_clearance_m), 5)),
         "constraint_violations": violations,
+        # the motion cross-checks' largest residuals in RUNNING (their bands are set from
+        # these over the sweeps: docs/threat-model.md)
+        "motion_residual_max": _motion_residual_max(telemetry, col, running),
         "infeasible_fraction": round(float(np.mean(clipped[controlled])) if controlled.any()
                                      else 0.0, 4),
         "mean_operator_force_n": round(float(np.mean(np.abs(

@@ -71,6 +71,12 @@ FIRMWARE_COLUMNS = (
     Column("lateral_error_m", "m", "r.lateral_error_m"),
     # the kinematic cross-check's filtered residual (firmware.md#the-kinematic-cross-check)
     Column("kinematic_residual_m_s", "m/s", "r.kinematic_residual_m_s"),
+    # the motion cross-checks' residuals (firmware_py/motion_check.py): yaw rate, velocity,
+    # the F/T force (beyond what the push allows; ≤ 0 within), the encoders' speed scale
+    Column("motion_rate_residual_rad_s", "rad/s", "r.motion_rate_residual_rad_s"),
+    Column("motion_velocity_residual_m_s", "m/s", "r.motion_velocity_residual_m_s"),
+    Column("motion_force_residual_n", "N", "r.motion_force_residual_n"),
+    Column("motion_scale", "", "r.motion_scale"),
     # the load estimate (control.estimation): robot + load, and the force along x
     Column("mass_estimate_kg", "kg", "r.mass_kg"),
     Column("disturbance_n", "N", "r.disturbance_n"),

@@ -6,7 +6,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from drivers import io_node_protocol as p
-from drivers.io_node_can import HEARTBEAT, PIVOTS, STATUS, IoNodeClient, IoNodeError
+from drivers.io_node_can import HEARTBEAT, IMU, PIVOTS, STATUS, IoNodeClient, IoNodeError
 
 from .errors import BusError, CorruptData, DeviceFault, DeviceTimeout, HalError
 from .interfaces import (
@@ -18,6 +18,8 @@ from .interfaces import (
     EncoderSample,
     GripSample,
     GripSwitch,
+    Imu,
+    ImuSample,
     LifecycleState,
     ResetButton,
     ResetSample,
@@ -105,6 +107,27 @@ def _pivot_tick(client: IoNodeClient, role: str, what: str) -> int:
     if tick < 0:
         raise DeviceTimeout(role, f"no pivot frames (which carry {what}) from the I/O node yet")
     return tick
+
+
+class CanImu(Imu):
+    """The I/O node's IMU from IMU_MOTION (250 Hz, its own E2E CRC and tick): the sample's
+    time is its tick in host time, its sequence the tick."""
+
+    def __init__(self, client: IoNodeClient, max_age_s: float) -> None:
+        super().__init__(max_age_s)
+        self.client = client
+
+    def _read(self, sample: ImuSample) -> None:
+        client = self.client
+        tick = client.ticks[IMU]
+        if tick < 0:
+            raise DeviceTimeout(self.role, "no IMU frames from the I/O node yet")
+        g, ax, ay = client.imu
+        sample.gyro_z_rad_s = g
+        sample.accel_m_s2[0] = ax
+        sample.accel_m_s2[1] = ay
+        sample.timestamp_s = client.host_time(tick)
+        sample.sequence = tick
 
 
 class CanGripSwitch(GripSwitch):

@@ -8,6 +8,7 @@ to a fault reason without parsing messages::
     ├── DeviceTimeout          no sample/answer within the deadline
     ├── StaleSample            a sample arrived but is older than allowed or repeats
     ├── CorruptData            a frame or sample failed its checks (CRC, range, NaN)
+    │   └── Inconsistent       fresh, well-formed data the robot's other sensors outvote
     ├── BusError               the transport is down or degraded (bus-off, EIO, ENOBUFS)
     ├── DeviceFault            the device reports a fault of its own (amplifier fault bit)
     └── DeadlineMissed         the loop woke too late (one long stall) or overran too often
@@ -46,6 +47,11 @@ class StaleSample(HalError):
 
 class CorruptData(HalError):
     """Data failed validation: checksum, range, non-finite value."""
+
+
+class Inconsistent(CorruptData):
+    """A sensor's fresh, well-formed, in-range data disagrees with the robot's other
+    sensors, which agree with each other (``device``: the one they outvote)."""
 
 
 class BusError(HalError):

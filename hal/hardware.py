@@ -29,6 +29,10 @@ from .interfaces import AmplifierLimits, RobotIO
 from .serial_devices import DeviceOptions, read_device_options, serial_ft_sensor
 
 
+#: the IMU's frames come every 4 ms (IMU_MOTION at 250 Hz): five lost in a row is stale
+IMU_MAX_AGE_S = 0.02
+
+
 @dataclass(frozen=True)
 class CanOptions:
     """The ``can`` backend's ``[hardware]`` options."""
@@ -67,6 +71,7 @@ def create(params: RobotParameters, options: Mapping[str, Any], bus: Any = None,
         CanBrakeAmplifiers,
         CanEncoderBank,
         CanGripSwitch,
+        CanImu,
         CanResetButton,
         IoNodeTransport,
     )
@@ -95,4 +100,5 @@ def create(params: RobotParameters, options: Mapping[str, Any], bus: Any = None,
         grip=CanGripSwitch(client, o.encoder_max_age_s) if params.grip_switch else None,
         reset_button=(CanResetButton(client, o.encoder_max_age_s) if params.reset_button
                       else None),
+        imu=CanImu(client, IMU_MAX_AGE_S) if params.imu else None,
         closers=closers, transports=[IoNodeTransport(client, clock)])

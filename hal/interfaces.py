@@ -233,6 +233,22 @@ class ResetSample:
         self.timestamp_s = -math.inf
 
 
+class ImuSample:
+    """One sample of the I/O node's 6-axis IMU, in the robot's body frame (the floor's
+    plane) at the IMU: ``gyro_z_rad_s`` the yaw rate, ``accel_m_s2`` (x, y) the specific
+    force (acceleration minus gravity: at rest on a slope it reads g·sin θ uphill), as the
+    node latched it at ``timestamp_s``; ``sequence`` advances with every new sample."""
+
+    __slots__ = ("gyro_z_rad_s", "accel_m_s2", "timestamp_s", "sequence", "new")
+
+    def __init__(self) -> None:
+        self.gyro_z_rad_s = 0.0
+        self.accel_m_s2 = [0.0, 0.0]
+        self.timestamp_s = -math.inf
+        self.sequence = -1
+        self.new = False
+
+
 class AmplifierStatus:
     """Brake amplifier readback: measured coil current per brake and fault bits per brake."""
 
@@ -248,16 +264,19 @@ class RobotState:
     """Everything one cycle read, in SI: the firmware's ``read`` fills it, the active
     controller's ``update`` reads it. One instance per robot, refilled in place."""
 
-    __slots__ = ("time_s", "joints", "wrench", "amplifiers", "grip")
+    __slots__ = ("time_s", "joints", "wrench", "amplifiers", "grip", "imu")
 
     def __init__(self, joints: CasterJointState, wrench: WrenchSample,
-                 amplifiers: AmplifierStatus, grip: GripSample | None = None) -> None:
+                 amplifiers: AmplifierStatus, grip: GripSample | None = None,
+                 imu: ImuSample | None = None) -> None:
         self.time_s = -math.inf
         self.joints = joints
         self.wrench = wrench
         self.amplifiers = amplifiers
         # the grip switch's sample; None on a robot without one (its robot file says so)
         self.grip = grip
+        # the IMU's sample; None on a robot without one (its robot file says so)
+        self.imu = imu
 
 
 # ------------------------------------------------------------------------------- roles
@@ -642,6 +661,74 @@ class GripSwitch(Device):
         """Backend: write the newest channels and their time into ``sample``."""
 
 
+class Imu(Device):
+    """The I/O node's 6-axis IMU (yaw rate and the floor-plane specific force are what the
+    controller uses): motion sensing diverse from the encoders, for the cross-checks of
+    issue #23. :meth:`read` checks the sample's age, that it is finite and within the
+    part's rated range, and that it is alive: a MEMS part's noise changes its low bits
+    every sample, so ``FROZEN_SAMPLES`` bit-identical new samples in a row are a frozen
+    part or node (a ``DeviceFault``)."""
+
+    role = "imu"
+
+    #: bit-identical new samples in a row that make a frozen IMU (20 ms at 1 kHz, 80 ms at
+    #: the classic-CAN rate of 250 Hz)
+    FROZEN_SAMPLES = 20
+
+    def __init__(self, max_age_s: float, max_rate_rad_s: float = 34.9,
+                 max_accel_m_s2: float = 156.9) -> None:
+        super().__init__()
+        _check_age(self.role, max_age_s)
+        for name, value in (("max_rate_rad_s", max_rate_rad_s),
+                            ("max_accel_m_s2", max_accel_m_s2)):
+            if not (math.isfinite(value) and value > 0.0):
+                raise ConfigError(name, value, "must be > 0", source=self.role)
+        self.max_age_s = max_age_s
+        # the rated ranges (defaults: ±2000 °/s, ±16 g, a common MEMS part's widest)
+        self.max_rate_rad_s = max_rate_rad_s
+        self.max_accel_m_s2 = max_accel_m_s2
+        self.sample = ImuSample()
+        self._last_sequence = -1
+        self._last = (math.nan, math.nan, math.nan)
+        self._same = 0
+
+    def _on_activate(self) -> None:
+        self._last_sequence = -1
+        self._last = (math.nan, math.nan, math.nan)
+        self._same = 0
+
+    def read(self, now_s: float) -> ImuSample:
+        self._require(LifecycleState.ACTIVE)
+        s = self.sample
+        self._read(s)
+        _check_fresh(self.role, now_s, s.timestamp_s, self.max_age_s)
+        s.new = s.sequence != self._last_sequence
+        if not s.new:
+            return s
+        self._last_sequence = s.sequence
+        g, ax, ay = s.gyro_z_rad_s, s.accel_m_s2[0], s.accel_m_s2[1]
+        if not (abs(g) <= self.max_rate_rad_s and abs(ax) <= self.max_accel_m_s2
+                and abs(ay) <= self.max_accel_m_s2):          # (NaN fails too)
+            raise CorruptData(self.role, f"beyond the rated range (±{self.max_rate_rad_s:g} "
+                                         f"rad/s, ±{self.max_accel_m_s2:g} m/s²) or not "
+                                         f"finite: {g} rad/s, [{ax}, {ay}] m/s²")
+        last = self._last
+        if g == last[0] and ax == last[1] and ay == last[2]:
+            self._same += 1
+            if self._same >= self.FROZEN_SAMPLES:
+                raise DeviceFault(self.role, f"{self._same + 1} new samples in a row are "
+                                             "bit-identical: the part or its node is frozen "
+                                             "(a live MEMS part's noise moves its low bits)")
+        else:
+            self._same = 0
+            self._last = (g, ax, ay)
+        return s
+
+    @abstractmethod
+    def _read(self, sample: ImuSample) -> None:
+        """Backend: write the newest yaw rate, specific force, time and sequence."""
+
+
 class ResetButton(Device):
     """A momentary reset button (on the I/O node): the person's hand in a reset. Only the
     firmware's supervisor reads it, in FAULT; :meth:`read` checks the sample's age."""
@@ -962,6 +1049,8 @@ class RobotIO:
     grip: GripSwitch | None = None
     # the reset button (None: the robot file says it has none)
     reset_button: ResetButton | None = None
+    # the I/O node's IMU (None: the robot file says it has none)
+    imu: Imu | None = None
     # The simulator's ground truth (None on hardware). Tools and tests read it for metrics;
     # the controller never does.
     truth: SimTruth | None = None
@@ -972,11 +1061,13 @@ class RobotIO:
 
     def __post_init__(self) -> None:
         self.state = RobotState(self.encoders.joints, self.ft_sensor.sample, self.brakes.status,
-                                None if self.grip is None else self.grip.sample)
-        roles: tuple[EncoderBank | ForceTorqueSensor | BrakeAmplifiers | GripSwitch
-                     | ResetButton, ...] = (self.encoders, self.ft_sensor, self.brakes)
+                                None if self.grip is None else self.grip.sample,
+                                None if self.imu is None else self.imu.sample)
+        roles: tuple[Device, ...] = (self.encoders, self.ft_sensor, self.brakes)
         if self.grip is not None:
             roles += (self.grip,)
+        if self.imu is not None:
+            roles += (self.imu,)
         # every device role this robot has, in the order a cycle reads them (the reset
         # button is read only outside RUNNING: the cycle never needs it)
         self.inputs = roles if self.reset_button is None else roles + (self.reset_button,)
@@ -996,6 +1087,8 @@ class RobotIO:
         self.brakes.read(now_s)
         if self.grip is not None:
             self.grip.read(now_s)
+        if self.imu is not None:
+            self.imu.read(now_s)
         state = self.state
         state.time_s = now_s
         return state

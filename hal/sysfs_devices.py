@@ -24,7 +24,13 @@ from typing import Any
 
 from control import RobotParameters
 from control.config import Table
-from drivers.linux_sysfs import SysfsCounter, SysfsError, SysfsGpioInput, SysfsPwm
+from drivers.linux_sysfs import (
+    SysfsCounter,
+    SysfsError,
+    SysfsGpioInput,
+    SysfsIioChannel,
+    SysfsPwm,
+)
 
 from .clock import MonotonicClock
 from .errors import BusError, CorruptData, HalError
@@ -37,6 +43,8 @@ from .interfaces import (
     EncoderSample,
     GripSample,
     GripSwitch,
+    Imu,
+    ImuSample,
     ResetButton,
     ResetSample,
     RobotIO,
@@ -135,6 +143,36 @@ class SysfsGripSwitch(GripSwitch):
         self.b.close()
 
 
+class SysfsImu(Imu):
+    """The IMU through Linux IIO (``in_anglvel_z``, ``in_accel_x``, ``in_accel_y`` of one
+    device, its axes mounted on the body's), read each cycle: the sample is as fresh as
+    the read, and each read is a new sample (the frozen-value check sees a dead part)."""
+
+    def __init__(self, device_dir: str, clock: Clock, max_age_s: float) -> None:
+        super().__init__(max_age_s)
+        self.channels = (SysfsIioChannel(device_dir, "anglvel_z"),
+                         SysfsIioChannel(device_dir, "accel_x"),
+                         SysfsIioChannel(device_dir, "accel_y"))
+        self.clock = clock
+        self._sequence = -1
+
+    def _read(self, sample: ImuSample) -> None:
+        g, ax, ay = self.channels
+        try:
+            sample.gyro_z_rad_s = g.read()
+            sample.accel_m_s2[0] = ax.read()
+            sample.accel_m_s2[1] = ay.read()
+        except SysfsError as exc:
+            raise _hal_error(self.role, exc) from None
+        self._sequence += 1
+        sample.sequence = self._sequence
+        sample.timestamp_s = self.clock.now()
+
+    def _on_shutdown(self) -> None:
+        for c in self.channels:
+            c.close()
+
+
 class SysfsResetButton(ResetButton):
     """The reset button on a GPIO input (1 = held down), read when asked."""
 
@@ -168,6 +206,7 @@ class SysfsOptions:
     sysfs_root_gpio: str = "/sys/class/gpio"
     grip_gpios: tuple[int, ...] = ()           # channel A's line, channel B's
     reset_gpio: int | None = None              # the reset button's line
+    imu_iio_device: str = ""                   # the IMU's IIO device directory
 
 
 def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SysfsOptions:
@@ -190,6 +229,9 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SysfsO
         grip_gpios=(tuple(t.int_list("grip_gpios", 2, low=0)) if params.grip_switch
                     else ()),
         reset_gpio=t.integer("reset_gpio", low=0) if params.reset_button else None,
+        # the IMU's IIO device (e.g. /sys/bus/iio/devices/iio:device0): named when the
+        # robot file says there is one
+        imu_iio_device=t.string("imu_iio_device") if params.imu else "",
     )
     t.done()
     return out
@@ -219,4 +261,6 @@ def create(params: RobotParameters, options: Mapping[str, Any], port: Any = None
                               o.encoder_max_age_s) if c.grip_gpios else None),
         reset_button=(SysfsResetButton(SysfsGpioInput(c.reset_gpio, c.sysfs_root_gpio), clock,
                                        o.encoder_max_age_s) if c.reset_gpio is not None
-                      else None))
+                      else None),
+        imu=(SysfsImu(c.imu_iio_device, clock, o.encoder_max_age_s) if c.imu_iio_device
+             else None))

@@ -69,6 +69,8 @@ def robot_layouts(draw, min_casters: int = 2, max_casters: int = 4) -> RobotPara
         "damping_n_m_s_per_rad": 1.0,
         "grip_switch": draw(st.booleans()),
         "reset_button": draw(st.booleans()),
+        "imu": draw(st.booleans()),
+        "imu_position_m": [draw(st.floats(-0.5, 0.5, **finite)), 0.0],
     })
 
 

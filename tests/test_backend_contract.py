@@ -10,6 +10,7 @@ hold, and the firmware running on it from BOOT to STOPPED without a fault."""
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import select
@@ -54,7 +55,7 @@ class Rig:
             self.io: RobotIO = create(params, {
                 "sysfs_root_counter": str(root / "counter"), "sysfs_root_pwm": str(root / "pwm"),
                 "sysfs_root_gpio": str(root / "gpio"), "grip_gpios": [20, 21],
-                "reset_gpio": 22,
+                "reset_gpio": 22, "imu_iio_device": str(root / "iio" / "iio:device0"),
                 "max_current_a": 0.5, "safe_current_a": 0.4}, port=port,
                 clock=None if wall else FrameStepClock(sensor, port))
 
@@ -67,7 +68,14 @@ class Rig:
             self.options = {"sysfs_root_counter": str(root / "counter"),
                             "sysfs_root_pwm": str(root / "pwm"),
                             "sysfs_root_gpio": str(root / "gpio"), "grip_gpios": [20, 21],
-                            "reset_gpio": 22}
+                            "reset_gpio": 22,
+                            "imu_iio_device": str(root / "iio" / "iio:device0")}
+            self.iio = root / "iio" / "iio:device0"
+            # the part's noise in the yaw rate's low bits, read by read (a file in a fake
+            # tree repeats itself, which the IMU's frozen check rightly refuses)
+            gyro = self.io.imu.channels[0]
+            real, count = gyro.read, itertools.count()
+            gyro.read = lambda: real() + 1e-4 * (next(count) % 3)
         else:
             self.io = create_io(name, params, {"realtime": False,
                                                "amplifiers": {"safe_current_a": 0.4}})
@@ -162,7 +170,12 @@ def test_setpoints_are_clamped_and_non_finite_ones_hold(rig):
 
 def test_the_firmware_runs_on_it(rig, tmp_path):
     backend = "sysfs" if rig.name.startswith("sysfs") else rig.name
-    document = {"firmware": {"scenario": "path"}, "scenario": {"backend": backend},
+    # (the restart interlock's file in the test's folder: a drives-hardware backend's
+    # default is the machine's /var/lib/casterbrake, where one failed run would leave a
+    # FAULT for every later run to start in)
+    document = {"firmware": {"scenario": "path", "state_file": str(tmp_path / "state.json"),
+                             "lock_file": str(tmp_path / "lock")},
+                "scenario": {"backend": backend},
                 "sim": {"realtime": False}, "telemetry": {"enabled": False},
                 "calibration": {"required": False}}
     if rig.name.startswith("sysfs"):

@@ -231,7 +231,9 @@ def test_every_shipped_scenario_parses_on_every_backend(name, backend):
     document.setdefault("scenario", {})["backend"] = backend
     if backend == "sysfs":
         # the board's wiring of the grip switch (no default: a wrong line is no switch)
-        document.setdefault("hardware", {}).update(grip_gpios=[20, 21], reset_gpio=22)
+        document.setdefault("hardware", {}).update(
+            grip_gpios=[20, 21], reset_gpio=22,
+            imu_iio_device="/sys/bus/iio/devices/iio:device0")
     sc = parse_scenario(document, source)                   # runs the backend's validator
     spec_ = backend_spec(backend)
     assert sc.backend == backend
@@ -246,7 +248,9 @@ def test_every_shipped_firmware_config_parses_on_every_backend(name, backend):
     document, source = read_document(name, SHIPPED_CONFIGS, "configs")
     document.setdefault("scenario", {})["backend"] = backend
     if backend == "sysfs":
-        document.setdefault("hardware", {}).update(grip_gpios=[20, 21], reset_gpio=22)
+        document.setdefault("hardware", {}).update(
+            grip_gpios=[20, 21], reset_gpio=22,
+            imu_iio_device="/sys/bus/iio/devices/iio:device0")
     document["calibration"] = {"required": False}          # no robot here to calibrate
     config = parse_firmware(document, source)
     assert config.lock_file == backend_spec(backend).default_lock_file
@@ -331,13 +335,15 @@ def test_registry_specs_are_consistent(name):
     # GPIO lines, which have no default: a guessed line is no switch) and names a misspelt
     # key
     params = paper_robot()
-    wiring = {"grip_gpios": [20, 21], "reset_gpio": 22} if name == "sysfs" else {}
+    wiring = {"grip_gpios": [20, 21], "reset_gpio": 22,
+              "imu_iio_device": "/sys/bus/iio/devices/iio:device0"} if name == "sysfs" else {}
     spec_.validate(params, wiring)
     if wiring:
         with pytest.raises(ConfigError) as info:
             spec_.validate(params, {})
         assert info.value.field == "hardware.grip_gpios"
-        spec_.validate(dataclasses.replace(params, grip_switch=False, reset_button=False), {})
+        spec_.validate(dataclasses.replace(params, grip_switch=False, reset_button=False,
+                                           imu=False), {})
     with pytest.raises(ConfigError) as info:
         spec_.validate(params, {**wiring, "no_such_option": 1})
     assert info.value.field == f"{spec_.options_table}.no_such_option"
@@ -435,7 +441,8 @@ def test_no_safety_function_is_switched_off_on_hardware(backend, key, table):
     """``kinematic_check = false`` (and the brakes or the stop rule off) is a bench's or a
     simulation's: on a backend that drives the robot it is refused, the field named; the
     same table on the simulator is taken."""
-    wiring = {"grip_gpios": [20, 21], "reset_gpio": 22} if backend == "sysfs" else {}
+    wiring = {"grip_gpios": [20, 21], "reset_gpio": 22,
+                                 "imu_iio_device": "/sys/bus/iio/devices/iio:device0"} if backend == "sysfs" else {}
     doc = {"firmware": {"scenario": "avoid"}, "controller": table,
            "calibration": {"required": False}, "hardware": wiring}
     with pytest.raises(ConfigError) as info:

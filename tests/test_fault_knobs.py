@@ -21,6 +21,7 @@ from hal.errors import (
     DeadlineMissed,
     DeviceFault,
     DeviceTimeout,
+    Inconsistent,
     StaleSample,
 )
 from hal.registry import create_io
@@ -140,6 +141,23 @@ KNOBS = {
     "sim.faults.ft_drift": ("sim", {"faults": {"ft_drift": [[0.5, 30.0, 0, 2.0]]},
                                     "person": {"let_go_s": 9.0}}, CorruptData, 1.1,
                             {"start": 9.0, "needle": "grip switch open", "duration": 10.7}),
+    # wrong-but-fresh motion sensors (issue #23; tests/test_motion_check.py has the robot's
+    # true motion on each): the IMU's own checks, and the cross-checks' vote naming the
+    # sensor the other two outvote. The path's person pushes from rest from 0.5 s
+    "sim.faults.imu_dropout": (*_sim({"imu_dropout": ON}), StaleSample, 0.012),
+    "sim.faults.imu_frozen": (*_sim({"imu_frozen": ON}), DeviceFault, 0.025),
+    "sim.faults.imu_gyro_offset": (*_sim({"imu_gyro_offset": [[0.5, 9.0, 0.2]]}),
+                                   Inconsistent, 0.3, {"needle": "gyro"}),
+    "sim.faults.imu_accel_offset": (*_sim({"imu_accel_offset": [[0.5, 9.0, 1, 1.0]]}),
+                                    Inconsistent, 0.3, {"needle": "faulty IMU"}),
+    "sim.faults.encoder_frozen": (*_sim({"encoder_frozen": [[2.0, 9.0, 0, "both"],
+                                                            [2.0, 9.0, 1, "both"]]}),
+                                  Inconsistent, 0.3, {"start": 2.0, "needle": "encoders"}),
+    "sim.faults.encoder_scale": (*_sim({"encoder_scale": [[2.0, 9.0, 0, 0.7],
+                                                          [2.0, 9.0, 1, 0.7]]}),
+                                 Inconsistent, 0.3, {"start": 2.0, "needle": "encoders"}),
+    "sim.faults.ft_scale": (*_sim({"ft_scale": [[0.5, 9.0, 0.2]]}), Inconsistent, 1.0,
+                            {"needle": "F/T push cannot explain", "duration": 3.0}),
     "sim.faults.pivot_offset": (*_sim({"pivot_offset": [[2.0, 30.0, 1, -10.0]]}),
                                 CorruptData, 0.75, {"start": 2.0,
                                                     "needle": "fit no rigid-body motion"}),

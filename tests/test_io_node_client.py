@@ -153,7 +153,7 @@ def test_frames_that_fail_their_checks_are_refused(wire, mangle, needle):
     node.send(msg)
     client.poll(1.0)
     assert client.rejected == 1 and needle in client.rejection
-    assert client.ticks == [-1, -1, -1, -1]
+    assert client.ticks == [-1] * 5
 
 
 def test_a_setpoint_from_another_sender_is_refused(wire):

@@ -21,6 +21,7 @@ def test_ids_match_the_dbc():
     for name, frame_id in (("ENCODER_WHEELS", p.ENCODER_WHEELS_ID),
                            ("ENCODER_PIVOTS", p.ENCODER_PIVOTS_ID),
                            ("BRAKE_STATUS", p.BRAKE_STATUS_ID),
+                           ("IMU_MOTION", p.IMU_MOTION_ID),
                            ("BRAKE_SETPOINT", p.BRAKE_SETPOINT_ID),
                            ("NODE_CONFIG", p.NODE_CONFIG_ID),
                            ("NODE_CONFIG_ACK", p.NODE_CONFIG_ACK_ID),
@@ -133,6 +134,27 @@ def test_heartbeat_frame(state, faults, trips, gaps, tick):
     assert p.e2e_ok(p.NODE_HEARTBEAT_ID, out)
 
 
+i16 = st.integers(-0x8000, 0x7FFF)
+
+
+@given(i16, i16, i16, u16)
+def test_imu_frame(g, ax, ay, tick):
+    """IMU_MOTION agrees with the DBC field by field; the tick is its low byte; values
+    beyond the field saturate (a NaN at full scale, which the HAL's range check refuses)."""
+    out = bytearray(8)
+    p.pack_imu(out, g * p.GYRO_LSB_RAD_S, ax * p.ACCEL_LSB_M_S2, ay * p.ACCEL_LSB_M_S2, tick)
+    d = DB.decode_message("IMU_MOTION", bytes(out), decode_choices=False)
+    ours = p.unpack_imu(out)
+    assert d["gyro_z"] == pytest.approx(ours[0], abs=1e-9) == pytest.approx(g * 1e-3, abs=1e-9)
+    assert d["accel_x"] == pytest.approx(ours[1], abs=1e-9)
+    assert d["accel_y"] == pytest.approx(ours[2], abs=1e-9)
+    assert d["tick"] == ours[3] == tick & 0xFF
+    assert p.e2e_ok(p.IMU_MOTION_ID, out) and d["e2e_crc"] == out[7]
+    p.pack_imu(out, 1e9, -1e9, float("nan"), tick)
+    assert p.unpack_imu(out)[:3] == (pytest.approx(32.767), pytest.approx(-163.84),
+                                     pytest.approx(163.835))
+
+
 def test_setpoints_clamp_to_the_field():
     out = bytearray(8)
     p.pack_setpoint(out, -1.0, 99.0, 0, True)
@@ -146,5 +168,6 @@ def test_bus_load_at_1khz_from_the_dbc():
         if message.cycle_time:
             bits_per_s += 1000.0 / message.cycle_time * p.frame_bits(message.length)
     load = bits_per_s / 1e6
-    assert load == pytest.approx((4 * 135 * 1000 + 10 * 135) / 1e6)   # 4 frames/ms + heartbeat
-    assert load <= 0.60                                                 # 54.1 %
+    # 4 frames/ms, IMU_MOTION every 4 ms, the heartbeat every 100 ms
+    assert load == pytest.approx((4 * 135 * 1000 + 250 * 135 + 10 * 135) / 1e6)
+    assert load <= 0.60                                     # 57.5 % with IMU_MOTION

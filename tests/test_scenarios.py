@@ -145,7 +145,8 @@ def test_sim_refuses_a_hardware_backend():
         sc = prepare(types.SimpleNamespace(scenario="path", config=None, seed=None,
                                            set=[f"scenario.backend={backend}"] + (
                                                ["hardware.grip_gpios=[20, 21]",
-                                                "hardware.reset_gpio=22"]
+                                                "hardware.reset_gpio=22",
+                                                'hardware.imu_iio_device="iio:device0"']
                                                if backend == "sysfs" else []),
                                            no_brakes=False))
         with pytest.raises(ConfigError) as info:

@@ -35,6 +35,13 @@ def _tree(root):
     for line, level in ((20, "1"), (21, "0"), (22, "0")):
         (root / "gpio" / f"gpio{line}").mkdir(parents=True)
         (root / "gpio" / f"gpio{line}" / "value").write_text(level + "\n")
+    # the IMU on IIO: at rest (scales as an ICM-42688's driver gives them)
+    iio = root / "iio" / "iio:device0"
+    iio.mkdir(parents=True)
+    for name, text in (("in_anglvel_z_raw", "3"), ("in_anglvel_scale", "0.000266316"),
+                       ("in_accel_x_raw", "-12"), ("in_accel_y_raw", "7"),
+                       ("in_accel_scale", "0.004788403")):
+        (iio / name).write_text(text + "\n")
     return root
 
 
@@ -48,7 +55,7 @@ def _io(root, **extra):
     io = create(paper_robot(), {"sysfs_root_counter": str(root / "counter"),
                                 "sysfs_root_pwm": str(root / "pwm"),
                                 "sysfs_root_gpio": str(root / "gpio"), "grip_gpios": [20, 21],
-                                "reset_gpio": 22,
+                                "reset_gpio": 22, "imu_iio_device": str(root / "iio" / "iio:device0"),
                                 "max_current_a": 0.5,
                                 "safe_current_a": 0.4, **extra}, port=port,
                 clock=FrameStepClock(sensor, port))
@@ -160,6 +167,40 @@ def test_pwm_faults_are_hal_errors_naming_the_file(tmp_path, monkeypatch, damage
             io.configure()
     finally:
         monkeypatch.undo()
+        io.shutdown()
+        os.close(master)
+        os.close(slave)
+
+
+def test_the_imu_on_iio(tmp_path):
+    """The IMU through Linux IIO: raw × scale in SI, a new sample each read, the values
+    bit-identical for Imu.FROZEN_SAMPLES reads a DeviceFault, a missing file a BusError
+    naming it."""
+    from hal.errors import DeviceFault
+    from hal.interfaces import Imu
+    root = _tree(tmp_path)
+    io, master, slave = _io(root)
+    try:
+        io.configure()
+        io.activate()
+        imu = io.imu
+        assert imu is not None
+        iio = root / "iio" / "iio:device0"
+        s = imu.read(io.clock.now())
+        assert s.gyro_z_rad_s == pytest.approx(3 * 0.000266316)
+        assert s.accel_m_s2 == [pytest.approx(-12 * 0.004788403), pytest.approx(7 * 0.004788403)]
+        first = s.sequence
+        with pytest.raises(DeviceFault, match="bit-identical"):
+            for _ in range(Imu.FROZEN_SAMPLES + 1):
+                imu.read(io.clock.now())
+        assert imu.sample.sequence > first
+        (iio / "in_accel_y_raw").unlink()
+        imu2 = type(imu)(str(iio), io.clock, 0.02)
+        imu2.configure()
+        imu2.activate()
+        with pytest.raises(BusError, match="in_accel_y_raw"):
+            imu2.read(io.clock.now())
+    finally:
         io.shutdown()
         os.close(master)
         os.close(slave)

@@ -33,6 +33,8 @@ from ..interfaces import (
     ForceTorqueSensor,
     GripSample,
     GripSwitch,
+    Imu,
+    ImuSample,
     ResetButton,
     ResetSample,
     RobotIO,
@@ -42,10 +44,13 @@ from ..interfaces import (
 from .io_node import PIVOT_OFFSET_RAMP_S, pivot_offset_deg
 from .noise import NormalStream
 from .person import PersonModel
-from .physics import BrakeTruth, Floor, RobotPhysics, nearest_clearance
+from .physics import GRAVITY_M_S2, BrakeTruth, Floor, RobotPhysics, nearest_clearance
 
 TWO_PI = 2.0 * math.pi
 
+
+#: the simulated IMU's full scale (rad/s, m/s²): ±2000 °/s and ±16 g, the HAL's defaults
+IMU_RANGE = (34.9, 156.9)
 
 #: the brake coils' current lag behind the amplifier's setpoint when [sim.brakes] does not
 #: say (s): a forcing current amplifier's
@@ -82,6 +87,21 @@ class SimFaults:
     grip_stuck_closed: tuple[tuple[float, float], ...] = ()
     grip_stuck_open: tuple[tuple[float, float], ...] = ()
     grip_channels_disagree: tuple[tuple[float, float], ...] = ()
+    # the F/T sensor's gain wrong by a factor in a window ([start_s, end_s, factor])
+    ft_scale: tuple[tuple[float, float, float], ...] = ()
+    # wrong-but-fresh encoder counts (issue #23): held where they were as the window began
+    # while the node's ticks go on ([start_s, end_s, caster, "wheel"|"pivot"|"both"]), or
+    # the wheel's counts scaled by a factor (a wrong radius or counts per revolution:
+    # [start_s, end_s, caster, factor])
+    encoder_frozen: tuple[tuple[float, float, int, str], ...] = ()
+    encoder_scale: tuple[tuple[float, float, int, float], ...] = ()
+    # the IMU: no new samples; samples repeating their values (fresh sequence); an offset on
+    # the yaw rate ([start_s, end_s, rad_s]) or on one specific-force axis ([start_s, end_s,
+    # axis 0 x | 1 y, m_s2])
+    imu_dropout: tuple[tuple[float, float], ...] = ()
+    imu_frozen: tuple[tuple[float, float], ...] = ()
+    imu_gyro_offset: tuple[tuple[float, float, float], ...] = ()
+    imu_accel_offset: tuple[tuple[float, float, int, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -123,6 +143,13 @@ class SimOptions:
     floor: Floor = field(default_factory=Floor)
     encoder_noise_counts: float = 0.0            # σ of the edge jitter, before quantising
     ft_bias_drift_per_s: tuple[float, ...] = (0.0,) * 6
+    # the I/O node's IMU ([sim.imu]): white noise per sample and a constant bias, a MEMS
+    # part's after its factory trim (a BMI088-class gyro: 0.014 °/s/√Hz, ±1 °/s offset)
+    imu_gyro_noise_rad_s: float = 0.005
+    imu_accel_noise_m_s2: float = 0.03
+    imu_gyro_bias_rad_s: float = 0.003
+    imu_accel_bias_m_s2: tuple[float, float] = (0.05, -0.04)
+    imu_max_age_s: float = 0.01
 
     def true_parameters(self, params: RobotParameters) -> RobotParameters:
         """The robot the physics moves: the robot file's, with the load and the floor's
@@ -212,6 +239,15 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
     if not all(abs(v) <= 10.0 for v in drift):
         raise f.error("bias_drift_per_s", list(drift), "each axis within ±10 per second")
     f.done()
+    im = t.table("imu", {})
+    imu_gyro_noise = im.number("gyro_noise_rad_s", d.imu_gyro_noise_rad_s, low=0.0, high=1.0)
+    imu_accel_noise = im.number("accel_noise_m_s2", d.imu_accel_noise_m_s2, low=0.0, high=10.0)
+    imu_gyro_bias = im.number("gyro_bias_rad_s", d.imu_gyro_bias_rad_s, low=-1.0, high=1.0)
+    imu_accel_bias = im.vector("accel_bias_m_s2", 2, d.imu_accel_bias_m_s2)
+    if not all(abs(v) <= 5.0 for v in imu_accel_bias):
+        raise im.error("accel_bias_m_s2", list(imu_accel_bias), "each axis within ±5 m/s²")
+    imu_age = im.number("max_age_s", d.imu_max_age_s, positive=True, high=0.1)
+    im.done()
     lt = t.table("load", {})
     load_mass = lt.number("mass_kg", 0.0, low=0.0, high=500.0)
     load_inertia = lt.number("inertia_kgm2", 0.0, low=0.0, high=100.0)
@@ -267,6 +303,16 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
         grip_stuck_closed=fl.windows("grip_stuck_closed"),
         grip_stuck_open=fl.windows("grip_stuck_open"),
         grip_channels_disagree=fl.windows("grip_channels_disagree"),
+        ft_scale=tuple((a, b, v) for a, b, _, v in _knob_list(fl, "ft_scale", n, None,
+                                                               (0.0, 10.0))),
+        encoder_frozen=tuple((a, b, i, str(v)) for a, b, i, v in _knob_list(
+            fl, "encoder_frozen", n, "caster", ("wheel", "pivot", "both"))),
+        encoder_scale=_knob_list(fl, "encoder_scale", n, "caster", (0.0, 10.0)),
+        imu_dropout=fl.windows("imu_dropout"),
+        imu_frozen=fl.windows("imu_frozen"),
+        imu_gyro_offset=tuple((a, b, v) for a, b, _, v in _knob_list(
+            fl, "imu_gyro_offset", n, None, (-30.0, 30.0))),
+        imu_accel_offset=_knob_list(fl, "imu_accel_offset", 2, "axis", (-100.0, 100.0)),
         latency_s=fl.number("latency_s", 0.0, low=0.0, high=1.0),
         stall=stalls,
         freeze=freezes,
@@ -310,6 +356,11 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SimOpt
         floor=floor,
         encoder_noise_counts=enc_noise,
         ft_bias_drift_per_s=drift,
+        imu_gyro_noise_rad_s=imu_gyro_noise,
+        imu_accel_noise_m_s2=imu_accel_noise,
+        imu_gyro_bias_rad_s=imu_gyro_bias,
+        imu_accel_bias_m_s2=_pair(imu_accel_bias),
+        imu_max_age_s=imu_age,
     )
     t.done()
     return opts
@@ -365,6 +416,40 @@ def ft_drift_list(t: Table) -> tuple[tuple[float, float, int, float], ...]:
             raise t.error(f"ft_drift[{k}]", g, "must be [start_s < end_s, axis 0…5, rate "
                                                "within ±100 per s]")
         out.append((float(g[0]), float(g[1]), g[2], float(g[3])))
+    return tuple(out)
+
+
+def _knob_list(t: Table, key: str, count: int, index: str | None,
+               values: tuple[float, float] | tuple[str, ...]) -> tuple[tuple[Any, ...], ...]:
+    """A knob of windows with a value: ``[start_s, end_s, value]``, or with ``index`` (a
+    caster, an axis) ``[start_s, end_s, index, value]``; ``values`` is the value's range
+    ``(low, high)`` or its choices (strings). Returns ``(start, end, index | 0, value)``."""
+    shape = ("[start_s, end_s, " + (f"{index} 0…{count - 1}, " if index else "")
+             + ("value]" if isinstance(values[0], float)
+                else " | ".join(f'"{v}"' for v in values) + "]"))
+    raw = t.value(key, [])
+    if not isinstance(raw, list):
+        raise t.error(key, raw, f"must be a list of {shape}")
+    out = []
+    width = 4 if index else 3
+    for k, g in enumerate(raw):
+        ok = isinstance(g, list) and len(g) == width and _is_number(g[0]) and _is_number(g[1]) \
+            and g[0] < g[1]
+        i = 0
+        if ok and index:
+            i = g[2]
+            ok = not isinstance(i, bool) and isinstance(i, int) and 0 <= i < count
+        v = g[-1] if ok else None
+        if ok and isinstance(values[0], float):
+            ok = _is_number(v) and values[0] <= v <= values[1]
+            v = float(v) if ok else v
+        elif ok:
+            ok = v in values
+        if not ok:
+            raise t.error(f"{key}[{k}]", g, f"must be {shape} with start_s < end_s"
+                          + (f" and the value within {values[0]:g}…{values[1]:g}"
+                             if isinstance(values[0], float) else ""))
+        out.append((float(g[0]), float(g[1]), i, v))
     return tuple(out)
 
 
@@ -447,11 +532,31 @@ class SimWorld(SimTruth):
         self.ft_time_s = -math.inf
         self.ft_sequence = -1
         self._wrench_history: list[tuple[float, float, float, float]] = []
+        # the encoder knobs' state: the wheel angle the scaled counts add (per caster), the
+        # true angle they were last scaled from, and the counts held while frozen
+        self._wheel_adjust_rad = [0.0] * n
+        self._wheel_scaled_from = list(self.physics.wheel_angle_rad)
+        self._held_counts: list[tuple[int, int] | None] = [None] * n
+        # the I/O node's IMU, at the robot file's point (its own noise stream)
+        self.imu_noise = NormalStream(f"imu-{opts.seed}")
+        self.imu_sequence = -1
+        self.imu_time_s = -math.inf
+        self.imu_gyro_z_rad_s = 0.0
+        self.imu_accel_m_s2 = [0.0, 0.0]
+        self.imu_silent = False
+        self._imu_point = (params.imu_position_m[0] - params.rigid_wheel_m[0],
+                           params.imu_position_m[1] - params.rigid_wheel_m[1])
+        self._imu_last: tuple[float, float, float] | None = None     # (t, v_x, v_y) world
+        # the floor's gravity along the plane, world frame (m/s², downhill)
+        g_floor = GRAVITY_M_S2 * math.sin(opts.floor.slope_rad)
+        self._gravity_w = (g_floor * math.cos(opts.floor.downhill_rad),
+                           g_floor * math.sin(opts.floor.downhill_rad))
         # the simulated wire devices and their host drivers, on can-sim (for tests)
         self.can: tuple[Any, Any] | None = None
         self.serial: tuple[Any, Any] | None = None
         self._sample_ft()
         self._sample_encoders()
+        self._sample_imu()
 
     # ---------------------------------------------------------------- time
     def advance_to(self, t_s: float) -> None:
@@ -466,6 +571,7 @@ class SimWorld(SimTruth):
             self.time_s = self.step_index * self.dt
             if self.step_index != start:
                 self._sample_encoders()
+                self._sample_imu()
             return
         ph = self.physics
         o = self.opts
@@ -496,6 +602,7 @@ class SimWorld(SimTruth):
             return
         self._check_collision()
         self._sample_encoders()
+        self._sample_imu()
 
     def _check_collision(self) -> None:
         now = math.inf
@@ -542,6 +649,15 @@ class SimWorld(SimTruth):
             self.encoder_time_s = self.time_s
             self.encoder_wheel_rad = ph.wheel_angle_rad
             self.encoder_pivot_rad = ph.pivot_angle_rad
+        scales = faults.encoder_scale
+        if scales:
+            # the scaled wheels' counts move by factor × the true increment
+            latched, last = self.encoder_wheel_rad, self._wheel_scaled_from
+            for start, end, i, factor in scales:
+                if start <= self.encoder_time_s < end:
+                    self._wheel_adjust_rad[i] += (factor - 1.0) * (latched[i] - last[i])
+            for i in range(self.n):
+                last[i] = latched[i]
         sigma = self.opts.encoder_noise_counts
         if sigma:
             # each latched sample's edge jitter, drawn once (a sample read twice is the same)
@@ -550,6 +666,58 @@ class SimWorld(SimTruth):
             for k in range(len(jitter)):
                 jitter[k] = sigma * draw()
         self.encoder_sequence += 1
+
+    def _sample_imu(self) -> None:
+        """The IMU's sample: the yaw rate, and the specific force of its point (the mean
+        acceleration since the last sample, minus gravity along the floor) in the body
+        frame, with bias and noise; its knobs."""
+        ph = self.physics
+        t = self.time_s
+        faults = self.opts.faults
+        o = self.opts
+        alpha = ph.heading_rad
+        ca, sa = math.cos(alpha), math.sin(alpha)
+        rx, ry = self._imu_point
+        wx_, wy_ = ca * rx - sa * ry, sa * rx + ca * ry        # rigid wheel → IMU, world
+        u, wz = ph.speed_m_s, ph.turn_rate_rad_s
+        vx, vy = u * ca - wz * wy_, u * sa + wz * wx_
+        last = self._imu_last
+        self._imu_last = (t, vx, vy)
+        self.imu_silent = bool(faults.imu_dropout) and _inside(faults.imu_dropout, t)
+        if self.imu_silent or (last is not None and not t > last[0]):
+            return
+        if faults.imu_frozen and _inside(faults.imu_frozen, t) and self.imu_sequence >= 0:
+            self.imu_sequence += 1                # fresh, the values as they were
+            self.imu_time_s = t
+            return
+        gx, gy = self._gravity_w
+        if last is None:
+            fx_w, fy_w = -gx, -gy                 # (the world starts at rest)
+        else:
+            span = t - last[0]
+            fx_w, fy_w = (vx - last[1]) / span - gx, (vy - last[2]) / span - gy
+        draw = self.imu_noise.draw
+        gyro = wz + o.imu_gyro_bias_rad_s + o.imu_gyro_noise_rad_s * draw()
+        bx, by = o.imu_accel_bias_m_s2
+        fx = ca * fx_w + sa * fy_w + bx + o.imu_accel_noise_m_s2 * draw()
+        fy = -sa * fx_w + ca * fy_w + by + o.imu_accel_noise_m_s2 * draw()
+        for start, end, rate in faults.imu_gyro_offset:
+            if start <= t < end:
+                gyro += rate
+        for start, end, axis, value in faults.imu_accel_offset:
+            if start <= t < end:
+                if axis == 0:
+                    fx += value
+                else:
+                    fy += value
+        # the part saturates at its full scale (a collision's stop in one step would read
+        # hundreds of g; a real crash's is a few tens, and the part clips it)
+        top_rate, top_force = IMU_RANGE
+        self.imu_gyro_z_rad_s = max(-top_rate, min(top_rate, gyro))
+        self.imu_accel_m_s2[0] = max(-top_force, min(top_force, fx))
+        self.imu_accel_m_s2[1] = max(-top_force, min(top_force, fy))
+        self.imu_time_s = t
+        self.imu_sequence += 1
 
     def _sample_ft(self) -> None:
         t = self.ft_next_s
@@ -576,6 +744,9 @@ class SimWorld(SimTruth):
         # presses down (−z)
         c, s = math.cos(o.ft_mount_yaw_rad), math.sin(o.ft_mount_yaw_rad)
         clean = (c * fx + s * fy, -s * fx + c * fy, -self._person_down_n, 0.0, 0.0, mz)
+        for start, end, factor in faults.ft_scale:
+            if start <= t < end:
+                clean = tuple(v * factor for v in clean)       # (a fault knob: not hot)
         scale = faults.ft_noise_burst_factor if _inside(faults.ft_noise_burst, t) else 1.0
         draw = self.ft_noise.draw
         drift = o.ft_bias_drift_per_s
@@ -613,8 +784,26 @@ class SimWorld(SimTruth):
         if offsets:
             pivot += round(pivot_offset_deg(offsets, i, self.encoder_time_s,
                                             PIVOT_OFFSET_RAMP_S) / 360.0 * o.pivot_counts_per_rev)
-        return (wheel + self.wheel_glitch_counts[i],
-                pivot + o.pivot_zero_counts[i] + self.pivot_glitch_counts[i])
+        if self._wheel_adjust_rad[i]:
+            wheel += o.wheel_direction[i] * round(self._wheel_adjust_rad[i] / TWO_PI
+                                                  * o.wheel_counts_per_rev)
+        counts = (wheel + self.wheel_glitch_counts[i],
+                  pivot + o.pivot_zero_counts[i] + self.pivot_glitch_counts[i])
+        frozen = o.faults.encoder_frozen
+        if frozen:
+            part = ""
+            for start, end, caster, which in frozen:
+                if caster == i and start <= self.encoder_time_s < end:
+                    part = which
+            if not part:
+                self._held_counts[i] = None
+            else:
+                held = self._held_counts[i]
+                if held is None:
+                    self._held_counts[i] = held = counts       # as the window begins
+                counts = (held[0] if part != "pivot" else counts[0],
+                          held[1] if part != "wheel" else counts[1])
+        return counts
 
     # ------------------------------------------------------------- truth
     def representative_point(self) -> tuple[float, float]:
@@ -889,6 +1078,22 @@ class SimForceTorqueSensor(ForceTorqueSensor):
         sample.status = 0
 
 
+class SimImu(Imu):
+    """The IMU as the simulated I/O node reads it (:meth:`SimWorld._sample_imu`)."""
+
+    def __init__(self, world: SimWorld) -> None:
+        super().__init__(world.opts.imu_max_age_s)
+        self.world = world
+
+    def _read(self, sample: ImuSample) -> None:
+        w = self.world
+        sample.gyro_z_rad_s = w.imu_gyro_z_rad_s
+        sample.accel_m_s2[0] = w.imu_accel_m_s2[0]
+        sample.accel_m_s2[1] = w.imu_accel_m_s2[1]
+        sample.timestamp_s = w.imu_time_s
+        sample.sequence = w.imu_sequence
+
+
 class SimGripSwitch(GripSwitch):
     """The grip switch as the simulated I/O node reads it: the person's hand on the handle
     (:meth:`SimWorld.grip_channels`), sampled with the encoders."""
@@ -948,7 +1153,7 @@ def create(params: RobotParameters, options: Mapping[str, Any]) -> RobotIO:
                    ft_sensor=SimForceTorqueSensor(world), brakes=SimBrakeAmplifiers(world),
                    grip=SimGripSwitch(world) if params.grip_switch else None,
                    reset_button=SimResetButton(world) if params.reset_button else None,
-                   truth=world)
+                   imu=SimImu(world) if params.imu else None, truth=world)
 
 
 # ------------------------------------------------------------------------- can-sim
@@ -1015,6 +1220,7 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
         CanBrakeAmplifiers,
         CanEncoderBank,
         CanGripSwitch,
+        CanImu,
         CanResetButton,
         IoNodeTransport,
     )
@@ -1074,7 +1280,8 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
     if forger_bus is not None:
         closers.append(forger_bus.shutdown)
     grip = CanGripSwitch(client, opts.encoder_max_age_s) if params.grip_switch else None
+    imu = CanImu(client, world.opts.imu_max_age_s) if params.imu else None
     button = CanResetButton(client, opts.encoder_max_age_s) if params.reset_button else None
     return RobotIO(backend="can-sim", clock=clock, encoders=encoders, ft_sensor=ft_sensor,
-                   brakes=brakes, grip=grip, reset_button=button, truth=world,
+                   brakes=brakes, grip=grip, reset_button=button, imu=imu, truth=world,
                    transports=[IoNodeTransport(client, clock)], closers=closers)

@@ -20,7 +20,8 @@ Fault knobs (``[sim.can.faults]``, time windows unless said; docs/hal.md): ``sil
 ``node_fault``,
 ``counts_lost``, ``frozen`` (the last frames again, unchanged), ``replay`` (the frames of
 ``replay_delay_s`` ago sent again after the current ones), ``pivot_glitches`` and
-``pivot_offset`` (in the pivot counts the node sends).
+``pivot_offset`` (in the pivot counts the node sends). Every ``IMU_PERIOD_TICKS`` it also
+sends IMU_MOTION with the simulated IMU's newest sample.
 """
 
 from __future__ import annotations
@@ -90,6 +91,8 @@ class SimIoNode:
         self._pivots = frame(p.ENCODER_PIVOTS_ID)
         self._status = frame(p.BRAKE_STATUS_ID)
         self._heartbeat = frame(p.NODE_HEARTBEAT_ID)
+        self._imu = frame(p.IMU_MOTION_ID)
+        self._next_imu_tick = 0
         self._forged = frame(p.BRAKE_SETPOINT_ID)
 
     def _active(self, name: str, t: float) -> bool:
@@ -261,6 +264,13 @@ class SimIoNode:
             self._send(self._wheels, now_s)
         self._send(self._pivots, now_s)
         self._send(self._status, now_s)
+        if tick >= self._next_imu_tick and world.imu_sequence >= 0 and not world.imu_silent:
+            # the IMU's newest sample, latched at this tick (every IMU_PERIOD_TICKS, or at
+            # the first tick past one if the node was stepped coarsely)
+            self._next_imu_tick = (tick // p.IMU_PERIOD_TICKS + 1) * p.IMU_PERIOD_TICKS
+            p.pack_imu(self._imu.data, world.imu_gyro_z_rad_s, world.imu_accel_m_s2[0],
+                       world.imu_accel_m_s2[1], tick)
+            self._send(self._imu, now_s)
         self._history.append((tick, [bytes(self._wheels.data), bytes(self._pivots.data),
                                      bytes(self._status.data)]))
         if self._active("replay", now_s) and len(self._history) > self._replay_ticks:
