@@ -45,7 +45,7 @@ from control.estimation import GRAVITY_M_S2
 from hal.errors import Inconsistent
 from hal.interfaces import ImuSample
 
-from .config import ControllerConfig
+from .config import BRAKE_GAIN_TOLERANCE, ControllerConfig
 
 #: the floor's gravity is the mean of the first this many samples while the encoders say
 #: the robot is at rest (slower than ANCHOR_SPEED_M_S): 50 ms at 1 kHz, 0.2 s at 250 Hz
@@ -75,10 +75,14 @@ FORCE_MIN_SPEED_M_S = 0.1
 #: motion along x, and the IMU's lever-arm accelerations stay small
 FORCE_MAX_TURN_RAD_S = 0.3
 #: the brakes' torque decays after a current falls over the powder's lag; the capacity the
-#: check allows decays no faster than this (s)
-BRAKE_DECAY_S = 0.1
-#: the brakes' share of their top torque beyond which the velocity and scale checks rest
-BRAKING_GATE = 0.25
+#: check allows decays no faster than the slowest lag a powder brake of this size has (s),
+#: and is the calibration's torque times the most a brake may be off it (the calibration's
+#: own tolerance: a sweep's brakes are up to 12 % off, their lag up to 0.23 s)
+BRAKE_DECAY_S = 0.3
+BRAKE_MARGIN = 1.0 + BRAKE_GAIN_TOLERANCE
+#: the brakes' share of their top torque, as commanded, beyond which the velocity and scale
+#: checks rest
+BRAKING_GATE = 0.5
 #: the rolling drag the check allows: this many times the robot file's D
 DRAG_MARGIN = 3.0
 #: the scale check: every SCALE_BLOCK_S the encoders' change of velocity and the IMU's
@@ -257,17 +261,20 @@ class MotionCrossCheck:
         # the brakes' torque the recent currents can give (decaying with the powder's lag)
         decay = math.exp(-dt / BRAKE_DECAY_S) if dt < BRAKE_DECAY_S * 20.0 else 0.0
         cap_nm = 0.0
+        commanded_nm = 0.0
         caps = self._cap_nm
         curves = self.curves
         for i in range(len(caps)):
-            now = curves[i].torque_from_current(currents_a[i])
+            torque = curves[i].torque_from_current(currents_a[i])
+            commanded_nm += torque
+            now = BRAKE_MARGIN * torque
             held = caps[i] * decay
             caps[i] = now if now > held else held
             cap_nm += caps[i]
         # braking hard, a tyre creeps or slides and the wheel's count is not the floor's
         # (physics, not a fault): the encoders' speed is not judged then, and the observer
         # starts again from them once the braking is over
-        braking = cap_nm > self.braking_gate_nm
+        braking = commanded_nm > self.braking_gate_nm
         # ---- gyro ↔ encoders
         a = dt / RATE_TAU_S
         a = 1.0 if a > 1.0 else a
@@ -294,7 +301,7 @@ class MotionCrossCheck:
         speed = math.sqrt(ex * ex + ey * ey)
         vel_band = self.velocity_band + self.ratio * speed
         vel_out = self._vel.update(rv, vel_band, t)
-        if rv < 0.5 * vel_band and not braking:
+        if rv < vel_band and not braking:
             # r = ∫(a_imu − a_enc): ĝ too large makes r grow along it, and so does a bias
             # estimate too small (a = R(f − b̂) + ĝ)
             k = follow / OBSERVER_TAU_S

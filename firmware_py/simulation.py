@@ -127,7 +127,7 @@ METRIC_COLUMNS = frozenset((
     "true_full_brake_force_n", "true_lateral_error_m", "brake_torque_nm_{i}",
     "true_wheel_rate_rad_s_{i}", "motion_sign_{i}", "current_a_{i}",
     "motion_rate_residual_rad_s", "motion_velocity_residual_m_s", "motion_force_residual_n",
-    "motion_scale"))
+    "motion_scale", "true_clearance_m"))
 
 
 class SimRecorder:
@@ -341,7 +341,12 @@ def overpowered_before_contact(telemetry: np.ndarray, col: dict[str, int], perio
 
 def _motion_residual_max(telemetry: np.ndarray, col: dict[str, int], running: np.ndarray
                          ) -> dict[str, float]:
-    """The motion cross-checks' largest residuals over the RUNNING cycles."""
+    """The motion cross-checks' largest residuals over the RUNNING cycles before any
+    contact (an obstacle's push is a force no sensor of ours measures: the F/T check rightly
+    calls the motion unexplained then, and a collision has ended the run's judgement)."""
+    contact = telemetry[:, col["true_clearance_m"]] <= 0.0
+    if contact.any():
+        running = running & (np.arange(len(running)) < int(contact.argmax()))
     if not running.any():
         return {"rate_rad_s": 0.0, "velocity_m_s": 0.0, "force_n": 0.0, "scale": 0.0}
     d = telemetry[running]
