@@ -244,6 +244,52 @@ def wire_checks_us() -> dict[str, float]:
             "kinematic_check_us": kin / 1000}
 
 
+def motion_check_us() -> dict[str, float]:
+    """Issue #23's motion cross-checks alone, median µs: one ``MotionCrossCheck.update`` on
+    a new IMU sample (a robot moving and turning, brakes on), and the IMU role's shared
+    read (age, range, frozen check) on the sim backend."""
+    from control import BrakeCurve, paper_robot
+    from firmware_py.config import ControllerConfig
+    from firmware_py.motion_check import MotionCrossCheck
+    from hal.interfaces import ImuSample
+    params = paper_robot()
+    curve = BrakeCurve.linear(0.04, 2.0, 0.5)
+    check = MotionCrossCheck(params, ControllerConfig(), [curve, curve])
+    imu = ImuSample()
+    imu.new = True
+    pose, twist, cur = [0.0, 0.0, 0.1], [0.5, 0.01, 0.05], [0.1, 0.05]
+    step = [0]
+
+    def one() -> None:
+        k = step[0] = step[0] + 1
+        t = k * 0.001
+        imu.timestamp_s = t
+        imu.sequence = k
+        imu.gyro_z_rad_s = 0.05 + 0.001 * (k % 3)
+        imu.accel_m_s2[0] = 0.02 * (k % 5)
+        imu.accel_m_s2[1] = 0.025
+        check.update(imu, pose, twist, t - 0.005, 30.0, cur, t)
+    for _ in range(200):
+        one()
+    update = _median_ns(one)
+    config = parse_firmware({"firmware": {"scenario": "path"}, "sim": {"realtime": False},
+                             "telemetry": {"enabled": False}}, "bench")
+    sc = config.scenario
+    io = create_io(sc.backend, sc.params, sc.backend_options)
+    io.configure()
+    io.activate()
+    device = io.imu
+    world = io.truth
+
+    def read() -> None:
+        world.imu_sequence += 1                # (a new sample each call)
+        world.imu_gyro_z_rad_s += 1e-4
+        device.read(world.imu_time_s)
+    read_ns = _median_ns(read)
+    io.shutdown()
+    return {"motion_check_update_us": update / 1000, "imu_read_us": read_ns / 1000}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=20.0)
@@ -297,6 +343,13 @@ def main(argv: list[str] | None = None) -> int:
           f"a driver poll of a cycle's 3 node frames (CRC, tick, time) "
           f"{wire['driver_poll_3_frames_us']:.1f}; the kinematic cross-check "
           f"{wire['kinematic_check_us']:.2f}")
+    gc.disable()
+    motion = motion_check_us()
+    gc.enable()
+    report["motion_check_us"] = motion
+    print(f"issue-#23 motion cross-checks (median µs): an update on a new IMU sample "
+          f"{motion['motion_check_update_us']:.2f}; the IMU's read "
+          f"{motion['imu_read_us']:.2f}")
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(report, indent=2))
     print(f"written {args.json}")

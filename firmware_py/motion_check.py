@@ -258,7 +258,7 @@ class MotionCrossCheck:
             g[1] += (-(sa * fx_b + ca * fy_b) - g[1]) / n
         else:
             self._anchored = ANCHOR_SAMPLES
-        # the brakes' torque the recent currents can give (decaying with the powder's lag)
+        # the brakes' torque the recent currents can give (the powder's lag after them)
         decay = math.exp(-dt / BRAKE_DECAY_S) if dt < BRAKE_DECAY_S * 20.0 else 0.0
         cap_nm = 0.0
         commanded_nm = 0.0
@@ -267,8 +267,11 @@ class MotionCrossCheck:
         for i in range(len(caps)):
             torque = curves[i].torque_from_current(currents_a[i])
             commanded_nm += torque
+            # a powder brake's torque follows its current through a lag of at most
+            # BRAKE_DECAY_S: it is at most the command's torque, or that lag's response to
+            # it, whichever is higher (a falling current leaves the torque above it)
             now = BRAKE_MARGIN * torque
-            held = caps[i] * decay
+            held = now + (caps[i] - now) * decay
             caps[i] = now if now > held else held
             cap_nm += caps[i]
         # braking hard, a tyre creeps or slides and the wheel's count is not the floor's

@@ -48,6 +48,11 @@ ATTACKS = {
     # left (docs/threat-model.md)
     "one wheel x0.8 from the start": ({"encoder_scale": [[0.0, 60.0, 1, 0.8]]},
                                       None, "encoders", 0.0),
+    # the F/T reading half the push from the start: the acceleration the encoders and the
+    # IMU agree on needs more push than the lightest robot would (a gain 3× too high is
+    # not caught: within the mass range and the brakes' force, docs/threat-model.md)
+    "F/T gain x0.5 from the start": ({"ft_scale": [[0.0, 60.0, 0.5]]},
+                                     Inconsistent, "ft_sensor", 0.0),
     "IMU frozen": ({"imu_frozen": [[3.0, 60.0]]}, DeviceFault, "imu", 3.0),
     "IMU silent": ({"imu_dropout": [[3.0, 60.0]]}, StaleSample, "imu", 3.0),
     "gyro offset 0.2 rad/s": ({"imu_gyro_offset": [[3.0, 60.0, 0.2]]},
