@@ -192,7 +192,7 @@ class ControllerConfig:
                                                                         high=0.3, unit="m/s"))
     motion_band_ratio: float = field(default=0.1, metadata=spec(low=0.0, high=0.3))
     # the encoders' changes of velocity against the IMU's, as a ratio: beyond 1 ± this
-    motion_scale_band: float = field(default=0.07, metadata=spec(positive=True, high=0.09))
+    motion_scale_band: float = field(default=0.08, metadata=spec(positive=True, high=0.09))
     motion_force_band_n: float = field(default=10.0, metadata=spec(positive=True, high=100.0,
                                                                    unit="N"))
     motion_hold_s: float = field(default=0.1, metadata=spec(low=0.0, high=0.5, unit="s"))

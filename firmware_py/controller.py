@@ -915,6 +915,11 @@ class Controller:
         self.command_stage.reset()
         self.report.mode = Mode.STARTING
 
+    def held(self, state: RobotState) -> None:
+        """A state read while the firmware holds the robot still (the self-test): the motion
+        cross-checks take the floor's gravity and the gyro's bias from it."""
+        self.motion.held(state.imu, self.estimator.pose[2])
+
     def observe(self, state: RobotState, t: float) -> None:
         """Only the estimator, on a state read while the firmware holds the brakes (FAULT,
         the stop ramp): the pose keeps following the robot, nothing is commanded."""

@@ -390,6 +390,8 @@ class Firmware:
             # the robot held through the reset's reset_clear_s may still creep (a slope):
             # the estimator follows it, so RUNNING starts from where the robot is
             self.controller.observe(state, now)
+        # the held robot's IMU: the cross-checks' floor gravity and gyro bias
+        self.controller.held(state)
         wheels = state.joints.wheel_angle_rad
         if self._selftest_first is None:
             self._selftest_first = list(wheels)

@@ -47,25 +47,28 @@ from hal.interfaces import ImuSample
 
 from .config import BRAKE_GAIN_TOLERANCE, ControllerConfig
 
-#: the floor's gravity is the mean of the first this many samples while the encoders say
-#: the robot is at rest (slower than ANCHOR_SPEED_M_S): 50 ms at 1 kHz, 0.2 s at 250 Hz
+#: the floor's gravity (with the part's bias) and the gyro's bias are the means of the IMU's
+#: samples while the firmware holds the robot (the self-test, boot or reset:
+#: :meth:`MotionCrossCheck.held`); without them (a controller driven alone), the mean of the
+#: first this many samples while the encoders say the robot is slower than ANCHOR_SPEED_M_S
 ANCHOR_SAMPLES = 50
 ANCHOR_SPEED_M_S = 0.01
 #: the yaw-rate residual's low-pass (s): the gyro's white noise (5 mrad/s a sample) falls
 #: to ~0.5 mrad/s, a turn's start still shows within a few tens of ms
 RATE_TAU_S = 0.05
 #: the velocity observer's leak towards the encoders (s): a constant accelerometer error
-#: e gives a residual e·τ (0.05 m/s² → 0.025 m/s), a frozen count the whole speed
-OBSERVER_TAU_S = 0.5
-#: how slowly the biases and the floor's gravity follow (s): far slower than any fault the
-#: checks must catch (they catch it in ≲ 1 s), fast enough for a floor whose slope changes
-#: over metres. They follow only while the residual is within half its band
-BIAS_TAU_S = 5.0
-#: what a trimmed MEMS part's biases can be: the estimates stay within (rad/s, m/s²)
-MAX_GYRO_BIAS_RAD_S = 0.03
+#: e gives a residual e·τ, frozen counts under a push of a give a·τ and then the whole
+#: speed. Nothing adapts while the robot moves (an estimate that follows the residual soaks
+#: up a slow push on frozen counts, as review found: 0.08 m/s² for 2.25 m)
+OBSERVER_TAU_S = 1.0
+#: the accelerometer's bias is in the floor's gravity taken at the anchor's heading; as the
+#: robot turns from there by Δψ it shows as up to 2·MAX_LUMPED_BIAS·|sin(Δψ/2)| (m/s²), which
+#: the velocity band and the scale regression's intercept allow for (a trimmed MEMS part:
+#: 5–10 mg; the simulated part's is 0.064 m/s²)
+MAX_LUMPED_BIAS_M_S2 = 0.1
+#: how fast the accelerometer's bias is learnt as the robot turns (s), and at most (m/s²)
+BIAS_TAU_S = 2.0
 MAX_ACCEL_BIAS_M_S2 = 0.5
-#: the floor's gravity estimate stays within g·sin(15°) (the steepest floor we model)
-MAX_FLOOR_GRAVITY_M_S2 = GRAVITY_M_S2 * math.sin(math.radians(15.0))
 #: the F/T check's low-pass of both sides (s): the push and the acceleration compared over
 #: the same time (a hand's force reaches the body through the arms' and tyres' give)
 FORCE_TAU_S = 0.05
@@ -74,37 +77,40 @@ FORCE_MIN_SPEED_M_S = 0.1
 #: … turning slower than this (rad/s): the casters trail, so each brake's force opposes the
 #: motion along x, and the IMU's lever-arm accelerations stay small
 FORCE_MAX_TURN_RAD_S = 0.3
-#: the brakes' torque decays after a current falls over the powder's lag; the capacity the
-#: check allows decays no faster than the slowest lag a powder brake of this size has (s),
-#: and is the calibration's torque times the most a brake may be off it (the calibration's
-#: own tolerance: a sweep's brakes are up to 12 % off, their lag up to 0.23 s)
+#: the brakes' torque follows their current through the powder's lag: the capacity the check
+#: allows is the lag's response at the slowest lag a powder brake of this size has (s), times
+#: the most a brake may be off its calibration (the calibration's own tolerance; a sweep's
+#: brakes are up to 12 % off, their lag up to 0.23 s)
 BRAKE_DECAY_S = 0.3
 BRAKE_MARGIN = 1.0 + BRAKE_GAIN_TOLERANCE
-#: the brakes' share of their top torque, as commanded, beyond which the velocity and scale
-#: checks rest
+#: the brakes' share of their top torque, as commanded, beyond which the encoders' speed is
+#: not judged (a tyre creeps under a brake's force, or slides); the observer goes on, and
+#: is judged again once the braking is over
 BRAKING_GATE = 0.5
 #: the rolling drag the check allows: this many times the robot file's D
 DRAG_MARGIN = 3.0
-#: the scale check: every SCALE_BLOCK_S the encoders' change of velocity and the IMU's
-#: (its acceleration integrated) over the block; their regression, forgetting over
-#: SCALE_MEMORY_S, is the encoders' scale against the IMU's. It is judged once the IMU's
-#: changes add up to SCALE_EXCITATION_M_S (root of the summed squares): a push from rest
-#: to walking speed is several times that
+#: the scale check: every SCALE_BLOCK_S the encoders' change of speed along body x and the
+#: IMU's (its acceleration integrated) over the block; their regression, forgetting over
+#: SCALE_MEMORY_S, is the encoders' scale against the IMU's, judged once the IMU's changes
+#: the intercept leaves add up to SCALE_EXCITATION_M_S (root of the summed squares)
 SCALE_BLOCK_S = 0.2
+SCALE_MEMORY_S = 3.0
+SCALE_EXCITATION_M_S = 0.15
 #: the IMU integral's memory (samples): 32 ms at 1 kHz, 128 ms at the CAN's 250 Hz, beyond
 #: the encoders' rate window's half (5 ms shipped)
 RING = 32
-#: the scale regression's intercept (the accelerometer's error left, m/s²): at most
-#: 2·MAX_LUMPED_BIAS·sin(Δψ/2) once the robot has turned by Δψ from the heading the floor's
-#: gravity was taken at, plus a floor; a block's own noise (lag, quantisation), m/s
-MAX_LUMPED_BIAS_M_S2 = 0.1
+#: the scale regression's intercept floor (m/s²) and a block's own noise (lag,
+#: quantisation, m/s): the intercept's ridge
 INTERCEPT_FLOOR_M_S2 = 0.005
 SCALE_BLOCK_NOISE_M_S = 0.005
-SCALE_MEMORY_S = 3.0
-SCALE_EXCITATION_M_S = 0.15
 #: an F/T check beyond its band this recently (however briefly) votes against the IMU when
-#: an encoder check trips (s)
+#: an encoder check trips (s) …
 VOTE_MEMORY_S = 0.5
+#: … and the F/T check alone out, with the velocity residual past half its band, waits
+#: this much more than the hold (s) before naming the F/T sensor: a faulty accelerometer
+#: makes the F/T check trip first, the velocity check needs its residual to grow past its
+#: band (0.2 s at 0.5 m/s² off)
+FT_VERDICT_DELAY_S = 0.3
 
 
 class _Beyond:
@@ -137,13 +143,14 @@ class MotionCrossCheck:
     """The three pairwise checks and their vote (module docstring)."""
 
     __slots__ = ("enabled", "rate_band", "velocity_band", "ratio", "force_band", "hold_s",
-                 "m_min", "m_max", "drag", "r", "imu_x", "imu_y", "curves",
-                 "gyro_bias", "accel_bias", "gravity", "velocity", "rate_residual",
-                 "velocity_residual", "force_residual_n", "_push", "_accel", "_cap_nm",
-                 "_last_t", "_started", "_rate", "_vel", "_force", "_force_out_at",
-                 "scale_band", "scale", "_block_t", "_block_enc", "_block_from", "_sxy",
-                 "_sxx", "_scale", "_ring_t", "_ring_u", "_head", "_cum", "braking_gate_nm", "_sxz",
-                 "_szz", "_szy", "_anchor_heading", "_anchored")
+                 "m_min", "m_max", "drag", "r", "imu_x", "imu_y", "curves", "braking_gate_nm",
+                 "gyro_bias", "gravity", "velocity", "rate_residual", "velocity_residual",
+                 "force_residual_n", "scale_band", "scale", "_push", "_accel", "_cap_nm",
+                 "_last_t", "_started", "_rate", "_vel", "_force", "_scale", "_force_out_at",
+                 "_force_judged_at", "_block_t", "_block_enc", "_block_from", "_sxy", "_sxx",
+                 "_sxz", "_szz", "_szy", "_ring_t", "_ring_u", "_head", "_cum",
+                 "_anchor_heading", "_anchored", "_held_n", "_held_g", "_held_gyro",
+                 "_held_heading", "accel_bias", "_lumped")
 
     def __init__(self, params: RobotParameters, config: ControllerConfig,
                  curves: Sequence[BrakeCurve]) -> None:
@@ -152,6 +159,7 @@ class MotionCrossCheck:
         self.velocity_band = config.motion_velocity_band_m_s
         self.ratio = config.motion_band_ratio
         self.force_band = config.motion_force_band_n
+        self.scale_band = config.motion_scale_band
         self.hold_s = config.motion_hold_s
         self.m_min = params.mass_kg
         self.m_max = params.mass_kg + config.max_load_kg
@@ -159,55 +167,75 @@ class MotionCrossCheck:
         self.r = params.wheel_radius_m
         self.imu_x, self.imu_y = params.imu_position_m
         self.curves = list(curves)
-        # braking beyond a quarter of the brakes' top torque, the encoders' speed is not
-        # judged (a tyre's creep under a brake's force, or its skid)
         self.braking_gate_nm = BRAKING_GATE * sum(c.max_torque_nm for c in self.curves)
         self.gyro_bias = 0.0
-        self.accel_bias = [0.0, 0.0]           # body frame
-        self.gravity = [0.0, 0.0]              # world frame, as the accelerometer sees it
-        self.velocity = [0.0, 0.0]             # the observer's, world frame
+        self.gravity = [0.0, 0.0]         # world frame, as the accelerometer sees it (+ bias)
+        # the accelerometer's bias (body frame), found as the robot turns from the anchor,
+        # and the anchor's lumped gravity (the floor's, less the bias at the anchor heading)
+        self.accel_bias = [0.0, 0.0]
+        self._lumped = [0.0, 0.0]
+        self.velocity = [0.0, 0.0]        # the observer's, world frame
         self.rate_residual = 0.0
         self.velocity_residual = 0.0
         self.force_residual_n = 0.0
+        self.scale = 1.0                  # the encoders' scale against the IMU's
         self._push = 0.0
         self._accel = 0.0
         self._cap_nm = [0.0] * len(self.curves)
-        self._last_t = -math.inf
-        self._started = False
         self._rate = _Beyond()
         self._vel = _Beyond()
         self._force = _Beyond()
-        self._force_out_at = -math.inf
-        self.scale_band = config.motion_scale_band
-        self.scale = 1.0                       # the encoders' scale against the IMU's
-        self._block_t = 0.0
-        self._block_enc = 0.0                  # the encoders' speed as the block began …
-        self._block_from = 0.0                 # … and the IMU's integral at the same time
+        self._scale = _Beyond()
         # the IMU's acceleration along body x integrated (m/s) at its last RING samples:
         # the encoders' twist is a window's mean, as old as the window's middle, and their
         # change is compared with the IMU's over the same times
         self._ring_t = [-math.inf] * RING
         self._ring_u = [0.0] * RING
-        self._head = 0
-        self._cum = 0.0
-        self._sxy = self._sxx = self._sxz = self._szz = self._szy = 0.0
-        self._anchor_heading = 0.0
-        self._anchored = 0
-        self._scale = _Beyond()
+        # what the held robot's IMU read (the self-test): sums of the floor's gravity in the
+        # world frame and of the yaw rate, and the heading
+        self._held_n = 0
+        self._held_g = [0.0, 0.0]
+        self._held_gyro = 0.0
+        self._held_heading = 0.0
+        self.reset()
 
     def reset(self) -> None:
-        """Forget the motion (at activation, after a reset); the biases found are kept (the
-        part's, not the run's), the floor's gravity is found anew at the next sample."""
+        """Forget the motion (at activation, after a reset): the next sample starts again
+        from rest, from what the held robot's IMU read (:meth:`held`) if it was read."""
         self._started = False
         self._last_t = -math.inf
         self.rate_residual = self.velocity_residual = self.force_residual_n = 0.0
+        self.scale = 1.0
+        self._push = self._accel = 0.0
+        for i in range(len(self._cap_nm)):
+            self._cap_nm[i] = 0.0
         self._rate.reset()
         self._vel.reset()
         self._force.reset()
-        self._force_out_at = -math.inf
-        self.scale = 1.0
-        self._sxy = self._sxx = self._sxz = self._szz = self._szy = 0.0
         self._scale.reset()
+        self._force_out_at = self._force_judged_at = -math.inf
+        self._block_t = 0.0
+        self._block_enc = self._block_from = 0.0
+        self._sxy = self._sxx = self._sxz = self._szz = self._szy = 0.0
+        self._head = 0
+        self._cum = 0.0
+        self._anchor_heading = 0.0
+        self._anchored = 0
+
+    def held(self, imu: ImuSample | None, heading: float) -> None:
+        """A sample while the firmware holds the robot still (the self-test's cycles): the
+        floor's gravity and the gyro's bias are taken from these, not from the first cycles
+        of RUNNING, when a person may already lean on the handle."""
+        if imu is None or not imu.new or not self.enabled:
+            return
+        ca, sa = math.cos(heading), math.sin(heading)
+        fx, fy = imu.accel_m_s2[0], imu.accel_m_s2[1]
+        g = self._held_g
+        g[0] -= ca * fx - sa * fy
+        g[1] -= sa * fx + ca * fy
+        self._held_gyro += imu.gyro_z_rad_s
+        self._held_heading = heading
+        self._held_n += 1
 
     def update(self, imu: ImuSample | None, pose: Sequence[float], twist: Sequence[float],
                twist_time_s: float, push_n: float, currents_a: Sequence[float],
@@ -225,41 +253,27 @@ class MotionCrossCheck:
         px, py = vx_b - wz * self.imu_y, vy_b + wz * self.imu_x
         ex, ey = ca * px - sa * py, sa * px + ca * py
         gyro = imu.gyro_z_rad_s
-        fx_b = imu.accel_m_s2[0] - self.accel_bias[0]
-        fy_b = imu.accel_m_s2[1] - self.accel_bias[1]
+        fx_b, fy_b = imu.accel_m_s2[0], imu.accel_m_s2[1]
         v = self.velocity
         g = self.gravity
         if not self._started:
-            # the robot starts at rest (held through the self-test): what the accelerometer
-            # reads now is the floor's gravity (and the part's bias, told apart later)
-            self._started = True
-            g[0] = -(ca * fx_b - sa * fy_b)
-            g[1] = -(sa * fx_b + ca * fy_b)
-            self._anchor_heading = heading
-            self._anchored = 1
-            v[0], v[1] = ex, ey
-            for k in range(RING):
-                self._ring_t[k] = -math.inf
-            self._cum = 0.0
-            self._push_ring(imu.timestamp_s)
-            self._start_block(twist_time_s, px)
-            self.rate_residual = 0.0
-            self._push = push_n
-            self._accel = 0.0
+            self._start(imu.timestamp_s, heading, ca, sa, fx_b, fy_b, gyro, ex, ey, px,
+                        twist_time_s, push_n)
             return
         if not 0.0 < dt < 0.1:
             return                        # (a stale sample raised in the HAL already)
         if self._anchored < ANCHOR_SAMPLES and ex * ex + ey * ey < ANCHOR_SPEED_M_S ** 2:
-            # still at rest: the floor's gravity is the mean of the readings so far (one
-            # sample's noise, 0.03 m/s², would be a tenth of a gentle push's acceleration)
+            # (no held samples) still at rest: the floor's gravity is the mean so far
             n = self._anchored + 1
             self._anchored = n
-            g[0] += (-(ca * fx_b - sa * fy_b) - g[0]) / n
-            g[1] += (-(sa * fx_b + ca * fy_b) - g[1]) / n
+            lump = self._lumped
+            lump[0] += (-(ca * fx_b - sa * fy_b) - lump[0]) / n
+            lump[1] += (-(sa * fx_b + ca * fy_b) - lump[1]) / n
+            self.gyro_bias += (gyro - self.gyro_bias) / n
         else:
             self._anchored = ANCHOR_SAMPLES
         # the brakes' torque the recent currents can give (the powder's lag after them)
-        decay = math.exp(-dt / BRAKE_DECAY_S) if dt < BRAKE_DECAY_S * 20.0 else 0.0
+        decay = math.exp(-dt / BRAKE_DECAY_S)
         cap_nm = 0.0
         commanded_nm = 0.0
         caps = self._cap_nm
@@ -267,100 +281,69 @@ class MotionCrossCheck:
         for i in range(len(caps)):
             torque = curves[i].torque_from_current(currents_a[i])
             commanded_nm += torque
-            # a powder brake's torque follows its current through a lag of at most
-            # BRAKE_DECAY_S: it is at most the command's torque, or that lag's response to
-            # it, whichever is higher (a falling current leaves the torque above it)
+            # at most the command's torque, or the lag's response to it, whichever is
+            # higher (a falling current leaves the torque above it)
             now = BRAKE_MARGIN * torque
             held = now + (caps[i] - now) * decay
             caps[i] = now if now > held else held
             cap_nm += caps[i]
-        # braking hard, a tyre creeps or slides and the wheel's count is not the floor's
-        # (physics, not a fault): the encoders' speed is not judged then, and the observer
-        # starts again from them once the braking is over
         braking = commanded_nm > self.braking_gate_nm
-        # ---- gyro ↔ encoders
+        # the accelerometer's error the anchor leaves, as the robot has turned from it
+        lumped = 2.0 * MAX_LUMPED_BIAS_M_S2 * abs(math.sin(0.5 * (heading
+                                                                  - self._anchor_heading)))
+        # ---- gyro ↔ encoders (the band grows with the smaller of the two rates: a scaled
+        # sensor does not widen its own band)
         a = dt / RATE_TAU_S
         a = 1.0 if a > 1.0 else a
         rr = self.rate_residual + a * (gyro - self.gyro_bias - wz - self.rate_residual)
         self.rate_residual = rr
-        rate_band = self.rate_band + self.ratio * abs(wz)
-        rate_out = self._rate.update(abs(rr), rate_band, t)
-        follow = dt / BIAS_TAU_S
-        if abs(rr) < 0.5 * rate_band:
-            b = self.gyro_bias + follow * rr
-            self.gyro_bias = max(-MAX_GYRO_BIAS_RAD_S, min(MAX_GYRO_BIAS_RAD_S, b))
-        # ---- accelerometer ↔ encoders: the observer of the IMU point's world velocity
+        w_min = abs(wz) if abs(wz) < abs(gyro) else abs(gyro)
+        rate_out = self._rate.update(abs(rr), self.rate_band + self.ratio * w_min, t)
+        # ---- accelerometer ↔ encoders: the observer of the IMU point's world velocity.
+        # The floor's gravity is the anchor's lumped reading plus the bias found since, as
+        # it was at the anchor's heading: a = R(f − b̂) + ĝ₀ + R₀·b̂
+        c0, s0 = math.cos(self._anchor_heading), math.sin(self._anchor_heading)
+        bias = self.accel_bias
+        bx, by = bias[0], bias[1]
+        g[0] = self._lumped[0] + c0 * bx - s0 * by
+        g[1] = self._lumped[1] + s0 * bx + c0 * by
+        fx_b -= bx
+        fy_b -= by
         ax = ca * fx_b - sa * fy_b + g[0]
         ay = sa * fx_b + ca * fy_b + g[1]
+        # (braking, the residual is not judged, but the observer goes on as ever: it is
+        # never set from the encoders, whose count is what is in question)
         leak = dt / OBSERVER_TAU_S
-        if braking:
-            v[0], v[1] = ex, ey
-        else:
-            v[0] += ax * dt - leak * (v[0] - ex)
-            v[1] += ay * dt - leak * (v[1] - ey)
+        v[0] += ax * dt - leak * (v[0] - ex)
+        v[1] += ay * dt - leak * (v[1] - ey)
         rx, ry = v[0] - ex, v[1] - ey
         rv = math.sqrt(rx * rx + ry * ry)
         self.velocity_residual = rv
-        speed = math.sqrt(ex * ex + ey * ey)
-        vel_band = self.velocity_band + self.ratio * speed
-        vel_out = self._vel.update(rv, vel_band, t)
-        if rv < vel_band and not braking:
-            # r = ∫(a_imu − a_enc): ĝ too large makes r grow along it, and so does a bias
-            # estimate too small (a = R(f − b̂) + ĝ)
-            k = follow / OBSERVER_TAU_S
-            gx = g[0] - k * rx
-            gy = g[1] - k * ry
-            norm = math.sqrt(gx * gx + gy * gy)
-            if norm > MAX_FLOOR_GRAVITY_M_S2:
-                gx *= MAX_FLOOR_GRAVITY_M_S2 / norm
-                gy *= MAX_FLOOR_GRAVITY_M_S2 / norm
-            g[0], g[1] = gx, gy
-            bias = self.accel_bias
-            bx = bias[0] + k * (ca * rx + sa * ry)
-            by = bias[1] + k * (-sa * rx + ca * ry)
-            bias[0] = max(-MAX_ACCEL_BIAS_M_S2, min(MAX_ACCEL_BIAS_M_S2, bx))
-            bias[1] = max(-MAX_ACCEL_BIAS_M_S2, min(MAX_ACCEL_BIAS_M_S2, by))
+        if not braking and self._anchored >= ANCHOR_SAMPLES:
+            # the bias is seen only through (R − R₀)·(b − b̂): straight ahead nothing is
+            # learnt, so a push on frozen counts is not soaked up; turned, the residual r ≈
+            # τ·(R − R₀)(b − b̂) moves b̂ along (R − R₀)ᵀ·r, at most MAX_ACCEL_BIAS
+            gain = dt / (BIAS_TAU_S * OBSERVER_TAU_S)
+            dc, ds = ca - c0, sa - s0
+            nbx = bx + gain * (dc * rx + ds * ry)
+            nby = by + gain * (-ds * rx + dc * ry)
+            bias[0] = -MAX_ACCEL_BIAS_M_S2 if nbx < -MAX_ACCEL_BIAS_M_S2 else (
+                MAX_ACCEL_BIAS_M_S2 if nbx > MAX_ACCEL_BIAS_M_S2 else nbx)
+            bias[1] = -MAX_ACCEL_BIAS_M_S2 if nby < -MAX_ACCEL_BIAS_M_S2 else (
+                MAX_ACCEL_BIAS_M_S2 if nby > MAX_ACCEL_BIAS_M_S2 else nby)
+        speed_enc = math.sqrt(ex * ex + ey * ey)
+        speed_imu = math.sqrt(v[0] * v[0] + v[1] * v[1])
+        speed = speed_enc if speed_enc < speed_imu else speed_imu
+        vel_band = self.velocity_band + self.ratio * speed + lumped * OBSERVER_TAU_S
+        vel_out = self._vel.update(0.0 if braking else rv, vel_band, t)
         # ---- the encoders' scale: their changes of speed along body x against the IMU's.
         # Along the body axis the IMU's acceleration is v̇_x = a_x + ω·v_y (a body frame
         # turns under the velocity): a steady turn changes neither, so only pushes and
-        # braking, where a scale shows, add to the regression
+        # stops, where a scale shows, add to the regression
         vy_o = -sa * v[0] + ca * v[1]
         self._cum += (ca * ax + sa * ay + gyro * vy_o) * dt
         self._push_ring(imu.timestamp_s)
-        u_enc = px
-        scale_out = 0.0
-        if braking:
-            self._start_block(twist_time_s, u_enc)     # (a braking block is no evidence)
-        elif twist_time_s - self._block_t >= SCALE_BLOCK_S:
-            # du_enc = k·du_imu + c·T: k the scale, c what is left of the accelerometer's
-            # error (its bias, seen more as the robot turns from where the floor's gravity
-            # was taken), least squares over the blocks, forgetting over SCALE_MEMORY_S
-            span = twist_time_s - self._block_t
-            y = u_enc - self._block_enc
-            x = self._integral_at(twist_time_s) - self._block_from
-            keep = math.exp(-span / SCALE_MEMORY_S)
-            self._sxx = keep * self._sxx + x * x
-            self._sxz = keep * self._sxz + x * span
-            self._szz = keep * self._szz + span * span
-            self._sxy = keep * self._sxy + x * y
-            self._szy = keep * self._szy + span * y
-            self._start_block(twist_time_s, u_enc)
-        # the changes of speed the intercept leaves to tell the scale (the push's, not the
-        # steady error's)
-        # The intercept is held to what the accelerometer's error can be: its bias was
-        # taken with the floor's gravity at the anchor's heading, so it shows only as the
-        # robot turns from there, by up to 2·|b|·sin(Δψ/2) (a ridge on c: straight ahead
-        # the plain regression, all of a push's changes telling the scale)
-        turned = heading - self._anchor_heading
-        drift = 2.0 * MAX_LUMPED_BIAS_M_S2 * abs(math.sin(0.5 * turned)) + INTERCEPT_FLOOR_M_S2
-        szz = self._szz + (SCALE_BLOCK_NOISE_M_S / drift) ** 2
-        info = self._sxx - self._sxz * self._sxz / szz
-        if info >= SCALE_EXCITATION_M_S * SCALE_EXCITATION_M_S:
-            det = self._sxx * szz - self._sxz * self._sxz
-            self.scale = (self._sxy * szz - self._sxz * self._szy) / det
-            scale_out = self._scale.update(abs(self.scale - 1.0), self.scale_band, t)
-        else:
-            self._scale.update(0.0, self.scale_band, t)
+        scale_out = self._scale_update(px, twist_time_s, braking, lumped, t)
         vel_out = vel_out if vel_out > scale_out else scale_out
         # ---- accelerometer ↔ F/T, along body x
         a = dt / FORCE_TAU_S
@@ -370,7 +353,8 @@ class MotionCrossCheck:
         force_out = 0.0
         u = ca * v[0] + sa * v[1]                     # the IMU's own speed along body x
         if (u > FORCE_MIN_SPEED_M_S or u < -FORCE_MIN_SPEED_M_S) \
-                and -FORCE_MAX_TURN_RAD_S < wz < FORCE_MAX_TURN_RAD_S:
+                and -FORCE_MAX_TURN_RAD_S < gyro < FORCE_MAX_TURN_RAD_S:
+            self._force_judged_at = t
             sgn = 1.0 if u > 0.0 else -1.0
             push = self._push * sgn
             accel = self._accel * sgn
@@ -389,6 +373,68 @@ class MotionCrossCheck:
         if force_out > 0.0:
             self._force_out_at = t            # (the vote takes the F/T's side at once)
         self._vote(rate_out, vel_out, force_out, t)
+
+    def _start(self, t_s: float, heading: float, ca: float, sa: float, fx_b: float,
+               fy_b: float, gyro: float, ex: float, ey: float, px: float,
+               twist_time_s: float, push_n: float) -> None:
+        """The first sample after a reset: the robot starts from rest. The floor's gravity
+        and the gyro's bias are the held robot's means (then forgotten: the next reset's
+        self-test reads them again), or this sample's, followed over the first cycles."""
+        self._started = True
+        g = self.gravity
+        n = self._held_n
+        if n:
+            g[0], g[1] = self._held_g[0] / n, self._held_g[1] / n
+            self.gyro_bias = self._held_gyro / n
+            self._anchor_heading = self._held_heading
+            self._anchored = ANCHOR_SAMPLES
+            self._held_n = 0
+            self._held_g[0] = self._held_g[1] = self._held_gyro = 0.0
+        else:
+            g[0] = -(ca * fx_b - sa * fy_b)
+            g[1] = -(sa * fx_b + ca * fy_b)
+            self.gyro_bias = gyro
+            self._anchor_heading = heading
+            self._anchored = 1
+        self._lumped[0], self._lumped[1] = g[0], g[1]
+        self.accel_bias[0] = self.accel_bias[1] = 0.0
+        self.velocity[0], self.velocity[1] = ex, ey
+        for k in range(RING):
+            self._ring_t[k] = -math.inf
+        self._cum = 0.0
+        self._push_ring(t_s)
+        self._start_block(twist_time_s, px)
+        self._push = push_n
+        self._accel = 0.0
+
+    def _scale_update(self, u_enc: float, twist_time_s: float, braking: bool, lumped: float,
+                      t: float) -> float:
+        """The scale regression's block and verdict; how long it has been beyond its band."""
+        if braking:
+            self._start_block(twist_time_s, u_enc)       # (a braking block is no evidence)
+        elif twist_time_s - self._block_t >= SCALE_BLOCK_S:
+            # du_enc = k·du_imu + c·T: k the scale, c what is left of the accelerometer's
+            # error, least squares over the blocks, forgetting over SCALE_MEMORY_S
+            span = twist_time_s - self._block_t
+            y = u_enc - self._block_enc
+            x = self._integral_at(twist_time_s) - self._block_from
+            keep = math.exp(-span / SCALE_MEMORY_S)
+            self._sxx = keep * self._sxx + x * x
+            self._sxz = keep * self._sxz + x * span
+            self._szz = keep * self._szz + span * span
+            self._sxy = keep * self._sxy + x * y
+            self._szy = keep * self._szy + span * y
+            self._start_block(twist_time_s, u_enc)
+        # the intercept is held to what the accelerometer's error can be (a ridge on c):
+        # straight ahead the plain regression, all of a push's changes telling the scale
+        szz = self._szz + (SCALE_BLOCK_NOISE_M_S / (lumped + INTERCEPT_FLOOR_M_S2)) ** 2
+        info = self._sxx - self._sxz * self._sxz / szz
+        if info < SCALE_EXCITATION_M_S * SCALE_EXCITATION_M_S:
+            self._scale.update(0.0, self.scale_band, t)
+            return 0.0
+        det = self._sxx * szz - self._sxz * self._sxz
+        self.scale = (self._sxy * szz - self._sxz * self._szy) / det
+        return self._scale.update(abs(self.scale - 1.0), self.scale_band, t)
 
     def _push_ring(self, t: float) -> None:
         h = self._head
@@ -424,10 +470,19 @@ class MotionCrossCheck:
     def _vote(self, rate_out: float, vel_out: float, force_out: float, t: float) -> None:
         """A check out for ``hold_s`` raises, naming the sensor the others outvote: the
         other checks are read as they are now (beyond their band however briefly, or the
-        F/T check within ``VOTE_MEMORY_S``), so the one that trips first does not decide."""
+        F/T check within ``VOTE_MEMORY_S``), and the F/T check alone waits
+        ``FT_VERDICT_DELAY_S`` more for the velocity check to answer, so the one that trips
+        first does not decide."""
         hold = self.hold_s
-        if not (rate_out > hold or vel_out > hold or force_out > hold):
-            return
+        encoder_trip = rate_out > hold or vel_out > hold
+        if not encoder_trip:
+            if not force_out > hold:
+                return
+            # the F/T check alone: if the velocity residual is on its way out (beyond half
+            # its band) the accelerometer may be the one wrong, and the velocity check gets
+            # FT_VERDICT_DELAY_S more to say so
+            if self._vel.value > 0.5 * self._vel.band and force_out <= hold + FT_VERDICT_DELAY_S:
+                return
         encoders_imu = self._rate.since <= t or self._vel.since <= t or self._scale.since <= t
         ft_imu = t - self._force_out_at <= VOTE_MEMORY_S
         if rate_out > hold:
@@ -437,22 +492,25 @@ class MotionCrossCheck:
                     f"±{self.scale_band:.2f})")
         else:
             what = f"velocity off by {self._vel.value:.3f} m/s (band {self._vel.band:.3f})"
-        force = (f"{self._force.value:.0f} N beyond the band {self._force.band:.0f} N")
+        force = f"{self._force.value:.0f} N beyond the band {self._force.band:.0f} N"
         if encoders_imu and ft_imu:
             raise Inconsistent("imu", f"the IMU disagrees with the encoders ({what}) and with "
                                       f"the F/T push ({force}), which agree: a faulty IMU")
-        if encoders_imu and rate_out > hold and not (vel_out > 0.0):
+        if rate_out > hold and not (vel_out > 0.0):
+            # (no third sensor measures the yaw rate: the accelerometer's agreement with the
+            # encoders' speed is what there is)
             raise Inconsistent("imu", f"the gyro disagrees with the encoders ({what}) while "
                                       "the accelerometer agrees with their speed: a faulty "
-                                      "gyro (or a pivot reading off that the kinematic "
-                                      "check has not seen)")
-        if encoders_imu:
-            raise Inconsistent("encoders", f"the encoders disagree with the IMU ({what}), "
-                                           "which agrees with the F/T push: counts frozen or "
-                                           "scaled (a wrong radius or counts per revolution), "
-                                           "a wheel sliding, or a faulty IMU the F/T check "
-                                           "cannot see")
+                                      "gyro, or a pivot reading off that the kinematic "
+                                      "check has not seen")
+        if encoder_trip:
+            judged = t - self._force_judged_at <= VOTE_MEMORY_S
+            raise Inconsistent("encoders", f"the encoders disagree with the IMU ({what})"
+                               + (", which agrees with the F/T push" if judged else
+                                  " (the F/T check could not judge: turning or slow)")
+                               + ": counts frozen or scaled (a wrong radius or counts per "
+                                 "revolution), a wheel sliding, or a faulty IMU")
         raise Inconsistent("ft_sensor", f"the F/T push cannot explain the acceleration the "
                                         f"IMU and the encoders agree on: {force} for "
                                         f"{force_out * 1e3:.0f} ms (a stuck, scaled or "
-                                        "drifting F/T sensor)")
+                                        "drifting F/T sensor, or an obstacle pushing)")

@@ -28,7 +28,6 @@ from .errors import BusError
 from .interfaces import AmplifierLimits, RobotIO
 from .serial_devices import DeviceOptions, read_device_options, serial_ft_sensor
 
-
 #: the IMU's frames come every 4 ms (IMU_MOTION at 250 Hz): five lost in a row is stale
 IMU_MAX_AGE_S = 0.02
 

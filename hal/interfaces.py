@@ -1063,7 +1063,8 @@ class RobotIO:
         self.state = RobotState(self.encoders.joints, self.ft_sensor.sample, self.brakes.status,
                                 None if self.grip is None else self.grip.sample,
                                 None if self.imu is None else self.imu.sample)
-        roles: tuple[Device, ...] = (self.encoders, self.ft_sensor, self.brakes)
+        roles: tuple[EncoderBank | ForceTorqueSensor | BrakeAmplifiers | GripSwitch | Imu
+                     | ResetButton, ...] = (self.encoders, self.ft_sensor, self.brakes)
         if self.grip is not None:
             roles += (self.grip,)
         if self.imu is not None:

@@ -442,7 +442,7 @@ def test_no_safety_function_is_switched_off_on_hardware(backend, key, table):
     simulation's: on a backend that drives the robot it is refused, the field named; the
     same table on the simulator is taken."""
     wiring = {"grip_gpios": [20, 21], "reset_gpio": 22,
-                                 "imu_iio_device": "/sys/bus/iio/devices/iio:device0"} if backend == "sysfs" else {}
+              "imu_iio_device": "/sys/bus/iio/devices/iio:device0"} if backend == "sysfs" else {}
     doc = {"firmware": {"scenario": "avoid"}, "controller": table,
            "calibration": {"required": False}, "hardware": wiring}
     with pytest.raises(ConfigError) as info:

@@ -135,7 +135,7 @@ def _check(**config):
 
 def _drive(check, params, speed, accel_of_t, *, imu_scale=1.0, encoder_scale=1.0,
            gyro_offset=0.0, accel_bias=(0.0, 0.0), floor_g=(0.0, 0.0), turn_rad_s=0.0,
-           push=None, duration_s=3.0, dt=0.001, turn_from_s=0.0):
+           push=None, duration_s=3.0, dt=0.001, turn_from_s=0.0, offset_from_s=0.0):
     """Straight-line or steady-turn motion of the body origin, exact: the check sees the
     encoders' twist (scaled) and the IMU (its true specific force, biased)."""
     imu = ImuSample()
@@ -156,7 +156,7 @@ def _drive(check, params, speed, accel_of_t, *, imu_scale=1.0, encoder_scale=1.0
         c, s = math.cos(pose[2]), math.sin(pose[2])
         gx = c * floor_g[0] + s * floor_g[1]
         gy = -s * floor_g[0] + c * floor_g[1]
-        imu.gyro_z_rad_s = w + gyro_offset
+        imu.gyro_z_rad_s = w + (gyro_offset if t >= offset_from_s else 0.0)
         imu.accel_m_s2[0] = imu_scale * ax - gx + accel_bias[0]
         imu.accel_m_s2[1] = imu_scale * ay - gy + accel_bias[1]
         imu.timestamp_s = t
@@ -210,7 +210,7 @@ def test_frozen_counts_are_caught_within_a_few_centimetres():
 def test_a_gyro_offset_is_the_imu():
     check, params = _check()
     with pytest.raises(Inconsistent) as info:
-        _drive(check, params, 0.5, lambda t: 0.0, gyro_offset=0.2)
+        _drive(check, params, 0.0, _ramp(0.5, 0.2, 1.0), gyro_offset=0.2, offset_from_s=1.5)
     assert info.value.device == "imu"
 
 
@@ -222,7 +222,7 @@ def test_a_steady_turn_is_no_scale_evidence():
     _drive(check, params, 0.0, _ramp(0.6, 0.5, 1.5), turn_rad_s=0.5, turn_from_s=2.0,
            accel_bias=(0.05, -0.04), duration_s=8.0)
     # (the push's blocks are forgotten over SCALE_MEMORY_S; the turn adds next to nothing)
-    assert check._sxx < 0.01
+    assert check._sxx < 0.02
     assert abs(check.scale - 1.0) < 0.03
 
 

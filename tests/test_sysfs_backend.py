@@ -55,7 +55,8 @@ def _io(root, **extra):
     io = create(paper_robot(), {"sysfs_root_counter": str(root / "counter"),
                                 "sysfs_root_pwm": str(root / "pwm"),
                                 "sysfs_root_gpio": str(root / "gpio"), "grip_gpios": [20, 21],
-                                "reset_gpio": 22, "imu_iio_device": str(root / "iio" / "iio:device0"),
+                                "reset_gpio": 22,
+                                "imu_iio_device": str(root / "iio" / "iio:device0"),
                                 "max_current_a": 0.5,
                                 "safe_current_a": 0.4, **extra}, port=port,
                 clock=FrameStepClock(sensor, port))

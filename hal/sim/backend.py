@@ -439,9 +439,10 @@ def _knob_list(t: Table, key: str, count: int, index: str | None,
         if ok and index:
             i = g[2]
             ok = not isinstance(i, bool) and isinstance(i, int) and 0 <= i < count
-        v = g[-1] if ok else None
-        if ok and isinstance(values[0], float):
-            ok = _is_number(v) and values[0] <= v <= values[1]
+        v: Any = g[-1] if ok else None
+        low, high = values[0], values[-1]
+        if ok and isinstance(low, float) and isinstance(high, float):
+            ok = _is_number(v) and low <= v <= high
             v = float(v) if ok else v
         elif ok:
             ok = v in values
@@ -743,7 +744,8 @@ class SimWorld(SimTruth):
         # the sensor measures the handle wrench in its own (yawed) frame; the hands' weight
         # presses down (−z)
         c, s = math.cos(o.ft_mount_yaw_rad), math.sin(o.ft_mount_yaw_rad)
-        clean = (c * fx + s * fy, -s * fx + c * fy, -self._person_down_n, 0.0, 0.0, mz)
+        clean: tuple[float, ...] = (c * fx + s * fy, -s * fx + c * fy, -self._person_down_n,
+                                    0.0, 0.0, mz)
         for start, end, factor in faults.ft_scale:
             if start <= t < end:
                 clean = tuple(v * factor for v in clean)       # (a fault knob: not hot)
