@@ -310,10 +310,12 @@ class IoNodeClient:
             elif frame_id == p.IMU_MOTION_ID:
                 g, ax, ay, low = p.unpack_imu(data)
                 # the frame carries the tick's low byte: unwrapped against the newest full
-                # tick (the node latched it at most a few ms before the newest frame)
+                # tick (the node latched it at most a few ms before the newest frame); before
+                # any full tick there is nothing to unwrap it against, and it is dropped
                 newest = self.newest_tick
-                tick16 = low if newest < 0 else \
-                    (newest + ((low - newest + 0x80) & 0xFF) - 0x80) & 0xFFFF
+                if newest < 0:
+                    continue
+                tick16 = (newest + ((low - newest + 0x80) & 0xFF) - 0x80) & 0xFFFF
                 if self._advance(IMU, tick16, msg, now_s, bus_time_offset_s):
                     imu = self.imu
                     imu[0], imu[1], imu[2] = g, ax, ay

@@ -134,30 +134,51 @@ class SysfsIioChannel:
         if not scale_path.exists():
             scale_path = d / f"in_{kind}_scale"
         self.scale_path = scale_path
+        offset_path = d / f"in_{channel}_offset"
+        if not offset_path.exists():
+            offset_path = d / f"in_{kind}_offset"
+        self.offset_path = offset_path
         self._fd: int | None = None
         self.scale = math.nan
+        self.offset = 0.0
+
+    @staticmethod
+    def _number(path: Path) -> float:
+        fd = _open(path, os.O_RDONLY)
+        try:
+            text = os.pread(fd, 32, 0).strip()
+        except OSError as exc:
+            raise SysfsError("io", path, exc.strerror or str(exc)) from None
+        finally:
+            os.close(fd)
+        try:
+            value = float(text)
+        except ValueError:
+            raise SysfsError("corrupt", path, f"not a number: {text!r}") from None
+        if not math.isfinite(value):
+            raise SysfsError("corrupt", path, f"not a number: {text!r}")
+        return value
+
+    def open(self) -> None:
+        """Read the scale (and the offset, where the driver has one) and open the raw
+        value: the IIO ABI's value is (raw + offset) × scale."""
+        scale = self._number(self.scale_path)
+        if not scale > 0.0:
+            raise SysfsError("corrupt", self.scale_path, f"not a scale: {scale!r}")
+        self.scale = scale
+        self.offset = self._number(self.offset_path) if self.offset_path.exists() else 0.0
+        self._fd = _open(self.path, os.O_RDONLY)
 
     def read(self) -> float:
         if self._fd is None:
-            fd = _open(self.scale_path, os.O_RDONLY)
-            try:
-                text = os.pread(fd, 32, 0).strip()
-            finally:
-                os.close(fd)
-            try:
-                scale = float(text)
-            except ValueError:
-                raise SysfsError("corrupt", self.scale_path, f"not a scale: {text!r}") from None
-            if not (math.isfinite(scale) and scale > 0.0):
-                raise SysfsError("corrupt", self.scale_path, f"not a scale: {text!r}")
-            self.scale = scale
-            self._fd = _open(self.path, os.O_RDONLY)
+            self.open()
+        assert self._fd is not None
         try:
             raw = os.pread(self._fd, 24, 0).strip()
         except OSError as exc:
             raise SysfsError("io", self.path, exc.strerror or str(exc)) from None
         try:
-            return int(raw) * self.scale
+            return (int(raw) + self.offset) * self.scale
         except ValueError:
             raise SysfsError("corrupt", self.path, f"not an IIO raw value: {raw!r}") from None
 

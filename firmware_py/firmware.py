@@ -337,7 +337,11 @@ class Firmware:
     def _static_checks(self) -> None:
         """What every self-test checks besides fresh samples, at boot and at each reset:
         the brake calibration is there and within the amplifiers' current limit; the hold
-        current holds (at least half the brakes' rated current)."""
+        current holds (at least half the brakes' rated current); a robot whose file says
+        it has an IMU has one on this backend (the cross-checks are not quietly off)."""
+        if self.config.scenario.params.imu and self.io.imu is None:
+            raise HalError("imu", f"the robot file says it has an IMU, the "
+                                  f"{self.io.backend!r} backend gives none")
         if not all(c.torque_nm for c in self.controller.curves):
             raise HalError("brakes", "no brake calibration")
         top = self.io.brakes.limits.max_current_a

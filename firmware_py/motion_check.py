@@ -41,7 +41,6 @@ import math
 from collections.abc import Sequence
 
 from control import BrakeCurve, RobotParameters
-from control.estimation import GRAVITY_M_S2
 from hal.errors import Inconsistent
 from hal.interfaces import ImuSample
 

@@ -114,7 +114,9 @@ class CanImu(Imu):
     time is its tick in host time, its sequence the tick."""
 
     def __init__(self, client: IoNodeClient, max_age_s: float) -> None:
-        super().__init__(max_age_s)
+        # the wire's full scale is a saturated part (or a NaN packed at it): beyond the range
+        super().__init__(max_age_s, max_rate_rad_s=0x7FFE * p.GYRO_LSB_RAD_S,
+                         max_accel_m_s2=0x7FFE * p.ACCEL_LSB_M_S2)
         self.client = client
 
     def _read(self, sample: ImuSample) -> None:

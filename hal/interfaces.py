@@ -689,12 +689,12 @@ class Imu(Device):
         self.max_accel_m_s2 = max_accel_m_s2
         self.sample = ImuSample()
         self._last_sequence = -1
-        self._last = (math.nan, math.nan, math.nan)
+        self._last_g = self._last_ax = self._last_ay = math.nan
         self._same = 0
 
     def _on_activate(self) -> None:
         self._last_sequence = -1
-        self._last = (math.nan, math.nan, math.nan)
+        self._last_g = self._last_ax = self._last_ay = math.nan
         self._same = 0
 
     def read(self, now_s: float) -> ImuSample:
@@ -712,8 +712,7 @@ class Imu(Device):
             raise CorruptData(self.role, f"beyond the rated range (±{self.max_rate_rad_s:g} "
                                          f"rad/s, ±{self.max_accel_m_s2:g} m/s²) or not "
                                          f"finite: {g} rad/s, [{ax}, {ay}] m/s²")
-        last = self._last
-        if g == last[0] and ax == last[1] and ay == last[2]:
+        if g == self._last_g and ax == self._last_ax and ay == self._last_ay:
             self._same += 1
             if self._same >= self.FROZEN_SAMPLES:
                 raise DeviceFault(self.role, f"{self._same + 1} new samples in a row are "
@@ -721,7 +720,7 @@ class Imu(Device):
                                              "(a live MEMS part's noise moves its low bits)")
         else:
             self._same = 0
-            self._last = (g, ax, ay)
+            self._last_g, self._last_ax, self._last_ay = g, ax, ay
         return s
 
     @abstractmethod

@@ -156,6 +156,14 @@ class SysfsImu(Imu):
         self.clock = clock
         self._sequence = -1
 
+    def _on_configure(self) -> None:
+        # the scales and offsets are read here: a missing or bad file fails the setup
+        try:
+            for c in self.channels:
+                c.open()
+        except SysfsError as exc:
+            raise _hal_error(self.role, exc) from None
+
     def _read(self, sample: ImuSample) -> None:
         g, ax, ay = self.channels
         try:
@@ -209,6 +217,13 @@ class SysfsOptions:
     imu_iio_device: str = ""                   # the IMU's IIO device directory
 
 
+def _non_empty(t: Table, key: str) -> str:
+    value = t.string(key)
+    if not value.strip():
+        raise t.error(key, value, "must name the device (the robot file says there is one)")
+    return value
+
+
 def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SysfsOptions:
     """The ``sysfs`` backend's validator (:mod:`hal.registry`): the whole ``[hardware]``
     table checked, no device opened; errors are :class:`ConfigError` naming the field."""
@@ -231,7 +246,7 @@ def parse_options(params: RobotParameters, options: Mapping[str, Any]) -> SysfsO
         reset_gpio=t.integer("reset_gpio", low=0) if params.reset_button else None,
         # the IMU's IIO device (e.g. /sys/bus/iio/devices/iio:device0): named when the
         # robot file says there is one
-        imu_iio_device=t.string("imu_iio_device") if params.imu else "",
+        imu_iio_device=_non_empty(t, "imu_iio_device") if params.imu else "",
     )
     t.done()
     return out

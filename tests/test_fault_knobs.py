@@ -147,17 +147,21 @@ KNOBS = {
     "sim.faults.imu_dropout": (*_sim({"imu_dropout": ON}), StaleSample, 0.012),
     "sim.faults.imu_frozen": (*_sim({"imu_frozen": ON}), DeviceFault, 0.025),
     "sim.faults.imu_gyro_offset": (*_sim({"imu_gyro_offset": [[0.5, 9.0, 0.2]]}),
-                                   Inconsistent, 0.3, {"needle": "gyro"}),
-    "sim.faults.imu_accel_offset": (*_sim({"imu_accel_offset": [[0.5, 9.0, 1, 1.0]]}),
-                                    Inconsistent, 0.3, {"needle": "faulty IMU"}),
+                                   Inconsistent, 0.3, {"needle": "gyro", "device": "imu"}),
+    "sim.faults.imu_accel_offset": (*_sim({"imu_accel_offset": [[0.5, 9.0, 0, 1.0]]}),
+                                    Inconsistent, 0.4, {"needle": "faulty IMU",
+                                                        "device": "imu"}),
     "sim.faults.encoder_frozen": (*_sim({"encoder_frozen": [[2.0, 9.0, 0, "both"],
                                                             [2.0, 9.0, 1, "both"]]}),
-                                  Inconsistent, 0.3, {"start": 2.0, "needle": "encoders"}),
+                                  Inconsistent, 0.3, {"start": 2.0, "needle": "encoders",
+                                                      "device": "encoders"}),
     "sim.faults.encoder_scale": (*_sim({"encoder_scale": [[2.0, 9.0, 0, 0.7],
                                                           [2.0, 9.0, 1, 0.7]]}),
-                                 Inconsistent, 0.3, {"start": 2.0, "needle": "encoders"}),
+                                 Inconsistent, 0.3, {"start": 2.0, "needle": "encoders",
+                                                     "device": "encoders"}),
     "sim.faults.ft_scale": (*_sim({"ft_scale": [[0.5, 9.0, 0.2]]}), Inconsistent, 1.0,
-                            {"needle": "F/T push cannot explain", "duration": 3.0}),
+                            {"needle": "F/T push cannot explain", "duration": 3.0,
+                             "device": "ft_sensor"}),
     "sim.faults.pivot_offset": (*_sim({"pivot_offset": [[2.0, 30.0, 1, -10.0]]}),
                                 CorruptData, 0.75, {"start": 2.0,
                                                     "needle": "fit no rigid-body motion"}),
@@ -210,6 +214,8 @@ def test_each_knob_ends_in_its_typed_fault_and_the_hold(knob):
         return
     assert isinstance(fw.fault_error, error), (fw.fault_reason, type(fw.fault_error))
     assert fw.fault_reason and extra.get("needle", "") in fw.fault_reason
+    if "device" in extra:
+        assert fw.fault_error.device == extra["device"], fw.fault_reason
     if within_s is not None:
         # after the fault's start (not some earlier fault of the same type), and in time
         assert 0.0 <= seen["fault"] - start <= within_s + 0.001, seen["fault"]

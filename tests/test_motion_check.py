@@ -43,7 +43,8 @@ ATTACKS = {
     "wheel counts x0.9 from the start": ({"encoder_scale": [[0.0, 60.0, 0, 0.9],
                                                             [0.0, 60.0, 1, 0.9]]},
                                          Inconsistent, "encoders", 0.0),
-    # one wheel 20 % off: the twist fits no rigid motion (the encoders' kinematic check).
+    # one wheel 20 % off: the twist fits no rigid motion (the encoders' kinematic check),
+    # and its speed is a tenth short (the scale check), whichever trips first.
     # One wheel 10 % off (5 % on the twist) is within every band and collides: what is
     # left (docs/threat-model.md)
     "one wheel x0.8 from the start": ({"encoder_scale": [[0.0, 60.0, 1, 0.8]]},
@@ -100,14 +101,16 @@ def test_each_wrong_sensor_ends_in_fault_before_the_robot_moves_0_3_m(case, hone
     t = d[:, col["t_s"]]
     distance = d[:, col["true_distance_m"]]
     assert not m["collided"], case
+    assert m["fault_reason"] and m["fault_reason"].startswith(role + ":"), m["fault_reason"]
     if error is None:
-        # a single wheel scaled makes the twist fit no rigid motion: the encoders' own
-        # kinematic check sees it first, or the scale check
-        assert m["fault_reason"] is not None and m["fault_reason"].startswith(role), m
-        fault_t = m["fault_time_s"]
-    else:
-        assert m["fault_reason"] and m["fault_reason"].startswith(role + ":"), m["fault_reason"]
-        fault_t = m["fault_time_s"]
+        # a single wheel scaled makes the twist fit no rigid motion (the encoders' own
+        # kinematic check) and the speed change a tenth short (the scale): either first
+        assert "rigid-body" in m["fault_reason"] or "changes of speed" in m["fault_reason"]
+    elif error is Inconsistent:
+        # the vote's own error (its device named in the reason's prefix, checked above)
+        assert "disagree" in m["fault_reason"] or "cannot explain" in m["fault_reason"]
+    fault_t = m["fault_time_s"]
+    assert fault_t >= start_s, (case, fault_t)          # after the wrong data began
     k0 = int((t >= start_s).argmax())
     kf = int((t >= fault_t).argmax())
     on_wrong_data = float(distance[kf] - distance[k0])
@@ -296,3 +299,79 @@ def test_an_imu_frame_replayed_is_refused():
     finally:
         bus_a.shutdown()
         bus_b.shutdown()
+
+
+def test_an_imu_frame_before_any_full_tick_is_dropped():
+    """IMU_MOTION carries only the tick's low byte: with no full tick to unwrap it against
+    (no other node frame yet) it is dropped, not taken as the clock's seed."""
+    import can
+
+    from drivers import io_node_protocol as p
+    from drivers.io_node_can import IMU, IoNodeClient
+    bus_a = can.Bus(interface="virtual", channel="imu-first", receive_own_messages=False)
+    bus_b = can.Bus(interface="virtual", channel="imu-first", preserve_timestamps=True)
+    try:
+        client = IoNodeClient(bus_a)
+        imu = bytearray(8)
+        p.pack_imu(imu, 0.1, 0.0, 0.0, 0x1234)
+        bus_b.send(can.Message(arbitration_id=p.IMU_MOTION_ID, data=imu, is_extended_id=False,
+                               timestamp=0x1234 * p.TICK_S))
+        client.poll(0x1235 * p.TICK_S)
+        assert client.ticks[IMU] == -1 and client.newest_tick == -1 and client.rejected == 0
+    finally:
+        bus_a.shutdown()
+        bus_b.shutdown()
+
+
+def test_the_can_imu_refuses_the_fields_full_scale():
+    """The wire saturates at its field's full scale (a part at its limit, or a NaN packed
+    there): beyond the CAN IMU's range, a CorruptData."""
+    import types
+
+    from drivers.io_node_can import IMU
+    from hal.can_devices import CanImu
+    from hal.errors import CorruptData
+    client = types.SimpleNamespace(ticks=[0] * 5, imu=[32.767, 0.0, 0.0],
+                                   host_time=lambda tick: 0.0)
+    client.ticks[IMU] = 5
+    imu = CanImu(client, 0.02)            # type: ignore[arg-type]
+    imu.configure()
+    imu.activate()
+    with pytest.raises(CorruptData, match="rated range"):
+        imu.read(0.0)
+
+
+def test_a_robot_with_an_imu_on_a_backend_without_one_does_not_run():
+    """The robot file says `imu = true`: a backend that gives no IMU fails the self-test
+    (the cross-checks are not quietly off)."""
+    import dataclasses
+
+    from firmware_py.config import parse_firmware
+    from firmware_py.firmware import Firmware
+    from hal.registry import create_io
+    config = parse_firmware({"firmware": {"scenario": "path"}, "sim": {"realtime": False},
+                             "telemetry": {"enabled": False}}, "test")
+    sc = config.scenario
+    io = create_io(sc.backend, sc.params, sc.backend_options)
+    io = dataclasses.replace(io, imu=None)
+    fw = Firmware(config, io)
+    try:
+        assert fw.run(duration_s=0.2) is State.STOPPED
+    finally:
+        io.shutdown()
+    assert fw.fault_reason and "imu" in fw.fault_reason and "gives none" in fw.fault_reason
+
+
+def test_a_person_already_pushing_as_running_starts_is_no_fault():
+    """The floor's gravity comes from the held robot's samples (the self-test), so a push
+    from the first cycle of RUNNING is not taken for gravity (review: on can-sim a person
+    leaning on the handle after a reset made a false FAULT)."""
+    check, params = _check()
+    imu = ImuSample()
+    for k in range(12):                   # a CAN self-test's samples (250 Hz, 50 ms)
+        imu.accel_m_s2[0], imu.accel_m_s2[1] = 0.05 + 0.01 * (k % 3), -0.04
+        imu.gyro_z_rad_s = 0.003
+        imu.new = True
+        check.held(imu, 0.0)
+    _drive(check, params, 0.0, _ramp(0.8, 0.0, 1.0), accel_bias=(0.05, -0.04),
+           duration_s=2.0, dt=0.004)

@@ -197,10 +197,14 @@ def test_the_imu_on_iio(tmp_path):
         assert imu.sample.sequence > first
         (iio / "in_accel_y_raw").unlink()
         imu2 = type(imu)(str(iio), io.clock, 0.02)
-        imu2.configure()
-        imu2.activate()
         with pytest.raises(BusError, match="in_accel_y_raw"):
-            imu2.read(io.clock.now())
+            imu2.configure()                   # (the files are opened at the setup)
+        (iio / "in_accel_y_raw").write_text("7\n")
+        (iio / "in_accel_offset").write_text("-2\n")   # the IIO ABI: (raw + offset) × scale
+        imu3 = type(imu)(str(iio), io.clock, 0.02)
+        imu3.configure()
+        imu3.activate()
+        assert imu3.read(io.clock.now()).accel_m_s2[1] == pytest.approx(5 * 0.004788403)
     finally:
         io.shutdown()
         os.close(master)

@@ -547,7 +547,9 @@ class SimWorld(SimTruth):
         self.imu_silent = False
         self._imu_point = (params.imu_position_m[0] - params.rigid_wheel_m[0],
                            params.imu_position_m[1] - params.rigid_wheel_m[1])
-        self._imu_last: tuple[float, float, float] | None = None     # (t, v_x, v_y) world
+        # the last sample's time and the IMU point's world velocity then
+        self._imu_last_t = -math.inf
+        self._imu_last_vx = self._imu_last_vy = 0.0
         # the floor's gravity along the plane, world frame (m/s², downhill)
         g_floor = GRAVITY_M_S2 * math.sin(opts.floor.slope_rad)
         self._gravity_w = (g_floor * math.cos(opts.floor.downhill_rad),
@@ -682,21 +684,21 @@ class SimWorld(SimTruth):
         wx_, wy_ = ca * rx - sa * ry, sa * rx + ca * ry        # rigid wheel → IMU, world
         u, wz = ph.speed_m_s, ph.turn_rate_rad_s
         vx, vy = u * ca - wz * wy_, u * sa + wz * wx_
-        last = self._imu_last
-        self._imu_last = (t, vx, vy)
+        last_t, last_vx, last_vy = self._imu_last_t, self._imu_last_vx, self._imu_last_vy
+        self._imu_last_t, self._imu_last_vx, self._imu_last_vy = t, vx, vy
         self.imu_silent = bool(faults.imu_dropout) and _inside(faults.imu_dropout, t)
-        if self.imu_silent or (last is not None and not t > last[0]):
+        if self.imu_silent or (last_t > -math.inf and not t > last_t):
             return
         if faults.imu_frozen and _inside(faults.imu_frozen, t) and self.imu_sequence >= 0:
             self.imu_sequence += 1                # fresh, the values as they were
             self.imu_time_s = t
             return
         gx, gy = self._gravity_w
-        if last is None:
+        if last_t == -math.inf:
             fx_w, fy_w = -gx, -gy                 # (the world starts at rest)
         else:
-            span = t - last[0]
-            fx_w, fy_w = (vx - last[1]) / span - gx, (vy - last[2]) / span - gy
+            span = t - last_t
+            fx_w, fy_w = (vx - last_vx) / span - gx, (vy - last_vy) / span - gy
         draw = self.imu_noise.draw
         gyro = wz + o.imu_gyro_bias_rad_s + o.imu_gyro_noise_rad_s * draw()
         bx, by = o.imu_accel_bias_m_s2
