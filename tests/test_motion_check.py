@@ -151,11 +151,14 @@ def _drive(check, params, speed, accel_of_t, *, imu_scale=1.0, encoder_scale=1.0
     for k in range(int(duration_s / dt)):
         t = k * dt
         a = accel_of_t(t)
-        w = turn_rad_s if t >= turn_from_s else 0.0
-        # the IMU point's acceleration in the body: the origin's v̇ along x, the centripetal
-        # ω·v along y, the lever arm's −ω²·p (a steady turn)
-        ax = a - w * w * px
-        ay = w * v - w * w * py
+        # the turn rate ramps to turn_rad_s over TURN_RAMP_S from turn_from_s
+        ramp = min(1.0, max(0.0, (t - turn_from_s) / TURN_RAMP_S))
+        w = turn_rad_s * ramp
+        w_dot = turn_rad_s / TURN_RAMP_S if 0.0 < ramp < 1.0 else 0.0
+        # the IMU point's acceleration in the body: the origin's v̇ along x and ω·v along y,
+        # the lever arm's ω̇ × p and −ω²·p
+        ax = a - w_dot * py - w * w * px
+        ay = w * v + w_dot * px - w * w * py
         c, s = math.cos(pose[2]), math.sin(pose[2])
         gx = c * floor_g[0] + s * floor_g[1]
         gy = -s * floor_g[0] + c * floor_g[1]
@@ -175,6 +178,9 @@ def _drive(check, params, speed, accel_of_t, *, imu_scale=1.0, encoder_scale=1.0
         pose[1] += s * v * dt
         pose[2] += w * dt
     return t
+
+
+TURN_RAMP_S = 0.5
 
 
 def _ramp(a, t0=0.5, t1=1.5):
@@ -375,3 +381,16 @@ def test_a_person_already_pushing_as_running_starts_is_no_fault():
         check.held(imu, 0.0)
     _drive(check, params, 0.0, _ramp(0.8, 0.0, 1.0), accel_bias=(0.05, -0.04),
            duration_s=2.0, dt=0.004)
+
+
+@pytest.mark.parametrize("bias", [(0.05, -0.04), (0.15, 0.0), (0.2, 0.2)])
+@pytest.mark.parametrize("rate", [0.5, 1.0, 2.0])
+def test_a_spin_on_the_spot_with_a_biased_accelerometer_is_no_fault(bias, rate):
+    """Honest sensors, the robot turned half round on the spot: the accelerometer's bias
+    (taken with the floor's gravity at the anchor's heading) shows as the robot turns, and
+    is learnt through the heading turned (review: a spin had made false FAULTs). Up to
+    0.2 m/s² a component (20 mg, a trimmed part's worst) rides through."""
+    check, params = _check()
+    _drive(check, params, 0.0, lambda t: 0.0, turn_rad_s=rate, turn_from_s=0.5,
+           accel_bias=bias, duration_s=0.5 + math.pi / rate + 1.0)
+    assert abs(check.accel_bias[0] - bias[0]) < 0.1 and abs(check.accel_bias[1] - bias[1]) < 0.1
