@@ -180,6 +180,15 @@ def checks_cost_us(cycles: int = 5000) -> dict[str, dict[str, float]]:
     return out
 
 
+def _without_gc(measure):
+    """``measure()`` with the garbage collector off (no collection inside a timing)."""
+    gc.disable()
+    try:
+        return measure()
+    finally:
+        gc.enable()
+
+
 def _median_ns(fn, calls: int = 20000) -> float:
     times = []
     for _ in range(calls):
@@ -328,25 +337,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  at reference speed: update {su:.1f} µs, overhead {so:.1f} µs; "
               f"target update ≤ 25 µs: {'PASS' if good_u else 'FAIL'}; "
               f"overhead ≤ 10 µs: {'PASS' if good_o else 'FAIL'}")
-    gc.disable()
-    checks = checks_cost_us()
-    gc.enable()
-    report["checks_us"] = checks
+    checks = report["checks_us"] = _without_gc(checks_cost_us)
     print("the HAL's shared checks and SI conversion per cycle (sim backend, median µs): "
           + ", ".join(f"{n} {c['checks_us']:.1f} (read {c['read_us']:.1f}, backend "
                       f"{c['backend_read_us']:.1f})" for n, c in checks.items()))
-    gc.disable()
-    wire = wire_checks_us()
-    gc.enable()
-    report["wire_checks_us"] = wire
+    wire = report["wire_checks_us"] = _without_gc(wire_checks_us)
     print(f"issue-#11 checks (median µs): E2E CRC {wire['e2e_crc_per_frame_us']:.2f} a frame; "
           f"a driver poll of a cycle's 3 node frames (CRC, tick, time) "
           f"{wire['driver_poll_3_frames_us']:.1f}; the kinematic cross-check "
           f"{wire['kinematic_check_us']:.2f}")
-    gc.disable()
-    motion = motion_check_us()
-    gc.enable()
-    report["motion_check_us"] = motion
+    motion = report["motion_check_us"] = _without_gc(motion_check_us)
     print(f"issue-#23 motion cross-checks (median µs): an update on a new IMU sample "
           f"{motion['motion_check_update_us']:.2f}; the IMU's read "
           f"{motion['imu_read_us']:.2f}")

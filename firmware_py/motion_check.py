@@ -342,7 +342,10 @@ class MotionCrossCheck:
         vy_o = -sa * v[0] + ca * v[1]
         self._cum += (ca * ax + sa * ay + gyro * vy_o) * dt
         self._push_ring(imu.timestamp_s)
-        scale_out = self._scale_update(px, twist_time_s, braking, lumped, t)
+        # (turning faster than the F/T check's limit, the bias left rotates under the body
+        # within a block: such blocks are no evidence either)
+        turning = not -FORCE_MAX_TURN_RAD_S < gyro < FORCE_MAX_TURN_RAD_S
+        scale_out = self._scale_update(px, twist_time_s, braking or turning, lumped, t)
         vel_out = vel_out if vel_out > scale_out else scale_out
         # ---- accelerometer ↔ F/T, along body x
         a = dt / FORCE_TAU_S
@@ -406,11 +409,19 @@ class MotionCrossCheck:
         self._push = push_n
         self._accel = 0.0
 
-    def _scale_update(self, u_enc: float, twist_time_s: float, braking: bool, lumped: float,
-                      t: float) -> float:
-        """The scale regression's block and verdict; how long it has been beyond its band."""
-        if braking:
-            self._start_block(twist_time_s, u_enc)       # (a braking block is no evidence)
+    def _scale_update(self, u_enc: float, twist_time_s: float, no_evidence: bool,
+                      lumped: float, t: float) -> float:
+        """The scale regression's block and verdict; how long it has been beyond its band.
+        A block with a sample of ``no_evidence`` (braking hard, turning fast) is dropped."""
+        if no_evidence:
+            # (the memory still forgets as time goes)
+            keep = math.exp(-(twist_time_s - self._block_t) / SCALE_MEMORY_S)
+            self._sxx *= keep
+            self._sxz *= keep
+            self._szz *= keep
+            self._sxy *= keep
+            self._szy *= keep
+            self._start_block(twist_time_s, u_enc)
         elif twist_time_s - self._block_t >= SCALE_BLOCK_S:
             # du_enc = k·du_imu + c·T: k the scale, c what is left of the accelerometer's
             # error, least squares over the blocks, forgetting over SCALE_MEMORY_S

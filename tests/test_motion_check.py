@@ -394,3 +394,23 @@ def test_a_spin_on_the_spot_with_a_biased_accelerometer_is_no_fault(bias, rate):
     _drive(check, params, 0.0, lambda t: 0.0, turn_rad_s=rate, turn_from_s=0.5,
            accel_bias=bias, duration_s=0.5 + math.pi / rate + 1.0)
     assert abs(check.accel_bias[0] - bias[0]) < 0.1 and abs(check.accel_bias[1] - bias[1]) < 0.1
+
+
+@settings(max_examples=30, deadline=None)
+@given(a=st.floats(0.2, 1.5), rate=st.floats(-1.5, 1.5),
+       bias=st.tuples(st.floats(-0.07, 0.07), st.floats(-0.07, 0.07)),
+       slope=st.floats(0.0, 0.1), direction=st.floats(-math.pi, math.pi),
+       push_first=st.booleans())
+def test_honest_sensors_never_trip_pushing_and_turning(a, rate, bias, slope, direction,
+                                                       push_first):
+    """Property: honest encoders and IMU, a push from rest then a turn (or a turn on the
+    spot then a push), an accelerometer biased up to the 0.1 m/s² the checks allow for
+    (MAX_LUMPED_BIAS_M_S2), a sloping plane: no FAULT."""
+    check, params = _check()
+    g = (9.81 * slope * math.cos(direction), 9.81 * slope * math.sin(direction))
+    if push_first:
+        _drive(check, params, 0.0, _ramp(a, 0.5, 0.5 + 0.6 / a), turn_rad_s=rate,
+               turn_from_s=1.2 + 0.6 / a, accel_bias=bias, floor_g=g, duration_s=4.0)
+    else:
+        _drive(check, params, 0.0, _ramp(a, 2.0, 2.0 + 0.6 / a), turn_rad_s=rate,
+               turn_from_s=0.5, accel_bias=bias, floor_g=g, duration_s=4.0)
