@@ -1228,6 +1228,7 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
         CanResetButton,
         IoNodeTransport,
     )
+    from ..hardware import IMU_MAX_AGE_S
     from .io_node import SimIoNode
 
     parsed = parse_can_sim_options(params, options)
@@ -1284,7 +1285,8 @@ def create_can_sim(params: RobotParameters, options: Mapping[str, Any]) -> Robot
     if forger_bus is not None:
         closers.append(forger_bus.shutdown)
     grip = CanGripSwitch(client, opts.encoder_max_age_s) if params.grip_switch else None
-    imu = CanImu(client, world.opts.imu_max_age_s) if params.imu else None
+    # (the wire's age limit, as on the robot: IMU_MOTION comes every 4 ms)
+    imu = CanImu(client, IMU_MAX_AGE_S) if params.imu else None
     button = CanResetButton(client, opts.encoder_max_age_s) if params.reset_button else None
     return RobotIO(backend="can-sim", clock=clock, encoders=encoders, ft_sensor=ft_sensor,
                    brakes=brakes, grip=grip, reset_button=button, imu=imu, truth=world,
