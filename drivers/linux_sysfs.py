@@ -161,7 +161,9 @@ class SysfsIioChannel:
 
     def open(self) -> None:
         """Read the scale (and the offset, where the driver has one) and open the raw
-        value: the IIO ABI's value is (raw + offset) × scale."""
+        value: the IIO ABI's value is (raw + offset) × scale. (Opened again at a reset's
+        setup: the file opened before is closed first.)"""
+        self.close()
         scale = self._number(self.scale_path)
         if not scale > 0.0:
             raise SysfsError("corrupt", self.scale_path, f"not a scale: {scale!r}")

@@ -915,6 +915,10 @@ class Controller:
         self.command_stage.reset()
         self.report.mode = Mode.STARTING
 
+    def forget_held(self) -> None:
+        """A self-test begins (boot, reset): the held samples start again."""
+        self.motion.forget_held()
+
     def held(self, state: RobotState) -> None:
         """A state read while the firmware holds the robot still (the self-test): the motion
         cross-checks take the floor's gravity and the gyro's bias from it."""

@@ -332,6 +332,7 @@ class Firmware:
             return False
         self._selftest_end = self.clock.now() + self.config.safety.selftest_s
         self._selftest_first = None
+        self.controller.forget_held()
         return True
 
     def _static_checks(self) -> None:
@@ -464,6 +465,11 @@ class Firmware:
             return
         gyro = imu.gyro_z_rad_s
         force = math.hypot(imu.accel_m_s2[0], imu.accel_m_s2[1])
+        mean = self.controller.motion.held_mean()
+        if mean is not None:
+            # (the mean is what the cross-checks start from: the larger of the two counts)
+            gyro = gyro if abs(gyro) > abs(mean[0]) else mean[0]
+            force = force if force > mean[1] else mean[1]
         if not abs(gyro) <= IMU_REST_RATE_RAD_S:
             raise HalError("imu", f"reads {gyro:.3f} rad/s with the robot held (at most "
                                   f"{IMU_REST_RATE_RAD_S:g}): a gyro bias beyond the part's, "
@@ -859,6 +865,7 @@ class Firmware:
         safety = self.config.safety
         self._selftest_end = self.clock.now() + max(safety.selftest_s, safety.reset_clear_s)
         self._selftest_first = None
+        self.controller.forget_held()
         self._resetting = True
         self._transition(State.SELFTEST, "reset (by a person)")
 

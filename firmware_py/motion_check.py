@@ -2,35 +2,34 @@
 
 A sensor that keeps sending fresh, well-formed, in-range data that is wrong passes every
 check of its own. What catches it is diversity: three sensors that measure the same motion
-by different physics. Per new IMU sample:
+by different physics. The checks start from rest: the floor's gravity ``ĝ₀`` (a plane's is
+constant in the world frame; the accelerometer's bias is in it, as it was at the anchor's
+heading ``ψ₀``) and the gyro's bias are the means of the IMU's samples while the firmware
+held the robot in the self-test (:meth:`MotionCrossCheck.held`). Per new IMU sample:
 
 * **gyro ↔ encoders** (yaw rate): ``r_ω = LP(ω_gyro − b̂_g − ω_enc)``, low-passed over
-  ``RATE_TAU_S``. The gyro's bias ``b̂_g`` starts at zero and follows the residual slowly
-  (``BIAS_TAU_S``) while it is small, clamped to what a trimmed MEMS part can have.
+  ``RATE_TAU_S``.
 * **accelerometer ↔ encoders** (velocity): a complementary observer of the IMU point's
-  world velocity, ``v̇_o = R(ψ)(f − b̂_a) + ĝ − (v_o − v_enc)/OBSERVER_TAU_S``; its residual
-  ``r_v = v_o − v_enc`` is the leaky integral of the two accelerations' difference, so a
-  frozen count shows as the whole speed and a scaled one as its part of every change of
-  speed. An accelerometer measures specific force (acceleration minus gravity): ``ĝ``, the
-  floor's gravity in the world frame (a plane's is constant there), starts from the first
-  sample (the robot starts at rest, held) and follows slowly, like the accelerometer's
-  body-fixed bias ``b̂_a`` (the robot's turning tells the two apart).
+  world velocity, ``v̇_o = a − (v_o − v_enc)/OBSERVER_TAU_S`` with ``a = R(ψ)(f − b̂) + ĝ₀ +
+  R(ψ₀)·b̂ = a_true + (R − R₀)(b − b̂)``; its residual ``r_v = v_o − v_enc`` is the leaky
+  integral of the two accelerations' difference: frozen counts under a push of ``a`` show
+  as ``a·τ`` (and as the speed lost when they freeze), a constant error ``e`` as ``e·τ``.
+  The bias ``b̂`` is learnt only through ``(R − R₀)ᵀ·r_v``: at the anchor's heading nothing
+  moves it (turned from it, it can soak up part of a push on frozen counts: what is left).
+* **the encoders' scale**: their changes of speed along body x against the IMU's, a block
+  regression with an intercept for the bias left, judged once the pushes add up.
 * **accelerometer ↔ F/T** (force along the body x axis, nearly straight motion): the brakes
   only take energy out and drag opposes, so with the robot's true mass ``m`` in
   ``[m_robot, m_robot + max_load]``: ``F_h − F_cap − D·|u| ≤ m·f_x ≤ F_h`` along the
   motion, ``F_cap`` what the brakes' recent currents can give. Gravity does not enter: the
   accelerometer does not see it either.
 
-A residual beyond ``band + motion_band_ratio × (the motion's size)`` for ``motion_hold_s``
-raises :class:`~hal.errors.Inconsistent` naming the sensor the other two outvote:
-
-* gyro or velocity out, F/T ↔ IMU in: **encoders** (the IMU agrees with the push);
-* gyro or velocity out, F/T ↔ IMU out too (within ``VOTE_MEMORY_S``): **imu**;
-* F/T ↔ IMU out alone: **ft_sensor** (encoders and IMU agree on the motion).
-
-The F/T check is one-sided and holds only while the robot moves nearly straight; an IMU
-fault it cannot see is named "encoders" (docs/threat-model.md says which cases are told
-apart). Whatever the name, it is a FAULT: the brakes go to the hold.
+A residual beyond its band for ``motion_hold_s`` raises :class:`~hal.errors.Inconsistent`
+naming the sensor the other two outvote (docs/hal.md, "The IMU and the motion
+cross-checks"): the encoders when the IMU agrees with the push, the IMU when it disagrees
+with both, or only its gyro does, the F/T sensor when encoders and IMU agree. Whatever the
+name, it is a FAULT: the brakes go to the hold. What the checks do not catch is in
+docs/threat-model.md.
 
 No arrays are allocated per cycle.
 """
@@ -56,9 +55,9 @@ ANCHOR_SPEED_M_S = 0.01
 #: to ~0.5 mrad/s, a turn's start still shows within a few tens of ms
 RATE_TAU_S = 0.05
 #: the velocity observer's leak towards the encoders (s): a constant accelerometer error
-#: e gives a residual e·τ, frozen counts under a push of a give a·τ and then the whole
-#: speed. Nothing adapts while the robot moves (an estimate that follows the residual soaks
-#: up a slow push on frozen counts, as review found: 0.08 m/s² for 2.25 m)
+#: e gives a residual e·τ, frozen counts under a push of a give a·τ (and the speed lost as
+#: they freeze). Gravity does not follow the residual (an estimate that does soaks up a
+#: slow push on frozen counts, as review found: 0.08 m/s² for 2.25 m)
 OBSERVER_TAU_S = 1.0
 #: the accelerometer's bias is in the floor's gravity taken at the anchor's heading; as the
 #: robot turns from there by Δψ it shows as up to 2·MAX_LUMPED_BIAS·|sin(Δψ/2)| (m/s²), which
@@ -220,6 +219,19 @@ class MotionCrossCheck:
         self._cum = 0.0
         self._anchor_heading = 0.0
         self._anchored = 0
+
+    def forget_held(self) -> None:
+        """A self-test begins: what an earlier one read (one that failed, never reaching
+        RUNNING) is not this one's."""
+        self._held_n = 0
+        self._held_g[0] = self._held_g[1] = self._held_gyro = 0.0
+
+    def held_mean(self) -> tuple[float, float] | None:
+        """The held samples' mean yaw rate and specific force magnitude, or None."""
+        n = self._held_n
+        if not n:
+            return None
+        return self._held_gyro / n, math.hypot(self._held_g[0] / n, self._held_g[1] / n)
 
     def held(self, imu: ImuSample | None, heading: float) -> None:
         """A sample while the firmware holds the robot still (the self-test's cycles): the

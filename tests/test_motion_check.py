@@ -414,3 +414,21 @@ def test_honest_sensors_never_trip_pushing_and_turning(a, rate, bias, slope, dir
     else:
         _drive(check, params, 0.0, _ramp(a, 2.0, 2.0 + 0.6 / a), turn_rad_s=rate,
                turn_from_s=0.5, accel_bias=bias, floor_g=g, duration_s=4.0)
+
+
+def test_a_failed_self_tests_held_samples_are_forgotten():
+    """The held samples are the last self-test's: one that failed (never reaching RUNNING)
+    leaves none for the next (review: a failed self-test on a tilted floor mixed into the
+    next one's gravity made a false FAULT with the robot at rest)."""
+    check, params = _check()
+    imu = ImuSample()
+    imu.new = True
+    imu.accel_m_s2[0] = -0.5                     # a 3° tilt, read in a self-test that failed
+    for _ in range(50):
+        check.held(imu, 0.0)
+    check.forget_held()                          # the next self-test begins
+    imu.accel_m_s2[0] = 0.0
+    for _ in range(50):
+        check.held(imu, 0.0)
+    assert check.held_mean() == (0.0, 0.0)
+    _drive(check, params, 0.0, lambda t: 0.0, duration_s=2.0)     # at rest: no FAULT
