@@ -147,8 +147,8 @@ class MotionCrossCheck:
                  "_last_t", "_started", "_rate", "_vel", "_force", "_scale", "_force_out_at",
                  "_force_judged_at", "_block_t", "_block_enc", "_block_from", "_sxy", "_sxx",
                  "_sxz", "_szz", "_szy", "_ring_t", "_ring_u", "_head", "_cum",
-                 "_anchor_heading", "_anchored", "_held_n", "_held_g", "_held_gyro",
-                 "_held_heading", "accel_bias", "_lumped")
+                 "_anchor_heading", "_anchor_cos", "_anchor_sin", "_anchored", "_held_n",
+                 "_held_g", "_held_gyro", "_held_heading", "accel_bias", "_lumped")
 
     def __init__(self, params: RobotParameters, config: ControllerConfig,
                  curves: Sequence[BrakeCurve]) -> None:
@@ -217,7 +217,7 @@ class MotionCrossCheck:
         self._sxy = self._sxx = self._sxz = self._szz = self._szy = 0.0
         self._head = 0
         self._cum = 0.0
-        self._anchor_heading = 0.0
+        self._set_anchor_heading(0.0)
         self._anchored = 0
 
     def forget_held(self) -> None:
@@ -313,7 +313,7 @@ class MotionCrossCheck:
         # ---- accelerometer ↔ encoders: the observer of the IMU point's world velocity.
         # The floor's gravity is the anchor's lumped reading plus the bias found since, as
         # it was at the anchor's heading: a = R(f − b̂) + ĝ₀ + R₀·b̂
-        c0, s0 = math.cos(self._anchor_heading), math.sin(self._anchor_heading)
+        c0, s0 = self._anchor_cos, self._anchor_sin
         bias = self.accel_bias
         bx, by = bias[0], bias[1]
         g[0] = self._lumped[0] + c0 * bx - s0 * by
@@ -400,7 +400,7 @@ class MotionCrossCheck:
         if n:
             g[0], g[1] = self._held_g[0] / n, self._held_g[1] / n
             self.gyro_bias = self._held_gyro / n
-            self._anchor_heading = self._held_heading
+            self._set_anchor_heading(self._held_heading)
             self._anchored = ANCHOR_SAMPLES
             self._held_n = 0
             self._held_g[0] = self._held_g[1] = self._held_gyro = 0.0
@@ -408,7 +408,7 @@ class MotionCrossCheck:
             g[0] = -(ca * fx_b - sa * fy_b)
             g[1] = -(sa * fx_b + ca * fy_b)
             self.gyro_bias = gyro
-            self._anchor_heading = heading
+            self._set_anchor_heading(heading)
             self._anchored = 1
         self._lumped[0], self._lumped[1] = g[0], g[1]
         self.accel_bias[0] = self.accel_bias[1] = 0.0
@@ -420,6 +420,11 @@ class MotionCrossCheck:
         self._start_block(twist_time_s, px)
         self._push = push_n
         self._accel = 0.0
+
+    def _set_anchor_heading(self, heading: float) -> None:
+        # (its rotation once here, not each sample)
+        self._anchor_heading = heading
+        self._anchor_cos, self._anchor_sin = math.cos(heading), math.sin(heading)
 
     def _scale_update(self, u_enc: float, twist_time_s: float, no_evidence: bool,
                       lumped: float, t: float) -> float:
